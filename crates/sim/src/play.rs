@@ -1,0 +1,155 @@
+//! Task-agnostic robot play: random scenes built from all tasks' objects and random feasible
+//! primitives on them (the paper's teleoperated play data, here scripted).
+
+use crate::geometry::{wrap_angle, Pose};
+use crate::object::{ObjectId, ObjectKind};
+use crate::primitive::{MotionStyle, Primitive, PrimitiveClass, PrimitiveExecutor};
+use crate::rng::SimRng;
+use crate::scene::{Embodiment, Relation, Scene, WORKSPACE};
+
+const MOVABLE: [ObjectKind; 11] = [
+    ObjectKind::Carrot,
+    ObjectKind::Bowl,
+    ObjectKind::Block,
+    ObjectKind::Cup,
+    ObjectKind::Box,
+    ObjectKind::Lid,
+    ObjectKind::Screwdriver,
+    ObjectKind::Burger,
+    ObjectKind::Banana,
+    ObjectKind::BurgerPlate,
+    ObjectKind::BananaPlate,
+];
+
+/// A random scene of 3–6 objects from every task, some of them stacked (carrot in bowl, block
+/// in box, lid on box, food on a plate, cup over the block).
+pub fn play_scene(rng: &mut SimRng) -> Scene {
+    let mut scene = Scene::new(Embodiment::Robot);
+    let mut kinds: Vec<ObjectKind> = MOVABLE.to_vec();
+    // Fisher–Yates with our own generator, then keep the first n.
+    for i in (1..kinds.len()).rev() {
+        kinds.swap(i, rng.below(i + 1));
+    }
+    let n = 3 + rng.below(4);
+    let mut placed: Vec<(ObjectId, f32)> = Vec::new();
+    for &kind in kinds.iter().take(n) {
+        let r = kind.spec().shape.bounding_radius();
+        let area = WORKSPACE.inset(r.min(0.1) + 0.01);
+        for _ in 0..100 {
+            let (x, y) = (
+                rng.range(area.x_min, area.x_max),
+                rng.range(area.y_min, area.y_max),
+            );
+            let clear = placed
+                .iter()
+                .all(|&(o, ro)| scene.object(o).pose.distance_to(x, y) > r + ro + 0.01);
+            if clear {
+                let id = scene.add(kind, Pose::new(x, y, rng.sym(std::f32::consts::PI)));
+                placed.push((id, r));
+                break;
+            }
+        }
+    }
+    stack_some(&mut scene, rng);
+    scene
+}
+
+/// Move some small objects into containers they can sit in.
+fn stack_some(scene: &mut Scene, rng: &mut SimRng) {
+    let pairs = [
+        (ObjectKind::Carrot, ObjectKind::Bowl, Relation::Inside),
+        (ObjectKind::Block, ObjectKind::Box, Relation::Inside),
+        (
+            ObjectKind::Burger,
+            ObjectKind::BurgerPlate,
+            Relation::Inside,
+        ),
+        (
+            ObjectKind::Banana,
+            ObjectKind::BananaPlate,
+            Relation::Inside,
+        ),
+        (ObjectKind::Lid, ObjectKind::Box, Relation::On),
+    ];
+    for (child, parent, rel) in pairs {
+        if let (Some(c), Some(p)) = (scene.find(child), scene.find(parent)) {
+            if scene.object(c).parent.is_none() && rng.chance(0.4) {
+                let pp = scene.object(p).pose;
+                let (x, y) = pp.transform_point(rng.sym(0.01), rng.sym(0.01));
+                move_to(scene, c, Pose::new(x, y, scene.object(c).pose.theta));
+                let _ = scene.attach(c, p, rel);
+            }
+        }
+    }
+    if let (Some(cup), Some(block)) = (scene.find(ObjectKind::Cup), scene.find(ObjectKind::Block)) {
+        if scene.object(block).parent.is_none() && rng.chance(0.3) {
+            let b = scene.object(block).pose;
+            move_to(scene, cup, Pose::new(b.x, b.y, 0.0));
+            let _ = scene.attach(block, cup, Relation::Under);
+        }
+    }
+}
+
+fn move_to(scene: &mut Scene, id: ObjectId, pose: Pose) {
+    scene.teleport(id, pose);
+}
+
+/// A random primitive that is feasible in `scene` (up to 50 draws; `None` if none was).
+pub fn random_primitive(scene: &Scene, rng: &mut SimRng) -> Option<Primitive> {
+    let style = MotionStyle::robot();
+    let movable: Vec<ObjectId> = scene
+        .objects()
+        .iter()
+        .filter(|o| !o.spec.fixed && !scene.is_hidden(o.id))
+        .map(|o| o.id)
+        .collect();
+    if movable.is_empty() {
+        return None;
+    }
+    let area = WORKSPACE.inset(0.05);
+    for _ in 0..50 {
+        let id = *rng.pick(&movable);
+        let o = scene.object(id);
+        let class = *rng.pick(&PrimitiveClass::ALL);
+        // Act on a random point of the object, found by rejection in its bounding box.
+        let (hx, hy) = o.spec.shape.half_extents();
+        let (lx, ly) = (rng.sym(hx * 0.8), rng.sym(hy * 0.8));
+        let (px, py) = o.pose.transform_point(lx, ly);
+        if scene.topmost_at(px, py, 0.0).is_none() {
+            continue;
+        }
+        let p = match class {
+            PrimitiveClass::PickPlace => {
+                let to = (
+                    rng.range(area.x_min, area.x_max),
+                    rng.range(area.y_min, area.y_max),
+                );
+                Primitive::PickPlace {
+                    pick: [px, py],
+                    place: [to.0, to.1],
+                    theta: wrap_angle(o.pose.theta + rng.sym(1.2)),
+                }
+            }
+            PrimitiveClass::PushPull => {
+                let len = rng.range(0.04, 0.18);
+                let dir = rng.sym(std::f32::consts::PI);
+                let (ex, ey) = WORKSPACE.clamp(px + len * dir.cos(), py + len * dir.sin());
+                Primitive::PushPull {
+                    start: [px, py],
+                    end: [ex, ey],
+                }
+            }
+            PrimitiveClass::Rotate => {
+                let mag = rng.range(0.3, 2.0);
+                Primitive::Rotate {
+                    at: [px, py],
+                    delta: if rng.chance(0.5) { mag } else { -mag },
+                }
+            }
+        };
+        if PrimitiveExecutor::new(scene, p, &style).is_ok() {
+            return Some(p);
+        }
+    }
+    None
+}
