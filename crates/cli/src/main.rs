@@ -1,16 +1,36 @@
+//! `reset-il`: the ReSET-in-Rust command-line program. Subcommands own one concern each; only
+//! this binary uses `anyhow`, libraries return typed errors.
+
+mod sim;
+
 use anyhow::Result;
-use reset_sim::protocol::ScenarioSet;
-use reset_sim::TaskId;
-fn main() -> Result<()> {
-    let set: ScenarioSet = std::env::args().nth(1).unwrap_or("test".into()).parse()?;
-    for task in TaskId::ALL {
-        let t = std::time::Instant::now();
-        let r = reset_agents::eval::agent_rates(task, set, 20, 0, || {})?;
-        println!(
-            "{task}: {} ({:.1}s)",
-            serde_json::to_string(&r)?,
-            t.elapsed().as_secs_f32()
-        );
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "reset-il",
+    version,
+    about = "ReSET: learning from humans to rearrange initial states (simulated benchmark)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The tabletop simulator: tasks, renders, rollouts, scripted agents, benchmarks, soak test.
+    /// Without a subcommand, writes a demo of every task (renders and rollout GIFs).
+    Sim(sim::SimArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result: Result<()> = match cli.command {
+        Command::Sim(args) => sim::run(args),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
     }
-    Ok(())
 }

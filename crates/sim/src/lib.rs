@@ -16,6 +16,7 @@ pub mod primitive;
 pub mod protocol;
 pub mod rng;
 pub mod scene;
+pub mod soak;
 pub mod task;
 
 pub use error::{Result, SimError};

@@ -1,0 +1,14 @@
+//! # reset-render
+//!
+//! Top-down RGB rendering of `reset-sim` scenes with tiny-skia (anti-aliased, any size: 224×224
+//! for trackers and encoders, 96×96 for policies), the exact pixel ↔ world camera model, and
+//! PNG/GIF writing with atomic file replacement.
+
+pub mod camera;
+pub mod io;
+pub mod renderer;
+pub mod texture;
+
+pub use camera::Camera;
+pub use io::{save_gif, save_png, GifFrames, RenderIoError};
+pub use renderer::{contact_sheet, Frame, Jitter, Renderer};

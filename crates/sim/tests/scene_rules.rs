@@ -1,0 +1,562 @@
+//! Integration tests of the scene's logical rules (the ones a planar physics engine cannot
+//! express): grasp and release, covers and lids hiding what they cover, grasp alignment of
+//! rod-like objects, dragging and pushing with the lowered gripper, rejection of non-finite
+//! actions, bitwise determinism (including snapshots) and the error messages of name parsing.
+//!
+//! Every test builds a small scene by hand (or from a protocol scenario) and drives it only with
+//! low-level actions, as a policy would.
+
+use reset_sim::geometry::heading_error;
+use reset_sim::object::{ObjectId, ObjectKind};
+use reset_sim::primitive::{MotionStyle, PrimitiveExecutor};
+use reset_sim::protocol::{scenarios, ScenarioSet};
+use reset_sim::scene::{GRASP_ALIGN_TOL, TABLE};
+use reset_sim::{
+    Action, Embodiment, Episode, EpisodeSpec, Grip, Hold, Pose, Relation, Scene, SimRng, Start,
+    TaskId,
+};
+use std::f32::consts::PI;
+
+// ---------------------------------------------------------------------------------------------
+// Helpers
+// ---------------------------------------------------------------------------------------------
+
+/// A robot scene with the given objects standing on the table, in order.
+fn scene_with(objects: &[(ObjectKind, Pose)]) -> (Scene, Vec<ObjectId>) {
+    let mut scene = Scene::new(Embodiment::Robot);
+    let ids = objects.iter().map(|&(k, p)| scene.add(k, p)).collect();
+    (scene, ids)
+}
+
+/// Step the same action `n` times.
+fn repeat(scene: &mut Scene, x: f32, y: f32, theta: f32, grip: Grip, n: usize) {
+    let a = Action::new(x, y, theta, grip);
+    for _ in 0..n {
+        scene.step(&a).expect("finite action");
+    }
+}
+
+/// Put the (open) hand at a pose and apply `grip` there for one step without moving.
+fn grip_at(scene: &mut Scene, x: f32, y: f32, theta: f32, grip: Grip) {
+    scene.set_hand_pose(Pose::new(x, y, theta));
+    repeat(scene, x, y, theta, grip, 1);
+}
+
+/// Command a target with `grip` until the hand has arrived (plus `extra` steps).
+fn move_to(scene: &mut Scene, x: f32, y: f32, theta: f32, grip: Grip, extra: usize) {
+    for _ in 0..200 {
+        let h = scene.hand().pose;
+        if h.distance_to(x, y) < 1e-4 && heading_error(h.theta, theta, 1) < 1e-4 {
+            break;
+        }
+        repeat(scene, x, y, theta, grip, 1);
+    }
+    let h = scene.hand().pose;
+    assert!(
+        h.distance_to(x, y) < 1e-4,
+        "hand stuck at {h:?}, target ({x}, {y})"
+    );
+    repeat(scene, x, y, theta, grip, extra);
+}
+
+fn centre(scene: &Scene, id: ObjectId) -> (f32, f32) {
+    let p = scene.object(id).pose;
+    (p.x, p.y)
+}
+
+fn dist(a: (f32, f32), b: (f32, f32)) -> f32 {
+    ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt()
+}
+
+/// Every object pose and the hand pose, as raw bits (for exact comparisons).
+fn state_bits(scene: &Scene) -> Vec<[u32; 3]> {
+    scene
+        .objects()
+        .iter()
+        .map(|o| o.pose)
+        .chain(std::iter::once(scene.hand().pose))
+        .map(|p| [p.x.to_bits(), p.y.to_bits(), p.theta.to_bits()])
+        .collect()
+}
+
+/// A deterministic action sequence for `spec`: the expert's primitives as executed on a fresh
+/// build (so that grasps, drags and releases really happen), then random actions held for a
+/// few steps each (so that pushes and stray drags happen too).
+fn action_sequence(spec: &EpisodeSpec, seed: u64) -> Vec<Action> {
+    let mut ep = Episode::build(spec, Embodiment::Robot).expect("builds");
+    let task = ep.task();
+    let style = MotionStyle::robot();
+    let mut actions = Vec::new();
+    for _ in 0..6 {
+        let Some(p) = task.expert_primitive(&ep.scene, ep.instruction) else {
+            break;
+        };
+        let Ok(mut ex) = PrimitiveExecutor::new(&ep.scene, p, &style) else {
+            break;
+        };
+        while let Some(a) = ex.next_action(&ep.scene) {
+            ep.scene.step(&a).expect("finite");
+            actions.push(a);
+        }
+    }
+    let mut rng = SimRng::new(seed);
+    let grips = [Grip::Open, Grip::Close, Grip::Press];
+    while actions.len() < 400 {
+        let a = Action::new(
+            rng.range(-0.3, 0.3),
+            rng.range(-0.3, 0.3),
+            rng.range(-PI, PI),
+            *rng.pick(&grips),
+        );
+        for _ in 0..1 + rng.below(8) {
+            actions.push(a);
+        }
+    }
+    actions
+}
+
+// ---------------------------------------------------------------------------------------------
+// Grasp and release
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn closing_over_a_graspable_object_grasps_it() {
+    let (mut scene, ids) = scene_with(&[(ObjectKind::Block, Pose::new(-0.1, 0.05, 0.3))]);
+    grip_at(&mut scene, -0.1, 0.05, 0.0, Grip::Close);
+    assert_eq!(scene.held(), Some(ids[0]));
+    assert!(matches!(scene.hand().hold, Hold::Holding { obj, .. } if obj == ids[0]));
+}
+
+#[test]
+fn closing_over_bare_table_grasps_nothing() {
+    let (mut scene, _) = scene_with(&[(ObjectKind::Block, Pose::new(-0.1, 0.05, 0.0))]);
+    grip_at(&mut scene, 0.1, 0.05, 0.0, Grip::Close);
+    assert_eq!(scene.held(), None);
+    assert_eq!(scene.hand().hold, Hold::ClosedEmpty);
+}
+
+#[test]
+fn held_object_follows_the_gripper() {
+    let (mut scene, ids) = scene_with(&[(ObjectKind::Block, Pose::new(-0.1, 0.05, 0.3))]);
+    let block = ids[0];
+    // Grasp a little off-centre: the object keeps its offset in the gripper frame.
+    grip_at(&mut scene, -0.09, 0.05, 0.0, Grip::Close);
+    assert_eq!(scene.held(), Some(block));
+    let offset = scene.hand().pose.relative(&scene.object(block).pose);
+    let a = Action::new(0.15, -0.1, 1.0, Grip::Close);
+    for _ in 0..15 {
+        scene.step(&a).unwrap();
+        let expect = scene.hand().pose.compose(&offset);
+        let got = scene.object(block).pose;
+        assert!(
+            got.distance_to(expect.x, expect.y) < 1e-5,
+            "{got:?} vs {expect:?}"
+        );
+        assert!(heading_error(got.theta, expect.theta, 1) < 1e-5);
+    }
+    assert!(
+        scene.hand().pose.distance_to(0.15, -0.1) < 1e-4,
+        "hand arrived"
+    );
+    assert_eq!(scene.held(), Some(block));
+}
+
+#[test]
+fn releasing_over_a_bowl_puts_the_object_inside() {
+    let (mut scene, ids) = scene_with(&[
+        (ObjectKind::Block, Pose::new(-0.1, 0.0, 0.0)),
+        (ObjectKind::Bowl, Pose::new(0.1, 0.0, 0.0)),
+    ]);
+    let (block, bowl) = (ids[0], ids[1]);
+    grip_at(&mut scene, -0.1, 0.0, 0.0, Grip::Close);
+    move_to(&mut scene, 0.1, 0.0, 0.0, Grip::Close, 1);
+    repeat(&mut scene, 0.1, 0.0, 0.0, Grip::Open, 1);
+    assert_eq!(scene.held(), None);
+    assert_eq!(scene.object(block).parent, Some((bowl, Relation::Inside)));
+    assert!(!scene.is_hidden(block), "an open bowl hides nothing");
+}
+
+#[test]
+fn releasing_on_bare_table_leaves_no_parent() {
+    let (mut scene, ids) = scene_with(&[
+        (ObjectKind::Block, Pose::new(-0.1, 0.0, 0.0)),
+        (ObjectKind::Bowl, Pose::new(0.1, 0.0, 0.0)),
+    ]);
+    let block = ids[0];
+    grip_at(&mut scene, -0.1, 0.0, 0.0, Grip::Close);
+    move_to(&mut scene, -0.1, -0.15, 0.0, Grip::Close, 1);
+    repeat(&mut scene, -0.1, -0.15, 0.0, Grip::Open, 3);
+    assert_eq!(scene.held(), None);
+    assert_eq!(scene.object(block).parent, None);
+    assert!(dist(centre(&scene, block), (-0.1, -0.15)) < 1e-3);
+    // It is a free object again: the next close grasps it.
+    repeat(&mut scene, -0.1, -0.15, 0.0, Grip::Close, 1);
+    assert_eq!(scene.held(), Some(block));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Covers and lids
+// ---------------------------------------------------------------------------------------------
+
+/// A block on the table under a cup at the same spot; returns (scene, block, cup).
+fn block_under_cup() -> (Scene, ObjectId, ObjectId) {
+    let (mut scene, ids) = scene_with(&[
+        (ObjectKind::Block, Pose::new(0.05, 0.02, 0.2)),
+        (ObjectKind::Cup, Pose::new(0.052, 0.021, 0.0)),
+    ]);
+    scene.attach(ids[0], ids[1], Relation::Under).unwrap();
+    (scene, ids[0], ids[1])
+}
+
+#[test]
+fn block_under_cup_is_hidden_and_not_topmost() {
+    let (scene, block, cup) = block_under_cup();
+    assert!(scene.is_hidden(block));
+    assert!(!scene.is_hidden(cup));
+    assert_eq!(scene.topmost_at(0.05, 0.02, 0.0), Some(cup));
+    assert_eq!(scene.topmost_at(0.05, 0.02, 0.01), Some(cup));
+    assert!(!scene.can_grasp(block, &Pose::new(0.05, 0.02, 0.2)));
+}
+
+#[test]
+fn closing_over_a_covered_block_grasps_the_cup() {
+    let (mut scene, block, cup) = block_under_cup();
+    grip_at(&mut scene, 0.05, 0.02, 0.2, Grip::Close);
+    assert_eq!(scene.held(), Some(cup));
+    assert_ne!(scene.held(), Some(block));
+}
+
+#[test]
+fn lifting_the_cup_reveals_the_block_on_the_table() {
+    let (mut scene, block, cup) = block_under_cup();
+    let before = scene.object(block).pose;
+    grip_at(&mut scene, 0.05, 0.02, 0.0, Grip::Close);
+    assert_eq!(scene.held(), Some(cup));
+    move_to(&mut scene, -0.15, 0.15, 0.0, Grip::Close, 2);
+    assert!(!scene.is_hidden(block));
+    assert_eq!(scene.object(block).parent, None, "it stays on the table");
+    let after = scene.object(block).pose;
+    assert!(
+        after.distance_to(before.x, before.y) < 1e-3,
+        "{before:?} -> {after:?}"
+    );
+    assert_eq!(scene.topmost_at(before.x, before.y, 0.0), Some(block));
+    // Put the cup down on bare table: the block stays revealed.
+    repeat(&mut scene, -0.15, 0.15, 0.0, Grip::Open, 2);
+    assert_eq!(scene.object(cup).parent, None);
+    assert!(!scene.is_hidden(block));
+}
+
+/// A box with a block inside and the lid on; returns (scene, box, block, lid).
+fn closed_box_with_block() -> (Scene, ObjectId, ObjectId, ObjectId) {
+    let (mut scene, ids) = scene_with(&[
+        (ObjectKind::Box, Pose::new(0.0, 0.0, 0.05)),
+        (ObjectKind::Block, Pose::new(0.02, -0.01, 0.3)),
+        (ObjectKind::Lid, Pose::new(0.002, 0.001, 0.05)),
+    ]);
+    scene.attach(ids[1], ids[0], Relation::Inside).unwrap();
+    scene.attach(ids[2], ids[0], Relation::On).unwrap();
+    (scene, ids[0], ids[1], ids[2])
+}
+
+#[test]
+fn lid_on_box_hides_what_is_inside() {
+    let (scene, bx, block, lid) = closed_box_with_block();
+    assert!(scene.is_closed(bx));
+    assert!(scene.is_hidden(block));
+    assert!(!scene.is_hidden(lid));
+    assert_eq!(scene.topmost_at(0.02, -0.01, 0.0), Some(lid));
+}
+
+#[test]
+fn lifting_the_lid_reveals_what_is_inside() {
+    let (mut scene, bx, block, lid) = closed_box_with_block();
+    // Closing over the hidden block takes the lid.
+    grip_at(&mut scene, 0.02, -0.01, 0.0, Grip::Close);
+    assert_eq!(scene.held(), Some(lid));
+    move_to(&mut scene, -0.18, 0.18, 0.0, Grip::Close, 1);
+    assert!(!scene.is_closed(bx));
+    assert!(!scene.is_hidden(block));
+    assert_eq!(scene.object(block).parent, Some((bx, Relation::Inside)));
+    assert_eq!(scene.topmost_at(0.02, -0.01, 0.0), Some(block));
+    repeat(&mut scene, -0.18, 0.18, 0.0, Grip::Open, 1);
+    assert_eq!(scene.object(lid).parent, None);
+    assert!(!scene.is_hidden(block));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Grasp alignment of rod-like objects
+// ---------------------------------------------------------------------------------------------
+
+/// Try to grasp a screwdriver lying at heading `obj_theta` with the gripper at `hand_theta`.
+fn grasps_screwdriver(obj_theta: f32, hand_theta: f32) -> bool {
+    let (mut scene, ids) = scene_with(&[(ObjectKind::Screwdriver, Pose::new(0.0, 0.0, obj_theta))]);
+    assert_eq!(scene.object(ids[0]).spec.symmetry, 2);
+    grip_at(&mut scene, 0.0, 0.0, hand_theta, Grip::Close);
+    scene.held() == Some(ids[0])
+}
+
+#[test]
+fn misaligned_gripper_cannot_grasp_a_rod() {
+    let tol = GRASP_ALIGN_TOL.to_degrees();
+    assert!((tol - 25.0).abs() < 1e-4);
+    for obj in [0.0f32, 0.7, -2.0] {
+        for off_deg in [26.0f32, 40.0, 90.0, -26.0, -60.0, 180.0 - 26.0] {
+            let hand = obj + off_deg.to_radians();
+            assert!(
+                !grasps_screwdriver(obj, hand),
+                "object at {obj}, gripper off by {off_deg} degrees grasped it"
+            );
+        }
+    }
+}
+
+#[test]
+fn aligned_gripper_grasps_a_rod_also_modulo_pi() {
+    for obj in [0.0f32, 0.7, -2.0, 3.0] {
+        for off_deg in [
+            0.0f32,
+            10.0,
+            -24.0,
+            24.0,
+            180.0,
+            180.0 - 20.0,
+            -180.0 + 20.0,
+        ] {
+            let hand = obj + off_deg.to_radians();
+            assert!(
+                grasps_screwdriver(obj, hand),
+                "object at {obj}, gripper off by {off_deg} degrees did not grasp it"
+            );
+        }
+    }
+}
+
+#[test]
+fn failed_grasp_then_aligned_retry_succeeds() {
+    let (mut scene, ids) = scene_with(&[(ObjectKind::Screwdriver, Pose::new(0.0, 0.0, 0.0))]);
+    grip_at(&mut scene, 0.0, 0.0, 1.0, Grip::Close);
+    assert_eq!(scene.held(), None);
+    assert_eq!(scene.hand().hold, Hold::ClosedEmpty);
+    // Open, turn until aligned modulo pi, close again.
+    move_to(&mut scene, 0.0, 0.0, PI, Grip::Open, 0);
+    repeat(&mut scene, 0.0, 0.0, PI, Grip::Close, 1);
+    assert_eq!(scene.held(), Some(ids[0]));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Press: drag and push
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn pressing_on_a_bowl_drags_it_and_its_contents() {
+    let (mut scene, ids) = scene_with(&[
+        (ObjectKind::Bowl, Pose::new(0.0, 0.0, 0.4)),
+        (ObjectKind::Carrot, Pose::new(0.0, -0.005, 0.0)),
+    ]);
+    let (bowl, carrot) = (ids[0], ids[1]);
+    scene.attach(carrot, bowl, Relation::Inside).unwrap();
+    let carrot_local = scene.object(bowl).pose.relative(&scene.object(carrot).pose);
+    // Press on the bowl rim, away from the carrot.
+    let (px, py) = (0.0, 0.045);
+    assert_eq!(scene.topmost_at(px, py, 0.0), Some(bowl));
+    grip_at(&mut scene, px, py, 0.0, Grip::Press);
+    assert!(matches!(scene.hand().hold, Hold::Dragging { obj, .. } if obj == bowl));
+    let (dx, dy) = (0.12, -0.06);
+    move_to(&mut scene, px + dx, py + dy, 0.0, Grip::Press, 10);
+    assert!(
+        matches!(scene.hand().hold, Hold::Dragging { obj, .. } if obj == bowl),
+        "the drag slipped: {:?}",
+        scene.hand().hold
+    );
+    let c = centre(&scene, bowl);
+    assert!(
+        dist(c, (dx, dy)) < 0.004,
+        "bowl centre {c:?}, expected ({dx}, {dy})"
+    );
+    assert!(heading_error(scene.object(bowl).pose.theta, 0.4, 1) < 0.02);
+    assert_eq!(scene.object(carrot).parent, Some((bowl, Relation::Inside)));
+    let expect = scene.object(bowl).pose.compose(&carrot_local);
+    let got = scene.object(carrot).pose;
+    assert!(got.distance_to(expect.x, expect.y) < 1e-5);
+    assert!(
+        dist((got.x, got.y), (dx, dy - 0.005)) < 0.005,
+        "carrot at {got:?}"
+    );
+    // Lifting ends the drag and leaves both where they are.
+    repeat(&mut scene, px + dx, py + dy, 0.0, Grip::Open, 5);
+    assert_eq!(scene.hand().hold, Hold::Free);
+    assert!(dist(centre(&scene, bowl), c) < 0.002);
+    assert_eq!(scene.object(carrot).parent, Some((bowl, Relation::Inside)));
+}
+
+#[test]
+fn pressing_on_bare_table_pushes_a_block() {
+    let (mut scene, ids) = scene_with(&[(ObjectKind::Block, Pose::new(0.0, 0.0, 0.0))]);
+    let block = ids[0];
+    grip_at(&mut scene, -0.08, 0.0, 0.0, Grip::Press);
+    assert_eq!(scene.hand().hold, Hold::Pushing);
+    move_to(&mut scene, 0.1, 0.0, 0.0, Grip::Press, 5);
+    assert_eq!(scene.hand().hold, Hold::Pushing);
+    let (x, y) = centre(&scene, block);
+    // The pusher disc (r 1.2 cm) ends at x = 0.1; the block (half 2 cm) is in front of it.
+    assert!(x > 0.1, "block only reached x = {x}");
+    assert!(y.abs() < 0.02, "block drifted sideways to y = {y}");
+    assert_eq!(scene.object(block).parent, None, "it stays on the table");
+    assert!(TABLE.contains(x, y));
+    assert_eq!(scene.safety().escapes, 0);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Invalid actions
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn non_finite_actions_are_rejected_and_change_nothing() {
+    let spec = scenarios(TaskId::CarrotBowl, ScenarioSet::Test)[0].clone();
+    let mut scene = Episode::build(&spec, Embodiment::Robot).unwrap().scene;
+    // Get something in motion: press on the bowl and start dragging it.
+    let bowl = scene.find(ObjectKind::Bowl).unwrap();
+    let b = scene.object(bowl).pose;
+    grip_at(&mut scene, b.x, b.y, 0.0, Grip::Press);
+    repeat(&mut scene, b.x + 0.1, b.y, 0.0, Grip::Press, 1);
+    assert!(matches!(scene.hand().hold, Hold::Dragging { .. }));
+    let before = state_bits(&scene);
+    let hold = scene.hand().hold;
+    let steps = scene.steps();
+    let bad = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY];
+    for v in bad {
+        for grip in [Grip::Open, Grip::Close, Grip::Press] {
+            for a in [
+                Action::new(v, 0.0, 0.0, grip),
+                Action::new(0.0, v, 0.0, grip),
+                Action::new(0.0, 0.0, v, grip),
+            ] {
+                assert!(scene.step(&a).is_err(), "{a:?} accepted");
+                assert!(a.validate().is_err());
+            }
+        }
+    }
+    assert_eq!(state_bits(&scene), before);
+    assert_eq!(scene.hand().hold, hold);
+    assert_eq!(scene.steps(), steps);
+    // The scene still steps normally afterwards.
+    scene.step(&Action::new(0.0, 0.0, 0.0, Grip::Open)).unwrap();
+    assert_eq!(scene.steps(), steps + 1);
+}
+
+#[test]
+fn action_from_slice_rejects_wrong_lengths_and_non_finite_values() {
+    for len in [0, 1, 4, 6, 10] {
+        let v = vec![0.0f32; len];
+        let err = Action::from_slice(&v).unwrap_err().to_string();
+        assert!(err.contains(&len.to_string()) && err.contains('5'), "{err}");
+    }
+    for i in 0..Action::DIM {
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let mut v = [0.1f32, -0.1, 0.5, 0.0, 0.0];
+            v[i] = bad;
+            assert!(Action::from_slice(&v).is_err(), "accepted {v:?}");
+        }
+    }
+    let a = Action::from_slice(&[0.1, -0.1, 0.5, 0.0, 0.0]).unwrap();
+    assert_eq!(a, Action::new(0.1, -0.1, 0.5, Grip::Open));
+    assert_eq!(
+        Action::from_slice(&[0.0, 0.0, 0.0, 1.0, 1.0]).unwrap().grip,
+        Grip::Close
+    );
+    assert_eq!(
+        Action::from_slice(&[0.0, 0.0, 0.0, 0.2, 0.7]).unwrap().grip,
+        Grip::Press
+    );
+    for grip in [Grip::Open, Grip::Close, Grip::Press] {
+        let a = Action::new(0.01, 0.02, -1.0, grip);
+        assert_eq!(Action::from_slice(&a.to_vec()).unwrap(), a);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Determinism
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn same_spec_and_actions_give_bitwise_identical_scenes() {
+    for task in TaskId::ALL {
+        let set = scenarios(task, ScenarioSet::Test);
+        for spec in [&set[0], &set[set.len() - 1]] {
+            let actions = action_sequence(spec, 11);
+            let mut a = Episode::build(spec, Embodiment::Robot).unwrap().scene;
+            let mut b = Episode::build(spec, Embodiment::Robot).unwrap().scene;
+            assert_eq!(state_bits(&a), state_bits(&b), "{task} start differs");
+            for (t, act) in actions.iter().enumerate() {
+                a.step(act).unwrap();
+                b.step(act).unwrap();
+                assert_eq!(
+                    state_bits(&a),
+                    state_bits(&b),
+                    "{task} diverged at step {t}"
+                );
+                assert_eq!(a.held(), b.held());
+            }
+        }
+    }
+}
+
+#[test]
+fn snapshot_continues_bitwise_identically() {
+    for task in TaskId::ALL {
+        let spec = &scenarios(task, ScenarioSet::Test)[1];
+        let actions = action_sequence(spec, 23);
+        for cut in [actions.len() / 5, actions.len() / 2, actions.len() - 50] {
+            let mut original = Episode::build(spec, Embodiment::Robot).unwrap().scene;
+            for act in &actions[..cut] {
+                original.step(act).unwrap();
+            }
+            let mut snapshot = original.clone();
+            for act in &actions[cut..] {
+                original.step(act).unwrap();
+                snapshot.step(act).unwrap();
+            }
+            assert_eq!(
+                state_bits(&original),
+                state_bits(&snapshot),
+                "{task}: snapshot at step {cut} diverged"
+            );
+            assert_eq!(original.held(), snapshot.held());
+            let parents = |s: &Scene| s.objects().iter().map(|o| o.parent).collect::<Vec<_>>();
+            assert_eq!(parents(&original), parents(&snapshot));
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Names
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn unknown_task_name_lists_the_valid_ones() {
+    let err = "nope".parse::<TaskId>().unwrap_err().to_string();
+    assert!(err.contains("nope"), "{err}");
+    for name in ["carrot_bowl", "reveal_block", "screwdriver_rack", "serve"] {
+        assert!(err.contains(name), "'{err}' does not list {name}");
+    }
+    for task in TaskId::ALL {
+        assert_eq!(task.name().parse::<TaskId>().unwrap(), task);
+    }
+}
+
+#[test]
+fn unknown_start_variant_lists_the_valid_ones() {
+    let err = Start::parse(TaskId::RevealBlock, "bogus")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("bogus"), "{err}");
+    for name in ["id", "under_cup", "in_box", "both"] {
+        assert!(err.contains(name), "'{err}' does not list {name}");
+    }
+    assert_eq!(Start::parse(TaskId::RevealBlock, "id").unwrap(), Start::Id);
+    assert_eq!(
+        Start::parse(TaskId::RevealBlock, "in_box").unwrap(),
+        Start::Ood("in_box".into())
+    );
+}
