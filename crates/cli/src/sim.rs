@@ -417,6 +417,21 @@ fn bench(repeats: usize, json: bool) -> Result<()> {
             }
             Ok(())
         })?;
+        // Contact-heavy workload: random actions (grasps, pushes, drags) from the same starts.
+        let mut rng = SimRng::new(7);
+        let random: Vec<Vec<Action>> =
+            episodes.iter().map(|_| reset_sim::soak::random_actions(&mut rng, 200)).collect();
+        let random_steps: usize = random.iter().map(Vec::len).sum();
+        let random_state = time(&mut || {
+            for ((start, _), actions) in episodes.iter().zip(&random) {
+                let mut s = start.scene.clone();
+                for a in actions {
+                    s.step(a)?;
+                }
+                std::hint::black_box(&s);
+            }
+            Ok(())
+        })?;
         // 224×224 frames of the same trajectories (rendering only).
         let mut scenes = Vec::new();
         for (start, actions) in &episodes {
@@ -440,6 +455,7 @@ fn bench(repeats: usize, json: bool) -> Result<()> {
                 "state_steps_per_s": steps as f64 / state,
                 "image96_steps_per_s": steps as f64 / image,
                 "render224_fps": scenes.len() as f64 / render,
+                "random_state_steps_per_s": random_steps as f64 / random_state,
                 "steps": steps,
             }),
         );
@@ -454,12 +470,14 @@ fn bench(repeats: usize, json: bool) -> Result<()> {
             "task", "state steps/s", "96x96 image steps/s", "224x224 fps"
         );
         for (name, v) in &per_task {
+            let f = |k: &str| v[k].as_f64().unwrap_or(0.0);
             println!(
-                "{:<18} {:>18.0} {:>20.0} {:>15.0}",
+                "{:<18} {:>14.0} {:>16.0} {:>12.0} {:>16.0}",
                 name,
-                v["state_steps_per_s"].as_f64().unwrap_or(0.0),
-                v["image96_steps_per_s"].as_f64().unwrap_or(0.0),
-                v["render224_fps"].as_f64().unwrap_or(0.0)
+                f("state_steps_per_s"),
+                f("image96_steps_per_s"),
+                f("render224_fps"),
+                f("random_state_steps_per_s")
             );
         }
     }

@@ -41,6 +41,8 @@ pub const LINEAR_DAMPING: f32 = 10.0;
 pub const ANGULAR_DAMPING: f32 = 10.0;
 /// Radius of the lowered gripper's contact disc.
 pub const PUSHER_RADIUS: f32 = 0.012;
+/// Areal density of the pusher: ~9 kg, an order of magnitude heavier than any object.
+const PUSHER_DENSITY: f32 = 20_000.0;
 
 /// The rapier state of one scene. Cloning it gives an exact copy (used for snapshots); the
 /// pipeline holds only scratch buffers and is created fresh.
@@ -115,9 +117,15 @@ impl Physics {
                 &mut bodies,
             );
         }
-        let pusher = bodies.insert(RigidBodyBuilder::kinematic_position_based().enabled(false));
+        // The pusher is a heavy dynamic disc driven by velocity, not a kinematic body: pressed
+        // against an object that is against a wall it stops (and slips) instead of squeezing
+        // the object through the wall with infinite force.
+        let pusher = bodies.insert(
+            RigidBodyBuilder::dynamic().enabled(false).lock_rotations().can_sleep(false),
+        );
         let pusher_collider = colliders.insert_with_parent(
             ColliderBuilder::ball(PUSHER_RADIUS)
+                .density(PUSHER_DENSITY)
                 .collision_groups(pusher_groups())
                 .friction(0.5),
             pusher,
@@ -215,16 +223,22 @@ impl Physics {
         rb.set_angvel(w, true);
     }
 
-    /// Move the kinematic pusher (enabled or not) to `pose` for the next step.
+    /// Lower the pusher at (x, y) or lift it.
     pub fn set_pusher(&mut self, x: f32, y: f32, enabled: bool) {
         let rb = &mut self.bodies[self.pusher];
         if rb.is_enabled() != enabled {
             rb.set_enabled(enabled);
             rb.set_position(rapier2d::math::Pose::new(Vector::new(x, y), 0.0), true);
+            rb.set_linvel(Vector::ZERO, true);
         }
-        if enabled {
-            rb.set_next_kinematic_translation(Vector::new(x, y));
-        }
+    }
+
+    /// Drive the lowered pusher toward (x, y); returns its current position.
+    pub fn drive_pusher(&mut self, x: f32, y: f32) -> (f32, f32) {
+        let pusher = self.pusher;
+        self.drive_toward(pusher, &Pose::new(x, y, 0.0), 0.8, 2.0 * crate::scene::MAX_OBJECT_SPEED);
+        let t = self.bodies[pusher].translation();
+        (t.x, t.y)
     }
 
     /// Whether any dynamic body is awake (if none is and nothing drives them, a step is a no-op).

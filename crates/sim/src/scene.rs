@@ -520,6 +520,13 @@ impl Scene {
         let dth = wrap_angle(h.target.theta - h.pose.theta);
         let mt = h.max_turn * dt;
         h.pose.theta = wrap_angle(h.pose.theta + dth.clamp(-mt, mt));
+        // A held object is carried above the table, never beyond its edge: the hand stops.
+        if let Hold::Holding { offset, .. } = h.hold {
+            let c = h.pose.compose(&offset);
+            let (cx, cy) = TABLE.inset(0.01).clamp(c.x, c.y);
+            h.pose.x += cx - c.x;
+            h.pose.y += cy - c.y;
+        }
     }
 
     fn apply_grip(&mut self, grip: Grip) {
@@ -747,7 +754,7 @@ impl Scene {
     fn safety_net(&mut self) {
         for id in 0..self.objects.len() {
             let o = &self.objects[id];
-            if o.parent.is_some() || o.spec.fixed {
+            if o.parent.is_some() || o.spec.fixed || Some(id) == self.held() {
                 continue;
             }
             let mut pose = o.pose;

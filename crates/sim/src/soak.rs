@@ -62,6 +62,24 @@ fn scene_for(i: u64, seed: u64) -> crate::Result<Scene> {
     Ok(Episode::build(&spec, Embodiment::Robot)?.scene)
 }
 
+/// `n` random low-level actions: targets anywhere over (and beyond) the table, gripper
+/// commands held for 1–12 steps so that grasps, pushes and drags actually happen.
+pub fn random_actions(rng: &mut SimRng, n: usize) -> Vec<Action> {
+    let mut out = Vec::with_capacity(n);
+    let mut action = Action::new(0.0, 0.0, 0.0, Grip::Open);
+    let mut hold = 0;
+    for _ in 0..n {
+        if hold == 0 {
+            let grip = *rng.pick(&[Grip::Open, Grip::Close, Grip::Press, Grip::Press]);
+            action = Action::new(rng.sym(0.35), rng.sym(0.35), rng.sym(3.2), grip);
+            hold = 1 + rng.below(12);
+        }
+        hold -= 1;
+        out.push(action);
+    }
+    out
+}
+
 /// Run `total_steps` random actions, switching scene every `steps_per_scene`.
 pub fn soak(total_steps: u64, steps_per_scene: u64, seed: u64) -> crate::Result<SoakReport> {
     let mut rep = SoakReport::default();
@@ -71,15 +89,8 @@ pub fn soak(total_steps: u64, steps_per_scene: u64, seed: u64) -> crate::Result<
         let mut scene = scene_for(scene_index, seed)?;
         scene_index += 1;
         rep.scenes += 1;
-        let mut action = Action::new(0.0, 0.0, 0.0, Grip::Open);
-        let mut hold = 0;
-        for _ in 0..steps_per_scene.min(total_steps - rep.steps) {
-            if hold == 0 {
-                let grip = *rng.pick(&[Grip::Open, Grip::Close, Grip::Press, Grip::Press]);
-                action = Action::new(rng.sym(0.35), rng.sym(0.35), rng.sym(3.2), grip);
-                hold = 1 + rng.below(12);
-            }
-            hold -= 1;
+        let n = steps_per_scene.min(total_steps - rep.steps) as usize;
+        for action in random_actions(&mut rng, n) {
             if rng.chance(0.002) {
                 let bad = Action::new(f32::NAN, action.y, f32::INFINITY, action.grip);
                 if scene.step(&bad).is_err() {
