@@ -57,6 +57,12 @@ impl ScriptedAgent {
         }
     }
 
+    /// The human of an episode: its variation is seeded from the episode's seed, so the same
+    /// episode always gets the same person.
+    pub fn human_for(spec: &reset_sim::EpisodeSpec) -> Self {
+        Self::human(reset_sim::rng::derive_seed(spec.seed, "human", 0))
+    }
+
     fn next_primitive(&mut self, ep: &Episode) -> Option<Primitive> {
         let task = ep.task();
         match self.role {

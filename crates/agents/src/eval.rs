@@ -72,7 +72,7 @@ pub fn agent_rates(
             r_ood += replayed;
             let mut human_ep = start.clone();
             human_ep.scene.set_embodiment(Embodiment::Human);
-            let mut human = ScriptedAgent::human(spec.seed ^ 0x4855_4d41_4e);
+            let mut human = ScriptedAgent::human_for(&spec);
             let res = run_episode(
                 &mut human_ep,
                 &mut human,

@@ -248,7 +248,7 @@ fn rollout(
     let mut ep = Episode::build(spec, embodiment)?;
     let mut agent: Box<dyn Agent> = match kind {
         AgentKind::Expert => Box::new(ScriptedAgent::expert()),
-        AgentKind::Human => Box::new(ScriptedAgent::human(spec.seed)),
+        AgentKind::Human => Box::new(ScriptedAgent::human_for(spec)),
     };
     let mut r = Renderer::new(size, size);
     let mut frames = vec![r.render(&ep.scene)];
@@ -419,8 +419,10 @@ fn bench(repeats: usize, json: bool) -> Result<()> {
         })?;
         // Contact-heavy workload: random actions (grasps, pushes, drags) from the same starts.
         let mut rng = SimRng::new(7);
-        let random: Vec<Vec<Action>> =
-            episodes.iter().map(|_| reset_sim::soak::random_actions(&mut rng, 200)).collect();
+        let random: Vec<Vec<Action>> = episodes
+            .iter()
+            .map(|_| reset_sim::soak::random_actions(&mut rng, 200))
+            .collect();
         let random_steps: usize = random.iter().map(Vec::len).sum();
         let random_state = time(&mut || {
             for ((start, _), actions) in episodes.iter().zip(&random) {
@@ -466,8 +468,8 @@ fn bench(repeats: usize, json: bool) -> Result<()> {
         println!("{report}");
     } else {
         println!(
-            "{:<18} {:>18} {:>20} {:>15}",
-            "task", "state steps/s", "96x96 image steps/s", "224x224 fps"
+            "{:<18} {:>14} {:>16} {:>12} {:>16}",
+            "task", "state steps/s", "96x96 img steps/s", "224x224 fps", "random steps/s"
         );
         for (name, v) in &per_task {
             let f = |k: &str| v[k].as_f64().unwrap_or(0.0);

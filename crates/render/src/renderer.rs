@@ -72,6 +72,10 @@ pub struct Renderer {
     jitter: Jitter,
     background: Pixmap,
     canvas: Pixmap,
+    /// Table plus every object that is not carried, cached while none of them moves (most
+    /// steps only the arm and what it carries move).
+    static_layer: Pixmap,
+    static_key: Vec<u32>,
     textures: Vec<Pixmap>,
     /// Per-pixel light factor of the jitter gradient (empty without jitter).
     light: Vec<f32>,
@@ -230,11 +234,14 @@ impl Renderer {
             l
         };
         let canvas = background.clone();
+        let static_layer = background.clone();
         Self {
             camera,
             jitter,
             background,
             canvas,
+            static_layer,
+            static_key: Vec::new(),
             textures,
             light,
         }
@@ -257,19 +264,39 @@ impl Renderer {
 
     /// Render into `rgb` (resized to W×H×3), reusing its allocation.
     pub fn render_into(&mut self, scene: &Scene, rgb: &mut Vec<u8>) {
-        self.canvas
-            .data_mut()
-            .copy_from_slice(self.background.data());
         let cam = self.camera.transform();
         let order = scene.draw_order();
         let held = scene.held();
-        for &id in &order {
-            if scene.is_hidden(id) {
-                continue;
+        let carried = |id| held.is_some_and(|h| h == id || scene.is_descendant(id, h));
+        let visible: Vec<_> = order
+            .iter()
+            .copied()
+            .filter(|&id| !scene.is_hidden(id))
+            .collect();
+        // What the static layer depends on: the visible, uncarried objects and their poses.
+        let mut key = Vec::with_capacity(visible.len() * 4);
+        for &id in visible.iter().filter(|&&id| !carried(id)) {
+            let p = scene.object(id).pose;
+            key.extend([id as u32, p.x.to_bits(), p.y.to_bits(), p.theta.to_bits()]);
+        }
+        if key != self.static_key || self.static_key.is_empty() {
+            self.canvas
+                .data_mut()
+                .copy_from_slice(self.background.data());
+            for &id in visible.iter().filter(|&&id| !carried(id)) {
+                self.draw_object(scene.object(id), cam, false);
             }
-            let o = scene.object(id);
-            let lifted = held.is_some_and(|h| h == id || scene.is_descendant(id, h));
-            self.draw_object(o, cam, lifted);
+            self.static_layer
+                .data_mut()
+                .copy_from_slice(self.canvas.data());
+            self.static_key = key;
+        } else {
+            self.canvas
+                .data_mut()
+                .copy_from_slice(self.static_layer.data());
+        }
+        for &id in visible.iter().filter(|&&id| carried(id)) {
+            self.draw_object(scene.object(id), cam, true);
         }
         self.draw_manipulator(scene, cam);
         self.finish(rgb);
@@ -748,4 +775,101 @@ pub fn contact_sheet(frames: &[Frame], cols: usize) -> Option<Frame> {
         height: sh as u32,
         rgb,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use reset_sim::protocol::{scenarios, ScenarioSet};
+    use reset_sim::{Action, Embodiment, Episode, Grip, TaskId};
+
+    /// The static-layer cache must never change a pixel: render a trajectory with one renderer
+    /// (cache warm) and every frame with a fresh one (cache cold), and compare.
+    #[test]
+    fn cached_frames_equal_fresh_frames() {
+        let spec = &scenarios(TaskId::Serve, ScenarioSet::Test)[0];
+        let mut ep = Episode::build(spec, Embodiment::Robot).unwrap();
+        let mut warm = Renderer::new(64, 64);
+        let food = ep.scene.find(ObjectKind::Banana).unwrap();
+        let p = ep.scene.object(food).pose;
+        let actions = [
+            Action::new(p.x, p.y, p.theta, Grip::Open),
+            Action::new(p.x, p.y, p.theta, Grip::Open),
+            Action::new(p.x, p.y, p.theta, Grip::Close),
+            Action::new(0.0, -0.1, 0.0, Grip::Close),
+            Action::new(0.0, -0.2, 0.0, Grip::Open),
+            Action::new(0.1, -0.2, 0.0, Grip::Press),
+        ];
+        for a in actions.iter().chain(actions.iter()) {
+            ep.scene.step(a).unwrap();
+            let f1 = warm.render(&ep.scene);
+            let f2 = Renderer::new(64, 64).render(&ep.scene);
+            assert_eq!(f1, f2);
+        }
+    }
+
+    #[test]
+    fn hidden_objects_are_not_drawn() {
+        // The block in the closed box: its green must not appear anywhere.
+        let spec = reset_sim::EpisodeSpec {
+            task: TaskId::RevealBlock,
+            start: reset_sim::Start::Ood("both".into()),
+            seed: 5,
+        };
+        let ep = Episode::build(&spec, Embodiment::Robot).unwrap();
+        let f = Renderer::new(224, 224).render(&ep.scene);
+        let green = f
+            .rgb
+            .chunks_exact(3)
+            .filter(|c| c[1] > 140 && c[0] < 90 && c[2] < 120)
+            .count();
+        assert_eq!(green, 0);
+        let open = reset_sim::EpisodeSpec {
+            start: reset_sim::Start::Id,
+            ..spec
+        };
+        let ep = Episode::build(&open, Embodiment::Robot).unwrap();
+        let f = Renderer::new(224, 224).render(&ep.scene);
+        let green = f
+            .rgb
+            .chunks_exact(3)
+            .filter(|c| c[1] > 140 && c[0] < 90 && c[2] < 120)
+            .count();
+        assert!(
+            green > 50,
+            "visible block should be drawn ({green} green pixels)"
+        );
+    }
+
+    #[test]
+    fn object_lands_where_the_camera_says() {
+        // The centre pixel of the cup (blue) is where world_to_pixel puts the cup's centre.
+        let spec = reset_sim::EpisodeSpec {
+            task: TaskId::RevealBlock,
+            start: reset_sim::Start::Id,
+            seed: 2,
+        };
+        let ep = Episode::build(&spec, Embodiment::Robot).unwrap();
+        let mut r = Renderer::new(224, 224);
+        let f = r.render(&ep.scene);
+        let cup = ep
+            .scene
+            .object(ep.scene.find(ObjectKind::Cup).unwrap())
+            .pose;
+        let (u, v) = r.camera().world_to_pixel(cup.x, cup.y);
+        let px = f.pixel(u as u32, v as u32);
+        assert!(px[2] > px[0] + 60, "cup centre pixel {px:?} is not blue");
+    }
+
+    #[test]
+    fn jitter_changes_colours_deterministically() {
+        let spec = &scenarios(TaskId::CarrotBowl, ScenarioSet::Test)[0];
+        let ep = Episode::build(spec, Embodiment::Robot).unwrap();
+        let j = Jitter::sample(&mut SimRng::new(3), 1.0);
+        let a = Renderer::with_jitter(48, 48, j).render(&ep.scene);
+        let b = Renderer::with_jitter(48, 48, j).render(&ep.scene);
+        let plain = Renderer::new(48, 48).render(&ep.scene);
+        assert_eq!(a, b);
+        assert_ne!(a, plain);
+    }
 }

@@ -42,7 +42,7 @@ pub fn object_texture(kind: ObjectKind) -> Pixmap {
     let salt = kind as u32 + 1;
     make(|u, v| {
         let n = 0.6 * tile_noise(u, v, 4, salt) + 0.4 * tile_noise(u, v, 8, salt + 99);
-        let mut k = 0.82 + 0.3 * n;
+        let mut k = 0.72 + 0.5 * n;
         match kind {
             // Sesame seeds on the bun, flecks on the carrot, grain on cardboard and wood.
             ObjectKind::Burger if tile_noise(u, v, 8, 7) > 0.78 => return [245, 235, 200],
@@ -56,10 +56,10 @@ pub fn object_texture(kind: ObjectKind) -> Pixmap {
             ObjectKind::BurgerPlate
             | ObjectKind::BananaPlate
             | ObjectKind::Bowl
-            | ObjectKind::Cup => {
-                if tile_noise(u, v, 8, salt + 5) > 0.75 {
-                    k *= 0.8;
-                }
+            | ObjectKind::Cup
+                if tile_noise(u, v, 8, salt + 5) > 0.75 =>
+            {
+                k *= 0.8
             }
             _ => {}
         }
@@ -109,12 +109,13 @@ mod tests {
         // A tracker needs texture: the pattern must not be flat.
         for kind in ObjectKind::ALL {
             let t = object_texture(kind);
-            let g: Vec<u8> = t.pixels().iter().map(|p| p.green()).collect();
-            let (lo, hi) = (g.iter().min().unwrap(), g.iter().max().unwrap());
-            assert!(
-                hi - lo >= 20 || kind == ObjectKind::ServingZone,
-                "{kind} texture is flat"
-            );
+            let sum: Vec<u32> = t
+                .pixels()
+                .iter()
+                .map(|p| p.red() as u32 + p.green() as u32 + p.blue() as u32)
+                .collect();
+            let (lo, hi) = (sum.iter().min().unwrap(), sum.iter().max().unwrap());
+            assert!(hi - lo >= 40, "{kind} texture is flat ({lo}..{hi})");
         }
     }
 }

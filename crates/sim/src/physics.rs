@@ -121,7 +121,10 @@ impl Physics {
         // against an object that is against a wall it stops (and slips) instead of squeezing
         // the object through the wall with infinite force.
         let pusher = bodies.insert(
-            RigidBodyBuilder::dynamic().enabled(false).lock_rotations().can_sleep(false),
+            RigidBodyBuilder::dynamic()
+                .enabled(false)
+                .lock_rotations()
+                .can_sleep(false),
         );
         let pusher_collider = colliders.insert_with_parent(
             ColliderBuilder::ball(PUSHER_RADIUS)
@@ -236,7 +239,12 @@ impl Physics {
     /// Drive the lowered pusher toward (x, y); returns its current position.
     pub fn drive_pusher(&mut self, x: f32, y: f32) -> (f32, f32) {
         let pusher = self.pusher;
-        self.drive_toward(pusher, &Pose::new(x, y, 0.0), 0.8, 2.0 * crate::scene::MAX_OBJECT_SPEED);
+        self.drive_toward(
+            pusher,
+            &Pose::new(x, y, 0.0),
+            0.8,
+            2.0 * crate::scene::MAX_OBJECT_SPEED,
+        );
         let t = self.bodies[pusher].translation();
         (t.x, t.y)
     }

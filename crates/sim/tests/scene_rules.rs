@@ -12,8 +12,8 @@ use reset_sim::primitive::{MotionStyle, PrimitiveExecutor};
 use reset_sim::protocol::{scenarios, ScenarioSet};
 use reset_sim::scene::{GRASP_ALIGN_TOL, TABLE};
 use reset_sim::{
-    Action, Embodiment, Episode, EpisodeSpec, Grip, Hold, Pose, Relation, Scene, SimRng, Start,
-    TaskId,
+    Action, Embodiment, Episode, EpisodeSpec, Grip, Hold, Pose, Relation, Scene, Shape, SimRng,
+    Start, TaskId,
 };
 use std::f32::consts::PI;
 
@@ -405,6 +405,192 @@ fn pressing_on_bare_table_pushes_a_block() {
     assert_eq!(scene.object(block).parent, None, "it stays on the table");
     assert!(TABLE.contains(x, y));
     assert_eq!(scene.safety().escapes, 0);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Table edges: nothing leaves the table, nothing is pressed into a wall
+// ---------------------------------------------------------------------------------------------
+
+/// How far the footprint of object `id` reaches beyond the table edge (0 if on the table).
+fn wall_penetration(scene: &Scene, id: ObjectId) -> f32 {
+    let o = scene.object(id);
+    // Extreme points of the footprint: (local x, local y, rounding radius).
+    let points: Vec<(f32, f32, f32)> = match o.spec.shape {
+        Shape::Disc { r } => vec![(0.0, 0.0, r)],
+        Shape::Rect { hx, hy } => vec![
+            (hx, hy, 0.0),
+            (hx, -hy, 0.0),
+            (-hx, hy, 0.0),
+            (-hx, -hy, 0.0),
+        ],
+        Shape::Capsule { half_len, r } => vec![(half_len, 0.0, r), (-half_len, 0.0, r)],
+    };
+    points
+        .into_iter()
+        .map(|(lx, ly, r)| {
+            let (x, y) = o.pose.transform_point(lx, ly);
+            [
+                x + r - TABLE.x_max,
+                TABLE.x_min - (x - r),
+                y + r - TABLE.y_max,
+                TABLE.y_min - (y - r),
+            ]
+            .into_iter()
+            .fold(0.0f32, f32::max)
+        })
+        .fold(0.0, f32::max)
+}
+
+/// Contact tolerance: how far an object may reach into a wall.
+const WALL_TOLERANCE: f32 = 0.005;
+
+#[test]
+fn carried_object_stays_on_the_table() {
+    // Grasp the lid 7 cm from its centre and carry it toward the far side of the table: the
+    // hand may reach the workspace edge, the lid's centre would then hang 7 cm beyond it.
+    let (mut scene, ids) = scene_with(&[(ObjectKind::Lid, Pose::new(0.1, 0.0, 0.0))]);
+    let lid = ids[0];
+    grip_at(&mut scene, 0.03, 0.0, 0.0, Grip::Close);
+    assert_eq!(scene.held(), Some(lid));
+    let offset = scene.hand().pose.relative(&scene.object(lid).pose);
+    for t in 0..15 {
+        scene
+            .step(&Action::new(0.35, 0.0, 0.0, Grip::Close))
+            .unwrap();
+        let p = scene.object(lid).pose;
+        let expect = scene.hand().pose.compose(&offset);
+        assert!(
+            TABLE.contains(p.x, p.y),
+            "step {t}: lid centre off the table at {p:?}"
+        );
+        assert!(
+            p.distance_to(expect.x, expect.y) < 1e-5,
+            "step {t}: the lid at {p:?} is not where the gripper carries it ({expect:?})"
+        );
+        assert_eq!(
+            scene.safety().escapes,
+            0,
+            "step {t}: safety net fired, lid at {p:?}"
+        );
+    }
+    // Released at the edge, it lands on the table.
+    repeat(&mut scene, 0.35, 0.0, 0.0, Grip::Open, 2);
+    let p = scene.object(lid).pose;
+    assert!(
+        TABLE.contains(p.x, p.y) && scene.safety().escapes == 0,
+        "{p:?}"
+    );
+}
+
+#[test]
+fn pusher_cannot_press_objects_into_the_wall() {
+    let mut failures = Vec::new();
+    for kind in [
+        ObjectKind::Banana,
+        ObjectKind::Carrot,
+        ObjectKind::Screwdriver,
+        ObjectKind::Block,
+        ObjectKind::Burger,
+        ObjectKind::Cup,
+    ] {
+        // The object lies along the near wall, 2 mm from it; the pusher comes straight at it
+        // and is commanded beyond the wall (the scene clamps the target to the workspace).
+        let (_, hy) = kind.spec().shape.half_extents();
+        let (mut scene, ids) = scene_with(&[(kind, Pose::new(0.0, TABLE.y_min + hy + 0.002, 0.0))]);
+        let id = ids[0];
+        grip_at(&mut scene, 0.0, -0.15, 0.0, Grip::Press);
+        assert_eq!(scene.hand().hold, Hold::Pushing);
+        for t in 0..15 {
+            scene
+                .step(&Action::new(0.0, -0.35, 0.0, Grip::Press))
+                .unwrap();
+            let (p, hand) = (scene.object(id).pose, scene.hand().pose);
+            let pen = wall_penetration(&scene, id);
+            let problem = if scene.safety().escapes > 0 {
+                Some("pushed through the wall (safety net fired)".to_string())
+            } else if pen > WALL_TOLERANCE {
+                Some(format!("pressed {:.1} mm into the wall", pen * 1000.0))
+            } else {
+                None
+            };
+            if let Some(problem) = problem {
+                failures.push(format!(
+                    "{kind}, step {t}: {problem}; object {p:?}, hand {hand:?}"
+                ));
+                break;
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn dragged_object_cannot_squeeze_another_through_the_wall() {
+    // A screwdriver lies along the right wall; the box is dragged into it, toward the wall.
+    let (mut scene, ids) = scene_with(&[
+        (ObjectKind::Box, Pose::new(0.1, 0.0, 0.0)),
+        (
+            ObjectKind::Screwdriver,
+            Pose::new(TABLE.x_max - 0.014, 0.0, PI / 2.0),
+        ),
+    ]);
+    let (bx, driver) = (ids[0], ids[1]);
+    grip_at(&mut scene, 0.1, 0.0, 0.0, Grip::Press);
+    assert!(matches!(scene.hand().hold, Hold::Dragging { obj, .. } if obj == bx));
+    for t in 0..15 {
+        scene
+            .step(&Action::new(0.35, 0.0, 0.0, Grip::Press))
+            .unwrap();
+        let p = scene.object(driver).pose;
+        assert_eq!(
+            scene.safety().escapes,
+            0,
+            "step {t}: the screwdriver escaped, now {p:?}"
+        );
+        let pen = wall_penetration(&scene, driver);
+        assert!(
+            pen <= WALL_TOLERANCE,
+            "step {t}: screwdriver {:.1} mm in the wall",
+            pen * 1e3
+        );
+    }
+}
+
+#[test]
+fn object_released_inside_a_container_lies_within_it() {
+    // Release the burger with its centre just inside the bowl's rim.
+    let (mut scene, ids) = scene_with(&[
+        (ObjectKind::Bowl, Pose::new(0.1, 0.0, 0.0)),
+        (ObjectKind::Burger, Pose::new(0.1, -0.15, 0.0)),
+    ]);
+    let (bowl, burger) = (ids[0], ids[1]);
+    grip_at(&mut scene, 0.1, -0.15, 0.0, Grip::Close);
+    assert_eq!(scene.held(), Some(burger));
+    move_to(&mut scene, 0.1 + 0.06, 0.0, 0.0, Grip::Close, 0);
+    repeat(&mut scene, 0.16, 0.0, 0.0, Grip::Open, 1);
+    let r_bowl = scene.object(bowl).spec.shape.bounding_radius();
+    let r_burger = scene.object(burger).spec.shape.bounding_radius();
+    let d = dist(centre(&scene, burger), centre(&scene, bowl));
+    if scene.object(burger).parent == Some((bowl, Relation::Inside)) {
+        assert!(
+            d + r_burger <= r_bowl + 0.002,
+            "the burger (r {r_burger}) is inside the bowl (r {r_bowl}) with its centre {d:.3} m \
+             from the bowl's: it hangs {:.1} cm outside the bowl",
+            (d + r_burger - r_bowl) * 100.0
+        );
+    }
+    // Wherever it went, dragging the bowl against the wall keeps the burger on the table.
+    grip_at(&mut scene, 0.07, 0.0, 0.0, Grip::Press);
+    for t in 0..12 {
+        scene
+            .step(&Action::new(0.35, 0.0, 0.0, Grip::Press))
+            .unwrap();
+        let (x, y) = centre(&scene, burger);
+        assert!(
+            TABLE.contains(x, y),
+            "step {t}: burger centre off the table at ({x}, {y})"
+        );
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

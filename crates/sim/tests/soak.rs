@@ -20,9 +20,7 @@
 use reset_sim::play::play_scene;
 use reset_sim::protocol::{scenarios, ScenarioSet};
 use reset_sim::scene::TABLE;
-use reset_sim::{
-    Action, Embodiment, Episode, Grip, Hold, Object, Scene, Shape, SimRng, TaskId,
-};
+use reset_sim::{Action, Embodiment, Episode, Grip, Hold, Object, Scene, Shape, SimRng, TaskId};
 use std::f32::consts::PI;
 use std::time::Instant;
 
@@ -91,7 +89,11 @@ fn random_action(scene: &Scene, rng: &mut SimRng) -> (Action, usize) {
     };
     let theta = rng.range(-PI, PI);
     let grip = *rng.pick(&[Grip::Open, Grip::Close, Grip::Press]);
-    let hold = if rng.chance(0.5) { 1 + rng.below(15) } else { 1 };
+    let hold = if rng.chance(0.5) {
+        1 + rng.below(15)
+    } else {
+        1
+    };
     (Action::new(x, y, theta, grip), hold)
 }
 
@@ -117,7 +119,12 @@ fn wall_penetration(o: &Object) -> f32 {
     // Extreme points of the footprint: (local x, local y, rounding radius).
     let points: Vec<(f32, f32, f32)> = match o.spec.shape {
         Shape::Disc { r } => vec![(0.0, 0.0, r)],
-        Shape::Rect { hx, hy } => vec![(hx, hy, 0.0), (hx, -hy, 0.0), (-hx, hy, 0.0), (-hx, -hy, 0.0)],
+        Shape::Rect { hx, hy } => vec![
+            (hx, hy, 0.0),
+            (hx, -hy, 0.0),
+            (-hx, hy, 0.0),
+            (-hx, -hy, 0.0),
+        ],
         Shape::Capsule { half_len, r } => vec![(half_len, 0.0, r), (-half_len, 0.0, r)],
     };
     points
@@ -172,7 +179,11 @@ impl Soak<'_> {
             pressed_into_wall: vec![false; n],
         };
         for o in s.scene.objects() {
-            assert!(o.pose.is_finite() && TABLE.contains(o.pose.x, o.pose.y), "{}", s.what);
+            assert!(
+                o.pose.is_finite() && TABLE.contains(o.pose.x, o.pose.y),
+                "{}",
+                s.what
+            );
         }
         s
     }

@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::scene::Relation;
+use std::f32::consts::PI;
 
 pub struct CarrotBowl;
 
@@ -32,7 +33,7 @@ impl Task for CarrotBowl {
     fn populate(&self, scene: &mut Scene, start: &Start, _: usize, rng: &mut SimRng) -> Result<()> {
         let carrot = around(rng, CARROT_ID, (0.025, 0.025), 0.3, 0.25);
         let bowl = match start {
-            Start::Id => around(rng, BOWL_ID, (0.02, 0.02), 0.0, 3.14),
+            Start::Id => around(rng, BOWL_ID, (0.02, 0.02), 0.0, PI),
             Start::Ood(_) => {
                 // Far from the demos' bowl and from the carrot, and not in the carrot's corner
                 // (so that dragging it back never sweeps the carrot away).
@@ -46,7 +47,7 @@ impl Task for CarrotBowl {
                         break;
                     }
                 }
-                Pose::new(p.0, p.1, rng.sym(3.14))
+                Pose::new(p.0, p.1, rng.sym(PI))
             }
         };
         scene.add(ObjectKind::Bowl, bowl);

@@ -4,6 +4,7 @@
 
 use super::*;
 use crate::scene::Relation;
+use std::f32::consts::PI;
 
 pub struct RevealBlock;
 
@@ -45,7 +46,7 @@ impl Task for RevealBlock {
                 0.0,
             )
         } else {
-            around(rng, CUP_ASIDE, (0.03, 0.04), 0.0, 3.14)
+            around(rng, CUP_ASIDE, (0.03, 0.04), 0.0, PI)
         };
         let lid_pose = if closed {
             Pose::new(

@@ -4,6 +4,7 @@
 
 use super::*;
 use crate::scene::Relation;
+use std::f32::consts::PI;
 
 pub struct Serve;
 
@@ -46,8 +47,8 @@ impl Task for Serve {
     ) -> Result<()> {
         let other = 1 - instr;
         let mut plate = [Pose::default(); 2];
-        plate[instr] = around(rng, PLATE_ID[instr], (0.02, 0.02), 0.0, 3.14);
-        plate[other] = around(rng, PLATE_ID[other], (0.02, 0.02), 0.0, 3.14);
+        plate[instr] = around(rng, PLATE_ID[instr], (0.02, 0.02), 0.0, PI);
+        plate[other] = around(rng, PLATE_ID[other], (0.02, 0.02), 0.0, PI);
         let mut stacked = false;
         match start.label() {
             "plate_far" => {
@@ -57,11 +58,11 @@ impl Task for Serve {
                     (ZONE, 0.16),
                 ];
                 let p = point_away(rng, Rect::new(-0.22, -0.05, 0.22, 0.22), &avoid);
-                plate[instr] = Pose::new(p.0, p.1, rng.sym(3.14));
+                plate[instr] = Pose::new(p.0, p.1, rng.sym(PI));
             }
             "plate_blocked" => {
                 let c = plate[instr];
-                plate[other] = Pose::new(c.x + rng.sym(0.02), c.y + rng.sym(0.02), rng.sym(3.14));
+                plate[other] = Pose::new(c.x + rng.sym(0.02), c.y + rng.sym(0.02), rng.sym(PI));
                 stacked = true;
             }
             _ => {
@@ -69,7 +70,7 @@ impl Task for Serve {
                 if rng.chance(0.5) {
                     let avoid = [(xy(&plate[instr]), 0.17), (ZONE, 0.16)];
                     let p = point_away(rng, Rect::new(-0.22, -0.06, 0.22, 0.22), &avoid);
-                    plate[other] = Pose::new(p.0, p.1, rng.sym(3.14));
+                    plate[other] = Pose::new(p.0, p.1, rng.sym(PI));
                 }
             }
         }
