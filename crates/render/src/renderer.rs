@@ -383,7 +383,7 @@ impl Renderer {
                 line(canvas, &body, shade(c, 0.7), 0.0015, ts);
             }
             ObjectKind::Bowl => {
-                let r = 0.065;
+                let r = o.spec.shape.bounding_radius();
                 fill(canvas, &circle(0.0, 0.0, r), &tex, ts);
                 fill(
                     canvas,

@@ -130,6 +130,27 @@ impl Shape {
         }
     }
 
+    /// Points on the footprint's outline (object frame), for containment tests.
+    pub fn outline_points(&self) -> Vec<(f32, f32)> {
+        match *self {
+            Shape::Disc { r } => (0..8)
+                .map(|k| {
+                    let a = k as f32 * std::f32::consts::FRAC_PI_4;
+                    (r * a.cos(), r * a.sin())
+                })
+                .collect(),
+            Shape::Rect { hx, hy } => vec![(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)],
+            Shape::Capsule { half_len, r } => vec![
+                (half_len + r, 0.0),
+                (-half_len - r, 0.0),
+                (half_len, r),
+                (half_len, -r),
+                (-half_len, r),
+                (-half_len, -r),
+            ],
+        }
+    }
+
     /// Area in m², used for masses.
     pub fn area(&self) -> f32 {
         match *self {

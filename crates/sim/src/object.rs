@@ -93,7 +93,7 @@ impl ObjectKind {
                 ..base
             },
             Bowl => ObjectSpec {
-                shape: Shape::Disc { r: 0.065 },
+                shape: Shape::Disc { r: 0.09 },
                 color: [236, 238, 242],
                 height: 0.06,
                 layer: 2,

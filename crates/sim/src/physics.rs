@@ -39,6 +39,8 @@ fn pusher_groups() -> InteractionGroups {
 /// Table friction, modelled as viscous damping of the planar motion (top-down view, no gravity).
 pub const LINEAR_DAMPING: f32 = 10.0;
 pub const ANGULAR_DAMPING: f32 = 10.0;
+/// Largest acceleration a drag or the pusher may impose (m/s²).
+pub const DRIVE_ACCEL: f32 = 15.0;
 /// Radius of the lowered gripper's contact disc.
 pub const PUSHER_RADIUS: f32 = 0.012;
 /// Areal density of the pusher: ~9 kg, an order of magnitude heavier than any object.
@@ -220,6 +222,15 @@ impl Physics {
         if n > vmax {
             v *= vmax / n;
         }
+        // Force-limited: the drive may accelerate the body by at most DRIVE_ACCEL, so a body
+        // jammed against a wall (or jamming another one) stalls and slips instead of
+        // squeezing through with unbounded force.
+        let mut impulse = (v - rb.linvel()) * rb.mass();
+        let limit = rb.mass() * DRIVE_ACCEL * dt;
+        if impulse.length() > limit {
+            impulse *= limit / impulse.length();
+        }
+        let v = rb.linvel() + impulse / rb.mass();
         let dth = crate::geometry::wrap_angle(target.theta - rb.rotation().angle());
         let w = (dth * gain / dt).clamp(-8.0, 8.0);
         rb.set_linvel(v, true);

@@ -481,8 +481,14 @@ impl Scene {
                     true
                 }
                 Hold::Pushing => {
-                    self.physics
-                        .set_pusher(self.hand.pose.x, self.hand.pose.y, true);
+                    let (px, py) = self
+                        .physics
+                        .drive_pusher(self.hand.pose.x, self.hand.pose.y);
+                    // Blocked (an object jammed against a wall): the gripper slips off.
+                    if self.hand.pose.distance_to(px, py) > DRAG_SLIP {
+                        self.physics.set_pusher(px, py, false);
+                        self.hand.hold = Hold::PressIdle;
+                    }
                     true
                 }
                 _ => false,
@@ -653,13 +659,23 @@ impl Scene {
         let landing = self
             .topmost_excluding(x, y, 0.0, Some(id))
             .and_then(|t| self.container_of(t));
-        if let Some(c) = landing.filter(|&c| {
-            c != id && self.objects[c].spec.shape.bounding_radius() > r && !self.is_closed(c)
-        }) {
+        if let Some(c) =
+            landing.filter(|&c| c != id && !self.is_closed(c) && self.fits_inside(id, c))
+        {
             self.attach(id, c, Relation::Inside).expect("valid ids");
             return;
         }
         self.make_root(id);
+    }
+
+    /// Whether `id`'s whole footprint lies within `container`'s (2 mm slack): only then does it
+    /// land inside; otherwise it lands on the table beside it.
+    fn fits_inside(&self, id: ObjectId, container: ObjectId) -> bool {
+        let o = &self.objects[id];
+        o.spec.shape.outline_points().into_iter().all(|(lx, ly)| {
+            let (wx, wy) = o.pose.transform_point(lx, ly);
+            self.contains(container, wx, wy, 0.002)
+        })
     }
 
     /// The container that receives an object released over `t`: `t` itself or the container

@@ -1,10 +1,13 @@
 //! Integration tests of the scene's logical rules (the ones a planar physics engine cannot
 //! express): grasp and release, covers and lids hiding what they cover, grasp alignment of
-//! rod-like objects, dragging and pushing with the lowered gripper, rejection of non-finite
-//! actions, bitwise determinism (including snapshots) and the error messages of name parsing.
+//! rod-like objects, dragging and pushing with the lowered gripper, the table edges (nothing is
+//! carried, pushed or squeezed off the table or into a wall), rejection of non-finite actions,
+//! bitwise determinism (including snapshots) and the error messages of name parsing.
 //!
 //! Every test builds a small scene by hand (or from a protocol scenario) and drives it only with
-//! low-level actions, as a policy would.
+//! low-level actions, as a policy would. Several are regression tests named after bugs found while
+//! writing them (pusher never driven, drags squeezing objects through walls, objects landing
+//! in containers they do not fit).
 
 use reset_sim::geometry::heading_error;
 use reset_sim::object::{ObjectId, ObjectKind};
@@ -526,16 +529,20 @@ fn pusher_cannot_press_objects_into_the_wall() {
 
 #[test]
 fn dragged_object_cannot_squeeze_another_through_the_wall() {
-    // A screwdriver lies along the right wall; the box is dragged into it, toward the wall.
+    // A screwdriver lies at an angle 2 mm from the right wall; the box is dragged into it,
+    // toward the wall.
+    let theta = 0.3f32;
+    let reach = 0.07 * theta.cos() + 0.012; // half length along x, plus the radius
     let (mut scene, ids) = scene_with(&[
-        (ObjectKind::Box, Pose::new(0.1, 0.0, 0.0)),
+        (ObjectKind::Box, Pose::new(0.0, 0.0, 0.0)),
         (
             ObjectKind::Screwdriver,
-            Pose::new(TABLE.x_max - 0.014, 0.0, PI / 2.0),
+            Pose::new(TABLE.x_max - reach - 0.002, 0.0, theta),
         ),
     ]);
+    assert!(wall_penetration(&scene, ids[1]) == 0.0);
     let (bx, driver) = (ids[0], ids[1]);
-    grip_at(&mut scene, 0.1, 0.0, 0.0, Grip::Press);
+    grip_at(&mut scene, 0.0, 0.0, 0.0, Grip::Press);
     assert!(matches!(scene.hand().hold, Hold::Dragging { obj, .. } if obj == bx));
     for t in 0..15 {
         scene
