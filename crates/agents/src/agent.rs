@@ -158,6 +158,11 @@ impl PlayAgent {
         None
     }
 
+    /// The primitive being executed, if any.
+    pub fn current_primitive(&self) -> Option<Primitive> {
+        self.executor.as_ref().map(|e| e.primitive())
+    }
+
     /// Outcomes of the primitives finished so far, oldest first; `take` empties the list.
     pub fn take_outcomes(&mut self) -> Vec<PrimitiveOutcome> {
         std::mem::take(&mut self.done)

@@ -1,6 +1,7 @@
 //! `reset-il`: the ReSET-in-Rust command-line program. Subcommands own one concern each; only
 //! this binary uses `anyhow`, libraries return typed errors.
 
+mod data;
 mod sim;
 
 use anyhow::Result;
@@ -22,12 +23,15 @@ enum Command {
     /// The tabletop simulator: tasks, renders, rollouts, scripted agents, benchmarks, soak test.
     /// Without a subcommand, writes a demo of every task (renders and rollout GIFs).
     Sim(sim::SimArgs),
+    /// Datasets: generate the three ReSET data sources, inspect, visualise.
+    Data(data::DataArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result: Result<()> = match cli.command {
         Command::Sim(args) => sim::run(args),
+        Command::Data(args) => data::run(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -5,7 +5,9 @@ use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use reset_agents::eval::{agent_rates, AgentRates};
 use reset_agents::{run_episode, Agent, RunOptions, ScriptedAgent};
-use reset_render::{contact_sheet, save_gif, save_png, GifFrames, Jitter, Renderer};
+use reset_render::{
+    contact_sheet, save_gif, save_png, spread_indices, GifFrames, Jitter, Renderer,
+};
 use reset_sim::protocol::{scenarios, ScenarioSet};
 use reset_sim::{Action, Embodiment, Episode, EpisodeSpec, SimRng, Start, TaskId};
 use serde_json::json;
@@ -260,8 +262,10 @@ fn rollout(
         frames.push(r.render(&e.scene))
     })?;
     if let Some(path) = sheet {
-        let n = frames.len();
-        let picks: Vec<_> = (0..8).map(|k| frames[k * (n - 1) / 7].clone()).collect();
+        let picks: Vec<_> = spread_indices(frames.len(), 8)
+            .into_iter()
+            .map(|k| frames[k].clone())
+            .collect();
         save_png(
             path,
             &contact_sheet(&picks, 4).expect("frames share one size"),

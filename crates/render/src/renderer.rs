@@ -750,6 +750,16 @@ impl Renderer {
     }
 }
 
+/// `m` indices spread evenly over `0..n`, first and last included (for contact sheets).
+pub fn spread_indices(n: usize, m: usize) -> Vec<usize> {
+    let m = m.min(n);
+    match m {
+        0 => Vec::new(),
+        1 => vec![0],
+        _ => (0..m).map(|k| k * (n - 1) / (m - 1)).collect(),
+    }
+}
+
 /// Tile `frames` (all the same size) into a grid with `cols` columns and a 2-pixel gutter.
 pub fn contact_sheet(frames: &[Frame], cols: usize) -> Option<Frame> {
     let first = frames.first()?;

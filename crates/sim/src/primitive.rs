@@ -492,6 +492,11 @@ impl PrimitiveExecutor {
         Some(action)
     }
 
+    /// The primitive being executed.
+    pub fn primitive(&self) -> Primitive {
+        self.primitive
+    }
+
     /// Report what happened, comparing the scene with the one the primitive started from.
     pub fn outcome(&self, scene: &Scene) -> PrimitiveOutcome {
         let moved = scene

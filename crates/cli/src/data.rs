@@ -1,0 +1,305 @@
+//! `reset-il data …`: generate, inspect and look at datasets.
+
+use anyhow::{bail, Result};
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use reset_datagen::{generate_play, generate_task_source, DatasetReport, Source, CAMERA};
+use reset_dataset::{fsutil::dir_size, LeRobotDataset};
+use reset_render::{contact_sheet, save_gif, save_png, spread_indices, Frame, GifFrames};
+use reset_sim::TaskId;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct DataArgs {
+    #[command(subcommand)]
+    command: DataCommand,
+}
+
+#[derive(Subcommand)]
+enum DataCommand {
+    /// Generate expert demos (ID and test-mix starts) and human videos per task, and the shared
+    /// robot play, as LeRobotDataset v3.0 directories. Finished datasets are reused (resume).
+    Gen {
+        #[arg(long, default_value = "out/data")]
+        out: PathBuf,
+        /// Comma-separated task names (default: all four).
+        #[arg(long, value_delimiter = ',')]
+        tasks: Vec<String>,
+        #[arg(long, default_value_t = 20)]
+        demos: usize,
+        #[arg(long, default_value_t = 100)]
+        mix_demos: usize,
+        #[arg(long, default_value_t = 20)]
+        human: usize,
+        #[arg(long, default_value_t = 20.0)]
+        play_minutes: f32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Episodes, frames, duration, size and per-feature statistics of a dataset.
+    Info {
+        dir: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Draw an episode: a contact sheet (.png) or an animation (.gif).
+    Viz {
+        dir: PathBuf,
+        #[arg(long, default_value_t = 0)]
+        episode: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+pub fn run(args: DataArgs) -> Result<()> {
+    match args.command {
+        DataCommand::Gen {
+            out,
+            tasks,
+            demos,
+            mix_demos,
+            human,
+            play_minutes,
+            seed,
+            json,
+        } => gen(
+            &out,
+            &tasks,
+            demos,
+            mix_demos,
+            human,
+            play_minutes,
+            seed,
+            json,
+        ),
+        DataCommand::Info { dir, json } => info(&dir, json),
+        DataCommand::Viz { dir, episode, out } => viz(&dir, episode, &out),
+    }
+}
+
+fn bar(len: u64, msg: String) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>32} [{bar:30}] {pos}/{len} {elapsed}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb.set_message(msg);
+    pb
+}
+
+#[allow(clippy::too_many_arguments)]
+fn gen(
+    out: &Path,
+    tasks: &[String],
+    demos: usize,
+    mix: usize,
+    human: usize,
+    minutes: f32,
+    seed: u64,
+    json: bool,
+) -> Result<()> {
+    if !(minutes.is_finite() && minutes >= 0.0) {
+        bail!("--play-minutes {minutes} must be a non-negative number");
+    }
+    let tasks: Vec<TaskId> = if tasks.is_empty() {
+        TaskId::ALL.to_vec()
+    } else {
+        tasks
+            .iter()
+            .map(|t| t.parse::<TaskId>())
+            .collect::<Result<_, _>>()?
+    };
+    let t0 = Instant::now();
+    let mut reports: Vec<DatasetReport> = Vec::new();
+    for &task in &tasks {
+        for (source, n) in [
+            (Source::DemosId, demos),
+            (Source::DemosMix, mix),
+            (Source::Human, human),
+        ] {
+            if n == 0 {
+                continue;
+            }
+            let pb = bar(
+                n as u64,
+                format!("{} {}", task.name(), source_label(source)),
+            );
+            reports.push(generate_task_source(out, source, task, n, seed, || {
+                pb.inc(1)
+            })?);
+            pb.finish_and_clear();
+        }
+    }
+    if minutes > 0.0 {
+        let steps = (minutes * 600.0).round() as u64;
+        let pb = bar(
+            steps.div_ceil(reset_datagen::PLAY_EPISODE_STEPS as u64),
+            "robot play".into(),
+        );
+        reports.push(generate_play(out, minutes, seed, || pb.inc(1))?);
+        pb.finish_and_clear();
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let episodes: usize = reports.iter().map(|r| r.episodes).sum();
+    let frames: usize = reports.iter().map(|r| r.frames).sum();
+    let bytes = dir_size(out);
+    if json {
+        println!(
+            "{}",
+            json!({ "datasets": reports, "episodes": episodes, "frames": frames, "bytes": bytes, "wall_seconds": secs })
+        );
+    } else {
+        println!(
+            "{:<34} {:>8} {:>8} {:>10} {:>7}",
+            "dataset", "episodes", "frames", "MB", "agent"
+        );
+        for r in &reports {
+            let name = r
+                .path
+                .strip_prefix(out)
+                .unwrap_or(&r.path)
+                .display()
+                .to_string();
+            let rate = r
+                .agent_rate
+                .map(|x| format!("{:.2}", x))
+                .unwrap_or_else(|| {
+                    if r.reused {
+                        "reused".into()
+                    } else {
+                        "-".into()
+                    }
+                });
+            println!(
+                "{:<34} {:>8} {:>8} {:>10.1} {:>7}",
+                name,
+                r.episodes,
+                r.frames,
+                r.bytes as f64 / 1e6,
+                rate
+            );
+        }
+        println!("total: {episodes} episodes, {frames} frames ({:.0} simulated minutes), {:.1} MB in {:.1} s", frames as f64 / 600.0, bytes as f64 / 1e6, secs);
+    }
+    Ok(())
+}
+
+fn source_label(s: Source) -> &'static str {
+    match s {
+        Source::DemosId => "demos (ID)",
+        Source::DemosMix => "demos (test mix)",
+        Source::Human => "human videos",
+        Source::Play => "play",
+    }
+}
+
+fn info(dir: &Path, json: bool) -> Result<()> {
+    let ds = LeRobotDataset::open(dir)?;
+    let stats_path = dir.join("meta/stats.json");
+    let stats: serde_json::Value = match std::fs::read_to_string(&stats_path) {
+        Ok(t) => serde_json::from_str(&t)
+            .map_err(|e| anyhow::anyhow!("{}: invalid JSON: {e}", stats_path.display()))?,
+        Err(_) => json!({}),
+    };
+    let frames = ds.num_frames();
+    let seconds = frames as f64 / ds.fps();
+    let bytes = dir_size(dir);
+    if json {
+        println!(
+            "{}",
+            json!({
+                "episodes": ds.num_episodes(), "frames": frames, "seconds": seconds, "bytes": bytes,
+                "fps": ds.fps(), "tasks": ds.tasks, "features": ds.info.features, "stats": stats,
+            })
+        );
+    } else {
+        println!(
+            "{}: {} episodes, {frames} frames, {seconds:.1} s at {} fps, {:.1} MB",
+            dir.display(),
+            ds.num_episodes(),
+            ds.fps(),
+            bytes as f64 / 1e6
+        );
+        println!("tasks: {}", ds.tasks.join(" | "));
+        for (k, v) in &ds.info.features {
+            let dtype = v.get("dtype").and_then(|d| d.as_str()).unwrap_or("?");
+            let shape = v.get("shape").map(|s| s.to_string()).unwrap_or_default();
+            let mean = stats.get(k).and_then(|s| s.get("mean")).map(|m| {
+                let t = m.to_string();
+                if t.len() > 60 {
+                    format!("{}…", &t[..60])
+                } else {
+                    t
+                }
+            });
+            println!(
+                "  {k:<28} {dtype:<8} {shape:<14} mean {}",
+                mean.unwrap_or_else(|| "-".into())
+            );
+        }
+    }
+    Ok(())
+}
+
+fn viz(dir: &Path, episode: usize, out: &Path) -> Result<()> {
+    let ds = LeRobotDataset::open(dir)?;
+    let key = ds
+        .info
+        .video_keys()
+        .into_iter()
+        .find(|k| k == CAMERA)
+        .or_else(|| ds.info.video_keys().into_iter().next());
+    let Some(key) = key else {
+        bail!(
+            "{}: the dataset has no video feature to draw",
+            dir.display()
+        )
+    };
+    let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
+    let (h, w) = (f.shape[0] as u32, f.shape[1] as u32);
+    let frames: Vec<Frame> = ds
+        .frames(episode, &key)?
+        .into_iter()
+        .map(|rgb| Frame {
+            width: w,
+            height: h,
+            rgb,
+        })
+        .collect();
+    match out.extension().and_then(|e| e.to_str()) {
+        Some("gif") => save_gif(
+            out,
+            &GifFrames {
+                frames: &frames,
+                fps: ds.fps() as f32,
+            },
+        )?,
+        Some("png") => {
+            let picks: Vec<Frame> = spread_indices(frames.len(), 8)
+                .into_iter()
+                .map(|k| frames[k].clone())
+                .collect();
+            save_png(
+                out,
+                &contact_sheet(&picks, 4).expect("frames share one size"),
+            )?
+        }
+        _ => bail!(
+            "--out {}: use a .png (contact sheet) or .gif (animation) file name",
+            out.display()
+        ),
+    }
+    eprintln!(
+        "wrote {} ({} frames of episode {episode}, task \"{}\")",
+        out.display(),
+        frames.len(),
+        ds.episode(episode)?.task
+    );
+    Ok(())
+}

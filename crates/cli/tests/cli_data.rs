@@ -1,0 +1,175 @@
+//! End-to-end tests of `reset-il data …` on tiny configurations.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn run(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args(args)
+        .output()
+        .expect("binary runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("reset-il-data-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn ok_json(o: &Output) -> serde_json::Value {
+    assert!(
+        o.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
+}
+
+#[test]
+fn gen_info_viz_round_trip() {
+    let out = tmp("gen");
+    let o = out.to_str().unwrap();
+    let v = ok_json(&run(&[
+        "data",
+        "gen",
+        "--out",
+        o,
+        "--tasks",
+        "screwdriver_rack",
+        "--demos",
+        "2",
+        "--mix-demos",
+        "2",
+        "--human",
+        "1",
+        "--play-minutes",
+        "0.3",
+        "--json",
+    ]));
+    assert_eq!(v["episodes"], 2 + 2 + 1 + 1);
+    assert!(v["bytes"].as_u64().unwrap() > 0);
+    let info = ok_json(&run(&[
+        "data",
+        "info",
+        out.join("screwdriver_rack/demos_id").to_str().unwrap(),
+        "--json",
+    ]));
+    for k in ["episodes", "frames", "seconds", "bytes"] {
+        assert!(info.get(k).is_some(), "missing {k}");
+    }
+    assert_eq!(info["episodes"], 2);
+    assert!(info["stats"]["action"]["mean"].is_array());
+    for f in ["sheet.png", "anim.gif"] {
+        let path = out.join(f);
+        let r = run(&[
+            "data",
+            "viz",
+            out.join("play").to_str().unwrap(),
+            "--episode",
+            "0",
+            "--out",
+            path.to_str().unwrap(),
+        ]);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        assert!(std::fs::metadata(&path).unwrap().len() > 1000);
+    }
+    // A second run reuses everything.
+    let again = ok_json(&run(&[
+        "data",
+        "gen",
+        "--out",
+        o,
+        "--tasks",
+        "screwdriver_rack",
+        "--demos",
+        "2",
+        "--mix-demos",
+        "2",
+        "--human",
+        "1",
+        "--play-minutes",
+        "0.3",
+        "--json",
+    ]));
+    assert!(again["datasets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|d| d["reused"] == true));
+}
+
+#[test]
+fn info_on_a_missing_or_foreign_directory_fails_clearly() {
+    let o = run(&["data", "info", "/definitely/not/here"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/definitely/not/here"));
+    let d = tmp("foreign");
+    std::fs::create_dir_all(&d).unwrap();
+    let o = run(&["data", "info", d.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("meta/info.json") && err.contains("missing"),
+        "{err}"
+    );
+}
+
+#[test]
+fn viz_rejects_bad_episode_and_extension() {
+    let fixture = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../dataset/tests/fixtures/lerobot_v3_h264"
+    );
+    let o = run(&[
+        "data",
+        "viz",
+        fixture,
+        "--episode",
+        "5",
+        "--out",
+        "/tmp/never.png",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("no episode 5") && err.contains("has 2"),
+        "{err}"
+    );
+    let o = run(&[
+        "data",
+        "viz",
+        fixture,
+        "--episode",
+        "0",
+        "--out",
+        "/tmp/never.bmp",
+    ]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains(".png"));
+    // A dataset written by LeRobot renders.
+    let d = tmp("lerobot-viz");
+    let out = d.join("x.png");
+    let o = run(&[
+        "data",
+        "viz",
+        fixture,
+        "--episode",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn gen_rejects_unknown_tasks() {
+    let out = tmp("badtask");
+    let o = run(&[
+        "data",
+        "gen",
+        "--out",
+        out.to_str().unwrap(),
+        "--tasks",
+        "carrot",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("valid tasks: carrot_bowl"));
+    assert!(!out.exists(), "nothing written");
+}

@@ -1,0 +1,523 @@
+//! # reset-datagen
+//!
+//! Generates ReSET's three data sources from the simulator and stores each as a
+//! LeRobotDataset v3.0 (paper section 5, DESIGN §1):
+//! - **expert demos** per task, from in-distribution starts (`demos_id`) and from the test mix
+//!   of starts (`demos_mix`, for the data-efficiency sweep): frames, robot state, actions and
+//!   the instruction;
+//! - **human videos** per task: a human hand rearranges an OOD start into an anchor state;
+//!   frames and instruction only (action-agnostic);
+//! - **robot play**, shared by all tasks: random feasible primitives on random scenes, with the
+//!   end-effector pose and gripper per frame and the primitive being executed.
+//!
+//! Every dataset also carries the simulator's true object states in `sim.*` side columns, for
+//! evaluation only: no learner may read them. Same seed ⇒ byte-identical datasets. Each dataset
+//! is written atomically, so an interrupted generation resumes by skipping finished datasets.
+
+use reset_agents::{run_episode, Agent, PlayAgent, RunOptions, ScriptedAgent};
+use reset_dataset::{
+    Column, DatasetSpec, Dtype, EpisodeRecord, FeatureInfo, LeRobotDataset, LeRobotWriter,
+};
+use reset_render::Renderer;
+use reset_sim::protocol::training_seed;
+use reset_sim::rng::derive_seed;
+use reset_sim::{
+    play, Action, Embodiment, Episode, EpisodeSpec, ObjectKind, Scene, SimRng, Start, TaskId,
+};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Camera resolution of every dataset (trackers and encoders use 224×224; policies resize).
+pub const IMAGE_SIZE: u32 = 224;
+/// Object slots in `sim.objects` (unused slots have kind −1).
+pub const OBJECT_SLOTS: usize = 12;
+/// Values per slot: kind id, x, y, θ, hidden, held.
+pub const OBJECT_VALUES: usize = 6;
+/// Length of one play episode (a new random scene each), control steps.
+pub const PLAY_EPISODE_STEPS: usize = 600;
+pub const CAMERA: &str = "observation.images.top";
+
+#[derive(Debug, Error)]
+pub enum GenError {
+    #[error(transparent)]
+    Sim(#[from] reset_sim::SimError),
+    #[error(transparent)]
+    Dataset(#[from] reset_dataset::DatasetError),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+pub type Result<T> = std::result::Result<T, GenError>;
+
+/// What to generate.
+#[derive(Debug, Clone, Serialize)]
+pub struct GenOptions {
+    pub out: PathBuf,
+    pub tasks: Vec<TaskId>,
+    pub demos: usize,
+    pub mix_demos: usize,
+    pub human: usize,
+    pub play_minutes: f32,
+    pub seed: u64,
+}
+
+impl Default for GenOptions {
+    fn default() -> Self {
+        Self {
+            out: PathBuf::from("out/data"),
+            tasks: TaskId::ALL.to_vec(),
+            demos: 20,
+            mix_demos: 100,
+            human: 20,
+            play_minutes: 20.0,
+            seed: 0,
+        }
+    }
+}
+
+/// The kinds of dataset, and where each lives under the output directory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    DemosId,
+    DemosMix,
+    Human,
+    Play,
+}
+
+impl Source {
+    pub fn dir(self, out: &Path, task: Option<TaskId>) -> PathBuf {
+        match (self, task) {
+            (Source::Play, _) | (_, None) => out.join("play"),
+            (Source::DemosId, Some(t)) => out.join(t.name()).join("demos_id"),
+            (Source::DemosMix, Some(t)) => out.join(t.name()).join("demos_mix"),
+            (Source::Human, Some(t)) => out.join(t.name()).join("human"),
+        }
+    }
+}
+
+/// One generated (or reused) dataset.
+#[derive(Debug, Clone, Serialize)]
+pub struct DatasetReport {
+    pub source: Source,
+    pub task: Option<TaskId>,
+    pub path: PathBuf,
+    pub episodes: usize,
+    pub frames: usize,
+    pub bytes: u64,
+    /// Fraction of episodes in which the agent succeeded (demos), reached an anchor (human).
+    pub agent_rate: Option<f64>,
+    /// Already present from an earlier run.
+    pub reused: bool,
+}
+
+fn object_slots(scene: &Scene) -> Vec<f32> {
+    let mut v = vec![0.0; OBJECT_SLOTS * OBJECT_VALUES];
+    for slot in v.chunks_exact_mut(OBJECT_VALUES) {
+        slot[0] = -1.0;
+    }
+    let held = scene.held();
+    for (o, slot) in scene
+        .objects()
+        .iter()
+        .zip(v.chunks_exact_mut(OBJECT_VALUES))
+    {
+        let is_held = held.is_some_and(|h| h == o.id || scene.is_descendant(o.id, h));
+        slot.copy_from_slice(&[
+            ObjectKind::ALL
+                .iter()
+                .position(|k| *k == o.kind)
+                .unwrap_or(0) as f32,
+            o.pose.x,
+            o.pose.y,
+            o.pose.theta,
+            scene.is_hidden(o.id) as u8 as f32,
+            is_held as u8 as f32,
+        ]);
+    }
+    v
+}
+
+fn robot_state(scene: &Scene) -> [f32; 5] {
+    let h = scene.hand();
+    let a = Action::new(h.pose.x, h.pose.y, h.pose.theta, h.grip());
+    a.to_vec()
+}
+
+fn scalar(dtype: Dtype) -> FeatureInfo {
+    FeatureInfo {
+        dtype,
+        shape: vec![1],
+        names: None,
+        info: None,
+    }
+}
+
+const STATE_NAMES: [&str; 5] = ["x", "y", "theta", "close", "press"];
+
+fn spec_for(source: Source) -> DatasetSpec {
+    let mut f = vec![(
+        CAMERA.to_string(),
+        FeatureInfo::video(IMAGE_SIZE, IMAGE_SIZE, 10.0),
+    )];
+    if source != Source::Human {
+        f.push((
+            "observation.state".into(),
+            FeatureInfo::vector(Dtype::Float32, 5, Some(&STATE_NAMES)),
+        ));
+        f.push((
+            "action".into(),
+            FeatureInfo::vector(Dtype::Float32, 5, Some(&STATE_NAMES)),
+        ));
+    }
+    if source == Source::Play {
+        f.push(("play.primitive_index".into(), scalar(Dtype::Int64)));
+        f.push(("play.primitive_class".into(), scalar(Dtype::Int64)));
+        f.push((
+            "play.primitive_params".into(),
+            FeatureInfo::vector(
+                Dtype::Float32,
+                5,
+                Some(&["start_x", "start_y", "end_x", "end_y", "angle"]),
+            ),
+        ));
+    }
+    // Side columns for evaluation only.
+    f.push((
+        "sim.objects".into(),
+        FeatureInfo::vector(Dtype::Float32, OBJECT_SLOTS * OBJECT_VALUES, None),
+    ));
+    f.push((
+        "sim.hand".into(),
+        FeatureInfo::vector(Dtype::Float32, 5, Some(&STATE_NAMES)),
+    ));
+    f.push(("sim.start_ood".into(), scalar(Dtype::Int64)));
+    DatasetSpec {
+        fps: 10.0,
+        robot_type: Some("reset_sim_gripper".into()),
+        features: f,
+    }
+}
+
+/// Accumulates one episode's frames and columns, observation first, then the action taken.
+struct Recorder {
+    renderer: Renderer,
+    frames: Vec<Vec<u8>>,
+    state: Vec<f32>,
+    action: Vec<f32>,
+    objects: Vec<f32>,
+    hand: Vec<f32>,
+    prim_index: Vec<i64>,
+    prim_class: Vec<i64>,
+    prim_params: Vec<f32>,
+}
+
+impl Recorder {
+    fn new() -> Self {
+        Self {
+            renderer: Renderer::new(IMAGE_SIZE, IMAGE_SIZE),
+            frames: Vec::new(),
+            state: Vec::new(),
+            action: Vec::new(),
+            objects: Vec::new(),
+            hand: Vec::new(),
+            prim_index: Vec::new(),
+            prim_class: Vec::new(),
+            prim_params: Vec::new(),
+        }
+    }
+
+    /// Record the observation of `scene` and the action about to be applied to it.
+    fn observe(&mut self, scene: &Scene, action: &Action) {
+        self.frames.push(self.renderer.render(scene).rgb);
+        let s = robot_state(scene);
+        self.state.extend(s);
+        self.hand.extend(s);
+        self.action.extend(action.to_vec());
+        self.objects.extend(object_slots(scene));
+    }
+
+    fn record(self, source: Source, task: String, ood: bool) -> EpisodeRecord {
+        let n = self.frames.len();
+        let mut columns = Vec::new();
+        if source != Source::Human {
+            columns.push((
+                "observation.state".into(),
+                Column::F32 {
+                    width: 5,
+                    data: self.state,
+                },
+            ));
+            columns.push((
+                "action".into(),
+                Column::F32 {
+                    width: 5,
+                    data: self.action,
+                },
+            ));
+        }
+        if source == Source::Play {
+            columns.push((
+                "play.primitive_index".into(),
+                Column::I64 {
+                    width: 1,
+                    data: self.prim_index,
+                },
+            ));
+            columns.push((
+                "play.primitive_class".into(),
+                Column::I64 {
+                    width: 1,
+                    data: self.prim_class,
+                },
+            ));
+            columns.push((
+                "play.primitive_params".into(),
+                Column::F32 {
+                    width: 5,
+                    data: self.prim_params,
+                },
+            ));
+        }
+        columns.push((
+            "sim.objects".into(),
+            Column::F32 {
+                width: OBJECT_SLOTS * OBJECT_VALUES,
+                data: self.objects,
+            },
+        ));
+        columns.push((
+            "sim.hand".into(),
+            Column::F32 {
+                width: 5,
+                data: self.hand,
+            },
+        ));
+        columns.push((
+            "sim.start_ood".into(),
+            Column::I64 {
+                width: 1,
+                data: vec![ood as i64; n],
+            },
+        ));
+        EpisodeRecord {
+            task,
+            length: n,
+            columns,
+            videos: vec![(CAMERA.into(), self.frames)],
+        }
+    }
+}
+
+/// An agent wrapper that shows the recorder each observation before its action is applied.
+struct Recording<'a> {
+    inner: &'a mut dyn Agent,
+    rec: &'a mut Recorder,
+}
+
+impl Agent for Recording<'_> {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn reset(&mut self, episode: &Episode) {
+        self.inner.reset(episode)
+    }
+    fn act(&mut self, episode: &Episode) -> Option<Action> {
+        let a = self.inner.act(episode)?;
+        self.rec.observe(&episode.scene, &a);
+        Some(a)
+    }
+    fn primitives(&self) -> &[reset_sim::PrimitiveOutcome] {
+        self.inner.primitives()
+    }
+}
+
+/// The episode specs of a source for a task: ID starts, or the test mix (OOD variants and ID
+/// in the protocol's proportions), all from training seeds.
+pub fn episode_specs(source: Source, task: TaskId, n: usize, seed: u64) -> Vec<EpisodeSpec> {
+    let variants = task.task().variants();
+    (0..n)
+        .map(|i| {
+            let s = training_seed(seed, source_name(source), task, i as u64);
+            let start = match source {
+                Source::DemosId | Source::Play => Start::Id,
+                Source::Human => Start::Ood(variants[i % variants.len()].to_string()),
+                // The test mix: 4 in 5 out of distribution (the protocol's 80:20), variants cycling.
+                Source::DemosMix if i % 5 == 4 => Start::Id,
+                Source::DemosMix => Start::Ood(variants[(i - i / 5) % variants.len()].to_string()),
+            };
+            EpisodeSpec {
+                task,
+                start,
+                seed: s,
+            }
+        })
+        .collect()
+}
+
+fn source_name(s: Source) -> &'static str {
+    match s {
+        Source::DemosId => "demo",
+        Source::DemosMix => "demo_mix",
+        Source::Human => "human",
+        Source::Play => "play",
+    }
+}
+
+fn reuse(dir: &Path, source: Source, task: Option<TaskId>) -> Option<DatasetReport> {
+    let ds = LeRobotDataset::open(dir).ok()?;
+    Some(DatasetReport {
+        source,
+        task,
+        path: dir.to_path_buf(),
+        episodes: ds.num_episodes(),
+        frames: ds.num_frames(),
+        bytes: reset_dataset::fsutil::dir_size(dir),
+        agent_rate: None,
+        reused: true,
+    })
+}
+
+/// Generate the demos or human videos of one task. `tick` is called after every episode.
+pub fn generate_task_source(
+    out: &Path,
+    source: Source,
+    task: TaskId,
+    n: usize,
+    seed: u64,
+    mut tick: impl FnMut(),
+) -> Result<DatasetReport> {
+    let dir = source.dir(out, Some(task));
+    if let Some(r) = reuse(&dir, source, Some(task)) {
+        return Ok(r);
+    }
+    let mut writer = LeRobotWriter::create(&dir, spec_for(source))?;
+    let mut good = 0;
+    for spec in episode_specs(source, task, n, seed) {
+        let human = source == Source::Human;
+        let mut ep = Episode::build(
+            &spec,
+            if human {
+                Embodiment::Human
+            } else {
+                Embodiment::Robot
+            },
+        )?;
+        let mut rec = Recorder::new();
+        let (mut expert, mut person);
+        let agent: &mut dyn Agent = if human {
+            person = ScriptedAgent::human_for(&spec);
+            &mut person
+        } else {
+            expert = ScriptedAgent::expert();
+            &mut expert
+        };
+        let opts = RunOptions {
+            stop_on_success: !human,
+            max_steps: None,
+        };
+        let res = run_episode(
+            &mut ep,
+            &mut Recording {
+                inner: agent,
+                rec: &mut rec,
+            },
+            opts,
+            |_, _| {},
+        )?;
+        good += if human {
+            res.in_distribution
+        } else {
+            res.success
+        } as usize;
+        // The final observation, with a "stay" action, so the last frame shows the outcome.
+        let h = ep.scene.hand().pose;
+        let stay = Action::new(h.x, h.y, h.theta, ep.scene.hand().grip());
+        rec.observe(&ep.scene, &stay);
+        writer.add_episode(&rec.record(
+            source,
+            ep.instruction_text().to_string(),
+            spec.start.is_ood(),
+        ))?;
+        tick();
+    }
+    let s = writer.finish()?;
+    Ok(DatasetReport {
+        source,
+        task: Some(task),
+        path: dir,
+        episodes: s.episodes,
+        frames: s.frames,
+        bytes: s.bytes,
+        agent_rate: Some(good as f64 / n.max(1) as f64),
+        reused: false,
+    })
+}
+
+/// Generate `minutes` of simulated robot play. `tick` is called after every episode.
+pub fn generate_play(
+    out: &Path,
+    minutes: f32,
+    seed: u64,
+    mut tick: impl FnMut(),
+) -> Result<DatasetReport> {
+    let dir = Source::Play.dir(out, None);
+    if let Some(r) = reuse(&dir, Source::Play, None) {
+        return Ok(r);
+    }
+    let total = (minutes.max(0.0) * 60.0 * 10.0).round() as usize;
+    let episodes = total.div_ceil(PLAY_EPISODE_STEPS).max(1);
+    let mut writer = LeRobotWriter::create(&dir, spec_for(Source::Play))?;
+    let mut remaining = total.max(1);
+    for e in 0..episodes {
+        let steps = remaining.min(PLAY_EPISODE_STEPS);
+        remaining -= steps;
+        let mut scene =
+            play::play_scene(&mut SimRng::new(derive_seed(seed, "play/scene", e as u64)));
+        let mut agent = PlayAgent::new(derive_seed(seed, "play/agent", e as u64));
+        let mut rec = Recorder::new();
+        let mut primitive = -1i64;
+        let mut current: Option<reset_sim::Primitive> = None;
+        for _ in 0..steps {
+            let h = scene.hand().pose;
+            let action = agent.act_on(&scene).unwrap_or(Action::new(
+                h.x,
+                h.y,
+                h.theta,
+                reset_sim::Grip::Open,
+            ));
+            if agent.current_primitive() != current {
+                current = agent.current_primitive();
+                primitive += 1;
+            }
+            rec.observe(&scene, &action);
+            match current {
+                Some(p) => {
+                    rec.prim_index.push(primitive);
+                    rec.prim_class.push(p.class().index() as i64);
+                    rec.prim_params.extend(p.params());
+                }
+                None => {
+                    rec.prim_index.push(-1);
+                    rec.prim_class.push(-1);
+                    rec.prim_params.extend([0.0; 5]);
+                }
+            }
+            scene.step(&action)?;
+        }
+        writer.add_episode(&rec.record(Source::Play, "play".into(), false))?;
+        tick();
+    }
+    let s = writer.finish()?;
+    Ok(DatasetReport {
+        source: Source::Play,
+        task: None,
+        path: dir,
+        episodes: s.episodes,
+        frames: s.frames,
+        bytes: s.bytes,
+        agent_rate: None,
+        reused: false,
+    })
+}

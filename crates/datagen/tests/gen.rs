@@ -1,0 +1,106 @@
+//! Generation of the three data sources: the right episodes and columns, byte-identical
+//! output for the same seed, and resume by reusing finished datasets.
+
+use reset_datagen::*;
+use reset_dataset::LeRobotDataset;
+use reset_sim::TaskId;
+use std::path::{Path, PathBuf};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("reset-datagen-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn files(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(files(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn demos_human_and_play_have_the_right_contents() {
+    let out = tmp("contents");
+    let r = generate_task_source(&out, Source::DemosMix, TaskId::RevealBlock, 5, 3, || {}).unwrap();
+    assert_eq!(r.episodes, 5);
+    assert_eq!(r.agent_rate, Some(1.0));
+    let ds = LeRobotDataset::open(&r.path).unwrap();
+    let ood: Vec<i64> = (0..5)
+        .map(|k| {
+            ds.episode(k)
+                .unwrap()
+                .get("sim.start_ood")
+                .unwrap()
+                .i64()
+                .unwrap()[0]
+        })
+        .collect();
+    assert_eq!(ood, vec![1, 1, 1, 1, 0], "the test mix is 4 OOD : 1 ID");
+    let e = ds.episode(0).unwrap();
+    assert_eq!(e.task, "pick up the block");
+    assert_eq!(e.get("action").unwrap().width(), 5);
+    assert_eq!(ds.frames(0, CAMERA).unwrap().len(), e.len());
+
+    let h = generate_task_source(&out, Source::Human, TaskId::Serve, 2, 3, || {}).unwrap();
+    let ds = LeRobotDataset::open(&h.path).unwrap();
+    assert!(
+        ds.info.features.get("action").is_none(),
+        "human videos are action-agnostic"
+    );
+    assert!(ds.info.features.get("observation.state").is_none());
+    assert!(ds.tasks.iter().all(|t| t.starts_with("serve ")));
+
+    let p = generate_play(&out, 1.5, 3, || {}).unwrap();
+    assert_eq!((p.episodes, p.frames), (2, 900));
+    let ds = LeRobotDataset::open(&p.path).unwrap();
+    let e = ds.episode(1).unwrap();
+    let classes = e.get("play.primitive_class").unwrap().i64().unwrap();
+    assert!(classes.iter().any(|&c| c >= 0), "play executes primitives");
+    let idx = e.get("play.primitive_index").unwrap().i64().unwrap();
+    assert!(
+        idx.windows(2).all(|w| w[1] >= w[0]),
+        "primitive index never decreases"
+    );
+    assert!(idx.last().unwrap() > &3, "several primitives per minute");
+}
+
+#[test]
+fn same_seed_gives_byte_identical_datasets_and_resume_reuses() {
+    let (a, b) = (tmp("det-a"), tmp("det-b"));
+    for out in [&a, &b] {
+        generate_task_source(out, Source::DemosId, TaskId::CarrotBowl, 2, 7, || {}).unwrap();
+        generate_play(out, 0.2, 7, || {}).unwrap();
+    }
+    let (fa, fb) = (files(&a), files(&b));
+    assert_eq!(fa.len(), fb.len());
+    for (x, y) in fa.iter().zip(&fb) {
+        assert_eq!(x.strip_prefix(&a).unwrap(), y.strip_prefix(&b).unwrap());
+        assert_eq!(
+            std::fs::read(x).unwrap(),
+            std::fs::read(y).unwrap(),
+            "{} differs",
+            x.display()
+        );
+    }
+    let again = generate_task_source(&a, Source::DemosId, TaskId::CarrotBowl, 2, 7, || {
+        panic!("regenerated")
+    })
+    .unwrap();
+    assert!(again.reused);
+    // A different seed gives different data.
+    let c = tmp("det-c");
+    generate_task_source(&c, Source::DemosId, TaskId::CarrotBowl, 2, 8, || {}).unwrap();
+    let p = "carrot_bowl/demos_id/data/chunk-000/file-000.parquet";
+    assert_ne!(
+        std::fs::read(a.join(p)).unwrap(),
+        std::fs::read(c.join(p)).unwrap()
+    );
+}
