@@ -2,7 +2,6 @@
 
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
 use reset_datagen::{generate_play, generate_task_source, DatasetReport, Source, CAMERA};
 use reset_dataset::{fsutil::dir_size, LeRobotDataset};
 use reset_render::{contact_sheet, save_gif, save_png, spread_indices, Frame, GifFrames};
@@ -82,17 +81,6 @@ pub fn run(args: DataArgs) -> Result<()> {
     }
 }
 
-fn bar(len: u64, msg: String) -> ProgressBar {
-    let pb = ProgressBar::new(len);
-    pb.set_style(
-        ProgressStyle::with_template("{msg:>32} [{bar:30}] {pos}/{len} {elapsed}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    pb.set_message(msg);
-    pb
-}
-
 #[allow(clippy::too_many_arguments)]
 fn gen(
     out: &Path,
@@ -126,7 +114,7 @@ fn gen(
             if n == 0 {
                 continue;
             }
-            let pb = bar(
+            let pb = crate::progress_bar(
                 n as u64,
                 format!("{} {}", task.name(), source_label(source)),
             );
@@ -138,9 +126,9 @@ fn gen(
     }
     if minutes > 0.0 {
         let steps = (minutes * 600.0).round() as u64;
-        let pb = bar(
+        let pb = crate::progress_bar(
             steps.div_ceil(reset_datagen::PLAY_EPISODE_STEPS as u64),
-            "robot play".into(),
+            "robot play",
         );
         reports.push(generate_play(out, minutes, seed, || pb.inc(1))?);
         pb.finish_and_clear();

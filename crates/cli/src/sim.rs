@@ -2,7 +2,6 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
 use reset_agents::eval::{agent_rates, AgentRates};
 use reset_agents::{run_episode, Agent, RunOptions, ScriptedAgent};
 use reset_render::{
@@ -305,17 +304,6 @@ fn parse_tasks(names: &[String]) -> Result<Vec<TaskId>> {
         .collect()
 }
 
-fn progress(len: u64, msg: &str) -> ProgressBar {
-    let pb = ProgressBar::new(len);
-    pb.set_style(
-        ProgressStyle::with_template("{msg:>18} [{bar:30}] {pos}/{len} {elapsed}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    pb.set_message(msg.to_string());
-    pb
-}
-
 fn agents(set: &str, names: &[String], demos: usize, seed: u64, json: bool) -> Result<()> {
     let set: ScenarioSet = set.parse()?;
     if demos == 0 {
@@ -325,7 +313,7 @@ fn agents(set: &str, names: &[String], demos: usize, seed: u64, json: bool) -> R
     let t0 = Instant::now();
     let mut out: BTreeMap<&str, AgentRates> = BTreeMap::new();
     for task in tasks {
-        let pb = progress(scenarios(task, set).len() as u64, task.name());
+        let pb = crate::progress_bar(scenarios(task, set).len() as u64, task.name());
         let rates = agent_rates(task, set, demos, seed, || pb.inc(1))?;
         pb.finish_and_clear();
         out.insert(task.name(), rates);
@@ -369,6 +357,22 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// Step a copy of every start scene through its actions, calling `after` after each step.
+fn replay<'a>(
+    runs: impl Iterator<Item = (&'a reset_sim::Scene, &'a [Action])>,
+    mut after: impl FnMut(&reset_sim::Scene),
+) -> Result<()> {
+    for (start, actions) in runs {
+        let mut s = start.clone();
+        for a in actions {
+            s.step(a)?;
+            after(&s);
+        }
+        std::hint::black_box(&s);
+    }
+    Ok(())
+}
+
 fn bench(repeats: usize, json: bool) -> Result<()> {
     let mut per_task = BTreeMap::new();
     for task in TaskId::ALL {
@@ -398,29 +402,11 @@ fn bench(repeats: usize, json: bool) -> Result<()> {
             }
             Ok(median(samples))
         };
-        let state = time(&mut || {
-            for (start, actions) in &episodes {
-                let mut s = start.scene.clone();
-                for a in actions {
-                    s.step(a)?;
-                }
-                std::hint::black_box(&s);
-            }
-            Ok(())
-        })?;
+        let expert_runs = || episodes.iter().map(|(e, a)| (&e.scene, a.as_slice()));
+        let state = time(&mut || replay(expert_runs(), |_| {}))?;
         let mut r96 = Renderer::new(96, 96);
         let mut buf = Vec::new();
-        let image = time(&mut || {
-            for (start, actions) in &episodes {
-                let mut s = start.scene.clone();
-                for a in actions {
-                    s.step(a)?;
-                    r96.render_into(&s, &mut buf);
-                }
-                std::hint::black_box(&buf);
-            }
-            Ok(())
-        })?;
+        let image = time(&mut || replay(expert_runs(), |s| r96.render_into(s, &mut buf)))?;
         // Contact-heavy workload: random actions (grasps, pushes, drags) from the same starts.
         let mut rng = SimRng::new(7);
         let random: Vec<Vec<Action>> = episodes
@@ -428,16 +414,13 @@ fn bench(repeats: usize, json: bool) -> Result<()> {
             .map(|_| reset_sim::soak::random_actions(&mut rng, 200))
             .collect();
         let random_steps: usize = random.iter().map(Vec::len).sum();
-        let random_state = time(&mut || {
-            for ((start, _), actions) in episodes.iter().zip(&random) {
-                let mut s = start.scene.clone();
-                for a in actions {
-                    s.step(a)?;
-                }
-                std::hint::black_box(&s);
-            }
-            Ok(())
-        })?;
+        let random_runs = || {
+            episodes
+                .iter()
+                .zip(&random)
+                .map(|((e, _), a)| (&e.scene, a.as_slice()))
+        };
+        let random_state = time(&mut || replay(random_runs(), |_| {}))?;
         // 224×224 frames of the same trajectories (rendering only).
         let mut scenes = Vec::new();
         for (start, actions) in &episodes {
@@ -492,7 +475,7 @@ fn bench(repeats: usize, json: bool) -> Result<()> {
 
 fn soak(actions: u64, seed: u64, json: bool) -> Result<()> {
     let t0 = Instant::now();
-    let pb = progress(actions, "soak");
+    let pb = crate::progress_bar(actions, "soak");
     let chunk = 50_000;
     let mut total = reset_sim::soak::SoakReport::default();
     let mut done = 0;
