@@ -188,6 +188,9 @@ fn source_label(s: Source) -> &'static str {
 }
 
 fn info(dir: &Path, json: bool) -> Result<()> {
+    if dir.join("meta/episode_ends/.zarray").exists() {
+        return zarr_info(dir, json);
+    }
     let ds = LeRobotDataset::open(dir)?;
     let stats_path = dir.join("meta/stats.json");
     let stats: serde_json::Value = match std::fs::read_to_string(&stats_path) {
@@ -230,6 +233,40 @@ fn info(dir: &Path, json: bool) -> Result<()> {
                 "  {k:<28} {dtype:<8} {shape:<14} mean {}",
                 mean.unwrap_or_else(|| "-".into())
             );
+        }
+    }
+    Ok(())
+}
+
+/// A Diffusion Policy replay buffer (zarr): episodes, frames and arrays.
+fn zarr_info(dir: &Path, json: bool) -> Result<()> {
+    let rb = reset_dataset::ReplayBuffer::open(dir)?;
+    let frames = *rb.episode_ends.last().unwrap_or(&0);
+    let bytes = dir_size(dir);
+    let arrays: serde_json::Map<String, serde_json::Value> = rb
+        .data
+        .iter()
+        .map(|(k, a)| {
+            (
+                k.clone(),
+                json!({ "shape": a.shape, "dtype": format!("{:?}", a.dtype).to_lowercase() }),
+            )
+        })
+        .collect();
+    if json {
+        println!(
+            "{}",
+            json!({ "format": "diffusion_policy_zarr", "episodes": rb.num_episodes(), "frames": frames, "bytes": bytes, "arrays": arrays })
+        );
+    } else {
+        println!(
+            "{}: Diffusion Policy replay buffer, {} episodes, {frames} frames, {:.1} MB",
+            dir.display(),
+            rb.num_episodes(),
+            bytes as f64 / 1e6
+        );
+        for (k, a) in &rb.data {
+            println!("  data/{k:<24} {:?} {:?}", a.dtype, a.shape);
         }
     }
     Ok(())

@@ -173,3 +173,18 @@ fn gen_rejects_unknown_tasks() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("valid tasks: carrot_bowl"));
     assert!(!out.exists(), "nothing written");
 }
+
+#[test]
+fn info_reads_a_diffusion_policy_zarr_buffer() {
+    let zarr = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../dataset/tests/fixtures/dp_zarr/noshuffle.zarr"
+    );
+    let v = ok_json(&run(&["data", "info", zarr, "--json"]));
+    assert_eq!(v["episodes"], 3);
+    assert_eq!(v["frames"], 15);
+    assert_eq!(
+        v["arrays"]["img"]["shape"],
+        serde_json::json!([15, 8, 8, 3])
+    );
+}

@@ -16,9 +16,11 @@ pub mod meta;
 pub mod reader;
 pub mod table;
 pub mod writer;
+pub mod zarr;
 
 pub use error::{DatasetError, Result};
 pub use meta::{Dtype, FeatureInfo, FeatureStats, Info};
 pub use reader::{validate, EpisodeIndex, EpisodeRows, LeRobotDataset};
 pub use table::Column;
 pub use writer::{DatasetSpec, EpisodeRecord, LeRobotWriter, WriteSummary};
+pub use zarr::ReplayBuffer;
