@@ -27,5 +27,7 @@ pub use primitive::{
 };
 pub use protocol::ScenarioSet;
 pub use rng::SimRng;
-pub use scene::{Action, Embodiment, Grip, Hold, Manipulator, Object, Relation, Scene};
+pub use scene::{
+    Action, Embodiment, Grip, Hold, Manipulator, Object, Relation, Scene, SceneSnapshot,
+};
 pub use task::{Episode, EpisodeSpec, Start, Task, TaskId};

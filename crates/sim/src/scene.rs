@@ -231,6 +231,10 @@ pub struct SafetyStats {
     pub non_finite: u64,
 }
 
+/// A saved scene (see [`Scene::snapshot`]).
+#[derive(Clone)]
+pub struct SceneSnapshot(Scene);
+
 /// A whole scene. `Clone` is an exact snapshot: a restored clone continues bit for bit as the
 /// original would.
 #[derive(Clone)]
@@ -795,6 +799,16 @@ impl Scene {
                 self.update_subtree(id);
             }
         }
+    }
+
+    /// An exact copy of the whole scene (objects, relations, manipulator, physics state).
+    pub fn snapshot(&self) -> SceneSnapshot {
+        SceneSnapshot(self.clone())
+    }
+
+    /// Return to a snapshot; stepping on continues bit for bit as from the original.
+    pub fn restore(&mut self, snapshot: &SceneSnapshot) {
+        *self = snapshot.0.clone();
     }
 
     /// Distance of the pusher disc's edge; exposed for renderers.

@@ -722,6 +722,29 @@ fn snapshot_continues_bitwise_identically() {
     }
 }
 
+#[test]
+fn restore_rewinds_a_scene_to_its_snapshot() {
+    let spec = &scenarios(TaskId::RevealBlock, ScenarioSet::Test)[2];
+    let actions = action_sequence(spec, 5);
+    let mut scene = Episode::build(spec, Embodiment::Robot).unwrap().scene;
+    let cut = actions.len() / 3;
+    for act in &actions[..cut] {
+        scene.step(act).unwrap();
+    }
+    let snap = scene.snapshot();
+    for act in &actions[cut..] {
+        scene.step(act).unwrap();
+    }
+    let first = state_bits(&scene);
+    // Rewind the same scene and replay the rest: identical bits again.
+    scene.restore(&snap);
+    assert_eq!(scene.steps(), cut as u64);
+    for act in &actions[cut..] {
+        scene.step(act).unwrap();
+    }
+    assert_eq!(state_bits(&scene), first);
+}
+
 // ---------------------------------------------------------------------------------------------
 // Names
 // ---------------------------------------------------------------------------------------------
