@@ -11,4 +11,4 @@ pub mod texture;
 
 pub use camera::Camera;
 pub use io::{save_gif, save_png, GifFrames, RenderIoError};
-pub use renderer::{contact_sheet, spread_indices, Frame, Jitter, Renderer};
+pub use renderer::{contact_sheet, spread_indices, Frame, Jitter, PixelOwner, Renderer};

@@ -79,6 +79,41 @@ pub struct Renderer {
     textures: Vec<Pixmap>,
     /// Per-pixel light factor of the jitter gradient (empty without jitter).
     light: Vec<f32>,
+    /// When set, every fill and stroke uses this flat colour (object-id rendering).
+    flat: Option<[u8; 3]>,
+}
+
+/// What a pixel of the object-id buffer shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PixelOwner {
+    Table,
+    Object(reset_sim::ObjectId),
+    /// The robot arm and gripper, or the human forearm and hand.
+    Manipulator,
+}
+
+const MANIPULATOR_CODE: u32 = 0xFFFF;
+
+fn encode_id(code: u32) -> [u8; 3] {
+    [(code & 0xFF) as u8, ((code >> 8) & 0xFF) as u8, 0]
+}
+
+fn flat_paint(c: [u8; 3]) -> Paint<'static> {
+    let mut p = Paint {
+        anti_alias: false,
+        ..Paint::default()
+    };
+    p.set_color_rgba8(c[0], c[1], c[2], 255);
+    p
+}
+
+/// The outline an object is seen with from above (what `render` fills first for it).
+fn silhouette(o: &Object) -> Path {
+    match o.kind {
+        ObjectKind::Carrot => carrot_body(),
+        ObjectKind::Banana => banana_body(),
+        _ => footprint(&o.spec.shape),
+    }
 }
 
 fn pose_ts(p: &Pose) -> Transform {
@@ -244,6 +279,7 @@ impl Renderer {
             static_key: Vec::new(),
             textures,
             light,
+            flat: None,
         }
     }
 
@@ -326,8 +362,14 @@ impl Renderer {
     }
 
     fn fill(&mut self, path: &Path, paint: &Paint, ts: Transform) {
-        self.canvas
-            .fill_path(path, paint, FillRule::Winding, ts, None);
+        match self.flat {
+            Some(c) => self
+                .canvas
+                .fill_path(path, &flat_paint(c), FillRule::Winding, ts, None),
+            None => self
+                .canvas
+                .fill_path(path, paint, FillRule::Winding, ts, None),
+        }
     }
 
     fn stroke(&mut self, path: &Path, color: [u8; 3], width: f32, ts: Transform) {
@@ -336,8 +378,49 @@ impl Renderer {
             line_cap: LineCap::Round,
             ..Stroke::default()
         };
-        self.canvas
-            .stroke_path(path, &solid(color, 255), &stroke, ts, None);
+        let paint = match self.flat {
+            Some(c) => flat_paint(c),
+            None => solid(color, 255),
+        };
+        self.canvas.stroke_path(path, &paint, &stroke, ts, None);
+    }
+
+    /// The object-id buffer of a scene: for every pixel, what is seen there from above.
+    /// Drawn with the same geometry as [`Renderer::render`] (object silhouettes in z-order,
+    /// then the manipulator), without anti-aliasing. Ground-truth point tracks use it for
+    /// visibility.
+    pub fn render_ids(&mut self, scene: &Scene) -> Vec<PixelOwner> {
+        let cam = self.camera.transform();
+        let saved = std::mem::replace(
+            &mut self.canvas,
+            Pixmap::new(self.camera.width, self.camera.height).expect("non-zero size"),
+        );
+        for id in scene.draw_order() {
+            if scene.is_hidden(id) {
+                continue;
+            }
+            let o = scene.object(id);
+            let ts = cam.pre_concat(pose_ts(&o.pose));
+            self.canvas.fill_path(
+                &silhouette(o),
+                &flat_paint(encode_id(id as u32 + 1)),
+                FillRule::Winding,
+                ts,
+                None,
+            );
+        }
+        self.flat = Some(encode_id(MANIPULATOR_CODE));
+        self.draw_manipulator(scene, cam);
+        self.flat = None;
+        let ids = std::mem::replace(&mut self.canvas, saved);
+        ids.pixels()
+            .iter()
+            .map(|p| match p.red() as u32 | (p.green() as u32) << 8 {
+                0 => PixelOwner::Table,
+                MANIPULATOR_CODE => PixelOwner::Manipulator,
+                code => PixelOwner::Object(code as usize - 1),
+            })
+            .collect()
     }
 
     fn draw_object(&mut self, o: &Object, cam: Transform, lifted: bool) {
@@ -348,11 +431,7 @@ impl Renderer {
         if o.spec.height > 0.0 {
             let off = 0.12 * o.spec.height + if lifted { 0.02 } else { 0.0 };
             let shadow_ts = cam.pre_translate(off, -off).pre_concat(pose_ts(&o.pose));
-            let path = match kind {
-                ObjectKind::Carrot => carrot_body(),
-                ObjectKind::Banana => banana_body(),
-                _ => footprint(&o.spec.shape),
-            };
+            let path = silhouette(o);
             self.fill(&path, &solid([30, 20, 10], 60), shadow_ts);
         }
         // The texture shader borrows `textures` while we draw on `canvas`: disjoint fields.
@@ -869,6 +948,44 @@ mod tests {
         let (u, v) = r.camera().world_to_pixel(cup.x, cup.y);
         let px = f.pixel(u as u32, v as u32);
         assert!(px[2] > px[0] + 60, "cup centre pixel {px:?} is not blue");
+    }
+
+    #[test]
+    fn id_buffer_agrees_with_the_scene() {
+        let spec = reset_sim::EpisodeSpec {
+            task: TaskId::RevealBlock,
+            start: reset_sim::Start::Ood("under_cup".into()),
+            seed: 4,
+        };
+        let ep = Episode::build(&spec, Embodiment::Robot).unwrap();
+        let mut r = Renderer::new(224, 224);
+        let ids = r.render_ids(&ep.scene);
+        let at = |x: f32, y: f32| {
+            let (u, v) = r.camera().world_to_pixel(x, y);
+            ids[v as usize * 224 + u as usize]
+        };
+        let cup = ep.scene.find(ObjectKind::Cup).unwrap();
+        let block = ep.scene.find(ObjectKind::Block).unwrap();
+        let bx = ep.scene.find(ObjectKind::Box).unwrap();
+        let c = ep.scene.object(cup).pose;
+        assert_eq!(
+            at(c.x, c.y),
+            PixelOwner::Object(cup),
+            "the cup covers the block"
+        );
+        assert!(
+            !ids.contains(&PixelOwner::Object(block)),
+            "a hidden block owns no pixel"
+        );
+        let b = ep.scene.object(bx).pose;
+        let (cx, cy) = b.transform_point(0.07, 0.07);
+        assert_eq!(at(cx, cy), PixelOwner::Object(bx));
+        let h = ep.scene.hand().pose;
+        assert_eq!(at(h.x, h.y), PixelOwner::Manipulator);
+        assert_eq!(at(-0.29, 0.29), PixelOwner::Table);
+        // The colour render is unaffected by id rendering.
+        let before = Renderer::new(224, 224).render(&ep.scene);
+        assert_eq!(r.render(&ep.scene), before);
     }
 
     #[test]
