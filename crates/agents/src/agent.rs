@@ -1,7 +1,7 @@
 //! The agent interface and the primitive-driven scripted agents.
 
 use reset_sim::primitive::{MotionStyle, Primitive, PrimitiveExecutor, PrimitiveOutcome};
-use reset_sim::{play, Action, Episode, Scene, SimRng};
+use reset_sim::{play, Action, Embodiment, Episode, Grip, Manipulator, Scene, SimRng};
 
 /// Anything that acts on an episode step by step. `act` returns `None` when the agent is done.
 pub trait Agent {
@@ -63,6 +63,18 @@ impl ScriptedAgent {
         Self::human(reset_sim::rng::derive_seed(spec.seed, "human", 0))
     }
 
+    /// A person takes their hand back once the scene is arranged, so that the video ends on
+    /// an unoccluded anchor state; the robot simply stops.
+    fn withdraw(&self, ep: &Episode) -> Option<Action> {
+        if self.role != Role::Human {
+            return None;
+        }
+        let home = Manipulator::new(Embodiment::Human).pose;
+        let h = ep.scene.hand().pose;
+        (h.distance_to(home.x, home.y) > 0.01)
+            .then(|| Action::new(home.x, home.y, home.theta, Grip::Open))
+    }
+
     fn next_primitive(&mut self, ep: &Episode) -> Option<Primitive> {
         let task = ep.task();
         match self.role {
@@ -97,10 +109,14 @@ impl Agent for ScriptedAgent {
                 self.done.push(ex.outcome(&ep.scene));
                 self.executor = None;
             }
-            if self.done.len() >= self.max_primitives {
-                return None;
-            }
-            let p = self.next_primitive(ep)?;
+            let next = if self.done.len() >= self.max_primitives {
+                None
+            } else {
+                self.next_primitive(ep)
+            };
+            let Some(p) = next else {
+                return self.withdraw(ep);
+            };
             match PrimitiveExecutor::new(&ep.scene, p, &self.style) {
                 Ok(ex) => self.executor = Some(ex),
                 Err(why) => {
