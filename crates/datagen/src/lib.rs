@@ -14,6 +14,8 @@
 //! evaluation only: no learner may read them. Same seed ⇒ byte-identical datasets. Each dataset
 //! is written atomically, so an interrupted generation resumes by skipping finished datasets.
 
+pub mod gt_tracks;
+
 use reset_agents::{run_episode, Agent, PlayAgent, RunOptions, ScriptedAgent};
 use reset_dataset::{
     Column, DatasetSpec, Dtype, EpisodeRecord, FeatureInfo, LeRobotDataset, LeRobotWriter,

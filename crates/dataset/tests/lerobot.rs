@@ -210,6 +210,7 @@ fn reads_a_dataset_written_by_lerobot() {
 }
 
 #[test]
+#[cfg(not(feature = "ffmpeg"))]
 fn av1_dataset_reads_rows_and_says_why_frames_fail() {
     let ds = LeRobotDataset::open(&fixture("lerobot_v3_av1")).unwrap();
     assert_eq!(ds.episode(0).unwrap().len(), 12);
@@ -221,6 +222,18 @@ fn av1_dataset_reads_rows_and_says_why_frames_fail() {
         err.to_lowercase().contains("av1") && err.contains("file-000.mp4"),
         "{err}"
     );
+}
+
+#[test]
+#[cfg(feature = "ffmpeg")]
+fn av1_dataset_written_by_lerobot_reads_with_ffmpeg() {
+    let ds = LeRobotDataset::open(&fixture("lerobot_v3_av1")).unwrap();
+    for k in 0..2 {
+        let frames = ds.frames(k, "observation.images.top").unwrap();
+        assert_eq!(frames.len(), 12);
+        assert_eq!(frames[0].len(), 64 * 64 * 3);
+    }
+    validate(&ds).unwrap();
 }
 
 fn copy_dir(from: &Path, to: &Path) {

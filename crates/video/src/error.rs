@@ -39,8 +39,16 @@ pub enum VideoError {
         /// The file concerned.
         path: PathBuf,
     },
-    /// The video track uses a codec this build cannot decode (only H.264 'avc1' is built in).
-    #[error("{}: codec {codec} not supported without the `ffmpeg` feature", path.display())]
+    /// The video track uses a codec this build cannot decode (only 8-bit 4:2:0 H.264 'avc1' is
+    /// built in; the `ffmpeg` feature adds AV1, HEVC, VP9, VP8 and every H.264).
+    #[cfg_attr(
+        not(feature = "ffmpeg"),
+        error("{}: codec {codec} not supported without the `ffmpeg` feature", path.display())
+    )]
+    #[cfg_attr(
+        feature = "ffmpeg",
+        error("{}: codec {codec} not supported (not even with the `ffmpeg` feature)", path.display())
+    )]
     UnsupportedCodec {
         /// The file concerned.
         path: PathBuf,
@@ -105,6 +113,17 @@ pub enum VideoError {
         /// What went wrong.
         reason: String,
     },
+    /// libavcodec or libswscale (the `ffmpeg` feature) failed: no decoder for the codec, a
+    /// corrupt bitstream, or pictures that do not match the container (count or size).
+    #[error("{}: ffmpeg {codec} decoding failed: {reason}", path.display())]
+    Ffmpeg {
+        /// The file being read.
+        path: PathBuf,
+        /// The codec's short name ("av1", "h264", …).
+        codec: String,
+        /// What went wrong (libav*'s message where it gave one).
+        reason: String,
+    },
 }
 
 impl VideoError {
@@ -121,7 +140,8 @@ impl VideoError {
             | Self::OddDimensions { path, .. }
             | Self::InvalidArgument { path, .. }
             | Self::Encode { path, .. }
-            | Self::Decode { path, .. } => path,
+            | Self::Decode { path, .. }
+            | Self::Ffmpeg { path, .. } => path,
         }
     }
 

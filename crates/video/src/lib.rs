@@ -33,15 +33,20 @@
 //! # Ok(()) }
 //! ```
 //!
-//! TODO(ffmpeg feature): an optional `ffmpeg` cargo feature using `ffmpeg-next` with Debian's
-//! `libavcodec-dev`/`libavformat-dev`/`libswscale-dev` will add AV1 (LeRobot's default codec,
-//! `av01` sample entries) and other codecs. Without it, such files give
-//! [`VideoError::UnsupportedCodec`] ("codec av1 not supported without the `ffmpeg` feature").
+//! **Other codecs** (cargo feature `ffmpeg`, off by default): decodes AV1 (LeRobot's default
+//! codec, 'av01' sample entries), HEVC, VP9, VP8 and H.264 of any profile through the system's
+//! libavcodec and libswscale (`ffmpeg-next`; Debian: `libavcodec-dev`, `libavformat-dev`,
+//! `libavutil-dev`, `libswscale-dev`, `pkg-config`, `libclang-dev`), with the same container
+//! parsing, timestamps and errors; see the `ffmpeg` module (only in builds with the feature). Without
+//! it, such files give [`VideoError::UnsupportedCodec`] ("codec av1 not supported without the
+//! `ffmpeg` feature").
 
 #![warn(missing_docs)]
 
 mod avc;
 mod error;
+#[cfg(feature = "ffmpeg")]
+pub mod ffmpeg;
 mod reader;
 mod writer;
 pub mod yuv;
@@ -55,7 +60,8 @@ pub use writer::{write_mp4, EncodeSettings, Mp4Writer};
 /// What a video file holds, as `ffprobe` would describe it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VideoInfo {
-    /// Codec short name as ffmpeg spells it: always `"h264"` for files this crate reads.
+    /// Codec short name as ffmpeg spells it: `"h264"`, and with the `ffmpeg` feature also
+    /// `"av1"`, `"hevc"`, `"vp9"` or `"vp8"`.
     pub codec: String,
     /// Frame width in pixels.
     pub width: u32,
@@ -65,7 +71,8 @@ pub struct VideoInfo {
     pub fps: f32,
     /// Number of frames.
     pub frames: usize,
-    /// Pixel format as ffmpeg spells it: `"yuv420p"`.
+    /// Pixel format as ffmpeg spells it: `"yuv420p"` (with the `ffmpeg` feature also e.g.
+    /// `"yuv420p10le"`, `"yuv444p"`, or `"unknown"` when the sample entry does not say).
     pub pix_fmt: String,
     /// Duration in seconds (sum of the frame durations, `frames / fps`).
     pub duration_s: f32,

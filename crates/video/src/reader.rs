@@ -1,4 +1,8 @@
-//! Probing and decoding H.264 MP4 files: [`probe_mp4`], [`read_mp4`], [`read_mp4_range`].
+//! Probing and decoding MP4 files: [`probe_mp4`], [`read_mp4`], [`read_mp4_range`].
+//!
+//! 8-bit 4:2:0 H.264 ('avc1') is decoded by the built-in OpenH264; with the `ffmpeg` feature
+//! every other codec (AV1 'av01', HEVC, VP9, other H.264 profiles) goes to libavcodec
+//! (the `ffmpeg` module), fed the same samples with the same timestamps.
 //!
 //! The container is parsed with the `mp4` crate; the sample table (offsets, sizes, decode and
 //! presentation times, sync samples) is rebuilt here from the 'stbl' boxes and checked against
@@ -29,16 +33,35 @@ struct Sample {
     is_sync: bool,
 }
 
-/// An opened, validated H.264 video track.
+/// An opened, validated video track.
 struct Track {
     path: PathBuf,
     file: File,
     info: VideoInfo,
     timescale: u32,
     samples: Vec<Sample>,
+    /// What the built-in OpenH264 decoder needs; `None` if it cannot decode this track.
+    h264: Option<H264Params>,
+    /// What libavcodec needs; `None` if the track's sample entry is not one it is given.
+    #[cfg(feature = "ffmpeg")]
+    libav: Option<crate::ffmpeg::Stream>,
+}
+
+/// Parameters of an 8-bit 4:2:0 H.264 'avc1' track for OpenH264.
+struct H264Params {
     /// SPS then PPS NAL units from 'avcC'.
     param_sets: Vec<Vec<u8>>,
     length_size: usize,
+}
+
+/// Which decoder a read uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Backend {
+    /// OpenH264 for the H.264 it can decode, libavcodec (feature `ffmpeg`) for everything else.
+    Auto,
+    /// libavcodec for every codec, H.264 included.
+    #[cfg(feature = "ffmpeg")]
+    Libav,
 }
 
 /// Reads the container only (no decoding): codec, size, frame rate, frame count, duration.
@@ -51,7 +74,10 @@ struct Track {
 /// [`VideoError::NotFound`] if the file does not exist, [`VideoError::Corrupt`] if it is
 /// truncated or not a consistent MP4, [`VideoError::NoVideoTrack`], and
 /// [`VideoError::UnsupportedCodec`] for a video track that is not H.264 'avc1' (e.g. AV1
-/// `av01`, LeRobot's default codec) or not 8-bit 4:2:0.
+/// `av01`, LeRobot's default codec) or not 8-bit 4:2:0. With the `ffmpeg` feature, AV1
+/// ('av01'), HEVC ('hvc1'/'hev1'), VP9 ('vp09'), VP8 ('vp08') and every H.264 ('avc1'/'avc3')
+/// are probed too; `pix_fmt` then comes from the codec configuration box ('av1C', 'hvcC',
+/// 'vpcC', the SPS in 'avcC').
 pub fn probe_mp4(path: &Path) -> Result<VideoInfo, VideoError> {
     Ok(Track::open(path)?.info)
 }
@@ -59,15 +85,17 @@ pub fn probe_mp4(path: &Path) -> Result<VideoInfo, VideoError> {
 /// Decodes every frame to RGB24 (`width * height * 3` bytes each, row-major), in presentation
 /// order. Colour conversion: BT.601 limited range (see [`crate::yuv`]).
 ///
+/// With the `ffmpeg` feature, tracks OpenH264 cannot decode (AV1, HEVC, VP9, H.264 other than
+/// 8-bit 4:2:0) are decoded by libavcodec and converted by libswscale (see the `ffmpeg` module);
+/// 8-bit 4:2:0 H.264 still goes through OpenH264, so its frames are the same in both builds.
+///
 /// # Errors
 ///
 /// Those of [`probe_mp4`], and [`VideoError::Decode`] if the H.264 stream is corrupt or the
-/// decoder's pictures do not match the container (count or size).
+/// decoder's pictures do not match the container (count or size); with libavcodec,
+/// [`VideoError::Ffmpeg`] for what it reports.
 pub fn read_mp4(path: &Path) -> Result<(VideoInfo, Vec<Vec<u8>>), VideoError> {
-    let mut track = Track::open(path)?;
-    let n = track.samples.len();
-    let frames = track.decode(0, n, |_| true)?;
-    Ok((track.info, frames))
+    read(path, None, Backend::Auto)
 }
 
 /// Decodes the frames whose presentation timestamps lie in `[from_s, to_s)` (seconds), in
@@ -87,6 +115,21 @@ pub fn read_mp4_range(
     from_s: f32,
     to_s: f32,
 ) -> Result<(VideoInfo, Vec<Vec<u8>>), VideoError> {
+    read(path, Some((from_s, to_s)), Backend::Auto)
+}
+
+/// [`read_mp4`] (`range` `None`) or [`read_mp4_range`] with the given decoder.
+pub(crate) fn read(
+    path: &Path,
+    range: Option<(f32, f32)>,
+    backend: Backend,
+) -> Result<(VideoInfo, Vec<Vec<u8>>), VideoError> {
+    let Some((from_s, to_s)) = range else {
+        let mut track = Track::open(path)?;
+        let n = track.samples.len();
+        let frames = track.decode(0, n, |_| true, backend)?;
+        return Ok((track.info, frames));
+    };
     if !from_s.is_finite() || !to_s.is_finite() {
         return Err(VideoError::InvalidArgument {
             path: path.to_path_buf(),
@@ -112,7 +155,7 @@ pub fn read_mp4_range(
         .rev()
         .find(|&i| track.samples[i].is_sync)
         .unwrap_or(0);
-    let frames = track.decode(start, last + 1, wanted)?;
+    let frames = track.decode(start, last + 1, wanted, backend)?;
     Ok((track.info, frames))
 }
 
@@ -144,29 +187,21 @@ impl Track {
             .ok_or_else(|| VideoError::NoVideoTrack {
                 path: path.to_path_buf(),
             })?;
-        let Some(avc1) = trak.mdia.minf.stbl.stsd.avc1.as_ref() else {
-            let fourcc = video_sample_entry(&file, len);
-            return Err(VideoError::UnsupportedCodec {
-                path: path.to_path_buf(),
-                codec: codec_name(fourcc),
-            });
-        };
-        let avcc = &avc1.avcc;
-        let (Some(sps), Some(pps)) = (
-            avcc.sequence_parameter_sets.first(),
-            avcc.picture_parameter_sets.first(),
-        ) else {
-            return Err(VideoError::corrupt(path, "avcC box lacks an SPS or PPS"));
-        };
-        let pix_fmt = sps_pix_fmt(&sps.bytes)
-            .ok_or_else(|| VideoError::corrupt(path, "unreadable SPS in avcC"))?;
-        if pix_fmt != "yuv420p" {
-            return Err(VideoError::UnsupportedCodec {
-                path: path.to_path_buf(),
-                codec: format!("h264 ({pix_fmt})"),
-            });
-        }
-        let param_sets = vec![sps.bytes.clone(), pps.bytes.clone()];
+        // The 'avc1' entry as the `mp4` crate parsed it: size, SPS, PPS, NAL length size.
+        let avc1 = trak.mdia.minf.stbl.stsd.avc1.as_ref().map(|avc1| {
+            let avcc = &avc1.avcc;
+            AvcEntry {
+                width: u32::from(avc1.width),
+                height: u32::from(avc1.height),
+                sps: avcc
+                    .sequence_parameter_sets
+                    .first()
+                    .map(|p| p.bytes.clone()),
+                pps: avcc.picture_parameter_sets.first().map(|p| p.bytes.clone()),
+                length_size: usize::from(avcc.length_size_minus_one & 3) + 1,
+            }
+        });
+        let codec = CodecSetup::new(path, &file, len, avc1)?;
         let timescale = trak.mdia.mdhd.timescale;
         if timescale == 0 {
             return Err(VideoError::corrupt(path, "media timescale is 0"));
@@ -226,12 +261,12 @@ impl Track {
             0.0
         };
         let info = VideoInfo {
-            codec: "h264".into(),
-            width: u32::from(avc1.width),
-            height: u32::from(avc1.height),
+            codec: codec.name,
+            width: codec.width,
+            height: codec.height,
             fps,
             frames,
-            pix_fmt: pix_fmt.into(),
+            pix_fmt: codec.pix_fmt,
             duration_s,
         };
         if info.width == 0 || info.height == 0 || info.width % 2 == 1 || info.height % 2 == 1 {
@@ -246,14 +281,59 @@ impl Track {
             info,
             timescale,
             samples,
-            param_sets,
-            length_size: usize::from(avcc.length_size_minus_one & 3) + 1,
+            h264: codec.h264,
+            #[cfg(feature = "ffmpeg")]
+            libav: codec.libav,
         })
     }
 
-    /// Decodes samples `start..end` (decode order) and returns, in presentation order, the RGB
-    /// frames whose presentation time satisfies `keep`.
+    /// Reads sample `i`'s coded bytes into `buf`.
+    fn read_sample(&mut self, i: usize, buf: &mut Vec<u8>) -> Result<(), VideoError> {
+        let s = self.samples[i];
+        buf.resize(s.size as usize, 0);
+        self.file
+            .seek(SeekFrom::Start(s.offset))
+            .and_then(|_| self.file.read_exact(buf))
+            .map_err(|e| VideoError::io(&self.path, "read sample", e))
+    }
+
+    /// Decodes samples `start..end` (decode order) with `backend` and returns, in presentation
+    /// order, the RGB frames whose presentation time satisfies `keep`.
     fn decode(
+        &mut self,
+        start: usize,
+        end: usize,
+        keep: impl Fn(i64) -> bool,
+        backend: Backend,
+    ) -> Result<Vec<Vec<u8>>, VideoError> {
+        if backend == Backend::Auto && self.h264.is_some() {
+            return self.decode_openh264(start, end, keep);
+        }
+        #[cfg(feature = "ffmpeg")]
+        if let Some(stream) = self.libav.take() {
+            let (w, h) = (self.info.width, self.info.height);
+            let pts: Vec<i64> = self.samples[start..end].iter().map(|s| s.pts).collect();
+            let path = self.path.clone();
+            let result = crate::ffmpeg::decode(
+                &path,
+                &stream,
+                (w, h),
+                start,
+                &pts,
+                |k, buf| self.read_sample(start + k, buf),
+                &keep,
+            );
+            self.libav = Some(stream);
+            return result;
+        }
+        Err(VideoError::UnsupportedCodec {
+            path: self.path.clone(),
+            codec: self.info.codec.clone(),
+        })
+    }
+
+    /// [`Track::decode`] with OpenH264 (`self.h264` must be set).
+    fn decode_openh264(
         &mut self,
         start: usize,
         end: usize,
@@ -264,10 +344,14 @@ impl Track {
             path: path.clone(),
             reason,
         };
-        let samples = &self.samples[start..end];
+        let Some(params) = self.h264.as_ref() else {
+            return Err(decode_error("not an 8-bit 4:2:0 H.264 track".into()));
+        };
+        let (param_sets, length_size) = (params.param_sets.clone(), params.length_size);
+        let n = end - start;
         // The decoder emits pictures in presentation order: the k-th picture is the decoded
         // sample with the k-th smallest presentation time.
-        let mut order: Vec<i64> = samples.iter().map(|s| s.pts).collect();
+        let mut order: Vec<i64> = self.samples[start..end].iter().map(|s| s.pts).collect();
         order.sort_unstable();
         let (w, h) = (self.info.width as usize, self.info.height as usize);
 
@@ -316,19 +400,15 @@ impl Track {
             out.push(rgb);
             Ok(())
         };
-        for (k, s) in samples.iter().enumerate() {
-            raw.resize(s.size as usize, 0);
-            self.file
-                .seek(SeekFrom::Start(s.offset))
-                .and_then(|_| self.file.read_exact(&mut raw))
-                .map_err(|e| VideoError::io(&self.path, "read sample", e))?;
+        for k in 0..n {
+            self.read_sample(start + k, &mut raw)?;
             annex_b.clear();
             if k == 0 {
-                for ps in &self.param_sets {
+                for ps in &param_sets {
                     avc::push_annex_b(ps, &mut annex_b);
                 }
             }
-            avc::avcc_to_annex_b(&raw, self.length_size, &mut annex_b).map_err(|e| {
+            avc::avcc_to_annex_b(&raw, length_size, &mut annex_b).map_err(|e| {
                 VideoError::corrupt(&self.path, format!("sample {}: {e}", start + k))
             })?;
             match decoder.decode(&annex_b) {
@@ -343,14 +423,212 @@ impl Track {
         for pic in &rest {
             convert(pic, &mut emitted)?;
         }
-        if emitted != samples.len() {
+        if emitted != n {
             return Err(decode_error(format!(
-                "{} samples decoded to {emitted} pictures",
-                samples.len()
+                "{n} samples decoded to {emitted} pictures"
             )));
         }
         Ok(out)
     }
+}
+
+/// The 'avc1' sample entry as the `mp4` crate parsed it.
+struct AvcEntry {
+    width: u32,
+    height: u32,
+    sps: Option<Vec<u8>>,
+    pps: Option<Vec<u8>>,
+    length_size: usize,
+}
+
+/// What the video track's sample entry says: codec, pixel format, frame size, and how to
+/// decode it.
+struct CodecSetup {
+    name: String,
+    pix_fmt: String,
+    width: u32,
+    height: u32,
+    h264: Option<H264Params>,
+    #[cfg(feature = "ffmpeg")]
+    libav: Option<crate::ffmpeg::Stream>,
+}
+
+impl CodecSetup {
+    /// Checks that this build can decode the track: 8-bit 4:2:0 H.264 always (OpenH264);
+    /// with the `ffmpeg` feature, whatever sample entry libavcodec is given.
+    fn new(path: &Path, file: &File, len: u64, avc1: Option<AvcEntry>) -> Result<Self, VideoError> {
+        #[cfg(feature = "ffmpeg")]
+        let entry = video_sample_entry(file, len);
+        #[cfg(feature = "ffmpeg")]
+        let libav = entry.as_ref().and_then(crate::ffmpeg::Stream::for_entry);
+        if let Some(avc1) = avc1 {
+            let (Some(sps), Some(pps)) = (avc1.sps, avc1.pps) else {
+                return Err(VideoError::corrupt(path, "avcC box lacks an SPS or PPS"));
+            };
+            let pix_fmt = sps_pix_fmt(&sps)
+                .ok_or_else(|| VideoError::corrupt(path, "unreadable SPS in avcC"))?;
+            let h264 = (pix_fmt == "yuv420p").then(|| H264Params {
+                param_sets: vec![sps, pps],
+                length_size: avc1.length_size,
+            });
+            #[cfg(feature = "ffmpeg")]
+            let decodable = h264.is_some() || libav.is_some();
+            #[cfg(not(feature = "ffmpeg"))]
+            let decodable = h264.is_some();
+            if !decodable {
+                return Err(VideoError::UnsupportedCodec {
+                    path: path.to_path_buf(),
+                    codec: format!("h264 ({pix_fmt})"),
+                });
+            }
+            return Ok(Self {
+                name: "h264".into(),
+                pix_fmt: pix_fmt.into(),
+                width: avc1.width,
+                height: avc1.height,
+                h264,
+                #[cfg(feature = "ffmpeg")]
+                libav,
+            });
+        }
+        #[cfg(feature = "ffmpeg")]
+        if let (Some(entry), Some(libav)) = (&entry, libav) {
+            let (width, height) = entry
+                .dimensions()
+                .ok_or_else(|| VideoError::corrupt(path, "video sample entry is too short"))?;
+            return Ok(Self {
+                name: libav.name().into(),
+                pix_fmt: entry.pix_fmt(),
+                width,
+                height,
+                h264: None,
+                libav: Some(libav),
+            });
+        }
+        Err(VideoError::UnsupportedCodec {
+            path: path.to_path_buf(),
+            codec: codec_name(video_sample_entry(file, len).map(|e| e.fourcc)),
+        })
+    }
+}
+
+/// The first sample entry of the first video track, as stored in the file.
+#[derive(Debug, Clone)]
+pub(crate) struct SampleEntry {
+    /// The entry's box type ('avc1', 'av01', 'hvc1', …).
+    pub(crate) fourcc: [u8; 4],
+    /// The entry's body (after its 8-byte box header).
+    body: Vec<u8>,
+}
+
+/// Bytes of a visual sample entry's fixed fields (ISO/IEC 14496-12 `VisualSampleEntry`),
+/// after which its child boxes ('avcC', 'av1C', 'colr', …) follow.
+const VISUAL_ENTRY_FIELDS: usize = 78;
+
+#[cfg_attr(not(feature = "ffmpeg"), allow(dead_code))]
+impl SampleEntry {
+    /// Width and height from the visual sample entry's fixed fields.
+    pub(crate) fn dimensions(&self) -> Option<(u32, u32)> {
+        let w = u16::from_be_bytes(self.body.get(24..26)?.try_into().ok()?);
+        let h = u16::from_be_bytes(self.body.get(26..28)?.try_into().ok()?);
+        Some((u32::from(w), u32::from(h)))
+    }
+
+    /// The body of the child box `t` (e.g. the codec configuration record 'av1C').
+    pub(crate) fn child(&self, t: &[u8; 4]) -> Option<&[u8]> {
+        child(self.body.get(VISUAL_ENTRY_FIELDS..)?, t)
+    }
+
+    /// The pixel format the codec configuration box declares, as ffmpeg spells it, or
+    /// `"unknown"`.
+    pub(crate) fn pix_fmt(&self) -> String {
+        let fmt = match &self.fourcc {
+            b"av01" => self.child(b"av1C").and_then(av1c_pix_fmt),
+            b"hvc1" | b"hev1" => self.child(b"hvcC").and_then(hvcc_pix_fmt),
+            b"vp09" => self.child(b"vpcC").and_then(vpcc_pix_fmt),
+            b"avc1" | b"avc3" => self
+                .child(b"avcC")
+                .and_then(avcc_first_sps)
+                .and_then(sps_pix_fmt)
+                .map(str::to_owned),
+            b"vp08" => Some("yuv420p".to_owned()),
+            _ => None,
+        };
+        fmt.unwrap_or_else(|| "unknown".into())
+    }
+}
+
+/// ffmpeg's name of a planar YUV (or gray) format of `depth` bits with the given chroma
+/// subsampling.
+#[cfg_attr(not(feature = "ffmpeg"), allow(dead_code))]
+fn yuv_pix_fmt(monochrome: bool, sub_x: bool, sub_y: bool, depth: u8) -> Option<String> {
+    let base = match (monochrome, sub_x, sub_y) {
+        (true, _, _) => "gray",
+        (false, true, true) => "yuv420p",
+        (false, true, false) => "yuv422p",
+        (false, false, false) => "yuv444p",
+        (false, false, true) => "yuv440p",
+    };
+    Some(match depth {
+        8 => base.to_owned(),
+        10 | 12 => format!("{base}{depth}le"),
+        _ => return None,
+    })
+}
+
+/// Pixel format from an 'av1C' record (AV1 codec configuration, AV1-ISOBMFF §2.3).
+#[cfg_attr(not(feature = "ffmpeg"), allow(dead_code))]
+fn av1c_pix_fmt(av1c: &[u8]) -> Option<String> {
+    let &[marker, _profile_level, b, ..] = av1c else {
+        return None;
+    };
+    if marker != 0x81 {
+        return None;
+    }
+    let bit = |n: u8| b & (1 << n) != 0;
+    let depth = match (bit(6), bit(5)) {
+        (false, _) => 8,
+        (true, false) => 10,
+        (true, true) => 12,
+    };
+    yuv_pix_fmt(bit(4), bit(3), bit(2), depth)
+}
+
+/// Pixel format from an 'hvcC' record (HEVC decoder configuration, ISO/IEC 14496-15 §8.3.3).
+#[cfg_attr(not(feature = "ffmpeg"), allow(dead_code))]
+fn hvcc_pix_fmt(hvcc: &[u8]) -> Option<String> {
+    let chroma = hvcc.get(16)? & 3;
+    let depth = (hvcc.get(17)? & 7) + 8;
+    let (mono, sx, sy) = match chroma {
+        0 => (true, true, true),
+        1 => (false, true, true),
+        2 => (false, true, false),
+        _ => (false, false, false),
+    };
+    yuv_pix_fmt(mono, sx, sy, depth)
+}
+
+/// Pixel format from a 'vpcC' box (VP codec configuration, version 1: a full box).
+#[cfg_attr(not(feature = "ffmpeg"), allow(dead_code))]
+fn vpcc_pix_fmt(vpcc: &[u8]) -> Option<String> {
+    let b = *vpcc.get(6)?;
+    let (depth, chroma) = (b >> 4, (b >> 1) & 7);
+    let (sx, sy) = match chroma {
+        0 | 1 => (true, true),
+        2 => (true, false),
+        _ => (false, false),
+    };
+    yuv_pix_fmt(false, sx, sy, depth)
+}
+
+/// The first SPS NAL unit of an 'avcC' record.
+#[cfg_attr(not(feature = "ffmpeg"), allow(dead_code))]
+fn avcc_first_sps(avcc: &[u8]) -> Option<&[u8]> {
+    if avcc.get(5)? & 0x1f == 0 {
+        return None;
+    }
+    let n = usize::from(u16::from_be_bytes(avcc.get(6..8)?.try_into().ok()?));
+    avcc.get(8..8 + n)
 }
 
 /// The sample-table boxes of a track, copied out of the `mp4` crate's (unnameable) box types.
@@ -512,9 +790,9 @@ fn codec_name(fourcc: Option<[u8; 4]>) -> String {
     }
 }
 
-/// The four-cc of the first sample entry of the first video track (moov/trak/mdia/minf/stbl/
-/// stsd), read directly, since the `mp4` crate keeps only the entries it understands.
-fn video_sample_entry(mut file: &File, len: u64) -> Option<[u8; 4]> {
+/// The first sample entry of the first video track (moov/trak/mdia/minf/stbl/stsd), read
+/// directly, since the `mp4` crate keeps only the entries it understands.
+fn video_sample_entry(mut file: &File, len: u64) -> Option<SampleEntry> {
     file.seek(SeekFrom::Start(0)).ok()?;
     let mut pos = 0u64;
     while pos + 8 <= len {
@@ -545,7 +823,12 @@ fn video_sample_entry(mut file: &File, len: u64) -> Option<[u8; 4]> {
                         return None;
                     }
                     let stsd = child(child(child(mdia, b"minf")?, b"stbl")?, b"stsd")?;
-                    stsd.get(12..16)?.try_into().ok()
+                    // Full-box header and entry count, then the first entry.
+                    let (fourcc, body) = boxes(stsd.get(8..)?).next()?;
+                    Some(SampleEntry {
+                        fourcc,
+                        body: body.to_vec(),
+                    })
                 });
         }
         pos += size;
@@ -763,6 +1046,62 @@ mod tests {
         buf.extend_from_slice(b"moov");
         let found: Vec<_> = boxes(&buf).map(|(t, b)| (t, b.len())).collect();
         assert_eq!(found, vec![(*b"free", 4)]);
+    }
+
+    #[test]
+    fn sample_entries_of_the_fixtures() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+        for (name, fourcc, config) in [
+            ("lerobot_av1.mp4", b"av01", b"av1C"),
+            ("lerobot_h264.mp4", b"avc1", b"avcC"),
+        ] {
+            let file = File::open(dir.join(name)).expect("fixture");
+            let len = file.metadata().expect("stat").len();
+            let entry = video_sample_entry(&file, len).expect("sample entry");
+            assert_eq!(&entry.fourcc, fourcc);
+            assert_eq!(entry.dimensions(), Some((64, 64)));
+            assert!(entry.child(config).is_some(), "{name}: no config box");
+            assert_eq!(entry.pix_fmt(), "yuv420p");
+        }
+    }
+
+    #[test]
+    fn configuration_record_pixel_formats() {
+        // av1C: marker/version, profile/level, then tier, high_bitdepth, twelve_bit,
+        // monochrome, subsampling x, y, chroma position (the LeRobot fixture's: 0x0c).
+        let av1 = |b: u8| av1c_pix_fmt(&[0x81, 0x00, b, 0x00]);
+        assert_eq!(av1(0x0c).as_deref(), Some("yuv420p"));
+        assert_eq!(av1(0x4c).as_deref(), Some("yuv420p10le"));
+        assert_eq!(av1(0x6c).as_deref(), Some("yuv420p12le"));
+        assert_eq!(av1(0x08).as_deref(), Some("yuv422p"));
+        assert_eq!(av1(0x00).as_deref(), Some("yuv444p"));
+        assert_eq!(av1(0x1c).as_deref(), Some("gray"));
+        assert_eq!(av1c_pix_fmt(&[0x01, 0, 0x0c, 0]), None, "bad marker");
+        // hvcC: chromaFormat in byte 16, bitDepthLumaMinus8 in byte 17.
+        let mut hvcc = [0u8; 23];
+        hvcc[16] = 0xfc | 1;
+        hvcc[17] = 0xf8 | 2;
+        assert_eq!(hvcc_pix_fmt(&hvcc).as_deref(), Some("yuv420p10le"));
+        hvcc[16] = 0xfc | 3;
+        hvcc[17] = 0xf8;
+        assert_eq!(hvcc_pix_fmt(&hvcc).as_deref(), Some("yuv444p"));
+        assert_eq!(hvcc_pix_fmt(&hvcc[..10]), None);
+        // vpcC (full box): profile, level, bitDepth(4) chromaSubsampling(3) fullRange(1).
+        assert_eq!(
+            vpcc_pix_fmt(&[1, 0, 0, 0, 0, 10, 0x82]).as_deref(),
+            Some("yuv420p")
+        );
+        assert_eq!(
+            vpcc_pix_fmt(&[1, 0, 0, 0, 2, 10, 0xa4]).as_deref(),
+            Some("yuv422p10le")
+        );
+        // avcC: version, profile, compatibility, level, length size, SPS count, SPS.
+        let sps = [0x67, 0x42, 0xc0, 0x1e, 0xf4];
+        let mut avcc = vec![1, 0x42, 0xc0, 0x1e, 0xff, 0xe1, 0, 5];
+        avcc.extend_from_slice(&sps);
+        assert_eq!(avcc_first_sps(&avcc), Some(&sps[..]));
+        avcc[5] = 0xe0;
+        assert_eq!(avcc_first_sps(&avcc), None);
     }
 
     #[test]

@@ -100,6 +100,8 @@ fn corrupt_sample_data_is_a_decode_error_not_a_panic() {
     }
 }
 
+/// Without the `ffmpeg` feature AV1 is refused by name; with it, see `tests/ffmpeg.rs`.
+#[cfg(not(feature = "ffmpeg"))]
 #[test]
 fn av1_is_an_unsupported_codec() {
     let path = common::fixture("lerobot_av1.mp4");

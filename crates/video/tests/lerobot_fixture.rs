@@ -5,20 +5,8 @@
 
 mod common;
 
+use common::yellow_centroid;
 use reset_video::{probe_mp4, read_mp4, read_mp4_range};
-
-/// Centroid (x, y) of the yellow pixels, and their count.
-fn yellow_centroid(rgb: &[u8], w: usize) -> (f64, f64, usize) {
-    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
-    for (i, p) in rgb.chunks_exact(3).enumerate() {
-        if p[0] > 170 && p[1] > 140 && p[2] < 110 {
-            sx += (i % w) as f64;
-            sy += (i / w) as f64;
-            n += 1;
-        }
-    }
-    (sx / n.max(1) as f64, sy / n.max(1) as f64, n)
-}
 
 #[test]
 fn probe_matches_the_dataset_metadata() {

@@ -42,3 +42,16 @@ pub fn frames(w: u32, h: u32, n: usize) -> Vec<Vec<u8>> {
         .map(|i| reset_video::synthetic_frame(w, h, i))
         .collect()
 }
+
+/// Centroid (x, y) of the yellow pixels of the LeRobot fixtures' square, and their count.
+pub fn yellow_centroid(rgb: &[u8], w: usize) -> (f64, f64, usize) {
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+    for (i, p) in rgb.chunks_exact(3).enumerate() {
+        if p[0] > 170 && p[1] > 140 && p[2] < 110 {
+            sx += (i % w) as f64;
+            sy += (i / w) as f64;
+            n += 1;
+        }
+    }
+    (sx / n.max(1) as f64, sy / n.max(1) as f64, n)
+}

@@ -1,0 +1,148 @@
+//! Ground-truth point tracks from the simulator: each query point is attached, at the query
+//! frame, to whatever the camera sees there (the table, an object, or the manipulator) in that
+//! thing's own frame, and follows it exactly; it is visible when the object-id buffer shows the
+//! same owner at its new position. Used to test trackers and as their upper bound.
+
+use reset_render::{PixelOwner, Renderer};
+use reset_sim::geometry::Pose;
+use reset_sim::Scene;
+use reset_tracks::{TrackError, Tracks};
+
+#[derive(Debug, Clone, Copy)]
+enum Anchor {
+    Table { x: f32, y: f32 },
+    Object { id: usize, lx: f32, ly: f32 },
+    Manipulator { lx: f32, ly: f32 },
+}
+
+/// Feeds on the scenes of an episode, one per frame.
+pub struct GroundTruthTracker {
+    renderer: Renderer,
+    anchors: Vec<Anchor>,
+    xy: Vec<[f32; 2]>,
+    visible: Vec<bool>,
+    frames: usize,
+}
+
+impl GroundTruthTracker {
+    /// Attach `queries` (pixel coordinates in a `size`×`size` image of `first`) to what they
+    /// show, and record the first frame.
+    pub fn new(first: &Scene, size: u32, queries: &[[f32; 2]]) -> Self {
+        let mut renderer = Renderer::new(size, size);
+        let ids = renderer.render_ids(first);
+        let cam = *renderer.camera();
+        let anchors = queries
+            .iter()
+            .map(|q| {
+                let (x, y) = cam.pixel_to_world(q[0], q[1]);
+                let (u, v) = (
+                    (q[0].max(0.0) as u32).min(size - 1),
+                    (q[1].max(0.0) as u32).min(size - 1),
+                );
+                match ids[(v * size + u) as usize] {
+                    PixelOwner::Table => Anchor::Table { x, y },
+                    PixelOwner::Object(id) => {
+                        let (lx, ly) = first.object(id).pose.inverse_transform_point(x, y);
+                        Anchor::Object { id, lx, ly }
+                    }
+                    PixelOwner::Manipulator => {
+                        let (lx, ly) = first.hand().pose.inverse_transform_point(x, y);
+                        Anchor::Manipulator { lx, ly }
+                    }
+                }
+            })
+            .collect();
+        let mut t = Self {
+            renderer,
+            anchors,
+            xy: Vec::new(),
+            visible: Vec::new(),
+            frames: 0,
+        };
+        t.push(first);
+        t
+    }
+
+    /// Record the next frame.
+    pub fn push(&mut self, scene: &Scene) {
+        let ids = self.renderer.render_ids(scene);
+        let cam = *self.renderer.camera();
+        let (w, h) = (cam.width, cam.height);
+        for a in &self.anchors {
+            let (world, owner): ((f32, f32), PixelOwner) = match *a {
+                Anchor::Table { x, y } => ((x, y), PixelOwner::Table),
+                Anchor::Object { id, lx, ly } => (
+                    scene.object(id).pose.transform_point(lx, ly),
+                    PixelOwner::Object(id),
+                ),
+                Anchor::Manipulator { lx, ly } => (
+                    hand_pose(scene).transform_point(lx, ly),
+                    PixelOwner::Manipulator,
+                ),
+            };
+            let (u, v) = cam.world_to_pixel(world.0, world.1);
+            let inside = u >= 0.0 && v >= 0.0 && u < w as f32 && v < h as f32;
+            let seen = inside && ids[(v as u32 * w + u as u32) as usize] == owner;
+            self.xy.push([u, v]);
+            self.visible.push(seen);
+        }
+        self.frames += 1;
+    }
+
+    pub fn finish(self) -> Result<Tracks, TrackError> {
+        Tracks::new(self.frames, self.anchors.len(), self.xy, self.visible)
+    }
+}
+
+fn hand_pose(scene: &Scene) -> Pose {
+    scene.hand().pose
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use reset_agents::{run_episode, RunOptions, ScriptedAgent};
+    use reset_sim::{Embodiment, Episode, EpisodeSpec, ObjectKind, Start, TaskId};
+
+    #[test]
+    fn points_on_a_dragged_bowl_follow_it_and_table_points_get_covered() {
+        let spec = EpisodeSpec {
+            task: TaskId::CarrotBowl,
+            start: Start::Ood("bowl_far".into()),
+            seed: 3,
+        };
+        let mut ep = Episode::build(&spec, Embodiment::Human).unwrap();
+        let bowl = ep.scene.find(ObjectKind::Bowl).unwrap();
+        let cam = *Renderer::new(224, 224).camera();
+        let b0 = ep.scene.object(bowl).pose;
+        let (u, v) = cam.world_to_pixel(b0.x + 0.03, b0.y);
+        // A table point on the bowl's way back: half way between its start and the demos' spot.
+        let (mx, my) = ((b0.x + 0.08) / 2.0, (b0.y + 0.02) / 2.0);
+        let (tu, tv) = cam.world_to_pixel(mx, my);
+        let mut gt = GroundTruthTracker::new(&ep.scene, 224, &[[u, v], [tu, tv]]);
+        let mut human = ScriptedAgent::human_for(&spec);
+        let opts = RunOptions {
+            stop_on_success: false,
+            max_steps: None,
+        };
+        run_episode(&mut ep, &mut human, opts, |e, _| gt.push(&e.scene)).unwrap();
+        let t = gt.finish().unwrap();
+        let last = t.frames() - 1;
+        let b1 = ep.scene.object(bowl).pose;
+        let (lx, ly) = b0.inverse_transform_point(b0.x + 0.03, b0.y);
+        let (ex, ey) = b1.transform_point(lx, ly);
+        let (eu, ev) = cam.world_to_pixel(ex, ey);
+        let ([x, y], vis) = t.at(last, 0);
+        assert!(
+            (x - eu).abs() < 0.01 && (y - ev).abs() < 0.01,
+            "bowl point at {x},{y}, bowl says {eu},{ev}"
+        );
+        assert!(vis, "the bowl point is visible once the hand has withdrawn");
+        assert!(t.point_visible(1)[0], "table point visible at the start");
+        assert!(
+            t.point_visible(1).iter().any(|v| !v),
+            "the bowl (or the hand) passes over the table point"
+        );
+        assert!(b0.distance_to(b1.x, b1.y) > 0.1, "the bowl really moved");
+    }
+}
