@@ -3,6 +3,7 @@
 
 mod data;
 mod sim;
+mod track;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -26,6 +27,8 @@ enum Command {
     Sim(sim::SimArgs),
     /// Datasets: generate the three ReSET data sources, inspect, visualise.
     Data(data::DataArgs),
+    /// Point tracks: evaluate trackers against simulator ground truth, benchmark them.
+    Track(track::TrackArgs),
 }
 
 fn main() {
@@ -33,6 +36,7 @@ fn main() {
     let result: Result<()> = match cli.command {
         Command::Sim(args) => sim::run(args),
         Command::Data(args) => data::run(args),
+        Command::Track(args) => track::run(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -89,6 +89,14 @@ impl GroundTruthTracker {
         self.frames += 1;
     }
 
+    /// Per query point: is it attached to an object (not the table, not the manipulator)?
+    pub fn on_objects(&self) -> Vec<bool> {
+        self.anchors
+            .iter()
+            .map(|a| matches!(a, Anchor::Object { .. }))
+            .collect()
+    }
+
     pub fn finish(self) -> Result<Tracks, TrackError> {
         Tracks::new(self.frames, self.anchors.len(), self.xy, self.visible)
     }

@@ -15,6 +15,7 @@
 //! is written atomically, so an interrupted generation resumes by skipping finished datasets.
 
 pub mod gt_tracks;
+pub mod track_eval;
 
 use reset_agents::{run_episode, Agent, PlayAgent, RunOptions, ScriptedAgent};
 use reset_dataset::{
@@ -46,6 +47,8 @@ pub enum GenError {
     Sim(#[from] reset_sim::SimError),
     #[error(transparent)]
     Dataset(#[from] reset_dataset::DatasetError),
+    #[error(transparent)]
+    Track(#[from] reset_tracks::TrackError),
     #[error("{0}")]
     Invalid(String),
 }

@@ -467,13 +467,13 @@ impl Renderer {
                 fill(
                     canvas,
                     &circle(0.0, 0.0, 0.8 * r),
-                    &solid(shade(c, 0.86), 255),
+                    &solid(shade(c, 0.7), 70),
                     ts,
                 );
                 fill(
                     canvas,
                     &circle(0.004, -0.004, 0.55 * r),
-                    &solid(shade(c, 0.93), 255),
+                    &solid(shade(c, 0.85), 50),
                     ts,
                 );
                 line(canvas, &circle(0.0, 0.0, r), shade(c, 0.6), 0.002, ts);
@@ -513,7 +513,7 @@ impl Renderer {
                 fill(
                     canvas,
                     &circle(0.0, 0.0, 0.7 * r),
-                    &solid(shade(c, 1.15), 255),
+                    &solid([255, 255, 255], 60),
                     ts,
                 );
                 line(canvas, &circle(0.0, 0.0, r), shade(c, 0.6), 0.002, ts);
@@ -676,7 +676,7 @@ impl Renderer {
                 fill(
                     canvas,
                     &circle(0.0, 0.0, 0.78 * r),
-                    &solid(shade([245, 245, 240], 0.97), 255),
+                    &solid([250, 250, 245], 150),
                     ts,
                 );
                 line(canvas, &circle(0.0, 0.0, r), shade(c, 0.6), 0.002, ts);
@@ -897,6 +897,12 @@ mod tests {
         }
     }
 
+    /// The block's green, and nothing else in the scene: green well above red and blue.
+    fn is_block_green(c: &[u8]) -> bool {
+        let (r, g, b) = (c[0] as i32, c[1] as i32, c[2] as i32);
+        g > r + 50 && g > b + 25
+    }
+
     #[test]
     fn hidden_objects_are_not_drawn() {
         // The block in the closed box: its green must not appear anywhere.
@@ -907,11 +913,7 @@ mod tests {
         };
         let ep = Episode::build(&spec, Embodiment::Robot).unwrap();
         let f = Renderer::new(224, 224).render(&ep.scene);
-        let green = f
-            .rgb
-            .chunks_exact(3)
-            .filter(|c| c[1] > 140 && c[0] < 90 && c[2] < 120)
-            .count();
+        let green = f.rgb.chunks_exact(3).filter(|c| is_block_green(c)).count();
         assert_eq!(green, 0);
         let open = reset_sim::EpisodeSpec {
             start: reset_sim::Start::Id,
@@ -919,11 +921,7 @@ mod tests {
         };
         let ep = Episode::build(&open, Embodiment::Robot).unwrap();
         let f = Renderer::new(224, 224).render(&ep.scene);
-        let green = f
-            .rgb
-            .chunks_exact(3)
-            .filter(|c| c[1] > 140 && c[0] < 90 && c[2] < 120)
-            .count();
+        let green = f.rgb.chunks_exact(3).filter(|c| is_block_green(c)).count();
         assert!(
             green > 50,
             "visible block should be drawn ({green} green pixels)"

@@ -42,7 +42,8 @@ pub fn object_texture(kind: ObjectKind) -> Pixmap {
     let salt = kind as u32 + 1;
     make(|u, v| {
         let n = 0.6 * tile_noise(u, v, 4, salt) + 0.4 * tile_noise(u, v, 8, salt + 99);
-        let mut k = 0.72 + 0.5 * n;
+        // Darken only, so bright objects (bowl, plates, zone) keep their texture unclipped.
+        let mut k = 1.02 - 0.42 * n;
         match kind {
             // Sesame seeds on the bun, flecks on the carrot, grain on cardboard and wood.
             ObjectKind::Burger if tile_noise(u, v, 8, 7) > 0.78 => return [245, 235, 200],

@@ -1,0 +1,47 @@
+//! End-to-end tests of `reset-il track …`.
+
+use std::process::Command;
+
+fn json(args: &[&str]) -> serde_json::Value {
+    let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args(args)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).expect("one JSON object")
+}
+
+#[test]
+fn eval_scores_ground_truth_perfectly_and_klt_sensibly() {
+    let gt = json(&["track", "eval", "--method", "gt", "--clips", "1", "--json"]);
+    assert_eq!(gt["median_epe_px"], 0.0);
+    assert_eq!(gt["visibility_f1"], 1.0);
+    let klt = json(&["track", "eval", "--method", "klt", "--clips", "1", "--json"]);
+    // A real tracker is imperfect but finite; the ground truth above is the upper bound.
+    let epe = klt["median_epe_px"].as_f64().unwrap();
+    let f1 = klt["visibility_f1"].as_f64().unwrap();
+    assert!(epe > 0.0 && epe.is_finite(), "{klt}");
+    assert!(f1 > 0.0 && f1 < 1.0, "{klt}");
+    assert!(klt["counted"].as_u64().unwrap() > 100);
+}
+
+#[test]
+fn bench_reports_pairs_per_second() {
+    let v = json(&["track", "bench", "--pairs", "10", "--json"]);
+    assert!(v["pairs_per_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["points"], 400);
+}
+
+#[test]
+fn bad_tracker_settings_fail_clearly() {
+    let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args(["track", "eval", "--window", "0", "--clips", "1"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("window"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}

@@ -1,0 +1,234 @@
+//! How well a point tracker follows simulated video, against ground truth from the simulator:
+//! human rearrangement videos and robot-play clips are rendered on the fly with their
+//! ground-truth tracks (20×20 query grid at 224×224), the tracker runs on the frames, and the
+//! errors are counted on the points that lie on objects that move (static table points would
+//! make any tracker look good).
+
+use crate::gt_tracks::GroundTruthTracker;
+use crate::IMAGE_SIZE;
+use reset_agents::{run_episode, PlayAgent, RunOptions, ScriptedAgent};
+use reset_render::Renderer;
+use reset_sim::protocol::training_seed;
+use reset_sim::rng::derive_seed;
+use reset_sim::{play, Embodiment, Episode, EpisodeSpec, Scene, SimRng, Start, TaskId};
+use reset_tracks::{grid_queries, TrackError, Tracker, Tracks};
+use serde::Serialize;
+
+/// Query grid side (the paper's 20×20 = 400 points).
+pub const GRID: usize = 20;
+/// Length of the play clips (control steps).
+pub const PLAY_CLIP_STEPS: usize = 80;
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct TrackEval {
+    pub tracker: String,
+    /// Median end-point error (pixels) over visible frames of points on moving objects.
+    pub median_epe_px: f64,
+    /// Mean end-point error (pixels), same points.
+    pub mean_epe_px: f64,
+    /// F1 of the predicted visibility against ground truth, on points of moving objects.
+    pub visibility_f1: f64,
+    /// Fraction of those (point, frame) pairs within 1 px.
+    pub within_1px: f64,
+    pub clips: usize,
+    pub frames: usize,
+    /// (point, frame) pairs counted for the error.
+    pub counted: usize,
+}
+
+/// One clip: its frames and ground-truth tracks.
+pub struct Clip {
+    pub frames: Vec<Vec<u8>>,
+    pub truth: Tracks,
+    /// Per query point: does it lie on an object that moves by more than 1 px?
+    pub moving: Vec<bool>,
+}
+
+fn clip_from(
+    scenes_first: &Scene,
+    run: impl FnOnce(&mut dyn FnMut(&Scene)),
+) -> Result<Clip, TrackError> {
+    let queries = grid_queries(IMAGE_SIZE as usize, IMAGE_SIZE as usize, GRID);
+    let mut renderer = Renderer::new(IMAGE_SIZE, IMAGE_SIZE);
+    let mut frames = vec![renderer.render(scenes_first).rgb];
+    let mut gt = GroundTruthTracker::new(scenes_first, IMAGE_SIZE, &queries);
+    run(&mut |s: &Scene| {
+        frames.push(renderer.render(s).rgb);
+        gt.push(s);
+    });
+    let on_objects = gt.on_objects();
+    let truth = gt.finish()?;
+    let moving = (0..truth.points())
+        .map(|p| {
+            let xy = truth.point_xy(p);
+            on_objects[p]
+                && xy
+                    .iter()
+                    .any(|q| (q[0] - xy[0][0]).hypot(q[1] - xy[0][1]) > 1.0)
+        })
+        .collect();
+    Ok(Clip {
+        frames,
+        truth,
+        moving,
+    })
+}
+
+/// Human videos (one per task and OOD variant in turn) and robot-play clips, `n` of each.
+pub fn eval_clips(n: usize, seed: u64) -> Result<Vec<Clip>, crate::GenError> {
+    let mut clips = Vec::new();
+    for i in 0..n {
+        let task = TaskId::ALL[i % TaskId::ALL.len()];
+        let variants = task.task().variants();
+        let spec = EpisodeSpec {
+            task,
+            start: Start::Ood(variants[(i / TaskId::ALL.len()) % variants.len()].to_string()),
+            seed: training_seed(seed, "track-eval", task, i as u64),
+        };
+        let mut ep = Episode::build(&spec, Embodiment::Human)?;
+        let first = ep.scene.clone();
+        let mut human = ScriptedAgent::human_for(&spec);
+        let opts = RunOptions {
+            stop_on_success: false,
+            max_steps: None,
+        };
+        let mut err = None;
+        let clip = clip_from(&first, |push| {
+            if let Err(e) = run_episode(&mut ep, &mut human, opts, |e, _| push(&e.scene)) {
+                err = Some(e);
+            }
+        })?;
+        if let Some(e) = err {
+            return Err(e.into());
+        }
+        clips.push(clip);
+    }
+    for i in 0..n {
+        let mut scene = play::play_scene(&mut SimRng::new(derive_seed(
+            seed,
+            "track-eval/play",
+            i as u64,
+        )));
+        let mut agent = PlayAgent::new(derive_seed(seed, "track-eval/agent", i as u64));
+        let first = scene.clone();
+        let mut err = None;
+        let clip = clip_from(&first, |push| {
+            for _ in 0..PLAY_CLIP_STEPS {
+                let Some(a) = agent.act_on(&scene) else { break };
+                if let Err(e) = scene.step(&a) {
+                    err = Some(e);
+                    break;
+                }
+                push(&scene);
+            }
+        })?;
+        if let Some(e) = err {
+            return Err(e.into());
+        }
+        clips.push(clip);
+    }
+    Ok(clips)
+}
+
+/// Run `tracker` on every clip and score it.
+pub fn evaluate(tracker: &mut dyn Tracker, clips: &[Clip]) -> Result<TrackEval, TrackError> {
+    let (mut errors, mut tp, mut fp, mut fneg, mut frames) =
+        (Vec::new(), 0usize, 0usize, 0usize, 0usize);
+    for c in clips {
+        let refs: Vec<&[u8]> = c.frames.iter().map(Vec::as_slice).collect();
+        let queries: Vec<[f32; 2]> = (0..c.truth.points()).map(|p| c.truth.at(0, p).0).collect();
+        let pred = tracker.track(&refs, IMAGE_SIZE as usize, IMAGE_SIZE as usize, &queries)?;
+        frames += c.frames.len();
+        for p in (0..c.truth.points()).filter(|&p| c.moving[p]) {
+            for f in 1..c.truth.frames() {
+                let (g, gv) = c.truth.at(f, p);
+                let (q, qv) = pred.at(f, p);
+                match (gv, qv) {
+                    (true, true) => tp += 1,
+                    (false, true) => fp += 1,
+                    (true, false) => fneg += 1,
+                    _ => {}
+                }
+                if gv {
+                    errors.push(((g[0] - q[0]).hypot(g[1] - q[1])) as f64);
+                }
+            }
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let n = errors.len().max(1) as f64;
+    let precision = tp as f64 / (tp + fp).max(1) as f64;
+    let recall = tp as f64 / (tp + fneg).max(1) as f64;
+    Ok(TrackEval {
+        tracker: tracker.name().to_string(),
+        median_epe_px: errors.get(errors.len() / 2).copied().unwrap_or(0.0),
+        mean_epe_px: errors.iter().sum::<f64>() / n,
+        visibility_f1: if precision + recall > 0.0 {
+            2.0 * precision * recall / (precision + recall)
+        } else {
+            0.0
+        },
+        within_1px: errors.iter().filter(|&&e| e <= 1.0).count() as f64 / n,
+        clips: clips.len(),
+        frames,
+        counted: errors.len(),
+    })
+}
+
+/// A "tracker" that returns the ground truth it was built with (for testing the scoring).
+pub struct Oracle(pub Vec<Tracks>, pub usize);
+
+impl Tracker for Oracle {
+    fn name(&self) -> &str {
+        "gt"
+    }
+    fn track(
+        &mut self,
+        _: &[&[u8]],
+        _: usize,
+        _: usize,
+        _: &[[f32; 2]],
+    ) -> Result<Tracks, TrackError> {
+        let t = self.0[self.1].clone();
+        self.1 += 1;
+        Ok(t)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ground_truth_scores_perfectly_and_a_frozen_tracker_does_not() {
+        let clips = eval_clips(1, 5).unwrap();
+        assert_eq!(clips.len(), 2);
+        assert!(
+            clips.iter().all(|c| c.moving.iter().any(|&m| m)),
+            "every clip has moving points"
+        );
+        let mut oracle = Oracle(clips.iter().map(|c| c.truth.clone()).collect(), 0);
+        let e = evaluate(&mut oracle, &clips).unwrap();
+        assert_eq!(e.median_epe_px, 0.0);
+        assert_eq!(e.visibility_f1, 1.0);
+        // A tracker that never moves its points is wrong on moving objects.
+        struct Frozen;
+        impl Tracker for Frozen {
+            fn name(&self) -> &str {
+                "frozen"
+            }
+            fn track(
+                &mut self,
+                f: &[&[u8]],
+                _: usize,
+                _: usize,
+                q: &[[f32; 2]],
+            ) -> Result<Tracks, TrackError> {
+                let xy = (0..f.len()).flat_map(|_| q.iter().copied()).collect();
+                Tracks::new(f.len(), q.len(), xy, vec![true; f.len() * q.len()])
+            }
+        }
+        let e = evaluate(&mut Frozen, &clips).unwrap();
+        assert!(e.median_epe_px > 1.0, "{e:?}");
+    }
+}
