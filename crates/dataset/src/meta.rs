@@ -58,7 +58,7 @@ impl FeatureInfo {
         info.insert("video.codec".into(), "h264".into());
         info.insert("video.pix_fmt".into(), "yuv420p".into());
         info.insert("video.is_depth_map".into(), false.into());
-        info.insert("video.fps".into(), Value::from(fps as f64));
+        info.insert("video.fps".into(), number(fps as f64));
         info.insert("video.channels".into(), 3.into());
         info.insert("has_audio".into(), false.into());
         Self {
@@ -162,6 +162,15 @@ impl Info {
             .filter(|(_, v)| v.get("dtype").and_then(Value::as_str) == Some("video"))
             .map(|(k, _)| k.clone())
             .collect()
+    }
+}
+
+/// A JSON number, integral when the value is (LeRobot writes `"fps": 10`, not `10.0`).
+pub fn number(v: f64) -> Value {
+    if v.fract() == 0.0 && v.abs() < 1e15 {
+        Value::from(v as i64)
+    } else {
+        Value::from(v)
     }
 }
 

@@ -743,6 +743,11 @@ impl LeRobotWriter {
             extra: Map::new(),
         };
         let path = self.tmp.join("meta/info.json");
+        let mut info = serde_json::to_value(&info).map_err(|e| DatasetError::Json {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        info["fps"] = crate::meta::number(self.spec.fps as f64);
         let text = serde_json::to_string_pretty(&info).map_err(|e| DatasetError::Json {
             path: path.clone(),
             message: e.to_string(),

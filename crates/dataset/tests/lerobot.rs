@@ -381,3 +381,42 @@ fn an_interrupted_write_leaves_no_dataset_and_is_cleaned_up() {
     assert!(!stale.exists(), "stale temporary directory was not removed");
     assert_eq!(LeRobotDataset::open(&root).unwrap().num_episodes(), 1);
 }
+
+#[test]
+fn rows_with_the_wrong_episode_index_are_reported() {
+    use arrow_array::{ArrayRef, Int64Array};
+    // Our own dataset, then rewrite the data file so episode 1's rows claim episode 0.
+    let d = tmp("wrong-episode-index");
+    let root = d.join("ds");
+    write(&root, &[3, 3]);
+    let path = root.join("data/chunk-000/file-000.parquet");
+    let b = reset_dataset::table::read_parquet(&path).unwrap();
+    let idx = b.schema().index_of("episode_index").unwrap();
+    let mut cols: Vec<ArrayRef> = b.columns().to_vec();
+    cols[idx] = std::sync::Arc::new(Int64Array::from(vec![0i64; 6]));
+    let b = arrow_array::RecordBatch::try_new(b.schema(), cols).unwrap();
+    reset_dataset::table::write_parquet(&path, &b).unwrap();
+    let ds = LeRobotDataset::open(&root).unwrap();
+    assert!(ds.episode(0).is_ok());
+    let msg = ds.episode(1).unwrap_err().to_string();
+    assert!(
+        msg.contains("mismatched episode indices") && msg.contains("file-000.parquet"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn info_json_matches_lerobots_number_style() {
+    let d = tmp("fps-style");
+    let root = d.join("ds");
+    write(&root, &[2]);
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("meta/info.json")).unwrap())
+            .unwrap();
+    assert_eq!(v["fps"], serde_json::json!(10));
+    assert_eq!(
+        v["features"]["observation.images.top"]["info"]["video.fps"],
+        serde_json::json!(10)
+    );
+    assert_eq!(v["codebase_version"], "v3.0");
+}
