@@ -25,15 +25,13 @@ fn ok_json(o: &Output) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
 }
 
-#[test]
-fn gen_info_viz_round_trip() {
-    let out = tmp("gen");
-    let o = out.to_str().unwrap();
-    let v = ok_json(&run(&[
+/// `data gen` of a tiny budget: 2 + 2 demos and 1 human video of one task, 18 s of play.
+fn tiny_gen(out: &str) -> [&str; 17] {
+    [
         "data",
         "gen",
         "--out",
-        o,
+        out,
         "--tasks",
         "screwdriver_rack",
         "--demos",
@@ -45,7 +43,16 @@ fn gen_info_viz_round_trip() {
         "--play-minutes",
         "0.3",
         "--json",
-    ]));
+        "--seed",
+        "0",
+    ]
+}
+
+#[test]
+fn gen_info_viz_round_trip() {
+    let out = tmp("gen");
+    let o = out.to_str().unwrap();
+    let v = ok_json(&run(&tiny_gen(o)));
     assert_eq!(v["episodes"], 2 + 2 + 1 + 1);
     assert!(v["bytes"].as_u64().unwrap() > 0);
     let info = ok_json(&run(&[
@@ -74,23 +81,7 @@ fn gen_info_viz_round_trip() {
         assert!(std::fs::metadata(&path).unwrap().len() > 1000);
     }
     // A second run reuses everything.
-    let again = ok_json(&run(&[
-        "data",
-        "gen",
-        "--out",
-        o,
-        "--tasks",
-        "screwdriver_rack",
-        "--demos",
-        "2",
-        "--mix-demos",
-        "2",
-        "--human",
-        "1",
-        "--play-minutes",
-        "0.3",
-        "--json",
-    ]));
+    let again = ok_json(&run(&tiny_gen(o)));
     assert!(again["datasets"]
         .as_array()
         .unwrap()

@@ -28,44 +28,7 @@ fn yellow_square_moves_three_pixels_a_frame() {
     assert_eq!(frames.len(), 24);
     assert_eq!((info.width, info.height), (64, 64));
     assert!((info.fps - 10.0).abs() < 1e-4);
-    for (i, f) in frames.iter().enumerate() {
-        let t = i % 12;
-        let (x, y, n) = yellow_centroid(f, 64);
-        let expect_x = 8.0 + 3.0 * t as f64 + 7.5;
-        println!(
-            "frame {i:2} (episode {}, t {t:2}): centroid ({x:.2}, {y:.2}) from {n} px",
-            i / 12
-        );
-        assert!(
-            (200..=300).contains(&n),
-            "frame {i}: {n} yellow pixels, expected ~256"
-        );
-        assert!(
-            (x - expect_x).abs() < 1.0,
-            "frame {i}: centroid x {x:.2}, expected {expect_x}"
-        );
-        assert!((y - 27.5).abs() < 1.0, "frame {i}: centroid y {y:.2}");
-        if t > 0 {
-            let (prev_x, _, _) = yellow_centroid(&frames[i - 1], 64);
-            assert!(
-                (x - prev_x - 3.0).abs() < 0.75,
-                "frame {i}: moved {:.2} px",
-                x - prev_x
-            );
-        }
-    }
-    // Colours come back as written, which checks the BT.601 limited-range conversion: the
-    // square's core and a background patch (R = 4x, G = 80, B = 0).
-    let f = &frames[0];
-    let px = |x: usize, y: usize| &f[(y * 64 + x) * 3..][..3];
-    let core = px(16, 28);
-    for (got, want) in core.iter().zip([250u8, 200, 40]) {
-        assert!(got.abs_diff(want) <= 8, "square core {core:?}");
-    }
-    let bg = px(40, 50);
-    for (got, want) in bg.iter().zip([160u8, 80, 0]) {
-        assert!(got.abs_diff(want) <= 8, "background {bg:?}");
-    }
+    common::check_lerobot_square(&frames, 8);
 }
 
 #[test]
