@@ -39,6 +39,17 @@ enum DataCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Convert a Diffusion Policy zarr replay buffer into a LeRobotDataset (expert demos).
+    Import {
+        buffer: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Task (instruction) of every episode.
+        #[arg(long, default_value = "demo")]
+        task: String,
+        #[arg(long, default_value_t = 10.0)]
+        fps: f32,
+    },
     /// Episodes, frames, duration, size and per-feature statistics of a dataset.
     Info {
         dir: PathBuf,
@@ -77,6 +88,23 @@ pub fn run(args: DataArgs) -> Result<()> {
             json,
         ),
         DataCommand::Info { dir, json } => info(&dir, json),
+        DataCommand::Import {
+            buffer,
+            out,
+            task,
+            fps,
+        } => {
+            let rb = reset_dataset::ReplayBuffer::open(&buffer)?;
+            let s = reset_dataset::zarr::to_lerobot(&rb, &out, &task, fps)?;
+            println!(
+                "{}: {} episodes, {} frames, {:.1} MB",
+                s.root.display(),
+                s.episodes,
+                s.frames,
+                s.bytes as f64 / 1e6
+            );
+            Ok(())
+        }
         DataCommand::Viz { dir, episode, out } => viz(&dir, episode, &out),
     }
 }

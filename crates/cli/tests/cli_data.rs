@@ -176,6 +176,23 @@ fn info_reads_a_diffusion_policy_zarr_buffer() {
     assert_eq!(v["frames"], 15);
     assert_eq!(
         v["arrays"]["img"]["shape"],
-        serde_json::json!([15, 8, 8, 3])
+        serde_json::json!([15, 16, 16, 3])
     );
+}
+
+#[test]
+fn import_converts_a_zarr_buffer_and_refuses_to_overwrite() {
+    let zarr = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../dataset/tests/fixtures/dp_zarr/shuffle.zarr"
+    );
+    let out = tmp("import");
+    let o = out.to_str().unwrap();
+    let r = run(&["data", "import", zarr, "--out", o, "--task", "push the T"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let v = ok_json(&run(&["data", "info", o, "--json"]));
+    assert_eq!(v["episodes"], 3);
+    let again = run(&["data", "import", zarr, "--out", o]);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already exists"));
 }

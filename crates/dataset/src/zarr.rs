@@ -398,3 +398,69 @@ pub fn blosc_decompress(b: &[u8], expected: usize) -> std::result::Result<Vec<u8
     }
     Ok(out)
 }
+
+/// Convert a replay buffer into a LeRobotDataset at `out`, so its demos are used like ours:
+/// `action` → `action`, `state` → `observation.state`, other numeric arrays →
+/// `observation.<key>`, 8-bit arrays of shape [N, H, W, 3] → videos `observation.images.<key>`.
+pub fn to_lerobot(
+    rb: &ReplayBuffer,
+    out: &Path,
+    task: &str,
+    fps: f32,
+) -> Result<crate::WriteSummary> {
+    use crate::meta::{Dtype, FeatureInfo};
+    use crate::table::Column;
+    use crate::writer::{DatasetSpec, EpisodeRecord, LeRobotWriter};
+    let mut features = Vec::new();
+    // (dataset key, zarr key, is_video)
+    let mut plan = Vec::new();
+    for (k, a) in &rb.data {
+        let image = a.dtype == ZDtype::U8 && a.shape.len() == 4 && a.shape[3] == 3;
+        if image {
+            let (h, w) = (a.shape[1] as u32, a.shape[2] as u32);
+            let key = format!("observation.images.{k}");
+            features.push((key.clone(), FeatureInfo::video(h, w, fps)));
+            plan.push((key, k.clone(), true));
+        } else {
+            let key = match k.as_str() {
+                "action" => "action".to_string(),
+                "state" => "observation.state".to_string(),
+                other => format!("observation.{other}"),
+            };
+            features.push((
+                key.clone(),
+                FeatureInfo::vector(Dtype::Float32, a.row_width(), None),
+            ));
+            plan.push((key, k.clone(), false));
+        }
+    }
+    let spec = DatasetSpec {
+        fps,
+        robot_type: None,
+        features,
+    };
+    let mut w = LeRobotWriter::create(out, spec)?;
+    for e in 0..rb.num_episodes() {
+        let (from, to) = rb.episode_range(e)?;
+        let mut rec = EpisodeRecord {
+            task: task.to_string(),
+            length: to - from,
+            ..Default::default()
+        };
+        for (key, zkey, video) in &plan {
+            let a = &rb.data[zkey];
+            if *video {
+                let px = a.row_width();
+                let frames = (from..to)
+                    .map(|t| a.bytes[t * px..(t + 1) * px].to_vec())
+                    .collect();
+                rec.videos.push((key.clone(), frames));
+            } else {
+                let (width, data) = rb.episode_f32(e, zkey)?;
+                rec.columns.push((key.clone(), Column::F32 { width, data }));
+            }
+        }
+        w.add_episode(&rec)?;
+    }
+    w.finish()
+}

@@ -31,8 +31,8 @@ fn reads_noshuffle_and_shuffle_buffers() {
         assert_eq!(&s[..3], &[9.0, 18.0, 27.0]);
         assert!((s[3] - 9f32.sin()).abs() < 1e-6 && (s[29] - 14f32.cos()).abs() < 1e-6);
         let img = &rb.data["img"];
-        assert_eq!(img.shape, vec![15, 8, 8, 3]);
-        let expect: Vec<u8> = (0..15 * 8 * 8 * 3).map(|i| (i % 251) as u8).collect();
+        assert_eq!(img.shape, vec![15, 16, 16, 3]);
+        let expect: Vec<u8> = (0..15 * 16 * 16 * 3).map(|i| (i % 251) as u8).collect();
         assert_eq!(img.bytes, expect, "{name}: image bytes");
     }
 }
@@ -75,4 +75,23 @@ fn copy(from: &Path, to: &Path) {
             std::fs::copy(&p, to.join(e.file_name())).unwrap();
         }
     }
+}
+
+#[test]
+fn converts_to_a_lerobot_dataset() {
+    let rb = open("noshuffle.zarr");
+    let out = std::env::temp_dir().join(format!("reset-zarr-convert-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let s = reset_dataset::zarr::to_lerobot(&rb, &out, "push the T", 10.0).unwrap();
+    assert_eq!((s.episodes, s.frames), (3, 15));
+    let ds = reset_dataset::LeRobotDataset::open(&out).unwrap();
+    let e = ds.episode(1).unwrap();
+    assert_eq!(
+        e.get("action").unwrap().f32().unwrap(),
+        rb.episode_f32(1, "action").unwrap().1.as_slice()
+    );
+    assert_eq!(e.get("observation.state").unwrap().width(), 5);
+    assert_eq!(e.task, "push the T");
+    let frames = ds.frames(2, "observation.images.img").unwrap();
+    assert_eq!(frames.len(), 6);
 }

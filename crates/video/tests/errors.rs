@@ -242,3 +242,15 @@ fn missing_output_directory_is_an_io_error() {
     assert!(matches!(err, VideoError::Io { .. }), "{err:?}");
     assert_names_path(&err, &path);
 }
+
+#[test]
+fn frames_below_one_macroblock_are_refused_clearly() {
+    let dir = common::test_dir("tiny");
+    let path = dir.join("tiny.mp4");
+    let frame = vec![0u8; 8 * 8 * 3];
+    let err = reset_video::write_mp4(&path, 8, 8, 10.0, &[&frame])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("16x16") && err.contains("tiny.mp4"), "{err}");
+    assert!(!path.exists());
+}
