@@ -132,18 +132,18 @@ impl Mp4Writer {
         if width == 0 || height == 0 {
             return Err(invalid(format!("frame size {width}x{height} is empty")));
         }
-        // OpenH264 rejects frames smaller than one 16×16 macroblock (with an opaque error).
-        if width < 16 || height < 16 {
-            return Err(invalid(format!(
-                "frame size {width}x{height} is below the H.264 minimum of 16x16"
-            )));
-        }
         if width % 2 == 1 || height % 2 == 1 {
             return Err(VideoError::OddDimensions {
                 path: path.to_path_buf(),
                 width,
                 height,
             });
+        }
+        // OpenH264 rejects frames smaller than one 16×16 macroblock (with an opaque error).
+        if width < 16 || height < 16 {
+            return Err(invalid(format!(
+                "frame size {width}x{height} is below the H.264 minimum of 16x16"
+            )));
         }
         if width.max(height) > MAX_LONG_SIDE || width.min(height) > MAX_SHORT_SIDE {
             return Err(invalid(format!(
