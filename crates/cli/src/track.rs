@@ -3,14 +3,46 @@
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use reset_datagen::track_eval::{eval_clips, evaluate, Oracle};
+use reset_dataset::fsutil::atomic_bytes;
+use reset_dataset::LeRobotDataset;
+use reset_tracks::npy_write::cotracker_npy;
+use reset_tracks::{grid_queries, load_cotracker_npy, Tracker};
 use reset_tracks::{KltConfig, KltTracker};
 use serde_json::json;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// `reset-il track DIR --method klt|cotracker` adds tracks to a dataset; the subcommands
+/// evaluate and benchmark trackers.
 #[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct TrackArgs {
     #[command(subcommand)]
-    command: TrackCommand,
+    command: Option<TrackCommand>,
+    /// A LeRobot dataset directory: track every episode's camera frames.
+    dir: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = DatasetMethod::Klt)]
+    method: DatasetMethod,
+    /// Where the per-episode `.npy` files go (default DIR/tracks/METHOD).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// For `--method cotracker`: the directory holding CoTracker3 output saved from Python,
+    /// `episode_NNNNNN.pred_tracks.npy` and `episode_NNNNNN.pred_visibility.npy` per episode.
+    #[arg(long)]
+    import: Option<PathBuf>,
+    /// Query grid side (20 → 400 points, the paper's).
+    #[arg(long, default_value_t = 20)]
+    grid: usize,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum DatasetMethod {
+    /// Pyramidal Lucas–Kanade (runs here, no GPU).
+    Klt,
+    /// Import CoTracker3 output computed elsewhere.
+    Cotracker,
+    /// Ground truth needs the simulator's scenes, which a dataset does not carry.
+    Gt,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -53,7 +85,13 @@ enum TrackCommand {
 }
 
 pub fn run(args: TrackArgs) -> Result<()> {
-    match args.command {
+    let Some(command) = args.command else {
+        let Some(dir) = args.dir else {
+            bail!("give a dataset directory (`reset-il track DIR --method klt`) or a subcommand (eval, bench)");
+        };
+        return track_dataset(&dir, args.method, args.out, args.import, args.grid);
+    };
+    match command {
         TrackCommand::Eval {
             method,
             clips,
@@ -114,5 +152,90 @@ pub fn run(args: TrackArgs) -> Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+/// Track (or import tracks for) every episode of a dataset and write them as CoTracker-style
+/// `.npy` pairs, `episode_NNNNNN.pred_tracks.npy` [1, T, N, 2] and `….pred_visibility.npy`
+/// [1, T, N] (pixel centres at integers, as CoTracker writes them).
+fn track_dataset(
+    dir: &Path,
+    method: DatasetMethod,
+    out: Option<PathBuf>,
+    import: Option<PathBuf>,
+    grid: usize,
+) -> Result<()> {
+    if grid == 0 {
+        bail!("--grid must be at least 1");
+    }
+    let ds = LeRobotDataset::open(dir)?;
+    let key = ds.info.video_keys().into_iter().next();
+    let Some(key) = key else {
+        bail!(
+            "{}: the dataset has no video feature to track",
+            dir.display()
+        )
+    };
+    let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
+    let (h, w) = (f.shape[0], f.shape[1]);
+    let name = match method {
+        DatasetMethod::Klt => "klt",
+        DatasetMethod::Cotracker => "cotracker",
+        DatasetMethod::Gt => bail!(
+            "ground-truth tracks need the simulator's scenes, which {} does not carry; use `reset-il track eval --method gt`",
+            dir.display()
+        ),
+    };
+    if method == DatasetMethod::Cotracker && import.is_none() {
+        bail!("--method cotracker needs --import DIR with CoTracker3's saved .npy files");
+    }
+    let out = out.unwrap_or_else(|| dir.join("tracks").join(name));
+    let queries = grid_queries(w, h, grid);
+    let mut klt = KltTracker::new(KltConfig::default())?;
+    let pb = crate::progress_bar(ds.num_episodes() as u64, format!("{name} tracks"));
+    let t0 = Instant::now();
+    let mut visible = 0.0;
+    for k in 0..ds.num_episodes() {
+        let frames = ds.frames(k, &key)?;
+        let tracks = match method {
+            DatasetMethod::Klt => {
+                let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+                klt.track(&refs, w, h, &queries)?
+            }
+            _ => {
+                let src = import.as_deref().expect("checked above");
+                let t = load_cotracker_npy(
+                    src.join(format!("episode_{k:06}.pred_tracks.npy")),
+                    src.join(format!("episode_{k:06}.pred_visibility.npy")),
+                )?;
+                if t.frames() != frames.len() {
+                    bail!(
+                        "{}: episode {k} has {} tracked frames but the video has {}",
+                        src.display(),
+                        t.frames(),
+                        frames.len()
+                    );
+                }
+                t
+            }
+        };
+        visible += tracks.visible_fraction();
+        let (xy, vis) = cotracker_npy(&tracks);
+        atomic_bytes(&out.join(format!("episode_{k:06}.pred_tracks.npy")), &xy)?;
+        atomic_bytes(
+            &out.join(format!("episode_{k:06}.pred_visibility.npy")),
+            &vis,
+        )?;
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    println!(
+        "{}: {} episodes tracked with {name} ({} points), mean visible fraction {:.3}, in {:.1} s",
+        out.display(),
+        ds.num_episodes(),
+        queries.len(),
+        visible / ds.num_episodes().max(1) as f64,
+        t0.elapsed().as_secs_f64()
+    );
     Ok(())
 }

@@ -45,3 +45,57 @@ fn bad_tracker_settings_fail_clearly() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+#[test]
+fn tracks_a_dataset_and_reimports_them_as_cotracker_output() {
+    let dir = std::env::temp_dir().join(format!("reset-il-track-ds-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_reset-il"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let d = dir.to_str().unwrap();
+    let g = run(&[
+        "data",
+        "gen",
+        "--out",
+        d,
+        "--tasks",
+        "carrot_bowl",
+        "--demos",
+        "0",
+        "--mix-demos",
+        "0",
+        "--human",
+        "2",
+        "--play-minutes",
+        "0",
+    ]);
+    assert!(g.status.success(), "{}", String::from_utf8_lossy(&g.stderr));
+    let human = dir.join("carrot_bowl/human");
+    let h = human.to_str().unwrap();
+    let o = run(&["track", h, "--method", "klt"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let klt = human.join("tracks/klt");
+    assert!(klt.join("episode_000001.pred_tracks.npy").exists());
+    // The files are CoTracker-shaped: importing them as CoTracker output reproduces them.
+    let o = run(&[
+        "track",
+        h,
+        "--method",
+        "cotracker",
+        "--import",
+        klt.to_str().unwrap(),
+        "--out",
+        dir.join("again").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        std::fs::read(klt.join("episode_000000.pred_tracks.npy")).unwrap(),
+        std::fs::read(dir.join("again/episode_000000.pred_tracks.npy")).unwrap()
+    );
+    let o = run(&["track", h, "--method", "gt"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("simulator"));
+}

@@ -21,6 +21,7 @@
 pub mod cotracker;
 mod error;
 pub mod klt;
+pub mod npy_write;
 pub mod synth;
 mod tracks;
 
