@@ -75,6 +75,21 @@ enum TrackCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Draw a dataset episode's tracks (from `reset-il track DIR`) over its frames: a .gif
+    /// animation or a .png contact sheet; each point a dot with a trail of its last positions.
+    Viz {
+        dir: PathBuf,
+        #[arg(long, default_value_t = 0)]
+        episode: usize,
+        /// Which tracks: a directory under DIR/tracks (klt, cotracker) or a path.
+        #[arg(long, default_value = "klt")]
+        tracks: String,
+        /// Frames of trail behind each point.
+        #[arg(long, default_value_t = 6)]
+        trail: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Lucas–Kanade speed: 400 points, 224×224, 3 levels, 15×15 window, one thread.
     Bench {
         #[arg(long, default_value_t = 300)]
@@ -140,6 +155,13 @@ pub fn run(args: TrackArgs) -> Result<()> {
                 );
             }
         }
+        TrackCommand::Viz {
+            dir,
+            episode,
+            tracks,
+            trail,
+            out,
+        } => viz(&dir, episode, &tracks, trail, &out)?,
         TrackCommand::Bench { pairs, json } => {
             let r = reset_tracks::bench(pairs.max(1));
             if json {
@@ -236,6 +258,88 @@ fn track_dataset(
         queries.len(),
         visible / ds.num_episodes().max(1) as f64,
         t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn viz(dir: &Path, episode: usize, tracks: &str, trail: usize, out: &Path) -> Result<()> {
+    use reset_render::{
+        contact_sheet, draw_tracks, save_gif, save_png, spread_indices, Frame, GifFrames,
+    };
+    let ds = LeRobotDataset::open(dir)?;
+    let Some(key) = ds.info.video_keys().into_iter().next() else {
+        bail!("{}: the dataset has no video feature", dir.display())
+    };
+    let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
+    let (h, w) = (f.shape[0] as u32, f.shape[1] as u32);
+    let frames = ds.frames(episode, &key)?;
+    let src = if Path::new(tracks).is_dir() {
+        PathBuf::from(tracks)
+    } else {
+        dir.join("tracks").join(tracks)
+    };
+    let t = load_cotracker_npy(
+        src.join(format!("episode_{episode:06}.pred_tracks.npy")),
+        src.join(format!("episode_{episode:06}.pred_visibility.npy")),
+    )
+    .map_err(|e| anyhow::anyhow!("{e} (run `reset-il track {}` first?)", dir.display()))?;
+    if t.frames() != frames.len() {
+        bail!(
+            "{}: {} tracked frames but episode {episode} has {}",
+            src.display(),
+            t.frames(),
+            frames.len()
+        );
+    }
+    let xy: Vec<Vec<[f32; 2]>> = (0..t.frames()).map(|k| t.frame_xy(k).to_vec()).collect();
+    let vis: Vec<Vec<bool>> = (0..t.frames())
+        .map(|k| t.frame_visible(k).to_vec())
+        .collect();
+    let drawn: Vec<Frame> = frames
+        .into_iter()
+        .enumerate()
+        .map(|(k, rgb)| {
+            draw_tracks(
+                &Frame {
+                    width: w,
+                    height: h,
+                    rgb,
+                },
+                &xy,
+                &vis,
+                k,
+                trail,
+            )
+        })
+        .collect();
+    match out.extension().and_then(|e| e.to_str()) {
+        Some("gif") => save_gif(
+            out,
+            &GifFrames {
+                frames: &drawn,
+                fps: ds.fps() as f32,
+            },
+        )?,
+        Some("png") => {
+            let picks: Vec<Frame> = spread_indices(drawn.len(), 8)
+                .into_iter()
+                .map(|k| drawn[k].clone())
+                .collect();
+            save_png(
+                out,
+                &contact_sheet(&picks, 4).expect("frames share one size"),
+            )?
+        }
+        _ => bail!(
+            "--out {}: use a .png (contact sheet) or .gif (animation) file name",
+            out.display()
+        ),
+    }
+    eprintln!(
+        "wrote {} ({} frames, {} points)",
+        out.display(),
+        drawn.len(),
+        t.points()
     );
     Ok(())
 }

@@ -96,6 +96,34 @@ fn tracks_a_dataset_and_reimports_them_as_cotracker_output() {
         std::fs::read(klt.join("episode_000000.pred_tracks.npy")).unwrap(),
         std::fs::read(dir.join("again/episode_000000.pred_tracks.npy")).unwrap()
     );
+    for name in ["viz.png", "viz.gif"] {
+        let path = dir.join(name);
+        let o = run(&[
+            "track",
+            "viz",
+            h,
+            "--episode",
+            "1",
+            "--tracks",
+            "klt",
+            "--out",
+            path.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(std::fs::metadata(&path).unwrap().len() > 1000);
+    }
+    let o = run(&[
+        "track",
+        "viz",
+        h,
+        "--episode",
+        "0",
+        "--tracks",
+        "nope",
+        "--out",
+        "/tmp/x.png",
+    ]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("pred_tracks.npy"));
     let o = run(&["track", h, "--method", "gt"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("simulator"));
 }

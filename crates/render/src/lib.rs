@@ -6,9 +6,11 @@
 
 pub mod camera;
 pub mod io;
+pub mod overlay;
 pub mod renderer;
 pub mod texture;
 
 pub use camera::Camera;
 pub use io::{save_gif, save_png, GifFrames, RenderIoError};
+pub use overlay::draw_tracks;
 pub use renderer::{contact_sheet, spread_indices, Frame, Jitter, PixelOwner, Renderer};
