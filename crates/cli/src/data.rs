@@ -4,7 +4,7 @@ use anyhow::{bail, Result};
 use clap::{Args, Subcommand};
 use reset_datagen::{generate_play, generate_task_source, DatasetReport, Source, CAMERA};
 use reset_dataset::{fsutil::dir_size, LeRobotDataset};
-use reset_render::{contact_sheet, save_gif, save_png, spread_indices, Frame, GifFrames};
+use reset_render::Frame;
 use reset_sim::TaskId;
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -325,29 +325,7 @@ fn viz(dir: &Path, episode: usize, out: &Path) -> Result<()> {
             rgb,
         })
         .collect();
-    match out.extension().and_then(|e| e.to_str()) {
-        Some("gif") => save_gif(
-            out,
-            &GifFrames {
-                frames: &frames,
-                fps: ds.fps() as f32,
-            },
-        )?,
-        Some("png") => {
-            let picks: Vec<Frame> = spread_indices(frames.len(), 8)
-                .into_iter()
-                .map(|k| frames[k].clone())
-                .collect();
-            save_png(
-                out,
-                &contact_sheet(&picks, 4).expect("frames share one size"),
-            )?
-        }
-        _ => bail!(
-            "--out {}: use a .png (contact sheet) or .gif (animation) file name",
-            out.display()
-        ),
-    }
+    crate::save_animation_or_sheet(out, &frames, ds.fps() as f32)?;
     eprintln!(
         "wrote {} ({} frames of episode {episode}, task \"{}\")",
         out.display(),

@@ -55,3 +55,31 @@ pub fn progress_bar(len: u64, msg: impl Into<String>) -> ProgressBar {
     pb.set_message(msg.into());
     pb
 }
+
+/// Write `frames` as a GIF animation (`.gif`) or an 8-frame contact sheet (`.png`), by the
+/// extension of `out`.
+pub fn save_animation_or_sheet(
+    out: &std::path::Path,
+    frames: &[reset_render::Frame],
+    fps: f32,
+) -> anyhow::Result<()> {
+    use reset_render::{contact_sheet, save_gif, save_png, spread_indices, GifFrames};
+    match out.extension().and_then(|e| e.to_str()) {
+        Some("gif") => save_gif(out, &GifFrames { frames, fps })?,
+        Some("png") => {
+            let picks: Vec<_> = spread_indices(frames.len(), 8)
+                .into_iter()
+                .map(|k| frames[k].clone())
+                .collect();
+            let Some(sheet) = contact_sheet(&picks, 4) else {
+                anyhow::bail!("--out {}: no frames to draw", out.display())
+            };
+            save_png(out, &sheet)?
+        }
+        _ => anyhow::bail!(
+            "--out {}: use a .png (contact sheet) or .gif (animation) file name",
+            out.display()
+        ),
+    }
+    Ok(())
+}

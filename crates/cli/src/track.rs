@@ -263,9 +263,7 @@ fn track_dataset(
 }
 
 fn viz(dir: &Path, episode: usize, tracks: &str, trail: usize, out: &Path) -> Result<()> {
-    use reset_render::{
-        contact_sheet, draw_tracks, save_gif, save_png, spread_indices, Frame, GifFrames,
-    };
+    use reset_render::{draw_tracks, Frame};
     let ds = LeRobotDataset::open(dir)?;
     let Some(key) = ds.info.video_keys().into_iter().next() else {
         bail!("{}: the dataset has no video feature", dir.display())
@@ -312,29 +310,7 @@ fn viz(dir: &Path, episode: usize, tracks: &str, trail: usize, out: &Path) -> Re
             )
         })
         .collect();
-    match out.extension().and_then(|e| e.to_str()) {
-        Some("gif") => save_gif(
-            out,
-            &GifFrames {
-                frames: &drawn,
-                fps: ds.fps() as f32,
-            },
-        )?,
-        Some("png") => {
-            let picks: Vec<Frame> = spread_indices(drawn.len(), 8)
-                .into_iter()
-                .map(|k| drawn[k].clone())
-                .collect();
-            save_png(
-                out,
-                &contact_sheet(&picks, 4).expect("frames share one size"),
-            )?
-        }
-        _ => bail!(
-            "--out {}: use a .png (contact sheet) or .gif (animation) file name",
-            out.display()
-        ),
-    }
+    crate::save_animation_or_sheet(out, &drawn, ds.fps() as f32)?;
     eprintln!(
         "wrote {} ({} frames, {} points)",
         out.display(),
