@@ -2,6 +2,8 @@
 //! this binary uses `anyhow`, libraries return typed errors.
 
 mod data;
+mod encoder;
+mod nn;
 mod sim;
 mod track;
 
@@ -29,6 +31,11 @@ enum Command {
     Data(data::DataArgs),
     /// Point tracks: evaluate trackers against simulator ground truth, benchmark them.
     Track(track::TrackArgs),
+    /// Image encoders: train the default (a CNN on simulator frames), time the encoders.
+    Encoder(encoder::EncoderArgs),
+    /// Neural-network foundation: a checkpointed demo fit (resume, crash tests), the transformer
+    /// training-step benchmark.
+    Nn(nn::NnArgs),
 }
 
 fn main() {
@@ -37,6 +44,8 @@ fn main() {
         Command::Sim(args) => sim::run(args),
         Command::Data(args) => data::run(args),
         Command::Track(args) => track::run(args),
+        Command::Encoder(args) => encoder::run(args),
+        Command::Nn(args) => nn::run(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -1,0 +1,216 @@
+//! The simulator CNN on a tiny configuration and synthetic data (a few training steps; the
+//! full training is `reset-il encoder train`).
+
+use std::path::PathBuf;
+
+use burn::prelude::*;
+use reset_encoders::cnn::SplitMix64;
+use reset_encoders::{
+    ensure_default_encoder, frames_from_rgb8, to_host, train_sim_cnn, Encoder, EncoderError,
+    PretextData, SimCnnConfig, SimCnnEncoder, TrainOptions,
+};
+
+const S: usize = 32;
+const G: usize = 4;
+const K: usize = 3;
+
+fn tiny() -> SimCnnConfig {
+    SimCnnConfig {
+        name: "tiny-cnn".into(),
+        image_size: S,
+        grid: G,
+        widths: [6, 8, 8],
+        channels: 8,
+        classes: K,
+    }
+}
+
+/// Frames of 4×4 cells, each grey "table" (class 0), a red block (1) or a blue block (2),
+/// with noise; the targets are the cells' classes.
+fn synthetic(n: usize, seed: u64) -> PretextData {
+    let mut rng = SplitMix64::new(seed);
+    let mut rgb = vec![0u8; n * S * S * 3];
+    let mut targets = vec![0f32; n * G * G * K];
+    let cell = S / G;
+    for f in 0..n {
+        for cy in 0..G {
+            for cx in 0..G {
+                let class = rng.below(K);
+                targets[((f * G + cy) * G + cx) * K + class] = 1.0;
+                let base = match class {
+                    0 => [128, 128, 128],
+                    1 => [200, 40, 40],
+                    _ => [40, 40, 200],
+                };
+                for y in cy * cell..(cy + 1) * cell {
+                    for x in cx * cell..(cx + 1) * cell {
+                        for (c, b) in base.iter().enumerate() {
+                            let noise = (rng.unit() * 40.0) as i32 - 20;
+                            rgb[((f * S + y) * S + x) * 3 + c] = (b + noise).clamp(0, 255) as u8;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    PretextData::new(rgb, targets, [n, S, G, K]).unwrap()
+}
+
+fn options(seed: u64, steps: usize) -> TrainOptions {
+    TrainOptions {
+        seed,
+        steps,
+        batch: 8,
+        lr: 1e-2,
+        weight_decay: 1e-4,
+        warmup: 5,
+    }
+}
+
+fn tmp(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("reset-cnn-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn pretext_training_learns_and_is_deterministic() {
+    let dev = Device::flex();
+    let (train, held) = (synthetic(48, 1), synthetic(16, 2));
+    let (enc, report) =
+        train_sim_cnn(&tiny(), &train, &held, &options(7, 200), &dev, &mut |_| {}).unwrap();
+    assert!(report.final_loss < 0.5 * report.first_loss, "{report:?}");
+    assert!(report.held_out.accuracy > 0.9, "{report:?}");
+    assert!(report.held_out.object_accuracy > 0.85, "{report:?}");
+    // Same seed ⇒ same weights; another seed ⇒ others.
+    let (again, _) =
+        train_sim_cnn(&tiny(), &train, &held, &options(7, 200), &dev, &mut |_| {}).unwrap();
+    assert_eq!(enc.weight_hash(), again.weight_hash());
+    let (other, _) =
+        train_sim_cnn(&tiny(), &train, &held, &options(8, 200), &dev, &mut |_| {}).unwrap();
+    assert_ne!(enc.weight_hash(), other.weight_hash());
+}
+
+#[test]
+fn output_shape_grid_and_normalisation() {
+    let dev = Device::flex();
+    let (enc, _) = train_sim_cnn(
+        &tiny(),
+        &synthetic(8, 1),
+        &synthetic(4, 2),
+        &options(0, 2),
+        &dev,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(enc.grid(32, 32).unwrap(), [4, 4]);
+    assert_eq!(enc.grid(32, 64).unwrap(), [4, 8]);
+    assert_eq!(enc.channels(), 8);
+    let data = synthetic(3, 5);
+    let x = frames_from_rgb8(&data.rgb, 3, S, S, &dev).unwrap();
+    let (shape, v) = to_host(enc.encode(x).unwrap());
+    assert_eq!(shape, vec![3, 4, 4, 8]);
+    // LayerNorm over channels: each cell has mean ≈ 0 (affine starts at identity and barely moves).
+    let mean: f32 = v[..8].iter().sum::<f32>() / 8.0;
+    assert!(mean.abs() < 0.2, "{mean}");
+    let wide = Tensor::<4>::zeros([1, 3, 32, 64], &dev);
+    assert_eq!(enc.encode(wide).unwrap().dims(), [1, 4, 8, 8]);
+    assert!(matches!(
+        enc.encode(Tensor::<4>::zeros([1, 3, 8, 8], &dev)),
+        Err(EncoderError::InputShape { .. })
+    ));
+}
+
+#[test]
+fn save_load_roundtrip_and_ensure_default() {
+    let dev = Device::flex();
+    let dir = tmp("save");
+    let path = dir.join("enc.safetensors");
+    let calls = std::cell::Cell::new(0);
+    let make = || {
+        calls.set(calls.get() + 1);
+        Ok((synthetic(8, 1), synthetic(4, 2)))
+    };
+    let (enc, report) =
+        ensure_default_encoder(&path, &dev, &options(3, 3), make, &mut |_| {}).unwrap();
+    assert!(report.is_some());
+    assert!(path.exists() && path.with_extension("json").exists());
+    let (loaded, report) =
+        ensure_default_encoder(&path, &dev, &options(3, 3), make, &mut |_| {}).unwrap();
+    assert!(report.is_none());
+    assert_eq!(calls.get(), 1);
+    assert_eq!(loaded.weight_hash(), enc.weight_hash());
+    let x = frames_from_rgb8(&synthetic(2, 9).rgb, 2, S, S, &dev).unwrap();
+    let (_, a) = to_host(enc.encode(x.clone()).unwrap());
+    let (_, b) = to_host(loaded.encode(x).unwrap());
+    assert_eq!(a, b);
+    // No temporary files are left.
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+
+    // A damaged checkpoint is an error on load, and ensure_default_encoder retrains.
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() - 10]).unwrap();
+    let err = SimCnnEncoder::load(&path, &dev).unwrap_err();
+    assert!(err.to_string().contains("enc.safetensors"), "{err}");
+    let (_, report) =
+        ensure_default_encoder(&path, &dev, &options(3, 3), make, &mut |_| {}).unwrap();
+    assert!(report.is_some());
+    assert_eq!(calls.get(), 2);
+    // Weights that differ from the recorded hash are refused.
+    let mut bytes = std::fs::read(&path).unwrap();
+    let n = bytes.len();
+    bytes[n - 1] ^= 1;
+    std::fs::write(&path, &bytes).unwrap();
+    assert!(matches!(
+        SimCnnEncoder::load(&path, &dev),
+        Err(EncoderError::Checkpoint { .. })
+    ));
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn divergence_is_a_typed_error() {
+    let dev = Device::flex();
+    let mut o = options(0, 30);
+    o.lr = 1e25;
+    o.warmup = 0;
+    let r = train_sim_cnn(
+        &tiny(),
+        &synthetic(8, 1),
+        &synthetic(4, 2),
+        &o,
+        &dev,
+        &mut |_| {},
+    );
+    assert!(
+        matches!(r, Err(EncoderError::NonFiniteLoss { .. })),
+        "{:?}",
+        r.map(|x| x.1)
+    );
+}
+
+#[test]
+fn bad_training_data_is_rejected() {
+    assert!(PretextData::new(vec![0; 10], vec![], [1, S, G, K]).is_err());
+    let mut t = vec![0f32; G * G * K];
+    t[0] = 0.5;
+    assert!(PretextData::new(vec![0; S * S * 3], t, [1, S, G, K]).is_err());
+    let dev = Device::flex();
+    let wrong = SimCnnConfig {
+        classes: 5,
+        ..tiny()
+    };
+    let r = train_sim_cnn(
+        &wrong,
+        &synthetic(4, 1),
+        &synthetic(4, 2),
+        &options(0, 1),
+        &dev,
+        &mut |_| {},
+    );
+    assert!(matches!(r, Err(EncoderError::TrainingData(_))));
+}

@@ -1,0 +1,162 @@
+//! Loss-curve PNGs drawn with `plotters` on its bitmap backend, text rendered with an embedded
+//! DejaVu Sans (`assets/DejaVuSans.ttf`, Bitstream Vera licence in
+//! `assets/DejaVuSans-LICENSE.txt`) so no system font is needed. The PNG is encoded with
+//! `png` and written atomically.
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::prelude::*;
+use plotters::style::{register_font, FontStyle};
+
+use super::atomic::atomic_write;
+use super::TrainError;
+
+static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+fn ensure_font() {
+    REGISTER.call_once(|| {
+        // The embedded file is a valid TrueType font; should registration fail anyway, text
+        // is simply not drawn.
+        let _ = register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// One named series of `(step, value)` points.
+#[derive(Debug, Clone)]
+pub struct Curve {
+    /// Legend label.
+    pub label: String,
+    /// Points.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Draw `curves` (log-scaled y when `log_y` and all values are positive) to a PNG of
+/// `width × height`.
+pub fn plot_curves(
+    path: &Path,
+    title: &str,
+    curves: &[Curve],
+    log_y: bool,
+    (width, height): (u32, u32),
+) -> Result<(), TrainError> {
+    ensure_font();
+    let perr = |m: String| TrainError::Plot {
+        path: path.to_path_buf(),
+        message: m,
+    };
+    let pts: Vec<(f64, f64)> = curves
+        .iter()
+        .flat_map(|c| c.points.iter().copied())
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .collect();
+    if pts.is_empty() {
+        return Err(perr("no finite points to draw".into()));
+    }
+    let log_y = log_y && pts.iter().all(|p| p.1 > 0.0);
+    let fy = |y: f64| if log_y { y.log10() } else { y };
+    let (x0, x1) = pts
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (y0, y1) = pts.iter().fold((f64::MAX, f64::MIN), |(a, b), p| {
+        (a.min(fy(p.1)), b.max(fy(p.1)))
+    });
+    let pad = ((y1 - y0) * 0.05).max(1e-9);
+    let x1 = if x1 > x0 { x1 } else { x0 + 1.0 };
+
+    let mut buf = vec![0u8; (width * height * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| perr(e.to_string()))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(64)
+            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+            .map_err(|e| perr(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc("step")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_desc(if log_y { "log10(value)" } else { "value" })
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| perr(e.to_string()))?;
+        let palette = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
+        for (i, c) in curves.iter().enumerate() {
+            let color = palette[i % palette.len()];
+            let series: Vec<(f64, f64)> = c
+                .points
+                .iter()
+                .filter(|(x, y)| x.is_finite() && y.is_finite() && (!log_y || *y > 0.0))
+                .map(|&(x, y)| (x, fy(y)))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(series, color.stroke_width(2)))
+                .map_err(|e| perr(e.to_string()))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|e| perr(e.to_string()))?;
+        root.present().map_err(|e| perr(e.to_string()))?;
+    }
+    let mut png_bytes = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut png_bytes, width, height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut w = enc.write_header().map_err(|e| perr(e.to_string()))?;
+        w.write_image_data(&buf).map_err(|e| perr(e.to_string()))?;
+    }
+    atomic_write(path, &png_bytes).map_err(|e| TrainError::io(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn draws_a_png_with_text() {
+        let dir = std::env::temp_dir().join(format!("reset-nn-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("loss.png");
+        let train = Curve {
+            label: "train".into(),
+            points: (0..50)
+                .map(|i| (i as f64, 1.0 / (1.0 + i as f64)))
+                .collect(),
+        };
+        let val = Curve {
+            label: "val".into(),
+            points: (0..50)
+                .step_by(10)
+                .map(|i| (i as f64, 1.2 / (1.0 + i as f64)))
+                .collect(),
+        };
+        plot_curves(&p, "loss", &[train, val], true, (480, 320)).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
+        let dec = png::Decoder::new(std::io::Cursor::new(bytes));
+        let mut r = dec.read_info().unwrap();
+        let mut img = vec![0; r.output_buffer_size().unwrap()];
+        r.next_frame(&mut img).unwrap();
+        // Some pixels are neither white nor a series colour: the text and axes.
+        let dark = img
+            .chunks(3)
+            .filter(|px| px.iter().all(|&c| c < 60))
+            .count();
+        assert!(dark > 200, "{dark} dark pixels");
+        assert!(plot_curves(&p, "x", &[], false, (100, 100)).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
