@@ -2,11 +2,12 @@
 
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand, ValueEnum};
-use reset_datagen::track_eval::{eval_clips, evaluate, Oracle};
+use reset_datagen::play_labels::{evaluate_labels, evaluate_split, human_videos, play_clips};
+use reset_datagen::track_eval::{eval_clips, score, track_clips, Clip};
 use reset_dataset::fsutil::atomic_bytes;
 use reset_dataset::LeRobotDataset;
 use reset_tracks::npy_write::cotracker_npy;
-use reset_tracks::{grid_queries, load_cotracker_npy, Tracker};
+use reset_tracks::{grid_queries, load_cotracker_npy, Tracker, Tracks};
 use reset_tracks::{KltConfig, KltTracker};
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -60,9 +61,15 @@ enum TrackCommand {
     Eval {
         #[arg(long, value_enum, default_value_t = Method::Klt)]
         method: Method,
-        /// Human videos and play clips, each.
+        /// Human videos and play clips, each, for the tracking error.
         #[arg(long, default_value_t = 8)]
         clips: usize,
+        /// Play scenes for the labellers (3 one-primitive clips each).
+        #[arg(long, default_value_t = 20)]
+        play_scenes: usize,
+        /// Human videos for the motion splitter.
+        #[arg(long, default_value_t = 24)]
+        human_videos: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Lucas–Kanade pyramid levels, window, forward–backward threshold (px).
@@ -110,6 +117,8 @@ pub fn run(args: TrackArgs) -> Result<()> {
         TrackCommand::Eval {
             method,
             clips,
+            play_scenes,
+            human_videos: n_human,
             seed,
             levels,
             window,
@@ -120,26 +129,61 @@ pub fn run(args: TrackArgs) -> Result<()> {
                 bail!("--clips must be at least 1");
             }
             let t0 = Instant::now();
-            let pb = crate::progress_bar(1, "rendering clips");
+            let pb = crate::progress_bar(3, "rendering clips");
             let data = eval_clips(clips, seed)?;
+            pb.inc(1);
+            let play = play_clips(play_scenes, seed)?;
+            pb.inc(1);
+            let human = human_videos(n_human, seed)?;
             pb.finish_and_clear();
-            let report = match method {
-                Method::Gt => evaluate(
-                    &mut Oracle(data.iter().map(|c| c.truth.clone()).collect(), 0),
-                    &data,
-                )?,
-                Method::Klt => {
-                    let cfg = KltConfig {
-                        levels,
-                        window,
-                        fb_threshold,
-                        ..KltConfig::default()
-                    };
-                    evaluate(&mut KltTracker::new(cfg)?, &data)?
-                }
+            // Ground truth "tracks" by handing back the truth (this checks the scoring).
+            let mut klt = match method {
+                Method::Gt => None,
+                Method::Klt => Some(KltTracker::new(KltConfig {
+                    levels,
+                    window,
+                    fb_threshold,
+                    ..KltConfig::default()
+                })?),
             };
+            let name = klt.as_ref().map_or("gt", |k| k.name()).to_string();
+            let mut run = |clips: Vec<&Clip>, what: &str| -> Result<Vec<Tracks>> {
+                let Some(klt) = klt.as_mut() else {
+                    return Ok(clips.iter().map(|c| c.truth.clone()).collect());
+                };
+                let pb = crate::progress_bar(clips.len() as u64, format!("tracking {what}"));
+                let t = track_clips(klt, &clips, |i| pb.set_position(i as u64))?;
+                pb.finish_and_clear();
+                Ok(t)
+            };
+            let preds = run(data.iter().collect(), "eval clips")?;
+            let report = score(&name, &preds, &data)?;
+            let play_tracks = run(play.iter().map(|p| &p.clip).collect(), "play clips")?;
+            let labels = evaluate_labels(&play, &play_tracks)?;
+            let pb = crate::progress_bar(human.len() as u64, "splitting human videos");
+            let queries = grid_queries(224, 224, 20);
+            let split = evaluate_split(&human, |h, start| {
+                pb.inc(0);
+                match klt.as_mut() {
+                    None => h.truth_from(start),
+                    Some(k) => {
+                        let frames: Vec<&[u8]> =
+                            h.clip.frames[start..].iter().map(Vec::as_slice).collect();
+                        k.track(&frames, 224, 224, &queries)
+                    }
+                }
+            })?;
+            pb.finish_and_clear();
             if json {
                 let mut v = serde_json::to_value(&report)?;
+                for extra in [
+                    serde_json::to_value(&labels)?,
+                    serde_json::to_value(&split)?,
+                ] {
+                    if let (Some(v), Some(extra)) = (v.as_object_mut(), extra.as_object()) {
+                        v.extend(extra.clone());
+                    }
+                }
                 v["wall_seconds"] = json!(t0.elapsed().as_secs_f64());
                 println!("{v}");
             } else {
@@ -152,6 +196,21 @@ pub fn run(args: TrackArgs) -> Result<()> {
                     report.visibility_f1,
                     report.counted,
                     report.clips
+                );
+                println!(
+                    "play labels ({} clips): video-only class {:.1}%, positions {:.2} cm, turn {:.1}°; log class {:.1}%, positions {:.2} cm; agreement {:.1}%",
+                    labels.play_clips,
+                    100.0 * labels.play_class_acc,
+                    labels.play_pos_err_cm,
+                    labels.play_rot_err_deg,
+                    100.0 * labels.log_class_acc,
+                    labels.log_pos_err_cm,
+                    100.0 * labels.log_video_agreement
+                );
+                println!(
+                    "motion splitter: right number of actions in {:.1}% of {} human videos",
+                    100.0 * split.split_count_acc,
+                    split.human_videos
                 );
             }
         }

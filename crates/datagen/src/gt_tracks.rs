@@ -3,16 +3,57 @@
 //! thing's own frame, and follows it exactly; it is visible when the object-id buffer shows the
 //! same owner at its new position. Used to test trackers and as their upper bound.
 
-use reset_render::{PixelOwner, Renderer};
+use reset_render::{manipulator_links, PixelOwner, Renderer};
 use reset_sim::geometry::Pose;
 use reset_sim::Scene;
 use reset_tracks::{TrackError, Tracks};
 
 #[derive(Debug, Clone, Copy)]
 enum Anchor {
-    Table { x: f32, y: f32 },
-    Object { id: usize, lx: f32, ly: f32 },
-    Manipulator { lx: f32, ly: f32 },
+    Table {
+        x: f32,
+        y: f32,
+    },
+    Object {
+        id: usize,
+        lx: f32,
+        ly: f32,
+    },
+    /// On the gripper or hand: rigid in the hand frame.
+    Manipulator {
+        lx: f32,
+        ly: f32,
+    },
+    /// On an arm link: `along` its length (fraction) and `across` it (metres), so the point
+    /// follows the link as the arm bends.
+    Link {
+        link: usize,
+        along: f32,
+        across: f32,
+    },
+}
+
+/// Points further than this from the hand pose are on an arm link, not the gripper/hand (m).
+const HAND_RADIUS: f32 = 0.045;
+
+/// Coordinates of `(x, y)` along and across the segment `seg`.
+fn link_coords(seg: ((f32, f32), (f32, f32)), x: f32, y: f32) -> (f32, f32) {
+    let ((ax, ay), (bx, by)) = seg;
+    let (dx, dy) = (bx - ax, by - ay);
+    let len2 = (dx * dx + dy * dy).max(1e-12);
+    let along = ((x - ax) * dx + (y - ay) * dy) / len2;
+    let across = ((x - ax) * -dy + (y - ay) * dx) / len2.sqrt();
+    (along, across)
+}
+
+fn link_point(seg: ((f32, f32), (f32, f32)), along: f32, across: f32) -> (f32, f32) {
+    let ((ax, ay), (bx, by)) = seg;
+    let (dx, dy) = (bx - ax, by - ay);
+    let len = (dx * dx + dy * dy).sqrt().max(1e-6);
+    (
+        ax + along * dx - across * dy / len,
+        ay + along * dy + across * dx / len,
+    )
 }
 
 /// Feeds on the scenes of an episode, one per frame.
@@ -46,8 +87,28 @@ impl GroundTruthTracker {
                         Anchor::Object { id, lx, ly }
                     }
                     PixelOwner::Manipulator => {
-                        let (lx, ly) = first.hand().pose.inverse_transform_point(x, y);
-                        Anchor::Manipulator { lx, ly }
+                        let hand = first.hand().pose;
+                        if hand.distance_to(x, y) <= HAND_RADIUS {
+                            let (lx, ly) = hand.inverse_transform_point(x, y);
+                            Anchor::Manipulator { lx, ly }
+                        } else {
+                            // The nearest link (by distance to the segment).
+                            let links = manipulator_links(first);
+                            let dist = |k: usize| {
+                                let (a, _) = link_coords(links[k], x, y);
+                                let (px, py) = link_point(links[k], a.clamp(0.0, 1.0), 0.0);
+                                (px - x).hypot(py - y)
+                            };
+                            let link = (0..links.len())
+                                .min_by(|&i, &j| dist(i).total_cmp(&dist(j)))
+                                .unwrap_or(0);
+                            let (along, across) = link_coords(links[link], x, y);
+                            Anchor::Link {
+                                link,
+                                along,
+                                across,
+                            }
+                        }
                     }
                 }
             })
@@ -79,6 +140,15 @@ impl GroundTruthTracker {
                     hand_pose(scene).transform_point(lx, ly),
                     PixelOwner::Manipulator,
                 ),
+                Anchor::Link {
+                    link,
+                    along,
+                    across,
+                } => {
+                    let links = manipulator_links(scene);
+                    let seg = links.get(link).copied().unwrap_or(links[0]);
+                    (link_point(seg, along, across), PixelOwner::Manipulator)
+                }
             };
             let (u, v) = cam.world_to_pixel(world.0, world.1);
             let inside = u >= 0.0 && v >= 0.0 && u < w as f32 && v < h as f32;

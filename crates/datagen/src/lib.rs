@@ -15,6 +15,7 @@
 //! is written atomically, so an interrupted generation resumes by skipping finished datasets.
 
 pub mod gt_tracks;
+pub mod play_labels;
 pub mod track_eval;
 
 use reset_agents::{run_episode, Agent, PlayAgent, RunOptions, ScriptedAgent};

@@ -44,7 +44,7 @@ pub struct Clip {
     pub moving: Vec<bool>,
 }
 
-fn clip_from(
+pub(crate) fn clip_from(
     scenes_first: &Scene,
     run: impl FnOnce(&mut dyn FnMut(&Scene)),
 ) -> Result<Clip, TrackError> {
@@ -132,12 +132,53 @@ pub fn eval_clips(n: usize, seed: u64) -> Result<Vec<Clip>, crate::GenError> {
 
 /// Run `tracker` on every clip and score it.
 pub fn evaluate(tracker: &mut dyn Tracker, clips: &[Clip]) -> Result<TrackEval, TrackError> {
+    let refs: Vec<&Clip> = clips.iter().collect();
+    let preds = track_clips(tracker, &refs, |_| {})?;
+    score(tracker.name(), &preds, clips)
+}
+
+/// Run `tracker` on every clip (queries: the ground truth's first-frame positions);
+/// `progress` is called after each clip.
+pub fn track_clips(
+    tracker: &mut dyn Tracker,
+    clips: &[&Clip],
+    mut progress: impl FnMut(usize),
+) -> Result<Vec<Tracks>, TrackError> {
+    clips
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let refs: Vec<&[u8]> = c.frames.iter().map(Vec::as_slice).collect();
+            let queries: Vec<[f32; 2]> =
+                (0..c.truth.points()).map(|p| c.truth.at(0, p).0).collect();
+            let t = tracker.track(&refs, IMAGE_SIZE as usize, IMAGE_SIZE as usize, &queries);
+            progress(i + 1);
+            t
+        })
+        .collect()
+}
+
+/// Score predicted tracks (one per clip) against the clips' ground truth.
+pub fn score(tracker: &str, preds: &[Tracks], clips: &[Clip]) -> Result<TrackEval, TrackError> {
+    if preds.len() != clips.len() {
+        return Err(TrackError::Shape(format!(
+            "{} predicted tracks for {} clips",
+            preds.len(),
+            clips.len()
+        )));
+    }
     let (mut errors, mut tp, mut fp, mut fneg, mut frames) =
         (Vec::new(), 0usize, 0usize, 0usize, 0usize);
-    for c in clips {
-        let refs: Vec<&[u8]> = c.frames.iter().map(Vec::as_slice).collect();
-        let queries: Vec<[f32; 2]> = (0..c.truth.points()).map(|p| c.truth.at(0, p).0).collect();
-        let pred = tracker.track(&refs, IMAGE_SIZE as usize, IMAGE_SIZE as usize, &queries)?;
+    for (c, pred) in clips.iter().zip(preds) {
+        if (pred.frames(), pred.points()) != (c.truth.frames(), c.truth.points()) {
+            return Err(TrackError::Shape(format!(
+                "predicted tracks are {}×{} (frames×points), the clip's truth {}×{}",
+                pred.frames(),
+                pred.points(),
+                c.truth.frames(),
+                c.truth.points()
+            )));
+        }
         frames += c.frames.len();
         for p in (0..c.truth.points()).filter(|&p| c.moving[p]) {
             for f in 1..c.truth.frames() {
@@ -160,7 +201,7 @@ pub fn evaluate(tracker: &mut dyn Tracker, clips: &[Clip]) -> Result<TrackEval, 
     let precision = tp as f64 / (tp + fp).max(1) as f64;
     let recall = tp as f64 / (tp + fneg).max(1) as f64;
     Ok(TrackEval {
-        tracker: tracker.name().to_string(),
+        tracker: tracker.to_string(),
         median_epe_px: errors.get(errors.len() / 2).copied().unwrap_or(0.0),
         mean_epe_px: errors.iter().sum::<f64>() / n,
         visibility_f1: if precision + recall > 0.0 {

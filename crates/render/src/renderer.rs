@@ -716,15 +716,7 @@ impl Renderer {
         match hand.embodiment {
             Embodiment::Robot => {
                 // Two-link arm from the base beyond the near edge to the wrist.
-                let base = ROBOT_BASE;
-                let (l1, l2) = (0.38, 0.38);
-                let (dx, dy) = (p.x - base.0, p.y - base.1);
-                let d = (dx * dx + dy * dy).sqrt().clamp(0.05, l1 + l2 - 1e-3);
-                let a = dy.atan2(dx)
-                    - ((l1 * l1 + d * d - l2 * l2) / (2.0 * l1 * d))
-                        .clamp(-1.0, 1.0)
-                        .acos();
-                let elbow = (base.0 + l1 * a.cos(), base.1 + l1 * a.sin());
+                let [(base, elbow), _] = robot_arm_links(p);
                 let arm = segment(base, elbow);
                 let fore = segment(elbow, (p.x, p.y));
                 for (path, w) in [(&arm, 0.05), (&fore, 0.036)] {
@@ -769,14 +761,9 @@ impl Renderer {
             Embodiment::Human => {
                 // Forearm from the far edge (the person sits opposite the robot).
                 let skin = [226, 178, 140];
-                let elbow = (p.x * 0.6, 0.46);
-                self.stroke(
-                    &segment(elbow, (p.x, p.y + 0.02)),
-                    shade(skin, 0.75),
-                    0.06,
-                    cam,
-                );
-                self.stroke(&segment(elbow, (p.x, p.y + 0.02)), skin, 0.055, cam);
+                let (elbow, wrist) = human_forearm(p);
+                self.stroke(&segment(elbow, wrist), shade(skin, 0.75), 0.06, cam);
+                self.stroke(&segment(elbow, wrist), skin, 0.055, cam);
                 let ts = cam.pre_concat(pose_ts(&Pose::new(p.x, p.y, p.theta)));
                 let closed = !matches!(hand.hold, Hold::Free);
                 let reach = if closed { 0.022 } else { 0.04 };
@@ -864,6 +851,36 @@ pub fn contact_sheet(frames: &[Frame], cols: usize) -> Option<Frame> {
         height: sh as u32,
         rgb,
     })
+}
+
+/// The robot arm's two links `(from, to)` in world coordinates (base → elbow → wrist) for a
+/// gripper at `wrist`: the planar two-link inverse kinematics the renderer draws.
+pub fn robot_arm_links(wrist: Pose) -> [((f32, f32), (f32, f32)); 2] {
+    let base = ROBOT_BASE;
+    let (l1, l2) = (0.38, 0.38);
+    let (dx, dy) = (wrist.x - base.0, wrist.y - base.1);
+    let d = (dx * dx + dy * dy).sqrt().clamp(0.05, l1 + l2 - 1e-3);
+    let a = dy.atan2(dx)
+        - ((l1 * l1 + d * d - l2 * l2) / (2.0 * l1 * d))
+            .clamp(-1.0, 1.0)
+            .acos();
+    let elbow = (base.0 + l1 * a.cos(), base.1 + l1 * a.sin());
+    [(base, elbow), (elbow, (wrist.x, wrist.y))]
+}
+
+/// The human forearm `(elbow, wrist)` in world coordinates for a hand at `hand`.
+pub fn human_forearm(hand: Pose) -> ((f32, f32), (f32, f32)) {
+    ((hand.x * 0.6, 0.46), (hand.x, hand.y + 0.02))
+}
+
+/// The manipulator's links (arm segments, not the gripper or hand itself) as `(from, to)`
+/// world segments.
+pub fn manipulator_links(scene: &Scene) -> Vec<((f32, f32), (f32, f32))> {
+    let hand = scene.hand();
+    match hand.embodiment {
+        Embodiment::Robot => robot_arm_links(hand.pose).to_vec(),
+        Embodiment::Human => vec![human_forearm(hand.pose)],
+    }
 }
 
 #[cfg(test)]

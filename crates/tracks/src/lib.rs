@@ -2,7 +2,9 @@
 //! interface, query grids ([`grid_queries`]), a fast pyramidal Lucas–Kanade tracker
 //! ([`klt::KltTracker`], Bouguet / OpenCV `calcOpticalFlowPyrLK` with forward–backward
 //! checking), import of CoTracker3 output saved from Python ([`cotracker`]), and synthetic
-//! sequences with known motion ([`synth`]).
+//! sequences with known motion ([`synth`]); and what ReSET does with tracks: resampling to
+//! 18-frame relative flow ([`flow`]), splitting a video into actions by motion ([`split`]),
+//! video-only labelling of robot-play clips ([`label`]) and nearest-flow pairing ([`pairing`]).
 //!
 //! ```
 //! use reset_tracks::{grid_queries, klt::KltTracker, synth, Tracker};
@@ -20,12 +22,17 @@
 
 pub mod cotracker;
 mod error;
+pub mod flow;
 pub mod klt;
+pub mod label;
 pub mod npy_write;
+pub mod pairing;
+pub mod split;
 pub mod synth;
 mod tracks;
 
 pub use cotracker::{load_cotracker_npy, load_cotracker_npz, CoTrackerImport};
 pub use error::TrackError;
+pub use flow::{Flow, Sampling, FLOW_FRAMES};
 pub use klt::{bench, BenchReport, KltConfig, KltTracker};
 pub use tracks::{check_input, grid_queries, Tracker, Tracks};

@@ -1,0 +1,354 @@
+//! Labelling robot play and splitting human videos, checked against the simulator's truth.
+//!
+//! Two play labellers: one reads the end-effector log (`observation.state` = gripper x, y, θ,
+//! close, press; the interaction is where the gripper is closed or pressed, its class from
+//! which of the two and how far the gripper travelled versus turned), the other sees only the
+//! point tracks ([`reset_tracks::label`]). Both are scored against the primitive that was
+//! actually executed, and against each other. Human videos are split into actions by their
+//! motion ([`reset_tracks::split`]) and the count compared with the primitives the scripted
+//! human executed.
+
+use crate::gt_tracks::GroundTruthTracker;
+use crate::track_eval::{clip_from, Clip, GRID};
+use crate::{GenError, IMAGE_SIZE};
+use reset_agents::{run_episode, PlayAgent, RunOptions, ScriptedAgent};
+use reset_render::Camera;
+use reset_sim::protocol::training_seed;
+use reset_sim::rng::derive_seed;
+use reset_sim::{
+    play, Embodiment, Episode, EpisodeSpec, Primitive, PrimitiveClass, Scene, SimRng, Start, TaskId,
+};
+use reset_tracks::label::{label_play_clip, LabelConfig, MotionClass, PlayLabel};
+use reset_tracks::split::{split_retracking, SplitConfig};
+use reset_tracks::{grid_queries, TrackError, Tracks};
+use serde::Serialize;
+
+/// Primitives recorded per play scene (each becomes one clip).
+pub const PRIMITIVES_PER_SCENE: usize = 3;
+
+/// One robot-play clip: exactly one primitive, from the scene before its first action to the
+/// scene after its last.
+pub struct PlayClip {
+    /// Frames and ground-truth tracks.
+    pub clip: Clip,
+    /// The primitive that was executed.
+    pub primitive: Primitive,
+    /// The end-effector log, one `[x, y, θ, close, press]` per frame.
+    pub state: Vec<[f32; 5]>,
+}
+
+/// One human video with the number of rearrangements the human made.
+pub struct HumanVideo {
+    /// Frames and ground-truth tracks.
+    pub clip: Clip,
+    /// The scene at every frame (for ground-truth tracks queried on any frame).
+    pub scenes: Vec<Scene>,
+    /// Primitives that moved something.
+    pub actions: usize,
+}
+
+impl HumanVideo {
+    /// Ground-truth tracks of frames `start..` queried on a 20×20 grid of frame `start`.
+    pub fn truth_from(&self, start: usize) -> Result<Tracks, TrackError> {
+        let queries = grid_queries(IMAGE_SIZE as usize, IMAGE_SIZE as usize, GRID);
+        let Some(first) = self.scenes.get(start) else {
+            return Err(TrackError::Shape(format!(
+                "frame {start} is past the video's {} frames",
+                self.scenes.len()
+            )));
+        };
+        let mut gt = GroundTruthTracker::new(first, IMAGE_SIZE, &queries);
+        for s in &self.scenes[start + 1..] {
+            gt.push(s);
+        }
+        gt.finish()
+    }
+}
+
+/// `n` play scenes, [`PRIMITIVES_PER_SCENE`] primitive clips each (fewer when a scene runs
+/// out of feasible primitives).
+pub fn play_clips(n: usize, seed: u64) -> Result<Vec<PlayClip>, GenError> {
+    let mut out = Vec::new();
+    for i in 0..n {
+        let mut scene = play::play_scene(&mut SimRng::new(derive_seed(
+            seed,
+            "play-labels/scene",
+            i as u64,
+        )));
+        let mut agent = PlayAgent::new(derive_seed(seed, "play-labels/agent", i as u64));
+        // Start the first primitive so the clip begins with it.
+        let mut pending = agent.act_on(&scene);
+        for _ in 0..PRIMITIVES_PER_SCENE {
+            let (Some(first_action), Some(primitive)) = (pending, agent.current_primitive()) else {
+                break;
+            };
+            let start = scene.clone();
+            let mut state = vec![crate::robot_state(&scene)];
+            let mut action = Some(first_action);
+            let mut err = None;
+            let clip = clip_from(&start, |push| {
+                while let Some(a) = action {
+                    if let Err(e) = scene.step(&a) {
+                        err = Some(e);
+                        return;
+                    }
+                    push(&scene);
+                    state.push(crate::robot_state(&scene));
+                    action = agent.act_on(&scene);
+                    if action.is_none() || agent.current_primitive() != Some(primitive) {
+                        break;
+                    }
+                }
+            })?;
+            if let Some(e) = err {
+                return Err(e.into());
+            }
+            pending = action;
+            out.push(PlayClip {
+                clip,
+                primitive,
+                state,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// `n` human videos, cycling over tasks and OOD variants (the two-step `both` variant of
+/// reveal_block among them).
+pub fn human_videos(n: usize, seed: u64) -> Result<Vec<HumanVideo>, GenError> {
+    let mut out = Vec::new();
+    for i in 0..n {
+        let task = TaskId::ALL[i % TaskId::ALL.len()];
+        let variants = task.task().variants();
+        let spec = EpisodeSpec {
+            task,
+            start: Start::Ood(variants[(i / TaskId::ALL.len()) % variants.len()].to_string()),
+            seed: training_seed(seed, "split-eval", task, i as u64),
+        };
+        let mut ep = Episode::build(&spec, Embodiment::Human)?;
+        let first = ep.scene.clone();
+        let mut human = ScriptedAgent::human_for(&spec);
+        let opts = RunOptions {
+            stop_on_success: false,
+            max_steps: None,
+        };
+        let mut result = None;
+        let mut scenes = vec![first.clone()];
+        let clip = clip_from(&first, |push| {
+            result = Some(run_episode(&mut ep, &mut human, opts, |e, _| {
+                push(&e.scene);
+                scenes.push(e.scene.clone());
+            }));
+        })?;
+        let Some(result) = result else {
+            return Err(GenError::Invalid("human episode did not run".into()));
+        };
+        let result = result?;
+        let actions = result
+            .primitives
+            .iter()
+            .filter(|o| o.feasible.is_ok() && !o.moved.is_empty())
+            .count();
+        out.push(HumanVideo {
+            clip,
+            scenes,
+            actions,
+        });
+    }
+    Ok(out)
+}
+
+/// A label in world units: class and `[start x, start y, end x, end y, angle]` (metres,
+/// radians; for pick-place the angle is the object's turn, not its final heading).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct WorldLabel {
+    pub class: PrimitiveClass,
+    pub params: [f32; 5],
+}
+
+/// Label a play clip from the end-effector log alone: the interaction is where the gripper is
+/// closed or pressed; closed (and raised) is pick-place; pressed is rotate when the gripper
+/// turned more than 0.25 rad while travelling less than 1 cm, push-pull otherwise.
+pub fn label_from_log(state: &[[f32; 5]]) -> Option<WorldLabel> {
+    let engaged: Vec<usize> = (0..state.len())
+        .filter(|&i| state[i][3] > 0.5 || state[i][4] > 0.5)
+        .collect();
+    let (&a, &b) = (engaged.first()?, engaged.last()?);
+    let (s, e) = (state[a], state[b]);
+    let pressed = engaged.iter().filter(|&&i| state[i][4] > 0.5).count();
+    let travel = (e[0] - s[0]).hypot(e[1] - s[1]);
+    let turn = reset_sim::geometry::wrap_angle(e[2] - s[2]);
+    let class = if pressed * 2 < engaged.len() {
+        PrimitiveClass::PickPlace
+    } else if turn.abs() > 0.25 && travel < 0.01 {
+        PrimitiveClass::Rotate
+    } else {
+        PrimitiveClass::PushPull
+    };
+    Some(WorldLabel {
+        class,
+        params: [s[0], s[1], e[0], e[1], turn],
+    })
+}
+
+/// A video-only label converted to world units through the camera model.
+pub fn video_label_to_world(label: &PlayLabel, camera: &Camera) -> WorldLabel {
+    let (sx, sy) = camera.pixel_to_world(label.params[0], label.params[1]);
+    let (ex, ey) = camera.pixel_to_world(label.params[2], label.params[3]);
+    WorldLabel {
+        class: match label.class {
+            MotionClass::PushPull => PrimitiveClass::PushPull,
+            MotionClass::PickPlace => PrimitiveClass::PickPlace,
+            MotionClass::Rotate => PrimitiveClass::Rotate,
+        },
+        // Image y points down: a clockwise turn on screen is counter-clockwise on the table.
+        params: [sx, sy, ex, ey, -label.params[4]],
+    }
+}
+
+/// Position error (cm) of a label against the executed primitive: the mean of the start and
+/// end errors.
+fn position_error_cm(label: &WorldLabel, truth: &Primitive) -> f64 {
+    let t = truth.params();
+    let l = label.params;
+    let d = |i: usize| ((l[i] - t[i]) as f64).hypot((l[i + 1] - t[i + 1]) as f64);
+    50.0 * (d(0) + d(2))
+}
+
+/// How the two play labellers and the motion splitter did.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct LabelEval {
+    /// Video-only labeller: fraction of clips whose class is the executed primitive's.
+    pub play_class_acc: f64,
+    /// Video-only labeller: median position error (cm) on correctly classified clips.
+    pub play_pos_err_cm: f64,
+    /// Video-only labeller: median turn error (degrees) on correctly classified rotations.
+    pub play_rot_err_deg: f64,
+    /// Log labeller: class accuracy.
+    pub log_class_acc: f64,
+    /// Log labeller: median position error (cm).
+    pub log_pos_err_cm: f64,
+    /// Fraction of clips where the two labellers give the same class.
+    pub log_video_agreement: f64,
+    /// Play clips scored.
+    pub play_clips: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Score both labellers on `play`, with the tracks some tracker produced for each clip.
+pub fn evaluate_labels(play: &[PlayClip], play_tracks: &[Tracks]) -> Result<LabelEval, TrackError> {
+    let camera = Camera::new(IMAGE_SIZE, IMAGE_SIZE);
+    let cfg = LabelConfig::default();
+    let (mut video_ok, mut log_ok, mut agree) = (0usize, 0usize, 0usize);
+    let (mut video_pos, mut log_pos, mut rot) = (Vec::new(), Vec::new(), Vec::new());
+    for (c, tracks) in play.iter().zip(play_tracks) {
+        let truth = c.primitive.class();
+        let video = label_play_clip(tracks, &cfg)?.map(|l| video_label_to_world(&l, &camera));
+        let log = label_from_log(&c.state);
+        if let Some(v) = video.filter(|v| v.class == truth) {
+            video_ok += 1;
+            video_pos.push(position_error_cm(&v, &c.primitive));
+            if let Primitive::Rotate { delta, .. } = c.primitive {
+                rot.push(((v.params[4] - delta) as f64).abs().to_degrees());
+            }
+        }
+        if let Some(l) = log.filter(|l| l.class == truth) {
+            log_ok += 1;
+            log_pos.push(position_error_cm(&l, &c.primitive));
+        }
+        if let (Some(v), Some(l)) = (video, log) {
+            agree += usize::from(v.class == l.class);
+        }
+    }
+    let np = play.len().max(1) as f64;
+    Ok(LabelEval {
+        play_class_acc: video_ok as f64 / np,
+        play_pos_err_cm: median(video_pos),
+        play_rot_err_deg: median(rot),
+        log_class_acc: log_ok as f64 / np,
+        log_pos_err_cm: median(log_pos),
+        log_video_agreement: agree as f64 / np,
+        play_clips: play.len(),
+    })
+}
+
+/// How the motion splitter did on human videos.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SplitEval {
+    /// Fraction of human videos split into the right number of actions.
+    pub split_count_acc: f64,
+    /// Human videos scored.
+    pub human_videos: usize,
+}
+
+/// Split every human video by re-tracking ([`split_retracking`]) with `track_from(video,
+/// start)` and compare the number of actions with what the human did.
+pub fn evaluate_split(
+    human: &[HumanVideo],
+    mut track_from: impl FnMut(&HumanVideo, usize) -> Result<Tracks, TrackError>,
+) -> Result<SplitEval, TrackError> {
+    let mut ok = 0;
+    for h in human {
+        let parts = split_retracking(h.clip.frames.len(), &SplitConfig::default(), |s| {
+            track_from(h, s)
+        })?;
+        ok += usize::from(parts.len() == h.actions);
+    }
+    Ok(SplitEval {
+        split_count_acc: ok as f64 / human.len().max(1) as f64,
+        human_videos: human.len(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn play_clips_hold_one_primitive_each_and_the_log_labeller_reads_them() {
+        let clips = play_clips(2, 11).unwrap();
+        assert!(clips.len() >= 4, "{}", clips.len());
+        for c in &clips {
+            assert_eq!(c.state.len(), c.clip.frames.len());
+            assert_eq!(c.clip.truth.frames(), c.clip.frames.len());
+        }
+        let truth: Vec<Tracks> = clips.iter().map(|c| c.clip.truth.clone()).collect();
+        let e = evaluate_labels(&clips, &truth).unwrap();
+        // The log labeller sees the gripper exactly: it must be right on these clips.
+        assert_eq!(e.log_class_acc, 1.0, "{e:?}");
+        assert!(e.log_pos_err_cm < 1.0, "{e:?}");
+    }
+
+    #[test]
+    fn log_labeller_on_hand_made_logs() {
+        // Closed from frame 1 to 3 while travelling: pick-place from (0, 0) to (0.1, 0).
+        let log = [
+            [0.0, 0.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0, 0.0],
+            [0.05, 0.0, 0.0, 1.0, 0.0],
+            [0.1, 0.0, 0.0, 1.0, 0.0],
+            [0.1, 0.0, 0.0, 0.0, 0.0],
+        ];
+        let l = label_from_log(&log).unwrap();
+        assert_eq!(l.class, PrimitiveClass::PickPlace);
+        assert_eq!(l.params[..4], [0.0, 0.0, 0.1, 0.0]);
+        // Pressed and turning in place: rotate by 0.8 rad.
+        let log = [[0.1, 0.1, 0.0, 0.0, 1.0], [0.1, 0.1, 0.8, 0.0, 1.0]];
+        let l = label_from_log(&log).unwrap();
+        assert_eq!(l.class, PrimitiveClass::Rotate);
+        assert!((l.params[4] - 0.8).abs() < 1e-6);
+        // Pressed and travelling: push-pull.
+        let log = [[0.1, 0.1, 0.0, 0.0, 1.0], [0.2, 0.1, 0.0, 0.0, 1.0]];
+        assert_eq!(
+            label_from_log(&log).unwrap().class,
+            PrimitiveClass::PushPull
+        );
+        // Never engaged: nothing to label.
+        assert_eq!(label_from_log(&[[0.0; 5]; 3]), None);
+    }
+}
