@@ -79,6 +79,9 @@ enum TrackCommand {
         window: usize,
         #[arg(long, default_value_t = 1.0)]
         fb_threshold: f32,
+        /// Revive lost points whose appearance matches again (see `KltConfig::revive`).
+        #[arg(long)]
+        revive: bool,
         #[arg(long)]
         json: bool,
     },
@@ -123,6 +126,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
             levels,
             window,
             fb_threshold,
+            revive,
             json,
         } => {
             if clips == 0 {
@@ -143,6 +147,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
                     levels,
                     window,
                     fb_threshold,
+                    revive,
                     ..KltConfig::default()
                 })?),
             };

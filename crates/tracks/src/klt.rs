@@ -67,6 +67,20 @@ pub struct KltConfig {
     /// losing deforming points: on 5°/frame rotation a threshold of 4 loses 5% more points,
     /// 3 loses half.
     pub max_residual: f32,
+    /// Carry lost points along with their live neighbours (default on). Lucas–Kanade alone
+    /// keeps a lost point where it was lost, forever; objects in rearrangement videos are
+    /// briefly covered by the hand or gripper and move on, so a lost point is moved by the
+    /// median motion of the live points within `recover_radius` px.
+    pub recover: bool,
+    /// Also mark a carried point visible again once the 7×7 patch at its new place
+    /// correlates (NCC) with its last visible appearance at `recover_ncc` or better (default
+    /// off: on the simulated clips it raises visibility F1 from 0.60 to 0.70 but revives
+    /// some points on the wrong surface, which then drift: median error 0.34 → 2.9 px).
+    pub revive: bool,
+    /// Neighbourhood radius (px) for carrying lost points (default 24).
+    pub recover_radius: f32,
+    /// Normalised cross-correlation needed to revive a lost point (default 0.9; see `revive`).
+    pub recover_ncc: f32,
 }
 
 impl Default for KltConfig {
@@ -79,6 +93,10 @@ impl Default for KltConfig {
             fb_threshold: 1.0,
             min_eig: 1e-4,
             max_residual: f32::INFINITY,
+            recover: true,
+            revive: false,
+            recover_radius: 24.0,
+            recover_ncc: 0.9,
         }
     }
 }
@@ -118,6 +136,18 @@ impl KltConfig {
             return bad(format!(
                 "max_residual = {} (must be > 0; infinity disables the test)",
                 self.max_residual
+            ));
+        }
+        if !(self.recover_radius.is_finite() && self.recover_radius > 0.0) {
+            return bad(format!(
+                "recover_radius = {} (must be finite and > 0)",
+                self.recover_radius
+            ));
+        }
+        if !(-1.0..=1.0).contains(&self.recover_ncc) {
+            return bad(format!(
+                "recover_ncc = {} (must be in -1..=1)",
+                self.recover_ncc
             ));
         }
         Ok(())
@@ -778,8 +808,14 @@ impl KltTracker {
         let mut alive = vec![true; n];
         let mut losses = vec![None; n];
         self.prev.build(frames[0], width, height, levels, pad);
+        let mut patches: Vec<Patch> = pts
+            .iter()
+            .map(|&p| Patch::at(&self.prev.levels[0], p))
+            .collect();
+        let mut before = pts.clone();
         for (t, frame) in frames.iter().enumerate().skip(1) {
             self.next.build(frame, width, height, levels, pad);
+            before.copy_from_slice(&pts);
             let job = Pair {
                 a: &self.prev,
                 b: &self.next,
@@ -789,12 +825,112 @@ impl KltTracker {
                 frame: t,
             };
             track_pair(self.simd, &prm, job, &mut self.window);
+            if self.config.recover {
+                recover_lost(
+                    &self.config,
+                    &self.next.levels[0],
+                    &before,
+                    &mut pts,
+                    &mut alive,
+                    &mut patches,
+                );
+            }
             xy.extend(pts.iter().map(|p| [p[0] + 0.5, p[1] + 0.5]));
             visible.extend_from_slice(&alive);
             std::mem::swap(&mut self.prev, &mut self.next);
         }
         let tracks = Tracks::new(frames.len(), n, xy, visible)?;
         Ok((tracks, losses))
+    }
+}
+
+/// A 7×7 luma patch around a point (for re-identification), mean-free, with its norm.
+#[derive(Debug, Clone, Copy)]
+struct Patch {
+    v: [f32; 49],
+    mean: f32,
+    norm: f32,
+}
+
+impl Patch {
+    /// The patch of level-0 image `lv` centred on index coordinates `p` (nearest pixel,
+    /// clamped into the frame).
+    fn at(lv: &Level, p: [f32; 2]) -> Patch {
+        let cx = (p[0].round() as isize).clamp(0, lv.w as isize - 1);
+        let cy = (p[1].round() as isize).clamp(0, lv.h as isize - 1);
+        let mut v = [0.0f32; 49];
+        for dy in -3..=3isize {
+            for dx in -3..=3isize {
+                let x = (cx + dx).clamp(-(lv.pad as isize), (lv.w + lv.pad) as isize - 1);
+                let y = (cy + dy).clamp(-(lv.pad as isize), (lv.h + lv.pad) as isize - 1);
+                v[((dy + 3) * 7 + dx + 3) as usize] = lv.img[lv.idx(x, y)];
+            }
+        }
+        let mean = v.iter().sum::<f32>() / 49.0;
+        v.iter_mut().for_each(|x| *x -= mean);
+        let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        Patch { v, mean, norm }
+    }
+
+    /// Normalised cross-correlation; two flat patches (no texture to compare) match when
+    /// their brightness does, a flat and a textured one never.
+    fn ncc(&self, other: &Patch) -> f32 {
+        const FLAT: f32 = 7.0 * 2.0; // rms under 2 grey levels
+        match (self.norm < FLAT, other.norm < FLAT) {
+            (true, true) if (self.mean - other.mean).abs() < 4.0 => 1.0,
+            (true, true) => 0.0,
+            (false, false) => {
+                let dot: f32 = self.v.iter().zip(&other.v).map(|(a, b)| a * b).sum();
+                dot / (self.norm * other.norm)
+            }
+            _ => 0.0,
+        }
+    }
+}
+
+/// Carry each lost point by the median motion of the live points near it and revive it
+/// where it looks as it last did (see [`KltConfig::recover`]). `before` are the positions
+/// before this frame pair; `pts`/`alive` the tracker's result, updated in place; `patches`
+/// hold each point's last visible appearance and are refreshed for live points.
+fn recover_lost(
+    cfg: &KltConfig,
+    lv: &Level,
+    before: &[[f32; 2]],
+    pts: &mut [[f32; 2]],
+    alive: &mut [bool],
+    patches: &mut [Patch],
+) {
+    let r2 = cfg.recover_radius * cfg.recover_radius;
+    let live: Vec<usize> = (0..pts.len()).filter(|&i| alive[i]).collect();
+    let (mut dx, mut dy) = (Vec::new(), Vec::new());
+    for i in 0..pts.len() {
+        if alive[i] {
+            patches[i] = Patch::at(lv, pts[i]);
+            continue;
+        }
+        dx.clear();
+        dy.clear();
+        for &j in &live {
+            let (ex, ey) = (before[j][0] - before[i][0], before[j][1] - before[i][1]);
+            if ex * ex + ey * ey <= r2 {
+                dx.push(pts[j][0] - before[j][0]);
+                dy.push(pts[j][1] - before[j][1]);
+            }
+        }
+        let mut p = before[i];
+        if !dx.is_empty() {
+            dx.sort_by(f32::total_cmp);
+            dy.sort_by(f32::total_cmp);
+            p = [p[0] + dx[dx.len() / 2], p[1] + dy[dy.len() / 2]];
+        }
+        p = [
+            p[0].clamp(-0.5, lv.w as f32 - 0.5),
+            p[1].clamp(-0.5, lv.h as f32 - 0.5),
+        ];
+        pts[i] = p;
+        if cfg.revive && Patch::at(lv, p).ncc(&patches[i]) >= cfg.recover_ncc {
+            alive[i] = true;
+        }
     }
 }
 

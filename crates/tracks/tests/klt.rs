@@ -162,7 +162,12 @@ fn points_leaving_the_image_become_invisible() {
     let tex = synth::Texture::new(14, 32);
     let q = grid_queries(W, H, 20);
     let (frames, truth) = synth::translating(&tex, W, H, 12, [6.0, 1.5], &q);
-    let mut tracker = KltTracker::default();
+    // Without carrying lost points along, so that "lost" means "stays where it was lost".
+    let mut tracker = KltTracker::new(KltConfig {
+        recover: false,
+        ..KltConfig::default()
+    })
+    .unwrap();
     let (tracks, losses) = tracker.track_with_losses(&refs(&frames), W, H, &q).unwrap();
     let (mut left, mut lost_after_leaving) = (0, 0);
     for (t, tt) in truth.iter().enumerate() {
@@ -597,5 +602,63 @@ fn bench_speed() {
             100.0 * best.visible_at_end, best.pairs
         );
         assert!(best.visible_at_end > 0.9, "{best:?}");
+    }
+}
+
+#[test]
+fn lost_points_are_carried_by_their_live_neighbours() {
+    // A textured plane translating 2 px per frame with a flat 30×30 square painted on it:
+    // the points inside the square have nothing to track and are lost at once; carried by
+    // the median motion of their textured neighbours they still end where the truth is.
+    let tex = synth::Texture::new(21, 32);
+    let q = grid_queries(W, H, 20);
+    let v = [2.0f32, 1.0];
+    let (mut frames, truth) = synth::translating(&tex, W, H, 10, v, &q);
+    for (t, f) in frames.iter_mut().enumerate() {
+        let (x0, y0) = (80.0 + v[0] * t as f32, 80.0 + v[1] * t as f32);
+        for y in 0..H {
+            for x in 0..W {
+                let (fx, fy) = (x as f32 + 0.5, y as f32 + 0.5);
+                if fx >= x0 && fx < x0 + 30.0 && fy >= y0 && fy < y0 + 30.0 {
+                    f[(y * W + x) * 3..(y * W + x) * 3 + 3].copy_from_slice(&[128, 128, 128]);
+                }
+            }
+        }
+    }
+    let last = frames.len() - 1;
+    let plain = KltTracker::new(KltConfig {
+        recover: false,
+        ..KltConfig::default()
+    })
+    .unwrap()
+    .track(&refs(&frames), W, H, &q)
+    .unwrap();
+    // The lost points: those in the square's interior (windows near its edge still see
+    // texture and track).
+    let in_square = |p: [f32; 2]| (80.0..110.0).contains(&p[0]) && (80.0..110.0).contains(&p[1]);
+    let inside: Vec<usize> = (0..q.len())
+        .filter(|&i| in_square(q[i]) && !plain.at(last, i).1)
+        .collect();
+    assert!(!inside.is_empty(), "no point in the flat square was lost");
+    for recover in [false, true] {
+        let mut tracker = KltTracker::new(KltConfig {
+            recover,
+            ..KltConfig::default()
+        })
+        .unwrap();
+        let tracks = tracker.track(&refs(&frames), W, H, &q).unwrap();
+        for &i in &inside {
+            let (p, visible) = tracks.at(last, i);
+            assert!(!visible, "point {i} in the flat square cannot be visible");
+            let err = dist(p, truth[last][i]);
+            if recover {
+                assert!(err < 0.5, "carried point {i} is {err} px off");
+            } else {
+                assert!(
+                    err > 5.0,
+                    "without carrying, point {i} stays behind ({err} px)"
+                );
+            }
+        }
     }
 }
