@@ -16,6 +16,7 @@
 
 pub mod gt_tracks;
 pub mod play_labels;
+pub mod samples;
 pub mod track_eval;
 
 use reset_agents::{run_episode, Agent, PlayAgent, RunOptions, ScriptedAgent};

@@ -104,3 +104,45 @@ fn same_seed_gives_byte_identical_datasets_and_resume_reuses() {
         std::fs::read(c.join(p)).unwrap()
     );
 }
+
+#[test]
+fn play_and_human_datasets_become_training_samples() {
+    use reset_datagen::samples::{human_flow_samples, play_samples, score_samples};
+    use reset_tracks::{grid_queries, KltTracker, Sampling, Tracker};
+    let out = tmp("samples");
+    generate_play(&out, 0.2, 5, || {}).unwrap();
+    generate_task_source(&out, Source::Human, TaskId::CarrotBowl, 2, 5, || {}).unwrap();
+    let q = grid_queries(224, 224, 20);
+    let mut klt = KltTracker::default();
+    let mut track = |ds: &LeRobotDataset, k: usize, s: usize| {
+        let frames = ds.frames(k, "observation.images.top").unwrap();
+        let refs: Vec<&[u8]> = frames[s..].iter().map(Vec::as_slice).collect();
+        klt.track(&refs, 224, 224, &q)
+    };
+    let play = LeRobotDataset::open(&Source::Play.dir(&out, None)).unwrap();
+    let samples = play_samples(&play, Sampling::Even, |k, s| track(&play, k, s)).unwrap();
+    assert!(samples.len() >= 3, "{} play samples", samples.len());
+    // The log labeller agrees with what the play agent executed.
+    let agree = samples
+        .iter()
+        .filter(|s| s.executed == Some(s.label.class))
+        .count();
+    assert_eq!(agree, samples.len());
+    assert!(samples
+        .iter()
+        .all(|s| s.flow.steps == 17 && s.flow.points == 400));
+    let human = LeRobotDataset::open(&Source::Human.dir(&out, Some(TaskId::CarrotBowl))).unwrap();
+    let scores = score_samples(&human).unwrap();
+    assert_eq!(scores.len(), human.num_frames());
+    assert!(scores.iter().any(|s| s.label == 0.0));
+    let lens: Vec<usize> = (0..human.num_episodes())
+        .map(|k| human.episode(k).unwrap().len())
+        .collect();
+    let flows = human_flow_samples(&lens, Sampling::Even, |k, s| track(&human, k, s)).unwrap();
+    assert!(!flows.is_empty());
+    // Every flow moves something by more than a pixel.
+    assert!(flows
+        .iter()
+        .all(|f| (0..f.flow.points).any(|p| f.flow.total(p)[0].hypot(f.flow.total(p)[1]) > 1.0)));
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -1,0 +1,275 @@
+//! Training samples for the three ReSET networks, from the generated datasets (paper §4.1–4.3,
+//! DESIGN §1):
+//!
+//! - scene-score labels for every frame of every human video: the parabolic prior
+//!   `C = α·(1 − (t/N)²)` with `N` the longest video, right-aligned so that every video ends at
+//!   `t = N` (score 0: the scene is ready) and a short video starts with a lower score than a
+//!   long one, as it needed less rearranging;
+//! - flow samples from human videos: each video split into its actions by motion (re-tracking
+//!   after each one), each action's 18-frame relative flow with its first frame;
+//! - reduction samples from robot play: each primitive's clip (from the `play.primitive_index`
+//!   column), its flow and the label read from the end-effector log (`observation.state`).
+//!
+//! Tracking is the caller's (`track_from(episode, start)`: tracks of frames `start..` queried on
+//! frame `start`), so any tracker works: KLT on the frames, imported CoTracker files, or the
+//! simulator's ground truth.
+
+use std::ops::Range;
+
+use reset_dataset::{Column, LeRobotDataset};
+use reset_sim::PrimitiveClass;
+use reset_tracks::split::{split_retracking, SplitConfig};
+use reset_tracks::{Flow, Sampling, TrackError, Tracks};
+use serde::Serialize;
+
+use crate::play_labels::{label_from_log, WorldLabel};
+use crate::GenError;
+
+/// The authors' score scale α.
+pub const SCORE_ALPHA: f32 = 10.0;
+
+/// Score labels of a video of `len` frames when the longest is `longest` frames:
+/// `α·(1 − (t/N)²)` with `N = longest − 1` and `t = (N − (len − 1)) + i` for frame `i`
+/// (right-aligned: the last frame is at `t = N`, score 0).
+pub fn score_labels(len: usize, longest: usize, alpha: f32) -> Vec<f32> {
+    let n = longest.max(len).saturating_sub(1).max(1) as f32;
+    let offset = longest.max(len) - len;
+    (0..len)
+        .map(|i| {
+            let t = (offset + i) as f32;
+            alpha * (1.0 - (t / n) * (t / n))
+        })
+        .collect()
+}
+
+/// One frame's score label.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ScoreSample {
+    pub episode: usize,
+    pub frame: usize,
+    pub label: f32,
+}
+
+/// Score labels for every frame of every episode of a human-video dataset.
+pub fn score_samples(ds: &LeRobotDataset) -> Result<Vec<ScoreSample>, GenError> {
+    let lens: Vec<usize> = (0..ds.num_episodes())
+        .map(|k| ds.episode(k).map(|e| e.len()))
+        .collect::<Result<_, _>>()?;
+    let longest = lens.iter().copied().max().unwrap_or(0);
+    Ok(lens
+        .iter()
+        .enumerate()
+        .flat_map(|(episode, &len)| {
+            score_labels(len, longest, SCORE_ALPHA)
+                .into_iter()
+                .enumerate()
+                .map(move |(frame, label)| ScoreSample {
+                    episode,
+                    frame,
+                    label,
+                })
+        })
+        .collect())
+}
+
+/// One action's flow and where it came from.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FlowSample {
+    pub episode: usize,
+    /// Frames of the action in its episode (the first is the network's input image).
+    pub frames: Range<usize>,
+    /// 18-frame relative flow of the 20×20 grid queried on the first frame.
+    pub flow: Flow,
+}
+
+/// Flow samples from human videos: `lens[k]` frames in episode `k`; `track_from(k, s)` tracks
+/// frames `s..lens[k]` of episode `k` queried on frame `s`.
+pub fn human_flow_samples(
+    lens: &[usize],
+    sampling: Sampling,
+    mut track_from: impl FnMut(usize, usize) -> Result<Tracks, TrackError>,
+) -> Result<Vec<FlowSample>, TrackError> {
+    let mut out = Vec::new();
+    for (episode, &len) in lens.iter().enumerate() {
+        let actions = split_retracking(len, &SplitConfig::default(), |s| track_from(episode, s))?;
+        for frames in actions {
+            let tracks = track_from(episode, frames.start)?;
+            let clip = truncate(&tracks, frames.len())?;
+            out.push(FlowSample {
+                episode,
+                flow: Flow::of_clip(&clip, sampling)?,
+                frames,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// One robot-play primitive: its flow and its label from the end-effector log.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlaySample {
+    pub episode: usize,
+    pub frames: Range<usize>,
+    pub flow: Flow,
+    /// Class and `[start x, start y, end x, end y, angle]` in metres/radians.
+    pub label: WorldLabel,
+    /// The class the play agent executed (`play.primitive_class`), for checking.
+    pub executed: Option<PrimitiveClass>,
+}
+
+/// The primitive clips of one play episode: maximal runs of equal `play.primitive_index`
+/// (−1 = between primitives, skipped), each extended by the frame before it.
+pub fn primitive_ranges(primitive_index: &[i64]) -> Vec<Range<usize>> {
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < primitive_index.len() {
+        let p = primitive_index[i];
+        let start = i;
+        while i < primitive_index.len() && primitive_index[i] == p {
+            i += 1;
+        }
+        if p >= 0 {
+            out.push(start.saturating_sub(1)..i);
+        }
+    }
+    out
+}
+
+/// Reduction-policy samples from a robot-play dataset; `track_from(k, s)` as in
+/// [`human_flow_samples`]. Clips shorter than 3 frames or without gripper contact are skipped.
+pub fn play_samples(
+    ds: &LeRobotDataset,
+    sampling: Sampling,
+    mut track_from: impl FnMut(usize, usize) -> Result<Tracks, TrackError>,
+) -> Result<Vec<PlaySample>, GenError> {
+    let mut out = Vec::new();
+    for episode in 0..ds.num_episodes() {
+        let rows = ds.episode(episode)?;
+        let column = |key: &str| {
+            rows.get(key).ok_or_else(|| {
+                GenError::Invalid(format!(
+                    "{}: episode {episode} has no `{key}` column (is this a robot-play dataset?)",
+                    ds.root().display()
+                ))
+            })
+        };
+        let (
+            Column::F32 {
+                width: 5,
+                data: state,
+            },
+            Column::I64 { data: index, .. },
+        ) = (
+            column("observation.state")?,
+            column("play.primitive_index")?,
+        )
+        else {
+            return Err(GenError::Invalid(format!(
+                "{}: `observation.state` must be float32 × 5 and `play.primitive_index` int64",
+                ds.root().display()
+            )));
+        };
+        let classes = match rows.get("play.primitive_class") {
+            Some(Column::I64 { data, .. }) => Some(data.clone()),
+            _ => None,
+        };
+        let state: Vec<[f32; 5]> = state
+            .chunks_exact(5)
+            .map(|c| [c[0], c[1], c[2], c[3], c[4]])
+            .collect();
+        for frames in primitive_ranges(index) {
+            if frames.len() < 3 {
+                continue;
+            }
+            let Some(label) = label_from_log(&state[frames.clone()]) else {
+                continue;
+            };
+            let tracks = track_from(episode, frames.start)?;
+            let clip = truncate(&tracks, frames.len())?;
+            let executed = classes
+                .as_ref()
+                .and_then(|c| c.get(frames.end - 1))
+                .and_then(|&c| PrimitiveClass::ALL.get(c as usize).copied());
+            out.push(PlaySample {
+                episode,
+                flow: Flow::of_clip(&clip, sampling)?,
+                frames,
+                label,
+                executed,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// The first `frames` frames of `tracks`.
+fn truncate(tracks: &Tracks, frames: usize) -> Result<Tracks, TrackError> {
+    if tracks.frames() < frames {
+        return Err(TrackError::Shape(format!(
+            "tracks have {} frames, the clip needs {frames}",
+            tracks.frames()
+        )));
+    }
+    let n = tracks.points();
+    Tracks::new(
+        frames,
+        n,
+        tracks.xy()[..frames * n].to_vec(),
+        tracks.visible()[..frames * n].to_vec(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn score_labels_are_the_right_aligned_parabola() {
+        // Longest video: 11 frames, N = 10: 10·(1 − (i/10)²).
+        let long = score_labels(11, 11, 10.0);
+        assert_eq!(long[0], 10.0);
+        assert!((long[5] - 7.5).abs() < 1e-6);
+        assert_eq!(long[10], 0.0);
+        // A 6-frame video ends at t = 10 too: it starts at t = 5.
+        let short = score_labels(6, 11, 10.0);
+        assert_eq!(short.len(), 6);
+        assert!((short[0] - 7.5).abs() < 1e-6);
+        assert_eq!(short[5], 0.0);
+        assert!(short.windows(2).all(|w| w[1] < w[0]));
+    }
+
+    #[test]
+    fn primitive_ranges_follow_the_index_column() {
+        let idx = [-1, -1, 0, 0, 0, 1, 1, -1, 2];
+        assert_eq!(primitive_ranges(&idx), vec![1..5, 4..7, 7..9]);
+        assert!(primitive_ranges(&[-1, -1]).is_empty());
+    }
+
+    #[test]
+    fn human_flow_samples_cut_one_flow_per_action() {
+        // Two points; point 0 moves 3 px/frame during frames 4..10, point 1 during 16..22.
+        let len = 26;
+        let make = |start: usize| {
+            let mut xy = Vec::new();
+            let mut pos = [[50.0f32, 50.0], [150.0, 150.0]];
+            for f in 0..len {
+                if (4..10).contains(&f) {
+                    pos[0][0] += 3.0;
+                }
+                if (16..22).contains(&f) {
+                    pos[1][1] += 3.0;
+                }
+                if f >= start {
+                    xy.extend_from_slice(&pos);
+                }
+            }
+            Tracks::new(len - start, 2, xy, vec![true; (len - start) * 2])
+        };
+        let s = human_flow_samples(&[len], Sampling::Even, |_, start| make(start)).unwrap();
+        assert_eq!(s.len(), 2, "{s:?}");
+        assert_eq!(s[0].flow.total(0), [18.0, 0.0]);
+        assert_eq!(s[0].flow.total(1), [0.0, 0.0]);
+        assert_eq!(s[1].flow.total(1), [0.0, 18.0]);
+        assert_eq!((s[0].flow.steps, s[0].flow.points), (17, 2));
+    }
+}
