@@ -2,7 +2,9 @@
 
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand, ValueEnum};
-use reset_datagen::play_labels::{evaluate_labels, evaluate_split, human_videos, play_clips};
+use reset_datagen::play_labels::{
+    evaluate_labels, evaluate_split, human_videos, play_clips, SPLIT_GRID,
+};
 use reset_datagen::track_eval::{eval_clips, score, track_clips, Clip};
 use reset_dataset::fsutil::atomic_bytes;
 use reset_dataset::LeRobotDataset;
@@ -166,11 +168,11 @@ pub fn run(args: TrackArgs) -> Result<()> {
             let play_tracks = run(play.iter().map(|p| &p.clip).collect(), "play clips")?;
             let labels = evaluate_labels(&play, &play_tracks)?;
             let pb = crate::progress_bar(human.len() as u64, "splitting human videos");
-            let queries = grid_queries(224, 224, 20);
+            let queries = grid_queries(224, 224, SPLIT_GRID);
             let split = evaluate_split(&human, |h, start| {
                 pb.inc(0);
                 match klt.as_mut() {
-                    None => h.truth_from(start),
+                    None => h.truth_from(start, SPLIT_GRID),
                     Some(k) => {
                         let frames: Vec<&[u8]> =
                             h.clip.frames[start..].iter().map(Vec::as_slice).collect();

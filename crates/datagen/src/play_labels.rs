@@ -9,7 +9,7 @@
 //! human executed.
 
 use crate::gt_tracks::GroundTruthTracker;
-use crate::track_eval::{clip_from, Clip, GRID};
+use crate::track_eval::{clip_from, Clip};
 use crate::{GenError, IMAGE_SIZE};
 use reset_agents::{run_episode, PlayAgent, RunOptions, ScriptedAgent};
 use reset_render::Camera;
@@ -48,9 +48,10 @@ pub struct HumanVideo {
 }
 
 impl HumanVideo {
-    /// Ground-truth tracks of frames `start..` queried on a 20×20 grid of frame `start`.
-    pub fn truth_from(&self, start: usize) -> Result<Tracks, TrackError> {
-        let queries = grid_queries(IMAGE_SIZE as usize, IMAGE_SIZE as usize, GRID);
+    /// Ground-truth tracks of frames `start..` queried on a `grid`×`grid` grid of frame
+    /// `start`.
+    pub fn truth_from(&self, start: usize, grid: usize) -> Result<Tracks, TrackError> {
+        let queries = grid_queries(IMAGE_SIZE as usize, IMAGE_SIZE as usize, grid);
         let Some(first) = self.scenes.get(start) else {
             return Err(TrackError::Shape(format!(
                 "frame {start} is past the video's {} frames",
@@ -277,6 +278,10 @@ pub fn evaluate_labels(play: &[PlayClip], play_tracks: &[Tracks]) -> Result<Labe
     })
 }
 
+/// Query grid of the motion splitter: denser than the networks' 20×20 so that thin objects
+/// (a screwdriver, a banana) that fall between the grid's points still show their motion.
+pub const SPLIT_GRID: usize = 40;
+
 /// How the motion splitter did on human videos.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct SplitEval {
@@ -287,7 +292,7 @@ pub struct SplitEval {
 }
 
 /// Split every human video by re-tracking ([`split_retracking`]) with `track_from(video,
-/// start)` and compare the number of actions with what the human did.
+/// start)` (queried on a [`SPLIT_GRID`]² grid) and compare the number of actions with what the human did.
 pub fn evaluate_split(
     human: &[HumanVideo],
     mut track_from: impl FnMut(&HumanVideo, usize) -> Result<Tracks, TrackError>,

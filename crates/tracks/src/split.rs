@@ -18,8 +18,9 @@ pub struct SplitConfig {
     pub merge_gap: usize,
     /// Actions with fewer active frames than this are dropped as noise.
     pub min_active: usize,
-    /// A point must move more than this over the action (pixels; the paper's 1.2) to count as
-    /// moved by it.
+    /// An action must leave some point, visible at both ends, more than this away from where
+    /// it started (pixels): a hand passing over the table drags a few points briefly, but
+    /// only a rearrangement moves something for good.
     pub moved_px: f32,
     /// Frames added before and after each action (clipped to the video).
     pub pad: usize,
@@ -32,7 +33,7 @@ impl Default for SplitConfig {
             min_points: 1,
             merge_gap: 3,
             min_active: 3,
-            moved_px: 1.2,
+            moved_px: 4.0,
             pad: 1,
         }
     }
@@ -172,18 +173,15 @@ pub fn split_retracking(
     Ok(out)
 }
 
-/// Did any point move more than `moved_px` (largest distance from its position at the range's
-/// first frame) within `range`?
+/// Is some point, visible at both ends of `range`, more than `moved_px` from where it was?
 fn moved_any(tracks: &Tracks, range: Range<usize>, moved_px: f32, exclude: &[bool]) -> bool {
-    let first = range.start;
+    let (first, last) = (range.start, range.end - 1);
     (0..tracks.points())
         .filter(|&p| !exclude.get(p).copied().unwrap_or(false))
         .any(|p| {
             let (a, va) = tracks.at(first, p);
-            va && range.clone().any(|f| {
-                let (b, vb) = tracks.at(f, p);
-                vb && (b[0] - a[0]).hypot(b[1] - a[1]) > moved_px
-            })
+            let (b, vb) = tracks.at(last, p);
+            va && vb && (b[0] - a[0]).hypot(b[1] - a[1]) > moved_px
         })
 }
 
