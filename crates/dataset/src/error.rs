@@ -55,6 +55,9 @@ pub enum DatasetError {
     Video(#[from] reset_video::VideoError),
     #[error("{path}: {message}")]
     Invalid { path: PathBuf, message: String },
+    /// A bad argument that concerns no file (horizons, normalisation bounds).
+    #[error("{0}")]
+    Config(String),
 }
 
 pub type Result<T> = std::result::Result<T, DatasetError>;

@@ -6,7 +6,9 @@
 //!   `meta/tasks.parquet`, `meta/episodes/…parquet`, shared `data/chunk-XXX/file-XXX.parquet`
 //!   and `videos/<camera>/chunk-XXX/file-XXX.mp4`), written by [`LeRobotWriter`] and read by
 //!   [`LeRobotDataset`] — including datasets written by the `lerobot` package itself;
-//! - H.264 MP4 video through `reset-video` (no system library).
+//! - H.264 MP4 video through `reset-video` (no system library);
+//! - training windows over episodes with edge padding and min-max normalisation, as
+//!   Diffusion Policy samples them ([`windows`]).
 //!
 //! Writes are atomic: a dataset appears at its root only once it is complete.
 
@@ -15,6 +17,7 @@ pub mod fsutil;
 pub mod meta;
 pub mod reader;
 pub mod table;
+pub mod windows;
 pub mod writer;
 pub mod zarr;
 
@@ -22,5 +25,6 @@ pub use error::{DatasetError, Result};
 pub use meta::{Dtype, FeatureInfo, FeatureStats, Info};
 pub use reader::{validate, EpisodeIndex, EpisodeRows, LeRobotDataset};
 pub use table::Column;
+pub use windows::{gather, windows, MinMax, Window, WindowSpec};
 pub use writer::{DatasetSpec, EpisodeRecord, LeRobotWriter, WriteSummary};
 pub use zarr::ReplayBuffer;
