@@ -19,7 +19,7 @@ use reset_encoders::{
 };
 use reset_render::{Jitter, PixelOwner, Renderer};
 use reset_sim::object::ObjectKind;
-use reset_sim::{play, Embodiment, Episode, EpisodeSpec, Scene, SimRng, Start, TaskId};
+use reset_sim::{play, Embodiment, Episode, EpisodeSpec, Scene, Shape, SimRng, Start, TaskId};
 use serde_json::json;
 
 /// Image side and grid of the default encoder.
@@ -56,6 +56,10 @@ enum EncoderCommand {
         /// Retrain even if the weights exist.
         #[arg(long)]
         force: bool,
+        /// Also regress each cell's object orientation (cos 2θ, sin 2θ of movable elongated
+        /// objects). Off by default: measured, it costs cell accuracy (see the README).
+        #[arg(long)]
+        orientation: bool,
         #[arg(long)]
         json: bool,
     },
@@ -85,8 +89,9 @@ pub fn run(args: EncoderArgs) -> Result<()> {
             frames,
             steps,
             force,
+            orientation,
             json,
-        } => train(&out, seed, frames, steps, force, json),
+        } => train(&out, seed, frames, steps, force, orientation, json),
         EncoderCommand::Bench {
             weights,
             dinov2,
@@ -109,21 +114,62 @@ fn class_of(scene: &Scene, owner: PixelOwner) -> usize {
     }
 }
 
-/// Per-cell class fractions of one scene: `GRID × GRID × CLASSES`.
-fn cell_targets(renderer: &mut Renderer, scene: &Scene, out: &mut Vec<f32>) {
+/// Whether an object's orientation is worth learning: movable, and not a disc or a square
+/// (the fixed rack always lies the same way).
+fn elongated(scene: &Scene, id: reset_sim::ObjectId) -> bool {
+    let spec = &scene.object(id).spec;
+    if spec.fixed {
+        return false;
+    }
+    match spec.shape {
+        Shape::Disc { .. } => false,
+        Shape::Rect { hx, hy } => hx.max(hy) > 1.25 * hx.min(hy),
+        Shape::Capsule { .. } => true,
+    }
+}
+
+/// Per-cell targets of one scene: class fractions (`GRID × GRID × CLASSES`, appended to
+/// `classes`) and the orientation of the elongated object covering most of the cell
+/// (`GRID × GRID × 3`: cos 2θ, sin 2θ of its world angle, and the fraction it covers).
+fn cell_targets(
+    renderer: &mut Renderer,
+    scene: &Scene,
+    classes: &mut Vec<f32>,
+    orientation: &mut Vec<f32>,
+) {
     let ids = renderer.render_ids(scene);
-    let start = out.len();
-    out.resize(start + GRID * GRID * CLASSES, 0.0);
-    let cells = &mut out[start..];
+    let start = classes.len();
+    classes.resize(start + GRID * GRID * CLASSES, 0.0);
+    let cells = &mut classes[start..];
     let mut counts = [0u32; GRID * GRID];
+    // Pixels of each elongated object per cell.
+    let mut per_object: Vec<Vec<(reset_sim::ObjectId, u32)>> = vec![Vec::new(); GRID * GRID];
     for (p, owner) in ids.iter().enumerate() {
         let (v, u) = (p / SIZE, p % SIZE);
         let cell = (v * GRID / SIZE) * GRID + u * GRID / SIZE;
         cells[cell * CLASSES + class_of(scene, *owner)] += 1.0;
         counts[cell] += 1;
+        if let PixelOwner::Object(id) = owner {
+            if elongated(scene, *id) {
+                match per_object[cell].iter_mut().find(|e| e.0 == *id) {
+                    Some(e) => e.1 += 1,
+                    None => per_object[cell].push((*id, 1)),
+                }
+            }
+        }
     }
     for (cell, n) in cells.chunks_exact_mut(CLASSES).zip(counts) {
         cell.iter_mut().for_each(|v| *v /= n.max(1) as f32);
+    }
+    for (objects, n) in per_object.iter().zip(counts) {
+        match objects.iter().max_by_key(|e| e.1) {
+            Some(&(id, k)) => {
+                let theta = scene.object(id).pose.theta;
+                let w = k as f32 / n.max(1) as f32;
+                orientation.extend([(2.0 * theta).cos(), (2.0 * theta).sin(), w]);
+            }
+            None => orientation.extend([0.0, 0.0, 0.0]),
+        }
     }
 }
 
@@ -143,6 +189,7 @@ fn sim_frames(n: usize, seed: u64) -> Result<PretextData> {
     }
     let mut rgb = Vec::with_capacity(n * SIZE * SIZE * 3);
     let mut targets = Vec::with_capacity(n * GRID * GRID * CLASSES);
+    let mut orientation = Vec::with_capacity(n * GRID * GRID * 3);
     let mut made = 0;
     let mut episode = 0u64;
     while made < n {
@@ -201,24 +248,32 @@ fn sim_frames(n: usize, seed: u64) -> Result<PretextData> {
                 break;
             }
             rgb.extend_from_slice(&renderers[r].render(&ep.scene).rgb);
-            cell_targets(&mut renderers[r], &ep.scene, &mut targets);
+            cell_targets(&mut renderers[r], &ep.scene, &mut targets, &mut orientation);
             made += 1;
             wait = 5 + rng.below(26);
         }
     }
-    Ok(PretextData::new(rgb, targets, [n, SIZE, GRID, CLASSES])?)
+    Ok(PretextData::new(rgb, targets, [n, SIZE, GRID, CLASSES])?.with_orientation(orientation)?)
 }
 
-/// Training and held-out sets from disjoint seeds.
-pub fn sim_pretext_data(frames: usize, seed: u64) -> Result<(PretextData, PretextData)> {
-    let train = sim_frames(
+/// Training and held-out sets from disjoint seeds, with orientation targets or without.
+pub fn sim_pretext_data(
+    frames: usize,
+    seed: u64,
+    orientation: bool,
+) -> Result<(PretextData, PretextData)> {
+    let mut train = sim_frames(
         frames,
         reset_sim::rng::derive_seed(seed, "encoder-train", 0),
     )?;
-    let held = sim_frames(
+    let mut held = sim_frames(
         (frames / 5).max(1),
         reset_sim::rng::derive_seed(seed, "encoder-held-out", 0),
     )?;
+    if !orientation {
+        train.orientation = None;
+        held.orientation = None;
+    }
     Ok((train, held))
 }
 
@@ -226,7 +281,8 @@ pub fn sim_pretext_data(frames: usize, seed: u64) -> Result<(PretextData, Pretex
 /// it is missing. Other commands call this.
 #[allow(dead_code)] // for the training commands that consume features (later issues)
 pub fn default_encoder(path: &Path, device: &Device) -> Result<SimCnnEncoder> {
-    let (enc, report) = train_or_load(path, 0, DEFAULT_FRAMES, DEFAULT_STEPS, device, false)?;
+    let (enc, report) =
+        train_or_load(path, 0, DEFAULT_FRAMES, DEFAULT_STEPS, false, device, false)?;
     if let Some(r) = report {
         eprintln!(
             "trained the default encoder {} (held-out cell accuracy {:.3}) in {:.0} s",
@@ -243,6 +299,7 @@ fn train_or_load(
     seed: u64,
     frames: usize,
     steps: usize,
+    orientation: bool,
     device: &Device,
     quiet: bool,
 ) -> Result<(SimCnnEncoder, Option<TrainReport>)> {
@@ -258,7 +315,7 @@ fn train_or_load(
     let data_time = std::cell::Cell::new(0.0f64);
     let make = || {
         let t = Instant::now();
-        let d = sim_pretext_data(frames, seed).map_err(|e| {
+        let d = sim_pretext_data(frames, seed, orientation).map_err(|e| {
             reset_encoders::EncoderError::TrainingData(format!("simulator frames: {e:#}"))
         });
         data_time.set(t.elapsed().as_secs_f64());
@@ -282,6 +339,7 @@ fn train(
     frames: usize,
     steps: usize,
     force: bool,
+    orientation: bool,
     json: bool,
 ) -> Result<()> {
     let device = Device::flex();
@@ -289,7 +347,7 @@ fn train(
         std::fs::remove_file(out).with_context(|| format!("removing {}", out.display()))?;
     }
     let t0 = Instant::now();
-    let (enc, report) = train_or_load(out, seed, frames, steps, &device, json)?;
+    let (enc, report) = train_or_load(out, seed, frames, steps, orientation, &device, json)?;
     let wall = t0.elapsed().as_secs_f64();
     let value = json!({
         "path": out,
@@ -444,6 +502,14 @@ mod tests {
             object_cells += (arg >= 2) as usize;
         }
         assert!(object_cells > 6 * 5, "{object_cells}");
+        // Elongated objects give orientation targets on some cells, unit (cos, sin) there.
+        let many = sim_frames(24, 5).unwrap();
+        let o = many.orientation.as_ref().unwrap();
+        let covered: Vec<&[f32]> = o.chunks_exact(3).filter(|c| c[2] > 0.25).collect();
+        assert!(covered.len() > 10, "{}", covered.len());
+        assert!(covered
+            .iter()
+            .all(|c| (c[0].hypot(c[1]) - 1.0).abs() < 1e-4));
         let c = sim_frames(6, 4).unwrap();
         assert_ne!(a.rgb, c.rgb);
     }

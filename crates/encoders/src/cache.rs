@@ -75,6 +75,23 @@ impl CacheKey {
     }
 }
 
+/// A caller key for frame `frame` of episode `episode` of the file `path` (a video or a
+/// dataset file): the path, the indices, and the file's length and modification time, so a
+/// rewritten file misses the old entries.
+pub fn file_frame_key(path: &Path, episode: usize, frame: usize) -> Result<String> {
+    let meta = std::fs::metadata(path).map_err(|e| EncoderError::io(path, e))?;
+    let mtime = meta
+        .modified()
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map_or(0, |d| d.as_nanos());
+    Ok(format!(
+        "{}|episode {episode}|frame {frame}|len {}|mtime {mtime}",
+        path.display(),
+        meta.len()
+    ))
+}
+
 /// What a lookup found.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CacheOutcome {
@@ -128,8 +145,8 @@ impl FeatureCache {
         self.root
             .join(safe_component(&key.encoder))
             .join(safe_component(&key.weight_hash))
-            .join(&key.frame[3..5.min(key.frame.len())])
-            .join(format!("{}.feat", key.frame))
+            .join(safe_component(key.frame.get(3..5).unwrap_or("00")).replace('.', "_"))
+            .join(format!("{}.feat", safe_component(&key.frame)))
     }
 
     /// Read an entry: `Ok(None)` when absent, `Err(reason)` inside `Ok` when corrupt.
@@ -161,7 +178,7 @@ impl FeatureCache {
         std::fs::create_dir_all(dir).map_err(|e| EncoderError::io(dir, e))?;
         let tmp = dir.join(format!(
             ".{}.{}-{}.tmp",
-            key.frame,
+            safe_component(&key.frame),
             std::process::id(),
             TMP_COUNTER.fetch_add(1, Ordering::Relaxed)
         ));
@@ -453,6 +470,21 @@ mod tests {
             })
             .count();
         assert_eq!(leftovers, 0);
+        let _ = std::fs::remove_dir_all(root);
+    }
+
+    #[test]
+    fn file_frame_keys_follow_the_file() {
+        let root = tmp("filekey");
+        std::fs::create_dir_all(&root).unwrap();
+        let f = root.join("video.mp4");
+        std::fs::write(&f, b"one").unwrap();
+        let k1 = file_frame_key(&f, 0, 5).unwrap();
+        assert_ne!(k1, file_frame_key(&f, 0, 6).unwrap());
+        assert_ne!(k1, file_frame_key(&f, 1, 5).unwrap());
+        std::fs::write(&f, b"other").unwrap();
+        assert_ne!(k1, file_frame_key(&f, 0, 5).unwrap());
+        assert!(file_frame_key(&root.join("missing"), 0, 0).is_err());
         let _ = std::fs::remove_dir_all(root);
     }
 

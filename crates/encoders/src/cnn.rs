@@ -13,7 +13,8 @@
 //! classification of what the camera sees in each of the 20×20 cells (the fraction of its
 //! pixels showing the table, the manipulator, or each object kind, from the simulator's
 //! object-id buffer), through a linear head on the normalised features, so the features are
-//! semantic and position-precise. The head is kept in the checkpoint (it doubles as a
+//! semantic and position-precise; optionally the head also regresses, per cell,
+//! the orientation `(cos 2θ, sin 2θ)` of the elongated object covering it. The head is kept in the checkpoint (it doubles as a
 //! semantic probe) but is not part of the encoder's output.
 //!
 //! This module knows nothing of the simulator: [`PretextData`] holds frames and targets as
@@ -53,6 +54,9 @@ pub struct SimCnnConfig {
     pub channels: usize,
     /// Pretext classes (head outputs).
     pub classes: usize,
+    /// Whether the head also regresses per-cell object orientation `(cos 2θ, sin 2θ)`.
+    #[serde(default)]
+    pub orientation: bool,
 }
 
 impl Default for SimCnnConfig {
@@ -64,11 +68,17 @@ impl Default for SimCnnConfig {
             widths: [24, 48, 64],
             channels: 48,
             classes: 15,
+            orientation: false,
         }
     }
 }
 
 impl SimCnnConfig {
+    /// Head outputs: the classes, plus 2 with orientation.
+    pub fn head_outputs(&self) -> usize {
+        self.classes + if self.orientation { 2 } else { 0 }
+    }
+
     fn validate(&self, path: &Path) -> Result<()> {
         let bad = |field: &str, message: &str| EncoderError::Config {
             path: path.to_path_buf(),
@@ -102,6 +112,10 @@ pub struct PretextData {
     pub image_size: usize,
     pub grid: usize,
     pub classes: usize,
+    /// Optional `n × grid × grid × 3` orientation targets per cell: `(cos 2θ, sin 2θ, weight)`
+    /// of the elongated object seen there, the weight (in `[0, 1]`, 0 where no elongated
+    /// object is seen) scaling its loss.
+    pub orientation: Option<Vec<f32>>,
 }
 
 impl PretextData {
@@ -141,7 +155,31 @@ impl PretextData {
             image_size,
             grid,
             classes,
+            orientation: None,
         })
+    }
+
+    /// Add orientation targets (`n × grid × grid × 3`, see [`PretextData::orientation`]).
+    pub fn with_orientation(mut self, orientation: Vec<f32>) -> Result<Self> {
+        if orientation.len() != self.n * self.grid * self.grid * 3 {
+            return Err(EncoderError::TrainingData(format!(
+                "{} orientation values for {}×{}×{}×3",
+                orientation.len(),
+                self.n,
+                self.grid,
+                self.grid
+            )));
+        }
+        if orientation
+            .iter()
+            .any(|v| !v.is_finite() || v.abs() > 1.0 + 1e-4)
+        {
+            return Err(EncoderError::TrainingData(
+                "orientation targets must be finite, in [-1, 1]".into(),
+            ));
+        }
+        self.orientation = Some(orientation);
+        Ok(self)
     }
 
     fn frame_bytes(&self) -> usize {
@@ -152,22 +190,40 @@ impl PretextData {
         self.grid * self.grid * self.classes
     }
 
-    /// Frames `idx` as `[k, 3, S, S]` and their targets `[k, G, G, K]`.
-    fn batch(&self, idx: &[usize], device: &Device) -> Result<(Tensor<4>, Tensor<4>)> {
+    /// Frames `idx` as `[k, 3, S, S]`, their class targets `[k, G, G, K]` and orientation
+    /// targets `[k, G, G, 3]` (when present).
+    fn batch(&self, idx: &[usize], device: &Device) -> Result<Batch> {
         let (fb, cv) = (self.frame_bytes(), self.cell_values());
+        let ov = self.grid * self.grid * 3;
         let mut rgb = Vec::with_capacity(idx.len() * fb);
         let mut t = Vec::with_capacity(idx.len() * cv);
+        let mut o = Vec::new();
         for &i in idx {
             rgb.extend_from_slice(&self.rgb[i * fb..(i + 1) * fb]);
             t.extend_from_slice(&self.targets[i * cv..(i + 1) * cv]);
+            if let Some(or) = &self.orientation {
+                o.extend_from_slice(&or[i * ov..(i + 1) * ov]);
+            }
         }
+        let orientation = self.orientation.as_ref().map(|_| {
+            Tensor::from_data(
+                TensorData::new(o, [idx.len(), self.grid, self.grid, 3]),
+                device,
+            )
+        });
         let x = frames_from_rgb8(&rgb, idx.len(), self.image_size, self.image_size, device)?;
         let t = Tensor::from_data(
             TensorData::new(t, [idx.len(), self.grid, self.grid, self.classes]),
             device,
         );
-        Ok((x, t))
+        Ok(Batch { x, t, orientation })
     }
+}
+
+struct Batch {
+    x: Tensor<4>,
+    t: Tensor<4>,
+    orientation: Option<Tensor<4>>,
 }
 
 /// SplitMix64: the seeded generator of initial weights and shuffles.
@@ -250,17 +306,18 @@ impl SimCnn {
         let mut rng = SplitMix64::new(seed);
         let [w1, w2, w3] = config.widths;
         let relu_gain = 2f32.sqrt();
-        let mut head = LinearConfig::new(config.channels, config.classes).init(device);
+        let outputs = config.head_outputs();
+        let mut head = LinearConfig::new(config.channels, outputs).init(device);
         let hw = uniform(
             &mut rng,
-            config.channels * config.classes,
+            config.channels * outputs,
             (3.0 / config.channels as f32).sqrt(),
         );
         head.weight = Param::from_tensor(Tensor::from_data(
-            TensorData::new(hw, [config.channels, config.classes]),
+            TensorData::new(hw, [config.channels, outputs]),
             device,
         ));
-        head.bias = Some(Param::from_tensor(Tensor::zeros([config.classes], device)));
+        head.bias = Some(Param::from_tensor(Tensor::zeros([outputs], device)));
         Self {
             stem: conv(&mut rng, [3, w1], 4, 4, 1, relu_gain, device),
             down: conv(&mut rng, [w1, w2], 3, 2, 1, relu_gain, device),
@@ -286,10 +343,10 @@ impl SimCnn {
         self.norm.forward(resize_grid(x, grid))
     }
 
-    /// Pretext logits per cell.
+    /// Pretext head per cell: class logits, then (with orientation) `(cos 2θ, sin 2θ)`.
     ///
     /// - `features`: `[B, G_h, G_w, C]` (from [`SimCnn::features`])
-    /// - returns: `[B, G_h, G_w, classes]`
+    /// - returns: `[B, G_h, G_w, classes (+ 2)]`
     pub fn logits(&self, features: Tensor<4>) -> Tensor<4> {
         self.head.forward(features)
     }
@@ -329,6 +386,10 @@ pub struct PretextScores {
     pub accuracy: f32,
     /// The same over cells whose true majority is not class 0 (the table).
     pub object_accuracy: f32,
+    /// Mean orientation error (degrees, modulo 180°) over cells at least half covered by an
+    /// elongated object, when the head regresses orientation.
+    pub orientation_error_deg: Option<f32>,
+    pub orientation_cells: usize,
     pub cells: usize,
 }
 
@@ -498,7 +559,8 @@ impl SimCnnEncoder {
     /// - returns: `[B, G_h, G_w, classes]`
     pub fn class_probabilities(&self, frames: Tensor<4>) -> Result<Tensor<4>> {
         let f = self.encode(frames)?;
-        Ok(burn::tensor::activation::softmax(self.model.logits(f), 3))
+        let logits = self.model.logits(f).narrow(3, 0, self.config.classes);
+        Ok(burn::tensor::activation::softmax(logits, 3))
     }
 
     /// Scores on held-out data.
@@ -556,6 +618,30 @@ fn soft_ce(logits: Tensor<4>, targets: Tensor<4>) -> Tensor<1> {
     per_cell.sum().div_scalar((b * g1 * g2) as f32)
 }
 
+/// Weight of the orientation term in the pretext loss.
+const ORIENTATION_WEIGHT: f32 = 0.2;
+
+/// The pretext loss of a batch: soft cross-entropy over the classes, plus (with orientation)
+/// the weighted squared error of `(cos 2θ, sin 2θ)` over the cells that show an elongated
+/// object (normalised by their total weight).
+fn pretext_loss(model: &SimCnn, config: &SimCnnConfig, batch: Batch) -> Tensor<1> {
+    let out = model.logits(model.features(batch.x, [config.grid, config.grid]));
+    let [b, g1, g2, _] = out.dims();
+    let k = config.classes;
+    let ce = soft_ce(out.clone().narrow(3, 0, k), batch.t);
+    match (config.orientation, batch.orientation) {
+        (true, Some(o)) => {
+            let pred = out.narrow(3, k, 2);
+            let target = o.clone().narrow(3, 0, 2);
+            let w = o.narrow(3, 2, 1);
+            let se = (pred - target).powf_scalar(2.0).sum_dim(3) * w.clone();
+            let total = w.sum().add_scalar(1e-3 * (b * g1 * g2) as f32);
+            ce + (se.sum() / total).mul_scalar(ORIENTATION_WEIGHT)
+        }
+        _ => ce,
+    }
+}
+
 fn evaluate(
     model: &SimCnn,
     config: &SimCnnConfig,
@@ -564,14 +650,30 @@ fn evaluate(
 ) -> Result<PretextScores> {
     check_data(config, data)?;
     let k = config.classes;
+    let outputs = config.head_outputs();
     let (mut loss, mut correct, mut obj_correct, mut obj_cells) = (0f64, 0usize, 0usize, 0usize);
+    let (mut angle_err, mut angle_cells) = (0f64, 0usize);
     let idx: Vec<usize> = (0..data.n).collect();
     for chunk in idx.chunks(32) {
-        let (x, t) = data.batch(chunk, device)?;
-        let logits = model.logits(model.features(x, [config.grid, config.grid]));
-        let (_, lv) = to_host(logits);
-        let (_, tv) = to_host(t);
-        for (l, t) in lv.chunks_exact(k).zip(tv.chunks_exact(k)) {
+        let batch = data.batch(chunk, device)?;
+        let out = model.logits(model.features(batch.x, [config.grid, config.grid]));
+        let (_, ov) = to_host(out);
+        let (_, tv) = to_host(batch.t);
+        if let (true, Some(o)) = (config.orientation, batch.orientation) {
+            let (_, o) = to_host(o);
+            for (p, t) in ov.chunks_exact(outputs).zip(o.chunks_exact(3)) {
+                // Cells mostly covered by an elongated object.
+                if t[2] >= 0.5 {
+                    let half = |c: f32, s: f32| 0.5 * s.atan2(c);
+                    let d = (half(p[k], p[k + 1]) - half(t[0], t[1])).abs();
+                    let d = d.min(std::f32::consts::PI - d);
+                    angle_err += d.to_degrees() as f64;
+                    angle_cells += 1;
+                }
+            }
+        }
+        for (l, t) in ov.chunks_exact(outputs).zip(tv.chunks_exact(k)) {
+            let l = &l[..k];
             let m = l.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
             let lse = m + l.iter().map(|v| (v - m).exp()).sum::<f32>().ln();
             loss += t
@@ -605,6 +707,8 @@ fn evaluate(
         } else {
             obj_correct as f32 / obj_cells as f32
         },
+        orientation_error_deg: (angle_cells > 0).then(|| (angle_err / angle_cells as f64) as f32),
+        orientation_cells: angle_cells,
         cells,
     })
 }
@@ -663,7 +767,6 @@ pub fn train_sim_cnn(
     let mut order: Vec<usize> = Vec::new();
     let mut first_loss = f32::NAN;
     let mut final_loss = f32::NAN;
-    let grid = [config.grid, config.grid];
     for step in 0..options.steps {
         let mut idx = Vec::with_capacity(options.batch);
         while idx.len() < options.batch.min(train.n) {
@@ -675,8 +778,7 @@ pub fn train_sim_cnn(
                 idx.push(i);
             }
         }
-        let (x, t) = train.batch(&idx, &ad)?;
-        let loss = soft_ce(model.logits(model.features(x, grid)), t);
+        let loss = pretext_loss(&model, config, train.batch(&idx, &ad)?);
         let value: f32 = loss.clone().into_scalar::<f32>();
         if !value.is_finite() {
             return Err(EncoderError::NonFiniteLoss { step, loss: value });
@@ -731,6 +833,7 @@ pub fn ensure_default_encoder(
     }
     let (train, held_out) = make_data()?;
     let config = SimCnnConfig {
+        orientation: train.orientation.is_some(),
         classes: train.classes,
         grid: train.grid,
         image_size: train.image_size,

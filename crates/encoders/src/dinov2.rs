@@ -380,6 +380,9 @@ impl Dinov2 {
     /// Load from a Hugging Face model directory (`config.json` + `model.safetensors`), or from
     /// a `.safetensors` file with its `config.json` beside it.
     pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        if let Err(e) = std::fs::metadata(path) {
+            return Err(EncoderError::io(path, e));
+        }
         let (config, weights) = if path.is_dir() {
             (path.join("config.json"), path.join("model.safetensors"))
         } else {

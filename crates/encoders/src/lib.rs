@@ -21,7 +21,9 @@ mod interp;
 
 /// burn, re-exported so that users name the same version (`reset_encoders::burn::prelude::Device`).
 pub use burn;
-pub use cache::{CacheKey, CacheOutcome, CacheStats, FeatureCache, Features, FrameKey};
+pub use cache::{
+    file_frame_key, CacheKey, CacheOutcome, CacheStats, FeatureCache, Features, FrameKey,
+};
 pub use cnn::{
     ensure_default_encoder, train_sim_cnn, PretextData, PretextScores, SimCnn, SimCnnConfig,
     SimCnnEncoder, TrainOptions, TrainProgress, TrainReport, DEFAULT_ENCODER_PATH,

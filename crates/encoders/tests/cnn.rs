@@ -22,6 +22,7 @@ fn tiny() -> SimCnnConfig {
         widths: [6, 8, 8],
         channels: 8,
         classes: K,
+        orientation: false,
     }
 }
 
@@ -213,4 +214,96 @@ fn bad_training_data_is_rejected() {
         &mut |_| {},
     );
     assert!(matches!(r, Err(EncoderError::TrainingData(_))));
+}
+
+#[test]
+fn feature_cache_encodes_through_an_encoder() {
+    use reset_encoders::{CacheStats, FeatureCache};
+    let dev = Device::flex();
+    let train = synthetic(8, 1);
+    let held = synthetic(4, 2);
+    let (enc, _) =
+        train_sim_cnn(&tiny(), &train, &held, &options(0, 2), &dev, &mut |_| {}).unwrap();
+    let (enc2, _) =
+        train_sim_cnn(&tiny(), &train, &held, &options(1, 2), &dev, &mut |_| {}).unwrap();
+    let root = tmp("feature-cache");
+    let cache = FeatureCache::new(&root);
+    let frames = synthetic(5, 3);
+    let (cold, s1) = cache.encode(&enc, &frames.rgb, [5, S, S], None, 2).unwrap();
+    assert_eq!(
+        s1,
+        CacheStats {
+            hits: 0,
+            misses: 5,
+            recomputed: 0
+        }
+    );
+    let (warm, s2) = cache.encode(&enc, &frames.rgb, [5, S, S], None, 2).unwrap();
+    assert_eq!(
+        s2,
+        CacheStats {
+            hits: 5,
+            misses: 0,
+            recomputed: 0
+        }
+    );
+    assert_eq!(cold, warm);
+    let (_, direct) = to_host(
+        enc.encode(frames_from_rgb8(&frames.rgb, 5, S, S, &dev).unwrap())
+            .unwrap(),
+    );
+    assert_eq!(cold[0].shape, vec![G, G, 8]);
+    assert_eq!(
+        cold.iter().flat_map(|f| f.data.clone()).collect::<Vec<_>>(),
+        direct
+    );
+    // Other weights: all misses.
+    let (_, s3) = cache
+        .encode(&enc2, &frames.rgb, [5, S, S], None, 8)
+        .unwrap();
+    assert_eq!(s3.misses, 5);
+    // Caller keys instead of pixel hashes.
+    let keys: Vec<String> = (0..5).map(|i| format!("ds|0|{i}")).collect();
+    let (_, s4) = cache
+        .encode(&enc, &frames.rgb, [5, S, S], Some(&keys), 8)
+        .unwrap();
+    assert_eq!(s4.misses, 5);
+    let (_, s5) = cache
+        .encode(&enc, &frames.rgb, [5, S, S], Some(&keys), 8)
+        .unwrap();
+    assert_eq!(s5.hits, 5);
+    assert!(cache.encode(&enc, &frames.rgb, [4, S, S], None, 8).is_err());
+    let _ = std::fs::remove_dir_all(root);
+}
+
+#[test]
+fn orientation_head_learns_a_synthetic_angle() {
+    // Red cells lie at 0°, blue cells at 90°: (cos 2θ, sin 2θ) = (1, 0) and (−1, 0).
+    let dev = Device::flex();
+    let with_angles = |d: PretextData| {
+        let mut o = Vec::with_capacity(d.n * G * G * 3);
+        for cell in d.targets.chunks_exact(K) {
+            match cell.iter().position(|v| *v == 1.0) {
+                Some(1) => o.extend([1.0, 0.0, 1.0]),
+                Some(2) => o.extend([-1.0, 0.0, 1.0]),
+                _ => o.extend([0.0, 0.0, 0.0]),
+            }
+        }
+        d.with_orientation(o).unwrap()
+    };
+    let (train, held) = (with_angles(synthetic(48, 1)), with_angles(synthetic(16, 2)));
+    let config = SimCnnConfig {
+        orientation: true,
+        ..tiny()
+    };
+    let (enc, report) =
+        train_sim_cnn(&config, &train, &held, &options(7, 200), &dev, &mut |_| {}).unwrap();
+    let err = report.held_out.orientation_error_deg.unwrap();
+    assert!(err < 20.0, "{report:?}");
+    assert!(report.held_out.orientation_cells > 100);
+    assert!(report.held_out.accuracy > 0.9, "{report:?}");
+    // Class probabilities leave the orientation outputs out.
+    let x = frames_from_rgb8(&held.rgb[..S * S * 3], 1, S, S, &dev).unwrap();
+    assert_eq!(enc.class_probabilities(x).unwrap().dims(), [1, G, G, K]);
+    assert!(synthetic(2, 1).with_orientation(vec![0.0; 5]).is_err());
 }

@@ -245,6 +245,10 @@ fn truncated_or_corrupt_files_are_reported() {
         Dinov2::load(&dir, &Device::flex()),
         Err(EncoderError::Io { .. })
     ));
+    match Dinov2::load(&dir.join("nowhere"), &Device::flex()) {
+        Err(EncoderError::Io { path, .. }) => assert!(path.ends_with("nowhere")),
+        other => panic!("{:?}", other.map(|_| ())),
+    }
     let _ = std::fs::remove_dir_all(dir);
 }
 

@@ -19,15 +19,14 @@ use std::time::Duration;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{LayerNorm, Linear};
-use burn::optim::GradientsParams;
 use burn::tensor::activation::gelu;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde_json::{json, Value};
 
 use crate::rng::NnRng;
 use crate::train::{
-    self, check_finite, clip_grad_norm, read_jsonl, train_val_split, BatchSampler, Checkpointer,
-    Curve, Ema, MetricsWriter, TrainError, WarmupCosine,
+    self, read_jsonl, train_step, train_val_split, BatchSampler, Checkpointer, Curve, Ema,
+    MetricsWriter, TrainError, WarmupCosine,
 };
 use crate::Init;
 
@@ -239,14 +238,20 @@ pub fn fit_demo(
         let jitter = (rng.normal() * 1e-3) as f32;
         let (x, y) = gather(cfg, &xs, &ys, &idx, device);
         let loss = mse(model.forward(x.add_scalar(jitter)), y);
-        let loss_v: f32 = loss.clone().into_scalar();
-        last_loss = check_finite("loss", loss_v as f64, t)?;
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        let (grads, gnorm) = clip_grad_norm(&model, grads, cfg.max_grad_norm);
-        let lr = schedule.lr(t);
-        model = optim.step(lr, model, grads);
+        let (m, stats) = train_step(
+            model,
+            &mut optim,
+            loss,
+            schedule.lr(t),
+            Some(cfg.max_grad_norm),
+            t,
+        )?;
+        model = m;
+        last_loss = stats.loss;
         ema.update(&model, cfg.ema_decay);
-        metrics.write(&json!({"step": t, "loss": last_loss, "lr": lr, "grad_norm": gnorm}))?;
+        metrics.write(
+            &json!({"step": t, "loss": stats.loss, "lr": stats.lr, "grad_norm": stats.grad_norm}),
+        )?;
 
         let done = t + 1;
         if done % cfg.ckpt_every.max(1) == 0 || done == cfg.steps {

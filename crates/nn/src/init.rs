@@ -124,3 +124,36 @@ impl Init {
         c
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn vals(l: &Linear) -> Vec<f32> {
+        l.weight
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default()
+    }
+
+    #[test]
+    fn same_seed_same_values_and_ids() {
+        let dev = Device::flex();
+        let (mut a, mut b) = (Init::new(&dev, 5), Init::new(&dev, 5));
+        let (la, lb) = (a.linear(4, 3, true), b.linear(4, 3, true));
+        assert_eq!(vals(&la), vals(&lb));
+        assert_eq!(la.weight.id, lb.weight.id);
+        assert_eq!(la.weight.id, ParamId::from(1));
+        let n = b.layer_norm(3);
+        assert_eq!(
+            n.gamma.id,
+            ParamId::from(3),
+            "ids count up in construction order"
+        );
+        let lc = Init::new(&dev, 6).linear(4, 3, true);
+        assert_ne!(vals(&la), vals(&lc));
+        // PyTorch's default bound: |w| ≤ 1/sqrt(fan_in).
+        assert!(vals(&la).iter().all(|w| w.abs() <= 0.5));
+    }
+}

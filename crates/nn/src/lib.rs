@@ -1,5 +1,5 @@
 //! `reset-nn`: the neural-network foundation shared by the ReSET networks and the Diffusion
-//! Policy: run-time device selection, tested building blocks, image encoders, training
+//! Policy: run-time device selection, tested building blocks, training
 //! utilities and checkpoints. Knows nothing of the simulator or the data formats.
 //!
 //! - [`device`]: `cpu` / `cuda:N` chosen at run time.

@@ -38,6 +38,11 @@ pub struct AttentionConfig {
 
 impl AttentionConfig {
     /// Build with seeded parameters.
+    ///
+    /// # Panics
+    ///
+    /// If `d_model` is not a multiple of `n_heads`, or RoPE is on and the head size is odd
+    /// (configuration errors, caught at construction, not at run time).
     pub fn init(&self, init: &mut Init) -> MultiHeadAttention {
         assert!(
             self.n_heads > 0 && self.d_model % self.n_heads == 0,
@@ -93,7 +98,9 @@ impl MultiHeadAttention {
         let project = |i: usize| {
             let wi = w.clone().narrow(1, i * d, d);
             let bi = bias.clone().map(|b| b.narrow(0, i * d, d));
-            linear(x.clone(), wi, bi).reshape([b, l, h, hd]).swap_dims(1, 2) // [B, H, L, hd]
+            linear(x.clone(), wi, bi)
+                .reshape([b, l, h, hd])
+                .swap_dims(1, 2) // [B, H, L, hd]
         };
         let (mut q, mut k, v) = (project(0), project(1), project(2));
         if self.rope {

@@ -1,6 +1,7 @@
 //! Training utilities shared by every model: seeded batching and splits, the warm-up + cosine
 //! schedule, global-norm gradient clipping, weight EMA, early NaN/Inf detection, JSON-lines
-//! metrics, loss-curve PNGs and atomic, resumable checkpoints.
+//! metrics, loss-curve PNGs and atomic, resumable checkpoints; [`train_step`] puts the
+//! per-step pieces together.
 //!
 //! The optimizer is burn's AdamW (`burn::optim::AdamWConfig`); [`adamw`] builds it from the
 //! two numbers the models configure.
@@ -13,6 +14,7 @@ pub mod ema;
 pub mod metrics;
 pub mod plot;
 pub mod schedule;
+pub mod step;
 
 use std::path::{Path, PathBuf};
 
@@ -23,6 +25,7 @@ pub use ema::{dp_decay, Ema};
 pub use metrics::{read_jsonl, MetricsWriter};
 pub use plot::{plot_curves, Curve};
 pub use schedule::WarmupCosine;
+pub use step::{train_step, StepStats};
 
 /// Errors of the training utilities (checkpoint errors have their own type, wrapped here).
 #[derive(Debug, thiserror::Error)]
