@@ -1,0 +1,179 @@
+//! The flow generator `g` (paper §4.2): from the first frame of a scene, how a person would
+//! move its objects, as the relative flow of a 20×20 query grid over 17 steps.
+//!
+//! A Genie-style spatio-temporal transformer (Bruce et al. 2024) over the encoder's patch
+//! tokens, as the authors build it: the 20×20 patch grid is regrouped into 4×4 groups of 5×5
+//! tokens (16 spatial tokens of width 25·C), normalised and projected to `d`; the 16 tokens are
+//! repeated over the T = 17 output steps with a sinusoidal spatial and a learnable temporal
+//! encoding (plus, for the multi-task case, a learnable instruction embedding); blocks of
+//! spatial attention, causal temporal attention with RoPE and a 4× GELU MLP follow; a linear
+//! head gives each token the 2-D flow of its 5×5 query points at each step.
+//!
+//! Flows are predicted in units of `flow_scale` pixels (targets are divided by it).
+
+use burn::config::Config;
+use burn::module::{Module, Param};
+use burn::nn::{LayerNorm, Linear};
+use burn::tensor::{Int, Tensor};
+use reset_nn::blocks::pos_encoding::{
+    sinusoidal_table, LearnedPositionConfig, LearnedPositionEncoding,
+};
+use reset_nn::blocks::spatio_temporal::{SpatioTemporalBlock, SpatioTemporalConfig};
+use reset_nn::Init;
+
+/// Configuration of [`FlowGenerator`].
+#[derive(Config, Debug, PartialEq)]
+pub struct FlowGeneratorConfig {
+    /// Channels of the encoder's patch grid.
+    pub channels: usize,
+    /// Side of the (resized) patch grid = side of the query grid.
+    #[config(default = 20)]
+    pub grid: usize,
+    /// Side of a token group (the grid is split into `(grid/group)²` spatial tokens).
+    #[config(default = 5)]
+    pub group: usize,
+    /// Flow steps predicted (18 sampled frames → 17 deltas).
+    #[config(default = 17)]
+    pub steps: usize,
+    /// Token width.
+    #[config(default = 64)]
+    pub d_model: usize,
+    /// Attention heads.
+    #[config(default = 4)]
+    pub n_heads: usize,
+    /// Spatio-temporal blocks.
+    #[config(default = 2)]
+    pub n_blocks: usize,
+    /// Instructions to condition on (0: unconditioned).
+    #[config(default = 0)]
+    pub n_instructions: usize,
+    /// Pixels per output unit.
+    #[config(default = 10.0)]
+    pub flow_scale: f32,
+}
+
+impl FlowGeneratorConfig {
+    /// The default size: trains in minutes on two cores.
+    pub fn cpu(channels: usize) -> Self {
+        Self::new(channels)
+    }
+
+    /// The authors' size: 16 blocks, d 768, 16 heads.
+    pub fn paper(channels: usize) -> Self {
+        Self::new(channels)
+            .with_d_model(768)
+            .with_n_heads(16)
+            .with_n_blocks(16)
+    }
+
+    /// Spatial tokens per step.
+    pub fn tokens(&self) -> usize {
+        (self.grid / self.group).pow(2)
+    }
+
+    /// Build with seeded parameters.
+    pub fn init(&self, init: &mut Init) -> FlowGenerator {
+        assert!(
+            self.group > 0 && self.grid % self.group == 0,
+            "grid {} must be a multiple of group {}",
+            self.grid,
+            self.group
+        );
+        let (d, g2c) = (self.d_model, self.group * self.group * self.channels);
+        FlowGenerator {
+            in_norm: init.layer_norm(g2c),
+            proj: init.linear(g2c, d, true),
+            time: LearnedPositionConfig::new(self.steps, d).init(init),
+            instruction: (self.n_instructions > 0)
+                .then(|| init.normal([self.n_instructions, d], 0.02)),
+            blocks: (0..self.n_blocks)
+                .map(|_| SpatioTemporalConfig::new(d, self.n_heads).init(init))
+                .collect(),
+            out_norm: init.layer_norm(d),
+            head: init.linear(d, 2 * self.group * self.group, true),
+            grid: self.grid,
+            group: self.group,
+            steps: self.steps,
+            flow_scale: self.flow_scale,
+        }
+    }
+}
+
+/// Patch grid (+ instruction) → relative flow (see the module docs).
+#[derive(Module, Debug)]
+pub struct FlowGenerator {
+    /// Norm of the regrouped 25·C token.
+    pub in_norm: LayerNorm,
+    /// 25·C → d.
+    pub proj: Linear,
+    /// Learnable encoding of the step index.
+    pub time: LearnedPositionEncoding,
+    /// One embedding per instruction (multi-task).
+    pub instruction: Option<Param<Tensor<2>>>,
+    /// Spatio-temporal blocks.
+    pub blocks: Vec<SpatioTemporalBlock>,
+    /// Final norm.
+    pub out_norm: LayerNorm,
+    /// d → 2 × group² (the flow of each of the token's query points).
+    pub head: Linear,
+    grid: usize,
+    group: usize,
+    steps: usize,
+    flow_scale: f32,
+}
+
+impl FlowGenerator {
+    /// Shapes: `grid [B, G, G, C]` (G = 20), `instruction [B]` (ids, if conditioned) →
+    /// flow `[B, T, G·G, 2]` in pixels (T = 17; points in row-major grid order, as
+    /// `reset_tracks::grid_queries` lays them out).
+    pub fn forward(&self, grid: Tensor<4>, instruction: Option<Tensor<1, Int>>) -> Tensor<4> {
+        let [b, gh, gw, c] = grid.dims();
+        assert_eq!(
+            (gh, gw),
+            (self.grid, self.grid),
+            "patch grid must be {0}×{0}",
+            self.grid
+        );
+        let (k, n) = (self.group, self.grid / self.group);
+        // [B, n, k, n, k, C] → [B, n, n, k, k, C] → [B, n², k²·C].
+        let tokens = grid
+            .reshape([b, n, k, n, k, c])
+            .permute([0, 1, 3, 2, 4, 5])
+            .reshape([b, n * n, k * k * c]);
+        let x = self.proj.forward(self.in_norm.forward(tokens)); // [B, S, d]
+        let (d, device) = (x.dims()[2], x.device());
+        let x = x + sinusoidal_table(n * n, d, &device).unsqueeze_dim::<3>(0);
+        // Repeat over time, add the step encoding: [B, T, S, d].
+        let t = self.steps;
+        let mut x = x.unsqueeze_dim::<4>(1).repeat_dim(1, t);
+        let time = self.time.table.val().narrow(0, 0, t).reshape([1, t, 1, d]);
+        x = x + time;
+        if let (Some(table), Some(ids)) = (&self.instruction, instruction) {
+            let e = table.val().select(0, ids).reshape([b, 1, 1, d]);
+            x = x + e;
+        }
+        for block in &self.blocks {
+            x = block.forward(x);
+        }
+        // [B, T, S, 2k²] → [B, T, n, n, k, k, 2] → [B, T, n, k, n, k, 2] → [B, T, G², 2].
+        let y = self.head.forward(self.out_norm.forward(x));
+        y.reshape([b, t, n, n, k, k, 2])
+            .permute([0, 1, 2, 4, 3, 5, 6])
+            .reshape([b, t, n * n * k * k, 2])
+            .mul_scalar(self.flow_scale)
+    }
+
+    /// Mean squared error (in output units) against target flows `[B, T, G², 2]` in pixels.
+    pub fn loss(
+        &self,
+        grid: Tensor<4>,
+        instruction: Option<Tensor<1, Int>>,
+        target: Tensor<4>,
+    ) -> Tensor<1> {
+        let s = 1.0 / self.flow_scale;
+        (self.forward(grid, instruction) - target)
+            .mul_scalar(s)
+            .powf_scalar(2.0)
+            .mean()
+    }
+}

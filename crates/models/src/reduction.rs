@@ -1,0 +1,219 @@
+//! The reduction policy `π′` (paper §4.3): turns a (predicted) point flow into a robot action
+//! primitive — its class (push-pull, pick-place, rotate) and continuous parameters
+//! `[start x, start y, end x, end y, angle]` — trained on task-agnostic robot play, so one
+//! policy serves every task.
+//!
+//! As the authors build it: each point's flow (pixels / 200) becomes per-step unit direction
+//! and log speed; the points are pooled into four image-quadrant tokens (a plain mean and a
+//! motion-weighted mean, so that a small moving object is not averaged away); an image token
+//! (the mean patch feature, dropped with probability 0.5 in training so the policy relies on
+//! the flow) and a learnable action token join them; a 2-layer transformer (d 128, 4 heads)
+//! reads the action token out into class logits and parameters. Loss = CE + λ·MSE on the
+//! parameters, normalised to the table (metres / 0.3, radians / π).
+
+use burn::config::Config;
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use burn::tensor::activation::log_softmax;
+use burn::tensor::{Int, Tensor, TensorData};
+use reset_nn::blocks::pos_encoding::{LearnedPositionConfig, LearnedPositionEncoding};
+use reset_nn::blocks::transformer::{TransformerConfig, TransformerStack};
+use reset_nn::Init;
+
+/// Number of primitive classes (push-pull, pick-place, rotate).
+pub const CLASSES: usize = 3;
+/// Parameters per primitive.
+pub const PARAMS: usize = 5;
+/// Metres per normalised position unit (half the table).
+pub const POSITION_SCALE: f32 = 0.3;
+
+/// Configuration of [`ReductionPolicy`].
+#[derive(Config, Debug, PartialEq)]
+pub struct ReductionConfig {
+    /// Channels of the encoder's patch grid.
+    pub channels: usize,
+    /// Side of the query grid (points are row-major, `grid²` of them).
+    #[config(default = 20)]
+    pub grid: usize,
+    /// Flow steps.
+    #[config(default = 17)]
+    pub steps: usize,
+    /// Token width.
+    #[config(default = 128)]
+    pub d_model: usize,
+    /// Attention heads.
+    #[config(default = 4)]
+    pub n_heads: usize,
+    /// Transformer layers.
+    #[config(default = 2)]
+    pub n_layers: usize,
+    /// Weight of the parameter regression against the classification loss.
+    #[config(default = 1.0)]
+    pub lambda_reg: f32,
+    /// Probability of dropping the image token in training.
+    #[config(default = 0.5)]
+    pub image_dropout: f64,
+}
+
+impl ReductionConfig {
+    /// The authors' size is already small: the same for CPU and paper presets.
+    pub fn cpu(channels: usize) -> Self {
+        Self::new(channels)
+    }
+
+    /// The authors' size (2 layers, d 128, 4 heads).
+    pub fn paper(channels: usize) -> Self {
+        Self::new(channels)
+    }
+
+    /// Build with seeded parameters.
+    pub fn init(&self, init: &mut Init) -> ReductionPolicy {
+        let d = self.d_model;
+        let f = 2 * 3 * self.steps;
+        ReductionPolicy {
+            action_token: init.normal([1, 1, d], 0.02),
+            flow_proj: init.linear(f, d, true),
+            image_proj: init.linear(self.channels, d, true),
+            position: LearnedPositionConfig::new(6, d).init(init),
+            layers: TransformerConfig::new(d, self.n_heads, 4 * d)
+                .with_n_layers(self.n_layers)
+                .init_stack(init),
+            class_head: init.linear(d, CLASSES, true),
+            param_head: init.linear(d, PARAMS, true),
+            grid: self.grid,
+            lambda_reg: self.lambda_reg,
+        }
+    }
+}
+
+/// Flow + image → primitive (see the module docs).
+#[derive(Module, Debug)]
+pub struct ReductionPolicy {
+    /// The learnable token whose output is read.
+    pub action_token: Param<Tensor<3>>,
+    /// Quadrant flow features → d.
+    pub flow_proj: Linear,
+    /// Mean patch feature → d.
+    pub image_proj: Linear,
+    /// Positions of the 6 tokens.
+    pub position: LearnedPositionEncoding,
+    /// Pre-LN transformer.
+    pub layers: TransformerStack,
+    /// d → class logits.
+    pub class_head: Linear,
+    /// d → normalised parameters.
+    pub param_head: Linear,
+    grid: usize,
+    lambda_reg: f32,
+}
+
+/// What the policy predicts for a batch.
+#[derive(Debug, Clone)]
+pub struct ReductionOutput {
+    /// Class logits `[B, 3]`.
+    pub logits: Tensor<2>,
+    /// Normalised parameters `[B, 5]` (metres / 0.3, radians / π).
+    pub params: Tensor<2>,
+}
+
+impl ReductionPolicy {
+    /// Per-point flow features: for each step, unit direction and `ln(1 + speed)` of the
+    /// flow / 200 (`[B, T, N, 2]` px → `[B, N, 3T]`), and each point's total path length
+    /// (`[B, N]`, px) for weighting.
+    fn point_features(flow: Tensor<4>) -> (Tensor<3>, Tensor<2>) {
+        let [b, t, n, _] = flow.dims();
+        let f = flow.div_scalar(200.0);
+        let speed = f.clone().powf_scalar(2.0).sum_dim(3).sqrt(); // [B, T, N, 1]
+        let dir = f / speed.clone().add_scalar(1e-6);
+        let logs = speed.clone().add_scalar(1.0).log();
+        let feats = Tensor::cat(vec![dir, logs], 3) // [B, T, N, 3]
+            .swap_dims(1, 2)
+            .reshape([b, n, 3 * t]);
+        let path = speed.sum_dim(1).reshape([b, n]).mul_scalar(200.0);
+        (feats, path)
+    }
+
+    /// Shapes: `flow [B, T, N, 2]` (px, N = grid²), `image [B, H_p, W_p, C]`, `keep_image
+    /// [B]` (1 keeps, 0 drops the image token) → logits `[B, 3]`, params `[B, 5]`.
+    pub fn forward(
+        &self,
+        flow: Tensor<4>,
+        image: Tensor<4>,
+        keep_image: Tensor<1>,
+    ) -> ReductionOutput {
+        let [b, _, n, _] = flow.dims();
+        let device = flow.device();
+        let (feats, path) = Self::point_features(flow);
+        // Quadrant membership [N, 4] of the row-major grid.
+        let g = self.grid;
+        let mut member = vec![0.0f32; n * 4];
+        for p in 0..n.min(g * g) {
+            let (row, col) = (p / g, p % g);
+            member[p * 4 + usize::from(row >= g / 2) * 2 + usize::from(col >= g / 2)] = 1.0;
+        }
+        let member = Tensor::<2>::from_data(TensorData::new(member, [n, 4]), &device);
+        // Plain mean per quadrant: [B, 3T, N] × [N, 4] / count → [B, 4, 3T].
+        let counts = member.clone().sum_dim(0).clamp_min(1.0); // [1, 4]
+        let ft = feats.clone().swap_dims(1, 2); // [B, 3T, N]
+        let mean = ft.clone().matmul(member.clone().unsqueeze_dim::<3>(0))
+            / counts.clone().unsqueeze_dim::<3>(0);
+        // Motion-weighted mean: weights = path length.
+        let w = path.unsqueeze_dim::<3>(2) * member.unsqueeze_dim::<3>(0); // [B, N, 4]
+        let wsum = w.clone().sum_dim(1).add_scalar(1e-6); // [B, 1, 4]
+        let weighted = ft.matmul(w) / wsum;
+        let quadrants = Tensor::cat(vec![mean, weighted], 1).swap_dims(1, 2); // [B, 4, 6T]
+        let flow_tokens = self.flow_proj.forward(quadrants); // [B, 4, d]
+        let [_, hp, wp, c] = image.dims();
+        let pooled = image.reshape([b, hp * wp, c]).mean_dim(1); // [B, 1, C]
+        let image_token = self.image_proj.forward(pooled) * keep_image.reshape([b, 1, 1]);
+        let d = flow_tokens.dims()[2];
+        let action = self.action_token.val().repeat_dim(0, b);
+        let x = Tensor::cat(vec![action, flow_tokens, image_token], 1); // [B, 6, d]
+        let x = self.layers.forward(self.position.forward(x));
+        let a = x.narrow(1, 0, 1).reshape([b, d]);
+        ReductionOutput {
+            logits: self.class_head.forward(a.clone()),
+            params: self.param_head.forward(a),
+        }
+    }
+
+    /// Cross-entropy on `classes [B]` + λ·MSE on normalised `params [B, 5]`.
+    pub fn loss(
+        &self,
+        out: &ReductionOutput,
+        classes: Tensor<1, Int>,
+        params: Tensor<2>,
+    ) -> Tensor<1> {
+        let [b, k] = out.logits.dims();
+        let onehot = classes.one_hot::<2>(k).float();
+        let ce = (log_softmax(out.logits.clone(), 1) * onehot)
+            .sum()
+            .div_scalar(-(b as f32));
+        let mse = (out.params.clone() - params).powf_scalar(2.0).mean();
+        ce + mse.mul_scalar(self.lambda_reg)
+    }
+
+    /// Parameters in world units (metres, radians) → the network's normalised targets.
+    pub fn normalize_params(p: [f32; 5]) -> [f32; 5] {
+        let s = POSITION_SCALE;
+        [
+            p[0] / s,
+            p[1] / s,
+            p[2] / s,
+            p[3] / s,
+            p[4] / std::f32::consts::PI,
+        ]
+    }
+
+    /// The inverse of [`ReductionPolicy::normalize_params`].
+    pub fn denormalize_params(p: [f32; 5]) -> [f32; 5] {
+        let s = POSITION_SCALE;
+        [
+            p[0] * s,
+            p[1] * s,
+            p[2] * s,
+            p[3] * s,
+            p[4] * std::f32::consts::PI,
+        ]
+    }
+}

@@ -1,0 +1,99 @@
+//! The scene-score network `f` (paper §4.1): how far a scene is from an anchor state. Trained
+//! on human videos with the right-aligned parabolic label `α·(1 − (t/N)²)` (α = 10), so it
+//! falls toward 0 as a person rearranges the scene; the controller keeps rearranging while
+//! `f(o) > Ĉ`.
+//!
+//! Architecture: each patch token is projected to `d`, one or more pre-LN transformer layers
+//! let patches compare (a hidden block is only recognisable by what lies around it), then mean
+//! and max pooling feed a two-layer MLP head.
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::{LayerNorm, Linear};
+use burn::tensor::activation::gelu;
+use burn::tensor::Tensor;
+use reset_nn::blocks::transformer::{TransformerConfig, TransformerStack};
+use reset_nn::Init;
+
+/// Configuration of [`ScoreNet`].
+#[derive(Config, Debug, PartialEq)]
+pub struct ScoreConfig {
+    /// Channels of the encoder's patch grid.
+    pub channels: usize,
+    /// Token width.
+    #[config(default = 64)]
+    pub d_model: usize,
+    /// Attention heads.
+    #[config(default = 4)]
+    pub n_heads: usize,
+    /// Transformer layers over the patches.
+    #[config(default = 1)]
+    pub n_layers: usize,
+}
+
+impl ScoreConfig {
+    /// The default size: trains in a minute or two on two cores.
+    pub fn cpu(channels: usize) -> Self {
+        Self::new(channels)
+    }
+
+    /// A larger size for GPU users (the authors do not publish theirs; this matches the
+    /// reduction policy's transformer).
+    pub fn paper(channels: usize) -> Self {
+        Self::new(channels)
+            .with_d_model(256)
+            .with_n_heads(8)
+            .with_n_layers(4)
+    }
+
+    /// Build with seeded parameters.
+    pub fn init(&self, init: &mut Init) -> ScoreNet {
+        let d = self.d_model;
+        ScoreNet {
+            proj: init.linear(self.channels, d, true),
+            layers: TransformerConfig::new(d, self.n_heads, 4 * d)
+                .with_n_layers(self.n_layers)
+                .init_stack(init),
+            norm: init.layer_norm(2 * d),
+            hidden: init.linear(2 * d, d, true),
+            out: init.linear(d, 1, true),
+        }
+    }
+}
+
+/// Patch grid → scene score (see the module docs).
+#[derive(Module, Debug)]
+pub struct ScoreNet {
+    /// Patch channels → `d`.
+    pub proj: Linear,
+    /// Pre-LN transformer over the patch tokens.
+    pub layers: TransformerStack,
+    /// Norm of the pooled features.
+    pub norm: LayerNorm,
+    /// MLP hidden layer.
+    pub hidden: Linear,
+    /// MLP output (one score).
+    pub out: Linear,
+}
+
+impl ScoreNet {
+    /// Shapes: `grid [B, H_p, W_p, C]` → scores `[B]`.
+    pub fn forward(&self, grid: Tensor<4>) -> Tensor<1> {
+        let [b, h, w, c] = grid.dims();
+        let x = self
+            .layers
+            .forward(self.proj.forward(grid.reshape([b, h * w, c])));
+        let d = x.dims()[2];
+        // Mean and max over the patches: [B, 1, 2d] → [B, 2d].
+        let pooled = Tensor::cat(vec![x.clone().mean_dim(1), x.max_dim(1)], 2).reshape([b, 2 * d]);
+        let y = self
+            .out
+            .forward(gelu(self.hidden.forward(self.norm.forward(pooled))));
+        y.reshape([b])
+    }
+
+    /// Mean squared error against `labels [B]`.
+    pub fn loss(&self, grid: Tensor<4>, labels: Tensor<1>) -> Tensor<1> {
+        (self.forward(grid) - labels).powf_scalar(2.0).mean()
+    }
+}

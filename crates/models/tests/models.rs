@@ -1,0 +1,150 @@
+//! The three ReSET networks: output shapes, same seed ⇒ same output, and that a few AdamW
+//! steps fit a tiny fixed batch (the architectures can learn what they are for).
+
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use reset_models::flow_generator::FlowGeneratorConfig;
+use reset_models::reduction::{ReductionConfig, ReductionPolicy};
+use reset_models::score::ScoreConfig;
+use reset_nn::train::{adamw, train_step};
+use reset_nn::{Init, NnRng};
+
+fn random<const D: usize>(shape: [usize; D], seed: u64, dev: &Device) -> Tensor<D> {
+    let mut r = NnRng::new(seed);
+    let n: usize = shape.iter().product();
+    let v: Vec<f32> = (0..n).map(|_| r.normal() as f32).collect();
+    Tensor::from_data(TensorData::new(v, shape), dev)
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap()
+}
+
+#[test]
+fn score_net_shapes_determinism_and_fit() {
+    let dev = Device::flex().autodiff();
+    let cfg = ScoreConfig::cpu(8).with_d_model(16).with_n_heads(2);
+    let mut net = cfg.init(&mut Init::new(&dev, 1));
+    let grid = random([4, 5, 5, 8], 2, &dev);
+    let out = net.forward(grid.clone());
+    assert_eq!(out.dims(), [4]);
+    let again = cfg.init(&mut Init::new(&dev, 1)).forward(grid.clone());
+    assert_eq!(values(out), values(again), "same seed, same scores");
+    let labels = Tensor::<1>::from_data(TensorData::new(vec![10.0f32, 7.5, 2.5, 0.0], [4]), &dev);
+    let mut optim = adamw(0.0);
+    let first: f32 = net.loss(grid.clone(), labels.clone()).into_scalar();
+    for step in 0..60 {
+        let loss = net.loss(grid.clone(), labels.clone());
+        net = train_step(net, &mut optim, loss, 3e-3, Some(1.0), step)
+            .unwrap()
+            .0;
+    }
+    let last: f32 = net.loss(grid, labels).into_scalar();
+    assert!(last < 0.1 * first, "score loss {first} → {last}");
+}
+
+#[test]
+fn flow_generator_shapes_instruction_and_fit() {
+    let dev = Device::flex().autodiff();
+    let cfg = FlowGeneratorConfig::cpu(4)
+        .with_d_model(16)
+        .with_n_heads(2)
+        .with_n_blocks(1)
+        .with_steps(3)
+        .with_n_instructions(2);
+    let mut net = cfg.init(&mut Init::new(&dev, 3));
+    let grid = random([2, 20, 20, 4], 4, &dev);
+    let ids = Tensor::<1, Int>::from_data(TensorData::new(vec![0i64, 1], [2]), &dev);
+    let out = net.forward(grid.clone(), Some(ids.clone()));
+    assert_eq!(out.dims(), [2, 3, 400, 2]);
+    // The instruction changes the prediction.
+    let other = Tensor::<1, Int>::from_data(TensorData::new(vec![1i64, 0], [2]), &dev);
+    assert_ne!(values(out), values(net.forward(grid.clone(), Some(other))));
+    // Target: the top-left 5×5 group (points in rows 0..5, cols 0..5) moves +6 px in x.
+    let mut target = vec![0.0f32; 2 * 3 * 400 * 2];
+    for b in 0..2 {
+        for t in 0..3 {
+            for row in 0..5 {
+                for col in 0..5 {
+                    target[((b * 3 + t) * 400 + row * 20 + col) * 2] = 6.0;
+                }
+            }
+        }
+    }
+    let target = Tensor::<4>::from_data(TensorData::new(target, [2, 3, 400, 2]), &dev);
+    let mut optim = adamw(0.0);
+    let first: f32 = net
+        .loss(grid.clone(), Some(ids.clone()), target.clone())
+        .into_scalar();
+    for step in 0..200 {
+        let loss = net.loss(grid.clone(), Some(ids.clone()), target.clone());
+        net = train_step(net, &mut optim, loss, 1e-2, Some(1.0), step)
+            .unwrap()
+            .0;
+    }
+    let last: f32 = net
+        .loss(grid.clone(), Some(ids.clone()), target)
+        .into_scalar();
+    assert!(last < 0.1 * first, "flow loss {first} → {last}");
+    // And the fitted flow is where the target put it: point (0, 0) moves, point (19, 19) not.
+    let f = values(net.forward(grid, Some(ids)));
+    assert!(
+        f[0] > 3.0 && f[(399) * 2].abs() < 3.0,
+        "{} {}",
+        f[0],
+        f[399 * 2]
+    );
+}
+
+#[test]
+fn reduction_policy_shapes_and_fit() {
+    let dev = Device::flex().autodiff();
+    let cfg = ReductionConfig::cpu(8).with_d_model(32).with_steps(3);
+    let mut net = cfg.init(&mut Init::new(&dev, 5));
+    // Three flows: a patch moving right (push), far and fast (pick), turning (rotate-ish).
+    let mut flow = vec![0.0f32; 3 * 3 * 400 * 2];
+    let at = |sample: usize, t: usize, point: usize| ((sample * 3 + t) * 400 + point) * 2;
+    for t in 0..3 {
+        for p in [42usize, 43, 62, 63] {
+            flow[at(0, t, p)] = 5.0;
+            flow[at(1, t, p + 200) + 1] = 20.0;
+            flow[at(2, t, p + 10)] = if p % 2 == 0 { 3.0 } else { -3.0 };
+        }
+    }
+    let flow = Tensor::<4>::from_data(TensorData::new(flow, [3, 3, 400, 2]), &dev);
+    let image = random([3, 4, 4, 8], 6, &dev);
+    let keep = Tensor::<1>::ones([3], &dev);
+    let out = net.forward(flow.clone(), image.clone(), keep.clone());
+    assert_eq!((out.logits.dims(), out.params.dims()), ([3, 3], [3, 5]));
+    let classes = Tensor::<1, Int>::from_data(TensorData::new(vec![0i64, 1, 2], [3]), &dev);
+    let p: Vec<f32> = [
+        [0.1, 0.0, 0.2, 0.0, 0.0],
+        [0.0, -0.1, 0.0, 0.2, 0.5],
+        [0.1, 0.1, 0.1, 0.1, 1.0],
+    ]
+    .iter()
+    .flat_map(|&q| ReductionPolicy::normalize_params(q))
+    .collect();
+    let params = Tensor::<2>::from_data(TensorData::new(p, [3, 5]), &dev);
+    let mut optim = adamw(0.0);
+    for step in 0..80 {
+        let out = net.forward(flow.clone(), image.clone(), keep.clone());
+        let loss = net.loss(&out, classes.clone(), params.clone());
+        net = train_step(net, &mut optim, loss, 3e-3, Some(1.0), step)
+            .unwrap()
+            .0;
+    }
+    let out = net.forward(flow, image, Tensor::<1>::zeros([3], &dev));
+    let logits = values(out.logits);
+    for (b, want) in [0usize, 1, 2].into_iter().enumerate() {
+        let row = &logits[b * 3..b * 3 + 3];
+        let got = (0..3).max_by(|&i, &j| row[i].total_cmp(&row[j])).unwrap();
+        assert_eq!(
+            got, want,
+            "sample {b}: logits {row:?} (image dropped: the flow decides)"
+        );
+    }
+    let back = ReductionPolicy::denormalize_params(ReductionPolicy::normalize_params([
+        0.1, -0.2, 0.3, 0.0, 1.0,
+    ]));
+    assert!((back[1] + 0.2).abs() < 1e-6 && (back[4] - 1.0).abs() < 1e-6);
+}
