@@ -118,6 +118,12 @@ pub fn play_clips(n: usize, seed: u64) -> Result<Vec<PlayClip>, GenError> {
 /// `n` human videos, cycling over tasks and OOD variants (the two-step `both` variant of
 /// reveal_block among them).
 pub fn human_videos(n: usize, seed: u64) -> Result<Vec<HumanVideo>, GenError> {
+    human_videos_in("split-eval", n, seed)
+}
+
+/// [`human_videos`] with the episode seeds drawn from the named stream (so that different
+/// evaluations use different videos).
+pub fn human_videos_in(stream: &str, n: usize, seed: u64) -> Result<Vec<HumanVideo>, GenError> {
     let mut out = Vec::new();
     for i in 0..n {
         let task = TaskId::ALL[i % TaskId::ALL.len()];
@@ -125,7 +131,7 @@ pub fn human_videos(n: usize, seed: u64) -> Result<Vec<HumanVideo>, GenError> {
         let spec = EpisodeSpec {
             task,
             start: Start::Ood(variants[(i / TaskId::ALL.len()) % variants.len()].to_string()),
-            seed: training_seed(seed, "split-eval", task, i as u64),
+            seed: training_seed(seed, stream, task, i as u64),
         };
         let mut ep = Episode::build(&spec, Embodiment::Human)?;
         let first = ep.scene.clone();

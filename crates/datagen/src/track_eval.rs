@@ -6,11 +6,10 @@
 
 use crate::gt_tracks::GroundTruthTracker;
 use crate::IMAGE_SIZE;
-use reset_agents::{run_episode, PlayAgent, RunOptions, ScriptedAgent};
+use reset_agents::PlayAgent;
 use reset_render::Renderer;
-use reset_sim::protocol::training_seed;
 use reset_sim::rng::derive_seed;
-use reset_sim::{play, Embodiment, Episode, EpisodeSpec, Scene, SimRng, Start, TaskId};
+use reset_sim::{play, Scene, SimRng};
 use reset_tracks::{grid_queries, TrackError, Tracker, Tracks};
 use serde::Serialize;
 
@@ -76,33 +75,10 @@ pub(crate) fn clip_from(
 
 /// Human videos (one per task and OOD variant in turn) and robot-play clips, `n` of each.
 pub fn eval_clips(n: usize, seed: u64) -> Result<Vec<Clip>, crate::GenError> {
-    let mut clips = Vec::new();
-    for i in 0..n {
-        let task = TaskId::ALL[i % TaskId::ALL.len()];
-        let variants = task.task().variants();
-        let spec = EpisodeSpec {
-            task,
-            start: Start::Ood(variants[(i / TaskId::ALL.len()) % variants.len()].to_string()),
-            seed: training_seed(seed, "track-eval", task, i as u64),
-        };
-        let mut ep = Episode::build(&spec, Embodiment::Human)?;
-        let first = ep.scene.clone();
-        let mut human = ScriptedAgent::human_for(&spec);
-        let opts = RunOptions {
-            stop_on_success: false,
-            max_steps: None,
-        };
-        let mut err = None;
-        let clip = clip_from(&first, |push| {
-            if let Err(e) = run_episode(&mut ep, &mut human, opts, |e, _| push(&e.scene)) {
-                err = Some(e);
-            }
-        })?;
-        if let Some(e) = err {
-            return Err(e.into());
-        }
-        clips.push(clip);
-    }
+    let mut clips: Vec<Clip> = crate::play_labels::human_videos_in("track-eval", n, seed)?
+        .into_iter()
+        .map(|h| h.clip)
+        .collect();
     for i in 0..n {
         let mut scene = play::play_scene(&mut SimRng::new(derive_seed(
             seed,
