@@ -279,7 +279,6 @@ pub fn sim_pretext_data(
 
 /// The default encoder from `path`, trained (seed 0, default settings, ≈ 2 minutes) first if
 /// it is missing. Other commands call this.
-#[allow(dead_code)] // for the training commands that consume features (later issues)
 pub fn default_encoder(path: &Path, device: &Device) -> Result<SimCnnEncoder> {
     let (enc, report) =
         train_or_load(path, 0, DEFAULT_FRAMES, DEFAULT_STEPS, false, device, false)?;

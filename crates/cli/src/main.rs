@@ -6,6 +6,7 @@ mod encoder;
 mod nn;
 mod sim;
 mod track;
+mod train;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -33,6 +34,8 @@ enum Command {
     Track(track::TrackArgs),
     /// Image encoders: train the default (a CNN on simulator frames), time the encoders.
     Encoder(encoder::EncoderArgs),
+    /// Train the ReSET networks (so far: the scene-score network).
+    Train(train::TrainArgs),
     /// Neural-network foundation: a checkpointed demo fit (resume, crash tests), the transformer
     /// training-step benchmark.
     Nn(nn::NnArgs),
@@ -45,6 +48,7 @@ fn main() {
         Command::Data(args) => data::run(args),
         Command::Track(args) => track::run(args),
         Command::Encoder(args) => encoder::run(args),
+        Command::Train(args) => train::run(args),
         Command::Nn(args) => nn::run(args),
     };
     if let Err(e) = result {

@@ -1,0 +1,382 @@
+//! `reset-il train …`: training the ReSET networks. Built so far: the scene-score network
+//! (`train score`); the flow generator, the reduction policy and Diffusion Policy follow.
+//!
+//! `train score` reads a task's human videos (`DATA/TASK/human`) and its in-distribution demos
+//! (`DATA/TASK/demos_id`, whose first frames are anchor states), encodes every frame with the
+//! default encoder through the feature cache, labels frames with the right-aligned parabola
+//! `10·(1 − (t/N)²)`, holds out a seeded fifth of the videos, trains [`ScoreNet`] with AdamW
+//! (warm-up + cosine, clipping), and reports on the held-out videos: Spearman correlation of
+//! the predicted score with the label (i.e. with time, reversed) and AUROC separating the
+//! videos' OOD first frames from anchor states; the threshold Ĉ that best separates them
+//! (balanced accuracy) is stored with the checkpoint.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
+use reset_datagen::samples::score_samples;
+use reset_datagen::CAMERA;
+use reset_dataset::LeRobotDataset;
+use reset_encoders::burn::module::Module;
+use reset_encoders::burn::tensor::{Device, Tensor, TensorData};
+use reset_encoders::cache::FeatureCache;
+use reset_encoders::Encoder;
+use reset_models::score::{ScoreConfig, ScoreNet};
+use reset_nn::train::{
+    adamw, train_step, train_val_split, BatchSampler, Checkpointer, WarmupCosine,
+};
+use reset_nn::Init;
+use reset_sim::TaskId;
+use serde_json::json;
+
+#[derive(Args)]
+pub struct TrainArgs {
+    #[command(subcommand)]
+    command: TrainCommand,
+}
+
+#[derive(Subcommand)]
+enum TrainCommand {
+    /// The scene-score network of one task, from its human videos (+ ID demos as anchors).
+    Score {
+        /// Data root written by `reset-il data gen` (holds TASK/human, TASK/demos_id).
+        #[arg(long, default_value = "out/data")]
+        data: PathBuf,
+        #[arg(long)]
+        task: String,
+        /// Run directory: checkpoints, metrics.json, metrics.jsonl.
+        #[arg(long)]
+        out: PathBuf,
+        /// The default encoder's weights (trained there first if missing).
+        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
+        encoder: PathBuf,
+        /// Feature cache directory.
+        #[arg(long, default_value = "out/cache/features")]
+        cache: PathBuf,
+        #[arg(long, default_value_t = 600)]
+        steps: u64,
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        #[arg(long, default_value_t = 1e-3)]
+        lr: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    match args.command {
+        TrainCommand::Score {
+            data,
+            task,
+            out,
+            encoder,
+            cache,
+            steps,
+            batch,
+            lr,
+            seed,
+            json,
+        } => {
+            let task: TaskId = task.parse()?;
+            let report = train_score(&ScoreJob {
+                data: &data,
+                task,
+                out: &out,
+                encoder: &encoder,
+                cache: &cache,
+                steps,
+                batch,
+                lr,
+                seed,
+            })?;
+            if json {
+                println!("{report}");
+            } else {
+                println!(
+                    "{}: held-out AUROC {:.3}, Spearman {:.3}, threshold {:.2} ({:.0} s)",
+                    task.name(),
+                    report["auroc"].as_f64().unwrap_or(f64::NAN),
+                    report["spearman"].as_f64().unwrap_or(f64::NAN),
+                    report["threshold"].as_f64().unwrap_or(f64::NAN),
+                    report["train_seconds"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+struct ScoreJob<'a> {
+    data: &'a Path,
+    task: TaskId,
+    out: &'a Path,
+    encoder: &'a Path,
+    cache: &'a Path,
+    steps: u64,
+    batch: usize,
+    lr: f64,
+    seed: u64,
+}
+
+/// Encoded frames of some episodes: one `[20, 20, C]` grid per frame.
+struct Encoded {
+    grids: Vec<Vec<f32>>,
+    shape: [usize; 3],
+}
+
+/// Encode the given `(episode, frame)` pairs of `ds` through the cache.
+fn encode_frames(
+    ds: &LeRobotDataset,
+    wanted: &[(usize, usize)],
+    encoder: &dyn Encoder,
+    cache: &FeatureCache,
+) -> Result<Encoded> {
+    let mut grids = Vec::with_capacity(wanted.len());
+    let mut shape = [0; 3];
+    let pb = crate::progress_bar(wanted.len() as u64, "encoding frames");
+    let mut episodes: Vec<usize> = wanted.iter().map(|w| w.0).collect();
+    episodes.dedup();
+    for k in episodes {
+        let frames = ds.frames(k, CAMERA)?;
+        let picks: Vec<usize> = wanted.iter().filter(|w| w.0 == k).map(|w| w.1).collect();
+        let mut rgb = Vec::new();
+        let mut keys = Vec::new();
+        for &f in &picks {
+            let Some(frame) = frames.get(f) else {
+                bail!("{}: episode {k} has no frame {f}", ds.root().display());
+            };
+            rgb.extend_from_slice(frame);
+            keys.push(format!("{}#{k}#{f}", ds.root().display()));
+        }
+        let (feats, _) = cache.encode(encoder, &rgb, [picks.len(), 224, 224], Some(&keys), 16)?;
+        for f in feats {
+            shape = [f.shape[0], f.shape[1], f.shape[2]];
+            grids.push(f.data);
+        }
+        pb.inc(picks.len() as u64);
+    }
+    pb.finish_and_clear();
+    Ok(Encoded { grids, shape })
+}
+
+fn batch_tensor(enc: &Encoded, idx: &[usize], device: &Device) -> Tensor<4> {
+    let [h, w, c] = enc.shape;
+    let data: Vec<f32> = idx
+        .iter()
+        .flat_map(|&i| enc.grids[i].iter().copied())
+        .collect();
+    Tensor::from_data(TensorData::new(data, [idx.len(), h, w, c]), device)
+}
+
+fn predict(net: &ScoreNet, enc: &Encoded, device: &Device) -> Vec<f32> {
+    let all: Vec<usize> = (0..enc.grids.len()).collect();
+    all.chunks(64)
+        .flat_map(|c| {
+            net.forward(batch_tensor(enc, c, device))
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap_or_default()
+        })
+        .collect()
+}
+
+/// Spearman rank correlation (average ranks for ties).
+pub fn spearman(a: &[f32], b: &[f32]) -> f64 {
+    fn ranks(v: &[f32]) -> Vec<f64> {
+        let mut idx: Vec<usize> = (0..v.len()).collect();
+        idx.sort_by(|&i, &j| v[i].total_cmp(&v[j]));
+        let mut r = vec![0.0; v.len()];
+        let mut i = 0;
+        while i < idx.len() {
+            let mut j = i;
+            while j + 1 < idx.len() && v[idx[j + 1]] == v[idx[i]] {
+                j += 1;
+            }
+            for &k in &idx[i..=j] {
+                r[k] = (i + j) as f64 / 2.0;
+            }
+            i = j + 1;
+        }
+        r
+    }
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = ra.len() as f64;
+    let (ma, mb) = (ra.iter().sum::<f64>() / n, rb.iter().sum::<f64>() / n);
+    let (mut num, mut da, mut db) = (0.0, 0.0, 0.0);
+    for (x, y) in ra.iter().zip(&rb) {
+        num += (x - ma) * (y - mb);
+        da += (x - ma).powi(2);
+        db += (y - mb).powi(2);
+    }
+    if da == 0.0 || db == 0.0 {
+        0.0
+    } else {
+        num / (da * db).sqrt()
+    }
+}
+
+/// Area under the ROC curve of `pos` scoring above `neg` (ties count half).
+pub fn auroc(pos: &[f32], neg: &[f32]) -> f64 {
+    let mut wins = 0.0;
+    for p in pos {
+        for n in neg {
+            wins += if p > n {
+                1.0
+            } else if p == n {
+                0.5
+            } else {
+                0.0
+            };
+        }
+    }
+    wins / (pos.len() * neg.len()).max(1) as f64
+}
+
+/// The threshold between `pos` (above) and `neg` (below) with the best balanced accuracy:
+/// the midpoint between two adjacent sorted scores.
+pub fn best_threshold(pos: &[f32], neg: &[f32]) -> (f32, f64) {
+    let mut all: Vec<f32> = pos.iter().chain(neg).copied().collect();
+    all.sort_by(f32::total_cmp);
+    let mut best = (all.first().copied().unwrap_or(0.0), 0.0);
+    for w in all.windows(2) {
+        let t = 0.5 * (w[0] + w[1]);
+        let tpr = pos.iter().filter(|&&p| p > t).count() as f64 / pos.len().max(1) as f64;
+        let tnr = neg.iter().filter(|&&n| n <= t).count() as f64 / neg.len().max(1) as f64;
+        let acc = 0.5 * (tpr + tnr);
+        if acc > best.1 {
+            best = (t, acc);
+        }
+    }
+    best
+}
+
+fn train_score(job: &ScoreJob) -> Result<serde_json::Value> {
+    let t0 = Instant::now();
+    let task_dir = job.data.join(job.task.name());
+    let human_dir = task_dir.join("human");
+    let human = LeRobotDataset::open(&human_dir).with_context(|| {
+        format!(
+            "{}: no human videos (run `reset-il data gen --out {}` first)",
+            human_dir.display(),
+            job.data.display()
+        )
+    })?;
+    let demos_dir = task_dir.join("demos_id");
+    let demos = LeRobotDataset::open(&demos_dir)
+        .with_context(|| format!("{}: no ID demos (anchor states)", demos_dir.display()))?;
+    if human.num_episodes() < 2 {
+        bail!(
+            "{}: {} human video(s); need at least 2 (one to hold out)",
+            human_dir.display(),
+            human.num_episodes()
+        );
+    }
+    let device = Device::flex();
+    let encoder = crate::encoder::default_encoder(job.encoder, &device)?;
+    let cache = FeatureCache::new(job.cache);
+    let labels = score_samples(&human)?;
+    let wanted: Vec<(usize, usize)> = labels.iter().map(|s| (s.episode, s.frame)).collect();
+    let frames = encode_frames(&human, &wanted, &encoder, &cache)?;
+    let anchors_wanted: Vec<(usize, usize)> = (0..demos.num_episodes()).map(|k| (k, 0)).collect();
+    let anchors = encode_frames(&demos, &anchors_wanted, &encoder, &cache)?;
+
+    // Hold out a fifth of the videos.
+    let (train_eps, val_eps) = train_val_split(human.num_episodes(), 0.2, job.seed);
+    let train_idx: Vec<usize> = (0..labels.len())
+        .filter(|&i| train_eps.contains(&labels[i].episode))
+        .collect();
+    let train_dev = device.clone().autodiff();
+    let config = ScoreConfig::cpu(frames.shape[2]);
+    let mut net = config.init(&mut Init::new(&train_dev, job.seed));
+    let mut optim = adamw(1e-2);
+    let schedule = WarmupCosine::new(job.lr, 50.min(job.steps / 10), job.steps);
+    let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
+    std::fs::create_dir_all(job.out)
+        .with_context(|| format!("cannot create the run directory {}", job.out.display()))?;
+    let mut metrics = reset_nn::train::MetricsWriter::create(&job.out.join("metrics.jsonl"))?;
+    let pb = crate::progress_bar(job.steps, "training score network");
+    for step in 0..job.steps {
+        let idx: Vec<usize> = sampler.batch(step).iter().map(|&i| train_idx[i]).collect();
+        let x = batch_tensor(&frames, &idx, &train_dev);
+        let y: Vec<f32> = idx.iter().map(|&i| labels[i].label).collect();
+        let y = Tensor::<1>::from_data(TensorData::new(y, [idx.len()]), &train_dev);
+        let loss = net.loss(x, y);
+        let (next, stats) = train_step(net, &mut optim, loss, schedule.lr(step), Some(1.0), step)?;
+        net = next;
+        metrics.write(&json!({"step": step, "loss": stats.loss, "lr": stats.lr}))?;
+        pb.set_message(format!("loss {:.3}", stats.loss));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let model = net.valid();
+    let pred = predict(&model, &frames, &device);
+    let anchor_pred = predict(&model, &anchors, &device);
+    // Held-out: Spearman per video, OOD first frames against anchors.
+    let mut rhos = Vec::new();
+    let mut starts = Vec::new();
+    for &k in &val_eps {
+        let idx: Vec<usize> = (0..labels.len())
+            .filter(|&i| labels[i].episode == k)
+            .collect();
+        let p: Vec<f32> = idx.iter().map(|&i| pred[i]).collect();
+        let l: Vec<f32> = idx.iter().map(|&i| labels[i].label).collect();
+        rhos.push(spearman(&p, &l));
+        if let Some(&first) = idx.first() {
+            starts.push(pred[first]);
+        }
+    }
+    let spearman_mean = rhos.iter().sum::<f64>() / rhos.len().max(1) as f64;
+    let auc = auroc(&starts, &anchor_pred);
+    let (threshold, balanced) = best_threshold(&starts, &anchor_pred);
+    let train_seconds = t0.elapsed().as_secs_f64();
+    let config_json = serde_json::to_value(&config)?;
+    let state = json!({"task": job.task.name(), "threshold": threshold, "encoder": encoder.name(),
+                       "encoder_weights": encoder.weight_hash()});
+    Checkpointer::new(job.out).save(
+        job.steps,
+        &model,
+        &optim,
+        None::<&ScoreNet>,
+        &config_json,
+        &state,
+    )?;
+    let report = json!({
+        "task": job.task.name(),
+        "auroc": auc,
+        "spearman": spearman_mean,
+        "threshold": threshold,
+        "threshold_balanced_accuracy": balanced,
+        "held_out_videos": val_eps.len(),
+        "anchor_states": anchor_pred.len(),
+        "train_frames": train_idx.len(),
+        "steps": job.steps,
+        "train_seconds": train_seconds,
+    });
+    reset_dataset::fsutil::atomic_bytes(
+        &job.out.join("metrics.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rank_statistics_match_hand_values() {
+        assert!((spearman(&[1.0, 2.0, 3.0, 4.0], &[10.0, 20.0, 30.0, 40.0]) - 1.0).abs() < 1e-12);
+        assert!((spearman(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
+        // Ranks (0, 1, 2, 3) vs (1, 0, 3, 2): 1 − 6·4/(4·15) = 0.6.
+        assert!((spearman(&[1.0, 2.0, 3.0, 4.0], &[2.0, 1.0, 4.0, 3.0]) - 0.6).abs() < 1e-12);
+        assert_eq!(auroc(&[3.0, 4.0], &[1.0, 2.0]), 1.0);
+        assert_eq!(auroc(&[1.0], &[1.0]), 0.5);
+        assert_eq!(auroc(&[1.0, 3.0], &[2.0]), 0.5);
+        let (t, acc) = best_threshold(&[5.0, 6.0], &[1.0, 2.0]);
+        assert_eq!((t, acc), (3.5, 1.0));
+    }
+}
