@@ -1,5 +1,6 @@
 //! `reset-il train …`: training the ReSET networks. Built so far: the scene-score network
-//! (`train score`); the flow generator, the reduction policy and Diffusion Policy follow.
+//! (`train score`) and the reduction policy (`train reduction`); the flow generator and
+//! Diffusion Policy follow.
 //!
 //! `train score` reads a task's human videos (`DATA/TASK/human`) and its in-distribution demos
 //! (`DATA/TASK/demos_id`, whose first frames are anchor states), encodes every frame with the
@@ -15,19 +16,21 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use reset_datagen::samples::score_samples;
+use reset_datagen::samples::{play_samples, score_samples};
 use reset_datagen::CAMERA;
 use reset_dataset::LeRobotDataset;
 use reset_encoders::burn::module::Module;
-use reset_encoders::burn::tensor::{Device, Tensor, TensorData};
+use reset_encoders::burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_encoders::cache::FeatureCache;
 use reset_encoders::Encoder;
+use reset_models::reduction::{ReductionConfig, ReductionPolicy};
 use reset_models::score::{ScoreConfig, ScoreNet};
 use reset_nn::train::{
     adamw, train_step, train_val_split, BatchSampler, Checkpointer, WarmupCosine,
 };
 use reset_nn::Init;
 use reset_sim::TaskId;
+use reset_tracks::{grid_queries, KltTracker, Sampling, TrackError, Tracker};
 use serde_json::json;
 
 #[derive(Args)]
@@ -57,6 +60,30 @@ enum TrainCommand {
         #[arg(long, default_value_t = 600)]
         steps: u64,
         #[arg(long, default_value_t = 32)]
+        batch: usize,
+        #[arg(long, default_value_t = 1e-3)]
+        lr: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The reduction policy (shared by all tasks), from the robot-play data labelled by its
+    /// end-effector log; flows by Lucas–Kanade on each primitive's clip.
+    Reduction {
+        /// Data root written by `reset-il data gen` (holds play/).
+        #[arg(long, default_value = "out/data")]
+        data: PathBuf,
+        /// Run directory: checkpoints, metrics.json, metrics.jsonl.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
+        encoder: PathBuf,
+        #[arg(long, default_value = "out/cache/features")]
+        cache: PathBuf,
+        #[arg(long, default_value_t = 1500)]
+        steps: u64,
+        #[arg(long, default_value_t = 64)]
         batch: usize,
         #[arg(long, default_value_t = 1e-3)]
         lr: f64,
@@ -106,8 +133,236 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 );
             }
         }
+        TrainCommand::Reduction {
+            data,
+            out,
+            encoder,
+            cache,
+            steps,
+            batch,
+            lr,
+            seed,
+            json,
+        } => {
+            let report = train_reduction(&ReductionJob {
+                data: &data,
+                out: &out,
+                encoder: &encoder,
+                cache: &cache,
+                steps,
+                batch,
+                lr,
+                seed,
+            })?;
+            if json {
+                println!("{report}");
+            } else {
+                println!(
+                    "reduction policy: held-out class accuracy {:.3}, positions {:.2} cm, rotation {:.1}° ({:.0} s)",
+                    report["class_acc"].as_f64().unwrap_or(f64::NAN),
+                    report["pos_err_cm"].as_f64().unwrap_or(f64::NAN),
+                    report["rot_err_deg"].as_f64().unwrap_or(f64::NAN),
+                    report["train_seconds"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+        }
     }
     Ok(())
+}
+
+struct ReductionJob<'a> {
+    data: &'a Path,
+    out: &'a Path,
+    encoder: &'a Path,
+    cache: &'a Path,
+    steps: u64,
+    batch: usize,
+    lr: f64,
+    seed: u64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn train_reduction(job: &ReductionJob) -> Result<serde_json::Value> {
+    let t0 = Instant::now();
+    let play_dir = job.data.join("play");
+    let play = LeRobotDataset::open(&play_dir).with_context(|| {
+        format!(
+            "{}: no robot play (run `reset-il data gen --out {}` first)",
+            play_dir.display(),
+            job.data.display()
+        )
+    })?;
+    // Flows: Lucas–Kanade on each primitive's clip, each episode decoded once.
+    let queries = grid_queries(224, 224, 20);
+    let mut klt = KltTracker::default();
+    let mut decoded: Option<(usize, Vec<Vec<u8>>)> = None;
+    let pb = crate::progress_bar(play.num_episodes() as u64, "tracking play clips");
+    let samples = play_samples(&play, Sampling::Even, |k, range| {
+        if decoded.as_ref().map(|d| d.0) != Some(k) {
+            let frames = play.frames(k, CAMERA).map_err(|e| TrackError::Format {
+                path: play.root().to_path_buf(),
+                message: e.to_string(),
+            })?;
+            decoded = Some((k, frames));
+            pb.set_position(k as u64);
+        }
+        let frames = &decoded.as_ref().map(|d| &d.1).expect("decoded above")[range];
+        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        klt.track(&refs, 224, 224, &queries)
+    })?;
+    pb.finish_and_clear();
+    if samples.len() < 10 {
+        bail!(
+            "{}: only {} labelled primitive clips; the reduction policy needs more play",
+            play_dir.display(),
+            samples.len()
+        );
+    }
+    let device = Device::flex();
+    let encoder = crate::encoder::default_encoder(job.encoder, &device)?;
+    let cache = FeatureCache::new(job.cache);
+    let wanted: Vec<(usize, usize)> = samples
+        .iter()
+        .map(|s| (s.episode, s.frames.start))
+        .collect();
+    let images = encode_frames(&play, &wanted, &encoder, &cache)?;
+    // Hold out a fifth of the episodes (clips of one episode share a scene).
+    let (_, val_eps) = train_val_split(play.num_episodes(), 0.2, job.seed);
+    let (train_idx, val_idx): (Vec<usize>, Vec<usize>) =
+        (0..samples.len()).partition(|&i| !val_eps.contains(&samples[i].episode));
+    if train_idx.is_empty() || val_idx.is_empty() {
+        bail!(
+            "{}: {} play episode(s) cannot be split into training and held-out parts",
+            play_dir.display(),
+            play.num_episodes()
+        );
+    }
+    let train_dev = device.clone().autodiff();
+    let config = ReductionConfig::cpu(images.shape[2]);
+    let mut net = config.init(&mut Init::new(&train_dev, job.seed));
+    let mut optim = adamw(1e-2);
+    let schedule = WarmupCosine::new(job.lr, 100.min(job.steps / 10), job.steps);
+    let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
+    let mut drop_rng = reset_nn::NnRng::derive(job.seed, 0xD0);
+    std::fs::create_dir_all(job.out)
+        .with_context(|| format!("cannot create the run directory {}", job.out.display()))?;
+    let mut metrics = reset_nn::train::MetricsWriter::create(&job.out.join("metrics.jsonl"))?;
+    let flow_tensor = |idx: &[usize], dev: &Device| {
+        let (t, n) = (samples[idx[0]].flow.steps, samples[idx[0]].flow.points);
+        let v: Vec<f32> = idx
+            .iter()
+            .flat_map(|&i| samples[i].flow.dxy.iter().flat_map(|d| *d))
+            .collect();
+        Tensor::<4>::from_data(TensorData::new(v, [idx.len(), t, n, 2]), dev)
+    };
+    let pb = crate::progress_bar(job.steps, "training reduction policy");
+    for step in 0..job.steps {
+        let idx: Vec<usize> = sampler.batch(step).iter().map(|&i| train_idx[i]).collect();
+        let keep: Vec<f32> = idx
+            .iter()
+            .map(|_| {
+                if drop_rng.uniform() < config.image_dropout {
+                    0.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let keep = Tensor::<1>::from_data(TensorData::new(keep, [idx.len()]), &train_dev);
+        let classes: Vec<i64> = idx
+            .iter()
+            .map(|&i| samples[i].label.class.index() as i64)
+            .collect();
+        let classes =
+            Tensor::<1, Int>::from_data(TensorData::new(classes, [idx.len()]), &train_dev);
+        let params: Vec<f32> = idx
+            .iter()
+            .flat_map(|&i| ReductionPolicy::normalize_params(samples[i].label.params))
+            .collect();
+        let params = Tensor::<2>::from_data(TensorData::new(params, [idx.len(), 5]), &train_dev);
+        let out = net.forward(
+            flow_tensor(&idx, &train_dev),
+            batch_tensor(&images, &idx, &train_dev),
+            keep,
+        );
+        let loss = net.loss(&out, classes, params);
+        let (next, stats) = train_step(net, &mut optim, loss, schedule.lr(step), Some(1.0), step)?;
+        net = next;
+        metrics.write(&json!({"step": step, "loss": stats.loss, "lr": stats.lr}))?;
+        pb.set_message(format!("loss {:.3}", stats.loss));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let model = net.valid();
+    // Held-out evaluation with the image token kept.
+    let (mut correct, mut pos, mut rot) = (0usize, Vec::new(), Vec::new());
+    for chunk in val_idx.chunks(64) {
+        let keep = Tensor::<1>::ones([chunk.len()], &device);
+        let out = model.forward(
+            flow_tensor(chunk, &device),
+            batch_tensor(&images, chunk, &device),
+            keep,
+        );
+        let logits = out
+            .logits
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        let params = out
+            .params
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        for (j, &i) in chunk.iter().enumerate() {
+            let row = &logits[j * 3..j * 3 + 3];
+            let class = (0..3)
+                .max_by(|&a, &b| row[a].total_cmp(&row[b]))
+                .unwrap_or(0);
+            let truth = samples[i].label;
+            correct += usize::from(class == truth.class.index());
+            let mut p = [0.0f32; 5];
+            p.copy_from_slice(&params[j * 5..j * 5 + 5]);
+            let p = ReductionPolicy::denormalize_params(p);
+            let t = truth.params;
+            let d = |k: usize| ((p[k] - t[k]) as f64).hypot((p[k + 1] - t[k + 1]) as f64);
+            pos.push(50.0 * (d(0) + d(2)));
+            if truth.class == reset_sim::PrimitiveClass::Rotate {
+                rot.push(((p[4] - t[4]) as f64).abs().to_degrees());
+            }
+        }
+    }
+    let class_acc = correct as f64 / val_idx.len() as f64;
+    let (pos_err_cm, rot_err_deg) = (median(pos), median(rot));
+    let train_seconds = t0.elapsed().as_secs_f64();
+    let config_json = serde_json::to_value(&config)?;
+    let state = json!({"encoder": encoder.name(), "encoder_weights": encoder.weight_hash()});
+    Checkpointer::new(job.out).save(
+        job.steps,
+        &model,
+        &optim,
+        None::<&ReductionPolicy>,
+        &config_json,
+        &state,
+    )?;
+    let report = json!({
+        "class_acc": class_acc,
+        "pos_err_cm": pos_err_cm,
+        "rot_err_deg": rot_err_deg,
+        "anchor_rate_ood": serde_json::Value::Null,
+        "train_clips": train_idx.len(),
+        "held_out_clips": val_idx.len(),
+        "steps": job.steps,
+        "train_seconds": train_seconds,
+    });
+    reset_dataset::fsutil::atomic_bytes(
+        &job.out.join("metrics.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    Ok(report)
 }
 
 struct ScoreJob<'a> {

@@ -135,12 +135,13 @@ pub fn primitive_ranges(primitive_index: &[i64]) -> Vec<Range<usize>> {
     out
 }
 
-/// Reduction-policy samples from a robot-play dataset; `track_from(k, s)` as in
-/// [`human_flow_samples`]. Clips shorter than 3 frames or without gripper contact are skipped.
+/// Reduction-policy samples from a robot-play dataset; `track(k, frames)` tracks the given
+/// frames of episode `k`, queried on the first. Clips shorter than 3 frames or without
+/// gripper contact are skipped.
 pub fn play_samples(
     ds: &LeRobotDataset,
     sampling: Sampling,
-    mut track_from: impl FnMut(usize, usize) -> Result<Tracks, TrackError>,
+    mut track: impl FnMut(usize, Range<usize>) -> Result<Tracks, TrackError>,
 ) -> Result<Vec<PlaySample>, GenError> {
     let mut out = Vec::new();
     for episode in 0..ds.num_episodes() {
@@ -184,7 +185,7 @@ pub fn play_samples(
             let Some(label) = label_from_log(&state[frames.clone()]) else {
                 continue;
             };
-            let tracks = track_from(episode, frames.start)?;
+            let tracks = track(episode, frames.clone())?;
             let clip = truncate(&tracks, frames.len())?;
             let executed = classes
                 .as_ref()

@@ -120,7 +120,12 @@ fn play_and_human_datasets_become_training_samples() {
         klt.track(&refs, 224, 224, &q)
     };
     let play = LeRobotDataset::open(&Source::Play.dir(&out, None)).unwrap();
-    let samples = play_samples(&play, Sampling::Even, |k, s| track(&play, k, s)).unwrap();
+    let samples = play_samples(&play, Sampling::Even, |k, r| {
+        let frames = play.frames(k, "observation.images.top").unwrap();
+        let refs: Vec<&[u8]> = frames[r].iter().map(Vec::as_slice).collect();
+        KltTracker::default().track(&refs, 224, 224, &q)
+    })
+    .unwrap();
     assert!(samples.len() >= 3, "{} play samples", samples.len());
     // The log labeller agrees with what the play agent executed.
     let agree = samples

@@ -4,7 +4,7 @@
 //! policy serves every task.
 //!
 //! As the authors build it: each point's flow (pixels / 200) becomes per-step unit direction
-//! and log speed; the points are pooled into four image-quadrant tokens (a plain mean and a
+//! and log speed, with the point's grid position; the points are pooled into four image-quadrant tokens (a plain mean and a
 //! motion-weighted mean, so that a small moving object is not averaged away); an image token
 //! (the mean patch feature, dropped with probability 0.5 in training so the policy relies on
 //! the flow) and a learnable action token join them; a 2-layer transformer (d 128, 4 heads)
@@ -69,7 +69,8 @@ impl ReductionConfig {
     /// Build with seeded parameters.
     pub fn init(&self, init: &mut Init) -> ReductionPolicy {
         let d = self.d_model;
-        let f = 2 * 3 * self.steps;
+        // Per point: direction and log speed per step, and its grid position; pooled two ways.
+        let f = 2 * (3 * self.steps + 2);
         ReductionPolicy {
             action_token: init.normal([1, 1, d], 0.02),
             flow_proj: init.linear(f, d, true),
@@ -118,10 +119,22 @@ pub struct ReductionOutput {
 
 impl ReductionPolicy {
     /// Per-point flow features: for each step, unit direction and `ln(1 + speed)` of the
-    /// flow / 200 (`[B, T, N, 2]` px → `[B, N, 3T]`), and each point's total path length
-    /// (`[B, N]`, px) for weighting.
-    fn point_features(flow: Tensor<4>) -> (Tensor<3>, Tensor<2>) {
+    /// flow / 200, then the point's grid position in [-1, 1] (`[B, T, N, 2]` px →
+    /// `[B, N, 3T + 2]`; the position is what locates the motion once pooled), and each
+    /// point's total path length (`[B, N]`, px) for weighting.
+    fn point_features(flow: Tensor<4>, grid: usize) -> (Tensor<3>, Tensor<2>) {
         let [b, t, n, _] = flow.dims();
+        let g = grid.max(1);
+        let coords: Vec<f32> = (0..n)
+            .flat_map(|p| {
+                let (row, col) = ((p / g) as f32, (p % g) as f32);
+                let s = 2.0 / g as f32;
+                [(col + 0.5) * s - 1.0, (row + 0.5) * s - 1.0]
+            })
+            .collect();
+        let coords = Tensor::<2>::from_data(TensorData::new(coords, [n, 2]), &flow.device())
+            .unsqueeze_dim::<3>(0)
+            .repeat_dim(0, b);
         let f = flow.div_scalar(200.0);
         let speed = f.clone().powf_scalar(2.0).sum_dim(3).sqrt(); // [B, T, N, 1]
         let dir = f / speed.clone().add_scalar(1e-6);
@@ -129,6 +142,7 @@ impl ReductionPolicy {
         let feats = Tensor::cat(vec![dir, logs], 3) // [B, T, N, 3]
             .swap_dims(1, 2)
             .reshape([b, n, 3 * t]);
+        let feats = Tensor::cat(vec![feats, coords], 2);
         let path = speed.sum_dim(1).reshape([b, n]).mul_scalar(200.0);
         (feats, path)
     }
@@ -143,7 +157,7 @@ impl ReductionPolicy {
     ) -> ReductionOutput {
         let [b, _, n, _] = flow.dims();
         let device = flow.device();
-        let (feats, path) = Self::point_features(flow);
+        let (feats, path) = Self::point_features(flow, self.grid);
         // Quadrant membership [N, 4] of the row-major grid.
         let g = self.grid;
         let mut member = vec![0.0f32; n * 4];
@@ -154,14 +168,14 @@ impl ReductionPolicy {
         let member = Tensor::<2>::from_data(TensorData::new(member, [n, 4]), &device);
         // Plain mean per quadrant: [B, 3T, N] × [N, 4] / count → [B, 4, 3T].
         let counts = member.clone().sum_dim(0).clamp_min(1.0); // [1, 4]
-        let ft = feats.clone().swap_dims(1, 2); // [B, 3T, N]
+        let ft = feats.clone().swap_dims(1, 2); // [B, 3T+2, N]
         let mean = ft.clone().matmul(member.clone().unsqueeze_dim::<3>(0))
             / counts.clone().unsqueeze_dim::<3>(0);
         // Motion-weighted mean: weights = path length.
         let w = path.unsqueeze_dim::<3>(2) * member.unsqueeze_dim::<3>(0); // [B, N, 4]
         let wsum = w.clone().sum_dim(1).add_scalar(1e-6); // [B, 1, 4]
         let weighted = ft.matmul(w) / wsum;
-        let quadrants = Tensor::cat(vec![mean, weighted], 1).swap_dims(1, 2); // [B, 4, 6T]
+        let quadrants = Tensor::cat(vec![mean, weighted], 1).swap_dims(1, 2); // [B, 4, 2(3T+2)]
         let flow_tokens = self.flow_proj.forward(quadrants); // [B, 4, d]
         let [_, hp, wp, c] = image.dims();
         let pooled = image.reshape([b, hp * wp, c]).mean_dim(1); // [B, 1, C]

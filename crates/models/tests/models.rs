@@ -126,8 +126,10 @@ fn reduction_policy_shapes_and_fit() {
     .collect();
     let params = Tensor::<2>::from_data(TensorData::new(p, [3, 5]), &dev);
     let mut optim = adamw(0.0);
+    // Trained and judged without the image token: the flow alone must decide.
+    let dropped = Tensor::<1>::zeros([3], &dev);
     for step in 0..80 {
-        let out = net.forward(flow.clone(), image.clone(), keep.clone());
+        let out = net.forward(flow.clone(), image.clone(), dropped.clone());
         let loss = net.loss(&out, classes.clone(), params.clone());
         net = train_step(net, &mut optim, loss, 3e-3, Some(1.0), step)
             .unwrap()
