@@ -230,10 +230,15 @@ fn train_reduction(job: &ReductionJob) -> Result<serde_json::Value> {
         .map(|s| (s.episode, s.frames.start))
         .collect();
     let images = encode_frames(&play, &wanted, &encoder, &cache)?;
-    // Hold out a fifth of the episodes (clips of one episode share a scene).
-    let (_, val_eps) = train_val_split(play.num_episodes(), 0.2, job.seed);
-    let (train_idx, val_idx): (Vec<usize>, Vec<usize>) =
-        (0..samples.len()).partition(|&i| !val_eps.contains(&samples[i].episode));
+    // Hold out a fifth of the episodes (clips of one episode share a scene); with fewer than
+    // five episodes, a fifth of the clips.
+    let (train_idx, val_idx): (Vec<usize>, Vec<usize>) = if play.num_episodes() >= 5 {
+        let (_, val_eps) = train_val_split(play.num_episodes(), 0.2, job.seed);
+        (0..samples.len()).partition(|&i| !val_eps.contains(&samples[i].episode))
+    } else {
+        let (train, val) = train_val_split(samples.len(), 0.2, job.seed);
+        (train, val)
+    };
     if train_idx.is_empty() || val_idx.is_empty() {
         bail!(
             "{}: {} play episode(s) cannot be split into training and held-out parts",

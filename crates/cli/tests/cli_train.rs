@@ -1,0 +1,148 @@
+//! End-to-end tests of `reset-il train …` on tiny configurations: a tiny dataset, a tiny
+//! encoder trained for a few steps, a few training steps of each network; the reports carry
+//! the documented keys and the run directory holds a checkpoint and metrics.json.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn run(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args(args)
+        .output()
+        .expect("binary runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("reset-il-train-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn ok_json(o: &Output) -> serde_json::Value {
+    assert!(
+        o.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 temp path")
+}
+
+#[test]
+fn score_and_reduction_train_end_to_end_on_tiny_data() {
+    let root = tmp("e2e");
+    let data = root.join("data");
+    let gen = run(&[
+        "data",
+        "gen",
+        "--out",
+        s(&data),
+        "--tasks",
+        "carrot_bowl",
+        "--demos",
+        "3",
+        "--mix-demos",
+        "1",
+        "--human",
+        "5",
+        "--play-minutes",
+        "1",
+    ]);
+    assert!(
+        gen.status.success(),
+        "{}",
+        String::from_utf8_lossy(&gen.stderr)
+    );
+    let enc = root.join("enc.safetensors");
+    let e = run(&[
+        "encoder",
+        "train",
+        "--out",
+        s(&enc),
+        "--frames",
+        "40",
+        "--steps",
+        "3",
+        "--json",
+    ]);
+    ok_json(&e);
+    let cache = root.join("cache");
+    let score_dir = root.join("score");
+    let r = ok_json(&run(&[
+        "train",
+        "score",
+        "--data",
+        s(&data),
+        "--task",
+        "carrot_bowl",
+        "--out",
+        s(&score_dir),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+        "--steps",
+        "4",
+        "--json",
+    ]));
+    for key in ["auroc", "spearman", "threshold", "train_seconds"] {
+        assert!(r[key].is_number(), "{key} missing in {r}");
+    }
+    let auroc = r["auroc"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&auroc));
+    assert!(score_dir.join("metrics.json").exists());
+    assert!(
+        score_dir.join("latest").exists(),
+        "a checkpoint was written"
+    );
+    let red_dir = root.join("reduction");
+    let r = ok_json(&run(&[
+        "train",
+        "reduction",
+        "--data",
+        s(&data),
+        "--out",
+        s(&red_dir),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+        "--steps",
+        "4",
+        "--batch",
+        "8",
+        "--json",
+    ]));
+    for key in ["class_acc", "pos_err_cm", "train_seconds"] {
+        assert!(r[key].is_number(), "{key} missing in {r}");
+    }
+    assert!(red_dir.join("latest").exists());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn missing_data_is_one_clear_error() {
+    let root = tmp("missing");
+    let o = run(&[
+        "train",
+        "score",
+        "--data",
+        s(&root),
+        "--task",
+        "carrot_bowl",
+        "--out",
+        s(&root.join("run")),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("no human videos") && err.contains("carrot_bowl"),
+        "{err}"
+    );
+    let o = run(&["train", "score", "--task", "nope", "--out", s(&root)]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));
+}
