@@ -1,6 +1,6 @@
 //! `reset-il train …`: training the ReSET networks. Built so far: the scene-score network
-//! (`train score`) and the reduction policy (`train reduction`); the flow generator and
-//! Diffusion Policy follow.
+//! (`train score`), the flow generator (`train flow`) and the reduction policy
+//! (`train reduction`); Diffusion Policy follows.
 //!
 //! `train score` reads a task's human videos (`DATA/TASK/human`) and its in-distribution demos
 //! (`DATA/TASK/demos_id`, whose first frames are anchor states), encodes every frame with the
@@ -23,6 +23,7 @@ use reset_encoders::burn::module::Module;
 use reset_encoders::burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_encoders::cache::FeatureCache;
 use reset_encoders::Encoder;
+use reset_models::flow_generator::{FlowGenerator, FlowGeneratorConfig};
 use reset_models::reduction::{ReductionConfig, ReductionPolicy};
 use reset_models::score::{ScoreConfig, ScoreNet};
 use reset_nn::train::{
@@ -60,6 +61,30 @@ enum TrainCommand {
         #[arg(long, default_value_t = 600)]
         steps: u64,
         #[arg(long, default_value_t = 32)]
+        batch: usize,
+        #[arg(long, default_value_t = 1e-3)]
+        lr: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The flow generator of one task, from its human videos split into actions (Lucas–Kanade
+    /// flows, re-tracked after each action), conditioned on the instruction.
+    Flow {
+        #[arg(long, default_value = "out/data")]
+        data: PathBuf,
+        #[arg(long)]
+        task: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
+        encoder: PathBuf,
+        #[arg(long, default_value = "out/cache/features")]
+        cache: PathBuf,
+        #[arg(long, default_value_t = 800)]
+        steps: u64,
+        #[arg(long, default_value_t = 16)]
         batch: usize,
         #[arg(long, default_value_t = 1e-3)]
         lr: f64,
@@ -129,6 +154,42 @@ pub fn run(args: TrainArgs) -> Result<()> {
                     report["auroc"].as_f64().unwrap_or(f64::NAN),
                     report["spearman"].as_f64().unwrap_or(f64::NAN),
                     report["threshold"].as_f64().unwrap_or(f64::NAN),
+                    report["train_seconds"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+        }
+        TrainCommand::Flow {
+            data,
+            task,
+            out,
+            encoder,
+            cache,
+            steps,
+            batch,
+            lr,
+            seed,
+            json,
+        } => {
+            let task: TaskId = task.parse()?;
+            let report = train_flow(&ScoreJob {
+                data: &data,
+                task,
+                out: &out,
+                encoder: &encoder,
+                cache: &cache,
+                steps,
+                batch,
+                lr,
+                seed,
+            })?;
+            if json {
+                println!("{report}");
+            } else {
+                println!(
+                    "{}: held-out end within 2 cm {:.3}, right object {:.3} ({:.0} s)",
+                    task.name(),
+                    report["end_within_2cm"].as_f64().unwrap_or(f64::NAN),
+                    report["right_object"].as_f64().unwrap_or(f64::NAN),
                     report["train_seconds"].as_f64().unwrap_or(f64::NAN)
                 );
             }
@@ -360,6 +421,212 @@ fn train_reduction(job: &ReductionJob) -> Result<serde_json::Value> {
         "anchor_rate_ood": serde_json::Value::Null,
         "train_clips": train_idx.len(),
         "held_out_clips": val_idx.len(),
+        "steps": job.steps,
+        "train_seconds": train_seconds,
+    });
+    reset_dataset::fsutil::atomic_bytes(
+        &job.out.join("metrics.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    Ok(report)
+}
+
+/// Pixels per centimetre at 224 px for the 0.6 m table.
+const PX_PER_CM: f64 = 224.0 / 60.0;
+
+fn train_flow(job: &ScoreJob) -> Result<serde_json::Value> {
+    let t0 = Instant::now();
+    let human_dir = job.data.join(job.task.name()).join("human");
+    let human = LeRobotDataset::open(&human_dir).with_context(|| {
+        format!(
+            "{}: no human videos (run `reset-il data gen --out {}` first)",
+            human_dir.display(),
+            job.data.display()
+        )
+    })?;
+    if human.num_episodes() < 2 {
+        bail!(
+            "{}: {} human video(s); need at least 2 (one to hold out)",
+            human_dir.display(),
+            human.num_episodes()
+        );
+    }
+    // Instructions: one id per distinct episode task string.
+    let mut instructions: Vec<String> = Vec::new();
+    let mut episode_instruction = Vec::new();
+    let mut lens = Vec::new();
+    for k in 0..human.num_episodes() {
+        let rows = human.episode(k)?;
+        let id = match instructions.iter().position(|t| *t == rows.task) {
+            Some(i) => i,
+            None => {
+                instructions.push(rows.task.clone());
+                instructions.len() - 1
+            }
+        };
+        episode_instruction.push(id as i64);
+        lens.push(rows.len());
+    }
+    let queries = grid_queries(224, 224, 20);
+    let split_queries = grid_queries(224, 224, reset_datagen::play_labels::SPLIT_GRID);
+    let mut klt = KltTracker::default();
+    let mut decoded: Option<(usize, Vec<Vec<u8>>)> = None;
+    let pb = crate::progress_bar(human.num_episodes() as u64, "tracking human videos");
+    // Split on the dense grid, then the flow of each action on the 20×20 grid.
+    let mut samples = Vec::new();
+    for (k, &len) in lens.iter().enumerate() {
+        if decoded.as_ref().map(|d| d.0) != Some(k) {
+            decoded = Some((k, human.frames(k, CAMERA)?));
+        }
+        let frames = &decoded.as_ref().map(|d| &d.1).expect("decoded above");
+        let actions = reset_tracks::split::split_retracking(
+            len,
+            &reset_tracks::split::SplitConfig::default(),
+            |start| {
+                let refs: Vec<&[u8]> = frames[start..].iter().map(Vec::as_slice).collect();
+                klt.track(&refs, 224, 224, &split_queries)
+            },
+        )?;
+        for range in actions {
+            let refs: Vec<&[u8]> = frames[range.clone()].iter().map(Vec::as_slice).collect();
+            let tracks = klt.track(&refs, 224, 224, &queries)?;
+            samples.push((
+                k,
+                range.start,
+                reset_tracks::Flow::of_clip(&tracks, Sampling::Even)?,
+            ));
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    if samples.len() < 2 {
+        bail!(
+            "{}: only {} action(s) found in the videos",
+            human_dir.display(),
+            samples.len()
+        );
+    }
+    let device = Device::flex();
+    let encoder = crate::encoder::default_encoder(job.encoder, &device)?;
+    let cache = FeatureCache::new(job.cache);
+    let wanted: Vec<(usize, usize)> = samples.iter().map(|s| (s.0, s.1)).collect();
+    let images = encode_frames(&human, &wanted, &encoder, &cache)?;
+    let (_, val_eps) = train_val_split(human.num_episodes(), 0.2, job.seed);
+    let (train_idx, val_idx): (Vec<usize>, Vec<usize>) =
+        (0..samples.len()).partition(|&i| !val_eps.contains(&samples[i].0));
+    if train_idx.is_empty() || val_idx.is_empty() {
+        bail!("{}: too few actions to hold some out", human_dir.display());
+    }
+    let train_dev = device.clone().autodiff();
+    let conditioned = instructions.len() > 1;
+    let config = FlowGeneratorConfig::cpu(images.shape[2]).with_n_instructions(if conditioned {
+        instructions.len()
+    } else {
+        0
+    });
+    let mut net = config.init(&mut Init::new(&train_dev, job.seed));
+    let mut optim = adamw(1e-2);
+    let schedule = WarmupCosine::new(job.lr, 100.min(job.steps / 10), job.steps);
+    let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
+    std::fs::create_dir_all(job.out)
+        .with_context(|| format!("cannot create the run directory {}", job.out.display()))?;
+    let mut metrics = reset_nn::train::MetricsWriter::create(&job.out.join("metrics.jsonl"))?;
+    let flows = |idx: &[usize], dev: &Device| {
+        let f = &samples[idx[0]].2;
+        let v: Vec<f32> = idx
+            .iter()
+            .flat_map(|&i| samples[i].2.dxy.iter().flat_map(|d| *d))
+            .collect();
+        Tensor::<4>::from_data(TensorData::new(v, [idx.len(), f.steps, f.points, 2]), dev)
+    };
+    let ids = |idx: &[usize], dev: &Device| {
+        conditioned.then(|| {
+            let v: Vec<i64> = idx
+                .iter()
+                .map(|&i| episode_instruction[samples[i].0])
+                .collect();
+            Tensor::<1, Int>::from_data(TensorData::new(v, [idx.len()]), dev)
+        })
+    };
+    let pb = crate::progress_bar(job.steps, "training flow generator");
+    for step in 0..job.steps {
+        let idx: Vec<usize> = sampler.batch(step).iter().map(|&i| train_idx[i]).collect();
+        let loss = net.loss(
+            batch_tensor(&images, &idx, &train_dev),
+            ids(&idx, &train_dev),
+            flows(&idx, &train_dev),
+        );
+        let (next, stats) = train_step(net, &mut optim, loss, schedule.lr(step), Some(1.0), step)?;
+        net = next;
+        metrics.write(&json!({"step": step, "loss": stats.loss, "lr": stats.lr}))?;
+        pb.set_message(format!("loss {:.4}", stats.loss));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let model = net.valid();
+    // Held out: on the points the human moved (total motion > 2 cm), is the predicted end
+    // within 2 cm of the true one, and is the point the model moves most one of them?
+    let (mut within, mut right) = (0usize, 0usize);
+    for chunk in val_idx.chunks(16) {
+        let pred = model
+            .forward(batch_tensor(&images, chunk, &device), ids(chunk, &device))
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        for (j, &i) in chunk.iter().enumerate() {
+            let truth = &samples[i].2;
+            let (t, n) = (truth.steps, truth.points);
+            let total = |p: usize| {
+                (0..t).fold([0.0f64; 2], |a, st| {
+                    let o = ((j * t + st) * n + p) * 2;
+                    [a[0] + pred[o] as f64, a[1] + pred[o + 1] as f64]
+                })
+            };
+            let moved: Vec<usize> = (0..n)
+                .filter(|&p| {
+                    let d = truth.total(p);
+                    (d[0] as f64).hypot(d[1] as f64) > 2.0 * PX_PER_CM
+                })
+                .collect();
+            let err: Vec<f64> = moved
+                .iter()
+                .map(|&p| {
+                    let (a, b) = (total(p), truth.total(p));
+                    (a[0] - b[0] as f64).hypot(a[1] - b[1] as f64)
+                })
+                .collect();
+            if !err.is_empty() && median(err) <= 2.0 * PX_PER_CM {
+                within += 1;
+            }
+            let most = (0..n)
+                .max_by(|&a, &b| {
+                    let (x, y) = (total(a), total(b));
+                    x[0].hypot(x[1]).total_cmp(&y[0].hypot(y[1]))
+                })
+                .unwrap_or(0);
+            right += usize::from(moved.contains(&most));
+        }
+    }
+    let train_seconds = t0.elapsed().as_secs_f64();
+    let config_json = serde_json::to_value(&config)?;
+    let state = json!({"task": job.task.name(), "instructions": instructions,
+                       "encoder": encoder.name(), "encoder_weights": encoder.weight_hash()});
+    Checkpointer::new(job.out).save(
+        job.steps,
+        &model,
+        &optim,
+        None::<&FlowGenerator>,
+        &config_json,
+        &state,
+    )?;
+    let nv = val_idx.len() as f64;
+    let report = json!({
+        "task": job.task.name(),
+        "end_within_2cm": within as f64 / nv,
+        "right_object": right as f64 / nv,
+        "train_actions": train_idx.len(),
+        "held_out_actions": val_idx.len(),
+        "instructions": instructions.len(),
         "steps": job.steps,
         "train_seconds": train_seconds,
     });

@@ -32,7 +32,7 @@ fn s(p: &Path) -> &str {
 }
 
 #[test]
-fn score_and_reduction_train_end_to_end_on_tiny_data() {
+fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     let root = tmp("e2e");
     let data = root.join("data");
     let gen = run(&[
@@ -98,6 +98,30 @@ fn score_and_reduction_train_end_to_end_on_tiny_data() {
         score_dir.join("latest").exists(),
         "a checkpoint was written"
     );
+    let flow_dir = root.join("flow");
+    let r = ok_json(&run(&[
+        "train",
+        "flow",
+        "--data",
+        s(&data),
+        "--task",
+        "carrot_bowl",
+        "--out",
+        s(&flow_dir),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+        "--steps",
+        "3",
+        "--batch",
+        "4",
+        "--json",
+    ]));
+    for key in ["end_within_2cm", "right_object", "train_seconds"] {
+        assert!(r[key].is_number(), "{key} missing in {r}");
+    }
+    assert!(flow_dir.join("latest").exists());
     let red_dir = root.join("reduction");
     let r = ok_json(&run(&[
         "train",
