@@ -23,7 +23,7 @@ use reset_encoders::burn::module::Module;
 use reset_encoders::burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_encoders::cache::FeatureCache;
 use reset_encoders::Encoder;
-use reset_models::flow_generator::{FlowGenerator, FlowGeneratorConfig};
+use reset_models::flow_generator::FlowGeneratorConfig;
 use reset_models::reduction::{ReductionConfig, ReductionPolicy};
 use reset_models::score::{ScoreConfig, ScoreNet};
 use reset_nn::train::{
@@ -40,198 +40,64 @@ pub struct TrainArgs {
     command: TrainCommand,
 }
 
+/// What every training command shares.
+#[derive(Args)]
+struct RunArgs {
+    /// Data root written by `reset-il data gen` (TASK/human, TASK/demos_id, play/).
+    #[arg(long, default_value = "out/data")]
+    data: PathBuf,
+    /// Run directory: checkpoints, metrics.json, metrics.jsonl.
+    #[arg(long)]
+    out: PathBuf,
+    /// The default encoder's weights (trained there first if missing).
+    #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
+    encoder: PathBuf,
+    /// Feature cache directory.
+    #[arg(long, default_value = "out/cache/features")]
+    cache: PathBuf,
+    /// Optimiser steps (default: score 600, flow 800, reduction 1500).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Batch size (default: score 32, flow 16, reduction 64).
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Peak learning rate (warm-up, then cosine decay).
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print the held-out report as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
 #[derive(Subcommand)]
 enum TrainCommand {
     /// The scene-score network of one task, from its human videos (+ ID demos as anchors).
     Score {
-        /// Data root written by `reset-il data gen` (holds TASK/human, TASK/demos_id).
-        #[arg(long, default_value = "out/data")]
-        data: PathBuf,
         #[arg(long)]
         task: String,
-        /// Run directory: checkpoints, metrics.json, metrics.jsonl.
-        #[arg(long)]
-        out: PathBuf,
-        /// The default encoder's weights (trained there first if missing).
-        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
-        encoder: PathBuf,
-        /// Feature cache directory.
-        #[arg(long, default_value = "out/cache/features")]
-        cache: PathBuf,
-        #[arg(long, default_value_t = 600)]
-        steps: u64,
-        #[arg(long, default_value_t = 32)]
-        batch: usize,
-        #[arg(long, default_value_t = 1e-3)]
-        lr: f64,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        #[arg(long)]
-        json: bool,
+        #[command(flatten)]
+        run: RunArgs,
     },
     /// The flow generator of one task, from its human videos split into actions (Lucas–Kanade
     /// flows, re-tracked after each action), conditioned on the instruction.
     Flow {
-        #[arg(long, default_value = "out/data")]
-        data: PathBuf,
         #[arg(long)]
         task: String,
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
-        encoder: PathBuf,
-        #[arg(long, default_value = "out/cache/features")]
-        cache: PathBuf,
-        #[arg(long, default_value_t = 800)]
-        steps: u64,
-        #[arg(long, default_value_t = 16)]
-        batch: usize,
-        #[arg(long, default_value_t = 1e-3)]
-        lr: f64,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        #[arg(long)]
-        json: bool,
+        #[command(flatten)]
+        run: RunArgs,
     },
     /// The reduction policy (shared by all tasks), from the robot-play data labelled by its
     /// end-effector log; flows by Lucas–Kanade on each primitive's clip.
     Reduction {
-        /// Data root written by `reset-il data gen` (holds play/).
-        #[arg(long, default_value = "out/data")]
-        data: PathBuf,
-        /// Run directory: checkpoints, metrics.json, metrics.jsonl.
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
-        encoder: PathBuf,
-        #[arg(long, default_value = "out/cache/features")]
-        cache: PathBuf,
-        #[arg(long, default_value_t = 1500)]
-        steps: u64,
-        #[arg(long, default_value_t = 64)]
-        batch: usize,
-        #[arg(long, default_value_t = 1e-3)]
-        lr: f64,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        #[arg(long)]
-        json: bool,
+        #[command(flatten)]
+        run: RunArgs,
     },
 }
 
-pub fn run(args: TrainArgs) -> Result<()> {
-    match args.command {
-        TrainCommand::Score {
-            data,
-            task,
-            out,
-            encoder,
-            cache,
-            steps,
-            batch,
-            lr,
-            seed,
-            json,
-        } => {
-            let task: TaskId = task.parse()?;
-            let report = train_score(&ScoreJob {
-                data: &data,
-                task,
-                out: &out,
-                encoder: &encoder,
-                cache: &cache,
-                steps,
-                batch,
-                lr,
-                seed,
-            })?;
-            if json {
-                println!("{report}");
-            } else {
-                println!(
-                    "{}: held-out AUROC {:.3}, Spearman {:.3}, threshold {:.2} ({:.0} s)",
-                    task.name(),
-                    report["auroc"].as_f64().unwrap_or(f64::NAN),
-                    report["spearman"].as_f64().unwrap_or(f64::NAN),
-                    report["threshold"].as_f64().unwrap_or(f64::NAN),
-                    report["train_seconds"].as_f64().unwrap_or(f64::NAN)
-                );
-            }
-        }
-        TrainCommand::Flow {
-            data,
-            task,
-            out,
-            encoder,
-            cache,
-            steps,
-            batch,
-            lr,
-            seed,
-            json,
-        } => {
-            let task: TaskId = task.parse()?;
-            let report = train_flow(&ScoreJob {
-                data: &data,
-                task,
-                out: &out,
-                encoder: &encoder,
-                cache: &cache,
-                steps,
-                batch,
-                lr,
-                seed,
-            })?;
-            if json {
-                println!("{report}");
-            } else {
-                println!(
-                    "{}: held-out end within 2 cm {:.3}, right object {:.3} ({:.0} s)",
-                    task.name(),
-                    report["end_within_2cm"].as_f64().unwrap_or(f64::NAN),
-                    report["right_object"].as_f64().unwrap_or(f64::NAN),
-                    report["train_seconds"].as_f64().unwrap_or(f64::NAN)
-                );
-            }
-        }
-        TrainCommand::Reduction {
-            data,
-            out,
-            encoder,
-            cache,
-            steps,
-            batch,
-            lr,
-            seed,
-            json,
-        } => {
-            let report = train_reduction(&ReductionJob {
-                data: &data,
-                out: &out,
-                encoder: &encoder,
-                cache: &cache,
-                steps,
-                batch,
-                lr,
-                seed,
-            })?;
-            if json {
-                println!("{report}");
-            } else {
-                println!(
-                    "reduction policy: held-out class accuracy {:.3}, positions {:.2} cm, rotation {:.1}° ({:.0} s)",
-                    report["class_acc"].as_f64().unwrap_or(f64::NAN),
-                    report["pos_err_cm"].as_f64().unwrap_or(f64::NAN),
-                    report["rot_err_deg"].as_f64().unwrap_or(f64::NAN),
-                    report["train_seconds"].as_f64().unwrap_or(f64::NAN)
-                );
-            }
-        }
-    }
-    Ok(())
-}
-
-struct ReductionJob<'a> {
+/// One training run's settings, with the network's default steps and batch filled in.
+struct Job<'a> {
     data: &'a Path,
     out: &'a Path,
     encoder: &'a Path,
@@ -242,12 +108,124 @@ struct ReductionJob<'a> {
     seed: u64,
 }
 
+impl<'a> Job<'a> {
+    fn new(run: &'a RunArgs, steps: u64, batch: usize) -> Self {
+        Self {
+            data: &run.data,
+            out: &run.out,
+            encoder: &run.encoder,
+            cache: &run.cache,
+            steps: run.steps.unwrap_or(steps),
+            batch: run.batch.unwrap_or(batch),
+            lr: run.lr,
+            seed: run.seed,
+        }
+    }
+}
+
+/// A task's human videos (at least two, so that one can be held out).
+fn open_human(job: &Job, task: TaskId) -> Result<(PathBuf, LeRobotDataset)> {
+    let dir = job.data.join(task.name()).join("human");
+    let human = LeRobotDataset::open(&dir).with_context(|| {
+        format!(
+            "{}: no human videos (run `reset-il data gen --out {}` first)",
+            dir.display(),
+            job.data.display()
+        )
+    })?;
+    if human.num_episodes() < 2 {
+        bail!(
+            "{}: {} human video(s); need at least 2 (one to hold out)",
+            dir.display(),
+            human.num_episodes()
+        );
+    }
+    Ok((dir, human))
+}
+
+/// Create the run directory and its JSON-lines metrics log.
+fn open_run(out: &Path) -> Result<reset_nn::train::MetricsWriter> {
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create the run directory {}", out.display()))?;
+    Ok(reset_nn::train::MetricsWriter::create(
+        &out.join("metrics.jsonl"),
+    )?)
+}
+
+/// Write the final checkpoint (weights, optimizer, `config` and `state` JSON) and
+/// `metrics.json` (the held-out report), both atomically.
+fn finish_run<M: Module>(
+    job: &Job,
+    model: &M,
+    optim: &reset_encoders::burn::optim::ModuleOptimizer,
+    (config, state): (&serde_json::Value, &serde_json::Value),
+    report: &serde_json::Value,
+) -> Result<()> {
+    Checkpointer::new(job.out).save(job.steps, model, optim, None::<&M>, config, state)?;
+    reset_dataset::fsutil::atomic_bytes(
+        &job.out.join("metrics.json"),
+        serde_json::to_string_pretty(report)?.as_bytes(),
+    )?;
+    Ok(())
+}
+
+fn num(report: &serde_json::Value, key: &str) -> f64 {
+    report[key].as_f64().unwrap_or(f64::NAN)
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    let (report, json, line) = match args.command {
+        TrainCommand::Score { task, run } => {
+            let task: TaskId = task.parse()?;
+            let r = train_score(&Job::new(&run, 600, 32), task)?;
+            let line = format!(
+                "{}: held-out AUROC {:.3}, Spearman {:.3}, threshold {:.2} ({:.0} s)",
+                task.name(),
+                num(&r, "auroc"),
+                num(&r, "spearman"),
+                num(&r, "threshold"),
+                num(&r, "train_seconds")
+            );
+            (r, run.json, line)
+        }
+        TrainCommand::Flow { task, run } => {
+            let task: TaskId = task.parse()?;
+            let r = train_flow(&Job::new(&run, 800, 16), task)?;
+            let line = format!(
+                "{}: held-out end within 2 cm {:.3}, right object {:.3} ({:.0} s)",
+                task.name(),
+                num(&r, "end_within_2cm"),
+                num(&r, "right_object"),
+                num(&r, "train_seconds")
+            );
+            (r, run.json, line)
+        }
+        TrainCommand::Reduction { run } => {
+            let r = train_reduction(&Job::new(&run, 1500, 64))?;
+            let line = format!(
+                "reduction policy: held-out class accuracy {:.3}, positions {:.2} cm, rotation {:.1}° ({:.0} s)",
+                num(&r, "class_acc"),
+                num(&r, "pos_err_cm"),
+                num(&r, "rot_err_deg"),
+                num(&r, "train_seconds")
+            );
+            (r, run.json, line)
+        }
+    };
+    if json {
+        println!("{report}");
+    } else {
+        println!("{line}");
+    }
+    Ok(())
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
-fn train_reduction(job: &ReductionJob) -> Result<serde_json::Value> {
+fn train_reduction(job: &Job) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let play_dir = job.data.join("play");
     let play = LeRobotDataset::open(&play_dir).with_context(|| {
@@ -314,9 +292,7 @@ fn train_reduction(job: &ReductionJob) -> Result<serde_json::Value> {
     let schedule = WarmupCosine::new(job.lr, 100.min(job.steps / 10), job.steps);
     let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
     let mut drop_rng = reset_nn::NnRng::derive(job.seed, 0xD0);
-    std::fs::create_dir_all(job.out)
-        .with_context(|| format!("cannot create the run directory {}", job.out.display()))?;
-    let mut metrics = reset_nn::train::MetricsWriter::create(&job.out.join("metrics.jsonl"))?;
+    let mut metrics = open_run(job.out)?;
     let flow_tensor = |idx: &[usize], dev: &Device| {
         let (t, n) = (samples[idx[0]].flow.steps, samples[idx[0]].flow.points);
         let v: Vec<f32> = idx
@@ -406,14 +382,6 @@ fn train_reduction(job: &ReductionJob) -> Result<serde_json::Value> {
     let train_seconds = t0.elapsed().as_secs_f64();
     let config_json = serde_json::to_value(&config)?;
     let state = json!({"encoder": encoder.name(), "encoder_weights": encoder.weight_hash()});
-    Checkpointer::new(job.out).save(
-        job.steps,
-        &model,
-        &optim,
-        None::<&ReductionPolicy>,
-        &config_json,
-        &state,
-    )?;
     let report = json!({
         "class_acc": class_acc,
         "pos_err_cm": pos_err_cm,
@@ -424,33 +392,16 @@ fn train_reduction(job: &ReductionJob) -> Result<serde_json::Value> {
         "steps": job.steps,
         "train_seconds": train_seconds,
     });
-    reset_dataset::fsutil::atomic_bytes(
-        &job.out.join("metrics.json"),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
-    )?;
+    finish_run(job, &model, &optim, (&config_json, &state), &report)?;
     Ok(report)
 }
 
 /// Pixels per centimetre at 224 px for the 0.6 m table.
 const PX_PER_CM: f64 = 224.0 / 60.0;
 
-fn train_flow(job: &ScoreJob) -> Result<serde_json::Value> {
+fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
     let t0 = Instant::now();
-    let human_dir = job.data.join(job.task.name()).join("human");
-    let human = LeRobotDataset::open(&human_dir).with_context(|| {
-        format!(
-            "{}: no human videos (run `reset-il data gen --out {}` first)",
-            human_dir.display(),
-            job.data.display()
-        )
-    })?;
-    if human.num_episodes() < 2 {
-        bail!(
-            "{}: {} human video(s); need at least 2 (one to hold out)",
-            human_dir.display(),
-            human.num_episodes()
-        );
-    }
+    let (human_dir, human) = open_human(job, task)?;
     // Instructions: one id per distinct episode task string.
     let mut instructions: Vec<String> = Vec::new();
     let mut episode_instruction = Vec::new();
@@ -528,9 +479,7 @@ fn train_flow(job: &ScoreJob) -> Result<serde_json::Value> {
     let mut optim = adamw(1e-2);
     let schedule = WarmupCosine::new(job.lr, 100.min(job.steps / 10), job.steps);
     let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
-    std::fs::create_dir_all(job.out)
-        .with_context(|| format!("cannot create the run directory {}", job.out.display()))?;
-    let mut metrics = reset_nn::train::MetricsWriter::create(&job.out.join("metrics.jsonl"))?;
+    let mut metrics = open_run(job.out)?;
     let flows = |idx: &[usize], dev: &Device| {
         let f = &samples[idx[0]].2;
         let v: Vec<f32> = idx
@@ -609,19 +558,11 @@ fn train_flow(job: &ScoreJob) -> Result<serde_json::Value> {
     }
     let train_seconds = t0.elapsed().as_secs_f64();
     let config_json = serde_json::to_value(&config)?;
-    let state = json!({"task": job.task.name(), "instructions": instructions,
+    let state = json!({"task": task.name(), "instructions": instructions,
                        "encoder": encoder.name(), "encoder_weights": encoder.weight_hash()});
-    Checkpointer::new(job.out).save(
-        job.steps,
-        &model,
-        &optim,
-        None::<&FlowGenerator>,
-        &config_json,
-        &state,
-    )?;
     let nv = val_idx.len() as f64;
     let report = json!({
-        "task": job.task.name(),
+        "task": task.name(),
         "end_within_2cm": within as f64 / nv,
         "right_object": right as f64 / nv,
         "train_actions": train_idx.len(),
@@ -630,23 +571,8 @@ fn train_flow(job: &ScoreJob) -> Result<serde_json::Value> {
         "steps": job.steps,
         "train_seconds": train_seconds,
     });
-    reset_dataset::fsutil::atomic_bytes(
-        &job.out.join("metrics.json"),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
-    )?;
+    finish_run(job, &model, &optim, (&config_json, &state), &report)?;
     Ok(report)
-}
-
-struct ScoreJob<'a> {
-    data: &'a Path,
-    task: TaskId,
-    out: &'a Path,
-    encoder: &'a Path,
-    cache: &'a Path,
-    steps: u64,
-    batch: usize,
-    lr: f64,
-    seed: u64,
 }
 
 /// Encoded frames of some episodes: one `[20, 20, C]` grid per frame.
@@ -781,27 +707,13 @@ pub fn best_threshold(pos: &[f32], neg: &[f32]) -> (f32, f64) {
     best
 }
 
-fn train_score(job: &ScoreJob) -> Result<serde_json::Value> {
+fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> {
     let t0 = Instant::now();
-    let task_dir = job.data.join(job.task.name());
-    let human_dir = task_dir.join("human");
-    let human = LeRobotDataset::open(&human_dir).with_context(|| {
-        format!(
-            "{}: no human videos (run `reset-il data gen --out {}` first)",
-            human_dir.display(),
-            job.data.display()
-        )
-    })?;
+    let task_dir = job.data.join(task.name());
+    let (_, human) = open_human(job, task)?;
     let demos_dir = task_dir.join("demos_id");
     let demos = LeRobotDataset::open(&demos_dir)
         .with_context(|| format!("{}: no ID demos (anchor states)", demos_dir.display()))?;
-    if human.num_episodes() < 2 {
-        bail!(
-            "{}: {} human video(s); need at least 2 (one to hold out)",
-            human_dir.display(),
-            human.num_episodes()
-        );
-    }
     let device = Device::flex();
     let encoder = crate::encoder::default_encoder(job.encoder, &device)?;
     let cache = FeatureCache::new(job.cache);
@@ -822,9 +734,7 @@ fn train_score(job: &ScoreJob) -> Result<serde_json::Value> {
     let mut optim = adamw(1e-2);
     let schedule = WarmupCosine::new(job.lr, 50.min(job.steps / 10), job.steps);
     let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
-    std::fs::create_dir_all(job.out)
-        .with_context(|| format!("cannot create the run directory {}", job.out.display()))?;
-    let mut metrics = reset_nn::train::MetricsWriter::create(&job.out.join("metrics.jsonl"))?;
+    let mut metrics = open_run(job.out)?;
     let pb = crate::progress_bar(job.steps, "training score network");
     for step in 0..job.steps {
         let idx: Vec<usize> = sampler.batch(step).iter().map(|&i| train_idx[i]).collect();
@@ -861,18 +771,10 @@ fn train_score(job: &ScoreJob) -> Result<serde_json::Value> {
     let (threshold, balanced) = best_threshold(&starts, &anchor_pred);
     let train_seconds = t0.elapsed().as_secs_f64();
     let config_json = serde_json::to_value(&config)?;
-    let state = json!({"task": job.task.name(), "threshold": threshold, "encoder": encoder.name(),
+    let state = json!({"task": task.name(), "threshold": threshold, "encoder": encoder.name(),
                        "encoder_weights": encoder.weight_hash()});
-    Checkpointer::new(job.out).save(
-        job.steps,
-        &model,
-        &optim,
-        None::<&ScoreNet>,
-        &config_json,
-        &state,
-    )?;
     let report = json!({
-        "task": job.task.name(),
+        "task": task.name(),
         "auroc": auc,
         "spearman": spearman_mean,
         "threshold": threshold,
@@ -883,10 +785,7 @@ fn train_score(job: &ScoreJob) -> Result<serde_json::Value> {
         "steps": job.steps,
         "train_seconds": train_seconds,
     });
-    reset_dataset::fsutil::atomic_bytes(
-        &job.out.join("metrics.json"),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
-    )?;
+    finish_run(job, &model, &optim, (&config_json, &state), &report)?;
     Ok(report)
 }
 
