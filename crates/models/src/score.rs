@@ -3,7 +3,7 @@
 //! falls toward 0 as a person rearranges the scene; the controller keeps rearranging while
 //! `f(o) > Ĉ`.
 //!
-//! Architecture: each patch token is projected to `d`, one or more pre-LN transformer layers
+//! Architecture: the patch grid is average-pooled 2×2, each token is projected to `d`, one or more pre-LN transformer layers
 //! let patches compare (a hidden block is only recognisable by what lies around it), then mean
 //! and max pooling feed a two-layer MLP head.
 
@@ -29,6 +29,10 @@ pub struct ScoreConfig {
     /// Transformer layers over the patches.
     #[config(default = 1)]
     pub n_layers: usize,
+    /// Average-pool the patch grid by this factor first (2: 20×20 → 10×10 tokens, 16× less
+    /// attention; the score is a property of the whole scene).
+    #[config(default = 2)]
+    pub pool: usize,
 }
 
 impl ScoreConfig {
@@ -57,6 +61,7 @@ impl ScoreConfig {
             norm: init.layer_norm(2 * d),
             hidden: init.linear(2 * d, d, true),
             out: init.linear(d, 1, true),
+            pool: self.pool.max(1),
         }
     }
 }
@@ -74,12 +79,26 @@ pub struct ScoreNet {
     pub hidden: Linear,
     /// MLP output (one score).
     pub out: Linear,
+    /// Average-pooling factor applied to the grid first (1: none).
+    pub pool: usize,
 }
 
 impl ScoreNet {
-    /// Shapes: `grid [B, H_p, W_p, C]` → scores `[B]`.
+    /// Shapes: `grid [B, H_p, W_p, C]` → scores `[B]` (`H_p`, `W_p` multiples of `pool`).
     pub fn forward(&self, grid: Tensor<4>) -> Tensor<1> {
         let [b, h, w, c] = grid.dims();
+        let k = self.pool;
+        let (grid, h, w) = if k > 1 && h % k == 0 && w % k == 0 {
+            // [B, H/k, k, W/k, k, C] → mean over the two k axes.
+            let g = grid
+                .reshape([b, h / k, k, w / k, k, c])
+                .mean_dim(4)
+                .mean_dim(2)
+                .reshape([b, h / k, w / k, c]);
+            (g, h / k, w / k)
+        } else {
+            (grid, h, w)
+        };
         let x = self
             .layers
             .forward(self.proj.forward(grid.reshape([b, h * w, c])));

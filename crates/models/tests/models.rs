@@ -4,7 +4,7 @@
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_models::flow_generator::FlowGeneratorConfig;
 use reset_models::reduction::{ReductionConfig, ReductionPolicy};
-use reset_models::score::ScoreConfig;
+use reset_models::score::{ScoreConfig, ScoreNet};
 use reset_nn::train::{adamw, train_step};
 use reset_nn::{Init, NnRng};
 
@@ -29,6 +29,25 @@ fn score_net_shapes_determinism_and_fit() {
     assert_eq!(out.dims(), [4]);
     let again = cfg.init(&mut Init::new(&dev, 1)).forward(grid.clone());
     assert_eq!(values(out), values(again), "same seed, same scores");
+    // An even grid is pooled 2×2 first: a 4×4 grid whose 2×2 blocks are constant scores as
+    // its pooled 2×2 grid does (pooling off).
+    let coarse = random([1, 2, 2, 8], 9, &dev);
+    let fine = coarse
+        .clone()
+        .reshape([1, 2, 1, 2, 1, 8])
+        .repeat_dim(2, 2)
+        .repeat_dim(4, 2)
+        .reshape([1, 4, 4, 8]);
+    let pooled = values(net.forward(fine));
+    let unpooled = ScoreNet {
+        pool: 1,
+        ..net.clone()
+    };
+    let direct = values(unpooled.forward(coarse));
+    assert!(
+        (pooled[0] - direct[0]).abs() < 1e-5,
+        "{pooled:?} vs {direct:?}"
+    );
     let labels = Tensor::<1>::from_data(TensorData::new(vec![10.0f32, 7.5, 2.5, 0.0], [4]), &dev);
     let mut optim = adamw(0.0);
     let first: f32 = net.loss(grid.clone(), labels.clone()).into_scalar();
