@@ -152,8 +152,9 @@ fn open_run(out: &Path) -> Result<reset_nn::train::MetricsWriter> {
     )?)
 }
 
-/// Write the final checkpoint (weights, optimizer, `config` and `state` JSON) and
-/// `metrics.json` (the held-out report), both atomically.
+/// Write the final checkpoint (weights, optimizer, `config` and `state` JSON),
+/// `metrics.json` (the held-out report), both atomically, and `loss.png` (the training loss
+/// from `metrics.jsonl`).
 fn finish_run<M: Module>(
     job: &Job,
     model: &M,
@@ -165,6 +166,23 @@ fn finish_run<M: Module>(
     reset_dataset::fsutil::atomic_bytes(
         &job.out.join("metrics.json"),
         serde_json::to_string_pretty(report)?.as_bytes(),
+    )?;
+    let records = reset_nn::train::read_jsonl(&job.out.join("metrics.jsonl"))?;
+    let points: Vec<(f64, f64)> = records
+        .iter()
+        .filter_map(|r| Some((r["step"].as_f64()?, r["loss"].as_f64()?)))
+        .collect();
+    let curve = reset_nn::train::Curve {
+        label: "training loss".into(),
+        points,
+    };
+    let title = format!("{} — training loss", job.out.display());
+    reset_nn::train::plot_curves(
+        &job.out.join("loss.png"),
+        &title,
+        &[curve],
+        true,
+        (800, 480),
     )?;
     Ok(())
 }

@@ -122,6 +122,10 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         assert!(r[key].is_number(), "{key} missing in {r}");
     }
     assert!(flow_dir.join("latest").exists());
+    assert!(
+        score_dir.join("loss.png").exists(),
+        "a loss curve was drawn"
+    );
     let red_dir = root.join("reduction");
     let r = ok_json(&run(&[
         "train",
