@@ -16,7 +16,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use reset_datagen::samples::{play_samples, score_samples};
+use reset_datagen::samples::{human_flow_samples, play_samples, score_samples};
 use reset_datagen::CAMERA;
 use reset_dataset::LeRobotDataset;
 use reset_encoders::burn::module::Module;
@@ -436,37 +436,22 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
         episode_instruction.push(id as i64);
         lens.push(rows.len());
     }
-    let queries = grid_queries(224, 224, 20);
-    let split_queries = grid_queries(224, 224, reset_datagen::play_labels::SPLIT_GRID);
     let mut klt = KltTracker::default();
     let mut decoded: Option<(usize, Vec<Vec<u8>>)> = None;
     let pb = crate::progress_bar(human.num_episodes() as u64, "tracking human videos");
-    // Split on the dense grid, then the flow of each action on the 20×20 grid.
-    let mut samples = Vec::new();
-    for (k, &len) in lens.iter().enumerate() {
+    let samples = human_flow_samples(&lens, Sampling::Even, |k, range, grid| {
         if decoded.as_ref().map(|d| d.0) != Some(k) {
-            decoded = Some((k, human.frames(k, CAMERA)?));
+            let frames = human.frames(k, CAMERA).map_err(|e| TrackError::Format {
+                path: human.root().to_path_buf(),
+                message: e.to_string(),
+            })?;
+            decoded = Some((k, frames));
+            pb.set_position(k as u64);
         }
-        let frames = &decoded.as_ref().map(|d| &d.1).expect("decoded above");
-        let actions = reset_tracks::split::split_retracking(
-            len,
-            &reset_tracks::split::SplitConfig::default(),
-            |start| {
-                let refs: Vec<&[u8]> = frames[start..].iter().map(Vec::as_slice).collect();
-                klt.track(&refs, 224, 224, &split_queries)
-            },
-        )?;
-        for range in actions {
-            let refs: Vec<&[u8]> = frames[range.clone()].iter().map(Vec::as_slice).collect();
-            let tracks = klt.track(&refs, 224, 224, &queries)?;
-            samples.push((
-                k,
-                range.start,
-                reset_tracks::Flow::of_clip(&tracks, Sampling::Even)?,
-            ));
-        }
-        pb.inc(1);
-    }
+        let frames = &decoded.as_ref().map(|d| &d.1).expect("decoded above")[range];
+        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        klt.track(&refs, 224, 224, &grid_queries(224, 224, grid))
+    })?;
     pb.finish_and_clear();
     if samples.len() < 2 {
         bail!(
@@ -478,11 +463,14 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
     let device = Device::flex();
     let encoder = crate::encoder::default_encoder(job.encoder, &device)?;
     let cache = FeatureCache::new(job.cache);
-    let wanted: Vec<(usize, usize)> = samples.iter().map(|s| (s.0, s.1)).collect();
+    let wanted: Vec<(usize, usize)> = samples
+        .iter()
+        .map(|s| (s.episode, s.frames.start))
+        .collect();
     let images = encode_frames(&human, &wanted, &encoder, &cache)?;
     let (_, val_eps) = train_val_split(human.num_episodes(), 0.2, job.seed);
     let (train_idx, val_idx): (Vec<usize>, Vec<usize>) =
-        (0..samples.len()).partition(|&i| !val_eps.contains(&samples[i].0));
+        (0..samples.len()).partition(|&i| !val_eps.contains(&samples[i].episode));
     if train_idx.is_empty() || val_idx.is_empty() {
         bail!("{}: too few actions to hold some out", human_dir.display());
     }
@@ -499,10 +487,10 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
     let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
     let mut metrics = open_run(job.out)?;
     let flows = |idx: &[usize], dev: &Device| {
-        let f = &samples[idx[0]].2;
+        let f = &samples[idx[0]].flow;
         let v: Vec<f32> = idx
             .iter()
-            .flat_map(|&i| samples[i].2.dxy.iter().flat_map(|d| *d))
+            .flat_map(|&i| samples[i].flow.dxy.iter().flat_map(|d| *d))
             .collect();
         Tensor::<4>::from_data(TensorData::new(v, [idx.len(), f.steps, f.points, 2]), dev)
     };
@@ -510,7 +498,7 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
         conditioned.then(|| {
             let v: Vec<i64> = idx
                 .iter()
-                .map(|&i| episode_instruction[samples[i].0])
+                .map(|&i| episode_instruction[samples[i].episode])
                 .collect();
             Tensor::<1, Int>::from_data(TensorData::new(v, [idx.len()]), dev)
         })
@@ -541,7 +529,7 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
             .try_to_vec::<f32>()
             .unwrap_or_default();
         for (j, &i) in chunk.iter().enumerate() {
-            let truth = &samples[i].2;
+            let truth = &samples[i].flow;
             let (t, n) = (truth.steps, truth.points);
             let total = |p: usize| {
                 (0..t).fold([0.0f64; 2], |a, st| {

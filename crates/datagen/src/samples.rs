@@ -22,7 +22,8 @@ use reset_tracks::split::{split_retracking, SplitConfig};
 use reset_tracks::{Flow, Sampling, TrackError, Tracks};
 use serde::Serialize;
 
-use crate::play_labels::{label_from_log, WorldLabel};
+use crate::play_labels::{label_from_log, WorldLabel, SPLIT_GRID};
+use crate::track_eval::GRID;
 use crate::GenError;
 
 /// The authors' score scale α.
@@ -82,19 +83,22 @@ pub struct FlowSample {
     pub flow: Flow,
 }
 
-/// Flow samples from human videos: `lens[k]` frames in episode `k`; `track_from(k, s)` tracks
-/// frames `s..lens[k]` of episode `k` queried on frame `s`.
+/// Flow samples from human videos: `lens[k]` frames in episode `k`; `track(k, frames, grid)`
+/// tracks `frames` of episode `k` with a `grid`×`grid` query grid laid on the first of them.
+/// Videos are split on the dense [`SPLIT_GRID`] (thin objects show), flows are of the
+/// networks' [`GRID`].
 pub fn human_flow_samples(
     lens: &[usize],
     sampling: Sampling,
-    mut track_from: impl FnMut(usize, usize) -> Result<Tracks, TrackError>,
+    mut track: impl FnMut(usize, Range<usize>, usize) -> Result<Tracks, TrackError>,
 ) -> Result<Vec<FlowSample>, TrackError> {
     let mut out = Vec::new();
     for (episode, &len) in lens.iter().enumerate() {
-        let actions = split_retracking(len, &SplitConfig::default(), |s| track_from(episode, s))?;
+        let actions = split_retracking(len, &SplitConfig::default(), |s| {
+            track(episode, s..len, SPLIT_GRID)
+        })?;
         for frames in actions {
-            let tracks = track_from(episode, frames.start)?;
-            let clip = truncate(&tracks, frames.len())?;
+            let clip = track(episode, frames.clone(), GRID)?;
             out.push(FlowSample {
                 episode,
                 flow: Flow::of_clip(&clip, sampling)?,
@@ -266,7 +270,11 @@ mod tests {
             }
             Tracks::new(len - start, 2, xy, vec![true; (len - start) * 2])
         };
-        let s = human_flow_samples(&[len], Sampling::Even, |_, start| make(start)).unwrap();
+        let s = human_flow_samples(&[len], Sampling::Even, |_, frames, _| {
+            let t = make(frames.start)?;
+            truncate(&t, frames.len())
+        })
+        .unwrap();
         assert_eq!(s.len(), 2, "{s:?}");
         assert_eq!(s[0].flow.total(0), [18.0, 0.0]);
         assert_eq!(s[0].flow.total(1), [0.0, 0.0]);

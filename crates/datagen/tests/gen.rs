@@ -113,12 +113,6 @@ fn play_and_human_datasets_become_training_samples() {
     generate_play(&out, 0.2, 5, || {}).unwrap();
     generate_task_source(&out, Source::Human, TaskId::CarrotBowl, 2, 5, || {}).unwrap();
     let q = grid_queries(224, 224, 20);
-    let mut klt = KltTracker::default();
-    let mut track = |ds: &LeRobotDataset, k: usize, s: usize| {
-        let frames = ds.frames(k, "observation.images.top").unwrap();
-        let refs: Vec<&[u8]> = frames[s..].iter().map(Vec::as_slice).collect();
-        klt.track(&refs, 224, 224, &q)
-    };
     let play = LeRobotDataset::open(&Source::Play.dir(&out, None)).unwrap();
     let samples = play_samples(&play, Sampling::Even, |k, r| {
         let frames = play.frames(k, "observation.images.top").unwrap();
@@ -143,7 +137,12 @@ fn play_and_human_datasets_become_training_samples() {
     let lens: Vec<usize> = (0..human.num_episodes())
         .map(|k| human.episode(k).unwrap().len())
         .collect();
-    let flows = human_flow_samples(&lens, Sampling::Even, |k, s| track(&human, k, s)).unwrap();
+    let flows = human_flow_samples(&lens, Sampling::Even, |k, r, grid| {
+        let frames = human.frames(k, "observation.images.top").unwrap();
+        let refs: Vec<&[u8]> = frames[r].iter().map(Vec::as_slice).collect();
+        KltTracker::default().track(&refs, 224, 224, &grid_queries(224, 224, grid))
+    })
+    .unwrap();
     assert!(!flows.is_empty());
     // Every flow moves something by more than a pixel.
     assert!(flows
