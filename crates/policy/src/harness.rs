@@ -1,0 +1,201 @@
+//! Runs a [`Policy`] on an [`Episode`]: renders what the robot sees, executes its commands
+//! (pose targets directly, primitives through the skill library), and records the outcome,
+//! the policy's events and — for evaluation only — the true object poses at the start and at
+//! hand-over (the first low-level action after the primitives), from which the benchmark
+//! computes tr(Σ₀) and tr(Σ_a).
+
+use crate::policy::{Command, Observation, Policy};
+use reset_render::Renderer;
+use reset_sim::primitive::{MotionStyle, PrimitiveExecutor, PrimitiveOutcome};
+use reset_sim::{Action, Episode, Primitive, Scene};
+use serde::Serialize;
+
+/// Something a policy reports while it acts (drawn into rollout animations, logged).
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum RolloutEvent {
+    /// The scene score at a step, and the threshold it is compared with.
+    Score {
+        step: u64,
+        score: f32,
+        threshold: f32,
+    },
+    /// A predicted relative flow of the query grid: `dxy[t][p]` in pixels of the observation.
+    Flow {
+        step: u64,
+        grid: usize,
+        dxy: Vec<Vec<[f32; 2]>>,
+    },
+    /// A primitive the policy chose.
+    Primitive { step: u64, primitive: Primitive },
+    /// The policy handed over to its base policy.
+    Handover { step: u64 },
+}
+
+impl RolloutEvent {
+    pub fn step(&self) -> u64 {
+        match self {
+            RolloutEvent::Score { step, .. }
+            | RolloutEvent::Flow { step, .. }
+            | RolloutEvent::Primitive { step, .. }
+            | RolloutEvent::Handover { step } => *step,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct RolloutOptions {
+    /// Stop as soon as the task's success predicate holds.
+    pub stop_on_success: bool,
+    /// Control-step limit; `None` uses the task's time limit.
+    pub max_steps: Option<u64>,
+    /// Observation size (square), pixels.
+    pub image_size: u32,
+}
+
+impl Default for RolloutOptions {
+    fn default() -> Self {
+        Self {
+            stop_on_success: true,
+            max_steps: None,
+            image_size: 224,
+        }
+    }
+}
+
+/// One object's true pose `[x, y, θ]` (evaluation only).
+pub type ObjectPose = [f32; 3];
+
+/// What happened in one episode.
+#[derive(Debug, Clone, Serialize)]
+pub struct Rollout {
+    pub method: String,
+    pub task: String,
+    pub start: String,
+    pub seed: u64,
+    pub success: bool,
+    /// The scene was in an anchor state when the policy first acted at low level (or at the
+    /// end, if it never did).
+    pub anchor_at_handover: bool,
+    pub in_distribution_at_end: bool,
+    pub steps: u64,
+    pub primitives: Vec<PrimitiveOutcome>,
+    pub events: Vec<RolloutEvent>,
+    /// True object poses at the start and at hand-over (evaluation only).
+    pub start_poses: Vec<ObjectPose>,
+    pub handover_poses: Vec<ObjectPose>,
+    pub handover_step: u64,
+}
+
+fn poses(scene: &Scene) -> Vec<ObjectPose> {
+    scene
+        .objects()
+        .iter()
+        .map(|o| [o.pose.x, o.pose.y, o.pose.theta])
+        .collect()
+}
+
+/// The robot's proprioception `[x, y, θ, close, press]`, as recorded in the datasets.
+pub fn robot_state(scene: &Scene) -> [f32; 5] {
+    let h = scene.hand();
+    Action::new(h.pose.x, h.pose.y, h.pose.theta, h.grip()).to_vec()
+}
+
+/// Render the observation of `ep` at `size`×`size`.
+pub fn observe(renderer: &mut Renderer, ep: &Episode, size: u32) -> Observation {
+    let mut rgb = Vec::new();
+    renderer.render_into(&ep.scene, &mut rgb);
+    Observation {
+        rgb,
+        width: size,
+        height: size,
+        state: robot_state(&ep.scene),
+        instruction: ep.instruction,
+        task: ep.spec.task.name().to_string(),
+        step: ep.scene.steps(),
+    }
+}
+
+/// Run `policy` on `ep` until it is done, succeeds (if asked) or hits the step limit.
+/// `on_step` sees every observation the policy was given and every intermediate scene of a
+/// primitive (as `None` observation), for recording animations.
+pub fn run_policy(
+    ep: &mut Episode,
+    policy: &mut dyn Policy,
+    opts: RolloutOptions,
+    mut on_frame: impl FnMut(&Episode, &[RolloutEvent]),
+) -> crate::Result<Rollout> {
+    let task = ep.spec.task.name().to_string();
+    policy.reset(&task, ep.instruction);
+    let mut renderer = Renderer::new(opts.image_size, opts.image_size);
+    let limit = opts.max_steps.unwrap_or_else(|| ep.step_limit());
+    let start_poses = poses(&ep.scene);
+    let mut handover: Option<(u64, Vec<ObjectPose>, bool)> = None;
+    let mut primitives = Vec::new();
+    let mut events = Vec::new();
+    let mut steps = 0u64;
+    let mut success = ep.success();
+    let style = MotionStyle::robot();
+    on_frame(ep, &[]);
+    while steps < limit && !(opts.stop_on_success && success) {
+        let obs = observe(&mut renderer, ep, opts.image_size);
+        let command = policy.act(&obs)?;
+        let fresh = policy.drain_events();
+        match command {
+            Command::Done => {
+                events.extend(fresh);
+                break;
+            }
+            Command::Action(action) => {
+                if handover.is_none() {
+                    handover = Some((steps, poses(&ep.scene), ep.in_distribution()));
+                }
+                ep.scene.step(&action)?;
+                steps += 1;
+                on_frame(ep, &fresh);
+            }
+            Command::Primitive(primitive) => {
+                on_frame(ep, &fresh);
+                match PrimitiveExecutor::new(&ep.scene, primitive, &style) {
+                    Err(why) => primitives.push(PrimitiveOutcome {
+                        primitive,
+                        feasible: Err(why),
+                        completed: false,
+                        moved: Vec::new(),
+                        steps: 0,
+                    }),
+                    Ok(mut ex) => {
+                        while steps < limit {
+                            let Some(a) = ex.next_action(&ep.scene) else {
+                                break;
+                            };
+                            ep.scene.step(&a)?;
+                            steps += 1;
+                            on_frame(ep, &[]);
+                        }
+                        primitives.push(ex.outcome(&ep.scene));
+                    }
+                }
+            }
+        }
+        events.extend(fresh);
+        success = ep.success();
+    }
+    let (handover_step, handover_poses, anchor) =
+        handover.unwrap_or_else(|| (steps, poses(&ep.scene), ep.in_distribution()));
+    Ok(Rollout {
+        method: policy.name().to_string(),
+        task,
+        start: ep.spec.start.label().to_string(),
+        seed: ep.spec.seed,
+        success,
+        anchor_at_handover: anchor,
+        in_distribution_at_end: ep.in_distribution(),
+        steps,
+        primitives,
+        events,
+        start_poses,
+        handover_poses,
+        handover_step,
+    })
+}

@@ -1,0 +1,19 @@
+//! # reset-policy
+//!
+//! Everything that acts in an episode from what a robot would see, never from the simulator's
+//! true state:
+//! - [`Policy`]: the interface shared by the ReSET controller, the Diffusion Policy and every
+//!   baseline (reset, act on an [`Observation`], name). A policy answers with a [`Command`]:
+//!   a low-level [`reset_sim::Action`] (10 Hz pose target) or a whole
+//!   [`reset_sim::Primitive`], which the robot's skill library executes (here the simulator's
+//!   scripted primitive controller; on a real robot, the lab's own).
+//! - [`harness`]: runs a policy on an episode (renders observations, executes commands,
+//!   records what happened), so the evaluation treats all methods alike.
+
+pub mod error;
+pub mod harness;
+pub mod policy;
+
+pub use error::{PolicyError, Result};
+pub use harness::{run_policy, Rollout, RolloutEvent, RolloutOptions};
+pub use policy::{Command, Observation, Policy};

@@ -1,0 +1,45 @@
+//! The policy interface: observations in, commands out.
+
+use reset_sim::{Action, Primitive};
+
+/// What a policy may see at one control step: the top camera frame, the robot's own state and
+/// the instruction. Nothing of the simulator's true object state.
+#[derive(Debug, Clone)]
+pub struct Observation {
+    /// RGB, row-major, `height × width × 3`.
+    pub rgb: Vec<u8>,
+    pub width: u32,
+    pub height: u32,
+    /// Proprioception `[x, y, θ, close, press]`, as the datasets' `observation.state`.
+    pub state: [f32; 5],
+    /// Index of the instruction in the task's list (multi-task conditioning).
+    pub instruction: usize,
+    /// The task's name, for policies that hold one model per task.
+    pub task: String,
+    /// Control steps since the episode began.
+    pub step: u64,
+}
+
+/// What a policy asks the robot to do next.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    /// One 10 Hz pose target.
+    Action(Action),
+    /// A whole action primitive, executed by the skill library before the next observation.
+    Primitive(Primitive),
+    /// The policy is finished with this episode.
+    Done,
+}
+
+/// A policy acting from observations. `reset` is called before each episode.
+pub trait Policy {
+    /// The method name used everywhere (`reset`, `dp`, …).
+    fn name(&self) -> &str;
+    fn reset(&mut self, task: &str, instruction: usize);
+    fn act(&mut self, obs: &Observation) -> crate::Result<Command>;
+    /// Events a policy wants drawn or logged (scores, predicted flows), drained by the harness
+    /// after each `act`.
+    fn drain_events(&mut self) -> Vec<crate::harness::RolloutEvent> {
+        Vec::new()
+    }
+}
