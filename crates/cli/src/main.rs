@@ -2,11 +2,17 @@
 //! this binary uses `anyhow`, libraries return typed errors.
 
 mod data;
+// Not wired into the subcommands yet (`train dynamics`, `data recoveries`).
+#[allow(dead_code)]
+mod dynamics;
 mod encoder;
+mod methods;
 mod nn;
+mod policy;
 mod sim;
 mod track;
 mod train;
+mod train_dp;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -34,8 +40,14 @@ enum Command {
     Track(track::TrackArgs),
     /// Image encoders: train the default (a CNN on simulator frames), time the encoders.
     Encoder(encoder::EncoderArgs),
-    /// Train the ReSET networks (so far: the scene-score network).
+    /// Train the ReSET networks, the Diffusion Policy and the baselines.
     Train(train::TrainArgs),
+    /// Evaluate a method on a task's scenarios (success with 95% Wilson intervals).
+    Eval(policy::EvalArgs),
+    /// Run one episode of a method and write its animation (flows, score over time).
+    Rollout(policy::RolloutArgs),
+    /// Policies: time one decision (`policy bench`).
+    Policy(policy::PolicyArgs),
     /// Neural-network foundation: a checkpointed demo fit (resume, crash tests), the transformer
     /// training-step benchmark.
     Nn(nn::NnArgs),
@@ -50,6 +62,9 @@ fn main() {
         Command::Encoder(args) => encoder::run(args),
         Command::Train(args) => train::run(args),
         Command::Nn(args) => nn::run(args),
+        Command::Eval(args) => policy::run_eval(args),
+        Command::Rollout(args) => policy::run_rollout(args),
+        Command::Policy(args) => policy::run_policy_command(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -16,7 +16,10 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use reset_datagen::samples::{human_flow_samples, play_samples, score_samples};
+use reset_datagen::play_labels::WorldLabel;
+use reset_datagen::samples::{
+    human_flow_samples, play_samples, score_samples, FlowSample, PlaySample,
+};
 use reset_datagen::CAMERA;
 use reset_dataset::LeRobotDataset;
 use reset_encoders::burn::module::Module;
@@ -24,6 +27,7 @@ use reset_encoders::burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_encoders::cache::FeatureCache;
 use reset_encoders::Encoder;
 use reset_models::flow_generator::FlowGeneratorConfig;
+use reset_models::naive::NaiveConfig;
 use reset_models::reduction::{ReductionConfig, ReductionPolicy};
 use reset_models::score::{ScoreConfig, ScoreNet};
 use reset_nn::train::{
@@ -31,6 +35,7 @@ use reset_nn::train::{
 };
 use reset_nn::Init;
 use reset_sim::TaskId;
+use reset_tracks::augment::Dihedral;
 use reset_tracks::{grid_queries, KltTracker, Sampling, TrackError, Tracker};
 use serde_json::json;
 
@@ -85,12 +90,26 @@ enum TrainCommand {
     Flow {
         #[arg(long)]
         task: String,
+        /// Also draw each held-out action's true and predicted flow over its first frame
+        /// (`OUT/viz/action-K.png`: truth left, prediction right).
+        #[arg(long)]
+        viz: bool,
         #[command(flatten)]
         run: RunArgs,
     },
     /// The reduction policy (shared by all tasks), from the robot-play data labelled by its
     /// end-effector log; flows by Lucas–Kanade on each primitive's clip.
     Reduction {
+        #[command(flatten)]
+        run: RunArgs,
+    },
+    /// Diffusion Policy (or its flow-matching twin) of one task, from its ID demos (+ extras).
+    Dp(crate::train_dp::DpArgs),
+    /// The ReSET-Naive baseline of one task: image → primitive, trained on the frame where each
+    /// human action starts, labelled with the robot-play primitive of nearest flow.
+    Naive {
+        #[arg(long)]
+        task: String,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -206,9 +225,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
             );
             (r, run.json, line)
         }
-        TrainCommand::Flow { task, run } => {
+        TrainCommand::Flow { task, viz, run } => {
             let task: TaskId = task.parse()?;
-            let r = train_flow(&Job::new(&run, 800, 16), task)?;
+            let r = train_flow(&Job::new(&run, 800, 16), task, viz)?;
             let line = format!(
                 "{}: held-out end within 2 cm {:.3}, right object {:.3} ({:.0} s)",
                 task.name(),
@@ -217,6 +236,23 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 num(&r, "train_seconds")
             );
             (r, run.json, line)
+        }
+        TrainCommand::Naive { task, run } => {
+            let task: TaskId = task.parse()?;
+            let r = train_naive(&Job::new(&run, 800, 32), task)?;
+            let line = format!(
+                "{}: ReSET-Naive held-out class agreement with the nearest play primitive {:.3}, positions {:.2} cm ({:.0} s)",
+                task.name(),
+                num(&r, "class_acc"),
+                num(&r, "pos_err_cm"),
+                num(&r, "train_seconds")
+            );
+            (r, run.json, line)
+        }
+        TrainCommand::Dp(args) => {
+            let r = crate::train_dp::run_train_dp(&args)?;
+            let line = crate::train_dp::summary_line(&r);
+            (r, args.json, line)
         }
         TrainCommand::Reduction { run } => {
             let r = train_reduction(&Job::new(&run, 1500, 64))?;
@@ -245,33 +281,9 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn train_reduction(job: &Job) -> Result<serde_json::Value> {
     let t0 = Instant::now();
-    let play_dir = job.data.join("play");
-    let play = LeRobotDataset::open(&play_dir).with_context(|| {
-        format!(
-            "{}: no robot play (run `reset-il data gen --out {}` first)",
-            play_dir.display(),
-            job.data.display()
-        )
-    })?;
-    // Flows: Lucas–Kanade on each primitive's clip, each episode decoded once.
-    let queries = grid_queries(224, 224, 20);
-    let mut klt = KltTracker::default();
-    let mut decoded: Option<(usize, Vec<Vec<u8>>)> = None;
-    let pb = crate::progress_bar(play.num_episodes() as u64, "tracking play clips");
-    let samples = play_samples(&play, Sampling::Even, |k, range| {
-        if decoded.as_ref().map(|d| d.0) != Some(k) {
-            let frames = play.frames(k, CAMERA).map_err(|e| TrackError::Format {
-                path: play.root().to_path_buf(),
-                message: e.to_string(),
-            })?;
-            decoded = Some((k, frames));
-            pb.set_position(k as u64);
-        }
-        let frames = &decoded.as_ref().map(|d| &d.1).expect("decoded above")[range];
-        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-        klt.track(&refs, 224, 224, &queries)
-    })?;
-    pb.finish_and_clear();
+    let play = open_play(job)?;
+    let play_dir = play.root().to_path_buf();
+    let samples = track_play(&play)?;
     if samples.len() < 10 {
         bail!(
             "{}: only {} labelled primitive clips; the reduction policy needs more play",
@@ -378,21 +390,9 @@ fn train_reduction(job: &Job) -> Result<serde_json::Value> {
             .try_to_vec::<f32>()
             .unwrap_or_default();
         for (j, &i) in chunk.iter().enumerate() {
-            let row = &logits[j * 3..j * 3 + 3];
-            let class = (0..3)
-                .max_by(|&a, &b| row[a].total_cmp(&row[b]))
-                .unwrap_or(0);
             let truth = samples[i].label;
-            correct += usize::from(class == truth.class.index());
-            let mut p = [0.0f32; 5];
-            p.copy_from_slice(&params[j * 5..j * 5 + 5]);
-            let p = ReductionPolicy::denormalize_params(p);
-            let t = truth.params;
-            let d = |k: usize| ((p[k] - t[k]) as f64).hypot((p[k + 1] - t[k + 1]) as f64);
-            pos.push(50.0 * (d(0) + d(2)));
-            if truth.class == reset_sim::PrimitiveClass::Rotate {
-                rot.push(((p[4] - t[4]) as f64).abs().to_degrees());
-            }
+            correct += usize::from(argmax(&logits[j * 3..j * 3 + 3]) == truth.class.index());
+            primitive_errors(&params[j * 5..j * 5 + 5], truth, &mut pos, &mut rot);
         }
     }
     let class_acc = correct as f64 / val_idx.len() as f64;
@@ -414,10 +414,150 @@ fn train_reduction(job: &Job) -> Result<serde_json::Value> {
     Ok(report)
 }
 
+fn open_play(job: &Job) -> Result<LeRobotDataset> {
+    let play_dir = job.data.join("play");
+    LeRobotDataset::open(&play_dir).with_context(|| {
+        format!(
+            "{}: no robot play (run `reset-il data gen --out {}` first)",
+            play_dir.display(),
+            job.data.display()
+        )
+    })
+}
+
+/// Median position error (cm, start and end points summed as the reduction policy reports
+/// it) and rotation error (degrees, rotate primitives only) of predicted normalised `params`
+/// against world-unit `truth`.
+fn primitive_errors(pred: &[f32], truth: WorldLabel, pos: &mut Vec<f64>, rot: &mut Vec<f64>) {
+    let mut p = [0.0f32; 5];
+    p.copy_from_slice(&pred[..5]);
+    let p = ReductionPolicy::denormalize_params(p);
+    let t = truth.params;
+    let d = |k: usize| ((p[k] - t[k]) as f64).hypot((p[k + 1] - t[k + 1]) as f64);
+    pos.push(50.0 * (d(0) + d(2)));
+    if truth.class == reset_sim::PrimitiveClass::Rotate {
+        rot.push(((p[4] - t[4]) as f64).abs().to_degrees());
+    }
+}
+
+fn argmax(row: &[f32]) -> usize {
+    (0..row.len())
+        .max_by(|&a, &b| row[a].total_cmp(&row[b]))
+        .unwrap_or(0)
+}
+
+fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> {
+    let t0 = Instant::now();
+    let (human_dir, human) = open_human(job, task)?;
+    let lens: Vec<usize> = (0..human.num_episodes())
+        .map(|k| human.episode(k).map(|e| e.len()))
+        .collect::<std::result::Result<_, _>>()?;
+    let actions = track_human(&human, &lens)?;
+    let play = open_play(job)?;
+    let clips = track_play(&play)?;
+    if actions.len() < 2 || clips.is_empty() {
+        bail!(
+            "{}: {} human action(s) and {} play clip(s); need at least 2 and 1",
+            human_dir.display(),
+            actions.len(),
+            clips.len()
+        );
+    }
+    // Pair every human action with the play primitive of nearest flow.
+    let play_flows: Vec<_> = clips.iter().map(|c| c.flow.clone()).collect();
+    let human_flows: Vec<_> = actions.iter().map(|a| a.flow.clone()).collect();
+    let nearest = reset_tracks::pairing::nearest_flows(&human_flows, &play_flows)?;
+    let labels: Vec<WorldLabel> = nearest.iter().map(|n| clips[n.index].label).collect();
+    let device = Device::flex();
+    let encoder = crate::encoder::default_encoder(job.encoder, &device)?;
+    let cache = FeatureCache::new(job.cache);
+    let wanted: Vec<(usize, usize)> = actions
+        .iter()
+        .map(|a| (a.episode, a.frames.start))
+        .collect();
+    let images = encode_frames(&human, &wanted, &encoder, &cache)?;
+    let (_, val_eps) = train_val_split(human.num_episodes(), 0.2, job.seed);
+    let (train_idx, val_idx): (Vec<usize>, Vec<usize>) =
+        (0..actions.len()).partition(|&i| !val_eps.contains(&actions[i].episode));
+    if train_idx.is_empty() || val_idx.is_empty() {
+        bail!("{}: too few actions to hold some out", human_dir.display());
+    }
+    let train_dev = device.clone().autodiff();
+    let config = NaiveConfig::cpu(images.shape[2]);
+    let mut net = config.init(&mut Init::new(&train_dev, job.seed));
+    let mut optim = adamw(1e-2);
+    let schedule = WarmupCosine::new(job.lr, 100.min(job.steps / 10), job.steps);
+    let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
+    let mut metrics = open_run(job.out)?;
+    let targets = |idx: &[usize], dev: &Device| {
+        let c: Vec<i64> = idx
+            .iter()
+            .map(|&i| labels[i].class.index() as i64)
+            .collect();
+        let p: Vec<f32> = idx
+            .iter()
+            .flat_map(|&i| ReductionPolicy::normalize_params(labels[i].params))
+            .collect();
+        (
+            Tensor::<1, Int>::from_data(TensorData::new(c, [idx.len()]), dev),
+            Tensor::<2>::from_data(TensorData::new(p, [idx.len(), 5]), dev),
+        )
+    };
+    let pb = crate::progress_bar(job.steps, "training ReSET-Naive");
+    for step in 0..job.steps {
+        let idx: Vec<usize> = sampler.batch(step).iter().map(|&i| train_idx[i]).collect();
+        let out = net.forward(batch_tensor(&images, &idx, &train_dev));
+        let (classes, params) = targets(&idx, &train_dev);
+        let loss = net.loss(&out, classes, params);
+        let (next, stats) = train_step(net, &mut optim, loss, schedule.lr(step), Some(1.0), step)?;
+        net = next;
+        metrics.write(&json!({"step": step, "loss": stats.loss, "lr": stats.lr}))?;
+        pb.set_message(format!("loss {:.3}", stats.loss));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let model = net.valid();
+    let (mut correct, mut pos, mut rot) = (0usize, Vec::new(), Vec::new());
+    for chunk in val_idx.chunks(64) {
+        let out = model.forward(batch_tensor(&images, chunk, &device));
+        let logits = out
+            .logits
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        let params = out
+            .params
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        for (j, &i) in chunk.iter().enumerate() {
+            correct += usize::from(argmax(&logits[j * 3..j * 3 + 3]) == labels[i].class.index());
+            primitive_errors(&params[j * 5..j * 5 + 5], labels[i], &mut pos, &mut rot);
+        }
+    }
+    let train_seconds = t0.elapsed().as_secs_f64();
+    let config_json = serde_json::to_value(&config)?;
+    let state = json!({"task": task.name(), "encoder": encoder.name(),
+                       "encoder_weights": encoder.weight_hash()});
+    let report = json!({
+        "task": task.name(),
+        "class_acc": correct as f64 / val_idx.len() as f64,
+        "pos_err_cm": median(pos),
+        "rot_err_deg": median(rot),
+        "mean_pair_distance_px": nearest.iter().map(|n| (n.distance_sq / (18.0 * 400.0)).sqrt()).sum::<f64>() / nearest.len() as f64,
+        "train_actions": train_idx.len(),
+        "held_out_actions": val_idx.len(),
+        "steps": job.steps,
+        "train_seconds": train_seconds,
+    });
+    finish_run(job, &model, &optim, (&config_json, &state), &report)?;
+    Ok(report)
+}
+
 /// Pixels per centimetre at 224 px for the 0.6 m table.
 const PX_PER_CM: f64 = 224.0 / 60.0;
 
-fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
+fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
     // Instructions: one id per distinct episode task string.
@@ -436,23 +576,7 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
         episode_instruction.push(id as i64);
         lens.push(rows.len());
     }
-    let mut klt = KltTracker::default();
-    let mut decoded: Option<(usize, Vec<Vec<u8>>)> = None;
-    let pb = crate::progress_bar(human.num_episodes() as u64, "tracking human videos");
-    let samples = human_flow_samples(&lens, Sampling::Even, |k, range, grid| {
-        if decoded.as_ref().map(|d| d.0) != Some(k) {
-            let frames = human.frames(k, CAMERA).map_err(|e| TrackError::Format {
-                path: human.root().to_path_buf(),
-                message: e.to_string(),
-            })?;
-            decoded = Some((k, frames));
-            pb.set_position(k as u64);
-        }
-        let frames = &decoded.as_ref().map(|d| &d.1).expect("decoded above")[range];
-        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-        klt.track(&refs, 224, 224, &grid_queries(224, 224, grid))
-    })?;
-    pb.finish_and_clear();
+    let samples = track_human(&human, &lens)?;
     if samples.len() < 2 {
         bail!(
             "{}: only {} action(s) found in the videos",
@@ -467,7 +591,19 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
         .iter()
         .map(|s| (s.episode, s.frames.start))
         .collect();
-    let images = encode_frames(&human, &wanted, &encoder, &cache)?;
+    // Eight views of every action (flips and quarter turns of frame and flow together): with
+    // 20 videos per task the generator otherwise memorises them.
+    let views = Dihedral::all();
+    let nv_views = views.len();
+    let images = encode_views(&human, &wanted, &views, &encoder, &cache)?;
+    let view_flows: Vec<reset_tracks::Flow> = samples
+        .iter()
+        .flat_map(|s| {
+            views
+                .iter()
+                .map(|v| v.apply_flow(&s.flow, 20).unwrap_or_else(|| s.flow.clone()))
+        })
+        .collect();
     let (_, val_eps) = train_val_split(human.num_episodes(), 0.2, job.seed);
     let (train_idx, val_idx): (Vec<usize>, Vec<usize>) =
         (0..samples.len()).partition(|&i| !val_eps.contains(&samples[i].episode));
@@ -484,13 +620,19 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
     let mut net = config.init(&mut Init::new(&train_dev, job.seed));
     let mut optim = adamw(1e-2);
     let schedule = WarmupCosine::new(job.lr, 100.min(job.steps / 10), job.steps);
-    let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
+    // Items: view j of action i is item i · 8 + j; held-out actions are scored on view 0.
+    let train_items: Vec<usize> = train_idx
+        .iter()
+        .flat_map(|&i| (0..nv_views).map(move |j| i * nv_views + j))
+        .collect();
+    let val_items: Vec<usize> = val_idx.iter().map(|&i| i * nv_views).collect();
+    let sampler = BatchSampler::new(train_items.len(), job.batch, job.seed);
     let mut metrics = open_run(job.out)?;
     let flows = |idx: &[usize], dev: &Device| {
-        let f = &samples[idx[0]].flow;
+        let f = &view_flows[idx[0]];
         let v: Vec<f32> = idx
             .iter()
-            .flat_map(|&i| samples[i].flow.dxy.iter().flat_map(|d| *d))
+            .flat_map(|&i| view_flows[i].dxy.iter().flat_map(|d| *d))
             .collect();
         Tensor::<4>::from_data(TensorData::new(v, [idx.len(), f.steps, f.points, 2]), dev)
     };
@@ -498,14 +640,18 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
         conditioned.then(|| {
             let v: Vec<i64> = idx
                 .iter()
-                .map(|&i| episode_instruction[samples[i].episode])
+                .map(|&i| episode_instruction[samples[i / nv_views].episode])
                 .collect();
             Tensor::<1, Int>::from_data(TensorData::new(v, [idx.len()]), dev)
         })
     };
     let pb = crate::progress_bar(job.steps, "training flow generator");
     for step in 0..job.steps {
-        let idx: Vec<usize> = sampler.batch(step).iter().map(|&i| train_idx[i]).collect();
+        let idx: Vec<usize> = sampler
+            .batch(step)
+            .iter()
+            .map(|&i| train_items[i])
+            .collect();
         let loss = net.loss(
             batch_tensor(&images, &idx, &train_dev),
             ids(&idx, &train_dev),
@@ -522,15 +668,24 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
     // Held out: on the points the human moved (total motion > 2 cm), is the predicted end
     // within 2 cm of the true one, and is the point the model moves most one of them?
     let (mut within, mut right) = (0usize, 0usize);
-    for chunk in val_idx.chunks(16) {
+    // Mean squared error per coordinate (px²) of the prediction and of predicting no motion.
+    let (mut sq, mut sq_zero, mut count) = (0.0f64, 0.0f64, 0usize);
+    for chunk in val_items.chunks(16) {
         let pred = model
             .forward(batch_tensor(&images, chunk, &device), ids(chunk, &device))
             .into_data()
             .try_to_vec::<f32>()
             .unwrap_or_default();
         for (j, &i) in chunk.iter().enumerate() {
-            let truth = &samples[i].flow;
+            let truth = &view_flows[i];
             let (t, n) = (truth.steps, truth.points);
+            for (k, d) in truth.dxy.iter().enumerate() {
+                let o = (j * t * n + k) * 2;
+                sq += (pred[o] as f64 - d[0] as f64).powi(2)
+                    + (pred[o + 1] as f64 - d[1] as f64).powi(2);
+                sq_zero += (d[0] as f64).powi(2) + (d[1] as f64).powi(2);
+                count += 2;
+            }
             let total = |p: usize| {
                 (0..t).fold([0.0f64; 2], |a, st| {
                     let o = ((j * t + st) * n + p) * 2;
@@ -560,6 +715,35 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
                 })
                 .unwrap_or(0);
             right += usize::from(moved.contains(&most));
+            if viz {
+                let s = &samples[i / nv_views];
+                let frames = human.frames(s.episode, CAMERA)?;
+                let frame = reset_render::Frame {
+                    width: 224,
+                    height: 224,
+                    rgb: frames[s.frames.start].clone(),
+                };
+                let steps = |f: &dyn Fn(usize, usize) -> [f32; 2]| -> Vec<Vec<[f32; 2]>> {
+                    (0..t)
+                        .map(|st| (0..n).map(|p| f(st, p)).collect())
+                        .collect()
+                };
+                let truth_dxy = steps(&|st, p| truth.dxy[st * n + p]);
+                let pred_dxy = steps(&|st, p| {
+                    let o = ((j * t + st) * n + p) * 2;
+                    [pred[o], pred[o + 1]]
+                });
+                let min = 2.0 * PX_PER_CM as f32;
+                let pair = [
+                    reset_render::draw_flow(&frame, &truth_dxy, 20, min),
+                    reset_render::draw_flow(&frame, &pred_dxy, 20, min),
+                ];
+                if let Some(sheet) = reset_render::contact_sheet(&pair, 2) {
+                    let dir = job.out.join("viz");
+                    std::fs::create_dir_all(&dir)?;
+                    reset_render::save_png(&dir.join(format!("action-{i}.png")), &sheet)?;
+                }
+            }
         }
     }
     let train_seconds = t0.elapsed().as_secs_f64();
@@ -572,6 +756,9 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
         "end_within_2cm": within as f64 / nv,
         "right_object": right as f64 / nv,
         "train_actions": train_idx.len(),
+        "views": nv_views,
+        "held_out_mse_px2": sq / count.max(1) as f64,
+        "held_out_zero_flow_mse_px2": sq_zero / count.max(1) as f64,
         "held_out_actions": val_idx.len(),
         "instructions": instructions.len(),
         "steps": job.steps,
@@ -579,6 +766,54 @@ fn train_flow(job: &Job, task: TaskId) -> Result<serde_json::Value> {
     });
     finish_run(job, &model, &optim, (&config_json, &state), &report)?;
     Ok(report)
+}
+
+/// Flows of every primitive of a robot-play dataset, labelled by its end-effector log:
+/// Lucas–Kanade on each primitive's clip, each episode decoded once.
+fn track_play(play: &LeRobotDataset) -> Result<Vec<PlaySample>> {
+    let queries = grid_queries(224, 224, 20);
+    let mut klt = KltTracker::default();
+    let mut decoded: Option<(usize, Vec<Vec<u8>>)> = None;
+    let pb = crate::progress_bar(play.num_episodes() as u64, "tracking play clips");
+    let samples = play_samples(&play, Sampling::Even, |k, range| {
+        if decoded.as_ref().map(|d| d.0) != Some(k) {
+            let frames = play.frames(k, CAMERA).map_err(|e| TrackError::Format {
+                path: play.root().to_path_buf(),
+                message: e.to_string(),
+            })?;
+            decoded = Some((k, frames));
+            pb.set_position(k as u64);
+        }
+        let frames = &decoded.as_ref().map(|d| &d.1).expect("decoded above")[range];
+        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        klt.track(&refs, 224, 224, &queries)
+    })?;
+    pb.finish_and_clear();
+    Ok(samples)
+}
+
+/// Per-action flows of a human-video dataset (`lens`: frames per episode): the videos are
+/// split into actions by their motion, each action re-tracked by Lucas–Kanade from its first
+/// frame.
+fn track_human(human: &LeRobotDataset, lens: &[usize]) -> Result<Vec<FlowSample>> {
+    let mut klt = KltTracker::default();
+    let mut decoded: Option<(usize, Vec<Vec<u8>>)> = None;
+    let pb = crate::progress_bar(human.num_episodes() as u64, "tracking human videos");
+    let samples = human_flow_samples(lens, Sampling::Even, |k, range, grid| {
+        if decoded.as_ref().map(|d| d.0) != Some(k) {
+            let frames = human.frames(k, CAMERA).map_err(|e| TrackError::Format {
+                path: human.root().to_path_buf(),
+                message: e.to_string(),
+            })?;
+            decoded = Some((k, frames));
+            pb.set_position(k as u64);
+        }
+        let frames = &decoded.as_ref().map(|d| &d.1).expect("decoded above")[range];
+        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        klt.track(&refs, 224, 224, &grid_queries(224, 224, grid))
+    })?;
+    pb.finish_and_clear();
+    Ok(samples)
 }
 
 /// Encoded frames of some episodes: one `[20, 20, C]` grid per frame.
@@ -594,9 +829,21 @@ fn encode_frames(
     encoder: &dyn Encoder,
     cache: &FeatureCache,
 ) -> Result<Encoded> {
-    let mut grids = Vec::with_capacity(wanted.len());
+    encode_views(ds, wanted, &[Dihedral::IDENTITY], encoder, cache)
+}
+
+/// Encode every view (`views`, dihedral transforms of the frame) of the given `(episode,
+/// frame)` pairs through the cache: grid `i · views.len() + j` is view `j` of pair `i`.
+fn encode_views(
+    ds: &LeRobotDataset,
+    wanted: &[(usize, usize)],
+    views: &[Dihedral],
+    encoder: &dyn Encoder,
+    cache: &FeatureCache,
+) -> Result<Encoded> {
+    let mut grids = Vec::with_capacity(wanted.len() * views.len());
     let mut shape = [0; 3];
-    let pb = crate::progress_bar(wanted.len() as u64, "encoding frames");
+    let pb = crate::progress_bar((wanted.len() * views.len()) as u64, "encoding frames");
     let mut episodes: Vec<usize> = wanted.iter().map(|w| w.0).collect();
     episodes.dedup();
     for k in episodes {
@@ -608,15 +855,23 @@ fn encode_frames(
             let Some(frame) = frames.get(f) else {
                 bail!("{}: episode {k} has no frame {f}", ds.root().display());
             };
-            rgb.extend_from_slice(frame);
-            keys.push(format!("{}#{k}#{f}", ds.root().display()));
+            for view in views {
+                if *view == Dihedral::IDENTITY {
+                    rgb.extend_from_slice(frame);
+                    keys.push(format!("{}#{k}#{f}", ds.root().display()));
+                } else {
+                    rgb.extend(view.apply_rgb(frame, 224));
+                    keys.push(format!("{}#{k}#{f}#{}", ds.root().display(), view.name()));
+                }
+            }
         }
-        let (feats, _) = cache.encode(encoder, &rgb, [picks.len(), 224, 224], Some(&keys), 16)?;
+        let n = picks.len() * views.len();
+        let (feats, _) = cache.encode(encoder, &rgb, [n, 224, 224], Some(&keys), 16)?;
         for f in feats {
             shape = [f.shape[0], f.shape[1], f.shape[2]];
             grids.push(f.data);
         }
-        pb.inc(picks.len() as u64);
+        pb.inc(n as u64);
     }
     pb.finish_and_clear();
     Ok(Encoded { grids, shape })

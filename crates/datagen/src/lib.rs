@@ -14,12 +14,13 @@
 //! evaluation only: no learner may read them. Same seed ⇒ byte-identical datasets. Each dataset
 //! is written atomically, so an interrupted generation resumes by skipping finished datasets.
 
+pub mod dynamics_data;
 pub mod gt_tracks;
 pub mod play_labels;
 pub mod samples;
 pub mod track_eval;
 
-use reset_agents::{run_episode, Agent, PlayAgent, RunOptions, ScriptedAgent};
+use reset_agents::{run_episode, Agent, EpisodeResult, PlayAgent, RunOptions, ScriptedAgent};
 use reset_dataset::{
     Column, DatasetSpec, Dtype, EpisodeRecord, FeatureInfo, LeRobotDataset, LeRobotWriter,
 };
@@ -338,6 +339,77 @@ impl Agent for Recording<'_> {
     fn primitives(&self) -> &[reset_sim::PrimitiveOutcome] {
         self.inner.primitives()
     }
+}
+
+/// Records a robot episode frame by frame with exactly the features of the expert demos
+/// (`demos_id`), for demo datasets made outside this crate (the Dynamics-DP baseline's
+/// recovery demos): the same camera, robot state, action and `sim.*` columns, so that a
+/// policy trainer can mix them with the human-free expert demos.
+pub struct DemoRecorder(Recorder);
+
+impl Default for DemoRecorder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl DemoRecorder {
+    pub fn new() -> Self {
+        Self(Recorder::new())
+    }
+
+    /// Record the observation of `scene` and the action about to be applied to it (call
+    /// before `scene.step(action)`).
+    pub fn observe(&mut self, scene: &Scene, action: &Action) {
+        self.0.observe(scene, action);
+    }
+
+    /// Run `agent` on `ep` like the demo generator does, recording every step.
+    pub fn run_agent(
+        &mut self,
+        ep: &mut Episode,
+        agent: &mut dyn Agent,
+        opts: RunOptions,
+    ) -> reset_sim::Result<EpisodeResult> {
+        run_episode(
+            ep,
+            &mut Recording {
+                inner: agent,
+                rec: &mut self.0,
+            },
+            opts,
+            |_, _| {},
+        )
+    }
+
+    /// Frames recorded so far.
+    pub fn frames(&self) -> usize {
+        self.0.frames.len()
+    }
+
+    /// Close the episode as the demo generator does (a last frame with a "stay" action shows
+    /// the outcome) and return it with the episode's instruction and OOD flag.
+    pub fn finish(mut self, ep: &Episode) -> EpisodeRecord {
+        let h = ep.scene.hand().pose;
+        let stay = Action::new(h.x, h.y, h.theta, ep.scene.hand().grip());
+        self.0.observe(&ep.scene, &stay);
+        self.0.record(
+            Source::DemosId,
+            ep.instruction_text().to_string(),
+            ep.spec.start.is_ood(),
+        )
+    }
+}
+
+/// The feature layout of the expert demos (what [`DemoRecorder`] records).
+pub fn demo_spec() -> DatasetSpec {
+    spec_for(Source::DemosId)
+}
+
+/// The object-state row of `scene` as stored in `sim.objects` ([`OBJECT_SLOTS`] ×
+/// [`OBJECT_VALUES`]: kind id in [`ObjectKind::ALL`] or −1, x, y, θ, hidden, held).
+pub fn object_state_row(scene: &Scene) -> Vec<f32> {
+    object_slots(scene)
 }
 
 /// The episode specs of a source for a task: ID starts, or the test mix (OOD variants and ID

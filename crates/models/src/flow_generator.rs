@@ -9,11 +9,19 @@
 //! spatial attention, causal temporal attention with RoPE and a 4× GELU MLP follow; a linear
 //! head gives each token the 2-D flow of its 5×5 query points at each step.
 //!
+//! With `cell_head` > 0 (the `cpu` default) the head also sees each query point's own patch
+//! feature: the flow of point `p` in token `s` at step `t` is `MLP(token(s, t) + cell(p))`.
+//! A linear head must decode 25 points from one token vector and, trained on 20 videos, only
+//! learns their mean; with the cell feature it can say "points on the object move with the
+//! token, points on the table stay", which is what a rearrangement looks like. The authors'
+//! linear head is `cell_head = 0`.
+//!
 //! Flows are predicted in units of `flow_scale` pixels (targets are divided by it).
 
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, Linear};
+use burn::tensor::activation::gelu;
 use burn::tensor::{Int, Tensor};
 use reset_nn::blocks::pos_encoding::{
     sinusoidal_table, LearnedPositionConfig, LearnedPositionEncoding,
@@ -50,12 +58,16 @@ pub struct FlowGeneratorConfig {
     /// Pixels per output unit.
     #[config(default = 10.0)]
     pub flow_scale: f32,
+    /// Width of the per-point head that also sees each point's patch feature (0: the
+    /// authors' linear head over the token alone).
+    #[config(default = 0)]
+    pub cell_head: usize,
 }
 
 impl FlowGeneratorConfig {
     /// The default size: trains in minutes on two cores.
     pub fn cpu(channels: usize) -> Self {
-        Self::new(channels)
+        Self::new(channels).with_cell_head(32)
     }
 
     /// The authors' size: 16 blocks, d 768, 16 heads.
@@ -90,13 +102,32 @@ impl FlowGeneratorConfig {
                 .map(|_| SpatioTemporalConfig::new(d, self.n_heads).init(init))
                 .collect(),
             out_norm: init.layer_norm(d),
-            head: init.linear(d, 2 * self.group * self.group, true),
+            head: (self.cell_head == 0).then(|| init.linear(d, 2 * self.group * self.group, true)),
+            cell: (self.cell_head > 0).then(|| CellHead {
+                norm: init.layer_norm(self.channels),
+                cell: init.linear(self.channels, self.cell_head, true),
+                token: init.linear(d, self.cell_head, true),
+                out: init.linear(self.cell_head, 2, true),
+            }),
             grid: self.grid,
             group: self.group,
             steps: self.steps,
             flow_scale: self.flow_scale,
         }
     }
+}
+
+/// The per-point head: `out(gelu(token(x_s,t) + cell(f_p)))`.
+#[derive(Module, Debug)]
+pub struct CellHead {
+    /// Norm of the point's patch feature.
+    pub norm: LayerNorm,
+    /// C → h.
+    pub cell: Linear,
+    /// d → h.
+    pub token: Linear,
+    /// h → 2.
+    pub out: Linear,
 }
 
 /// Patch grid (+ instruction) → relative flow (see the module docs).
@@ -114,8 +145,10 @@ pub struct FlowGenerator {
     pub blocks: Vec<SpatioTemporalBlock>,
     /// Final norm.
     pub out_norm: LayerNorm,
-    /// d → 2 × group² (the flow of each of the token's query points).
-    pub head: Linear,
+    /// d → 2 × group² (the flow of each of the token's query points), when `cell_head` = 0.
+    pub head: Option<Linear>,
+    /// The per-point head, when `cell_head` > 0.
+    pub cell: Option<CellHead>,
     grid: usize,
     group: usize,
     steps: usize,
@@ -140,6 +173,7 @@ impl FlowGenerator {
             .reshape([b, n, k, n, k, c])
             .permute([0, 1, 3, 2, 4, 5])
             .reshape([b, n * n, k * k * c]);
+        let cells = tokens.clone().reshape([b, n * n, k * k, c]); // [B, S, k², C]
         let x = self.proj.forward(self.in_norm.forward(tokens)); // [B, S, d]
         let (d, device) = (x.dims()[2], x.device());
         let x = x + sinusoidal_table(n * n, d, &device).unsqueeze_dim::<3>(0);
@@ -156,7 +190,20 @@ impl FlowGenerator {
             x = block.forward(x);
         }
         // [B, T, S, 2k²] → [B, T, n, n, k, k, 2] → [B, T, n, k, n, k, 2] → [B, T, G², 2].
-        let y = self.head.forward(self.out_norm.forward(x));
+        let x = self.out_norm.forward(x);
+        let y = match (&self.cell, &self.head) {
+            (Some(head), _) => {
+                // [B, T, S, 1, h] + [B, 1, S, k², h] → [B, T, S, k², 2].
+                let tok = head.token.forward(x).unsqueeze_dim::<5>(3);
+                let cell = head
+                    .cell
+                    .forward(head.norm.forward(cells))
+                    .unsqueeze_dim::<5>(1);
+                head.out.forward(gelu(tok + cell))
+            }
+            (None, Some(linear)) => linear.forward(x).reshape([b, t, n * n, k * k, 2]),
+            (None, None) => unreachable!("init builds one of the heads"),
+        };
         y.reshape([b, t, n, n, k, k, 2])
             .permute([0, 1, 2, 4, 3, 5, 6])
             .reshape([b, t, n * n * k * k, 2])

@@ -198,13 +198,7 @@ impl ReductionPolicy {
         classes: Tensor<1, Int>,
         params: Tensor<2>,
     ) -> Tensor<1> {
-        let [b, k] = out.logits.dims();
-        let onehot = classes.one_hot::<2>(k).float();
-        let ce = (log_softmax(out.logits.clone(), 1) * onehot)
-            .sum()
-            .div_scalar(-(b as f32));
-        let mse = (out.params.clone() - params).powf_scalar(2.0).mean();
-        ce + mse.mul_scalar(self.lambda_reg)
+        primitive_loss(out, classes, params, self.lambda_reg)
     }
 
     /// Parameters in world units (metres, radians) → the network's normalised targets.
@@ -230,4 +224,21 @@ impl ReductionPolicy {
             p[4] * std::f32::consts::PI,
         ]
     }
+}
+
+/// Cross-entropy of `out.logits` on `classes [B]` + `lambda_reg`·MSE of `out.params` on
+/// normalised `params [B, 5]`: the loss of every network that predicts a primitive.
+pub fn primitive_loss(
+    out: &ReductionOutput,
+    classes: Tensor<1, Int>,
+    params: Tensor<2>,
+    lambda_reg: f32,
+) -> Tensor<1> {
+    let [b, k] = out.logits.dims();
+    let onehot = classes.one_hot::<2>(k).float();
+    let ce = (log_softmax(out.logits.clone(), 1) * onehot)
+        .sum()
+        .div_scalar(-(b as f32));
+    let mse = (out.params.clone() - params).powf_scalar(2.0).mean();
+    ce + mse.mul_scalar(lambda_reg)
 }

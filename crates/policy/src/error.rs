@@ -15,6 +15,15 @@ pub enum PolicyError {
     NonFinite(String),
     #[error("simulator: {0}")]
     Sim(#[from] reset_sim::SimError),
+    /// A dataset that cannot be read (the error names the file).
+    #[error(transparent)]
+    Dataset(#[from] reset_dataset::DatasetError),
+    /// A checkpoint that cannot be written or read (the error names the file and tensor).
+    #[error(transparent)]
+    Checkpoint(#[from] reset_nn::train::CheckpointError),
+    /// Training failed (metrics file, divergence).
+    #[error(transparent)]
+    Train(#[from] reset_nn::train::TrainError),
 }
 
 pub type Result<T> = std::result::Result<T, PolicyError>;

@@ -8,11 +8,18 @@
 //!   [`reset_sim::Primitive`], which the robot's skill library executes (here the simulator's
 //!   scripted primitive controller; on a real robot, the lab's own).
 //! - [`harness`]: runs a policy on an episode (renders observations, executes commands,
-//!   records what happened), so the evaluation treats all methods alike.
+//!   records what happened), so the evaluation treats all methods alike;
+//! - [`reset`]: the rearrange-then-act controller (ReSET and ReSET-Naive);
+//! - [`dp`]: Diffusion Policy (and its flow-matching twin): training, the runner, timing.
 
+pub mod checkpoint;
+pub mod dp;
+pub mod dynamics_dp;
 pub mod error;
+pub mod eval;
 pub mod harness;
 pub mod policy;
+pub mod reset;
 
 pub use error::{PolicyError, Result};
 pub use harness::{run_policy, Rollout, RolloutEvent, RolloutOptions};

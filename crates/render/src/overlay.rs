@@ -98,6 +98,148 @@ pub fn draw_tracks(
     }
 }
 
+/// `frame` with a relative flow drawn as arrows: `dxy[t][p]` is point `p`'s motion over step
+/// `t` in pixels, the points being the `grid`×`grid` query grid (row-major, cell centres).
+/// Only points whose total motion exceeds `min_px` are drawn, each as its whole path.
+pub fn draw_flow(frame: &Frame, dxy: &[Vec<[f32; 2]>], grid: usize, min_px: f32) -> Frame {
+    let n = grid * grid;
+    if dxy.iter().any(|s| s.len() != n) || grid == 0 {
+        return frame.clone();
+    }
+    let (cw, ch) = (
+        frame.width as f32 / grid as f32,
+        frame.height as f32 / grid as f32,
+    );
+    let mut xy = vec![(0..n)
+        .map(|p| {
+            [
+                ((p % grid) as f32 + 0.5) * cw,
+                ((p / grid) as f32 + 0.5) * ch,
+            ]
+        })
+        .collect::<Vec<_>>()];
+    for step in dxy {
+        let last = xy.last().cloned().unwrap_or_default();
+        xy.push(
+            last.iter()
+                .zip(step)
+                .map(|(a, d)| [a[0] + d[0], a[1] + d[1]])
+                .collect(),
+        );
+    }
+    let moved: Vec<bool> = (0..n)
+        .map(|p| {
+            let (a, b) = (xy[0][p], xy[xy.len() - 1][p]);
+            (b[0] - a[0]).hypot(b[1] - a[1]) > min_px
+        })
+        .collect();
+    let visible = vec![moved; xy.len()];
+    draw_tracks(frame, &xy, &visible, xy.len() - 1, xy.len())
+}
+
+/// `frame` with a strip of `strip` pixels appended below it: the score over time as a line
+/// (`scores` are `(step, score)`, `t_max` the step at the right edge), the threshold as a
+/// dashed line, and the current step `now` as a vertical marker.
+pub fn score_strip(
+    frame: &Frame,
+    scores: &[(u64, f32)],
+    threshold: f32,
+    t_max: u64,
+    now: u64,
+    strip: u32,
+) -> Frame {
+    let (w, h) = (frame.width, frame.height + strip);
+    let mut rgba = Vec::with_capacity((w * h * 4) as usize);
+    for px in frame.rgb.chunks_exact(3) {
+        rgba.extend_from_slice(&[px[0], px[1], px[2], 255]);
+    }
+    rgba.resize((w * h * 4) as usize, 255);
+    let Some(mut pm) = Pixmap::from_vec(
+        rgba,
+        tiny_skia::IntSize::from_wh(w, h).expect("non-zero frame"),
+    ) else {
+        return frame.clone();
+    };
+    let top = frame.height as f32;
+    let hi = scores
+        .iter()
+        .map(|s| s.1)
+        .chain([threshold, 1.0])
+        .fold(f32::MIN, f32::max);
+    let lo = scores
+        .iter()
+        .map(|s| s.1)
+        .chain([threshold, 0.0])
+        .fold(f32::MAX, f32::min);
+    let span = (hi - lo).max(1e-3);
+    let margin = 3.0;
+    let y = |v: f32| top + margin + (hi - v) / span * (strip as f32 - 2.0 * margin);
+    let x = |t: u64| (t as f32 / t_max.max(1) as f32) * (w as f32 - 1.0);
+    let stroke = |width: f32| Stroke {
+        width,
+        line_cap: LineCap::Round,
+        ..Stroke::default()
+    };
+    let mut paint = Paint {
+        anti_alias: true,
+        ..Paint::default()
+    };
+    // Threshold: dashed grey.
+    paint.set_color_rgba8(120, 120, 120, 255);
+    let mut xs = 0.0;
+    while xs < w as f32 {
+        let mut pb = PathBuilder::new();
+        pb.move_to(xs, y(threshold));
+        pb.line_to((xs + 4.0).min(w as f32), y(threshold));
+        if let Some(path) = pb.finish() {
+            pm.stroke_path(&path, &paint, &stroke(1.0), Transform::identity(), None);
+        }
+        xs += 8.0;
+    }
+    // The score so far: blue.
+    let shown: Vec<&(u64, f32)> = scores.iter().filter(|s| s.0 <= now).collect();
+    if let Some(first) = shown.first() {
+        let mut pb = PathBuilder::new();
+        pb.move_to(x(first.0), y(first.1));
+        for s in &shown[1..] {
+            pb.line_to(x(s.0), y(s.1));
+        }
+        paint.set_color_rgba8(30, 90, 200, 255);
+        if let Some(path) = pb.finish() {
+            pm.stroke_path(&path, &paint, &stroke(1.5), Transform::identity(), None);
+        }
+        for s in &shown {
+            if let Some(dot) = PathBuilder::from_circle(x(s.0), y(s.1), 2.0) {
+                pm.fill_path(
+                    &dot,
+                    &paint,
+                    tiny_skia::FillRule::Winding,
+                    Transform::identity(),
+                    None,
+                );
+            }
+        }
+    }
+    // Now: red marker.
+    paint.set_color_rgba8(200, 40, 40, 255);
+    let mut pb = PathBuilder::new();
+    pb.move_to(x(now), top);
+    pb.line_to(x(now), h as f32);
+    if let Some(path) = pb.finish() {
+        pm.stroke_path(&path, &paint, &stroke(1.0), Transform::identity(), None);
+    }
+    let rgb = pm
+        .data()
+        .chunks_exact(4)
+        .flat_map(|p| [p[0], p[1], p[2]])
+        .collect();
+    Frame {
+        width: w,
+        height: h,
+        rgb,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,5 +261,29 @@ mod tests {
         assert!(lit(10, 8), "the visible point is drawn");
         assert!(lit(9, 8), "with its trail");
         assert!(!lit(24, 24), "the occluded point is not");
+    }
+
+    #[test]
+    fn flow_draws_moved_points_and_strip_adds_rows() {
+        let frame = Frame {
+            width: 32,
+            height: 32,
+            rgb: vec![0; 32 * 32 * 3],
+        };
+        // 2×2 grid; point 0 (query (8, 8)) moves 6 px right, the others stay.
+        let mut step = vec![[0.0f32; 2]; 4];
+        step[0] = [3.0, 0.0];
+        let out = draw_flow(&frame, &[step.clone(), step], 2, 1.0);
+        // At 32 px the strokes are thin (scaled to the frame), so faint.
+        let lit = |f: &Frame, x: u32, y: u32| f.pixel(x, y).iter().any(|&v| v > 20);
+        assert!(
+            lit(&out, 14, 8) && lit(&out, 11, 8),
+            "the moved point's path"
+        );
+        assert!(!lit(&out, 24, 24), "a still point is not drawn");
+        let strip = score_strip(&frame, &[(0, 5.0), (10, 1.0)], 2.0, 20, 10, 16);
+        assert_eq!((strip.width, strip.height), (32, 48));
+        assert_eq!(strip.pixel(5, 5), [0, 0, 0], "the frame is unchanged");
+        assert!(strip.pixel(16, 47)[0] > 150, "the marker at step 10 of 20");
     }
 }

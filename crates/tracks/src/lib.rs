@@ -20,6 +20,7 @@
 
 #![warn(missing_docs)]
 
+pub mod augment;
 pub mod cotracker;
 mod error;
 pub mod flow;

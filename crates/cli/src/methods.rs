@@ -1,0 +1,149 @@
+//! The methods of the benchmark by name, where their trained runs live, and how each is
+//! built into a [`Policy`]: `reset`, `reset-naive`, `dp`, `dynamics-dp`, `flow-matching`.
+//!
+//! Run layout under `--runs DIR` (default `out/runs`), written by `reset-il bench` or by the
+//! `train` commands with these `--out` paths:
+//! ```text
+//! DIR/reduction/            reduction policy (shared by all tasks)
+//! DIR/TASK/score/           scene-score network (+ threshold Ĉ)
+//! DIR/TASK/flow/            flow generator
+//! DIR/TASK/naive/           ReSET-Naive
+//! DIR/TASK/dp/              Diffusion Policy on the task's ID demos (the base policy)
+//! DIR/TASK/dynamics-dp/     Diffusion Policy on ID demos + MPPI recoveries
+//! DIR/TASK/flow-matching/   flow-matching policy on ID demos
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use reset_encoders::burn::tensor::Device;
+use reset_policy::reset::{Grounding, ProposerPaths, ResetController, ResetNetworks};
+use reset_policy::Policy;
+use reset_sim::TaskId;
+
+/// Every method name, in the order reports list them.
+pub const METHODS: [&str; 5] = ["reset", "reset-naive", "dp", "dynamics-dp", "flow-matching"];
+
+/// Check a method name, listing the valid ones when it is unknown.
+pub fn check_method(name: &str) -> Result<&'static str> {
+    METHODS
+        .iter()
+        .find(|m| **m == name)
+        .copied()
+        .with_context(|| format!("unknown method `{name}` (valid: {})", METHODS.join(", ")))
+}
+
+/// Where a benchmark's trained runs live.
+#[derive(Debug, Clone)]
+pub struct Layout {
+    pub runs: PathBuf,
+    pub encoder: PathBuf,
+}
+
+impl Layout {
+    pub fn reduction(&self) -> PathBuf {
+        self.runs.join("reduction")
+    }
+    /// The run directory of a per-task network (`score`, `flow`, `naive`) or policy.
+    pub fn task_run(&self, task: TaskId, what: &str) -> PathBuf {
+        self.runs.join(task.name()).join(what)
+    }
+}
+
+/// How a method is put together for one evaluation.
+#[derive(Debug, Clone, Copy)]
+pub struct BuildOptions {
+    /// Run the ReSET controllers without a base policy (measures the rearrangement alone).
+    pub no_base: bool,
+    /// Primitive positions of the ReSET proposer.
+    pub grounding: Grounding,
+    /// At most this many primitives (K).
+    pub max_primitives: usize,
+    /// Score every step after hand-over too (for rollout plots).
+    pub score_every_step: bool,
+}
+
+impl Default for BuildOptions {
+    fn default() -> Self {
+        Self {
+            no_base: false,
+            grounding: Grounding::Network,
+            max_primitives: 3,
+            score_every_step: false,
+        }
+    }
+}
+
+/// A Diffusion-Policy-type runner (`dp`, `dynamics-dp`, `flow-matching`) from its run.
+fn diffusion_runner(layout: &Layout, task: TaskId, method: &str) -> Result<Box<dyn Policy>> {
+    let dir = layout.task_run(task, method);
+    bail!(
+        "{}: the Diffusion Policy runner is not available in this build yet",
+        dir.display()
+    )
+}
+
+/// The ReSET controller's networks of `task`.
+pub fn reset_networks(
+    layout: &Layout,
+    task: TaskId,
+    naive: bool,
+    grounding: Grounding,
+    device: &Device,
+) -> Result<ResetNetworks> {
+    let (score, flow, naive_dir, reduction) = (
+        layout.task_run(task, "score"),
+        layout.task_run(task, "flow"),
+        layout.task_run(task, "naive"),
+        layout.reduction(),
+    );
+    let proposer = if naive {
+        ProposerPaths::Naive {
+            naive_dir: &naive_dir,
+        }
+    } else {
+        ProposerPaths::Flow {
+            flow_dir: &flow,
+            reduction_dir: &reduction,
+            grounding,
+        }
+    };
+    Ok(ResetNetworks::load(
+        task,
+        &layout.encoder,
+        &score,
+        proposer,
+        device,
+    )?)
+}
+
+/// Build method `name` for `task` from the runs in `layout`.
+pub fn build(
+    name: &str,
+    task: TaskId,
+    layout: &Layout,
+    opts: BuildOptions,
+    device: &Device,
+) -> Result<Box<dyn Policy>> {
+    let name = check_method(name)?;
+    match name {
+        "reset" | "reset-naive" => {
+            let nets = reset_networks(layout, task, name == "reset-naive", opts.grounding, device)?;
+            let base = if opts.no_base {
+                None
+            } else {
+                Some(diffusion_runner(layout, task, "dp")?)
+            };
+            let mut c = ResetController::new(name, nets, base);
+            c.max_primitives = opts.max_primitives;
+            c.score_every_step = opts.score_every_step;
+            Ok(Box::new(c))
+        }
+        other => diffusion_runner(layout, task, other),
+    }
+}
+
+/// Is `dir` a run with a checkpoint?
+pub fn has_run(dir: &Path) -> bool {
+    dir.join("latest").exists()
+}

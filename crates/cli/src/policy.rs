@@ -1,0 +1,403 @@
+//! `reset-il eval`, `reset-il rollout` and `reset-il policy bench`: every method through the
+//! one [`reset_policy::Policy`] interface, built by name from its trained runs
+//! ([`crate::methods`]).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Result};
+use clap::{Args, Subcommand};
+use reset_encoders::burn::tensor::Device;
+use reset_policy::eval::{evaluate, summarize};
+use reset_policy::harness::{observe, run_policy, RolloutEvent, RolloutOptions};
+use reset_policy::reset::Grounding;
+use reset_render::{draw_flow, save_gif, score_strip, Frame, GifFrames, Renderer};
+use reset_sim::protocol::scenarios;
+use reset_sim::{Embodiment, Episode, EpisodeSpec, ScenarioSet, Start, TaskId};
+use serde_json::json;
+
+use crate::methods::{build, check_method, BuildOptions, Layout};
+
+/// Where the trained runs are and how the ReSET controller is put together.
+#[derive(Args, Clone)]
+pub struct MethodArgs {
+    /// Method: reset, reset-naive, dp, dynamics-dp, flow-matching.
+    #[arg(long)]
+    method: String,
+    #[arg(long)]
+    task: String,
+    /// Trained runs (see `reset-il bench`; layout in the README).
+    #[arg(long, default_value = "out/runs")]
+    runs: PathBuf,
+    /// The default encoder's weights.
+    #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
+    encoder: PathBuf,
+    /// ReSET controllers only: stop at hand-over (no base policy), to measure the
+    /// rearrangement alone.
+    #[arg(long)]
+    no_base: bool,
+    /// ReSET only: where primitive positions come from (network: the reduction policy's
+    /// parameters; flow: the predicted flow's moved points through the camera model).
+    #[arg(long, default_value = "network")]
+    grounding: String,
+    /// At most this many primitives before hand-over (K).
+    #[arg(long, default_value_t = 3)]
+    max_primitives: usize,
+}
+
+impl MethodArgs {
+    fn parse(&self) -> Result<(TaskId, Layout, BuildOptions)> {
+        check_method(&self.method)?;
+        let task: TaskId = self.task.parse()?;
+        let layout = Layout {
+            runs: self.runs.clone(),
+            encoder: self.encoder.clone(),
+        };
+        let opts = BuildOptions {
+            no_base: self.no_base,
+            grounding: self.grounding.parse::<Grounding>()?,
+            max_primitives: self.max_primitives,
+            score_every_step: false,
+        };
+        Ok((task, layout, opts))
+    }
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    method: MethodArgs,
+    /// Which starts of the scenario set: id, ood or all.
+    #[arg(long, default_value = "ood")]
+    starts: String,
+    /// Scenario set: test (the paper's 15) or extended (100).
+    #[arg(long, default_value = "extended")]
+    set: String,
+    /// Evaluate only the first N scenarios of the selection.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Write every rollout (primitives, events, object poses) as JSON lines here.
+    #[arg(long)]
+    rollouts: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+/// The scenarios of `set` for `task` whose start is `starts` (id, ood, all).
+pub fn select_scenarios(task: TaskId, set: &str, starts: &str) -> Result<Vec<EpisodeSpec>> {
+    let set: ScenarioSet = set.parse()?;
+    let all = scenarios(task, set);
+    Ok(match starts {
+        "id" => all.into_iter().filter(|s| !s.start.is_ood()).collect(),
+        "ood" => all.into_iter().filter(|s| s.start.is_ood()).collect(),
+        "all" => all,
+        other => bail!("unknown --starts `{other}` (valid: id, ood, all)"),
+    })
+}
+
+pub fn run_eval(args: EvalArgs) -> Result<()> {
+    let (task, layout, opts) = args.method.parse()?;
+    let mut specs = select_scenarios(task, &args.set, &args.starts)?;
+    if let Some(n) = args.limit {
+        specs.truncate(n);
+    }
+    let device = Device::flex();
+    let mut policy = build(&args.method.method, task, &layout, opts, &device)?;
+    let t0 = Instant::now();
+    let pb = crate::progress_bar(
+        specs.len() as u64,
+        &format!("{} on {}", args.method.method, task.name()),
+    );
+    let rollouts = evaluate(policy.as_mut(), &specs, RolloutOptions::default(), |r| {
+        pb.set_message(format!(
+            "last: {}",
+            if r.success { "success" } else { "failure" }
+        ));
+        pb.inc(1);
+    })?;
+    pb.finish_and_clear();
+    if let Some(path) = &args.rollouts {
+        let mut text = String::new();
+        for r in &rollouts {
+            text.push_str(&serde_json::to_string(r)?);
+            text.push('\n');
+        }
+        reset_dataset::fsutil::atomic_bytes(path, text.as_bytes())?;
+    }
+    let summary = summarize(&args.method.method, task.name(), &rollouts);
+    let mut value = serde_json::to_value(&summary)?;
+    value["set"] = json!(args.set);
+    value["starts"] = json!(args.starts);
+    value["seconds"] = json!(t0.elapsed().as_secs_f64());
+    if args.json {
+        println!("{value}");
+    } else {
+        println!(
+            "{} on {} ({} {} starts): success {:.2} [{:.2}, {:.2}] of {}, anchor at hand-over {:.2}, {:.1} primitives per episode",
+            summary.method,
+            summary.task,
+            args.set,
+            args.starts,
+            summary.success,
+            summary.ci95[0],
+            summary.ci95[1],
+            summary.n,
+            summary.anchor_rate,
+            summary.mean_primitives
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct RolloutArgs {
+    #[command(flatten)]
+    method: MethodArgs,
+    /// Episode seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Start: `id` or one of the task's OOD variants (default: the first variant).
+    #[arg(long)]
+    start: Option<String>,
+    /// The animation to write.
+    #[arg(long)]
+    gif: PathBuf,
+    /// Also write a contact sheet (PNG) of the key frames: the start, each predicted flow, the
+    /// hand-over and the end.
+    #[arg(long)]
+    sheet: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+/// Run one episode and write its animation: the predicted flow over the frame before each
+/// primitive, the score over time in a strip below.
+pub fn run_rollout(args: RolloutArgs) -> Result<()> {
+    let (task, layout, mut opts) = args.method.parse()?;
+    opts.score_every_step = true;
+    let start = match &args.start {
+        Some(s) => Start::parse(task, s)?,
+        None => Start::Ood(task.task().variants()[0].to_string()),
+    };
+    let spec = EpisodeSpec {
+        task,
+        start,
+        seed: args.seed,
+    };
+    let device = Device::flex();
+    let mut policy = build(&args.method.method, task, &layout, opts, &device)?;
+    let mut ep = Episode::build(&spec, Embodiment::Robot)?;
+    let mut renderer = Renderer::new(224, 224);
+    // Frames with the events of the step at which they were shown.
+    let mut frames: Vec<(Frame, u64, Vec<RolloutEvent>)> = Vec::new();
+    let rollout = run_policy(
+        &mut ep,
+        policy.as_mut(),
+        RolloutOptions::default(),
+        |e, ev| frames.push((renderer.render(&e.scene), e.scene.steps(), ev.to_vec())),
+    )?;
+    let scores: Vec<(u64, f32)> = rollout
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            RolloutEvent::Score { step, score, .. } => Some((*step, *score)),
+            _ => None,
+        })
+        .collect();
+    let threshold = rollout
+        .events
+        .iter()
+        .find_map(|e| match e {
+            RolloutEvent::Score { threshold, .. } => Some(*threshold),
+            _ => None,
+        })
+        .unwrap_or(0.0);
+    let t_max = rollout.steps.max(1);
+    let mut out = Vec::with_capacity(frames.len() + 20);
+    let mut key = Vec::new();
+    for (frame, step, events) in &frames {
+        let mut f = frame.clone();
+        if let Some(RolloutEvent::Flow { dxy, grid, .. }) = events
+            .iter()
+            .find(|e| matches!(e, RolloutEvent::Flow { .. }))
+        {
+            // Hold the predicted flow for a second before the primitive runs.
+            let shown = draw_flow(&f, dxy, *grid, 2.0 * 224.0 / 60.0);
+            let shown = if scores.is_empty() {
+                shown
+            } else {
+                score_strip(&shown, &scores, threshold, t_max, *step, 48)
+            };
+            key.push(shown.clone());
+            out.extend(std::iter::repeat_n(shown, 10));
+        }
+        if !scores.is_empty() {
+            f = score_strip(&f, &scores, threshold, t_max, *step, 48);
+        }
+        if out.is_empty()
+            || events
+                .iter()
+                .any(|e| matches!(e, RolloutEvent::Handover { .. }))
+        {
+            key.push(f.clone());
+        }
+        out.push(f);
+    }
+    if let Some(last) = out.last().cloned() {
+        key.push(last.clone());
+        out.extend(std::iter::repeat_n(last, 10));
+    }
+    if let Some(path) = &args.sheet {
+        if let Some(sheet) = reset_render::contact_sheet(&key, key.len().min(4)) {
+            reset_render::save_png(path, &sheet)?;
+        }
+    }
+    save_gif(
+        &args.gif,
+        &GifFrames {
+            frames: &out,
+            fps: 10.0,
+        },
+    )?;
+    let value = json!({
+        "method": rollout.method,
+        "task": rollout.task,
+        "start": rollout.start,
+        "seed": rollout.seed,
+        "success": rollout.success,
+        "anchor_at_handover": rollout.anchor_at_handover,
+        "steps": rollout.steps,
+        "primitives": rollout.primitives,
+        "gif": args.gif.display().to_string(),
+    });
+    if args.json {
+        println!("{value}");
+    } else {
+        eprintln!("wrote {}", args.gif.display());
+        println!(
+            "{} on {} ({}, seed {}): {}, anchor at hand-over {}, {} primitives, {} steps",
+            rollout.method,
+            rollout.task,
+            rollout.start,
+            rollout.seed,
+            if rollout.success {
+                "success"
+            } else {
+                "failure"
+            },
+            rollout.anchor_at_handover,
+            rollout.primitives.len(),
+            rollout.steps
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct PolicyArgs {
+    #[command(subcommand)]
+    command: PolicyCommand,
+}
+
+#[derive(Subcommand)]
+enum PolicyCommand {
+    /// Time one decision of a method: for reset, score + flow + primitive on OOD starts; for
+    /// the Diffusion Policy types, one action chunk. Prints the median.
+    Bench {
+        #[command(flatten)]
+        method: MethodArgs,
+        /// Timed repetitions.
+        #[arg(long, default_value_t = 30)]
+        repeats: usize,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run_policy_command(args: PolicyArgs) -> Result<()> {
+    match args.command {
+        PolicyCommand::Bench {
+            method,
+            repeats,
+            json,
+        } => bench(&method, repeats.max(1), json),
+    }
+}
+
+fn bench(args: &MethodArgs, repeats: usize, json: bool) -> Result<()> {
+    let (task, layout, opts) = args.parse()?;
+    let device = Device::flex();
+    let specs = select_scenarios(task, "extended", "ood")?;
+    let mut renderer = Renderer::new(224, 224);
+    let observations: Vec<_> = specs
+        .iter()
+        .take(repeats)
+        .map(|s| Episode::build(s, Embodiment::Robot).map(|e| observe(&mut renderer, &e, 224)))
+        .collect::<std::result::Result<_, _>>()?;
+    let mut times = Vec::with_capacity(repeats);
+    let what = match args.method.as_str() {
+        "reset" | "reset-naive" => {
+            let nets = crate::methods::reset_networks(
+                &layout,
+                task,
+                args.method == "reset-naive",
+                opts.grounding,
+                &device,
+            )?;
+            let controller = reset_policy::reset::ResetController::new(&args.method, nets, None);
+            // One warm-up decision (allocations, caches).
+            controller.decide(&observations[0])?;
+            for i in 0..repeats {
+                let obs = &observations[i % observations.len()];
+                let t = Instant::now();
+                let (_, proposal) = controller.decide(obs)?;
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+                if proposal.is_none() {
+                    eprintln!("note: an OOD start scored below the threshold (no primitive timed)");
+                }
+            }
+            "score + flow + primitive"
+        }
+        _ => {
+            let mut policy = build(&args.method, task, &layout, opts, &device)?;
+            // Every `act` that samples a new chunk is timed: reset before each, so each call
+            // samples one.
+            for i in 0..=repeats {
+                let obs = &observations[i % observations.len()];
+                policy.reset(task.name(), obs.instruction);
+                let t = Instant::now();
+                policy.act(obs)?;
+                if i > 0 {
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            "one action chunk"
+        }
+    };
+    times.sort_by(f64::total_cmp);
+    let median = times[times.len() / 2];
+    let value = json!({
+        "method": args.method,
+        "task": task.name(),
+        "what": what,
+        "median_ms": median,
+        "min_ms": times[0],
+        "max_ms": times[times.len() - 1],
+        "repeats": times.len(),
+        "threads": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+    });
+    if json {
+        println!("{value}");
+    } else {
+        println!(
+            "{} on {}: {what} median {:.1} ms (min {:.1}, max {:.1}, {} runs)",
+            args.method,
+            task.name(),
+            median,
+            times[0],
+            times[times.len() - 1],
+            times.len()
+        );
+    }
+    Ok(())
+}

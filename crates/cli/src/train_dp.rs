@@ -1,0 +1,161 @@
+//! `reset-il train dp`: the Diffusion Policy (or its flow-matching twin) of one task, from its
+//! in-distribution demos (`DATA/TASK/demos_id`, optionally only the first N) plus any extra
+//! demo datasets (`--extra`, e.g. the Dynamics-DP recoveries). The loop, the data plumbing and
+//! the checkpoint live in `reset_policy::dp`; this file parses the arguments, draws the
+//! progress bar and writes `OUT/metrics.json` and `OUT/loss.png` like the other training
+//! commands.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use reset_models::diffusion_policy::{DiffusionPolicyConfig, Objective};
+use reset_policy::dp::{train_dp, DpTrainSettings};
+use reset_sim::TaskId;
+
+/// The network sizes to train.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Preset {
+    /// Sized for two CPU cores (the default).
+    Cpu,
+    /// Chi et al.'s horizons and UNet widths.
+    Chi,
+    /// The ReSET authors' horizons (To 4, Tp 12, Ta 8).
+    ResetPaper,
+}
+
+impl Preset {
+    fn config(self) -> DiffusionPolicyConfig {
+        match self {
+            Preset::Cpu => DiffusionPolicyConfig::cpu(),
+            Preset::Chi => DiffusionPolicyConfig::chi(),
+            Preset::ResetPaper => DiffusionPolicyConfig::reset_paper(),
+        }
+    }
+}
+
+/// Arguments of `reset-il train dp`.
+#[derive(Args, Debug)]
+pub struct DpArgs {
+    /// The task (its instructions select and index the episodes).
+    #[arg(long)]
+    pub task: String,
+    /// Data root written by `reset-il data gen` (TASK/demos_id).
+    #[arg(long, default_value = "out/data")]
+    pub data: PathBuf,
+    /// Run directory: checkpoints, metrics.jsonl, metrics.json, loss.png.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Optimiser steps (default: the trainer's).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Windows per batch.
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Peak learning rate (warm-up, then cosine decay).
+    #[arg(long)]
+    pub lr: Option<f64>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Train on the first N episodes of TASK/demos_id only (the data-efficiency sweep).
+    #[arg(long)]
+    pub demos: Option<usize>,
+    /// Extra demo datasets used whole (repeatable), e.g. recoveries for Dynamics-DP.
+    #[arg(long)]
+    pub extra: Vec<PathBuf>,
+    /// `ddpm` (Diffusion Policy) or `flow-matching` (π0's objective).
+    #[arg(long, default_value = "ddpm")]
+    pub objective: Objective,
+    /// Network sizes.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub preset: Preset,
+    /// Hold out the last N episodes for the action-error report.
+    #[arg(long, default_value_t = 0)]
+    pub held_out: usize,
+    /// Training device: `cpu` or `cuda[:N]`.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Print the report as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Train as `args` says; returns the report (also written to `OUT/metrics.json`).
+pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
+    let task: TaskId = args.task.parse()?;
+    let demos = args.data.join(task.name()).join("demos_id");
+    if !demos.is_dir() {
+        bail!(
+            "{}: no demos (run `reset-il data gen --out {}` first)",
+            demos.display(),
+            args.data.display()
+        );
+    }
+    let mut datasets = vec![demos.as_path()];
+    datasets.extend(args.extra.iter().map(PathBuf::as_path));
+    let defaults = DpTrainSettings::default();
+    let settings = DpTrainSettings {
+        task: Some(task),
+        steps: args.steps.unwrap_or(defaults.steps),
+        batch: args.batch.unwrap_or(defaults.batch),
+        lr: args.lr.unwrap_or(defaults.lr),
+        seed: args.seed,
+        max_demos: args.demos,
+        held_out: args.held_out,
+        objective: args.objective,
+        config: args.preset.config(),
+        device: args.device.parse()?,
+        ..defaults
+    };
+    let pb = crate::progress_bar(
+        settings.steps,
+        format!("training {}", args.objective.method_name()),
+    );
+    let report = train_dp(&datasets, &settings, &args.out, |_, loss| {
+        pb.set_message(format!("loss {loss:.4}"));
+        pb.inc(1);
+    })
+    .with_context(|| format!("training the Diffusion Policy of {}", task.name()))?;
+    pb.finish_and_clear();
+    let report = serde_json::to_value(&report)?;
+    reset_dataset::fsutil::atomic_bytes(
+        &args.out.join("metrics.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    plot_loss(&args.out)?;
+    Ok(report)
+}
+
+/// `OUT/loss.png` from `OUT/metrics.jsonl`.
+fn plot_loss(out: &std::path::Path) -> Result<()> {
+    let records = reset_nn::train::read_jsonl(&out.join("metrics.jsonl"))?;
+    let points: Vec<(f64, f64)> = records
+        .iter()
+        .filter_map(|r| Some((r["step"].as_f64()?, r["loss"].as_f64()?)))
+        .collect();
+    let curve = reset_nn::train::Curve {
+        label: "training loss".into(),
+        points,
+    };
+    let title = format!("{} — training loss", out.display());
+    reset_nn::train::plot_curves(&out.join("loss.png"), &title, &[curve], true, (800, 480))?;
+    Ok(())
+}
+
+/// The one-line summary printed without `--json`.
+pub fn summary_line(report: &serde_json::Value) -> String {
+    let num = |k: &str| report[k].as_f64().unwrap_or(f64::NAN);
+    let held = match report["held_out_action_mse"].as_f64() {
+        Some(v) => format!(", held-out action MSE {v:.4}"),
+        None => String::new(),
+    };
+    format!(
+        "{}: {} on {} episodes, final loss {:.4}, train action MSE {:.4}{held} ({:.0} s)",
+        report["task"].as_str().unwrap_or("?"),
+        report["method"].as_str().unwrap_or("dp"),
+        num("episodes"),
+        num("final_loss"),
+        num("train_action_mse"),
+        num("train_seconds"),
+    )
+}

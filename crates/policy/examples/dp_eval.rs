@@ -1,0 +1,94 @@
+//! Train (unless a checkpoint exists) and evaluate a Diffusion Policy on a task's ID starts
+//! of the extended protocol set — the measurement loop behind the DP figures in the report,
+//! until `reset-il eval` exists.
+//!
+//! ```text
+//! cargo run --release -p reset-policy --example dp_eval -- \
+//!     --task carrot_bowl --data out/data --out out/runs/dp-carrot [--steps 3000] [--batch 64]
+//!     [--lr 1e-3] [--objective ddpm|flow-matching] [--demos N] [--episodes 20] [--retrain]
+//! ```
+//!
+//! Prints one JSON object: the training report (if it trained), success over the episodes,
+//! and the chunk latency.
+
+use std::path::PathBuf;
+
+use reset_models::diffusion_policy::Objective;
+use reset_policy::dp::{bench_chunk, train_dp, DiffusionPolicyRunner, DpTrainSettings};
+use reset_policy::{run_policy, RolloutOptions};
+use reset_sim::protocol::{scenarios, ScenarioSet};
+use reset_sim::{Embodiment, Episode, TaskId};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let get = |k: &str| {
+        args.iter()
+            .position(|a| a == k)
+            .and_then(|i| args.get(i + 1).cloned())
+    };
+    let task: TaskId = get("--task").unwrap_or("carrot_bowl".into()).parse()?;
+    let data = PathBuf::from(get("--data").unwrap_or("out/data".into()));
+    let out = PathBuf::from(get("--out").unwrap_or("out/runs/dp-eval".into()));
+    let n_eval: usize = get("--episodes").map_or(Ok(20), |s| s.parse())?;
+    let mut settings = DpTrainSettings {
+        task: Some(task),
+        ..DpTrainSettings::default()
+    };
+    if let Some(s) = get("--steps") {
+        settings.steps = s.parse()?;
+    }
+    if let Some(s) = get("--batch") {
+        settings.batch = s.parse()?;
+    }
+    if let Some(s) = get("--lr") {
+        settings.lr = s.parse()?;
+    }
+    if let Some(s) = get("--demos") {
+        settings.max_demos = Some(s.parse()?);
+    }
+    if let Some(s) = get("--objective") {
+        settings.objective = s.parse::<Objective>()?;
+    }
+    if let Some(s) = get("--crop") {
+        settings.config.crop_size = s.parse()?;
+    }
+    let retrain = args.iter().any(|a| a == "--retrain");
+    let mut report = serde_json::Map::new();
+    if retrain || !out.join("latest").is_file() {
+        let demos = data.join(task.name()).join("demos_id");
+        let t = std::time::Instant::now();
+        let r = train_dp(&[demos.as_path()], &settings, &out, |step, loss| {
+            if step % 100 == 0 {
+                eprintln!(
+                    "step {step:5} loss {loss:.4} ({:.0} s)",
+                    t.elapsed().as_secs_f64()
+                );
+            }
+        })?;
+        report.insert("train".into(), serde_json::to_value(&r)?);
+    }
+    let device = burn::tensor::Device::flex();
+    let mut runner = DiffusionPolicyRunner::load(&out, &device)?.with_seed(0);
+    let specs = scenarios(task, ScenarioSet::Extended);
+    let id: Vec<_> = specs.iter().filter(|s| !s.start.is_ood()).take(n_eval).collect();
+    let mut successes = 0;
+    let mut steps = Vec::new();
+    for spec in &id {
+        let mut ep = Episode::build(spec, Embodiment::Robot)?;
+        let r = run_policy(&mut ep, &mut runner, RolloutOptions::default(), |_, _| {})?;
+        successes += r.success as usize;
+        steps.push(r.steps);
+        eprintln!("seed {:x}: success {} in {} steps", spec.seed, r.success, r.steps);
+    }
+    report.insert("episodes".into(), id.len().into());
+    report.insert("successes".into(), successes.into());
+    report.insert(
+        "success_rate".into(),
+        (successes as f64 / id.len().max(1) as f64).into(),
+    );
+    report.insert("steps".into(), serde_json::to_value(&steps)?);
+    let bench = bench_chunk(&mut runner, 30)?;
+    report.insert("chunk".into(), serde_json::to_value(&bench)?);
+    println!("{}", serde_json::Value::Object(report));
+    Ok(())
+}

@@ -1,0 +1,1059 @@
+//! Diffusion Policy as a [`Policy`]: training from LeRobot demo datasets ([`train_dp`]),
+//! acting from a checkpoint ([`DiffusionPolicyRunner`]), and timing one action chunk
+//! ([`bench_chunk`]). The network and its objectives live in
+//! [`reset_models::diffusion_policy`]; this file owns the data plumbing around it.
+//!
+//! ## Data
+//!
+//! Every episode's frames (`observation.images.top`, 224×224) are area-averaged to the
+//! config's `image_size` (96) once and kept as bytes; `observation.state` and `action`
+//! (`[x, y, θ, close, press]`) are min-max normalised to `[−1, 1]` with the training set's
+//! bounds ([`MinMax`], Chi's rule for constant dimensions), stored in the checkpoint's
+//! `state.json`. Training windows are Chi's: `pred_horizon` steps padded by
+//! `obs_horizon − 1` before and `act_horizon − 1` after the episode; the first `obs_horizon`
+//! steps are the observation, all `pred_horizon` actions the target. Each sample gets a random
+//! `crop_size` crop (the same for its whole history); inference crops the centre.
+//!
+//! ## Acting
+//!
+//! The runner keeps the last `obs_horizon` observations (the first one repeated at the start
+//! of an episode), samples a chunk when its queue is empty, and executes actions
+//! `obs_horizon − 1 .. obs_horizon − 1 + act_horizon` of it — the ones that start at the
+//! current step — one per call (receding horizon). Noise is drawn from a seeded generator, so
+//! a rollout is reproducible.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use reset_dataset::{windows, LeRobotDataset, MinMax, Window, WindowSpec};
+use reset_diffusion::SplitMix64;
+use reset_models::diffusion_policy::{DiffusionPolicy, DiffusionPolicyConfig, NoiseProcess, Objective};
+use reset_nn::train::{
+    adamw, dp_decay, load_weights, train_step, BatchSampler, Checkpointer, Ema, MetricsWriter,
+    WarmupCosine,
+};
+use reset_nn::{DeviceSpec, Init};
+use reset_sim::{Action, TaskId};
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+
+use crate::policy::{Command, Observation, Policy};
+use crate::{PolicyError, Result};
+
+/// The camera the policy sees.
+pub const CAMERA: &str = "observation.images.top";
+/// Format tag of the policy state stored in checkpoints.
+pub const STATE_FORMAT: &str = "reset-dp-1";
+
+fn config_err(m: impl Into<String>) -> PolicyError {
+    PolicyError::Config(m.into())
+}
+
+fn file_err(path: &Path, m: impl Into<String>) -> PolicyError {
+    PolicyError::File {
+        path: path.to_path_buf(),
+        message: m.into(),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Images
+
+/// Area-average (box-filter) resize of a row-major RGB image `w × h` to `out × out`: every
+/// output pixel is the mean of the source area it covers, fractional pixels weighted by their
+/// coverage (OpenCV's `INTER_AREA`). The same function prepares training frames and live
+/// observations, so both see identical pixels.
+pub fn resize_area(rgb: &[u8], w: usize, h: usize, out: usize) -> Result<Vec<u8>> {
+    if w == 0 || h == 0 || out == 0 || rgb.len() != w * h * 3 {
+        return Err(config_err(format!(
+            "image of {} bytes is not {w}×{h} RGB (or the target size {out} is 0)",
+            rgb.len()
+        )));
+    }
+    // Per output index: (source index, weight) with weights summing to 1.
+    let taps = |n_in: usize| -> Vec<Vec<(usize, f32)>> {
+        let s = n_in as f64 / out as f64;
+        (0..out)
+            .map(|i| {
+                let (a, b) = (i as f64 * s, (i + 1) as f64 * s);
+                let mut v = Vec::new();
+                let mut j = a.floor() as usize;
+                while (j as f64) < b && j < n_in {
+                    let lo = a.max(j as f64);
+                    let hi = b.min((j + 1) as f64);
+                    if hi > lo {
+                        v.push((j, ((hi - lo) / s) as f32));
+                    }
+                    j += 1;
+                }
+                v
+            })
+            .collect()
+    };
+    let (tx, ty) = (taps(w), taps(h));
+    // Horizontal pass: h × out × 3.
+    let mut mid = vec![0f32; h * out * 3];
+    for y in 0..h {
+        for (xo, t) in tx.iter().enumerate() {
+            let mut acc = [0f32; 3];
+            for &(xi, wt) in t {
+                let p = (y * w + xi) * 3;
+                for c in 0..3 {
+                    acc[c] += wt * rgb[p + c] as f32;
+                }
+            }
+            mid[(y * out + xo) * 3..(y * out + xo) * 3 + 3].copy_from_slice(&acc);
+        }
+    }
+    let mut res = vec![0u8; out * out * 3];
+    for (yo, t) in ty.iter().enumerate() {
+        for xo in 0..out {
+            let mut acc = [0f32; 3];
+            for &(yi, wt) in t {
+                let p = (yi * out + xo) * 3;
+                for c in 0..3 {
+                    acc[c] += wt * mid[p + c];
+                }
+            }
+            for c in 0..3 {
+                res[(yo * out + xo) * 3 + c] = acc[c].round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+    Ok(res)
+}
+
+/// Append the `crop × crop` window at `(ox, oy)` of a square HWC image of side `size`, as
+/// CHW floats in `[0, 1]`.
+fn push_crop(dst: &mut Vec<f32>, img: &[u8], size: usize, crop: usize, ox: usize, oy: usize) {
+    for c in 0..3 {
+        for y in 0..crop {
+            let row = (oy + y) * size;
+            for x in 0..crop {
+                dst.push(img[(row + ox + x) * 3 + c] as f32 * (1.0 / 255.0));
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Demonstrations
+
+/// One demonstration in memory.
+struct Demo {
+    /// Resized frames, `image_size² · 3` bytes each.
+    frames: Vec<Vec<u8>>,
+    /// `[len · S]` raw state.
+    state: Vec<f32>,
+    /// `[len · A]` raw actions.
+    action: Vec<f32>,
+    /// Index into the task's instructions.
+    instruction: usize,
+}
+
+/// Read the demos of `datasets` that belong to `task` (all of the first `limit` episodes of the
+/// first dataset when `limit` is given; every episode of the others).
+fn read_demos(
+    datasets: &[&Path],
+    task: TaskId,
+    limit: Option<usize>,
+    image_size: usize,
+    dims: (usize, usize),
+) -> Result<(Vec<Demo>, usize)> {
+    let instructions = task.task().instructions();
+    let mut demos = Vec::new();
+    let mut skipped = 0;
+    for (d, path) in datasets.iter().enumerate() {
+        let ds = LeRobotDataset::open(path)?;
+        let info = ds.info.feature(&path.join("meta/info.json"), CAMERA)?;
+        let (h, w) = match info.shape.as_slice() {
+            [h, w, 3] => (*h, *w),
+            s => {
+                return Err(file_err(
+                    path,
+                    format!("camera {CAMERA} has shape {s:?}, expected [H, W, 3]"),
+                ))
+            }
+        };
+        let n = match (d, limit) {
+            (0, Some(l)) => l.min(ds.num_episodes()),
+            _ => ds.num_episodes(),
+        };
+        for k in 0..n {
+            let rows = ds.episode(k)?;
+            let Some(instruction) = instructions.iter().position(|t| *t == rows.task) else {
+                skipped += 1;
+                continue;
+            };
+            let col = |key: &str, width: usize| -> Result<Vec<f32>> {
+                let c = rows.get(key).and_then(|c| c.f32()).ok_or_else(|| {
+                    file_err(path, format!("episode {k}: no float column `{key}`"))
+                })?;
+                if c.len() != rows.len() * width {
+                    return Err(file_err(
+                        path,
+                        format!(
+                            "episode {k}: `{key}` has {} values for {} rows, expected width {width}",
+                            c.len(),
+                            rows.len()
+                        ),
+                    ));
+                }
+                if let Some(bad) = c.iter().position(|v| !v.is_finite()) {
+                    return Err(file_err(
+                        path,
+                        format!("episode {k}: `{key}` value {bad} is not finite"),
+                    ));
+                }
+                Ok(c.to_vec())
+            };
+            let state = col("observation.state", dims.0)?;
+            let action = col("action", dims.1)?;
+            let frames = ds
+                .frames(k, CAMERA)?
+                .iter()
+                .map(|f| resize_area(f, w, h, image_size))
+                .collect::<Result<Vec<_>>>()
+                .map_err(|e| file_err(path, format!("episode {k}: {e}")))?;
+            if frames.len() != rows.len() {
+                return Err(file_err(
+                    path,
+                    format!(
+                        "episode {k}: {} frames for {} rows",
+                        frames.len(),
+                        rows.len()
+                    ),
+                ));
+            }
+            if rows.is_empty() {
+                continue;
+            }
+            demos.push(Demo {
+                frames,
+                state,
+                action,
+                instruction,
+            });
+        }
+    }
+    Ok((demos, skipped))
+}
+
+fn min_max(values: impl Iterator<Item = f32>, width: usize) -> Result<MinMax> {
+    let (mut lo, mut hi) = (vec![f64::INFINITY; width], vec![f64::NEG_INFINITY; width]);
+    for (i, v) in values.enumerate() {
+        lo[i % width] = lo[i % width].min(v as f64);
+        hi[i % width] = hi[i % width].max(v as f64);
+    }
+    MinMax::new(&lo, &hi).map_err(|e| config_err(e.to_string()))
+}
+
+/// Tensors of a batch of windows.
+struct Batch {
+    images: Tensor<5>,
+    state: Tensor<3>,
+    actions: Tensor<3>,
+    instruction: Option<Tensor<1, Int>>,
+}
+
+struct Normalizers<'a> {
+    state: &'a MinMax,
+    action: &'a MinMax,
+}
+
+/// Assemble the windows `ws` into tensors; `crop_at(sample)` gives each sample's crop origin.
+fn make_batch(
+    demos: &[Demo],
+    ws: &[Window],
+    c: &DiffusionPolicyConfig,
+    norm: &Normalizers,
+    mut crop_at: impl FnMut() -> (usize, usize),
+    device: &Device,
+) -> Batch {
+    let (to, tp, s, a) = (c.obs_horizon, c.pred_horizon, c.state_dim, c.action_dim);
+    let (size, crop) = (c.image_size, c.crop_size);
+    let b = ws.len();
+    let mut img = Vec::with_capacity(b * to * 3 * crop * crop);
+    let mut st = Vec::with_capacity(b * to * s);
+    let mut act = Vec::with_capacity(b * tp * a);
+    let mut ids = Vec::with_capacity(b);
+    for w in ws {
+        let d = &demos[w.episode];
+        let (ox, oy) = crop_at();
+        for i in 0..to {
+            let k = w.step(i);
+            push_crop(&mut img, &d.frames[k], size, crop, ox, oy);
+            st.extend_from_slice(&d.state[k * s..(k + 1) * s]);
+        }
+        act.extend(reset_dataset::gather(&d.action, a, w, tp));
+        ids.push(d.instruction as i64);
+    }
+    norm.state.normalize(&mut st);
+    norm.action.normalize(&mut act);
+    Batch {
+        images: Tensor::from_data(TensorData::new(img, [b, to, 3, crop, crop]), device),
+        state: Tensor::from_data(TensorData::new(st, [b, to, s]), device),
+        actions: Tensor::from_data(TensorData::new(act, [b, tp, a]), device),
+        instruction: (c.n_instructions > 0)
+            .then(|| Tensor::from_data(TensorData::new(ids, [b]), device)),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Training
+
+/// How to train (the network's sizes are in `config`).
+#[derive(Debug, Clone)]
+pub struct DpTrainSettings {
+    /// The task whose instructions select (and index) the episodes; `None`: the task of the
+    /// first episode.
+    pub task: Option<TaskId>,
+    /// Optimiser steps.
+    pub steps: u64,
+    /// Windows per batch.
+    pub batch: usize,
+    /// Peak learning rate (linear warm-up, cosine decay to 0).
+    pub lr: f64,
+    /// Warm-up steps (clamped to a tenth of `steps`).
+    pub warmup: u64,
+    /// AdamW weight decay.
+    pub weight_decay: f32,
+    /// Global gradient-norm clip (`None`: no clipping, as Chi).
+    pub max_grad_norm: Option<f64>,
+    /// Seed of the parameters, batches, crops and noise.
+    pub seed: u64,
+    /// Use only the first N episodes of the first dataset (the data-efficiency sweep).
+    pub max_demos: Option<usize>,
+    /// Episodes (the last ones read) held out for the action-error report; 0: none.
+    pub held_out: usize,
+    /// The objective (overrides `config.objective`).
+    pub objective: Objective,
+    /// The network.
+    pub config: DiffusionPolicyConfig,
+    /// Training device.
+    pub device: DeviceSpec,
+    /// Write an intermediate checkpoint every this many steps (the last step always gets one).
+    pub checkpoint_every: Option<u64>,
+}
+
+impl Default for DpTrainSettings {
+    fn default() -> Self {
+        Self {
+            task: None,
+            steps: 3000,
+            batch: 64,
+            lr: 1e-3,
+            warmup: 200,
+            weight_decay: 1e-6,
+            max_grad_norm: None,
+            seed: 0,
+            max_demos: None,
+            held_out: 0,
+            objective: Objective::Ddpm,
+            config: DiffusionPolicyConfig::cpu(),
+            device: DeviceSpec::Cpu,
+            checkpoint_every: None,
+        }
+    }
+}
+
+/// What a training run did.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DpTrainReport {
+    /// `dp` or `flow-matching`.
+    pub method: String,
+    pub task: String,
+    /// Training episodes (after the task filter, without the held-out ones).
+    pub episodes: usize,
+    /// Episodes skipped because their instruction is not the task's.
+    pub skipped_episodes: usize,
+    pub held_out_episodes: usize,
+    pub frames: usize,
+    pub windows: usize,
+    pub steps: u64,
+    pub batch: usize,
+    pub lr: f64,
+    pub train_seconds: f64,
+    /// Mean loss of the last tenth of the steps.
+    pub final_loss: f64,
+    /// MSE (normalised units) of the executed part of sampled chunks against the demos, on up
+    /// to 64 training windows, with the EMA weights.
+    pub train_action_mse: f64,
+    /// The same on the held-out episodes, if any.
+    pub held_out_action_mse: Option<f64>,
+    /// The final checkpoint directory.
+    pub checkpoint: PathBuf,
+    pub config: DiffusionPolicyConfig,
+}
+
+/// The policy's data-derived state, saved in the checkpoint's `state.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct PolicyState {
+    format: String,
+    task: String,
+    instructions: Vec<String>,
+    state_norm: MinMax,
+    action_norm: MinMax,
+    episodes: usize,
+}
+
+/// Mean squared error of the executed action slice of chunks sampled for `ws` (batched).
+fn action_mse(
+    model: &DiffusionPolicy,
+    process: &NoiseProcess,
+    demos: &[Demo],
+    ws: &[Window],
+    c: &DiffusionPolicyConfig,
+    norm: &Normalizers,
+    seed: u64,
+    device: &Device,
+) -> f64 {
+    if ws.is_empty() {
+        return f64::NAN;
+    }
+    let centre = ((c.image_size - c.crop_size) / 2, (c.image_size - c.crop_size) / 2);
+    let batch = make_batch(demos, ws, c, norm, || centre, device);
+    let cond = model.encode(batch.images, batch.state, batch.instruction);
+    let (b, tp, a) = (ws.len(), c.pred_horizon, c.action_dim);
+    let noise: Vec<f32> = SplitMix64::new(seed).gaussian_vec(b * tp * a);
+    let noise = Tensor::<3>::from_data(TensorData::new(noise, [b, tp, a]), device);
+    let pred = model.sample(process, cond, noise);
+    let start = c.obs_horizon - 1;
+    let d = (pred.narrow(1, start, c.act_horizon) - batch.actions.narrow(1, start, c.act_horizon))
+        .powf_scalar(2.0)
+        .mean();
+    d.into_scalar::<f32>() as f64
+}
+
+/// Up to `n` windows spread evenly over `ws`.
+fn spread(ws: &[Window], n: usize) -> Vec<Window> {
+    if ws.len() <= n {
+        return ws.to_vec();
+    }
+    (0..n).map(|i| ws[i * ws.len() / n]).collect()
+}
+
+/// Train a Diffusion Policy (or its flow-matching twin) on the episodes of `datasets` and
+/// write `out_dir/ckpt-N/` (weights, EMA weights — the ones used to act —, optimizer,
+/// `state.json` with the config and normalisation) and `out_dir/metrics.jsonl`.
+/// `progress(step, loss)` is called after every step.
+pub fn train_dp(
+    datasets: &[&Path],
+    settings: &DpTrainSettings,
+    out_dir: &Path,
+    mut progress: impl FnMut(u64, f64),
+) -> Result<DpTrainReport> {
+    let t0 = Instant::now();
+    let mut config = settings.config.clone();
+    config.objective = settings.objective;
+    if datasets.is_empty() {
+        return Err(config_err("no dataset given"));
+    }
+    if settings.steps == 0 || settings.batch == 0 {
+        return Err(config_err("steps and batch must be at least 1"));
+    }
+    let task = match settings.task {
+        Some(t) => t,
+        None => infer_task(datasets[0])?,
+    };
+    let instructions = task.task().instructions();
+    config.n_instructions = if instructions.len() > 1 {
+        instructions.len()
+    } else {
+        0
+    };
+    config.validate().map_err(|e| config_err(e.to_string()))?;
+    let process = config.process().map_err(|e| config_err(e.to_string()))?;
+
+    let (mut demos, skipped) = read_demos(
+        datasets,
+        task,
+        settings.max_demos,
+        config.image_size,
+        (config.state_dim, config.action_dim),
+    )?;
+    if demos.len() <= settings.held_out {
+        return Err(config_err(format!(
+            "{} episode(s) of task {} in {} — need more than the {} held out",
+            demos.len(),
+            task.name(),
+            datasets
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            settings.held_out
+        )));
+    }
+    let held = demos.split_off(demos.len() - settings.held_out);
+    let (s, a) = (config.state_dim, config.action_dim);
+    let state_norm = min_max(demos.iter().flat_map(|d| d.state.iter().copied()), s)?;
+    let action_norm = min_max(demos.iter().flat_map(|d| d.action.iter().copied()), a)?;
+    let norm = Normalizers {
+        state: &state_norm,
+        action: &action_norm,
+    };
+    let spec = WindowSpec::diffusion_policy(
+        config.obs_horizon,
+        config.pred_horizon,
+        config.act_horizon,
+    )
+    .map_err(|e| config_err(e.to_string()))?;
+    let lengths: Vec<usize> = demos.iter().map(|d| d.frames.len()).collect();
+    let all = windows(&lengths, &spec);
+    let held_windows = windows(
+        &held.iter().map(|d| d.frames.len()).collect::<Vec<_>>(),
+        &spec,
+    );
+    if all.is_empty() {
+        return Err(config_err("the episodes are too short for a single window"));
+    }
+
+    let device = settings
+        .device
+        .train_device()
+        .map_err(|e| config_err(e.to_string()))?;
+    let mut model = config.init(&mut Init::new(&device, settings.seed));
+    let mut ema = Ema::new(&model);
+    let mut optim = adamw(settings.weight_decay);
+    let schedule = WarmupCosine::new(
+        settings.lr,
+        settings.warmup.min(settings.steps / 10),
+        settings.steps,
+    );
+    let sampler = BatchSampler::new(all.len(), settings.batch, settings.seed);
+    let mut rng = SplitMix64::new(settings.seed ^ 0xD1FF_0510_C0DE);
+    std::fs::create_dir_all(out_dir)
+        .map_err(|e| file_err(out_dir, format!("cannot create the run directory: {e}")))?;
+    let mut metrics = MetricsWriter::create(&out_dir.join("metrics.jsonl"))?;
+    let config_json =
+        serde_json::to_value(&config).map_err(|e| config_err(format!("config: {e}")))?;
+    let pstate = PolicyState {
+        format: STATE_FORMAT.into(),
+        task: task.name().into(),
+        instructions: instructions.iter().map(|s| s.to_string()).collect(),
+        state_norm: state_norm.clone(),
+        action_norm: action_norm.clone(),
+        episodes: demos.len(),
+    };
+    let state_json = serde_json::to_value(&pstate).map_err(|e| config_err(e.to_string()))?;
+    let checkpointer = Checkpointer::new(out_dir);
+    let margin = config.image_size - config.crop_size;
+    let len = config.pred_horizon * config.action_dim;
+    let mut losses = Vec::with_capacity(settings.steps as usize);
+    let mut last_ckpt = None;
+    for step in 0..settings.steps {
+        let ws: Vec<Window> = sampler.batch(step).iter().map(|&i| all[i]).collect();
+        let batch = make_batch(
+            &demos,
+            &ws,
+            &config,
+            &norm,
+            || (rng.below(margin + 1), rng.below(margin + 1)),
+            &device,
+        );
+        let draw = process.draw(&mut rng, ws.len(), len);
+        let cond = model.encode(batch.images, batch.state, batch.instruction);
+        let loss = model.loss(&process, cond, batch.actions, &draw);
+        let (next, stats) = train_step(
+            model,
+            &mut optim,
+            loss,
+            schedule.lr(step),
+            settings.max_grad_norm,
+            step,
+        )
+        .map_err(|e| match e {
+            reset_nn::train::TrainError::NonFinite { .. } => PolicyError::NonFinite(e.to_string()),
+            e => e.into(),
+        })?;
+        model = next;
+        ema.update(&model, dp_decay(step, 0.75, 0.0, 0.9999));
+        losses.push(stats.loss);
+        metrics.write(&json!({
+            "step": step, "loss": stats.loss, "lr": stats.lr, "grad_norm": stats.grad_norm
+        }))?;
+        progress(step, stats.loss);
+        let done = step + 1;
+        let periodic = settings
+            .checkpoint_every
+            .is_some_and(|k| k > 0 && done % k == 0);
+        if periodic || done == settings.steps {
+            let st = merge(&state_json, t0.elapsed().as_secs_f64());
+            last_ckpt = Some(checkpointer.save(
+                done,
+                &model.valid(),
+                &optim,
+                Some(&ema.model),
+                &config_json,
+                &st,
+            )?);
+        }
+    }
+    let train_seconds = t0.elapsed().as_secs_f64();
+    let tail = (losses.len() / 10).max(1);
+    let final_loss = losses[losses.len() - tail..].iter().sum::<f64>() / tail as f64;
+    // The EMA copy already lives on the plain (inference) device.
+    let eval_dev = settings
+        .device
+        .device()
+        .map_err(|e| config_err(e.to_string()))?;
+    let eval_model = ema.model.clone();
+    let train_action_mse = action_mse(
+        &eval_model,
+        &process,
+        &demos,
+        &spread(&all, 64),
+        &config,
+        &norm,
+        settings.seed,
+        &eval_dev,
+    );
+    let held_out_action_mse = (!held.is_empty()).then(|| {
+        action_mse(
+            &eval_model,
+            &process,
+            &held,
+            &spread(&held_windows, 64),
+            &config,
+            &norm,
+            settings.seed,
+            &eval_dev,
+        )
+    });
+    Ok(DpTrainReport {
+        method: config.objective.method_name().into(),
+        task: task.name().into(),
+        episodes: demos.len(),
+        skipped_episodes: skipped,
+        held_out_episodes: held.len(),
+        frames: lengths.iter().sum(),
+        windows: all.len(),
+        steps: settings.steps,
+        batch: settings.batch,
+        lr: settings.lr,
+        train_seconds,
+        final_loss,
+        train_action_mse,
+        held_out_action_mse,
+        checkpoint: last_ckpt.unwrap_or_else(|| out_dir.join(Checkpointer::name(settings.steps))),
+        config,
+    })
+}
+
+fn merge(state: &Value, train_seconds: f64) -> Value {
+    let mut s = state.clone();
+    if let Some(o) = s.as_object_mut() {
+        o.insert("train_seconds".into(), json!(train_seconds));
+    }
+    s
+}
+
+/// The task whose instructions contain the first episode's.
+fn infer_task(dataset: &Path) -> Result<TaskId> {
+    let ds = LeRobotDataset::open(dataset)?;
+    let rows = ds.episode(0)?;
+    TaskId::ALL
+        .into_iter()
+        .find(|t| t.task().instructions().contains(&rows.task.as_str()))
+        .ok_or_else(|| {
+            file_err(
+                dataset,
+                format!(
+                    "episode 0's instruction {:?} is no task's; name the task",
+                    rows.task
+                ),
+            )
+        })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Acting
+
+/// A trained Diffusion Policy acting through the [`Policy`] interface (see the module docs).
+pub struct DiffusionPolicyRunner {
+    model: DiffusionPolicy,
+    process: NoiseProcess,
+    config: DiffusionPolicyConfig,
+    state_norm: MinMax,
+    action_norm: MinMax,
+    /// The task it was trained for (`None`: any, e.g. an untrained benchmark model).
+    task: Option<String>,
+    device: Device,
+    /// Newest last: (CHW crop in [0, 1], normalised state).
+    history: VecDeque<(Vec<f32>, Vec<f32>)>,
+    queue: VecDeque<[f32; 5]>,
+    instruction: usize,
+    seed: u64,
+    rng: SplitMix64,
+    episodes: u64,
+}
+
+/// Resolve a run directory (with `latest`) or a checkpoint directory (with `state.json`).
+fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
+    if path.join("state.json").is_file() {
+        return Ok(path.to_path_buf());
+    }
+    if path.join("latest").is_file() {
+        if let Some(p) = Checkpointer::new(path).latest()? {
+            if p.join("state.json").is_file() {
+                return Ok(p);
+            }
+            return Err(file_err(
+                &p.join("state.json"),
+                "named by `latest` but missing (incomplete or deleted checkpoint)",
+            ));
+        }
+    }
+    Err(file_err(
+        path,
+        "no Diffusion Policy checkpoint here (neither a `latest` file nor a `state.json`); \
+         train one with `reset-il train dp`",
+    ))
+}
+
+impl DiffusionPolicyRunner {
+    /// Load the EMA weights of the checkpoint at `checkpoint` (a run directory, whose `latest`
+    /// names the checkpoint, or a `ckpt-N` directory) onto `device`. Fails naming the file for
+    /// a missing, corrupt or mismatched checkpoint.
+    pub fn load(checkpoint: &Path, device: &Device) -> Result<Self> {
+        let dir = resolve_checkpoint(checkpoint)?;
+        let info = Checkpointer::read_state(&dir)?;
+        let state_path = dir.join("state.json");
+        let config: DiffusionPolicyConfig = serde_json::from_value(info.config.clone())
+            .map_err(|e| {
+                file_err(
+                    &state_path,
+                    format!("`config` is not a Diffusion Policy config: {e}"),
+                )
+            })?;
+        config
+            .validate()
+            .map_err(|e| file_err(&state_path, e.to_string()))?;
+        let pstate: PolicyState = serde_json::from_value(info.state.clone()).map_err(|e| {
+            file_err(
+                &state_path,
+                format!("`state` is not a Diffusion Policy state: {e}"),
+            )
+        })?;
+        if pstate.format != STATE_FORMAT {
+            return Err(file_err(
+                &state_path,
+                format!(
+                    "state format {:?}, this build reads {STATE_FORMAT:?}",
+                    pstate.format
+                ),
+            ));
+        }
+        if pstate.state_norm.width() != config.state_dim
+            || pstate.action_norm.width() != config.action_dim
+        {
+            return Err(file_err(
+                &state_path,
+                format!(
+                    "normalisation widths {}/{} do not match the config's state {} / action {}",
+                    pstate.state_norm.width(),
+                    pstate.action_norm.width(),
+                    config.state_dim,
+                    config.action_dim
+                ),
+            ));
+        }
+        let weights = ["ema.safetensors", "model.safetensors"]
+            .iter()
+            .map(|f| dir.join(f))
+            .find(|p| p.is_file())
+            .ok_or_else(|| file_err(&dir.join("ema.safetensors"), "missing (no weights)"))?;
+        let mut model = config.init(&mut Init::new(device, 0));
+        load_weights(&weights, &mut model, Some(&info.config))?;
+        let process = config
+            .process()
+            .map_err(|e| file_err(&state_path, e.to_string()))?;
+        Ok(Self::from_parts(
+            model,
+            process,
+            config,
+            (pstate.state_norm, pstate.action_norm),
+            Some(pstate.task),
+            device,
+        ))
+    }
+
+    /// An untrained runner (identity normalisation) of `config`, for timing.
+    pub fn untrained(config: &DiffusionPolicyConfig, device: &Device, seed: u64) -> Result<Self> {
+        config.validate().map_err(|e| config_err(e.to_string()))?;
+        let process = config.process().map_err(|e| config_err(e.to_string()))?;
+        let model = config.init(&mut Init::new(device, seed));
+        let id = |w: usize| MinMax::new(&vec![-1.0; w], &vec![1.0; w]);
+        let norms = (
+            id(config.state_dim).map_err(|e| config_err(e.to_string()))?,
+            id(config.action_dim).map_err(|e| config_err(e.to_string()))?,
+        );
+        Ok(Self::from_parts(
+            model,
+            process,
+            config.clone(),
+            norms,
+            None,
+            device,
+        ))
+    }
+
+    fn from_parts(
+        model: DiffusionPolicy,
+        process: NoiseProcess,
+        config: DiffusionPolicyConfig,
+        (state_norm, action_norm): (MinMax, MinMax),
+        task: Option<String>,
+        device: &Device,
+    ) -> Self {
+        Self {
+            model,
+            process,
+            config,
+            state_norm,
+            action_norm,
+            task,
+            device: device.clone(),
+            history: VecDeque::new(),
+            queue: VecDeque::new(),
+            instruction: 0,
+            seed: 0,
+            rng: SplitMix64::new(0),
+            episodes: 0,
+        }
+    }
+
+    /// Seed of the sampling noise (episode `k` after this call uses `seed + k`).
+    pub fn with_seed(mut self, seed: u64) -> Self {
+        self.seed = seed;
+        self.rng = SplitMix64::new(seed);
+        self
+    }
+
+    /// The network's configuration.
+    pub fn config(&self) -> &DiffusionPolicyConfig {
+        &self.config
+    }
+
+    /// The task it was trained for.
+    pub fn task(&self) -> Option<&str> {
+        self.task.as_deref()
+    }
+
+    /// Preprocess an observation: resize, centre crop, normalise the state.
+    fn observe(&self, obs: &Observation) -> Result<(Vec<f32>, Vec<f32>)> {
+        let (w, h) = (obs.width as usize, obs.height as usize);
+        let c = &self.config;
+        let small = resize_area(&obs.rgb, w, h, c.image_size)?;
+        let m = (c.image_size - c.crop_size) / 2;
+        let mut img = Vec::with_capacity(3 * c.crop_size * c.crop_size);
+        push_crop(&mut img, &small, c.image_size, c.crop_size, m, m);
+        if obs.state.len() != c.state_dim {
+            return Err(config_err(format!(
+                "observation state has {} values, the policy was trained on {}",
+                obs.state.len(),
+                c.state_dim
+            )));
+        }
+        let mut st = obs.state.to_vec();
+        self.state_norm.normalize(&mut st);
+        Ok((img, st))
+    }
+
+    /// Sample one chunk from the current history: `[Tp][A]` denormalised actions.
+    fn sample_chunk(&mut self) -> Result<Vec<[f32; 5]>> {
+        let c = &self.config;
+        let (to, tp, a, crop) = (c.obs_horizon, c.pred_horizon, c.action_dim, c.crop_size);
+        let mut img = Vec::with_capacity(to * 3 * crop * crop);
+        let mut st = Vec::with_capacity(to * c.state_dim);
+        for (i, s) in &self.history {
+            img.extend_from_slice(i);
+            st.extend_from_slice(s);
+        }
+        let dev = &self.device;
+        let images = Tensor::<5>::from_data(TensorData::new(img, [1, to, 3, crop, crop]), dev);
+        let state = Tensor::<3>::from_data(TensorData::new(st, [1, to, c.state_dim]), dev);
+        let ids = (c.n_instructions > 0).then(|| {
+            Tensor::<1, Int>::from_data(TensorData::new(vec![self.instruction as i64], [1]), dev)
+        });
+        let cond = self.model.encode(images, state, ids);
+        let noise: Vec<f32> = self.rng.gaussian_vec(tp * a);
+        let noise = Tensor::<3>::from_data(TensorData::new(noise, [1, tp, a]), dev);
+        let mut out = self
+            .model
+            .sample(&self.process, cond, noise)
+            .into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| PolicyError::NonFinite(format!("reading the sampled actions: {e:?}")))?;
+        if let Some(i) = out.iter().position(|v| !v.is_finite()) {
+            return Err(PolicyError::NonFinite(format!(
+                "sampled action value {i} is {} (diverged or mismatched weights)",
+                out[i]
+            )));
+        }
+        self.action_norm.denormalize(&mut out);
+        if a != Action::DIM {
+            return Err(config_err(format!(
+                "the policy predicts {a}-dimensional actions, the robot takes {}",
+                Action::DIM
+            )));
+        }
+        Ok(out
+            .chunks_exact(a)
+            .map(|r| [r[0], r[1], r[2], r[3], r[4]])
+            .collect())
+    }
+
+    /// Push an observation into the history (filling it on the first one of an episode).
+    fn push(&mut self, obs: &Observation) -> Result<()> {
+        let item = self.observe(obs)?;
+        let to = self.config.obs_horizon;
+        if self.history.is_empty() {
+            for _ in 1..to {
+                self.history.push_back(item.clone());
+            }
+        }
+        self.history.push_back(item);
+        while self.history.len() > to {
+            self.history.pop_front();
+        }
+        Ok(())
+    }
+}
+
+impl Policy for DiffusionPolicyRunner {
+    fn name(&self) -> &str {
+        self.config.objective.method_name()
+    }
+
+    fn reset(&mut self, _task: &str, instruction: usize) {
+        self.history.clear();
+        self.queue.clear();
+        self.instruction = instruction;
+        self.rng = SplitMix64::new(self.seed.wrapping_add(self.episodes));
+        self.episodes += 1;
+    }
+
+    fn act(&mut self, obs: &Observation) -> Result<Command> {
+        if let Some(t) = &self.task {
+            if *t != obs.task {
+                return Err(config_err(format!(
+                    "this Diffusion Policy was trained for task {t}, asked to act in {}",
+                    obs.task
+                )));
+            }
+        }
+        let n = self.config.n_instructions;
+        if n > 0 && obs.instruction >= n {
+            return Err(config_err(format!(
+                "instruction {} out of range: the policy knows {n}",
+                obs.instruction
+            )));
+        }
+        self.instruction = obs.instruction;
+        self.push(obs)?;
+        if self.queue.is_empty() {
+            let chunk = self.sample_chunk()?;
+            let start = self.config.obs_horizon - 1;
+            self.queue
+                .extend(chunk[start..start + self.config.act_horizon].iter().copied());
+        }
+        let a = self
+            .queue
+            .pop_front()
+            .ok_or_else(|| config_err("empty action chunk"))?;
+        Ok(Command::Action(Action::from_slice(&a)?))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Timing
+
+/// The latency of one action chunk.
+#[derive(Debug, Clone, Serialize)]
+pub struct ChunkBench {
+    /// `dp` or `flow-matching`.
+    pub method: String,
+    /// Median milliseconds of one chunk: resize + crop of the frame, encoding the history,
+    /// `inference_steps` denoising steps, denormalisation.
+    pub median_ms: f64,
+    pub min_ms: f64,
+    pub max_ms: f64,
+    pub repeats: usize,
+    pub inference_steps: usize,
+}
+
+/// Time `repeats` chunks (after two warm-up chunks) of `runner` on a synthetic 224×224
+/// observation.
+pub fn bench_chunk(runner: &mut DiffusionPolicyRunner, repeats: usize) -> Result<ChunkBench> {
+    let size = 224u32;
+    let mut rgb = vec![0u8; (size * size * 3) as usize];
+    let mut r = SplitMix64::new(1);
+    for p in rgb.iter_mut() {
+        *p = r.below(256) as u8;
+    }
+    let obs = Observation {
+        rgb,
+        width: size,
+        height: size,
+        state: [0.0, -0.1, 0.2, 0.0, 0.0],
+        instruction: 0,
+        task: runner.task.clone().unwrap_or_default(),
+        step: 0,
+    };
+    runner.reset(&obs.task, 0);
+    let repeats = repeats.max(1);
+    let mut ms = Vec::with_capacity(repeats);
+    for i in 0..repeats + 2 {
+        let t = Instant::now();
+        runner.push(&obs)?;
+        let chunk = runner.sample_chunk()?;
+        std::hint::black_box(chunk);
+        if i >= 2 {
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    ms.sort_by(f64::total_cmp);
+    Ok(ChunkBench {
+        method: runner.name().to_string(),
+        median_ms: ms[ms.len() / 2],
+        min_ms: ms[0],
+        max_ms: ms[ms.len() - 1],
+        repeats,
+        inference_steps: runner.config.inference_steps,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn area_resize_averages_and_keeps_constants() {
+        // A constant image stays constant at any ratio.
+        let img = vec![77u8; 224 * 224 * 3];
+        let out = resize_area(&img, 224, 224, 96).unwrap();
+        assert_eq!(out.len(), 96 * 96 * 3);
+        assert!(out.iter().all(|&v| v == 77));
+        // 4×4 → 2×2 is the mean of each 2×2 block.
+        let mut img = vec![0u8; 4 * 4 * 3];
+        for y in 0..4 {
+            for x in 0..4 {
+                img[(y * 4 + x) * 3] = (10 * (y * 4 + x)) as u8;
+            }
+        }
+        let out = resize_area(&img, 4, 4, 2).unwrap();
+        assert_eq!(out[0], 25); // (0 + 10 + 40 + 50) / 4
+        assert_eq!(out[3], 45); // (20 + 30 + 60 + 70) / 4
+        // 3 → 2: the middle pixel is shared half and half.
+        let row = [0u8, 0, 0, 90, 0, 0, 180, 0, 0];
+        let out = resize_area(&[row, row, row].concat(), 3, 3, 2).unwrap();
+        assert_eq!(out[0], 30); // (0·1 + 90·0.5) / 1.5
+        assert_eq!(out[3], 150); // (90·0.5 + 180·1) / 1.5
+        assert!(resize_area(&[0u8; 5], 2, 2, 1).is_err());
+    }
+}

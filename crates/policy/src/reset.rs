@@ -1,0 +1,571 @@
+//! The rearrange-then-act controller (paper Figure 3): score the observation; while the score
+//! is above the task's threshold Ĉ (at most K times, default 3), propose a primitive, execute
+//! it, observe again; then hand over to the base policy.
+//!
+//! Two proposers share the loop:
+//! - ReSET: the flow generator `g` predicts how a person would move the objects (the 20×20
+//!   query grid's relative flow) and the reduction policy `π′` maps that flow (+ image) to a
+//!   primitive;
+//! - ReSET-Naive: one network maps the image to a primitive directly.
+//!
+//! Positions: the networks predict primitive positions on the table (metres). With
+//! [`Grounding::Flow`] the ReSET proposer instead grounds them in the predicted flow: the
+//! points the flow moves are mapped from pixels to the table through the camera model, the
+//! start is where they are, the end where the flow carries them; the reduction policy still
+//! chooses the class and the rotation. Which is better is measured, not assumed (see the
+//! README).
+
+use std::path::Path;
+use std::str::FromStr;
+
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use reset_encoders::cnn::SimCnnEncoder;
+use reset_encoders::{frames_from_rgb8, Encoder};
+use reset_models::flow_generator::{FlowGenerator, FlowGeneratorConfig};
+use reset_models::naive::{NaiveConfig, NaivePolicy};
+use reset_models::reduction::{ReductionConfig, ReductionOutput, ReductionPolicy};
+use reset_models::score::{ScoreConfig, ScoreNet};
+use reset_nn::Init;
+use reset_render::Camera;
+use reset_sim::{Primitive, PrimitiveClass, TaskId};
+
+use crate::checkpoint::load_model;
+use crate::error::{PolicyError, Result};
+use crate::harness::RolloutEvent;
+use crate::policy::{Command, Observation, Policy};
+
+/// Where the ReSET proposer takes primitive positions from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Grounding {
+    /// The reduction policy's predicted parameters, as the paper.
+    Network,
+    /// The predicted flow's moved points, through the camera model.
+    Flow,
+}
+
+impl FromStr for Grounding {
+    type Err = PolicyError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "network" => Ok(Self::Network),
+            "flow" => Ok(Self::Flow),
+            _ => Err(PolicyError::Config(format!(
+                "unknown grounding `{s}` (valid: network, flow)"
+            ))),
+        }
+    }
+}
+
+/// Pixels a point must travel in the predicted flow to count as moved (2 cm at 224 px).
+const MOVED_PX: f32 = 2.0 * 224.0 / 60.0;
+
+/// How primitives are proposed.
+pub enum Proposer {
+    Flow {
+        generator: FlowGenerator,
+        /// The instruction texts the generator was trained with (empty: unconditioned).
+        instructions: Vec<String>,
+        reduction: ReductionPolicy,
+        grounding: Grounding,
+    },
+    Naive(NaivePolicy),
+}
+
+/// The trained networks of one task.
+pub struct ResetNetworks {
+    pub task: TaskId,
+    pub encoder: SimCnnEncoder,
+    pub score: ScoreNet,
+    /// Ĉ: the scene is ready when the score is at or below it.
+    pub threshold: f32,
+    pub proposer: Proposer,
+    device: Device,
+}
+
+/// A primitive proposal with what led to it.
+#[derive(Debug, Clone)]
+pub struct Proposal {
+    pub primitive: Primitive,
+    /// The predicted flow `[T][400]` (px), for the ReSET proposer.
+    pub flow: Option<Vec<Vec<[f32; 2]>>>,
+}
+
+fn no_instruction(task: TaskId, text: &str) -> PolicyError {
+    PolicyError::Config(format!(
+        "{}: the flow generator was not trained on the instruction `{text}`",
+        task.name()
+    ))
+}
+
+impl ResetNetworks {
+    /// Load the score network of `score_dir`, the encoder at `encoder_path` and a proposer.
+    pub fn load(
+        task: TaskId,
+        encoder_path: &Path,
+        score_dir: &Path,
+        proposer: ProposerPaths<'_>,
+        device: &Device,
+    ) -> Result<Self> {
+        let encoder = SimCnnEncoder::load(encoder_path, device).map_err(|e| PolicyError::File {
+            path: encoder_path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let (score, _, info) = load_model(score_dir, "score network", |c: &ScoreConfig| {
+            c.init(&mut Init::new(device, 0))
+        })?;
+        let threshold = info.state["threshold"]
+            .as_f64()
+            .ok_or_else(|| PolicyError::File {
+                path: score_dir.to_path_buf(),
+                message: "the score checkpoint stores no threshold".into(),
+            })? as f32;
+        check_task(score_dir, &info.state, task)?;
+        check_encoder(score_dir, &info.state, &encoder)?;
+        let proposer = match proposer {
+            ProposerPaths::Flow {
+                flow_dir,
+                reduction_dir,
+                grounding,
+            } => {
+                let (generator, _, finfo) =
+                    load_model(flow_dir, "flow generator", |c: &FlowGeneratorConfig| {
+                        c.init(&mut Init::new(device, 0))
+                    })?;
+                check_task(flow_dir, &finfo.state, task)?;
+                check_encoder(flow_dir, &finfo.state, &encoder)?;
+                let instructions: Vec<String> = finfo.state["instructions"]
+                    .as_array()
+                    .map(|a| {
+                        a.iter()
+                            .filter_map(|v| v.as_str().map(str::to_string))
+                            .collect()
+                    })
+                    .unwrap_or_default();
+                let (reduction, _, rinfo) =
+                    load_model(reduction_dir, "reduction policy", |c: &ReductionConfig| {
+                        c.init(&mut Init::new(device, 0))
+                    })?;
+                check_encoder(reduction_dir, &rinfo.state, &encoder)?;
+                let conditioned = instructions.len() > 1;
+                Proposer::Flow {
+                    generator,
+                    instructions: if conditioned {
+                        instructions
+                    } else {
+                        Vec::new()
+                    },
+                    reduction,
+                    grounding,
+                }
+            }
+            ProposerPaths::Naive { naive_dir } => {
+                let (net, _, ninfo) = load_model(naive_dir, "ReSET-Naive", |c: &NaiveConfig| {
+                    c.init(&mut Init::new(device, 0))
+                })?;
+                check_task(naive_dir, &ninfo.state, task)?;
+                check_encoder(naive_dir, &ninfo.state, &encoder)?;
+                Proposer::Naive(net)
+            }
+        };
+        Ok(Self {
+            task,
+            encoder,
+            score,
+            threshold,
+            proposer,
+            device: device.clone(),
+        })
+    }
+
+    /// The encoder's patch grid of one observation: `[1, 20, 20, C]`.
+    pub fn encode(&self, obs: &Observation) -> Result<Tensor<4>> {
+        let bad = |e: reset_encoders::EncoderError| PolicyError::Config(e.to_string());
+        let frames = frames_from_rgb8(
+            &obs.rgb,
+            1,
+            obs.height as usize,
+            obs.width as usize,
+            &self.device,
+        )
+        .map_err(bad)?;
+        self.encoder.encode(frames).map_err(bad)
+    }
+
+    /// The scene score of a patch grid.
+    pub fn score(&self, grid: Tensor<4>) -> Result<f32> {
+        let v = first(self.score.forward(grid).into_data().try_to_vec::<f32>())?;
+        finite(v, "scene score")
+    }
+
+    /// Propose the next primitive for the scene of `grid` (observation `obs`).
+    pub fn propose(&self, grid: Tensor<4>, obs: &Observation) -> Result<Proposal> {
+        match &self.proposer {
+            Proposer::Naive(net) => {
+                let out = net.forward(grid);
+                Ok(Proposal {
+                    primitive: decode(out)?,
+                    flow: None,
+                })
+            }
+            Proposer::Flow {
+                generator,
+                instructions,
+                reduction,
+                grounding,
+            } => {
+                let ids = if instructions.is_empty() {
+                    None
+                } else {
+                    let text = self
+                        .task
+                        .task()
+                        .instructions()
+                        .get(obs.instruction)
+                        .copied()
+                        .unwrap_or("");
+                    let id = instructions
+                        .iter()
+                        .position(|t| t == text)
+                        .ok_or_else(|| no_instruction(self.task, text))?;
+                    Some(Tensor::<1, Int>::from_data(
+                        TensorData::new(vec![id as i64], [1]),
+                        &self.device,
+                    ))
+                };
+                let flow = generator.forward(grid.clone(), ids); // [1, T, N, 2]
+                let [_, t, n, _] = flow.dims();
+                let values =
+                    flow.clone().into_data().try_to_vec::<f32>().map_err(|e| {
+                        PolicyError::NonFinite(format!("flow generator output: {e:?}"))
+                    })?;
+                if values.iter().any(|v| !v.is_finite()) {
+                    return Err(PolicyError::NonFinite(
+                        "the flow generator produced a non-finite flow".into(),
+                    ));
+                }
+                let dxy: Vec<Vec<[f32; 2]>> = (0..t)
+                    .map(|s| {
+                        (0..n)
+                            .map(|p| {
+                                let o = (s * n + p) * 2;
+                                [values[o], values[o + 1]]
+                            })
+                            .collect()
+                    })
+                    .collect();
+                let keep = Tensor::<1>::ones([1], &self.device);
+                let mut primitive = decode(reduction.forward(flow, grid, keep))?;
+                if *grounding == Grounding::Flow {
+                    primitive = ground_in_flow(primitive, &dxy, obs.width, obs.height);
+                }
+                Ok(Proposal {
+                    primitive,
+                    flow: Some(dxy),
+                })
+            }
+        }
+    }
+}
+
+/// Which networks propose primitives, by run directory.
+pub enum ProposerPaths<'a> {
+    Flow {
+        flow_dir: &'a Path,
+        reduction_dir: &'a Path,
+        grounding: Grounding,
+    },
+    Naive {
+        naive_dir: &'a Path,
+    },
+}
+
+fn check_task(dir: &Path, state: &serde_json::Value, task: TaskId) -> Result<()> {
+    match state["task"].as_str() {
+        Some(t) if t != task.name() => Err(PolicyError::File {
+            path: dir.to_path_buf(),
+            message: format!("trained for task {t}, not {}", task.name()),
+        }),
+        _ => Ok(()),
+    }
+}
+
+fn check_encoder(dir: &Path, state: &serde_json::Value, encoder: &SimCnnEncoder) -> Result<()> {
+    match state["encoder_weights"].as_str() {
+        Some(h) if h != encoder.weight_hash() => Err(PolicyError::File {
+            path: dir.to_path_buf(),
+            message: format!(
+                "trained on encoder weights {h}, but the encoder given has {} (retrain, or pass the encoder it was trained with)",
+                encoder.weight_hash()
+            ),
+        }),
+        _ => Ok(()),
+    }
+}
+
+fn first(v: std::result::Result<Vec<f32>, burn::tensor::DataError>) -> Result<f32> {
+    v.ok()
+        .and_then(|v| v.first().copied())
+        .ok_or_else(|| PolicyError::NonFinite("empty network output".into()))
+}
+
+fn finite(v: f32, what: &str) -> Result<f32> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(PolicyError::NonFinite(format!("non-finite {what}")))
+    }
+}
+
+/// Class logits + normalised parameters of a batch of one → a primitive in table units.
+fn decode(out: ReductionOutput) -> Result<Primitive> {
+    let logits = out
+        .logits
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap_or_default();
+    let params = out
+        .params
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap_or_default();
+    if logits.len() != 3
+        || params.len() != 5
+        || logits.iter().chain(&params).any(|v| !v.is_finite())
+    {
+        return Err(PolicyError::NonFinite(
+            "the primitive network produced a non-finite or mis-shaped output".into(),
+        ));
+    }
+    let class = (0..3)
+        .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
+        .unwrap_or(0);
+    let mut p = [0.0f32; 5];
+    p.copy_from_slice(&params);
+    Ok(Primitive::from_params(
+        PrimitiveClass::ALL[class],
+        ReductionPolicy::denormalize_params(p),
+    ))
+}
+
+/// Replace a primitive's positions by the predicted flow's: the start is the centroid of the
+/// moved points, the end that centroid carried by their mean total displacement (mapped to the
+/// table through the camera model). The class and the rotation stay the network's. When the
+/// flow moves nothing, the primitive is unchanged.
+pub fn ground_in_flow(
+    primitive: Primitive,
+    dxy: &[Vec<[f32; 2]>],
+    width: u32,
+    height: u32,
+) -> Primitive {
+    let n = dxy.first().map_or(0, Vec::len);
+    let grid = (n as f64).sqrt().round() as usize;
+    if grid * grid != n || n == 0 {
+        return primitive;
+    }
+    let camera = Camera::new(width, height);
+    let total: Vec<[f32; 2]> = (0..n)
+        .map(|p| {
+            dxy.iter()
+                .fold([0.0, 0.0], |a, step| [a[0] + step[p][0], a[1] + step[p][1]])
+        })
+        .collect();
+    let moved: Vec<usize> = (0..n)
+        .filter(|&p| total[p][0].hypot(total[p][1]) > MOVED_PX)
+        .collect();
+    if moved.is_empty() {
+        return primitive;
+    }
+    // Grid query pixel of point p (row-major, cell centres), as reset_tracks::grid_queries.
+    let (cw, ch) = (width as f32 / grid as f32, height as f32 / grid as f32);
+    let query = |p: usize| {
+        [
+            ((p % grid) as f32 + 0.5) * cw,
+            ((p / grid) as f32 + 0.5) * ch,
+        ]
+    };
+    let k = moved.len() as f32;
+    let (mut su, mut sv, mut du, mut dv) = (0.0, 0.0, 0.0, 0.0);
+    for &p in &moved {
+        let q = query(p);
+        su += q[0];
+        sv += q[1];
+        du += total[p][0];
+        dv += total[p][1];
+    }
+    let (u0, v0) = (su / k, sv / k);
+    let (x0, y0) = camera.pixel_to_world(u0, v0);
+    let (x1, y1) = camera.pixel_to_world(u0 + du / k, v0 + dv / k);
+    match primitive {
+        Primitive::PickPlace { theta, .. } => Primitive::PickPlace {
+            pick: [x0, y0],
+            place: [x1, y1],
+            theta,
+        },
+        Primitive::PushPull { .. } => Primitive::PushPull {
+            start: [x0, y0],
+            end: [x1, y1],
+        },
+        Primitive::Rotate { delta, .. } => Primitive::Rotate {
+            at: [x0, y0],
+            delta,
+        },
+    }
+}
+
+/// Where the controller is in an episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Rearrange,
+    Base,
+}
+
+/// The controller: ReSET (or ReSET-Naive) in front of a base policy.
+pub struct ResetController {
+    name: String,
+    nets: ResetNetworks,
+    base: Option<Box<dyn Policy>>,
+    /// At most this many primitives per episode (K).
+    pub max_primitives: usize,
+    /// Keep scoring every observation after hand-over (for plots; costs one encode per step).
+    pub score_every_step: bool,
+    phase: Phase,
+    done: usize,
+    events: Vec<RolloutEvent>,
+}
+
+impl ResetController {
+    /// `name` is the method name (`reset`, `reset-naive`); `base` runs after hand-over (`None`:
+    /// the episode ends there, which measures the rearrangement alone).
+    pub fn new(name: &str, nets: ResetNetworks, base: Option<Box<dyn Policy>>) -> Self {
+        Self {
+            name: name.to_string(),
+            nets,
+            base,
+            max_primitives: 3,
+            score_every_step: false,
+            phase: Phase::Rearrange,
+            done: 0,
+            events: Vec::new(),
+        }
+    }
+
+    pub fn networks(&self) -> &ResetNetworks {
+        &self.nets
+    }
+
+    /// One controller decision (score, and if needed flow + primitive) on `obs`, without
+    /// changing the controller's state: what `policy bench` times.
+    pub fn decide(&self, obs: &Observation) -> Result<(f32, Option<Proposal>)> {
+        let grid = self.nets.encode(obs)?;
+        let score = self.nets.score(grid.clone())?;
+        if score <= self.nets.threshold {
+            return Ok((score, None));
+        }
+        Ok((score, Some(self.nets.propose(grid, obs)?)))
+    }
+}
+
+impl Policy for ResetController {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn reset(&mut self, task: &str, instruction: usize) {
+        self.phase = Phase::Rearrange;
+        self.done = 0;
+        self.events.clear();
+        if let Some(base) = self.base.as_mut() {
+            base.reset(task, instruction);
+        }
+    }
+
+    fn act(&mut self, obs: &Observation) -> Result<Command> {
+        if obs.task != self.nets.task.name() {
+            return Err(PolicyError::Config(format!(
+                "the {} networks were given an episode of task {}",
+                self.nets.task.name(),
+                obs.task
+            )));
+        }
+        if self.phase == Phase::Rearrange {
+            let grid = self.nets.encode(obs)?;
+            let score = self.nets.score(grid.clone())?;
+            self.events.push(RolloutEvent::Score {
+                step: obs.step,
+                score,
+                threshold: self.nets.threshold,
+            });
+            if score > self.nets.threshold && self.done < self.max_primitives {
+                let proposal = self.nets.propose(grid, obs)?;
+                if let Some(dxy) = proposal.flow {
+                    self.events.push(RolloutEvent::Flow {
+                        step: obs.step,
+                        grid: 20,
+                        dxy,
+                    });
+                }
+                self.events.push(RolloutEvent::Primitive {
+                    step: obs.step,
+                    primitive: proposal.primitive,
+                });
+                self.done += 1;
+                return Ok(Command::Primitive(proposal.primitive));
+            }
+            self.phase = Phase::Base;
+            self.events.push(RolloutEvent::Handover { step: obs.step });
+        } else if self.score_every_step {
+            let score = self.nets.score(self.nets.encode(obs)?)?;
+            self.events.push(RolloutEvent::Score {
+                step: obs.step,
+                score,
+                threshold: self.nets.threshold,
+            });
+        }
+        match self.base.as_mut() {
+            Some(base) => {
+                let command = base.act(obs)?;
+                self.events.extend(base.drain_events());
+                Ok(command)
+            }
+            None => Ok(Command::Done),
+        }
+    }
+
+    fn drain_events(&mut self) -> Vec<RolloutEvent> {
+        std::mem::take(&mut self.events)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flow_grounding_maps_moved_points_through_the_camera() {
+        // A 2×2 grid on a 224 image: point 3 (bottom right, query pixel (168, 168)) moves
+        // 28 px right in total over two steps; the others stay.
+        let mut step = vec![[0.0f32; 2]; 4];
+        step[3] = [14.0, 0.0];
+        let dxy = vec![step.clone(), step];
+        let p = Primitive::PushPull {
+            start: [0.0, 0.0],
+            end: [0.0, 0.0],
+        };
+        let camera = Camera::new(224, 224);
+        match ground_in_flow(p, &dxy, 224, 224) {
+            Primitive::PushPull { start, end } => {
+                let (x0, y0) = camera.pixel_to_world(168.0, 168.0);
+                let (x1, y1) = camera.pixel_to_world(196.0, 168.0);
+                assert!((start[0] - x0).abs() < 1e-6 && (start[1] - y0).abs() < 1e-6);
+                assert!((end[0] - x1).abs() < 1e-6 && (end[1] - y1).abs() < 1e-6);
+                // 28 px on the 0.6 m, 224 px table is 7.5 cm.
+                assert!(((end[0] - start[0]).abs() - 0.075).abs() < 1e-4);
+            }
+            other => panic!("class changed: {other:?}"),
+        }
+        // Nothing moves: unchanged.
+        let still = vec![vec![[0.5f32, 0.0]; 4]; 2];
+        assert_eq!(ground_in_flow(p, &still, 224, 224), p);
+    }
+}

@@ -1,0 +1,194 @@
+//! Diffusion Policy end to end on a tiny generated dataset: train a few steps (DDPM and flow
+//! matching), save, load, act through `run_policy`, time a chunk; and the errors a user meets
+//! with a missing, corrupt or mismatched checkpoint.
+
+use std::path::{Path, PathBuf};
+
+use burn::tensor::Device;
+use reset_datagen::{generate_task_source, Source};
+use reset_models::diffusion_policy::{DiffusionPolicyConfig, Objective};
+use reset_policy::dp::{bench_chunk, train_dp, DiffusionPolicyRunner, DpTrainSettings};
+use reset_policy::{run_policy, Policy, PolicyError, RolloutOptions};
+use reset_sim::protocol::{scenarios, ScenarioSet};
+use reset_sim::{Embodiment, Episode, TaskId};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("reset-dp-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A small network: trains and samples in milliseconds.
+fn tiny() -> DiffusionPolicyConfig {
+    DiffusionPolicyConfig {
+        image_size: 32,
+        crop_size: 28,
+        cnn_channels: 8,
+        keypoints: 4,
+        step_embed_dim: 16,
+        down_dims: vec![16, 32],
+        pred_horizon: 8,
+        act_horizon: 4,
+        inference_steps: 4,
+        ..DiffusionPolicyConfig::cpu()
+    }
+}
+
+fn settings(objective: Objective) -> DpTrainSettings {
+    DpTrainSettings {
+        task: Some(TaskId::CarrotBowl),
+        steps: 3,
+        batch: 4,
+        objective,
+        config: tiny(),
+        held_out: 1,
+        ..DpTrainSettings::default()
+    }
+}
+
+fn demos(root: &Path) -> PathBuf {
+    generate_task_source(root, Source::DemosId, TaskId::CarrotBowl, 3, 0, || {})
+        .expect("generate demos")
+        .path
+}
+
+fn expect_file_error(e: PolicyError, file: &str) -> String {
+    let msg = e.to_string();
+    assert!(msg.contains(file), "error should name {file}: {msg}");
+    msg
+}
+
+#[test]
+fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
+    let root = tmp("e2e");
+    let data = demos(&root.join("data"));
+    let dev = Device::flex();
+    let spec = scenarios(TaskId::CarrotBowl, ScenarioSet::Extended)
+        .into_iter()
+        .find(|s| !s.start.is_ood())
+        .expect("an ID scenario");
+
+    for (objective, name) in [(Objective::Ddpm, "dp"), (Objective::FlowMatching, "flow-matching")] {
+        let out = root.join(name);
+        let mut seen = Vec::new();
+        let report = train_dp(&[data.as_path()], &settings(objective), &out, |step, loss| {
+            seen.push((step, loss))
+        })
+        .expect("train");
+        assert_eq!(seen.len(), 3, "progress once per step");
+        assert!(seen.iter().all(|(_, l)| l.is_finite()));
+        assert_eq!((report.episodes, report.held_out_episodes), (2, 1));
+        assert_eq!(report.method, name);
+        assert!(report.held_out_action_mse.is_some_and(f64::is_finite));
+        assert!(report.train_seconds > 0.0 && report.steps == 3);
+        assert!(out.join("latest").is_file() && out.join("metrics.jsonl").is_file());
+        assert!(report.checkpoint.join("ema.safetensors").is_file());
+
+        // Load from the run directory (via `latest`) and from the checkpoint itself.
+        let mut runner = DiffusionPolicyRunner::load(&out, &dev).expect("load run dir");
+        DiffusionPolicyRunner::load(&report.checkpoint, &dev).expect("load ckpt dir");
+        assert_eq!(runner.name(), name);
+        assert_eq!(runner.task(), Some("carrot_bowl"));
+        let mut ep = Episode::build(&spec, Embodiment::Robot).expect("episode");
+        let opts = RolloutOptions {
+            max_steps: Some(6),
+            ..RolloutOptions::default()
+        };
+        let r = run_policy(&mut ep, &mut runner, opts, |_, _| {}).expect("rollout");
+        assert!(r.steps <= 6 && r.method == name);
+        // Same seed, same episode: the same actions (sampling is seeded per episode).
+        let replay = |runner: DiffusionPolicyRunner| {
+            let mut runner = runner.with_seed(5);
+            let mut ep = Episode::build(&spec, Embodiment::Robot).expect("episode");
+            run_policy(&mut ep, &mut runner, opts, |_, _| {}).expect("rollout");
+            ep.scene.hand().pose
+        };
+        let a = replay(DiffusionPolicyRunner::load(&out, &dev).expect("load"));
+        let b = replay(DiffusionPolicyRunner::load(&out, &dev).expect("load"));
+        assert_eq!((a.x, a.y, a.theta), (b.x, b.y, b.theta));
+        let bench = bench_chunk(&mut runner, 2).expect("bench");
+        assert!(bench.median_ms > 0.0 && bench.inference_steps == 4);
+    }
+
+    // A directory with no checkpoint.
+    let e = DiffusionPolicyRunner::load(&root.join("nothing-here"), &dev).err();
+    expect_file_error(e.expect("missing run dir fails"), "nothing-here");
+
+    let ckpt = DiffusionPolicyRunner::load(&root.join("dp"), &dev)
+        .map(|_| ())
+        .and_then(|_| {
+            let latest = std::fs::read_to_string(root.join("dp/latest")).expect("latest");
+            Ok(root.join("dp").join(latest.trim()))
+        })
+        .expect("checkpoint dir");
+    let bad = root.join("bad");
+    let copy = |to: &Path| {
+        std::fs::create_dir_all(to).expect("mkdir");
+        for f in ["ema.safetensors", "model.safetensors", "state.json"] {
+            std::fs::copy(ckpt.join(f), to.join(f)).expect("copy");
+        }
+    };
+
+    // Truncated weights.
+    copy(&bad);
+    let w = std::fs::read(bad.join("ema.safetensors")).expect("read");
+    std::fs::write(bad.join("ema.safetensors"), &w[..w.len() / 2]).expect("truncate");
+    let msg = expect_file_error(
+        DiffusionPolicyRunner::load(&bad, &dev).err().expect("corrupt fails"),
+        "ema.safetensors",
+    );
+    assert!(msg.contains("truncated") || msg.contains("corrupt"), "{msg}");
+
+    // A corrupt state.json.
+    copy(&bad);
+    std::fs::write(bad.join("state.json"), b"{ not json").expect("write");
+    expect_file_error(
+        DiffusionPolicyRunner::load(&bad, &dev).err().expect("bad json fails"),
+        "state.json",
+    );
+
+    // A config that does not match the weights (another UNet width).
+    copy(&bad);
+    let text = std::fs::read_to_string(bad.join("state.json")).expect("read");
+    let mut v: serde_json::Value = serde_json::from_str(&text).expect("json");
+    v["config"]["down_dims"] = serde_json::json!([16, 48]);
+    std::fs::write(bad.join("state.json"), v.to_string()).expect("write");
+    let msg = expect_file_error(
+        DiffusionPolicyRunner::load(&bad, &dev).err().expect("mismatch fails"),
+        "ema.safetensors",
+    );
+    assert!(msg.contains("config") || msg.contains("shape"), "{msg}");
+
+    // A config that is not a Diffusion Policy config at all.
+    copy(&bad);
+    v["config"] = serde_json::json!({"d_model": 64});
+    std::fs::write(bad.join("state.json"), v.to_string()).expect("write");
+    expect_file_error(
+        DiffusionPolicyRunner::load(&bad, &dev).err().expect("foreign config fails"),
+        "state.json",
+    );
+
+    // Missing weights.
+    copy(&bad);
+    std::fs::remove_file(bad.join("ema.safetensors")).expect("rm");
+    std::fs::remove_file(bad.join("model.safetensors")).expect("rm");
+    expect_file_error(
+        DiffusionPolicyRunner::load(&bad, &dev).err().expect("no weights fails"),
+        "ema.safetensors",
+    );
+
+    // Training on a task none of whose episodes are in the data.
+    let e = train_dp(
+        &[data.as_path()],
+        &DpTrainSettings {
+            task: Some(TaskId::Serve),
+            ..settings(Objective::Ddpm)
+        },
+        &root.join("wrong-task"),
+        |_, _| {},
+    )
+    .err()
+    .expect("no serve episodes");
+    assert!(e.to_string().contains("serve"), "{e}");
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -1,0 +1,179 @@
+//! Dihedral augmentation of (frame, flow) pairs: the eight symmetries of the square (flips and
+//! quarter turns) applied to a top-down frame and, consistently, to the flow of its query
+//! grid. A top-down table has no preferred direction, so a rearrangement seen mirrored or
+//! turned is another plausible rearrangement: with 20 human videos per task (the paper's
+//! budget), the eight views are what lets a flow generator learn "which object moves where"
+//! instead of memorising the videos.
+//!
+//! A symmetry is a transpose (swap the two axes) followed by optional flips of each axis. On
+//! pixel or cell indices `(col, row)` of an `S`-sided square: transpose `(c, r) → (r, c)`,
+//! flip-x `c → S − 1 − c`, flip-y `r → S − 1 − r`; on a displacement `(dx, dy)` the same
+//! without the offset.
+
+use crate::flow::Flow;
+
+/// One of the eight symmetries of the square.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Dihedral {
+    pub transpose: bool,
+    pub flip_x: bool,
+    pub flip_y: bool,
+}
+
+impl Dihedral {
+    pub const IDENTITY: Dihedral = Dihedral {
+        transpose: false,
+        flip_x: false,
+        flip_y: false,
+    };
+
+    /// All eight, the identity first.
+    pub fn all() -> [Dihedral; 8] {
+        let mut out = [Self::IDENTITY; 8];
+        for (i, d) in out.iter_mut().enumerate() {
+            *d = Dihedral {
+                transpose: i & 4 != 0,
+                flip_x: i & 1 != 0,
+                flip_y: i & 2 != 0,
+            };
+        }
+        out
+    }
+
+    /// A short stable name (`t0x1y0`), for cache keys.
+    pub fn name(&self) -> String {
+        format!(
+            "t{}x{}y{}",
+            u8::from(self.transpose),
+            u8::from(self.flip_x),
+            u8::from(self.flip_y)
+        )
+    }
+
+    /// Where index `(col, row)` of an `side`-sided square goes.
+    pub fn map_index(&self, col: usize, row: usize, side: usize) -> (usize, usize) {
+        let (mut c, mut r) = if self.transpose {
+            (row, col)
+        } else {
+            (col, row)
+        };
+        if self.flip_x {
+            c = side - 1 - c;
+        }
+        if self.flip_y {
+            r = side - 1 - r;
+        }
+        (c, r)
+    }
+
+    /// The image of a displacement `[dx, dy]`.
+    pub fn map_vector(&self, d: [f32; 2]) -> [f32; 2] {
+        let [mut x, mut y] = if self.transpose { [d[1], d[0]] } else { d };
+        if self.flip_x {
+            x = -x;
+        }
+        if self.flip_y {
+            y = -y;
+        }
+        [x, y]
+    }
+
+    /// The transformed copy of a square RGB frame (`side`×`side`×3, row-major).
+    pub fn apply_rgb(&self, rgb: &[u8], side: usize) -> Vec<u8> {
+        let mut out = vec![0u8; rgb.len()];
+        for row in 0..side {
+            for col in 0..side {
+                let (c, r) = self.map_index(col, row, side);
+                let (src, dst) = ((row * side + col) * 3, (r * side + c) * 3);
+                if let (Some(s), Some(d)) = (rgb.get(src..src + 3), out.get_mut(dst..dst + 3)) {
+                    d.copy_from_slice(s);
+                }
+            }
+        }
+        out
+    }
+
+    /// The flow of the transformed frame's `grid`×`grid` query grid (row-major points, as
+    /// [`crate::grid_queries`]): point `p` moves to the mapped cell and its deltas are
+    /// mapped. `None` when the flow's point count is not `grid²`.
+    pub fn apply_flow(&self, flow: &Flow, grid: usize) -> Option<Flow> {
+        if flow.points != grid * grid || flow.dxy.len() != flow.steps * flow.points {
+            return None;
+        }
+        let mut dxy = vec![[0.0f32; 2]; flow.dxy.len()];
+        for step in 0..flow.steps {
+            for p in 0..flow.points {
+                let (c, r) = self.map_index(p % grid, p / grid, grid);
+                dxy[step * flow.points + r * grid + c] =
+                    self.map_vector(flow.dxy[step * flow.points + p]);
+            }
+        }
+        Some(Flow {
+            steps: flow.steps,
+            points: flow.points,
+            dxy,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eight_distinct_symmetries_that_preserve_the_square() {
+        let all = Dihedral::all();
+        assert_eq!(all[0], Dihedral::IDENTITY);
+        let images: std::collections::HashSet<_> =
+            all.iter().map(|d| d.map_index(1, 0, 3)).collect();
+        // (1, 0) is an edge midpoint: its orbit has 4 points; a generic point has 8.
+        assert_eq!(images.len(), 4);
+        let generic: std::collections::HashSet<_> =
+            all.iter().map(|d| d.map_index(1, 0, 4)).collect();
+        assert_eq!(generic.len(), 8);
+    }
+
+    #[test]
+    fn frame_and_flow_transform_consistently() {
+        // A 4-px frame whose pixel (col 3, row 1) is lit; a 4×4 grid (cell = pixel here)
+        // whose point at (3, 1) moves (+1, +2) in one step.
+        let side = 4;
+        let mut rgb = vec![0u8; side * side * 3];
+        rgb[(side + 3) * 3] = 255;
+        let mut dxy = vec![[0.0f32; 2]; 16];
+        dxy[side + 3] = [1.0, 2.0];
+        let flow = Flow {
+            steps: 1,
+            points: 16,
+            dxy,
+        };
+        for d in Dihedral::all() {
+            let img = d.apply_rgb(&rgb, side);
+            let f = d.apply_flow(&flow, side).expect("16 points on a 4×4 grid");
+            let lit = img
+                .chunks_exact(3)
+                .position(|px| px[0] == 255)
+                .expect("lit");
+            let moving = f.dxy.iter().position(|v| v != &[0.0, 0.0]).expect("moves");
+            assert_eq!(
+                lit, moving,
+                "{d:?}: the lit pixel and the moving point coincide"
+            );
+            let v = f.dxy[moving];
+            assert_eq!(v[0].abs() + v[1].abs(), 3.0, "{d:?}: length kept");
+            assert_eq!(
+                v[0].abs() == 2.0,
+                d.transpose,
+                "{d:?}: the axes swap only under a transpose"
+            );
+        }
+        // Flip-x: (3, 1) → (0, 1), (1, 2) → (−1, 2).
+        let fx = Dihedral {
+            flip_x: true,
+            ..Dihedral::IDENTITY
+        };
+        let f = fx.apply_flow(&flow, side).expect("shape");
+        assert_eq!(f.dxy[side], [-1.0, 2.0]);
+        assert!(fx.apply_flow(&flow, 5).is_none());
+    }
+}
