@@ -110,7 +110,7 @@ pub fn run(args: DataArgs) -> Result<()> {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn gen(
+pub(crate) fn gen(
     out: &Path,
     tasks: &[String],
     demos: usize,

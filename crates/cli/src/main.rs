@@ -1,6 +1,7 @@
 //! `reset-il`: the ReSET-in-Rust command-line program. Subcommands own one concern each; only
 //! this binary uses `anyhow`, libraries return typed errors.
 
+mod bench;
 mod data;
 // Not wired into the subcommands yet (`train dynamics`, `data recoveries`).
 #[allow(dead_code)]
@@ -42,6 +43,8 @@ enum Command {
     Encoder(encoder::EncoderArgs),
     /// Train the ReSET networks, the Diffusion Policy and the baselines.
     Train(train::TrainArgs),
+    /// The paper's experiments in one command: data, training, evaluation, report.
+    Bench(bench::BenchArgs),
     /// Evaluate a method on a task's scenarios (success with 95% Wilson intervals).
     Eval(policy::EvalArgs),
     /// Run one episode of a method and write its animation (flows, score over time).
@@ -62,6 +65,7 @@ fn main() {
         Command::Encoder(args) => encoder::run(args),
         Command::Train(args) => train::run(args),
         Command::Nn(args) => nn::run(args),
+        Command::Bench(args) => bench::run(args),
         Command::Eval(args) => policy::run_eval(args),
         Command::Rollout(args) => policy::run_rollout(args),
         Command::Policy(args) => policy::run_policy_command(args),

@@ -13,9 +13,9 @@
 //! DIR/TASK/flow-matching/   flow-matching policy on ID demos
 //! ```
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use reset_encoders::burn::tensor::Device;
 use reset_policy::reset::{Grounding, ProposerPaths, ResetController, ResetNetworks};
 use reset_policy::Policy;
@@ -75,12 +75,16 @@ impl Default for BuildOptions {
 }
 
 /// A Diffusion-Policy-type runner (`dp`, `dynamics-dp`, `flow-matching`) from its run.
-fn diffusion_runner(layout: &Layout, task: TaskId, method: &str) -> Result<Box<dyn Policy>> {
+fn diffusion_runner(
+    layout: &Layout,
+    task: TaskId,
+    method: &str,
+    device: &Device,
+) -> Result<Box<dyn Policy>> {
     let dir = layout.task_run(task, method);
-    bail!(
-        "{}: the Diffusion Policy runner is not available in this build yet",
-        dir.display()
-    )
+    let runner = reset_policy::dp::DiffusionPolicyRunner::load(&dir, device)
+        .with_context(|| format!("loading the {method} policy of {}", task.name()))?;
+    Ok(Box::new(runner))
 }
 
 /// The ReSET controller's networks of `task`.
@@ -132,18 +136,13 @@ pub fn build(
             let base = if opts.no_base {
                 None
             } else {
-                Some(diffusion_runner(layout, task, "dp")?)
+                Some(diffusion_runner(layout, task, "dp", device)?)
             };
             let mut c = ResetController::new(name, nets, base);
             c.max_primitives = opts.max_primitives;
             c.score_every_step = opts.score_every_step;
             Ok(Box::new(c))
         }
-        other => diffusion_runner(layout, task, other),
+        other => diffusion_runner(layout, task, other, device),
     }
-}
-
-/// Is `dir` a run with a checkpoint?
-pub fn has_run(dir: &Path) -> bool {
-    dir.join("latest").exists()
 }

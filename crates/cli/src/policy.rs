@@ -186,16 +186,57 @@ pub fn run_rollout(args: RolloutArgs) -> Result<()> {
     };
     let device = Device::flex();
     let mut policy = build(&args.method.method, task, &layout, opts, &device)?;
+    let rollout = animate(policy.as_mut(), &spec, &args.gif, args.sheet.as_deref())?;
+    let value = json!({
+        "method": rollout.method,
+        "task": rollout.task,
+        "start": rollout.start,
+        "seed": rollout.seed,
+        "success": rollout.success,
+        "anchor_at_handover": rollout.anchor_at_handover,
+        "steps": rollout.steps,
+        "primitives": rollout.primitives,
+        "gif": args.gif.display().to_string(),
+    });
+    if args.json {
+        println!("{value}");
+    } else {
+        eprintln!("wrote {}", args.gif.display());
+        println!(
+            "{} on {} ({}, seed {}): {}, anchor at hand-over {}, {} primitives, {} steps",
+            rollout.method,
+            rollout.task,
+            rollout.start,
+            rollout.seed,
+            if rollout.success {
+                "success"
+            } else {
+                "failure"
+            },
+            rollout.anchor_at_handover,
+            rollout.primitives.len(),
+            rollout.steps
+        );
+    }
+    Ok(())
+}
+
+/// Run `policy` on `spec` and write the animation to `gif` (the predicted flow over the frame
+/// before each primitive, held for a second; the score over time in a strip below when the
+/// policy reports one) and, if asked, a contact sheet of the key frames to `sheet`.
+pub fn animate(
+    policy: &mut dyn reset_policy::Policy,
+    spec: &EpisodeSpec,
+    gif: &std::path::Path,
+    sheet: Option<&std::path::Path>,
+) -> Result<reset_policy::Rollout> {
     let mut ep = Episode::build(&spec, Embodiment::Robot)?;
     let mut renderer = Renderer::new(224, 224);
     // Frames with the events of the step at which they were shown.
     let mut frames: Vec<(Frame, u64, Vec<RolloutEvent>)> = Vec::new();
-    let rollout = run_policy(
-        &mut ep,
-        policy.as_mut(),
-        RolloutOptions::default(),
-        |e, ev| frames.push((renderer.render(&e.scene), e.scene.steps(), ev.to_vec())),
-    )?;
+    let rollout = run_policy(&mut ep, policy, RolloutOptions::default(), |e, ev| {
+        frames.push((renderer.render(&e.scene), e.scene.steps(), ev.to_vec()))
+    })?;
     let scores: Vec<(u64, f32)> = rollout
         .events
         .iter()
@@ -247,50 +288,19 @@ pub fn run_rollout(args: RolloutArgs) -> Result<()> {
         key.push(last.clone());
         out.extend(std::iter::repeat_n(last, 10));
     }
-    if let Some(path) = &args.sheet {
+    if let Some(path) = sheet {
         if let Some(sheet) = reset_render::contact_sheet(&key, key.len().min(4)) {
             reset_render::save_png(path, &sheet)?;
         }
     }
     save_gif(
-        &args.gif,
+        gif,
         &GifFrames {
             frames: &out,
             fps: 10.0,
         },
     )?;
-    let value = json!({
-        "method": rollout.method,
-        "task": rollout.task,
-        "start": rollout.start,
-        "seed": rollout.seed,
-        "success": rollout.success,
-        "anchor_at_handover": rollout.anchor_at_handover,
-        "steps": rollout.steps,
-        "primitives": rollout.primitives,
-        "gif": args.gif.display().to_string(),
-    });
-    if args.json {
-        println!("{value}");
-    } else {
-        eprintln!("wrote {}", args.gif.display());
-        println!(
-            "{} on {} ({}, seed {}): {}, anchor at hand-over {}, {} primitives, {} steps",
-            rollout.method,
-            rollout.task,
-            rollout.start,
-            rollout.seed,
-            if rollout.success {
-                "success"
-            } else {
-                "failure"
-            },
-            rollout.anchor_at_handover,
-            rollout.primitives.len(),
-            rollout.steps
-        );
-    }
-    Ok(())
+    Ok(rollout)
 }
 
 #[derive(Args)]

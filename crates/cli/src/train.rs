@@ -116,15 +116,15 @@ enum TrainCommand {
 }
 
 /// One training run's settings, with the network's default steps and batch filled in.
-struct Job<'a> {
-    data: &'a Path,
-    out: &'a Path,
-    encoder: &'a Path,
-    cache: &'a Path,
-    steps: u64,
-    batch: usize,
-    lr: f64,
-    seed: u64,
+pub(crate) struct Job<'a> {
+    pub data: &'a Path,
+    pub out: &'a Path,
+    pub encoder: &'a Path,
+    pub cache: &'a Path,
+    pub steps: u64,
+    pub batch: usize,
+    pub lr: f64,
+    pub seed: u64,
 }
 
 impl<'a> Job<'a> {
@@ -279,7 +279,7 @@ fn median(mut v: Vec<f64>) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
-fn train_reduction(job: &Job) -> Result<serde_json::Value> {
+pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let play = open_play(job)?;
     let play_dir = play.root().to_path_buf();
@@ -446,7 +446,7 @@ fn argmax(row: &[f32]) -> usize {
         .unwrap_or(0)
 }
 
-fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> {
+pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
     let lens: Vec<usize> = (0..human.num_episodes())
@@ -557,7 +557,7 @@ fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> {
 /// Pixels per centimetre at 224 px for the 0.6 m table.
 const PX_PER_CM: f64 = 224.0 / 60.0;
 
-fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_json::Value> {
+pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
     // Instructions: one id per distinct episode task string.
@@ -968,7 +968,7 @@ pub fn best_threshold(pos: &[f32], neg: &[f32]) -> (f32, f64) {
     best
 }
 
-fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> {
+pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let task_dir = job.data.join(task.name());
     let (_, human) = open_human(job, task)?;

@@ -32,7 +32,7 @@ use std::path::{Path, PathBuf};
 /// Kinds of object (length of the one-hot kind feature).
 pub const KINDS: usize = ObjectKind::ALL.len();
 /// Features per slot, see [`features`].
-pub const SLOT_FEATURES: usize = KINDS + 6 + 8 + 3 + 2 + 2;
+pub const SLOT_FEATURES: usize = KINDS + 6 + 8 + 3 + 2 + 2 + 1;
 /// Features per ordered pair of slots (receiver i, sender j), see [`features`].
 pub const PAIR_FEATURES: usize = 5;
 /// Features of the primitive itself, see [`features`].
@@ -298,12 +298,23 @@ fn on_slot(s: &[f32; OBJECT_VALUES], kind: ObjectKind, px: f32, py: f32, margin:
     kind.spec().shape.contains_local(lx, ly, margin)
 }
 
-/// The slot a primitive starting at `(px, py)` acts on, as the simulator picks it: the
-/// visible physical object on top there. Stacking order is not in the state, so "on top" is
+/// The slot a primitive of `class` starting at `(px, py)` acts on, as the simulator picks it:
+/// the visible physical object on top there (a grasp reaches 1 cm past a footprint, a press
+/// does not). Stacking order is not in the state, so "on top" is
 /// approximated by the drawing layer; between objects of one layer (a plate stacked on a
 /// plate), the one with a hidden object on it is the covered one, so the other is on top;
 /// remaining ties go to the later slot.
-pub fn acted_on(state: &ObjectState, px: f32, py: f32, slots: usize) -> Option<usize> {
+pub fn acted_on(
+    state: &ObjectState,
+    class: PrimitiveClass,
+    px: f32,
+    py: f32,
+    slots: usize,
+) -> Option<usize> {
+    let margin = match class {
+        PrimitiveClass::PickPlace => GRASP_MARGIN,
+        _ => 0.0,
+    };
     let covers_hidden =
         |i: usize, kind: ObjectKind| {
             let s = &state.slots[i];
@@ -315,7 +326,7 @@ pub fn acted_on(state: &ObjectState, px: f32, py: f32, slots: usize) -> Option<u
     for (i, s) in state.slots.iter().enumerate().take(slots) {
         let Some(kind) = state.kind(i) else { continue };
         let spec = kind.spec();
-        if !spec.physical || s[4] > 0.5 || !on_slot(s, kind, px, py, GRASP_MARGIN) {
+        if !spec.physical || s[4] > 0.5 || !on_slot(s, kind, px, py, margin) {
             continue;
         }
         let rank = 2 * spec.layer as u16 + u16::from(!covers_hidden(i, kind));
@@ -324,6 +335,10 @@ pub fn acted_on(state: &ObjectState, px: f32, py: f32, slots: usize) -> Option<u
         }
     }
     best.map(|(i, _)| i)
+}
+
+fn spec_layer(kind: ObjectKind) -> u8 {
+    kind.spec().layer
 }
 
 /// Inputs for `state` under primitive `class`/`params`, over the first `slots` slots
@@ -335,7 +350,8 @@ pub fn acted_on(state: &ObjectState, px: f32, py: f32, slots: usize) -> Option<u
 /// start point, the end point lie on it, and whether it is the object acted on
 /// ([`acted_on`]); the commanded heading change as cos/sin (pick-place: target heading − θ,
 /// rotate: the turn, push: none); the displacement of its centre if it moved rigidly with
-/// the gripper (carried, turned about the press point, dragged). Empty slots are all zeros.
+/// the gripper (carried, turned about the press point, dragged); whether it rests on the
+/// object acted on (and so comes along). Empty slots are all zeros.
 ///
 /// Per ordered pair (receiver i, sender j): the sender's centre relative to the receiver's
 /// (dx, dy, distance), whether it lies on the receiver, whether the receiver's centre lies on
@@ -351,7 +367,7 @@ pub fn features(
 ) -> Features {
     let slots = slots.min(state.slots.len());
     let [sx, sy, ex, ey, angle] = params;
-    let target = acted_on(state, sx, sy, slots);
+    let target = acted_on(state, class, sx, sy, slots);
     let mut slot = vec![0.0; slots * SLOT_FEATURES];
     let mut mask = vec![0.0; slots];
     for (i, s) in state.slots.iter().enumerate().take(slots) {
@@ -386,6 +402,17 @@ pub fn features(
             pivot.0 + tc * ox - ts * oy - x,
             pivot.1 + ts * ox + tc * oy - y,
         );
+        // Resting on the object acted on (a visible object of a higher layer whose centre lies
+        // on it: the carrot in a dragged bowl, the lid of a dragged box): it comes along.
+        // Hidden objects are left out: under a plate stacked on another, the covered food
+        // stays with the bottom plate.
+        let riding = target.is_some_and(|t| {
+            t != i
+                && s[4] < 0.5
+                && state.kind(t).is_some_and(|kt| {
+                    spec_layer(kind) > spec_layer(kt) && on_slot(&state.slots[t], kt, x, y, 0.0)
+                })
+        });
         let rest = [
             x,
             y,
@@ -408,6 +435,7 @@ pub fn features(
             turn.sin(),
             carried.0,
             carried.1,
+            riding as u8 as f32,
         ];
         f[KINDS..].copy_from_slice(&rest);
     }
@@ -512,8 +540,8 @@ pub struct RegionGroup {
     /// in the same place matters, one they scatter (a bowl's heading, the plate not asked for)
     /// hardly. Heading weight 0 for round objects.
     pub weights: Vec<[f32; 3]>,
-    /// A state is "in the region" when its cost is at most this: the largest leave-one-out
-    /// cost among the starts (how far the loneliest demo start is from the others). Used by the planner to stop early; the truth is the task's anchor predicate.
+    /// A state is "in the region" when its cost is at most this: the upper quartile of the
+    /// starts' leave-one-out costs (how far a demo start typically is from the others). Used by the planner to stop early; the truth is the task's anchor predicate.
     pub threshold: f32,
 }
 
@@ -558,7 +586,7 @@ impl RegionGroup {
             weights,
             threshold: 0.0,
         };
-        let loo: Vec<f32> = (0..g.starts.len())
+        let mut loo: Vec<f32> = (0..g.starts.len())
             .map(|k| {
                 let d: Vec<f32> = (0..g.starts.len())
                     .filter(|&j| j != k)
@@ -568,8 +596,14 @@ impl RegionGroup {
             })
             .filter(|d| d.is_finite())
             .collect();
-        g.threshold = loo.into_iter().fold(f32::NAN, f32::max);
+        // The upper quartile: a state counts as "in" once it is as typical as three demo
+        // starts in four. (The largest lets a plan stop on the region's fringe, where a
+        // centimetre of execution error crosses the anchor tolerances; the median makes it
+        // add fine-tuning primitives, each of which risks disturbing the scene.)
+        loo.sort_by(f32::total_cmp);
+        g.threshold = loo.get(3 * loo.len() / 4).copied().unwrap_or(f32::NAN);
         if !g.threshold.is_finite() {
+            // A single demo has no spread to learn from: a few floor units.
             g.threshold = 4.0;
         }
         g
@@ -745,7 +779,7 @@ mod tests {
         assert_eq!(f.pair.len(), 9 * PAIR_FEATURES);
         assert_eq!(f.prim.len(), PRIM_FEATURES);
         assert_eq!(f.mask, vec![1.0, 1.0, 0.0]);
-        assert_eq!(acted_on(&s, c.x, c.y, 3), Some(carrot));
+        assert_eq!(acted_on(&s, p.class(), c.x, c.y, 3), Some(carrot));
         let flag = |i: usize| f.slot[i * SLOT_FEATURES + KINDS + 16];
         assert_eq!(flag(carrot), 1.0);
         assert_eq!(flag(1 - carrot), 0.0);
@@ -869,22 +903,52 @@ mod tests {
     }
 
     #[test]
-    fn acted_on_finds_the_top_plate_of_a_stack() {
+    fn acted_on_agrees_with_the_simulator() {
+        // The top plate of a stack, exactly.
         for seed in 0..6 {
             let (ep, s) = state_of(TaskId::Serve, Start::Ood("plate_blocked".into()), seed);
             let n = s.used_slots();
             for o in ep.scene.objects() {
                 let (x, y) = (o.pose.x, o.pose.y);
-                if let Some(top) = ep.scene.topmost_at(x, y, GRASP_MARGIN) {
-                    assert_eq!(
-                        acted_on(&s, x, y, n),
-                        Some(top),
-                        "seed {seed} at {}",
-                        o.kind
-                    );
+                let top = ep.scene.topmost_at(x, y, 0.0);
+                assert_eq!(
+                    acted_on(&s, PrimitiveClass::PushPull, x, y, n),
+                    top,
+                    "seed {seed} at {}",
+                    o.kind
+                );
+            }
+        }
+        // Random points on every task's starts, for grasps (1 cm margin) and presses.
+        let mut rng = reset_sim::SimRng::new(3);
+        let (mut agree, mut n) = (0, 0);
+        for task in TaskId::ALL {
+            for start in std::iter::once(Start::Id).chain(
+                task.task()
+                    .variants()
+                    .iter()
+                    .map(|v| Start::Ood(v.to_string())),
+            ) {
+                for seed in 0..5 {
+                    let (ep, s) = state_of(task, start.clone(), seed);
+                    for _ in 0..40 {
+                        let (x, y) = (rng.sym(0.25), rng.sym(0.25));
+                        for (class, margin) in [
+                            (PrimitiveClass::PickPlace, GRASP_MARGIN),
+                            (PrimitiveClass::Rotate, 0.0),
+                        ] {
+                            let truth = ep.scene.topmost_at(x, y, margin);
+                            if truth.is_some() {
+                                agree +=
+                                    usize::from(acted_on(&s, class, x, y, s.used_slots()) == truth);
+                                n += 1;
+                            }
+                        }
+                    }
                 }
             }
         }
+        assert!(n > 300 && agree as f64 >= 0.97 * n as f64, "{agree}/{n}");
     }
 
     #[test]
@@ -900,7 +964,7 @@ mod tests {
             theta: 0.1,
         };
         let f = features(&s, p.class(), p.params(), 2);
-        let k = id * SLOT_FEATURES + SLOT_FEATURES - 2;
+        let k = id * SLOT_FEATURES + SLOT_FEATURES - 3;
         let (fx, fy) = (f.slot[k], f.slot[k + 1]);
         let out = reset_sim::execute(
             &mut ep.scene,
@@ -917,5 +981,26 @@ mod tests {
             a.x - d.x,
             a.y - d.y
         );
+    }
+
+    #[test]
+    fn contents_ride_on_what_is_dragged() {
+        // A plate-far serve start: dragging the far plate drags its food; the other plate's
+        // food does not ride.
+        let (ep, s) = state_of(TaskId::Serve, Start::Ood("plate_far".into()), 0);
+        let p = ep
+            .task()
+            .expert_primitive(&ep.scene, ep.instruction)
+            .unwrap();
+        let f = features(&s, p.class(), p.params(), s.used_slots());
+        let riding = |i: usize| f.slot[(i + 1) * SLOT_FEATURES - 1];
+        let acted = |i: usize| f.slot[i * SLOT_FEATURES + KINDS + 16];
+        let target = (0..s.used_slots()).find(|&i| acted(i) == 1.0).unwrap();
+        assert!(matches!(
+            s.kind(target),
+            Some(ObjectKind::BurgerPlate | ObjectKind::BananaPlate)
+        ));
+        let n_riding = (0..s.used_slots()).filter(|&i| riding(i) == 1.0).count();
+        assert_eq!(n_riding, 1, "exactly the dragged plate's food rides");
     }
 }

@@ -68,7 +68,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         report.insert("train".into(), serde_json::to_value(&r)?);
     }
     let device = burn::tensor::Device::flex();
-    let mut runner = DiffusionPolicyRunner::load(&out, &device)?.with_seed(0);
+    let mut runner = DiffusionPolicyRunner::load(&out, &device)?.with_seed(get("--seed").map_or(Ok(0), |s| s.parse())?);
     let specs = scenarios(task, ScenarioSet::Extended);
     let id: Vec<_> = specs.iter().filter(|s| !s.start.is_ood()).take(n_eval).collect();
     let mut successes = 0;
@@ -79,6 +79,33 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         successes += r.success as usize;
         steps.push(r.steps);
         eprintln!("seed {:x}: success {} in {} steps", spec.seed, r.success, r.steps);
+        if !r.success && args.iter().any(|a| a == "--why") {
+            let h = ep.scene.hand();
+            let objs: Vec<String> = ep
+                .scene
+                .objects()
+                .iter()
+                .map(|o| {
+                    format!(
+                        "{:?} ({:.3}, {:.3}, {:.2}) parent {:?}",
+                        o.kind, o.pose.x, o.pose.y, o.pose.theta, o.parent
+                    )
+                })
+                .collect();
+            let start: Vec<String> = r
+                .start_poses
+                .iter()
+                .map(|p| format!("({:.3}, {:.3}, {:.2})", p[0], p[1], p[2]))
+                .collect();
+            eprintln!(
+                "   hand ({:.3}, {:.3}, {:.2}) {:?} held {:?}; objects {objs:?}; start {start:?}",
+                h.pose.x,
+                h.pose.y,
+                h.pose.theta,
+                h.grip(),
+                ep.scene.held()
+            );
+        }
     }
     report.insert("episodes".into(), id.len().into());
     report.insert("successes".into(), successes.into());

@@ -152,6 +152,8 @@ struct Demo {
     action: Vec<f32>,
     /// Index into the task's instructions.
     instruction: usize,
+    /// Which of the datasets it came from.
+    source: usize,
 }
 
 /// Read the demos of `datasets` that belong to `task` (all of the first `limit` episodes of the
@@ -236,6 +238,7 @@ fn read_demos(
                 state,
                 action,
                 instruction,
+                source: d,
             });
         }
     }
@@ -327,7 +330,8 @@ pub struct DpTrainSettings {
     pub seed: u64,
     /// Use only the first N episodes of the first dataset (the data-efficiency sweep).
     pub max_demos: Option<usize>,
-    /// Episodes (the last ones read) held out for the action-error report; 0: none.
+    /// Episodes held out for the action-error report (the last ones of the first dataset,
+    /// after `max_demos`); 0: none.
     pub held_out: usize,
     /// The objective (overrides `config.objective`).
     pub objective: Objective,
@@ -475,7 +479,8 @@ pub fn train_dp(
         config.image_size,
         (config.state_dim, config.action_dim),
     )?;
-    if demos.len() <= settings.held_out {
+    let primary = demos.iter().filter(|d| d.source == 0).count();
+    if demos.is_empty() || primary < settings.held_out || demos.len() == settings.held_out {
         return Err(config_err(format!(
             "{} episode(s) of task {} in {} — need more than the {} held out",
             demos.len(),
@@ -488,7 +493,9 @@ pub fn train_dp(
             settings.held_out
         )));
     }
-    let held = demos.split_off(demos.len() - settings.held_out);
+    // The held-out episodes are the last ones of the first dataset (the demos; extras are
+    // always trained on).
+    let held: Vec<Demo> = demos.drain(primary - settings.held_out..primary).collect();
     let (s, a) = (config.state_dim, config.action_dim);
     let state_norm = min_max(demos.iter().flat_map(|d| d.state.iter().copied()), s)?;
     let action_norm = min_max(demos.iter().flat_map(|d| d.action.iter().copied()), a)?;

@@ -886,7 +886,7 @@ fn approx_feasible(state: &ObjectState, (class, p): Step) -> bool {
     if !inside(p[0], p[1]) || !inside(p[2], p[3]) {
         return false;
     }
-    let target = acted_on(state, p[0], p[1], state.used_slots()).and_then(|i| state.kind(i));
+    let target = acted_on(state, class, p[0], p[1], state.used_slots()).and_then(|i| state.kind(i));
     match class {
         PrimitiveClass::PickPlace => target.is_some_and(|k| k.spec().graspable),
         PrimitiveClass::PushPull => (p[2] - p[0]).hypot(p[3] - p[1]) >= 0.01,

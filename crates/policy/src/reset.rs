@@ -349,7 +349,7 @@ fn decode(out: ReductionOutput) -> Result<Primitive> {
 }
 
 /// Replace a primitive's positions by the predicted flow's: the start is the centroid of the
-/// moved points, the end that centroid carried by their mean total displacement (mapped to the
+/// moved points (the connected group of them that moves most), the end that centroid carried by their mean total displacement (mapped to the
 /// table through the camera model). The class and the rotation stay the network's. When the
 /// flow moves nothing, the primitive is unchanged.
 pub fn ground_in_flow(
@@ -370,9 +370,10 @@ pub fn ground_in_flow(
                 .fold([0.0, 0.0], |a, step| [a[0] + step[p][0], a[1] + step[p][1]])
         })
         .collect();
-    let moved: Vec<usize> = (0..n)
-        .filter(|&p| total[p][0].hypot(total[p][1]) > MOVED_PX)
+    let is_moved: Vec<bool> = (0..n)
+        .map(|p| total[p][0].hypot(total[p][1]) > MOVED_PX)
         .collect();
+    let moved = strongest_component(&is_moved, &total, grid);
     if moved.is_empty() {
         return primitive;
     }
@@ -411,6 +412,52 @@ pub fn ground_in_flow(
             delta,
         },
     }
+}
+
+/// The 4-connected component of moved grid points with the largest summed motion: one
+/// object's points (a predicted flow also moves stray points, e.g. where a hand would be).
+fn strongest_component(moved: &[bool], total: &[[f32; 2]], grid: usize) -> Vec<usize> {
+    let mut label = vec![usize::MAX; moved.len()];
+    let mut best: (f32, Vec<usize>) = (0.0, Vec::new());
+    for seed in 0..moved.len() {
+        if !moved[seed] || label[seed] != usize::MAX {
+            continue;
+        }
+        let mut members = Vec::new();
+        let mut stack = vec![seed];
+        label[seed] = seed;
+        while let Some(p) = stack.pop() {
+            members.push(p);
+            let (r, c) = (p / grid, p % grid);
+            let mut neighbours = Vec::with_capacity(4);
+            if r > 0 {
+                neighbours.push(p - grid);
+            }
+            if r + 1 < grid {
+                neighbours.push(p + grid);
+            }
+            if c > 0 {
+                neighbours.push(p - 1);
+            }
+            if c + 1 < grid {
+                neighbours.push(p + 1);
+            }
+            for q in neighbours {
+                if moved[q] && label[q] == usize::MAX {
+                    label[q] = seed;
+                    stack.push(q);
+                }
+            }
+        }
+        let mass: f32 = members
+            .iter()
+            .map(|&p| total[p][0].hypot(total[p][1]))
+            .sum();
+        if mass > best.0 {
+            best = (mass, members);
+        }
+    }
+    best.1
 }
 
 /// Where the controller is in an episode.

@@ -15,12 +15,16 @@ use crate::flow::Flow;
 /// One of the eight symmetries of the square.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct Dihedral {
+    /// Swap the two axes first.
     pub transpose: bool,
+    /// Then mirror the columns.
     pub flip_x: bool,
+    /// Then mirror the rows.
     pub flip_y: bool,
 }
 
 impl Dihedral {
+    /// Leaves everything in place.
     pub const IDENTITY: Dihedral = Dihedral {
         transpose: false,
         flip_x: false,

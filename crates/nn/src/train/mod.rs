@@ -23,7 +23,7 @@ pub use checkpoint::{load_weights, save_weights, CheckpointError, Checkpointer, 
 pub use clip::{clip_grad_norm, grad_norm};
 pub use ema::{dp_decay, Ema};
 pub use metrics::{read_jsonl, MetricsWriter};
-pub use plot::{plot_curves, Curve};
+pub use plot::{plot_bars, plot_curves, plot_lines, Bars, Curve};
 pub use schedule::WarmupCosine;
 pub use step::{train_step, StepStats};
 

@@ -1,0 +1,1125 @@
+//! `reset-il bench`: the paper's experiments in one command. Generates the data if missing,
+//! trains every model (ReSET's three networks, the Diffusion Policy, every baseline) for every
+//! task, evaluates every method on every task, runs the data-efficiency sweep, and writes a
+//! report (`report.md`, `results.json`, PNG plots, GIF rollouts).
+//!
+//! Every stage is reused on a second run: datasets are reused by the generator, a trained run
+//! is reused when its directory holds `bench-key.json` equal to the settings it would be
+//! trained with, and every evaluated scenario is one JSON file. `--shard i/n` evaluates only
+//! the scenarios whose index is `i` modulo `n` (each shard trains what it lacks, with the same
+//! seeds, so shards agree); `bench merge` then builds the report from all scenario files and
+//! fails, listing them, if some are missing.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
+use reset_datagen::{generate_play, generate_task_source, Source};
+use reset_encoders::burn::tensor::Device;
+use reset_nn::train::{plot_bars, plot_lines, Bars, Curve};
+use reset_policy::eval::{summarize, trace_covariance, wilson};
+use reset_policy::harness::{run_policy, RolloutOptions};
+use reset_policy::Rollout;
+use reset_sim::protocol::scenarios;
+use reset_sim::{Embodiment, Episode, EpisodeSpec, ScenarioSet, TaskId};
+use serde::Serialize;
+use serde_json::{json, Value};
+
+use crate::methods::{build, check_method, BuildOptions, Layout, METHODS};
+use crate::train::Job;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    command: Option<BenchCommand>,
+    /// The full size (the paper's data budget, the extended scenario set); default: quick.
+    #[arg(long)]
+    full: bool,
+    /// Output directory (default: out/bench/quick or out/bench/full).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Comma-separated tasks (default: quick carrot_bowl, full all four).
+    #[arg(long, value_delimiter = ',')]
+    tasks: Vec<String>,
+    /// Comma-separated methods (default: all five).
+    #[arg(long, value_delimiter = ',')]
+    methods: Vec<String>,
+    /// Evaluate only shard `i` of `n` (`i/n`, 0-based); combine with `bench merge`.
+    #[arg(long)]
+    shard: Option<String>,
+    /// The default encoder's weights (trained there first if missing).
+    #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
+    encoder: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print results.json on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Build the report from the scenario files of all shards in OUT.
+    Merge {
+        #[arg(long)]
+        full: bool,
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, value_delimiter = ',')]
+        tasks: Vec<String>,
+        #[arg(long, value_delimiter = ',')]
+        methods: Vec<String>,
+        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
+        encoder: PathBuf,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Everything that sets the size of a benchmark run.
+#[derive(Debug, Clone, Serialize)]
+struct Scale {
+    name: &'static str,
+    demos: usize,
+    human: usize,
+    play_minutes: f32,
+    /// Demos from the test mix for the sweep (the largest sweep size).
+    mix: usize,
+    sweep: Vec<usize>,
+    score_steps: u64,
+    flow_steps: u64,
+    reduction_steps: u64,
+    naive_steps: u64,
+    dp_steps: u64,
+    dynamics_steps: u64,
+    /// Scenario set and how many of its OOD / ID scenarios are evaluated.
+    set: ScenarioSet,
+    ood_limit: Option<usize>,
+    id_limit: Option<usize>,
+    /// Sweep evaluation: OOD scenarios per size.
+    sweep_limit: Option<usize>,
+    /// Control-step limit per episode (None: the task's).
+    max_steps: Option<u64>,
+}
+
+impl Scale {
+    fn quick() -> Self {
+        Self {
+            name: "quick",
+            demos: 20,
+            human: 20,
+            play_minutes: 3.0,
+            mix: 40,
+            sweep: vec![20, 40],
+            score_steps: 150,
+            flow_steps: 60,
+            reduction_steps: 200,
+            naive_steps: 100,
+            dp_steps: 150,
+            dynamics_steps: 200,
+            set: ScenarioSet::Test,
+            ood_limit: Some(4),
+            id_limit: Some(2),
+            sweep_limit: Some(4),
+            max_steps: Some(150),
+        }
+    }
+
+    fn full() -> Self {
+        Self {
+            name: "full",
+            demos: 20,
+            human: 20,
+            play_minutes: 20.0,
+            mix: 100,
+            sweep: vec![20, 40, 60, 100],
+            score_steps: 600,
+            flow_steps: 500,
+            reduction_steps: 1500,
+            naive_steps: 800,
+            dp_steps: 1500,
+            dynamics_steps: 1500,
+            set: ScenarioSet::Extended,
+            ood_limit: None,
+            id_limit: None,
+            sweep_limit: Some(40),
+            max_steps: None,
+        }
+    }
+}
+
+/// The shard of this process: `(i, n)`.
+fn parse_shard(s: Option<&str>) -> Result<(usize, usize)> {
+    let Some(s) = s else { return Ok((0, 1)) };
+    let (i, n) = s
+        .split_once('/')
+        .with_context(|| format!("--shard `{s}`: expected i/n, e.g. 0/4"))?;
+    let (i, n): (usize, usize) = (
+        i.trim()
+            .parse()
+            .with_context(|| format!("--shard `{s}`: i is not a number"))?,
+        n.trim()
+            .parse()
+            .with_context(|| format!("--shard `{s}`: n is not a number"))?,
+    );
+    if n == 0 || i >= n {
+        bail!("--shard `{s}`: need 0 ≤ i < n");
+    }
+    Ok((i, n))
+}
+
+struct Plan {
+    scale: Scale,
+    out: PathBuf,
+    tasks: Vec<TaskId>,
+    methods: Vec<&'static str>,
+    encoder: PathBuf,
+    seed: u64,
+}
+
+impl Plan {
+    fn new(
+        full: bool,
+        out: Option<PathBuf>,
+        tasks: &[String],
+        methods: &[String],
+        encoder: PathBuf,
+        seed: u64,
+    ) -> Result<Self> {
+        let scale = if full { Scale::full() } else { Scale::quick() };
+        let out = out.unwrap_or_else(|| PathBuf::from("out/bench").join(scale.name));
+        let tasks: Vec<TaskId> = if tasks.is_empty() {
+            if full {
+                TaskId::ALL.to_vec()
+            } else {
+                vec![TaskId::ALL[0]]
+            }
+        } else {
+            tasks.iter().map(|t| t.parse()).collect::<Result<_, _>>()?
+        };
+        let methods: Vec<&'static str> = if methods.is_empty() {
+            METHODS.to_vec()
+        } else {
+            methods
+                .iter()
+                .map(|m| check_method(m))
+                .collect::<Result<_>>()?
+        };
+        Ok(Self {
+            scale,
+            out,
+            tasks,
+            methods,
+            encoder,
+            seed,
+        })
+    }
+    fn data(&self) -> PathBuf {
+        self.out.join("data")
+    }
+    fn layout(&self) -> Layout {
+        Layout {
+            runs: self.out.join("runs"),
+            encoder: self.encoder.clone(),
+        }
+    }
+    fn cache(&self) -> PathBuf {
+        PathBuf::from("out/cache/features")
+    }
+}
+
+pub fn run(args: BenchArgs) -> Result<()> {
+    match args.command {
+        Some(BenchCommand::Merge {
+            full,
+            out,
+            tasks,
+            methods,
+            encoder,
+            seed,
+            json,
+        }) => {
+            let plan = Plan::new(full, out, &tasks, &methods, encoder, seed)?;
+            let results = report(&plan, 0.0)?;
+            finish(&plan, &results, json)
+        }
+        None => {
+            let t0 = Instant::now();
+            let plan = Plan::new(
+                args.full,
+                args.out,
+                &args.tasks,
+                &args.methods,
+                args.encoder,
+                args.seed,
+            )?;
+            let shard = parse_shard(args.shard.as_deref())?;
+            eprintln!(
+                "bench ({}): {} task(s), methods {}, into {}",
+                plan.scale.name,
+                plan.tasks.len(),
+                plan.methods.join(", "),
+                plan.out.display()
+            );
+            generate(&plan)?;
+            train_all(&plan)?;
+            evaluate_all(&plan, shard)?;
+            if shard.1 > 1 {
+                eprintln!(
+                    "shard {}/{} done; run `reset-il bench merge` with the same options once every shard is",
+                    shard.0, shard.1
+                );
+                return Ok(());
+            }
+            let results = report(&plan, t0.elapsed().as_secs_f64())?;
+            finish(&plan, &results, args.json)
+        }
+    }
+}
+
+fn finish(plan: &Plan, results: &Value, json: bool) -> Result<()> {
+    if json {
+        println!("{results}");
+    } else {
+        println!(
+            "wrote {} and {}",
+            plan.out.join("report.md").display(),
+            plan.out.join("results.json").display()
+        );
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------
+// Stage 1: data
+
+fn generate(plan: &Plan) -> Result<()> {
+    let s = &plan.scale;
+    let data = plan.data();
+    for &task in &plan.tasks {
+        for (source, n) in [
+            (Source::DemosId, s.demos),
+            (Source::DemosMix, s.mix),
+            (Source::Human, s.human),
+        ] {
+            let pb = crate::progress_bar(n as u64, format!("data {} {:?}", task.name(), source));
+            generate_task_source(&data, source, task, n, plan.seed, || pb.inc(1))?;
+            pb.finish_and_clear();
+        }
+    }
+    let steps = (s.play_minutes * 600.0).round() as u64;
+    let pb = crate::progress_bar(
+        steps.div_ceil(reset_datagen::PLAY_EPISODE_STEPS as u64),
+        "data robot play",
+    );
+    generate_play(&data, s.play_minutes, plan.seed, || pb.inc(1))?;
+    pb.finish_and_clear();
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------
+// Stage 2: training
+
+/// Train into `dir` unless it already holds a run made with `key`.
+fn reuse_or_train(dir: &Path, key: &Value, train: impl FnOnce() -> Result<Value>) -> Result<()> {
+    let key_path = dir.join("bench-key.json");
+    if let Ok(text) = std::fs::read_to_string(&key_path) {
+        if serde_json::from_str::<Value>(&text).ok().as_ref() == Some(key)
+            && dir.join("metrics.json").exists()
+        {
+            eprintln!("reusing {}", dir.display());
+            return Ok(());
+        }
+    }
+    let t0 = Instant::now();
+    train().with_context(|| format!("training {}", dir.display()))?;
+    eprintln!(
+        "trained {} in {:.0} s",
+        dir.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    reset_dataset::fsutil::atomic_bytes(&key_path, serde_json::to_string_pretty(key)?.as_bytes())?;
+    Ok(())
+}
+
+fn job<'a>(
+    plan: &'a Plan,
+    out: &'a Path,
+    cache: &'a Path,
+    data: &'a Path,
+    steps: u64,
+    batch: usize,
+) -> Job<'a> {
+    Job {
+        data,
+        out,
+        encoder: &plan.encoder,
+        cache,
+        steps,
+        batch,
+        lr: 1e-3,
+        seed: plan.seed,
+    }
+}
+
+fn needs(plan: &Plan, m: &str) -> bool {
+    plan.methods.contains(&m)
+}
+
+fn train_all(plan: &Plan) -> Result<()> {
+    let s = &plan.scale;
+    let layout = plan.layout();
+    let (data, cache) = (plan.data(), plan.cache());
+    // The encoder first (trained once per machine, cached).
+    crate::encoder::default_encoder(&plan.encoder, &Device::flex())?;
+    let key = |what: &str, steps: u64, extra: Value| json!({"what": what, "steps": steps, "seed": plan.seed, "scale": s.name, "extra": extra});
+    let dp_needed = ["reset", "reset-naive", "dp"]
+        .iter()
+        .any(|m| needs(plan, m));
+    if needs(plan, "reset") {
+        let dir = layout.reduction();
+        reuse_or_train(
+            &dir,
+            &key("reduction", s.reduction_steps, Value::Null),
+            || {
+                crate::train::train_reduction(&job(
+                    plan,
+                    &dir,
+                    &cache,
+                    &data,
+                    s.reduction_steps,
+                    64,
+                ))
+            },
+        )?;
+    }
+    let dynamics_dir = layout.runs.join("dynamics");
+    if needs(plan, "dynamics-dp") {
+        reuse_or_train(
+            &dynamics_dir,
+            &key("dynamics", s.dynamics_steps, Value::Null),
+            || {
+                let settings = reset_policy::dynamics_dp::DynamicsSettings {
+                    steps: s.dynamics_steps,
+                    seed: plan.seed,
+                    ..Default::default()
+                };
+                let pb = crate::progress_bar(s.dynamics_steps, "training dynamics model");
+                let r = reset_policy::dynamics_dp::train_dynamics(
+                    &Source::Play.dir(&data, None),
+                    &settings,
+                    &dynamics_dir,
+                    |_, loss| {
+                        pb.set_message(format!("loss {loss:.4}"));
+                        pb.inc(1);
+                    },
+                )?;
+                pb.finish_and_clear();
+                let v = serde_json::to_value(&r)?;
+                reset_dataset::fsutil::atomic_bytes(
+                    &dynamics_dir.join("metrics.json"),
+                    serde_json::to_string_pretty(&v)?.as_bytes(),
+                )?;
+                Ok(v)
+            },
+        )?;
+    }
+    for &task in &plan.tasks {
+        let t = task.name();
+        if needs(plan, "reset") || needs(plan, "reset-naive") {
+            let dir = layout.task_run(task, "score");
+            reuse_or_train(&dir, &key("score", s.score_steps, json!(t)), || {
+                crate::train::train_score(&job(plan, &dir, &cache, &data, s.score_steps, 32), task)
+            })?;
+        }
+        if needs(plan, "reset") {
+            let dir = layout.task_run(task, "flow");
+            reuse_or_train(&dir, &key("flow", s.flow_steps, json!(t)), || {
+                crate::train::train_flow(
+                    &job(plan, &dir, &cache, &data, s.flow_steps, 16),
+                    task,
+                    false,
+                )
+            })?;
+        }
+        if needs(plan, "reset-naive") {
+            let dir = layout.task_run(task, "naive");
+            reuse_or_train(&dir, &key("naive", s.naive_steps, json!(t)), || {
+                crate::train::train_naive(&job(plan, &dir, &cache, &data, s.naive_steps, 32), task)
+            })?;
+        }
+        let demos_id = Source::DemosId.dir(&data, Some(task));
+        if dp_needed {
+            train_dp_run(
+                plan,
+                task,
+                "dp",
+                &[demos_id.clone()],
+                None,
+                reset_models::diffusion_policy::Objective::Ddpm,
+            )?;
+        }
+        if needs(plan, "flow-matching") {
+            train_dp_run(
+                plan,
+                task,
+                "flow-matching",
+                &[demos_id.clone()],
+                None,
+                reset_models::diffusion_policy::Objective::FlowMatching,
+            )?;
+        }
+        if needs(plan, "dynamics-dp") {
+            let rec_dir = reset_policy::dynamics_dp::recoveries_dir(&data, task);
+            if !rec_dir.join("meta").join("info.json").exists() {
+                recoveries(plan, task, &dynamics_dir, &rec_dir)?;
+            }
+            let mut sets = vec![demos_id.clone()];
+            if rec_dir.join("meta").join("info.json").exists() {
+                sets.push(rec_dir);
+            }
+            train_dp_run(
+                plan,
+                task,
+                "dynamics-dp",
+                &sets,
+                None,
+                reset_models::diffusion_policy::Objective::Ddpm,
+            )?;
+        }
+        if needs(plan, "dp") {
+            let mix = Source::DemosMix.dir(&data, Some(task));
+            for &n in &s.sweep {
+                train_dp_run(
+                    plan,
+                    task,
+                    &format!("sweep-{n}"),
+                    &[mix.clone()],
+                    Some(n),
+                    reset_models::diffusion_policy::Objective::Ddpm,
+                )?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn train_dp_run(
+    plan: &Plan,
+    task: TaskId,
+    name: &str,
+    datasets: &[PathBuf],
+    max_demos: Option<usize>,
+    objective: reset_models::diffusion_policy::Objective,
+) -> Result<()> {
+    let s = &plan.scale;
+    let dir = plan.layout().task_run(task, name);
+    let sets: Vec<String> = datasets.iter().map(|p| p.display().to_string()).collect();
+    let key = json!({"what": name, "steps": s.dp_steps, "seed": plan.seed, "scale": s.name,
+                     "extra": {"task": task.name(), "datasets": sets, "max_demos": max_demos}});
+    reuse_or_train(&dir, &key, || {
+        let settings = reset_policy::dp::DpTrainSettings {
+            task: Some(task),
+            steps: s.dp_steps,
+            seed: plan.seed,
+            max_demos,
+            objective,
+            ..Default::default()
+        };
+        let refs: Vec<&Path> = datasets.iter().map(PathBuf::as_path).collect();
+        let pb = crate::progress_bar(s.dp_steps, format!("training {name} ({})", task.name()));
+        let r = reset_policy::dp::train_dp(&refs, &settings, &dir, |_, loss| {
+            pb.set_message(format!("loss {loss:.4}"));
+            pb.inc(1);
+        })?;
+        pb.finish_and_clear();
+        let v = serde_json::to_value(&r)?;
+        reset_dataset::fsutil::atomic_bytes(
+            &dir.join("metrics.json"),
+            serde_json::to_string_pretty(&v)?.as_bytes(),
+        )?;
+        Ok(v)
+    })
+}
+
+fn recoveries(plan: &Plan, task: TaskId, model_dir: &Path, out: &Path) -> Result<()> {
+    use reset_datagen::dynamics_data::DemoRegion;
+    use reset_policy::dynamics_dp::{generate_recoveries, DynamicsModel, RecoverySettings};
+    let data = plan.data();
+    let model = DynamicsModel::load(model_dir)?;
+    let region = DemoRegion::open(&Source::DemosId.dir(&data, Some(task)))?;
+    let settings = RecoverySettings {
+        n: plan.scale.human,
+        seed: plan.seed,
+        ..Default::default()
+    };
+    let pb = crate::progress_bar(
+        (3 * settings.n) as u64,
+        format!("{} recoveries (MPPI)", task.name()),
+    );
+    let report = generate_recoveries(task, &model, &region, &settings, out, |_, kept| {
+        pb.set_message(format!("{kept} kept"));
+        pb.inc(1);
+    })?;
+    pb.finish_and_clear();
+    std::fs::create_dir_all(plan.out.join("recoveries"))?;
+    reset_dataset::fsutil::atomic_bytes(
+        &plan
+            .out
+            .join("recoveries")
+            .join(format!("{}.json", task.name())),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------
+// Stage 3: evaluation
+
+/// One evaluation cell: a method (or sweep size) on a task's starts.
+#[derive(Debug, Clone)]
+struct Cell {
+    task: TaskId,
+    /// Method name, or `sweep-N`.
+    method: String,
+    ood: bool,
+}
+
+fn cells(plan: &Plan) -> Vec<Cell> {
+    let mut out = Vec::new();
+    for &task in &plan.tasks {
+        for m in &plan.methods {
+            for ood in [true, false] {
+                out.push(Cell {
+                    task,
+                    method: m.to_string(),
+                    ood,
+                });
+            }
+        }
+        if needs(plan, "dp") {
+            for n in &plan.scale.sweep {
+                out.push(Cell {
+                    task,
+                    method: format!("sweep-{n}"),
+                    ood: true,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// The scenarios of a cell, in protocol order.
+fn cell_specs(plan: &Plan, cell: &Cell) -> Vec<EpisodeSpec> {
+    let s = &plan.scale;
+    let all = scenarios(cell.task, s.set);
+    let limit = if cell.method.starts_with("sweep-") {
+        s.sweep_limit.or(s.ood_limit)
+    } else if cell.ood {
+        s.ood_limit
+    } else {
+        s.id_limit
+    };
+    let mut v: Vec<EpisodeSpec> = all
+        .into_iter()
+        .filter(|x| x.start.is_ood() == cell.ood)
+        .collect();
+    if let Some(n) = limit {
+        v.truncate(n);
+    }
+    v
+}
+
+fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
+    plan.out
+        .join("eval")
+        .join(cell.task.name())
+        .join(&cell.method)
+        .join(if cell.ood { "ood" } else { "id" })
+}
+
+fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize)) -> Result<()> {
+    let layout = plan.layout();
+    let device = Device::flex();
+    let opts = RolloutOptions {
+        max_steps: plan.scale.max_steps,
+        ..RolloutOptions::default()
+    };
+    let all = cells(plan);
+    let total: usize = all.iter().map(|c| cell_specs(plan, c).len()).sum();
+    let pb = crate::progress_bar(total as u64, "evaluating");
+    let mut index = 0usize;
+    for cell in &all {
+        let dir = cell_dir(plan, cell);
+        let specs = cell_specs(plan, cell);
+        let mut policy = None;
+        for (k, spec) in specs.iter().enumerate() {
+            let mine = index % shards == shard;
+            index += 1;
+            pb.inc(1);
+            let file = dir.join(format!("{k:03}.json"));
+            if !mine || file.exists() {
+                continue;
+            }
+            if policy.is_none() {
+                let p = if let Some(n) = cell.method.strip_prefix("sweep-") {
+                    let d = layout.task_run(cell.task, &format!("sweep-{n}"));
+                    Box::new(reset_policy::dp::DiffusionPolicyRunner::load(&d, &device)?)
+                        as Box<dyn reset_policy::Policy>
+                } else {
+                    build(
+                        &cell.method,
+                        cell.task,
+                        &layout,
+                        BuildOptions::default(),
+                        &device,
+                    )?
+                };
+                policy = Some(p);
+            }
+            let Some(p) = policy.as_mut() else { continue };
+            pb.set_message(format!("{} {}", cell.task.name(), cell.method));
+            let mut ep = Episode::build(spec, Embodiment::Robot)?;
+            let r = run_policy(&mut ep, p.as_mut(), opts, |_, _| {})?;
+            std::fs::create_dir_all(&dir)?;
+            reset_dataset::fsutil::atomic_bytes(&file, serde_json::to_string(&r)?.as_bytes())?;
+        }
+    }
+    pb.finish_and_clear();
+    Ok(())
+}
+
+/// Every rollout of a cell; an error listing the missing scenario files if some are absent.
+fn load_cell(plan: &Plan, cell: &Cell) -> Result<Vec<Rollout>> {
+    let dir = cell_dir(plan, cell);
+    let n = cell_specs(plan, cell).len();
+    let mut out = Vec::with_capacity(n);
+    let mut missing = Vec::new();
+    for k in 0..n {
+        let file = dir.join(format!("{k:03}.json"));
+        match std::fs::read_to_string(&file) {
+            Ok(text) => out.push(
+                serde_json::from_str::<RolloutRecord>(&text)
+                    .with_context(|| format!("{}: not a rollout record", file.display()))?
+                    .into(),
+            ),
+            Err(_) => missing.push(file.display().to_string()),
+        }
+    }
+    if !missing.is_empty() {
+        bail!(
+            "{} scenario result(s) missing (run the shards that own them): {}",
+            missing.len(),
+            missing.join(", ")
+        );
+    }
+    Ok(out)
+}
+
+/// The fields of a stored [`Rollout`] the report reads.
+#[derive(serde::Deserialize)]
+struct RolloutRecord {
+    method: String,
+    task: String,
+    start: String,
+    seed: u64,
+    success: bool,
+    anchor_at_handover: bool,
+    in_distribution_at_end: bool,
+    steps: u64,
+    start_poses: Vec<[f32; 3]>,
+    handover_poses: Vec<[f32; 3]>,
+    handover_step: u64,
+}
+
+impl From<RolloutRecord> for Rollout {
+    fn from(r: RolloutRecord) -> Self {
+        Rollout {
+            method: r.method,
+            task: r.task,
+            start: r.start,
+            seed: r.seed,
+            success: r.success,
+            anchor_at_handover: r.anchor_at_handover,
+            in_distribution_at_end: r.in_distribution_at_end,
+            steps: r.steps,
+            primitives: Vec::new(),
+            events: Vec::new(),
+            start_poses: r.start_poses,
+            handover_poses: r.handover_poses,
+            handover_step: r.handover_step,
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Stage 4: report
+
+fn read_json(path: &Path) -> Value {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(Value::Null)
+}
+
+fn report(plan: &Plan, wall_seconds: f64) -> Result<Value> {
+    let layout = plan.layout();
+    let mut tasks_json = serde_json::Map::new();
+    let mut sweep_json = serde_json::Map::new();
+    for &task in &plan.tasks {
+        let mut methods_json = serde_json::Map::new();
+        for m in &plan.methods {
+            let mut entry = serde_json::Map::new();
+            for ood in [true, false] {
+                let cell = Cell {
+                    task,
+                    method: m.to_string(),
+                    ood,
+                };
+                let rs = load_cell(plan, &cell)?;
+                let sm = summarize(m, task.name(), &rs);
+                let key = if ood { "ood" } else { "id" };
+                entry.insert(format!("{key}_success"), json!(sm.success));
+                entry.insert(format!("{key}_n"), json!(sm.n));
+                entry.insert(format!("{key}_ci95"), json!(sm.ci95));
+                entry.insert(format!("{key}_anchor_rate"), json!(sm.anchor_rate));
+            }
+            methods_json.insert(m.to_string(), Value::Object(entry));
+        }
+        let mut t = serde_json::Map::new();
+        t.insert("methods".into(), Value::Object(methods_json));
+        // Anchor-state spread from ReSET's OOD rollouts (true object states).
+        if needs(plan, "reset") {
+            let rs = load_cell(
+                plan,
+                &Cell {
+                    task,
+                    method: "reset".into(),
+                    ood: true,
+                },
+            )?;
+            let s0: Vec<_> = rs.iter().map(|r| r.start_poses.clone()).collect();
+            let sa: Vec<_> = rs.iter().map(|r| r.handover_poses.clone()).collect();
+            let (t0, ta) = (trace_covariance(&s0), trace_covariance(&sa));
+            t.insert("trace_sigma0".into(), json!(t0));
+            t.insert("trace_sigma_a".into(), json!(ta));
+            t.insert(
+                "bound_ratio".into(),
+                json!(if t0 > 0.0 { (ta / t0).sqrt() } else { f64::NAN }),
+            );
+        }
+        let mut training = serde_json::Map::new();
+        for what in [
+            "score",
+            "flow",
+            "naive",
+            "dp",
+            "flow-matching",
+            "dynamics-dp",
+        ] {
+            let v = read_json(&layout.task_run(task, what).join("metrics.json"));
+            if !v.is_null() {
+                training.insert(what.into(), v);
+            }
+        }
+        t.insert("training".into(), Value::Object(training));
+        tasks_json.insert(task.name().into(), Value::Object(t));
+        if needs(plan, "dp") {
+            let mut sw = serde_json::Map::new();
+            for n in &plan.scale.sweep {
+                let rs = load_cell(
+                    plan,
+                    &Cell {
+                        task,
+                        method: format!("sweep-{n}"),
+                        ood: true,
+                    },
+                )?;
+                sw.insert(
+                    n.to_string(),
+                    json!(summarize("dp", task.name(), &rs).success),
+                );
+            }
+            sweep_json.insert(task.name().into(), Value::Object(sw));
+        }
+    }
+    let results = json!({
+        "schema": "reset-bench-1",
+        "scale": plan.scale,
+        "tasks": tasks_json,
+        "sweep": sweep_json,
+        "shared_training": {
+            "reduction": read_json(&layout.reduction().join("metrics.json")),
+            "dynamics": read_json(&layout.runs.join("dynamics").join("metrics.json")),
+        },
+        "seed": plan.seed,
+        "version": env!("CARGO_PKG_VERSION"),
+        "wall_seconds": wall_seconds,
+    });
+    std::fs::create_dir_all(&plan.out)?;
+    reset_dataset::fsutil::atomic_bytes(
+        &plan.out.join("results.json"),
+        serde_json::to_string_pretty(&results)?.as_bytes(),
+    )?;
+    plots(plan, &results)?;
+    gifs(plan)?;
+    let md = markdown(plan, &results);
+    reset_dataset::fsutil::atomic_bytes(&plan.out.join("report.md"), md.as_bytes())?;
+    Ok(results)
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+fn plots(plan: &Plan, results: &Value) -> Result<()> {
+    let groups: Vec<String> = plan.tasks.iter().map(|t| t.name().to_string()).collect();
+    let series: Vec<Bars> = plan
+        .methods
+        .iter()
+        .map(|m| {
+            let get = |t: &String, k: &str| &results["tasks"][t]["methods"][*m][k];
+            Bars {
+                label: m.to_string(),
+                values: groups.iter().map(|t| f(get(t, "ood_success"))).collect(),
+                intervals: groups
+                    .iter()
+                    .map(|t| {
+                        let ci = get(t, "ood_ci95");
+                        Some([f(&ci[0]), f(&ci[1])])
+                    })
+                    .collect(),
+            }
+        })
+        .collect();
+    plot_bars(
+        &plan.out.join("success.png"),
+        "OOD success per task and method (95% Wilson intervals)",
+        "success rate",
+        &groups,
+        &series,
+        (960, 480),
+    )?;
+    if needs(plan, "dp") {
+        let mut curves: Vec<Curve> = plan
+            .tasks
+            .iter()
+            .map(|t| Curve {
+                label: format!("DP, {}", t.name()),
+                points: plan
+                    .scale
+                    .sweep
+                    .iter()
+                    .map(|n| (*n as f64, f(&results["sweep"][t.name()][n.to_string()])))
+                    .collect(),
+            })
+            .collect();
+        if needs(plan, "reset") {
+            let first = *plan.scale.sweep.first().unwrap_or(&20) as f64;
+            let last = *plan.scale.sweep.last().unwrap_or(&100) as f64;
+            let mean = plan
+                .tasks
+                .iter()
+                .map(|t| f(&results["tasks"][t.name()]["methods"]["reset"]["ood_success"]))
+                .sum::<f64>()
+                / plan.tasks.len().max(1) as f64;
+            curves.push(Curve {
+                label: "ReSET (20 demos), mean over tasks".into(),
+                points: vec![(first, mean), (last, mean)],
+            });
+        }
+        plot_lines(
+            &plan.out.join("sweep.png"),
+            "OOD success against demos (DP on the test mix)",
+            ("demos", "success rate"),
+            &curves,
+            (960, 480),
+        )?;
+    }
+    Ok(())
+}
+
+fn gifs(plan: &Plan) -> Result<()> {
+    if !needs(plan, "reset") {
+        return Ok(());
+    }
+    let layout = plan.layout();
+    let device = Device::flex();
+    let dir = plan.out.join("rollouts");
+    std::fs::create_dir_all(&dir)?;
+    for &task in &plan.tasks {
+        let gif = dir.join(format!("{}-reset.gif", task.name()));
+        if gif.exists() {
+            continue;
+        }
+        let Some(spec) = scenarios(task, plan.scale.set)
+            .into_iter()
+            .find(|s| s.start.is_ood())
+        else {
+            continue;
+        };
+        let mut opts = BuildOptions::default();
+        opts.score_every_step = true;
+        let mut policy = build("reset", task, &layout, opts, &device)?;
+        crate::policy::animate(
+            policy.as_mut(),
+            &spec,
+            &gif,
+            Some(&dir.join(format!("{}-reset.png", task.name()))),
+        )?;
+    }
+    Ok(())
+}
+
+fn pct(v: &Value) -> String {
+    match v.as_f64() {
+        Some(x) => format!("{:.0}%", 100.0 * x),
+        None => "–".into(),
+    }
+}
+
+fn markdown(plan: &Plan, results: &Value) -> String {
+    let s = &plan.scale;
+    let mut md = String::new();
+    md.push_str("# ReSET benchmark report\n\n");
+    md.push_str(&format!(
+        "Scale **{}** ({} set; {} OOD and {} ID scenarios per task and method), seed {}, reset-il {}, wall time {:.0} s.\n\n",
+        s.name,
+        s.set.name(),
+        s.ood_limit.map_or("all".into(), |n| n.to_string()),
+        s.id_limit.map_or("all".into(), |n| n.to_string()),
+        plan.seed,
+        env!("CARGO_PKG_VERSION"),
+        f(&results["wall_seconds"]),
+    ));
+    if s.name == "quick" {
+        md.push_str("> **Quick scale**: a smoke run of the whole pipeline with tiny training budgets and a handful of scenarios. Its numbers say that every stage runs, not how well the methods work; use `--full` for the paper's experiments.\n\n");
+    }
+    md.push_str(
+        "## Data budget per method\n\n| method | episodes | simulated minutes |\n|---|---|---|\n",
+    );
+    let demo_min = s.demos as f64 * 25.0 / 60.0;
+    md.push_str(&format!(
+        "| reset | {} ID demos + {} human videos per task + shared play | demos ≤ {:.0}, play {:.0} (shared by all tasks) |\n",
+        s.demos, s.human, demo_min, s.play_minutes
+    ));
+    md.push_str(&format!("| reset-naive | as reset | as reset |\n| dp | {} ID demos | ≤ {:.0} |\n| flow-matching | {} ID demos | ≤ {:.0} |\n", s.demos, demo_min, s.demos, demo_min));
+    md.push_str(&format!(
+        "| dynamics-dp | {} ID demos + up to {} MPPI recoveries + shared play (dynamics) | ≤ {:.0} + play {:.0} |\n\n",
+        s.demos, s.human, 2.0 * demo_min, s.play_minutes
+    ));
+    md.push_str("(Episode time is bounded by the task's time limit, 25 s; the report gives upper bounds.)\n\n");
+    md.push_str("## Success rates (95% Wilson intervals)\n\n| task | method | OOD success | OOD 95% CI | ID success | ID 95% CI | anchor at hand-over (OOD) |\n|---|---|---|---|---|---|---|\n");
+    for t in &plan.tasks {
+        for m in &plan.methods {
+            let e = &results["tasks"][t.name()]["methods"][*m];
+            let ci = |k: &str| format!("[{}, {}]", pct(&e[k][0]), pct(&e[k][1]));
+            md.push_str(&format!(
+                "| {} | {} | {} (n={}) | {} | {} (n={}) | {} | {} |\n",
+                t.name(),
+                m,
+                pct(&e["ood_success"]),
+                e["ood_n"],
+                ci("ood_ci95"),
+                pct(&e["id_success"]),
+                e["id_n"],
+                ci("id_ci95"),
+                pct(&e["ood_anchor_rate"]),
+            ));
+        }
+    }
+    md.push_str("\n![success](success.png)\n\n");
+    if needs(plan, "dp") {
+        md.push_str("## Data efficiency: DP on demos from the test mix (OOD success)\n\n| task |");
+        for n in &s.sweep {
+            md.push_str(&format!(" {n} |"));
+        }
+        md.push_str(" ReSET (20 ID demos) |\n|---|");
+        for _ in &s.sweep {
+            md.push_str("---|");
+        }
+        md.push_str("---|\n");
+        for t in &plan.tasks {
+            md.push_str(&format!("| {} |", t.name()));
+            for n in &s.sweep {
+                md.push_str(&format!(
+                    " {} |",
+                    pct(&results["sweep"][t.name()][n.to_string()])
+                ));
+            }
+            md.push_str(&format!(
+                " {} |\n",
+                pct(&results["tasks"][t.name()]["methods"]["reset"]["ood_success"])
+            ));
+        }
+        md.push_str("\n![sweep](sweep.png)\n\n");
+    }
+    if needs(plan, "reset") {
+        md.push_str("## Anchor states (true object positions, ReSET's OOD rollouts)\n\n| task | tr(Σ₀) m² | tr(Σ_a) m² | √(tr Σ_a / tr Σ₀) | tr(Σ_a) < tr(Σ₀) |\n|---|---|---|---|---|\n");
+        for t in &plan.tasks {
+            let e = &results["tasks"][t.name()];
+            let (a, b) = (f(&e["trace_sigma0"]), f(&e["trace_sigma_a"]));
+            md.push_str(&format!(
+                "| {} | {:.5} | {:.5} | {:.3} | {} |\n",
+                t.name(),
+                a,
+                b,
+                f(&e["bound_ratio"]),
+                if b < a { "yes" } else { "**no (missed)**" }
+            ));
+        }
+        md.push('\n');
+    }
+    md.push_str("## Claims checked\n\n");
+    let mean = |m: &str| {
+        plan.tasks
+            .iter()
+            .map(|t| f(&results["tasks"][t.name()]["methods"][m]["ood_success"]))
+            .sum::<f64>()
+            / plan.tasks.len().max(1) as f64
+    };
+    if needs(plan, "reset") && needs(plan, "dp") {
+        let gap = 100.0 * (mean("reset") - mean("dp"));
+        md.push_str(&format!(
+            "- ReSET beats DP (same 20 demos) on OOD starts by ≥ 30 points on average: {:+.0} points — **{}**.\n",
+            gap,
+            if gap >= 30.0 { "met" } else { "missed" }
+        ));
+    }
+    if needs(plan, "reset") && needs(plan, "reset-naive") {
+        let (a, b) = (mean("reset"), mean("reset-naive"));
+        md.push_str(&format!(
+            "- ReSET beats ReSET-Naive: {:.0}% vs {:.0}% — **{}**.\n",
+            100.0 * a,
+            100.0 * b,
+            if a > b { "met" } else { "missed" }
+        ));
+    }
+    if needs(plan, "reset") && needs(plan, "dp") && s.sweep.contains(&60) {
+        let ok = plan.tasks.iter().all(|t| {
+            f(&results["tasks"][t.name()]["methods"]["reset"]["ood_success"])
+                >= f(&results["sweep"][t.name()]["60"])
+        });
+        md.push_str(&format!(
+            "- ReSET matches or beats DP with 60 demos in every task — **{}**.\n",
+            if ok { "met" } else { "missed" }
+        ));
+    }
+    md.push_str("\n## Rollouts\n\n");
+    for t in &plan.tasks {
+        md.push_str(&format!(
+            "- {0}: `rollouts/{0}-reset.gif` (start → predicted flows → anchor → base policy), key frames `rollouts/{0}-reset.png`\n",
+            t.name()
+        ));
+    }
+    md.push_str(&format!(
+        "\nEvery number above is in `results.json`; wilson(k, n) intervals; training reports per run under `runs/`. One-sided Wilson check: wilson(0, 20) = [{:.2}, {:.2}].\n",
+        wilson(0, 20)[0],
+        wilson(0, 20)[1]
+    ));
+    md
+}
