@@ -118,7 +118,7 @@ impl Scale {
             flow_steps: 60,
             reduction_steps: 200,
             naive_steps: 100,
-            dp_steps: 150,
+            dp_steps: 60,
             dynamics_steps: 200,
             set: ScenarioSet::Test,
             ood_limit: Some(4),

@@ -240,3 +240,69 @@ pub fn run_recoveries(args: RecoveriesArgs) -> Result<serde_json::Value> {
     }
     Ok(value)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Train {
+        #[command(flatten)]
+        args: TrainDynamicsArgs,
+    }
+
+    #[derive(Parser)]
+    struct Recover {
+        #[command(flatten)]
+        args: RecoveriesArgs,
+    }
+
+    #[test]
+    fn commands_train_and_recover_on_tiny_data() {
+        let root = std::env::temp_dir().join(format!("reset-cli-dyn-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let data = root.join("data");
+        let task = TaskId::CarrotBowl;
+        reset_datagen::generate_play(&data, 1.0, 1, || {}).unwrap();
+        for (source, n) in [(Source::DemosId, 3), (Source::Human, 2)] {
+            reset_datagen::generate_task_source(&data, source, task, n, 1, || {}).unwrap();
+        }
+        let (d, run) = (
+            data.display().to_string(),
+            root.join("dyn").display().to_string(),
+        );
+        let t = Train::parse_from(["t", "--data", &d, "--out", &run, "--steps", "4", "--json"]);
+        assert_eq!(t.args.batch, 128);
+        let report = run_train_dynamics(t.args).unwrap();
+        assert!(report["one_step_err_cm"]
+            .as_f64()
+            .is_some_and(f64::is_finite));
+        let r = Recover::parse_from([
+            "r",
+            "--data",
+            &d,
+            "--model",
+            &run,
+            "--task",
+            "carrot_bowl",
+            "--max-attempts",
+            "2",
+            "--samples",
+            "16",
+            "--iterations",
+            "1",
+            "--json",
+        ]);
+        let v = run_recoveries(r.args).unwrap();
+        let rep = &v["recoveries"][0];
+        // The default count is the number of human videos.
+        assert_eq!(rep["requested"], 2);
+        assert_eq!(rep["attempts"], 2);
+        assert!(rep["anchor_rate"].as_f64().is_some());
+        assert!(rep.get("attempts_detail").is_none());
+        let bad = Recover::parse_from(["r", "--data", &d, "--model", &run, "--out", "x"]);
+        assert!(run_recoveries(bad.args).is_err(), "--out without --task");
+        let _ = std::fs::remove_dir_all(&root);
+    }
+}

@@ -15,7 +15,8 @@
 //!   primitive (per slot, per ordered pair of slots, and the primitive's own), its training
 //!   targets, and how a prediction becomes the next state (what the planner rolls out).
 //! - [`DemoRegion`]: the ID demos' start states per instruction, with a cost that measures
-//!   how far a state lies from the nearest of them (what the planner minimises).
+//!   how far a state lies from them (a soft nearest-neighbour distance; what the planner
+//!   minimises) and a threshold below which a state is as typical as a demo start.
 //!
 //! No neural network here (this crate does not depend on burn): the model lives in
 //! `reset_models::dynamics`, training and planning in `reset_policy::dynamics_dp`.

@@ -30,8 +30,10 @@
 use std::fmt;
 
 use burn::module::{Module, Param};
-use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
-use burn::nn::{Linear, PaddingConfig1d};
+use burn::nn::conv::{
+    Conv1d, Conv1dConfig, Conv2dConfig, ConvTranspose1d, ConvTranspose1dConfig,
+};
+use burn::nn::{Linear, PaddingConfig1d, PaddingConfig2d};
 use burn::tensor::activation::mish;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_diffusion::{
@@ -39,7 +41,7 @@ use reset_diffusion::{
     SplitMix64, StepCoefficients, TimeSampling,
 };
 use reset_nn::blocks::cond_res1d::{CondRes1dConfig, ConditionalResidualBlock1d, Conv1dBlock};
-use reset_nn::blocks::keypoint_cnn::{KeypointCnn, KeypointCnnConfig};
+use reset_nn::blocks::keypoint_cnn::KeypointCnn;
 use reset_nn::Init;
 use serde::{Deserialize, Serialize};
 
@@ -122,8 +124,10 @@ pub struct DiffusionPolicyConfig {
     pub pixel_unshuffle: usize,
     /// Channels of the keypoint CNN's 3×3 layers.
     pub cnn_channels: usize,
-    /// 3×3 layers of the keypoint CNN (the first two have stride 2).
-    pub cnn_layers: usize,
+    /// Strides of the keypoint CNN's 3×3 layers, one per layer. The keypoint maps are
+    /// `crop / (pixel_unshuffle · Π strides)` on a side; their resolution bounds how finely
+    /// the spatial softmax can place a keypoint, so the CPU preset keeps them at 22×22.
+    pub cnn_strides: Vec<usize>,
     /// Keypoints K (spatial-softmax maps).
     pub keypoints: usize,
     /// Instructions of a multi-task policy (0: single instruction, no embedding).
@@ -166,15 +170,15 @@ impl DiffusionPolicyConfig {
             action_dim: 5,
             state_dim: 5,
             image_size: 96,
-            crop_size: 88,
+            crop_size: 96,
             pixel_unshuffle: 2,
-            cnn_channels: 32,
-            cnn_layers: 3,
+            cnn_channels: 16,
+            cnn_strides: vec![2, 1, 1],
             keypoints: 32,
             n_instructions: 0,
             instruction_dim: 32,
             step_embed_dim: 64,
-            down_dims: vec![32, 64, 128],
+            down_dims: vec![32, 64],
             kernel_size: 5,
             groups: 8,
             objective: Objective::Ddpm,
@@ -190,7 +194,8 @@ impl DiffusionPolicyConfig {
         Self {
             crop_size: 84,
             cnn_channels: 64,
-            cnn_layers: 4,
+            cnn_strides: vec![2, 2, 1, 1],
+            pixel_unshuffle: 1,
             keypoints: 64,
             step_embed_dim: 256,
             down_dims: vec![256, 512, 1024],
@@ -264,6 +269,9 @@ impl DiffusionPolicyConfig {
                 self.crop_size, self.image_size
             ));
         }
+        if self.cnn_strides.iter().any(|&s| s == 0) {
+            return bad(format!("cnn_strides {:?} must all be ≥ 1", self.cnn_strides));
+        }
         if self.pixel_unshuffle == 0 || self.crop_size % self.pixel_unshuffle != 0 {
             return bad(format!(
                 "crop_size {} must be a multiple of pixel_unshuffle {} (≥ 1)",
@@ -330,12 +338,22 @@ impl DiffusionPolicyConfig {
             panic!("{e}");
         }
         let f = self.pixel_unshuffle;
-        let cnn = KeypointCnnConfig::new()
-            .with_in_channels(3 * f * f)
-            .with_channels(self.cnn_channels)
-            .with_n_layers(self.cnn_layers)
-            .with_keypoints(self.keypoints)
-            .init(init);
+        // burn's KeypointCnn with our strides: its layers are plain Conv2d modules, so they are
+        // built here (3×3, padding 1, seeded like every layer) and its forward is reused.
+        let mut cin = 3 * f * f;
+        let mut convs = Vec::with_capacity(self.cnn_strides.len());
+        for &s in &self.cnn_strides {
+            convs.push(init.conv2d(
+                Conv2dConfig::new([cin, self.cnn_channels], [3, 3])
+                    .with_stride([s, s])
+                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
+            ));
+            cin = self.cnn_channels;
+        }
+        let cnn = KeypointCnn {
+            convs,
+            head: init.conv2d(Conv2dConfig::new([cin, self.keypoints], [1, 1])),
+        };
         let instruction = (self.n_instructions > 0)
             .then(|| init.normal([self.n_instructions, self.instruction_dim], 0.02));
         DiffusionPolicy {
@@ -732,7 +750,7 @@ mod tests {
             image_size: 24,
             crop_size: 20,
             cnn_channels: 8,
-            cnn_layers: 2,
+            cnn_strides: vec![2, 1],
             keypoints: 4,
             step_embed_dim: 16,
             down_dims: vec![16, 32],

@@ -75,7 +75,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut steps = Vec::new();
     for spec in &id {
         let mut ep = Episode::build(spec, Embodiment::Robot)?;
-        let r = run_policy(&mut ep, &mut runner, RolloutOptions::default(), |_, _| {})?;
+        // The hand and the objects when the gripper first closes (diagnostics of a missed grasp).
+        let mut at_close: Option<String> = None;
+        let r = run_policy(&mut ep, &mut runner, RolloutOptions::default(), |e, _| {
+            if at_close.is_none() && e.scene.hand().grip() != reset_sim::Grip::Open {
+                let h = e.scene.hand().pose;
+                let o: Vec<String> = e
+                    .scene
+                    .objects()
+                    .iter()
+                    .map(|o| format!("({:.3}, {:.3}, {:.2})", o.pose.x, o.pose.y, o.pose.theta))
+                    .collect();
+                at_close = Some(format!(
+                    "step {} hand ({:.3}, {:.3}, {:.2}) held {:?} objects {o:?}",
+                    e.scene.steps(),
+                    h.x,
+                    h.y,
+                    h.theta,
+                    e.scene.held()
+                ));
+            }
+        })?;
+        if args.iter().any(|a| a == "--why") {
+            eprintln!("   first close: {}", at_close.unwrap_or_default());
+        }
         successes += r.success as usize;
         steps.push(r.steps);
         eprintln!("seed {:x}: success {} in {} steps", spec.seed, r.success, r.steps);

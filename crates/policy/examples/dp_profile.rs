@@ -17,7 +17,7 @@ fn main() {
     if let Some(s) = get("--kp") { c.keypoints = s.parse().unwrap(); }
     if let Some(s) = get("--k") { c.kernel_size = s.parse().unwrap(); }
     if let Some(s) = get("--sed") { c.step_embed_dim = s.parse().unwrap(); }
-    if let Some(s) = get("--layers") { c.cnn_layers = s.parse().unwrap(); }
+    if let Some(s) = get("--strides") { c.cnn_strides = s.split(',').map(|x| x.parse().unwrap()).collect(); }
     let b: usize = get("--b").map(|s| s.parse().unwrap()).unwrap_or(64);
     let dev = Device::flex().autodiff();
     let mut m = c.init(&mut Init::new(&dev, 0));

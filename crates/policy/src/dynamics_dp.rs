@@ -18,9 +18,11 @@
 //! - [`Mppi`]: model-predictive path integral planning over sequences of 1–3 primitives: per
 //!   step a categorical over the three classes and one Gaussian per class over the five
 //!   parameters, refitted each iteration from the samples weighted by `exp(−(c − c_min)/λ)`.
-//!   The cost is the distance of the predicted state to the nearest ID demo start
-//!   ([`RegionGroup`]) plus penalties for infeasible primitives (which the simulator would
-//!   reject: they are rolled out as "nothing happens") and for each primitive used.
+//!   The cost is a soft nearest-neighbour distance (the negative log of a kernel density)
+//!   of the predicted state to the ID demo starts ([`RegionGroup::cost`]: per object, the
+//!   objects the demos keep in place weigh most), plus penalties for infeasible primitives
+//!   (which the simulator would reject: they are rolled out as "nothing happens"), for each
+//!   primitive used and for the length of its motion.
 //! - [`generate_recoveries`]: for OOD starts from the training stream `"recovery"` (never
 //!   the protocol's test seeds), plan from the true state in a receding-horizon loop (plan,
 //!   execute the first primitive, observe, replan; at most three primitives), then hand over
@@ -235,8 +237,8 @@ impl Encoded {
                 }
             })
             .collect();
-        for i in 0..s {
-            let on = mask[i] > 0.0;
+        for (i, &m) in mask.iter().enumerate() {
+            let on = m > 0.0;
             let row = if i < f.slots {
                 &f.slot[i * SLOT_FEATURES..(i + 1) * SLOT_FEATURES]
             } else {
@@ -856,10 +858,7 @@ fn gauss_step(dist: &StepDist, rng: &mut SimRng) -> Option<Step> {
     }
     let class = PrimitiveClass::ALL[ci];
     let g = dist.gauss[ci]?;
-    let mut p = [0.0; 5];
-    for k in 0..5 {
-        p[k] = g.mean[k] + g.std[k] * rng.normal();
-    }
+    let p: [f32; 5] = std::array::from_fn(|k| g.mean[k] + g.std[k] * rng.normal());
     let (sx, sy) = clamp_point(p[0], p[1]);
     let (ex, ey) = clamp_point(p[2], p[3]);
     Some(match class {

@@ -191,8 +191,7 @@ fn bad_inputs_are_typed_errors_naming_the_file() {
         &root.join("run"),
         |_, _| {},
     )
-    .err()
-    .expect("missing play data must fail");
+    .expect_err("missing play data must fail");
     match &e {
         PolicyError::File { path, .. } => assert_eq!(path, &missing),
         other => panic!("{other:?}"),
@@ -244,8 +243,7 @@ fn bad_inputs_are_typed_errors_naming_the_file() {
         &root.join("run"),
         |_, _| {},
     )
-    .err()
-    .expect("play without sim.objects must fail");
+    .expect_err("play without sim.objects must fail");
     assert!(e.to_string().contains("sim.objects"), "{e}");
     assert!(e.to_string().contains(&play.display().to_string()), "{e}");
 
@@ -330,31 +328,4 @@ fn measure_on_default_data() {
         }
     }
     let _ = std::fs::remove_dir_all(&root);
-}
-
-#[test]
-#[ignore]
-fn probe_serve() {
-    let data = default_data();
-    let model = DynamicsModel::load(&data.join("../runs/dynamics")).unwrap();
-    for seed in 0..6u64 {
-        for v in ["plate_far", "plate_blocked"] {
-            let spec = reset_sim::EpisodeSpec { task: TaskId::Serve, start: reset_sim::Start::Ood(v.into()), seed };
-            let ep = reset_sim::Episode::build(&spec, reset_sim::Embodiment::Robot).unwrap();
-            let p = ep.task().expert_primitive(&ep.scene, ep.instruction).unwrap();
-            // Also: the same drag pressed at the plate centre (often on the food).
-            for prim in [p] {
-                let mut scene = ep.scene.clone();
-                let before = reset_datagen::dynamics_data::ObjectState::of_scene(&scene);
-                let out = reset_sim::execute(&mut scene, prim, &reset_sim::MotionStyle::robot(), |_, _| {}).unwrap();
-                let after = reset_datagen::dynamics_data::ObjectState::of_scene(&scene);
-                let pred = model.predict(&[before.clone()], &[(prim.class(), prim.params())]).unwrap().remove(0);
-                eprintln!("{v} seed {seed} instr {} {:?} completed {}", ep.instruction, prim, out.completed);
-                for i in 0..before.used_slots() {
-                    let (b, a, q) = (before.slots[i], after.slots[i], pred.slots[i]);
-                    eprintln!("   kind {} before ({:.3},{:.3},h{}) true ({:.3},{:.3},h{}) pred ({:.3},{:.3},h{:.2})", b[0], b[1], b[2], b[4], a[1], a[2], a[4], q[1], q[2], q[4]);
-                }
-            }
-        }
-    }
 }
