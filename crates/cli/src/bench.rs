@@ -119,7 +119,7 @@ impl Scale {
             reduction_steps: 200,
             naive_steps: 100,
             dp_steps: 60,
-            dynamics_steps: 200,
+            dynamics_steps: 600,
             set: ScenarioSet::Test,
             ood_limit: Some(4),
             id_limit: Some(2),

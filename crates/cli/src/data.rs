@@ -18,6 +18,9 @@ pub struct DataArgs {
 
 #[derive(Subcommand)]
 enum DataCommand {
+    /// Recovery demos for the Dynamics-DP baseline: MPPI with the dynamics model carries OOD
+    /// starts back to the demos' region, then the expert finishes (`DATA/TASK/recoveries`).
+    Recoveries(crate::dynamics::RecoveriesArgs),
     /// Generate expert demos (ID and test-mix starts) and human videos per task, and the shared
     /// robot play, as LeRobotDataset v3.0 directories. Finished datasets are reused (resume).
     Gen {
@@ -106,6 +109,7 @@ pub fn run(args: DataArgs) -> Result<()> {
             Ok(())
         }
         DataCommand::Viz { dir, episode, out } => viz(&dir, episode, &out),
+        DataCommand::Recoveries(args) => crate::dynamics::run_recoveries(args).map(|_| ()),
     }
 }
 

@@ -3,8 +3,6 @@
 
 mod bench;
 mod data;
-// Not wired into the subcommands yet (`train dynamics`, `data recoveries`).
-#[allow(dead_code)]
 mod dynamics;
 mod encoder;
 mod methods;

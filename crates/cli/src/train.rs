@@ -105,6 +105,8 @@ enum TrainCommand {
     },
     /// Diffusion Policy (or its flow-matching twin) of one task, from its ID demos (+ extras).
     Dp(crate::train_dp::DpArgs),
+    /// The Dynamics-DP baseline's dynamics model (object states, from robot play).
+    Dynamics(crate::dynamics::TrainDynamicsArgs),
     /// The ReSET-Naive baseline of one task: image → primitive, trained on the frame where each
     /// human action starts, labelled with the robot-play primitive of nearest flow.
     Naive {
@@ -248,6 +250,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 num(&r, "train_seconds")
             );
             (r, run.json, line)
+        }
+        TrainCommand::Dynamics(args) => {
+            // Prints its own summary (JSON with --json).
+            crate::dynamics::run_train_dynamics(args)?;
+            return Ok(());
         }
         TrainCommand::Dp(args) => {
             let r = crate::train_dp::run_train_dp(&args)?;
