@@ -1,6 +1,7 @@
-//! End-to-end tests of `reset-il train …` on tiny configurations: a tiny dataset, a tiny
-//! encoder trained for a few steps, a few training steps of each network; the reports carry
-//! the documented keys and the run directory holds a checkpoint and metrics.json.
+//! End-to-end tests of `reset-il train …`, `eval`, `rollout` and `policy bench` on tiny
+//! configurations: a tiny dataset, a tiny encoder trained for a few steps, a few training steps
+//! of each network; the reports carry the documented keys, the run directories hold a
+//! checkpoint and metrics.json, and the controllers built from them run.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -70,7 +71,8 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     ]);
     ok_json(&e);
     let cache = root.join("cache");
-    let score_dir = root.join("score");
+    let runs = root.join("runs");
+    let score_dir = runs.join("carrot_bowl").join("score");
     let r = ok_json(&run(&[
         "train",
         "score",
@@ -98,7 +100,7 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         score_dir.join("latest").exists(),
         "a checkpoint was written"
     );
-    let flow_dir = root.join("flow");
+    let flow_dir = runs.join("carrot_bowl").join("flow");
     let r = ok_json(&run(&[
         "train",
         "flow",
@@ -126,7 +128,7 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         score_dir.join("loss.png").exists(),
         "a loss curve was drawn"
     );
-    let red_dir = root.join("reduction");
+    let red_dir = runs.join("reduction");
     let r = ok_json(&run(&[
         "train",
         "reduction",
@@ -148,7 +150,118 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         assert!(r[key].is_number(), "{key} missing in {r}");
     }
     assert!(red_dir.join("latest").exists());
+    let naive_dir = runs.join("carrot_bowl").join("naive");
+    let r = ok_json(&run(&[
+        "train",
+        "naive",
+        "--data",
+        s(&data),
+        "--task",
+        "carrot_bowl",
+        "--out",
+        s(&naive_dir),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+        "--steps",
+        "3",
+        "--batch",
+        "4",
+        "--json",
+    ]));
+    for key in ["class_acc", "pos_err_cm", "train_seconds"] {
+        assert!(r[key].is_number(), "{key} missing in {r}");
+    }
+    // The controllers run from those runs (rearrangement only: no base policy trained here).
+    let common = [
+        "--task",
+        "carrot_bowl",
+        "--runs",
+        s(&runs),
+        "--encoder",
+        s(&enc),
+        "--no-base",
+    ];
+    for method in ["reset", "reset-naive"] {
+        let mut args = vec![
+            "eval", "--method", method, "--set", "test", "--limit", "2", "--json",
+        ];
+        args.extend(common);
+        let r = ok_json(&run(&args));
+        assert_eq!(r["n"], 2, "{r}");
+        let ci = r["ci95"].as_array().expect("ci95 is [lo, hi]");
+        let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
+        let sr = r["success"].as_f64().unwrap();
+        assert!(lo <= sr && sr <= hi, "{r}");
+    }
+    let gif = root.join("roll.gif");
+    let sheet = root.join("roll.png");
+    let mut args = vec![
+        "rollout",
+        "--method",
+        "reset",
+        "--gif",
+        s(&gif),
+        "--sheet",
+        s(&sheet),
+        "--json",
+    ];
+    args.extend(common);
+    let r = ok_json(&run(&args));
+    assert!(r["steps"].is_number(), "{r}");
+    assert!(std::fs::metadata(&gif)
+        .map(|m| m.len() > 0)
+        .unwrap_or(false));
+    assert!(sheet.exists());
+    let mut args = vec![
+        "policy",
+        "bench",
+        "--method",
+        "reset",
+        "--repeats",
+        "2",
+        "--json",
+    ];
+    args.extend(common);
+    let r = ok_json(&run(&args));
+    assert!(r["median_ms"].as_f64().unwrap() > 0.0, "{r}");
+    // A method whose run is missing: one error naming the run directory.
+    let o = run(&[
+        "eval",
+        "--method",
+        "dp",
+        "--task",
+        "carrot_bowl",
+        "--runs",
+        s(&runs),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("carrot_bowl") && err.contains("dp"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn unknown_methods_and_bad_shards_list_what_is_valid() {
+    let o = run(&["eval", "--method", "pi0", "--task", "carrot_bowl"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    for m in ["reset", "reset-naive", "dp", "dynamics-dp", "flow-matching"] {
+        assert!(err.contains(m), "{err}");
+    }
+    let o = run(&[
+        "bench",
+        "--methods",
+        "reset,nope",
+        "--out",
+        "/nonexistent/x",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));
+    let o = run(&["bench", "--shard", "3/2", "--out", "/nonexistent/x"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("3/2"));
 }
 
 #[test]
