@@ -173,6 +173,36 @@ fn open_run(out: &Path) -> Result<reset_nn::train::MetricsWriter> {
     )?)
 }
 
+/// The loop every network here trains with: AdamW (weight decay 10⁻²), linear warm-up over
+/// `warmup` steps (at most a tenth of the run) then cosine decay to the job's step count,
+/// gradient clipping at norm 1, seeded batches drawn from `items`, a progress bar, and
+/// `OUT/metrics.jsonl`. `loss` builds a batch's loss from the model and the batch's items.
+fn fit<M: Module>(
+    job: &Job,
+    mut net: M,
+    items: &[usize],
+    warmup: u64,
+    label: &str,
+    mut loss: impl FnMut(&M, &[usize]) -> Tensor<1>,
+) -> Result<(M, reset_encoders::burn::optim::ModuleOptimizer)> {
+    let mut optim = adamw(1e-2);
+    let schedule = WarmupCosine::new(job.lr, warmup.min(job.steps / 10), job.steps);
+    let sampler = BatchSampler::new(items.len(), job.batch, job.seed);
+    let mut metrics = open_run(job.out)?;
+    let pb = crate::progress_bar(job.steps, label);
+    for step in 0..job.steps {
+        let idx: Vec<usize> = sampler.batch(step).iter().map(|&i| items[i]).collect();
+        let l = loss(&net, &idx);
+        let (next, stats) = train_step(net, &mut optim, l, schedule.lr(step), Some(1.0), step)?;
+        net = next;
+        metrics.write(&json!({"step": step, "loss": stats.loss, "lr": stats.lr}))?;
+        pb.set_message(format!("loss {:.4}", stats.loss));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok((net, optim))
+}
+
 /// Write the final checkpoint (weights, optimizer, `config` and `state` JSON),
 /// `metrics.json` (the held-out report), both atomically, and `loss.png` (the training loss
 /// from `metrics.jsonl`).
@@ -324,12 +354,8 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
     }
     let train_dev = device.clone().autodiff();
     let config = ReductionConfig::cpu(images.shape[2]);
-    let mut net = config.init(&mut Init::new(&train_dev, job.seed));
-    let mut optim = adamw(1e-2);
-    let schedule = WarmupCosine::new(job.lr, 100.min(job.steps / 10), job.steps);
-    let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
+    let net = config.init(&mut Init::new(&train_dev, job.seed));
     let mut drop_rng = reset_nn::NnRng::derive(job.seed, 0xD0);
-    let mut metrics = open_run(job.out)?;
     let flow_tensor = |idx: &[usize], dev: &Device| {
         let (t, n) = (samples[idx[0]].flow.steps, samples[idx[0]].flow.points);
         let v: Vec<f32> = idx
@@ -338,44 +364,44 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
             .collect();
         Tensor::<4>::from_data(TensorData::new(v, [idx.len(), t, n, 2]), dev)
     };
-    let pb = crate::progress_bar(job.steps, "training reduction policy");
-    for step in 0..job.steps {
-        let idx: Vec<usize> = sampler.batch(step).iter().map(|&i| train_idx[i]).collect();
-        let keep: Vec<f32> = idx
-            .iter()
-            .map(|_| {
-                if drop_rng.uniform() < config.image_dropout {
-                    0.0
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        let keep = Tensor::<1>::from_data(TensorData::new(keep, [idx.len()]), &train_dev);
-        let classes: Vec<i64> = idx
-            .iter()
-            .map(|&i| samples[i].label.class.index() as i64)
-            .collect();
-        let classes =
-            Tensor::<1, Int>::from_data(TensorData::new(classes, [idx.len()]), &train_dev);
-        let params: Vec<f32> = idx
-            .iter()
-            .flat_map(|&i| ReductionPolicy::normalize_params(samples[i].label.params))
-            .collect();
-        let params = Tensor::<2>::from_data(TensorData::new(params, [idx.len(), 5]), &train_dev);
-        let out = net.forward(
-            flow_tensor(&idx, &train_dev),
-            batch_tensor(&images, &idx, &train_dev),
-            keep,
-        );
-        let loss = net.loss(&out, classes, params);
-        let (next, stats) = train_step(net, &mut optim, loss, schedule.lr(step), Some(1.0), step)?;
-        net = next;
-        metrics.write(&json!({"step": step, "loss": stats.loss, "lr": stats.lr}))?;
-        pb.set_message(format!("loss {:.3}", stats.loss));
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
+    let (net, optim) = fit(
+        job,
+        net,
+        &train_idx,
+        100,
+        "training reduction policy",
+        |net, idx| {
+            let keep: Vec<f32> = idx
+                .iter()
+                .map(|_| {
+                    if drop_rng.uniform() < config.image_dropout {
+                        0.0
+                    } else {
+                        1.0
+                    }
+                })
+                .collect();
+            let keep = Tensor::<1>::from_data(TensorData::new(keep, [idx.len()]), &train_dev);
+            let classes: Vec<i64> = idx
+                .iter()
+                .map(|&i| samples[i].label.class.index() as i64)
+                .collect();
+            let classes =
+                Tensor::<1, Int>::from_data(TensorData::new(classes, [idx.len()]), &train_dev);
+            let params: Vec<f32> = idx
+                .iter()
+                .flat_map(|&i| ReductionPolicy::normalize_params(samples[i].label.params))
+                .collect();
+            let params =
+                Tensor::<2>::from_data(TensorData::new(params, [idx.len(), 5]), &train_dev);
+            let out = net.forward(
+                flow_tensor(idx, &train_dev),
+                batch_tensor(&images, idx, &train_dev),
+                keep,
+            );
+            net.loss(&out, classes, params)
+        },
+    )?;
     let model = net.valid();
     // Held-out evaluation with the image token kept.
     let (mut correct, mut pos, mut rot) = (0usize, Vec::new(), Vec::new());
@@ -491,11 +517,7 @@ pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> 
     }
     let train_dev = device.clone().autodiff();
     let config = NaiveConfig::cpu(images.shape[2]);
-    let mut net = config.init(&mut Init::new(&train_dev, job.seed));
-    let mut optim = adamw(1e-2);
-    let schedule = WarmupCosine::new(job.lr, 100.min(job.steps / 10), job.steps);
-    let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
-    let mut metrics = open_run(job.out)?;
+    let net = config.init(&mut Init::new(&train_dev, job.seed));
     let targets = |idx: &[usize], dev: &Device| {
         let c: Vec<i64> = idx
             .iter()
@@ -510,19 +532,18 @@ pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> 
             Tensor::<2>::from_data(TensorData::new(p, [idx.len(), 5]), dev),
         )
     };
-    let pb = crate::progress_bar(job.steps, "training ReSET-Naive");
-    for step in 0..job.steps {
-        let idx: Vec<usize> = sampler.batch(step).iter().map(|&i| train_idx[i]).collect();
-        let out = net.forward(batch_tensor(&images, &idx, &train_dev));
-        let (classes, params) = targets(&idx, &train_dev);
-        let loss = net.loss(&out, classes, params);
-        let (next, stats) = train_step(net, &mut optim, loss, schedule.lr(step), Some(1.0), step)?;
-        net = next;
-        metrics.write(&json!({"step": step, "loss": stats.loss, "lr": stats.lr}))?;
-        pb.set_message(format!("loss {:.3}", stats.loss));
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
+    let (net, optim) = fit(
+        job,
+        net,
+        &train_idx,
+        100,
+        "training ReSET-Naive",
+        |net, idx| {
+            let out = net.forward(batch_tensor(&images, idx, &train_dev));
+            let (classes, params) = targets(idx, &train_dev);
+            net.loss(&out, classes, params)
+        },
+    )?;
     let model = net.valid();
     let (mut correct, mut pos, mut rot) = (0usize, Vec::new(), Vec::new());
     for chunk in val_idx.chunks(64) {
@@ -624,17 +645,13 @@ pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_jso
     } else {
         0
     });
-    let mut net = config.init(&mut Init::new(&train_dev, job.seed));
-    let mut optim = adamw(1e-2);
-    let schedule = WarmupCosine::new(job.lr, 100.min(job.steps / 10), job.steps);
+    let net = config.init(&mut Init::new(&train_dev, job.seed));
     // Items: view j of action i is item i · 8 + j; held-out actions are scored on view 0.
     let train_items: Vec<usize> = train_idx
         .iter()
         .flat_map(|&i| (0..nv_views).map(move |j| i * nv_views + j))
         .collect();
     let val_items: Vec<usize> = val_idx.iter().map(|&i| i * nv_views).collect();
-    let sampler = BatchSampler::new(train_items.len(), job.batch, job.seed);
-    let mut metrics = open_run(job.out)?;
     let flows = |idx: &[usize], dev: &Device| {
         let f = &view_flows[idx[0]];
         let v: Vec<f32> = idx
@@ -652,25 +669,20 @@ pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_jso
             Tensor::<1, Int>::from_data(TensorData::new(v, [idx.len()]), dev)
         })
     };
-    let pb = crate::progress_bar(job.steps, "training flow generator");
-    for step in 0..job.steps {
-        let idx: Vec<usize> = sampler
-            .batch(step)
-            .iter()
-            .map(|&i| train_items[i])
-            .collect();
-        let loss = net.loss(
-            batch_tensor(&images, &idx, &train_dev),
-            ids(&idx, &train_dev),
-            flows(&idx, &train_dev),
-        );
-        let (next, stats) = train_step(net, &mut optim, loss, schedule.lr(step), Some(1.0), step)?;
-        net = next;
-        metrics.write(&json!({"step": step, "loss": stats.loss, "lr": stats.lr}))?;
-        pb.set_message(format!("loss {:.4}", stats.loss));
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
+    let (net, optim) = fit(
+        job,
+        net,
+        &train_items,
+        100,
+        "training flow generator",
+        |net, idx| {
+            net.loss(
+                batch_tensor(&images, idx, &train_dev),
+                ids(idx, &train_dev),
+                flows(idx, &train_dev),
+            )
+        },
+    )?;
     let model = net.valid();
     // Held out: on the points the human moved (total motion > 2 cm), is the predicted end
     // within 2 cm of the true one, and is the point the model moves most one of them?
@@ -998,25 +1010,20 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
         .collect();
     let train_dev = device.clone().autodiff();
     let config = ScoreConfig::cpu(frames.shape[2]);
-    let mut net = config.init(&mut Init::new(&train_dev, job.seed));
-    let mut optim = adamw(1e-2);
-    let schedule = WarmupCosine::new(job.lr, 50.min(job.steps / 10), job.steps);
-    let sampler = BatchSampler::new(train_idx.len(), job.batch, job.seed);
-    let mut metrics = open_run(job.out)?;
-    let pb = crate::progress_bar(job.steps, "training score network");
-    for step in 0..job.steps {
-        let idx: Vec<usize> = sampler.batch(step).iter().map(|&i| train_idx[i]).collect();
-        let x = batch_tensor(&frames, &idx, &train_dev);
-        let y: Vec<f32> = idx.iter().map(|&i| labels[i].label).collect();
-        let y = Tensor::<1>::from_data(TensorData::new(y, [idx.len()]), &train_dev);
-        let loss = net.loss(x, y);
-        let (next, stats) = train_step(net, &mut optim, loss, schedule.lr(step), Some(1.0), step)?;
-        net = next;
-        metrics.write(&json!({"step": step, "loss": stats.loss, "lr": stats.lr}))?;
-        pb.set_message(format!("loss {:.3}", stats.loss));
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
+    let net = config.init(&mut Init::new(&train_dev, job.seed));
+    let (net, optim) = fit(
+        job,
+        net,
+        &train_idx,
+        50,
+        "training score network",
+        |net, idx| {
+            let x = batch_tensor(&frames, idx, &train_dev);
+            let y: Vec<f32> = idx.iter().map(|&i| labels[i].label).collect();
+            let y = Tensor::<1>::from_data(TensorData::new(y, [idx.len()]), &train_dev);
+            net.loss(x, y)
+        },
+    )?;
     let model = net.valid();
     let pred = predict(&model, &frames, &device);
     let anchor_pred = predict(&model, &anchors, &device);
