@@ -524,6 +524,7 @@ fn train_dp_run(
         let settings = reset_policy::dp::DpTrainSettings {
             task: Some(task),
             steps: s.dp_steps,
+            batch: 32,
             seed: plan.seed,
             max_demos,
             objective,

@@ -69,7 +69,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let device = burn::tensor::Device::flex();
     let mut runner = DiffusionPolicyRunner::load(&out, &device)?.with_seed(get("--seed").map_or(Ok(0), |s| s.parse())?);
-    let specs = scenarios(task, ScenarioSet::Extended);
+    // `--train-starts`: the training demos' own starts (a fit check), else the protocol's.
+    let specs = if args.iter().any(|a| a == "--train-starts") {
+        reset_datagen::episode_specs(reset_datagen::Source::DemosId, task, n_eval, 0)
+    } else {
+        scenarios(task, ScenarioSet::Extended)
+    };
     let id: Vec<_> = specs.iter().filter(|s| !s.start.is_ood()).take(n_eval).collect();
     let mut successes = 0;
     let mut steps = Vec::new();
