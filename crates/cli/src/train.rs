@@ -335,7 +335,23 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
         .iter()
         .map(|s| (s.episode, s.frames.start))
         .collect();
-    let images = encode_frames(&play, &wanted, &encoder, &cache)?;
+    // Eight views of every clip (flips and quarter turns of frame, flow and primitive together):
+    // a primitive seen mirrored is another valid primitive, and the play data is small.
+    let views = Dihedral::all();
+    let nv_views = views.len();
+    let images = encode_views(&play, &wanted, &views, &encoder, &cache)?;
+    let view_flows: Vec<reset_tracks::Flow> = samples
+        .iter()
+        .flat_map(|s| {
+            views
+                .iter()
+                .map(|v| v.apply_flow(&s.flow, 20).unwrap_or_else(|| s.flow.clone()))
+        })
+        .collect();
+    let view_labels: Vec<WorldLabel> = samples
+        .iter()
+        .flat_map(|s| views.iter().map(|v| dihedral_label(s.label, *v)))
+        .collect();
     // Hold out a fifth of the episodes (clips of one episode share a scene); with fewer than
     // five episodes, a fifth of the clips.
     let (train_idx, val_idx): (Vec<usize>, Vec<usize>) = if play.num_episodes() >= 5 {
@@ -356,18 +372,23 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
     let config = ReductionConfig::cpu(images.shape[2]);
     let net = config.init(&mut Init::new(&train_dev, job.seed));
     let mut drop_rng = reset_nn::NnRng::derive(job.seed, 0xD0);
+    let train_items: Vec<usize> = train_idx
+        .iter()
+        .flat_map(|&i| (0..nv_views).map(move |j| i * nv_views + j))
+        .collect();
+    let val_items: Vec<usize> = val_idx.iter().map(|&i| i * nv_views).collect();
     let flow_tensor = |idx: &[usize], dev: &Device| {
-        let (t, n) = (samples[idx[0]].flow.steps, samples[idx[0]].flow.points);
+        let (t, n) = (view_flows[idx[0]].steps, view_flows[idx[0]].points);
         let v: Vec<f32> = idx
             .iter()
-            .flat_map(|&i| samples[i].flow.dxy.iter().flat_map(|d| *d))
+            .flat_map(|&i| view_flows[i].dxy.iter().flat_map(|d| *d))
             .collect();
         Tensor::<4>::from_data(TensorData::new(v, [idx.len(), t, n, 2]), dev)
     };
     let (net, optim) = fit(
         job,
         net,
-        &train_idx,
+        &train_items,
         100,
         "training reduction policy",
         |net, idx| {
@@ -384,13 +405,13 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
             let keep = Tensor::<1>::from_data(TensorData::new(keep, [idx.len()]), &train_dev);
             let classes: Vec<i64> = idx
                 .iter()
-                .map(|&i| samples[i].label.class.index() as i64)
+                .map(|&i| view_labels[i].class.index() as i64)
                 .collect();
             let classes =
                 Tensor::<1, Int>::from_data(TensorData::new(classes, [idx.len()]), &train_dev);
             let params: Vec<f32> = idx
                 .iter()
-                .flat_map(|&i| ReductionPolicy::normalize_params(samples[i].label.params))
+                .flat_map(|&i| ReductionPolicy::normalize_params(view_labels[i].params))
                 .collect();
             let params =
                 Tensor::<2>::from_data(TensorData::new(params, [idx.len(), 5]), &train_dev);
@@ -405,7 +426,7 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
     let model = net.valid();
     // Held-out evaluation with the image token kept.
     let (mut correct, mut pos, mut rot) = (0usize, Vec::new(), Vec::new());
-    for chunk in val_idx.chunks(64) {
+    for chunk in val_items.chunks(64) {
         let keep = Tensor::<1>::ones([chunk.len()], &device);
         let out = model.forward(
             flow_tensor(chunk, &device),
@@ -423,7 +444,7 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
             .try_to_vec::<f32>()
             .unwrap_or_default();
         for (j, &i) in chunk.iter().enumerate() {
-            let truth = samples[i].label;
+            let truth = view_labels[i];
             correct += usize::from(argmax(&logits[j * 3..j * 3 + 3]) == truth.class.index());
             primitive_errors(&params[j * 5..j * 5 + 5], truth, &mut pos, &mut rot);
         }
@@ -439,12 +460,52 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
         "rot_err_deg": rot_err_deg,
         "anchor_rate_ood": serde_json::Value::Null,
         "train_clips": train_idx.len(),
+        "views": nv_views,
         "held_out_clips": val_idx.len(),
         "steps": job.steps,
         "train_seconds": train_seconds,
     });
     finish_run(job, &model, &optim, (&config_json, &state), &report)?;
     Ok(report)
+}
+
+/// A primitive label seen through a dihedral view of the 224×224 frame: positions are mapped
+/// through the camera (world → pixel, the view, pixel → world), a heading as the direction it
+/// points, and a rotation changes sign under a mirror (an odd number of reflections).
+fn dihedral_label(label: WorldLabel, view: Dihedral) -> WorldLabel {
+    if view == Dihedral::IDENTITY {
+        return label;
+    }
+    let camera = reset_render::Camera::new(224, 224);
+    let side = 224.0;
+    let map = |x: f32, y: f32| {
+        let (u, v) = camera.world_to_pixel(x, y);
+        let (mut u, mut v) = if view.transpose { (v, u) } else { (u, v) };
+        if view.flip_x {
+            u = side - u;
+        }
+        if view.flip_y {
+            v = side - v;
+        }
+        camera.pixel_to_world(u, v)
+    };
+    let p = label.params;
+    let (sx, sy) = map(p[0], p[1]);
+    let (ex, ey) = map(p[2], p[3]);
+    let mirrored = view.transpose ^ view.flip_x ^ view.flip_y;
+    let angle = match label.class {
+        reset_sim::PrimitiveClass::PickPlace => {
+            // The heading as a short arrow from the place point.
+            let (hx, hy) = map(p[2] + 0.01 * p[4].cos(), p[3] + 0.01 * p[4].sin());
+            (hy - ey).atan2(hx - ex)
+        }
+        reset_sim::PrimitiveClass::Rotate if mirrored => -p[4],
+        _ => p[4],
+    };
+    WorldLabel {
+        class: label.class,
+        params: [sx, sy, ex, ey, angle],
+    }
 }
 
 fn open_play(job: &Job) -> Result<LeRobotDataset> {
@@ -1067,6 +1128,53 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dihedral_labels_follow_the_camera() {
+        let label = WorldLabel {
+            class: reset_sim::PrimitiveClass::PickPlace,
+            params: [0.1, 0.05, -0.1, 0.0, 0.0],
+        };
+        let fx = Dihedral {
+            flip_x: true,
+            ..Dihedral::IDENTITY
+        };
+        let m = dihedral_label(label, fx);
+        // The table is centred on the image: mirroring the columns negates x; a heading along
+        // +x turns to −x (π).
+        for (a, b) in [(m.params[0], -0.1), (m.params[1], 0.05), (m.params[2], 0.1)] {
+            assert!((a - b).abs() < 1e-4, "{:?}", m.params);
+        }
+        assert!(
+            (m.params[4].abs() - std::f32::consts::PI).abs() < 1e-3,
+            "{:?}",
+            m.params
+        );
+        let rot = WorldLabel {
+            class: reset_sim::PrimitiveClass::Rotate,
+            params: [0.0, 0.0, 0.0, 0.0, 0.5],
+        };
+        assert_eq!(dihedral_label(rot, fx).params[4], -0.5);
+        let both = Dihedral {
+            flip_x: true,
+            flip_y: true,
+            ..Dihedral::IDENTITY
+        };
+        assert_eq!(
+            dihedral_label(rot, both).params[4],
+            0.5,
+            "a half turn is no mirror"
+        );
+        for v in Dihedral::all() {
+            let back = dihedral_label(dihedral_label(label, v), v);
+            if !v.transpose || (v.flip_x == v.flip_y) {
+                // Involutions: applying twice is the identity.
+                for k in 0..4 {
+                    assert!((back.params[k] - label.params[k]).abs() < 1e-4, "{v:?}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn rank_statistics_match_hand_values() {

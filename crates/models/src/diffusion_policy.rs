@@ -112,6 +112,10 @@ pub struct DiffusionPolicyConfig {
     pub act_horizon: usize,
     /// Action width A.
     pub action_dim: usize,
+    /// The first this-many action dimensions are predicted relative to the same dimensions
+    /// of the last observed state (`a − s_{To}`; for `[x, y, θ, close, press]`, 3 makes the
+    /// pose relative and keeps the gripper absolute); 0: absolute actions, as Chi.
+    pub relative_action_dims: usize,
     /// Proprioception width S.
     pub state_dim: usize,
     /// Side of the square image the frames are resized to.
@@ -168,6 +172,7 @@ impl DiffusionPolicyConfig {
             pred_horizon: 16,
             act_horizon: 8,
             action_dim: 5,
+            relative_action_dims: 0,
             state_dim: 5,
             image_size: 96,
             crop_size: 96,
@@ -282,6 +287,12 @@ impl DiffusionPolicyConfig {
             return bad(format!(
                 "step_embed_dim {} must be even and ≥ 4",
                 self.step_embed_dim
+            ));
+        }
+        if self.relative_action_dims > self.action_dim.min(self.state_dim) {
+            return bad(format!(
+                "relative_action_dims {} exceeds the action ({}) or state ({}) width",
+                self.relative_action_dims, self.action_dim, self.state_dim
             ));
         }
         if self.action_dim == 0 || self.keypoints == 0 || self.train_timesteps == 0 {

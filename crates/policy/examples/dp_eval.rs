@@ -52,6 +52,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(s) = get("--crop") {
         settings.config.crop_size = s.parse()?;
     }
+    if let Some(s) = get("--relative") {
+        settings.config.relative_action_dims = s.parse()?;
+    }
     let retrain = args.iter().any(|a| a == "--retrain");
     let mut report = serde_json::Map::new();
     if retrain || !out.join("latest").is_file() {

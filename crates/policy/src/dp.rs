@@ -254,6 +254,27 @@ fn min_max(values: impl Iterator<Item = f32>, width: usize) -> Result<MinMax> {
     MinMax::new(&lo, &hi).map_err(|e| config_err(e.to_string()))
 }
 
+/// Subtract the reference state (the last observed one) from the first
+/// `relative_action_dims` dimensions of every action of a `[Tp][A]` window.
+fn make_relative(actions: &mut [f32], reference: &[f32], c: &DiffusionPolicyConfig) {
+    let r = c.relative_action_dims;
+    for row in actions.chunks_exact_mut(c.action_dim) {
+        for (v, s) in row[..r].iter_mut().zip(reference) {
+            *v -= s;
+        }
+    }
+}
+
+/// Undo [`make_relative`].
+fn make_absolute(actions: &mut [f32], reference: &[f32], c: &DiffusionPolicyConfig) {
+    let r = c.relative_action_dims;
+    for row in actions.chunks_exact_mut(c.action_dim) {
+        for (v, s) in row[..r].iter_mut().zip(reference) {
+            *v += s;
+        }
+    }
+}
+
 /// Tensors of a batch of windows.
 struct Batch {
     images: Tensor<5>,
@@ -291,7 +312,9 @@ fn make_batch(
             push_crop(&mut img, &d.frames[k], size, crop, ox, oy);
             st.extend_from_slice(&d.state[k * s..(k + 1) * s]);
         }
+        let first = act.len();
         act.extend(reset_dataset::gather(&d.action, a, w, tp));
+        make_relative(&mut act[first..], &d.state[w.step(to - 1) * s..], c);
         ids.push(d.instruction as i64);
     }
     norm.state.normalize(&mut st);
@@ -497,12 +520,6 @@ pub fn train_dp(
     // always trained on).
     let held: Vec<Demo> = demos.drain(primary - settings.held_out..primary).collect();
     let (s, a) = (config.state_dim, config.action_dim);
-    let state_norm = min_max(demos.iter().flat_map(|d| d.state.iter().copied()), s)?;
-    let action_norm = min_max(demos.iter().flat_map(|d| d.action.iter().copied()), a)?;
-    let norm = Normalizers {
-        state: &state_norm,
-        action: &action_norm,
-    };
     let spec = WindowSpec::diffusion_policy(
         config.obs_horizon,
         config.pred_horizon,
@@ -511,6 +528,26 @@ pub fn train_dp(
     .map_err(|e| config_err(e.to_string()))?;
     let lengths: Vec<usize> = demos.iter().map(|d| d.frames.len()).collect();
     let all = windows(&lengths, &spec);
+    let state_norm = min_max(demos.iter().flat_map(|d| d.state.iter().copied()), s)?;
+    // Action bounds over what the network predicts: relative actions are only known per
+    // window.
+    let action_norm = if config.relative_action_dims == 0 {
+        min_max(demos.iter().flat_map(|d| d.action.iter().copied()), a)?
+    } else {
+        let mut v = Vec::with_capacity(all.len() * config.pred_horizon * a);
+        for w in &all {
+            let d = &demos[w.episode];
+            let first = v.len();
+            v.extend(reset_dataset::gather(&d.action, a, w, config.pred_horizon));
+            let k = w.step(config.obs_horizon - 1);
+            make_relative(&mut v[first..], &d.state[k * s..(k + 1) * s], &config);
+        }
+        min_max(v.into_iter(), a)?
+    };
+    let norm = Normalizers {
+        state: &state_norm,
+        action: &action_norm,
+    };
     let held_windows = windows(
         &held.iter().map(|d| d.frames.len()).collect::<Vec<_>>(),
         &spec,
@@ -692,6 +729,8 @@ pub struct DiffusionPolicyRunner {
     device: Device,
     /// Newest last: (CHW crop in [0, 1], normalised state).
     history: VecDeque<(Vec<f32>, Vec<f32>)>,
+    /// The newest raw state (the reference of relative actions).
+    last_state: Vec<f32>,
     queue: VecDeque<[f32; 5]>,
     instruction: usize,
     seed: u64,
@@ -826,6 +865,7 @@ impl DiffusionPolicyRunner {
             task,
             device: device.clone(),
             history: VecDeque::new(),
+            last_state: Vec::new(),
             queue: VecDeque::new(),
             instruction: 0,
             seed: 0,
@@ -903,6 +943,7 @@ impl DiffusionPolicyRunner {
             )));
         }
         self.action_norm.denormalize(&mut out);
+        make_absolute(&mut out, &self.last_state, &self.config);
         if a != Action::DIM {
             return Err(config_err(format!(
                 "the policy predicts {a}-dimensional actions, the robot takes {}",
@@ -918,6 +959,7 @@ impl DiffusionPolicyRunner {
     /// Push an observation into the history (filling it on the first one of an episode).
     fn push(&mut self, obs: &Observation) -> Result<()> {
         let item = self.observe(obs)?;
+        self.last_state = obs.state.to_vec();
         let to = self.config.obs_horizon;
         if self.history.is_empty() {
             for _ in 1..to {
