@@ -457,7 +457,7 @@ fn train_all(plan: &Plan) -> Result<()> {
                 plan,
                 task,
                 "dp",
-                &[demos_id.clone()],
+                std::slice::from_ref(&demos_id),
                 None,
                 reset_models::diffusion_policy::Objective::Ddpm,
             )?;
@@ -467,7 +467,7 @@ fn train_all(plan: &Plan) -> Result<()> {
                 plan,
                 task,
                 "flow-matching",
-                &[demos_id.clone()],
+                std::slice::from_ref(&demos_id),
                 None,
                 reset_models::diffusion_policy::Objective::FlowMatching,
             )?;
@@ -497,7 +497,7 @@ fn train_all(plan: &Plan) -> Result<()> {
                     plan,
                     task,
                     &format!("sweep-{n}"),
-                    &[mix.clone()],
+                    std::slice::from_ref(&mix),
                     Some(n),
                     reset_models::diffusion_policy::Objective::Ddpm,
                 )?;
@@ -963,8 +963,10 @@ fn gifs(plan: &Plan) -> Result<()> {
         else {
             continue;
         };
-        let mut opts = BuildOptions::default();
-        opts.score_every_step = true;
+        let opts = BuildOptions {
+            score_every_step: true,
+            ..BuildOptions::default()
+        };
         let mut policy = build("reset", task, &layout, opts, &device)?;
         crate::policy::animate(
             policy.as_mut(),

@@ -106,7 +106,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     let t0 = Instant::now();
     let pb = crate::progress_bar(
         specs.len() as u64,
-        &format!("{} on {}", args.method.method, task.name()),
+        format!("{} on {}", args.method.method, task.name()),
     );
     let rollouts = evaluate(policy.as_mut(), &specs, RolloutOptions::default(), |r| {
         pb.set_message(format!(
@@ -230,7 +230,7 @@ pub fn animate(
     gif: &std::path::Path,
     sheet: Option<&std::path::Path>,
 ) -> Result<reset_policy::Rollout> {
-    let mut ep = Episode::build(&spec, Embodiment::Robot)?;
+    let mut ep = Episode::build(spec, Embodiment::Robot)?;
     let mut renderer = Renderer::new(224, 224);
     // Frames with the events of the step at which they were shown.
     let mut frames: Vec<(Frame, u64, Vec<RolloutEvent>)> = Vec::new();

@@ -855,7 +855,7 @@ fn track_play(play: &LeRobotDataset) -> Result<Vec<PlaySample>> {
     let mut klt = KltTracker::default();
     let mut decoded: Option<(usize, Vec<Vec<u8>>)> = None;
     let pb = crate::progress_bar(play.num_episodes() as u64, "tracking play clips");
-    let samples = play_samples(&play, Sampling::Even, |k, range| {
+    let samples = play_samples(play, Sampling::Even, |k, range| {
         if decoded.as_ref().map(|d| d.0) != Some(k) {
             let frames = play.frames(k, CAMERA).map_err(|e| TrackError::Format {
                 path: play.root().to_path_buf(),

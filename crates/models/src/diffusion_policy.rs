@@ -3,7 +3,7 @@
 //! action-expert objective (Black et al. 2024). The base policy of ReSET and of its baselines.
 //!
 //! ```text
-//! images [B, To, 3, H, W] ─► KeypointCnn (spatial softmax) ─► [B, To, 2K] ┐
+//! images [B, To, 3, H, W] ─► keypoint CNN (spatial softmax) ─► [B, To, 2K] ┐
 //! state  [B, To, S] (min-max normalised) ─────────────────────────────────┤ concat, flatten
 //! instruction id [B] ─► learned embedding [B, E] (multi-task only) ────────┘──► cond [B, C]
 //!
@@ -30,18 +30,18 @@
 use std::fmt;
 
 use burn::module::{Module, Param};
-use burn::nn::conv::{
-    Conv1d, Conv1dConfig, Conv2dConfig, ConvTranspose1d, ConvTranspose1dConfig,
-};
-use burn::nn::{Linear, PaddingConfig1d, PaddingConfig2d};
+use burn::nn::conv::Conv2d;
+use burn::nn::conv::{Conv1d, Conv1dConfig, Conv2dConfig, ConvTranspose1d, ConvTranspose1dConfig};
+use burn::nn::{GroupNorm, Linear, PaddingConfig1d, PaddingConfig2d};
 use burn::tensor::activation::mish;
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_diffusion::{
-    DdimConfig, DdimScheduler, DdpmConfig, DdpmScheduler, FlowMatching, FlowMatchingConfig, NoiseSchedule,
-    SplitMix64, StepCoefficients, TimeSampling,
+    DdimConfig, DdimScheduler, DdpmConfig, DdpmScheduler, FlowMatching, FlowMatchingConfig,
+    NoiseSchedule, SplitMix64, StepCoefficients, TimeSampling,
 };
 use reset_nn::blocks::cond_res1d::{CondRes1dConfig, ConditionalResidualBlock1d, Conv1dBlock};
-use reset_nn::blocks::keypoint_cnn::KeypointCnn;
+use reset_nn::blocks::keypoint_cnn::spatial_softmax;
 use reset_nn::Init;
 use serde::{Deserialize, Serialize};
 
@@ -274,8 +274,17 @@ impl DiffusionPolicyConfig {
                 self.crop_size, self.image_size
             ));
         }
-        if self.cnn_strides.iter().any(|&s| s == 0) {
-            return bad(format!("cnn_strides {:?} must all be ≥ 1", self.cnn_strides));
+        if self.cnn_strides.contains(&0) {
+            return bad(format!(
+                "cnn_strides {:?} must all be ≥ 1",
+                self.cnn_strides
+            ));
+        }
+        if self.cnn_channels % self.groups.min(self.cnn_channels) != 0 {
+            return bad(format!(
+                "cnn_channels {} must be divisible by groups {}",
+                self.cnn_channels, self.groups
+            ));
         }
         if self.pixel_unshuffle == 0 || self.crop_size % self.pixel_unshuffle != 0 {
             return bad(format!(
@@ -349,21 +358,25 @@ impl DiffusionPolicyConfig {
             panic!("{e}");
         }
         let f = self.pixel_unshuffle;
-        // burn's KeypointCnn with our strides: its layers are plain Conv2d modules, so they are
-        // built here (3×3, padding 1, seeded like every layer) and its forward is reused.
         let mut cin = 3 * f * f;
         let mut convs = Vec::with_capacity(self.cnn_strides.len());
+        let mut norms = Vec::with_capacity(self.cnn_strides.len());
         for &s in &self.cnn_strides {
-            convs.push(init.conv2d(
-                Conv2dConfig::new([cin, self.cnn_channels], [3, 3])
-                    .with_stride([s, s])
-                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
-            ));
+            convs.push(
+                init.conv2d(
+                    Conv2dConfig::new([cin, self.cnn_channels], [3, 3])
+                        .with_stride([s, s])
+                        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
+                ),
+            );
+            norms.push(init.group_norm(self.groups.min(self.cnn_channels), self.cnn_channels));
             cin = self.cnn_channels;
         }
-        let cnn = KeypointCnn {
+        let cnn = KeypointEncoder {
             convs,
+            norms,
             head: init.conv2d(Conv2dConfig::new([cin, self.keypoints], [1, 1])),
+            log_gain: init.constant([self.keypoints], KEYPOINT_GAIN_INIT.ln()),
         };
         let instruction = (self.n_instructions > 0)
             .then(|| init.normal([self.n_instructions, self.instruction_dim], 0.02));
@@ -455,12 +468,52 @@ fn conv_transpose1d(init: &mut Init, c: usize) -> ConvTranspose1d {
     m
 }
 
+/// Initial inverse temperature of the spatial softmax (see [`KeypointEncoder`]).
+pub const KEYPOINT_GAIN_INIT: f32 = 4.0;
+
+/// The keypoint CNN of Levine et al. (2016) as Diffusion Policy's encoders use it: 3×3
+/// convolutions, each followed by GroupNorm (Chi replaces BatchNorm by GroupNorm) and ReLU,
+/// a 1×1 convolution to K maps, each map scaled by a learned inverse temperature
+/// (robomimic's `SpatialSoftmax`), then the spatial softmax (expected `(x, y)` in `[−1, 1]`).
+///
+/// `reset_nn`'s plain [`reset_nn::blocks::KeypointCnn`] has neither the norms nor the
+/// temperature; with PyTorch's default initialisation its activations shrink layer by layer,
+/// so its softmax starts uniform — the keypoints of 20 different frames agreed to 10⁻³ at
+/// initialisation and still moved under 1 cm after training, and the policy could not see
+/// where the carrot was. Normalised features and a temperature of 4 give informative
+/// keypoints from the first step.
+#[derive(Module, Debug)]
+pub struct KeypointEncoder {
+    /// 3×3 convolutions (strides from the config).
+    pub convs: Vec<Conv2d>,
+    /// One GroupNorm after each convolution.
+    pub norms: Vec<GroupNorm>,
+    /// 1×1 convolution to K maps.
+    pub head: Conv2d,
+    /// `ln` of each map's inverse temperature, `[K]`.
+    pub log_gain: Param<Tensor<1>>,
+}
+
+impl KeypointEncoder {
+    /// Shapes: `img [N, C, H, W]` → keypoints `[N, K, 2]` in `[−1, 1]`.
+    pub fn forward(&self, img: Tensor<4>) -> Tensor<3> {
+        let mut x = img;
+        for (conv, norm) in self.convs.iter().zip(&self.norms) {
+            x = relu(norm.forward(conv.forward(x)));
+        }
+        let maps = self.head.forward(x);
+        let k = maps.dims()[1];
+        let gain = self.log_gain.val().exp().reshape([1, k, 1, 1]);
+        spatial_softmax(maps * gain)
+    }
+}
+
 /// The observation encoder: keypoints of every frame, the normalised state, and the
 /// instruction embedding, flattened into one global condition.
 #[derive(Module, Debug)]
 pub struct ObsEncoder {
     /// Image → K keypoints (spatial softmax), shared over the history.
-    pub cnn: KeypointCnn,
+    pub cnn: KeypointEncoder,
     /// One learned embedding per instruction (multi-task), `[n, E]`.
     pub instruction: Option<Param<Tensor<2>>>,
     obs_horizon: usize,
@@ -481,7 +534,10 @@ impl ObsEncoder {
         let [b, t, c, h, w] = images.dims();
         let k = self.keypoints;
         // Centre the pixel values: [0, 1] → [−1, 1], which the ReLU CNN trains better on.
-        let x = images.reshape([b * t, c, h, w]).mul_scalar(2.0).sub_scalar(1.0);
+        let x = images
+            .reshape([b * t, c, h, w])
+            .mul_scalar(2.0)
+            .sub_scalar(1.0);
         let f = self.unshuffle;
         let x = if f > 1 {
             // [N, C, H, W] → [N, C, H/f, f, W/f, f] → [N, C, f, f, H/f, W/f] → [N, C·f², H/f, W/f]
@@ -651,7 +707,10 @@ impl NoiseProcess {
                         self.schedule.num_train_timesteps(),
                     );
                     // In range by construction.
-                    let (ca, cb) = self.schedule.add_noise_coefficients(t).unwrap_or((1.0, 0.0));
+                    let (ca, cb) = self
+                        .schedule
+                        .add_noise_coefficients(t)
+                        .unwrap_or((1.0, 0.0));
                     model_times.push(t as f32);
                     a.push(ca as f32);
                     b.push(cb as f32);
@@ -724,12 +783,14 @@ impl DiffusionPolicy {
         match process.objective {
             Objective::Ddpm => {
                 for c in &process.ddim_steps {
-                    let m = self.unet.forward(x.clone(), &vec![c.timestep as f32; b], cond.clone());
+                    let m = self
+                        .unet
+                        .forward(x.clone(), &vec![c.timestep as f32; b], cond.clone());
                     let p = &c.prediction;
                     let mut x0 = x.clone().mul_scalar(p.x0_from_sample)
                         + m.clone().mul_scalar(p.x0_from_model);
-                    let eps = x.clone().mul_scalar(p.eps_from_sample)
-                        + m.mul_scalar(p.eps_from_model);
+                    let eps =
+                        x.clone().mul_scalar(p.eps_from_sample) + m.mul_scalar(p.eps_from_model);
                     if let Some(r) = c.clip {
                         x0 = x0.clamp(-r, r);
                     }
@@ -782,10 +843,7 @@ mod tests {
         let st: Vec<f32> = r.gaussian_vec(b * c.obs_horizon * c.state_dim);
         (
             Tensor::from_data(
-                TensorData::new(
-                    img,
-                    [b, c.obs_horizon, 3, c.crop_size, c.crop_size],
-                ),
+                TensorData::new(img, [b, c.obs_horizon, 3, c.crop_size, c.crop_size]),
                 dev,
             ),
             Tensor::from_data(TensorData::new(st, [b, c.obs_horizon, c.state_dim]), dev),
@@ -892,8 +950,7 @@ mod tests {
             let (img, st) = inputs(&c, 1, &dev);
             let run = |seed: u64| {
                 let cond = m.encode(img.clone(), st.clone(), None);
-                let n: Vec<f32> =
-                    SplitMix64::new(seed).gaussian_vec(c.pred_horizon * c.action_dim);
+                let n: Vec<f32> = SplitMix64::new(seed).gaussian_vec(c.pred_horizon * c.action_dim);
                 let noise = Tensor::<3>::from_data(
                     TensorData::new(n, [1, c.pred_horizon, c.action_dim]),
                     &dev,

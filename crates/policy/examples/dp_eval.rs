@@ -71,14 +71,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         report.insert("train".into(), serde_json::to_value(&r)?);
     }
     let device = burn::tensor::Device::flex();
-    let mut runner = DiffusionPolicyRunner::load(&out, &device)?.with_seed(get("--seed").map_or(Ok(0), |s| s.parse())?);
+    let mut runner = DiffusionPolicyRunner::load(&out, &device)?
+        .with_seed(get("--seed").map_or(Ok(0), |s| s.parse())?);
     // `--train-starts`: the training demos' own starts (a fit check), else the protocol's.
     let specs = if args.iter().any(|a| a == "--train-starts") {
         reset_datagen::episode_specs(reset_datagen::Source::DemosId, task, n_eval, 0)
     } else {
         scenarios(task, ScenarioSet::Extended)
     };
-    let id: Vec<_> = specs.iter().filter(|s| !s.start.is_ood()).take(n_eval).collect();
+    let id: Vec<_> = specs
+        .iter()
+        .filter(|s| !s.start.is_ood())
+        .take(n_eval)
+        .collect();
     let mut successes = 0;
     let mut steps = Vec::new();
     for spec in &id {
@@ -109,7 +114,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         successes += r.success as usize;
         steps.push(r.steps);
-        eprintln!("seed {:x}: success {} in {} steps", spec.seed, r.success, r.steps);
+        eprintln!(
+            "seed {:x}: success {} in {} steps",
+            spec.seed, r.success, r.steps
+        );
         if !r.success && args.iter().any(|a| a == "--why") {
             let h = ep.scene.hand();
             let objs: Vec<String> = ep

@@ -10,24 +10,45 @@ fn main() {
     let dev = Device::flex();
     let mut m = c.init(&mut Init::new(&dev, 0));
     if a.len() < 2 {
-        reset_nn::train::load_weights(&ck.join("ema.safetensors"), &mut m, Some(&info.config)).unwrap();
+        reset_nn::train::load_weights(&ck.join("ema.safetensors"), &mut m, Some(&info.config))
+            .unwrap();
     }
-    let ds = reset_dataset::LeRobotDataset::open(std::path::Path::new("out/data/carrot_bowl/demos_id")).unwrap();
+    let ds =
+        reset_dataset::LeRobotDataset::open(std::path::Path::new("out/data/carrot_bowl/demos_id"))
+            .unwrap();
     let mut kps = Vec::new();
     for k in 0..20 {
         let f = &ds.frames(k, "observation.images.top").unwrap()[0];
         let small = reset_policy::dp::resize_area(f, 224, 224, c.image_size).unwrap();
-        let cr = c.crop_size; let o = (c.image_size - cr) / 2;
+        let cr = c.crop_size;
+        let o = (c.image_size - cr) / 2;
         let mut v = Vec::new();
-        for ch in 0..3 { for y in 0..cr { for x in 0..cr { v.push(small[((o + y) * c.image_size + o + x) * 3 + ch] as f32 / 255.0); } } }
-        let x = Tensor::<4>::from_data(TensorData::new(v, [1, 3, cr, cr]), &dev).mul_scalar(2.0).sub_scalar(1.0);
+        for ch in 0..3 {
+            for y in 0..cr {
+                for x in 0..cr {
+                    v.push(small[((o + y) * c.image_size + o + x) * 3 + ch] as f32 / 255.0);
+                }
+            }
+        }
+        let x = Tensor::<4>::from_data(TensorData::new(v, [1, 3, cr, cr]), &dev)
+            .mul_scalar(2.0)
+            .sub_scalar(1.0);
         let f = c.pixel_unshuffle;
-        let x = x.reshape([1, 3, cr / f, f, cr / f, f]).permute([0, 1, 3, 5, 2, 4]).reshape([1, 3 * f * f, cr / f, cr / f]);
-        let maps = m.encoder.cnn.feature_maps(x);
-        let mx: f32 = maps.clone().max().into_scalar();
-        let mn: f32 = maps.clone().min().into_scalar();
-        let kp = reset_nn::blocks::spatial_softmax(maps).into_data().try_to_vec::<f32>().unwrap();
-        if k == 0 { eprintln!("map range {mn:.3} .. {mx:.3}"); }
+        let x = x
+            .reshape([1, 3, cr / f, f, cr / f, f])
+            .permute([0, 1, 3, 5, 2, 4])
+            .reshape([1, 3 * f * f, cr / f, cr / f]);
+        let (mn, mx) = (0.0, 0.0);
+        let kp = m
+            .encoder
+            .cnn
+            .forward(x)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        if k == 0 {
+            eprintln!("map range {mn:.3} .. {mx:.3}");
+        }
         kps.push(kp);
     }
     let n = kps[0].len();
@@ -38,5 +59,10 @@ fn main() {
         sds.push(sd);
     }
     sds.sort_by(|a, b| b.total_cmp(a));
-    eprintln!("keypoint coordinate std over 20 first frames (desc): {:?}", &sds.iter().map(|v| (v * 1000.0).round() / 1000.0).collect::<Vec<_>>());
+    eprintln!(
+        "keypoint coordinate std over 20 first frames (desc): {:?}",
+        &sds.iter()
+            .map(|v| (v * 1000.0).round() / 1000.0)
+            .collect::<Vec<_>>()
+    );
 }

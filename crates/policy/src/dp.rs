@@ -30,7 +30,9 @@ use burn::module::Module;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_dataset::{windows, LeRobotDataset, MinMax, Window, WindowSpec};
 use reset_diffusion::SplitMix64;
-use reset_models::diffusion_policy::{DiffusionPolicy, DiffusionPolicyConfig, NoiseProcess, Objective};
+use reset_models::diffusion_policy::{
+    DiffusionPolicy, DiffusionPolicyConfig, NoiseProcess, Objective,
+};
 use reset_nn::train::{
     adamw, dp_decay, load_weights, train_step, BatchSampler, Checkpointer, Ema, MetricsWriter,
     WarmupCosine,
@@ -428,6 +430,7 @@ struct PolicyState {
 }
 
 /// Mean squared error of the executed action slice of chunks sampled for `ws` (batched).
+#[allow(clippy::too_many_arguments)]
 fn action_mse(
     model: &DiffusionPolicy,
     process: &NoiseProcess,
@@ -441,7 +444,10 @@ fn action_mse(
     if ws.is_empty() {
         return f64::NAN;
     }
-    let centre = ((c.image_size - c.crop_size) / 2, (c.image_size - c.crop_size) / 2);
+    let centre = (
+        (c.image_size - c.crop_size) / 2,
+        (c.image_size - c.crop_size) / 2,
+    );
     let batch = make_batch(demos, ws, c, norm, || centre, device);
     let cond = model.encode(batch.images, batch.state, batch.instruction);
     let (b, tp, a) = (ws.len(), c.pred_horizon, c.action_dim);
@@ -520,12 +526,9 @@ pub fn train_dp(
     // always trained on).
     let held: Vec<Demo> = demos.drain(primary - settings.held_out..primary).collect();
     let (s, a) = (config.state_dim, config.action_dim);
-    let spec = WindowSpec::diffusion_policy(
-        config.obs_horizon,
-        config.pred_horizon,
-        config.act_horizon,
-    )
-    .map_err(|e| config_err(e.to_string()))?;
+    let spec =
+        WindowSpec::diffusion_policy(config.obs_horizon, config.pred_horizon, config.act_horizon)
+            .map_err(|e| config_err(e.to_string()))?;
     let lengths: Vec<usize> = demos.iter().map(|d| d.frames.len()).collect();
     let all = windows(&lengths, &spec);
     let state_norm = min_max(demos.iter().flat_map(|d| d.state.iter().copied()), s)?;
@@ -769,8 +772,8 @@ impl DiffusionPolicyRunner {
         let dir = resolve_checkpoint(checkpoint)?;
         let info = Checkpointer::read_state(&dir)?;
         let state_path = dir.join("state.json");
-        let config: DiffusionPolicyConfig = serde_json::from_value(info.config.clone())
-            .map_err(|e| {
+        let config: DiffusionPolicyConfig =
+            serde_json::from_value(info.config.clone()).map_err(|e| {
                 file_err(
                     &state_path,
                     format!("`config` is not a Diffusion Policy config: {e}"),
@@ -1008,8 +1011,11 @@ impl Policy for DiffusionPolicyRunner {
         if self.queue.is_empty() {
             let chunk = self.sample_chunk()?;
             let start = self.config.obs_horizon - 1;
-            self.queue
-                .extend(chunk[start..start + self.config.act_horizon].iter().copied());
+            self.queue.extend(
+                chunk[start..start + self.config.act_horizon]
+                    .iter()
+                    .copied(),
+            );
         }
         let a = self
             .queue
@@ -1098,7 +1104,7 @@ mod tests {
         let out = resize_area(&img, 4, 4, 2).unwrap();
         assert_eq!(out[0], 25); // (0 + 10 + 40 + 50) / 4
         assert_eq!(out[3], 45); // (20 + 30 + 60 + 70) / 4
-        // 3 → 2: the middle pixel is shared half and half.
+                                // 3 → 2: the middle pixel is shared half and half.
         let row = [0u8, 0, 0, 90, 0, 0, 180, 0, 0];
         let out = resize_area(&[row, row, row].concat(), 3, 3, 2).unwrap();
         assert_eq!(out[0], 30); // (0·1 + 90·0.5) / 1.5

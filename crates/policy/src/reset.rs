@@ -63,7 +63,8 @@ const MOVED_PX: f32 = 2.0 * 224.0 / 60.0;
 /// How primitives are proposed.
 pub enum Proposer {
     Flow {
-        generator: FlowGenerator,
+        // Boxed: the flow generator is much larger than the naive network.
+        generator: Box<FlowGenerator>,
         /// The instruction texts the generator was trained with (empty: unconditioned).
         instructions: Vec<String>,
         reduction: ReductionPolicy,
@@ -149,7 +150,7 @@ impl ResetNetworks {
                 check_encoder(reduction_dir, &rinfo.state, &encoder)?;
                 let conditioned = instructions.len() > 1;
                 Proposer::Flow {
-                    generator,
+                    generator: Box::new(generator),
                     instructions: if conditioned {
                         instructions
                     } else {

@@ -68,12 +68,18 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
         .find(|s| !s.start.is_ood())
         .expect("an ID scenario");
 
-    for (objective, name) in [(Objective::Ddpm, "dp"), (Objective::FlowMatching, "flow-matching")] {
+    for (objective, name) in [
+        (Objective::Ddpm, "dp"),
+        (Objective::FlowMatching, "flow-matching"),
+    ] {
         let out = root.join(name);
         let mut seen = Vec::new();
-        let report = train_dp(&[data.as_path()], &settings(objective), &out, |step, loss| {
-            seen.push((step, loss))
-        })
+        let report = train_dp(
+            &[data.as_path()],
+            &settings(objective),
+            &out,
+            |step, loss| seen.push((step, loss)),
+        )
         .expect("train");
         assert_eq!(seen.len(), 3, "progress once per step");
         assert!(seen.iter().all(|(_, l)| l.is_finite()));
@@ -115,10 +121,9 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
     expect_file_error(e.expect("missing run dir fails"), "nothing-here");
 
     let ckpt = DiffusionPolicyRunner::load(&root.join("dp"), &dev)
-        .map(|_| ())
-        .and_then(|_| {
+        .map(|_| {
             let latest = std::fs::read_to_string(root.join("dp/latest")).expect("latest");
-            Ok(root.join("dp").join(latest.trim()))
+            root.join("dp").join(latest.trim())
         })
         .expect("checkpoint dir");
     let bad = root.join("bad");
@@ -134,16 +139,23 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
     let w = std::fs::read(bad.join("ema.safetensors")).expect("read");
     std::fs::write(bad.join("ema.safetensors"), &w[..w.len() / 2]).expect("truncate");
     let msg = expect_file_error(
-        DiffusionPolicyRunner::load(&bad, &dev).err().expect("corrupt fails"),
+        DiffusionPolicyRunner::load(&bad, &dev)
+            .err()
+            .expect("corrupt fails"),
         "ema.safetensors",
     );
-    assert!(msg.contains("truncated") || msg.contains("corrupt"), "{msg}");
+    assert!(
+        msg.contains("truncated") || msg.contains("corrupt"),
+        "{msg}"
+    );
 
     // A corrupt state.json.
     copy(&bad);
     std::fs::write(bad.join("state.json"), b"{ not json").expect("write");
     expect_file_error(
-        DiffusionPolicyRunner::load(&bad, &dev).err().expect("bad json fails"),
+        DiffusionPolicyRunner::load(&bad, &dev)
+            .err()
+            .expect("bad json fails"),
         "state.json",
     );
 
@@ -154,7 +166,9 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
     v["config"]["down_dims"] = serde_json::json!([16, 48]);
     std::fs::write(bad.join("state.json"), v.to_string()).expect("write");
     let msg = expect_file_error(
-        DiffusionPolicyRunner::load(&bad, &dev).err().expect("mismatch fails"),
+        DiffusionPolicyRunner::load(&bad, &dev)
+            .err()
+            .expect("mismatch fails"),
         "ema.safetensors",
     );
     assert!(msg.contains("config") || msg.contains("shape"), "{msg}");
@@ -164,7 +178,9 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
     v["config"] = serde_json::json!({"d_model": 64});
     std::fs::write(bad.join("state.json"), v.to_string()).expect("write");
     expect_file_error(
-        DiffusionPolicyRunner::load(&bad, &dev).err().expect("foreign config fails"),
+        DiffusionPolicyRunner::load(&bad, &dev)
+            .err()
+            .expect("foreign config fails"),
         "state.json",
     );
 
@@ -173,7 +189,9 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
     std::fs::remove_file(bad.join("ema.safetensors")).expect("rm");
     std::fs::remove_file(bad.join("model.safetensors")).expect("rm");
     expect_file_error(
-        DiffusionPolicyRunner::load(&bad, &dev).err().expect("no weights fails"),
+        DiffusionPolicyRunner::load(&bad, &dev)
+            .err()
+            .expect("no weights fails"),
         "ema.safetensors",
     );
 
@@ -187,8 +205,7 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
         &root.join("wrong-task"),
         |_, _| {},
     )
-    .err()
-    .expect("no serve episodes");
+    .expect_err("no serve episodes");
     assert!(e.to_string().contains("serve"), "{e}");
     let _ = std::fs::remove_dir_all(&root);
 }
