@@ -3,7 +3,7 @@
 //! action-expert objective (Black et al. 2024). The base policy of ReSET and of its baselines.
 //!
 //! ```text
-//! images [B, To, 3, H, W] ─► keypoint CNN (spatial softmax) ─► [B, To, 2K] ┐
+//! images [B, To, 3f², H/f, W/f] ─► keypoint CNN (spatial softmax) ─► [B, To, 2K] ┐
 //! state  [B, To, S] (min-max normalised) ─────────────────────────────────┤ concat, flatten
 //! instruction id [B] ─► learned embedding [B, E] (multi-task only) ────────┘──► cond [B, C]
 //!
@@ -177,7 +177,7 @@ impl DiffusionPolicyConfig {
             image_size: 96,
             crop_size: 96,
             pixel_unshuffle: 2,
-            cnn_channels: 32,
+            cnn_channels: 16,
             cnn_strides: vec![2, 2, 1],
             keypoints: 32,
             n_instructions: 0,
@@ -384,8 +384,6 @@ impl DiffusionPolicyConfig {
             encoder: ObsEncoder {
                 cnn,
                 instruction,
-                obs_horizon: self.obs_horizon,
-                unshuffle: f,
                 keypoints: self.keypoints,
                 state_dim: self.state_dim,
             },
@@ -468,6 +466,44 @@ fn conv_transpose1d(init: &mut Init, c: usize) -> ConvTranspose1d {
     m
 }
 
+/// Append one frame as the network's image input: the `crop × crop` window at `(ox, oy)` of
+/// the square RGB (HWC) image `img` of side `image_size`, scaled to `[−1, 1]` and
+/// pixel-unshuffled by `f`: channel `(c·f + dy)·f + dx` at `(y, x)` holds pixel
+/// `(y·f + dy, x·f + dx)` of colour `c` — a `[3·f², crop/f, crop/f]` block (CHW). Done on the
+/// host because the tensor permute that would do it costs a third of the encoder's forward on
+/// the CPU.
+pub fn image_input(
+    dst: &mut Vec<f32>,
+    img: &[u8],
+    c: &DiffusionPolicyConfig,
+    (ox, oy): (usize, usize),
+) {
+    let (size, f) = (c.image_size, c.pixel_unshuffle.max(1));
+    let side = c.crop_size / f;
+    for ch in 0..3 {
+        for dy in 0..f {
+            for dx in 0..f {
+                for y in 0..side {
+                    let row = (oy + y * f + dy) * size + ox + dx;
+                    for x in 0..side {
+                        let v = img[(row + x * f) * 3 + ch];
+                        dst.push(v as f32 * (2.0 / 255.0) - 1.0);
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl DiffusionPolicyConfig {
+    /// The shape of one frame of network input, `[3·f², crop/f, crop/f]` (see
+    /// [`image_input`]).
+    pub fn image_input_shape(&self) -> [usize; 3] {
+        let f = self.pixel_unshuffle.max(1);
+        [3 * f * f, self.crop_size / f, self.crop_size / f]
+    }
+}
+
 /// Initial inverse temperature of the spatial softmax (see [`KeypointEncoder`]).
 pub const KEYPOINT_GAIN_INIT: f32 = 4.0;
 
@@ -516,15 +552,15 @@ pub struct ObsEncoder {
     pub cnn: KeypointEncoder,
     /// One learned embedding per instruction (multi-task), `[n, E]`.
     pub instruction: Option<Param<Tensor<2>>>,
-    obs_horizon: usize,
-    unshuffle: usize,
     keypoints: usize,
     state_dim: usize,
 }
 
 impl ObsEncoder {
-    /// Shapes: `images [B, To, 3, H, W]` in `[0, 1]`, `state [B, To, S]` (normalised),
-    /// `instruction [B]` (ids; required when the encoder has an embedding) → `[B, cond_dim]`.
+    /// Shapes: `images [B, To, 3·f², H/f, W/f]` (frames laid out by [`image_input`]: in
+    /// `[−1, 1]`, pixel-unshuffled by `f = pixel_unshuffle`), `state [B, To, S]`
+    /// (normalised), `instruction [B]` (ids; required when the encoder has an embedding) →
+    /// `[B, cond_dim]`.
     pub fn forward(
         &self,
         images: Tensor<5>,
@@ -533,20 +569,7 @@ impl ObsEncoder {
     ) -> Tensor<2> {
         let [b, t, c, h, w] = images.dims();
         let k = self.keypoints;
-        // Centre the pixel values: [0, 1] → [−1, 1], which the ReLU CNN trains better on.
-        let x = images
-            .reshape([b * t, c, h, w])
-            .mul_scalar(2.0)
-            .sub_scalar(1.0);
-        let f = self.unshuffle;
-        let x = if f > 1 {
-            // [N, C, H, W] → [N, C, H/f, f, W/f, f] → [N, C, f, f, H/f, W/f] → [N, C·f², H/f, W/f]
-            x.reshape([b * t, c, h / f, f, w / f, f])
-                .permute([0, 1, 3, 5, 2, 4])
-                .reshape([b * t, c * f * f, h / f, w / f])
-        } else {
-            x
-        };
+        let x = images.reshape([b * t, c, h, w]);
         let kp = self.cnn.forward(x).reshape([b, t, 2 * k]);
         let per_step = Tensor::cat(vec![kp, state], 2); // [B, To, 2K + S]
         let flat = per_step.reshape([b, t * (2 * k + self.state_dim)]);
@@ -838,14 +861,12 @@ mod tests {
 
     fn inputs(c: &DiffusionPolicyConfig, b: usize, dev: &Device) -> (Tensor<5>, Tensor<3>) {
         let mut r = SplitMix64::new(3);
-        let n = b * c.obs_horizon * 3 * c.crop_size * c.crop_size;
-        let img: Vec<f32> = (0..n).map(|_| r.next_f64() as f32).collect();
+        let [ci, h, w] = c.image_input_shape();
+        let n = b * c.obs_horizon * ci * h * w;
+        let img: Vec<f32> = (0..n).map(|_| 2.0 * r.next_f64() as f32 - 1.0).collect();
         let st: Vec<f32> = r.gaussian_vec(b * c.obs_horizon * c.state_dim);
         (
-            Tensor::from_data(
-                TensorData::new(img, [b, c.obs_horizon, 3, c.crop_size, c.crop_size]),
-                dev,
-            ),
+            Tensor::from_data(TensorData::new(img, [b, c.obs_horizon, ci, h, w]), dev),
             Tensor::from_data(TensorData::new(st, [b, c.obs_horizon, c.state_dim]), dev),
         )
     }

@@ -90,7 +90,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut ep = Episode::build(spec, Embodiment::Robot)?;
         // The hand and the objects when the gripper first closes (diagnostics of a missed grasp).
         let mut at_close: Option<String> = None;
+        let trace = get("--trace").is_some_and(|t| u64::from_str_radix(&t, 16).ok() == Some(spec.seed));
         let r = run_policy(&mut ep, &mut runner, RolloutOptions::default(), |e, _| {
+            if trace && e.scene.steps() < 40 {
+                let h = e.scene.hand();
+                let c = e.scene.objects()[1].pose;
+                eprintln!(
+                    "  t {:2} hand ({:.3}, {:.3}, {:.2}) target ({:.3}, {:.3}) {:?} held {:?} carrot ({:.3}, {:.3})",
+                    e.scene.steps(), h.pose.x, h.pose.y, h.pose.theta, h.target.x, h.target.y, h.grip(), e.scene.held(), c.x, c.y
+                );
+            }
             if at_close.is_none() && e.scene.hand().grip() != reset_sim::Grip::Open {
                 let h = e.scene.hand().pose;
                 let o: Vec<String> = e

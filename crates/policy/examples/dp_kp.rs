@@ -4,6 +4,27 @@ use reset_models::diffusion_policy::DiffusionPolicyConfig;
 use reset_nn::Init;
 fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
+    if a[0] == "picks" {
+        let ds = reset_dataset::LeRobotDataset::open(std::path::Path::new("out/data/carrot_bowl/demos_id")).unwrap();
+        for k in 0..ds.num_episodes() {
+            let r = ds.episode(k).unwrap();
+            let ac = r.get("action").unwrap().f32().unwrap();
+            let t = (0..r.len()).find(|&t| ac[t * 5 + 3] > 0.5).unwrap();
+            eprintln!("{k:2} pick ({:.3}, {:.3}, {:.2}) place ({:.3}, {:.3})", ac[t*5], ac[t*5+1], ac[t*5+2], ac[(r.len()-1)*5], ac[(r.len()-1)*5+1]);
+        }
+        return;
+    }
+    if a[0] == "show" {
+        let ds = reset_dataset::LeRobotDataset::open(std::path::Path::new("out/data/carrot_bowl/demos_id")).unwrap();
+        let k: usize = a[1].parse().unwrap();
+        let r = ds.episode(k).unwrap();
+        let st = r.get("observation.state").unwrap().f32().unwrap();
+        let ac = r.get("action").unwrap().f32().unwrap();
+        for t in 0..r.len() {
+            eprintln!("{t:2} state {:?} action {:?}", &st[t*5..t*5+5].iter().map(|v| (v*1000.0).round()/1000.0).collect::<Vec<_>>(), &ac[t*5..t*5+5].iter().map(|v| (v*1000.0).round()/1000.0).collect::<Vec<_>>());
+        }
+        return;
+    }
     let ck = std::path::PathBuf::from(&a[0]);
     let info = reset_nn::train::Checkpointer::read_state(&ck).unwrap();
     let c: DiffusionPolicyConfig = serde_json::from_value(info.config.clone()).unwrap();

@@ -41,6 +41,45 @@ fn main() {
         c.cnn_strides = s.split(',').map(|x| x.parse().unwrap()).collect();
     }
     let b: usize = get("--b").map(|s| s.parse().unwrap()).unwrap_or(64);
+    if args.iter().any(|a| a == "--encprof") {
+        let dev = Device::flex();
+        let m = c.init(&mut Init::new(&dev, 0));
+        let n = b * c.obs_horizon;
+        let cr = c.crop_size;
+        let f = 2;
+        for _ in 0..3 {
+            let x = Tensor::<4>::from_data(TensorData::new(vec![0.5f32; n * 3 * cr * cr], [n, 3, cr, cr]), &dev);
+            let sync = |x: &Tensor<4>| { let _: f32 = x.clone().sum().into_scalar(); };
+            let t = Instant::now();
+            let x = x.mul_scalar(2.0).sub_scalar(1.0);
+            sync(&x);
+            eprint!("scale {:?} ", t.elapsed());
+            let t = Instant::now();
+            let mut x = x.reshape([n, 3, cr / f, f, cr / f, f]).permute([0, 1, 3, 5, 2, 4]).reshape([n, 12, cr / f, cr / f]);
+            sync(&x);
+            eprint!("unshuffle {:?} ", t.elapsed());
+            for (conv, norm) in m.encoder.cnn.convs.iter().zip(&m.encoder.cnn.norms) {
+                let t = Instant::now();
+                x = conv.forward(x);
+                sync(&x);
+                eprint!("conv {:?} ", t.elapsed());
+                let t = Instant::now();
+                x = norm.forward(x);
+                sync(&x);
+                eprint!("gn {:?} ", t.elapsed());
+                let t = Instant::now();
+                x = burn::tensor::activation::relu(x);
+                sync(&x);
+                eprint!("relu {:?} ", t.elapsed());
+            }
+            let t = Instant::now();
+            let h = m.encoder.cnn.head.forward(x);
+            let k = reset_nn::blocks::spatial_softmax(h);
+            let _: f32 = k.sum().into_scalar();
+            eprintln!("head+ssm {:?}", t.elapsed());
+        }
+        return;
+    }
     let dev = Device::flex().autodiff();
     let mut m = c.init(&mut Init::new(&dev, 0));
     let process = c.process().unwrap();
@@ -50,18 +89,26 @@ fn main() {
     let mut ema = reset_nn::train::Ema::new(&m);
     for i in 0..4 {
         let t = Instant::now();
+        let [ci, hi, wi] = c.image_input_shape();
         let img = Tensor::<5>::from_data(
-            TensorData::new(vec![0.5f32; b * to * 3 * cr * cr], [b, to, 3, cr, cr]),
+            TensorData::new(vec![0.5f32; b * to * ci * hi * wi], [b, to, ci, hi, wi]),
             &dev,
         );
         let st = Tensor::<3>::zeros([b, to, 5], &dev);
         let acts = Tensor::<3>::zeros([b, c.pred_horizon, 5], &dev);
         let draw = process.draw(&mut rng, b, c.pred_horizon * 5);
+        let t_in = t.elapsed();
         let cond = m.encode(img, st, None);
+        let _: f32 = cond.clone().sum().into_scalar();
+        let t_enc = t.elapsed();
         let loss = m.loss(&process, cond, acts, &draw);
-        m = reset_nn::train::train_step(m, &mut optim, loss, 1e-4, None, i)
-            .unwrap()
-            .0;
+        let lv: f32 = loss.clone().into_scalar();
+        let t_loss = t.elapsed();
+        let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &m);
+        let t_bwd = t.elapsed();
+        m = optim.step(1e-4, m, grads);
+        let t2 = t.elapsed();
+        eprintln!("  inputs {:?} enc {:?} unet+loss {:?} backward {:?} optim {:?} ({lv} {i})", t_in, t_enc - t_in, t_loss - t_enc, t_bwd - t_loss, t2 - t_bwd);
         let t1 = t.elapsed();
         ema.update(&m, 0.9);
         eprintln!("step {:?} (+ema {:?})", t1, t.elapsed() - t1);
@@ -79,7 +126,7 @@ fn main() {
     let t = Instant::now();
     for _ in 0..20 {
         let im = Tensor::<5>::from_data(
-            TensorData::new(vec![0.5f32; to * 3 * cr * cr], [1, to, 3, cr, cr]),
+            TensorData::new(vec![0.5f32; to * 12 * (cr / 2) * (cr / 2)], [1, to, 12, cr / 2, cr / 2]),
             &dev,
         );
         let y = m.encode(im, Tensor::<3>::zeros([1, to, 5], &dev), None);

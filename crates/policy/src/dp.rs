@@ -31,7 +31,7 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_dataset::{windows, LeRobotDataset, MinMax, Window, WindowSpec};
 use reset_diffusion::SplitMix64;
 use reset_models::diffusion_policy::{
-    DiffusionPolicy, DiffusionPolicyConfig, NoiseProcess, Objective,
+    image_input, DiffusionPolicy, DiffusionPolicyConfig, NoiseProcess, Objective,
 };
 use reset_nn::train::{
     adamw, dp_decay, load_weights, train_step, BatchSampler, Checkpointer, Ema, MetricsWriter,
@@ -126,19 +126,6 @@ pub fn resize_area(rgb: &[u8], w: usize, h: usize, out: usize) -> Result<Vec<u8>
         }
     }
     Ok(res)
-}
-
-/// Append the `crop × crop` window at `(ox, oy)` of a square HWC image of side `size`, as
-/// CHW floats in `[0, 1]`.
-fn push_crop(dst: &mut Vec<f32>, img: &[u8], size: usize, crop: usize, ox: usize, oy: usize) {
-    for c in 0..3 {
-        for y in 0..crop {
-            let row = (oy + y) * size;
-            for x in 0..crop {
-                dst.push(img[(row + ox + x) * 3 + c] as f32 * (1.0 / 255.0));
-            }
-        }
-    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -300,9 +287,9 @@ fn make_batch(
     device: &Device,
 ) -> Batch {
     let (to, tp, s, a) = (c.obs_horizon, c.pred_horizon, c.state_dim, c.action_dim);
-    let (size, crop) = (c.image_size, c.crop_size);
+    let [ci, hi, wi] = c.image_input_shape();
     let b = ws.len();
-    let mut img = Vec::with_capacity(b * to * 3 * crop * crop);
+    let mut img = Vec::with_capacity(b * to * ci * hi * wi);
     let mut st = Vec::with_capacity(b * to * s);
     let mut act = Vec::with_capacity(b * tp * a);
     let mut ids = Vec::with_capacity(b);
@@ -311,7 +298,7 @@ fn make_batch(
         let (ox, oy) = crop_at();
         for i in 0..to {
             let k = w.step(i);
-            push_crop(&mut img, &d.frames[k], size, crop, ox, oy);
+            image_input(&mut img, &d.frames[k], c, (ox, oy));
             st.extend_from_slice(&d.state[k * s..(k + 1) * s]);
         }
         let first = act.len();
@@ -322,7 +309,7 @@ fn make_batch(
     norm.state.normalize(&mut st);
     norm.action.normalize(&mut act);
     Batch {
-        images: Tensor::from_data(TensorData::new(img, [b, to, 3, crop, crop]), device),
+        images: Tensor::from_data(TensorData::new(img, [b, to, ci, hi, wi]), device),
         state: Tensor::from_data(TensorData::new(st, [b, to, s]), device),
         actions: Tensor::from_data(TensorData::new(act, [b, tp, a]), device),
         instruction: (c.n_instructions > 0)
@@ -730,7 +717,7 @@ pub struct DiffusionPolicyRunner {
     /// The task it was trained for (`None`: any, e.g. an untrained benchmark model).
     task: Option<String>,
     device: Device,
-    /// Newest last: (CHW crop in [0, 1], normalised state).
+    /// Newest last: (network image input, see `image_input`; normalised state).
     history: VecDeque<(Vec<f32>, Vec<f32>)>,
     /// The newest raw state (the reference of relative actions).
     last_state: Vec<f32>,
@@ -900,8 +887,9 @@ impl DiffusionPolicyRunner {
         let c = &self.config;
         let small = resize_area(&obs.rgb, w, h, c.image_size)?;
         let m = (c.image_size - c.crop_size) / 2;
-        let mut img = Vec::with_capacity(3 * c.crop_size * c.crop_size);
-        push_crop(&mut img, &small, c.image_size, c.crop_size, m, m);
+        let [ci, hi, wi] = c.image_input_shape();
+        let mut img = Vec::with_capacity(ci * hi * wi);
+        image_input(&mut img, &small, c, (m, m));
         if obs.state.len() != c.state_dim {
             return Err(config_err(format!(
                 "observation state has {} values, the policy was trained on {}",
@@ -917,15 +905,16 @@ impl DiffusionPolicyRunner {
     /// Sample one chunk from the current history: `[Tp][A]` denormalised actions.
     fn sample_chunk(&mut self) -> Result<Vec<[f32; 5]>> {
         let c = &self.config;
-        let (to, tp, a, crop) = (c.obs_horizon, c.pred_horizon, c.action_dim, c.crop_size);
-        let mut img = Vec::with_capacity(to * 3 * crop * crop);
+        let (to, tp, a) = (c.obs_horizon, c.pred_horizon, c.action_dim);
+        let [ci, hi, wi] = c.image_input_shape();
+        let mut img = Vec::with_capacity(to * ci * hi * wi);
         let mut st = Vec::with_capacity(to * c.state_dim);
         for (i, s) in &self.history {
             img.extend_from_slice(i);
             st.extend_from_slice(s);
         }
         let dev = &self.device;
-        let images = Tensor::<5>::from_data(TensorData::new(img, [1, to, 3, crop, crop]), dev);
+        let images = Tensor::<5>::from_data(TensorData::new(img, [1, to, ci, hi, wi]), dev);
         let state = Tensor::<3>::from_data(TensorData::new(st, [1, to, c.state_dim]), dev);
         let ids = (c.n_instructions > 0).then(|| {
             Tensor::<1, Int>::from_data(TensorData::new(vec![self.instruction as i64], [1]), dev)
