@@ -881,8 +881,9 @@ mod tests {
             c.validate().unwrap();
             c.process().unwrap();
         }
+        // An odd horizon cannot be halved by the UNet's one down-sampling level.
         let bad = DiffusionPolicyConfig {
-            pred_horizon: 10,
+            pred_horizon: 9,
             ..DiffusionPolicyConfig::cpu()
         };
         assert!(bad.validate().unwrap_err().0.contains("divisible"));
