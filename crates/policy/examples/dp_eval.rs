@@ -52,6 +52,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(s) = get("--crop") {
         settings.config.crop_size = s.parse()?;
     }
+    if let Some(s) = get("--strides") {
+        settings.config.cnn_strides = s.split(',').map(str::parse).collect::<Result<_, _>>()?;
+    }
+    if let Some(s) = get("--ch") {
+        settings.config.cnn_channels = s.parse()?;
+    }
     if let Some(s) = get("--relative") {
         settings.config.relative_action_dims = s.parse()?;
     }
@@ -74,8 +80,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut runner = DiffusionPolicyRunner::load(&out, &device)?
         .with_seed(get("--seed").map_or(Ok(0), |s| s.parse())?);
     // `--train-starts`: the training demos' own starts (a fit check), else the protocol's.
+    // `--val`: fresh ID starts from another seed stream (model selection without touching
+    // the protocol's scenarios).
     let specs = if args.iter().any(|a| a == "--train-starts") {
         reset_datagen::episode_specs(reset_datagen::Source::DemosId, task, n_eval, 0)
+    } else if args.iter().any(|a| a == "--val") {
+        reset_datagen::episode_specs(reset_datagen::Source::DemosId, task, n_eval, 12_345)
     } else {
         scenarios(task, ScenarioSet::Extended)
     };

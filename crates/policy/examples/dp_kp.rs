@@ -38,40 +38,39 @@ fn main() {
         reset_dataset::LeRobotDataset::open(std::path::Path::new("out/data/carrot_bowl/demos_id"))
             .unwrap();
     let mut kps = Vec::new();
+    let mut picks = Vec::new();
     for k in 0..20 {
+        let r = ds.episode(k).unwrap();
+        let ac = r.get("action").unwrap().f32().unwrap();
+        let t = (0..r.len()).find(|&t| ac[t * 5 + 3] > 0.5).unwrap();
+        picks.push((ac[t * 5], ac[t * 5 + 1]));
         let f = &ds.frames(k, "observation.images.top").unwrap()[0];
         let small = reset_policy::dp::resize_area(f, 224, 224, c.image_size).unwrap();
-        let cr = c.crop_size;
-        let o = (c.image_size - cr) / 2;
+        let o = (c.image_size - c.crop_size) / 2;
         let mut v = Vec::new();
-        for ch in 0..3 {
-            for y in 0..cr {
-                for x in 0..cr {
-                    v.push(small[((o + y) * c.image_size + o + x) * 3 + ch] as f32 / 255.0);
-                }
-            }
-        }
-        let x = Tensor::<4>::from_data(TensorData::new(v, [1, 3, cr, cr]), &dev)
-            .mul_scalar(2.0)
-            .sub_scalar(1.0);
-        let f = c.pixel_unshuffle;
-        let x = x
-            .reshape([1, 3, cr / f, f, cr / f, f])
-            .permute([0, 1, 3, 5, 2, 4])
-            .reshape([1, 3 * f * f, cr / f, cr / f]);
-        let (mn, mx) = (0.0, 0.0);
-        let kp = m
-            .encoder
-            .cnn
-            .forward(x)
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
-        if k == 0 {
-            eprintln!("map range {mn:.3} .. {mx:.3}");
-        }
+        reset_models::diffusion_policy::image_input(&mut v, &small, &c, (o, o));
+        let [ci, hi, wi] = c.image_input_shape();
+        let x = Tensor::<4>::from_data(TensorData::new(v, [1, ci, hi, wi]), &dev);
+        let kp = m.encoder.cnn.forward(x).into_data().try_to_vec::<f32>().unwrap();
         kps.push(kp);
     }
+    let corr = |a: &[f32], b: &[f32]| {
+        let n = a.len() as f32;
+        let (ma, mb) = (a.iter().sum::<f32>() / n, b.iter().sum::<f32>() / n);
+        let cov: f32 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+        let va: f32 = a.iter().map(|x| (x - ma).powi(2)).sum();
+        let vb: f32 = b.iter().map(|y| (y - mb).powi(2)).sum();
+        cov / (va * vb).sqrt().max(1e-12)
+    };
+    let px: Vec<f32> = picks.iter().map(|p| p.0).collect();
+    let py: Vec<f32> = picks.iter().map(|p| p.1).collect();
+    let nk = kps[0].len();
+    let mut best = (0.0f32, 0.0f32);
+    for j in 0..nk {
+        let col: Vec<f32> = kps.iter().map(|k| k[j]).collect();
+        if j % 2 == 0 { best.0 = best.0.max(corr(&col, &px).abs()); } else { best.1 = best.1.max(corr(&col, &py).abs()); }
+    }
+    eprintln!("max |corr| keypoint x ~ carrot x {:.3}, keypoint y ~ carrot y {:.3}", best.0, best.1);
     let n = kps[0].len();
     let mut sds = Vec::new();
     for j in 0..n {
