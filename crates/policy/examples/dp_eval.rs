@@ -100,7 +100,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut ep = Episode::build(spec, Embodiment::Robot)?;
         // The hand and the objects when the gripper first closes (diagnostics of a missed grasp).
         let mut at_close: Option<String> = None;
-        let trace = get("--trace").is_some_and(|t| u64::from_str_radix(&t, 16).ok() == Some(spec.seed));
+        let trace =
+            get("--trace").is_some_and(|t| u64::from_str_radix(&t, 16).ok() == Some(spec.seed));
         let r = run_policy(&mut ep, &mut runner, RolloutOptions::default(), |e, _| {
             if trace && e.scene.steps() < 40 {
                 let h = e.scene.hand();
