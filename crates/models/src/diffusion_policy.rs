@@ -163,9 +163,14 @@ impl Default for DiffusionPolicyConfig {
 }
 
 impl DiffusionPolicyConfig {
-    /// The default: trains a task in minutes on two CPU cores, one 10-step chunk in a few
-    /// milliseconds. Chi's horizons (To 2, Tp 16, Ta 8), a small keypoint CNN on 88×88 crops
-    /// of 96×96 frames, UNet channels 64/128/256.
+    /// The default, sized for two CPU cores: 5000 steps of batch 32 in about 10 minutes, one
+    /// 10-step chunk in about 10 ms. Chi's horizons (To 2, Tp 16, Ta 8); 96×96 frames with
+    /// random 92×92 crops (±2 px ≈ ±1.25 cm: Chi's 84-of-96 would shift the image by as
+    /// much as the in-distribution starts vary, ±2.5 cm, and with absolute actions hide
+    /// what the policy must see); pixel-unshuffled 2× into a 16-channel keypoint CNN with
+    /// 12×12 maps and 32 keypoints (24×24 maps cost 1.7× per step and did not do better
+    /// in the same time); a two-level UNet 32/64 (the three-level 32/64/128 took 2 ms per
+    /// denoising step against 0.8 ms, which breaks the 20 ms chunk budget).
     pub fn cpu() -> Self {
         Self {
             obs_horizon: 2,
@@ -175,7 +180,7 @@ impl DiffusionPolicyConfig {
             relative_action_dims: 0,
             state_dim: 5,
             image_size: 96,
-            crop_size: 96,
+            crop_size: 92,
             pixel_unshuffle: 2,
             cnn_channels: 16,
             cnn_strides: vec![2, 2, 1],

@@ -356,11 +356,14 @@ pub struct DpTrainSettings {
 }
 
 impl Default for DpTrainSettings {
+    /// What the CPU preset was tuned with on carrot_bowl's 20 ID demos: 5000 steps of 32
+    /// windows (about 10 minutes on two cores), peak learning rate 1e-3 after 200 warm-up
+    /// steps (2e-3 fitted the demos closer and generalised worse), no clipping.
     fn default() -> Self {
         Self {
             task: None,
-            steps: 3000,
-            batch: 64,
+            steps: 5000,
+            batch: 32,
             lr: 1e-3,
             warmup: 200,
             weight_decay: 1e-6,
