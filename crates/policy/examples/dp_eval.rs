@@ -1,15 +1,20 @@
 //! Train (unless a checkpoint exists) and evaluate a Diffusion Policy on a task's ID starts
-//! of the extended protocol set — the measurement loop behind the DP figures in the report,
-//! until `reset-il eval` exists.
+//! of the extended protocol set — the measurement loop behind the DP tuning (`reset-il eval`
+//! is the benchmark's own evaluation).
 //!
 //! ```text
 //! cargo run --release -p reset-policy --example dp_eval -- \
-//!     --task carrot_bowl --data out/data --out out/runs/dp-carrot [--steps 3000] [--batch 64]
-//!     [--lr 1e-3] [--objective ddpm|flow-matching] [--demos N] [--episodes 20] [--retrain]
+//!     --task carrot_bowl --data out/data --out out/runs/dp-carrot [--steps 5000] [--batch 32]
+//!     [--lr 1e-3] [--objective ddpm|flow-matching] [--demos N] [--crop 92] [--ch 16]
+//!     [--strides 2,2,1] [--relative 3] [--episodes 20] [--seed S] [--retrain]
+//!     [--val] [--train-starts] [--why] [--trace SEEDHEX]
 //! ```
 //!
-//! Prints one JSON object: the training report (if it trained), success over the episodes,
-//! and the chunk latency.
+//! `--seed` seeds the sampling noise; `--val` evaluates on fresh ID starts of another seed
+//! stream instead of the protocol's (model selection), `--train-starts` on the demos' own
+//! starts (a fit check); `--why` prints where the gripper first closed and the end state of
+//! failures, `--trace` every step of one episode. Prints one JSON object: the training report
+//! (if it trained), success over the episodes, and the chunk latency.
 
 use std::path::PathBuf;
 

@@ -12,7 +12,10 @@
 //! `state.json`. Training windows are Chi's: `pred_horizon` steps padded by
 //! `obs_horizon − 1` before and `act_horizon − 1` after the episode; the first `obs_horizon`
 //! steps are the observation, all `pred_horizon` actions the target. Each sample gets a random
-//! `crop_size` crop (the same for its whole history); inference crops the centre.
+//! `crop_size` crop (the same for its whole history); inference crops the centre. With
+//! `relative_action_dims > 0` the first action dimensions are learned relative to the last
+//! observed state (bounds then come from the windows); the CPU preset keeps Chi's absolute
+//! actions, which did better here (see `DiffusionPolicyConfig::cpu`).
 //!
 //! ## Acting
 //!
