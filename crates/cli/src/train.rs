@@ -28,7 +28,7 @@ use reset_encoders::cache::FeatureCache;
 use reset_encoders::Encoder;
 use reset_models::flow_generator::FlowGeneratorConfig;
 use reset_models::naive::NaiveConfig;
-use reset_models::reduction::{ReductionConfig, ReductionPolicy};
+use reset_models::reduction::{class_of, ReductionConfig, ReductionPolicy};
 use reset_models::score::{ScoreConfig, ScoreNet};
 use reset_nn::train::{
     adamw, train_step, train_val_split, BatchSampler, Checkpointer, WarmupCosine,
@@ -433,19 +433,10 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
             batch_tensor(&images, chunk, &device),
             keep,
         );
-        let logits = out
-            .logits
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
-        let params = out
-            .params
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
+        let (logits, params) = out.into_vecs();
         for (j, &i) in chunk.iter().enumerate() {
             let truth = view_labels[i];
-            correct += usize::from(argmax(&logits[j * 3..j * 3 + 3]) == truth.class.index());
+            correct += usize::from(class_of(&logits[j * 3..j * 3 + 3]) == truth.class.index());
             primitive_errors(&params[j * 5..j * 5 + 5], truth, &mut pos, &mut rot);
         }
     }
@@ -534,12 +525,6 @@ fn primitive_errors(pred: &[f32], truth: WorldLabel, pos: &mut Vec<f64>, rot: &m
     }
 }
 
-fn argmax(row: &[f32]) -> usize {
-    (0..row.len())
-        .max_by(|&a, &b| row[a].total_cmp(&row[b]))
-        .unwrap_or(0)
-}
-
 pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
@@ -609,18 +594,9 @@ pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> 
     let (mut correct, mut pos, mut rot) = (0usize, Vec::new(), Vec::new());
     for chunk in val_idx.chunks(64) {
         let out = model.forward(batch_tensor(&images, chunk, &device));
-        let logits = out
-            .logits
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
-        let params = out
-            .params
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
+        let (logits, params) = out.into_vecs();
         for (j, &i) in chunk.iter().enumerate() {
-            correct += usize::from(argmax(&logits[j * 3..j * 3 + 3]) == labels[i].class.index());
+            correct += usize::from(class_of(&logits[j * 3..j * 3 + 3]) == labels[i].class.index());
             primitive_errors(&params[j * 5..j * 5 + 5], labels[i], &mut pos, &mut rot);
         }
     }

@@ -117,6 +117,22 @@ pub struct ReductionOutput {
     pub params: Tensor<2>,
 }
 
+impl ReductionOutput {
+    /// Both outputs on the host: logits `B·3` and normalised parameters `B·5`, row-major
+    /// (empty if a tensor cannot be read as f32).
+    pub fn into_vecs(self) -> (Vec<f32>, Vec<f32>) {
+        let read = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
+        (read(self.logits), read(self.params))
+    }
+}
+
+/// The predicted class index of one row of logits (the last of equal maxima; 0 if empty).
+pub fn class_of(logits: &[f32]) -> usize {
+    (0..logits.len())
+        .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
+        .unwrap_or(0)
+}
+
 impl ReductionPolicy {
     /// Per-point flow features: for each step, unit direction and `ln(1 + speed)` of the
     /// flow / 200, then the point's grid position in [-1, 1] (`[B, T, N, 2]` px →

@@ -320,16 +320,7 @@ fn finite(v: f32, what: &str) -> Result<f32> {
 
 /// Class logits + normalised parameters of a batch of one → a primitive in table units.
 fn decode(out: ReductionOutput) -> Result<Primitive> {
-    let logits = out
-        .logits
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap_or_default();
-    let params = out
-        .params
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap_or_default();
+    let (logits, params) = out.into_vecs();
     if logits.len() != 3
         || params.len() != 5
         || logits.iter().chain(&params).any(|v| !v.is_finite())
@@ -338,9 +329,7 @@ fn decode(out: ReductionOutput) -> Result<Primitive> {
             "the primitive network produced a non-finite or mis-shaped output".into(),
         ));
     }
-    let class = (0..3)
-        .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
-        .unwrap_or(0);
+    let class = reset_models::reduction::class_of(&logits);
     let mut p = [0.0f32; 5];
     p.copy_from_slice(&params);
     Ok(Primitive::from_params(
