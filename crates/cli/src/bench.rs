@@ -362,6 +362,7 @@ fn job<'a>(
         batch,
         lr: 1e-3,
         seed: plan.seed,
+        tracks: crate::train::FlowTracks::State,
     }
 }
 
@@ -442,6 +443,7 @@ fn train_all(plan: &Plan) -> Result<()> {
                     &job(plan, &dir, &cache, &data, s.flow_steps, 16),
                     task,
                     false,
+                    crate::train::LATER_START_STRIDE,
                 )
             })?;
         }

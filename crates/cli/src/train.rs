@@ -11,6 +11,7 @@
 //! videos' OOD first frames from anchor states; the threshold Ĉ that best separates them
 //! (balanced accuracy) is stored with the checkpoint.
 
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -18,7 +19,8 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use reset_datagen::play_labels::WorldLabel;
 use reset_datagen::samples::{
-    human_flow_samples, play_samples, score_samples, FlowSample, PlaySample,
+    flow_sample, human_flow_samples, later_starts, play_samples, score_samples, FlowSample,
+    PlaySample,
 };
 use reset_datagen::CAMERA;
 use reset_dataset::LeRobotDataset;
@@ -36,7 +38,7 @@ use reset_nn::train::{
 use reset_nn::Init;
 use reset_sim::TaskId;
 use reset_tracks::augment::Dihedral;
-use reset_tracks::{grid_queries, KltTracker, Sampling, TrackError, Tracker};
+use reset_tracks::{grid_queries, KltTracker, Sampling, TrackError, Tracker, Tracks};
 use serde_json::json;
 
 #[derive(Args)]
@@ -71,6 +73,10 @@ struct RunArgs {
     lr: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Flows to learn from: `state` (the dataset's recorded object poses: exact object flows,
+    /// simulated data only) or `klt` (Lucas–Kanade on the video).
+    #[arg(long, value_enum, default_value = "state")]
+    tracks: FlowTracks,
     /// Print the held-out report as one JSON object.
     #[arg(long)]
     json: bool,
@@ -94,6 +100,10 @@ enum TrainCommand {
         /// (`OUT/viz/action-K.png`: truth left, prediction right).
         #[arg(long)]
         viz: bool,
+        /// Also train from every N-th later frame of each training action (the rest of the
+        /// action from there); 0: only from where each action began.
+        #[arg(long, default_value_t = LATER_START_STRIDE)]
+        later_stride: usize,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -127,6 +137,8 @@ pub(crate) struct Job<'a> {
     pub batch: usize,
     pub lr: f64,
     pub seed: u64,
+    /// The tracker whose flows the flow generator, reduction policy and ReSET-Naive learn.
+    pub tracks: FlowTracks,
 }
 
 impl<'a> Job<'a> {
@@ -140,6 +152,7 @@ impl<'a> Job<'a> {
             batch: run.batch.unwrap_or(batch),
             lr: run.lr,
             seed: run.seed,
+            tracks: run.tracks,
         }
     }
 }
@@ -257,9 +270,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
             );
             (r, run.json, line)
         }
-        TrainCommand::Flow { task, viz, run } => {
+        TrainCommand::Flow {
+            task,
+            viz,
+            later_stride,
+            run,
+        } => {
             let task: TaskId = task.parse()?;
-            let r = train_flow(&Job::new(&run, 800, 16), task, viz)?;
+            let r = train_flow(&Job::new(&run, 800, 16), task, viz, later_stride)?;
             let line = format!(
                 "{}: held-out end within 2 cm {:.3}, right object {:.3} ({:.0} s)",
                 task.name(),
@@ -320,7 +338,7 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let play = open_play(job)?;
     let play_dir = play.root().to_path_buf();
-    let samples = track_play(&play)?;
+    let samples = track_play(&play, job.tracks)?;
     if samples.len() < 10 {
         bail!(
             "{}: only {} labelled primitive clips; the reduction policy needs more play",
@@ -454,6 +472,7 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
         "views": nv_views,
         "held_out_clips": val_idx.len(),
         "steps": job.steps,
+        "tracks": job.tracks.name(),
         "train_seconds": train_seconds,
     });
     finish_run(job, &model, &optim, (&config_json, &state), &report)?;
@@ -531,9 +550,9 @@ pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> 
     let lens: Vec<usize> = (0..human.num_episodes())
         .map(|k| human.episode(k).map(|e| e.len()))
         .collect::<std::result::Result<_, _>>()?;
-    let actions = track_human(&human, &lens)?;
+    let actions = track_human(&human, &lens, job.tracks)?;
     let play = open_play(job)?;
-    let clips = track_play(&play)?;
+    let clips = track_play(&play, job.tracks)?;
     if actions.len() < 2 || clips.is_empty() {
         bail!(
             "{}: {} human action(s) and {} play clip(s); need at least 2 and 1",
@@ -613,16 +632,25 @@ pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> 
         "train_actions": train_idx.len(),
         "held_out_actions": val_idx.len(),
         "steps": job.steps,
+        "tracks": job.tracks.name(),
         "train_seconds": train_seconds,
     });
     finish_run(job, &model, &optim, (&config_json, &state), &report)?;
     Ok(report)
 }
 
+/// The flow generator's default stride of later starts (frames; see `train flow --help`).
+pub(crate) const LATER_START_STRIDE: usize = 3;
+
 /// Pixels per centimetre at 224 px for the 0.6 m table.
 const PX_PER_CM: f64 = 224.0 / 60.0;
 
-pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_json::Value> {
+pub(crate) fn train_flow(
+    job: &Job,
+    task: TaskId,
+    viz: bool,
+    later_stride: usize,
+) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
     // Instructions: one id per distinct episode task string.
@@ -641,13 +669,28 @@ pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_jso
         episode_instruction.push(id as i64);
         lens.push(rows.len());
     }
-    let samples = track_human(&human, &lens)?;
+    let mut samples = track_human(&human, &lens, job.tracks)?;
     if samples.len() < 2 {
         bail!(
             "{}: only {} action(s) found in the videos",
             human_dir.display(),
             samples.len()
         );
+    }
+    let (_, val_eps) = train_val_split(human.num_episodes(), 0.2, job.seed);
+    let actions = samples.len();
+    if later_stride > 0 {
+        // Training videos also teach from later frames: the rest of the action from there.
+        let mut tracker = ClipTracker::new(&human, job.tracks, "later starts");
+        let mut extra = Vec::new();
+        for s in samples.iter().filter(|s| !val_eps.contains(&s.episode)) {
+            for frames in later_starts(s, later_stride) {
+                extra.push(flow_sample(s.episode, frames, Sampling::Even, |f| {
+                    tracker.track(s.episode, f, 20)
+                })?);
+            }
+        }
+        samples.extend(extra);
     }
     let device = Device::flex();
     let encoder = crate::encoder::default_encoder(job.encoder, &device)?;
@@ -669,7 +712,6 @@ pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_jso
                 .map(|v| v.apply_flow(&s.flow, 20).unwrap_or_else(|| s.flow.clone()))
         })
         .collect();
-    let (_, val_eps) = train_val_split(human.num_episodes(), 0.2, job.seed);
     let (train_idx, val_idx): (Vec<usize>, Vec<usize>) =
         (0..samples.len()).partition(|&i| !val_eps.contains(&samples[i].episode));
     if train_idx.is_empty() || val_idx.is_empty() {
@@ -697,6 +739,15 @@ pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_jso
             .collect();
         Tensor::<4>::from_data(TensorData::new(v, [idx.len(), f.steps, f.points, 2]), dev)
     };
+    // 1 where the tracker has followed the point so far (see `FlowGenerator::loss`).
+    let masks = |idx: &[usize], dev: &Device| {
+        let f = &view_flows[idx[0]];
+        let v: Vec<f32> = idx
+            .iter()
+            .flat_map(|&i| view_flows[i].tracked_prefix())
+            .collect();
+        Tensor::<3>::from_data(TensorData::new(v, [idx.len(), f.steps, f.points]), dev)
+    };
     let ids = |idx: &[usize], dev: &Device| {
         conditioned.then(|| {
             let v: Vec<i64> = idx
@@ -717,6 +768,7 @@ pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_jso
                 batch_tensor(&images, idx, &train_dev),
                 ids(idx, &train_dev),
                 flows(idx, &train_dev),
+                masks(idx, &train_dev),
             )
         },
     )?;
@@ -735,7 +787,11 @@ pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_jso
         for (j, &i) in chunk.iter().enumerate() {
             let truth = &view_flows[i];
             let (t, n) = (truth.steps, truth.points);
+            let tracked = truth.tracked_prefix();
             for (k, d) in truth.dxy.iter().enumerate() {
+                if tracked[k] == 0.0 {
+                    continue;
+                }
                 let o = (j * t * n + k) * 2;
                 sq += (pred[o] as f64 - d[0] as f64).powi(2)
                     + (pred[o + 1] as f64 - d[1] as f64).powi(2);
@@ -748,9 +804,11 @@ pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_jso
                     [a[0] + pred[o] as f64, a[1] + pred[o + 1] as f64]
                 })
             };
+            // Points tracked throughout (a lost point's end is unknown) that moved > 2 cm.
             let moved: Vec<usize> = (0..n)
                 .filter(|&p| {
                     let d = truth.total(p);
+                    truth.always_visible(p) &&
                     (d[0] as f64).hypot(d[1] as f64) > 2.0 * PX_PER_CM
                 })
                 .collect();
@@ -811,65 +869,134 @@ pub(crate) fn train_flow(job: &Job, task: TaskId, viz: bool) -> Result<serde_jso
         "task": task.name(),
         "end_within_2cm": within as f64 / nv,
         "right_object": right as f64 / nv,
-        "train_actions": train_idx.len(),
+        "train_actions": actions - val_idx.len(),
+        "train_samples": train_idx.len(),
+        "later_start_stride": later_stride,
         "views": nv_views,
         "held_out_mse_px2": sq / count.max(1) as f64,
         "held_out_zero_flow_mse_px2": sq_zero / count.max(1) as f64,
         "held_out_actions": val_idx.len(),
         "instructions": instructions.len(),
         "steps": job.steps,
+        "tracks": job.tracks.name(),
         "train_seconds": train_seconds,
     });
     finish_run(job, &model, &optim, (&config_json, &state), &report)?;
     Ok(report)
 }
 
-/// Flows of every primitive of a robot-play dataset, labelled by its end-effector log:
-/// Lucas–Kanade on each primitive's clip, each episode decoded once.
-fn track_play(play: &LeRobotDataset) -> Result<Vec<PlaySample>> {
-    let queries = grid_queries(224, 224, 20);
-    let mut klt = KltTracker::default();
-    let mut decoded: Option<(usize, Vec<Vec<u8>>)> = None;
-    let pb = crate::progress_bar(play.num_episodes() as u64, "tracking play clips");
-    let samples = play_samples(play, Sampling::Even, |k, range| {
-        if decoded.as_ref().map(|d| d.0) != Some(k) {
-            let frames = play.frames(k, CAMERA).map_err(|e| TrackError::Format {
-                path: play.root().to_path_buf(),
-                message: e.to_string(),
-            })?;
-            decoded = Some((k, frames));
-            pb.set_position(k as u64);
+/// Which tracker makes the flows the networks learn from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub(crate) enum FlowTracks {
+    /// The dataset's recorded object poses (`sim.objects`): exact object flows, no
+    /// manipulator (`reset_datagen::state_tracks`); simulated data only.
+    State,
+    /// Lucas–Kanade on the video frames: for video without object states.
+    Klt,
+}
+
+impl FlowTracks {
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            Self::State => "state",
+            Self::Klt => "klt",
         }
-        let frames = &decoded.as_ref().map(|d| &d.1).expect("decoded above")[range];
-        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-        klt.track(&refs, 224, 224, &queries)
-    })?;
-    pb.finish_and_clear();
-    Ok(samples)
+    }
+}
+
+/// What one episode's tracking needs, loaded once.
+enum EpisodeSource {
+    Frames(Vec<Vec<u8>>),
+    States(Vec<reset_datagen::dynamics_data::ObjectState>),
+}
+
+/// Tracks clips of one dataset's episodes, loading each episode once (clips come in episode
+/// order) and showing progress per episode.
+struct ClipTracker<'a> {
+    ds: &'a LeRobotDataset,
+    tracks: FlowTracks,
+    loaded: Option<(usize, EpisodeSource)>,
+    klt: KltTracker,
+    pb: indicatif::ProgressBar,
+}
+
+impl<'a> ClipTracker<'a> {
+    fn new(ds: &'a LeRobotDataset, tracks: FlowTracks, what: &str) -> Self {
+        Self {
+            ds,
+            tracks,
+            loaded: None,
+            klt: KltTracker::default(),
+            pb: crate::progress_bar(
+                ds.num_episodes() as u64,
+                &format!("tracking {what} ({})", tracks.name()),
+            ),
+        }
+    }
+
+    /// Tracks of `range` of episode `k`, a `grid`×`grid` query grid on its first frame.
+    fn track(&mut self, k: usize, range: Range<usize>, grid: usize) -> Result<Tracks, TrackError> {
+        let bad = |message: String| TrackError::Format {
+            path: self.ds.root().to_path_buf(),
+            message,
+        };
+        if self.loaded.as_ref().map(|l| l.0) != Some(k) {
+            let source = match self.tracks {
+                FlowTracks::Klt => EpisodeSource::Frames(
+                    self.ds
+                        .frames(k, CAMERA)
+                        .map_err(|e| bad(e.to_string()))?,
+                ),
+                FlowTracks::State => EpisodeSource::States(
+                    reset_datagen::state_tracks::episode_states(self.ds, k)
+                        .map_err(|e| bad(e.to_string()))?,
+                ),
+            };
+            self.loaded = Some((k, source));
+            self.pb.set_position(k as u64);
+        }
+        let queries = grid_queries(224, 224, grid);
+        match &self.loaded.as_ref().expect("loaded above").1 {
+            EpisodeSource::Frames(frames) => {
+                let clip = frames.get(range.clone()).ok_or_else(|| {
+                    bad(format!("episode {k}: frames {range:?} are outside the video"))
+                })?;
+                let refs: Vec<&[u8]> = clip.iter().map(Vec::as_slice).collect();
+                self.klt.track(&refs, 224, 224, &queries)
+            }
+            EpisodeSource::States(states) => {
+                reset_datagen::state_tracks::clip_tracks(states, range, 224, &queries)
+            }
+        }
+    }
+}
+
+impl Drop for ClipTracker<'_> {
+    fn drop(&mut self) {
+        self.pb.finish_and_clear();
+    }
+}
+
+/// Flows of every primitive of a robot-play dataset, labelled by its end-effector log.
+fn track_play(play: &LeRobotDataset, tracks: FlowTracks) -> Result<Vec<PlaySample>> {
+    let mut tracker = ClipTracker::new(play, tracks, "play clips");
+    Ok(play_samples(play, Sampling::Even, |k, range| {
+        tracker.track(k, range, 20)
+    })?)
 }
 
 /// Per-action flows of a human-video dataset (`lens`: frames per episode): the videos are
-/// split into actions by their motion, each action re-tracked by Lucas–Kanade from its first
-/// frame.
-fn track_human(human: &LeRobotDataset, lens: &[usize]) -> Result<Vec<FlowSample>> {
-    let mut klt = KltTracker::default();
-    let mut decoded: Option<(usize, Vec<Vec<u8>>)> = None;
-    let pb = crate::progress_bar(human.num_episodes() as u64, "tracking human videos");
-    let samples = human_flow_samples(lens, Sampling::Even, |k, range, grid| {
-        if decoded.as_ref().map(|d| d.0) != Some(k) {
-            let frames = human.frames(k, CAMERA).map_err(|e| TrackError::Format {
-                path: human.root().to_path_buf(),
-                message: e.to_string(),
-            })?;
-            decoded = Some((k, frames));
-            pb.set_position(k as u64);
-        }
-        let frames = &decoded.as_ref().map(|d| &d.1).expect("decoded above")[range];
-        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-        klt.track(&refs, 224, 224, &grid_queries(224, 224, grid))
-    })?;
-    pb.finish_and_clear();
-    Ok(samples)
+/// split into actions by their motion, each action re-tracked from where the scene was left.
+fn track_human(
+    human: &LeRobotDataset,
+    lens: &[usize],
+    tracks: FlowTracks,
+) -> Result<Vec<FlowSample>> {
+    let mut tracker = ClipTracker::new(human, tracks, "human videos");
+    Ok(human_flow_samples(lens, Sampling::Even, |k, range, grid| {
+        tracker.track(k, range, grid)
+    })?)
 }
 
 /// Encoded frames of some episodes: one `[20, 20, C]` grid per frame.

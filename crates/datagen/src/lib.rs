@@ -18,6 +18,7 @@ pub mod dynamics_data;
 pub mod gt_tracks;
 pub mod play_labels;
 pub mod samples;
+pub mod state_tracks;
 pub mod track_eval;
 
 use reset_agents::{run_episode, Agent, EpisodeResult, PlayAgent, RunOptions, ScriptedAgent};

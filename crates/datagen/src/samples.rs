@@ -18,7 +18,7 @@ use std::ops::Range;
 
 use reset_dataset::{Column, LeRobotDataset};
 use reset_sim::PrimitiveClass;
-use reset_tracks::split::{split_retracking, SplitConfig};
+use reset_tracks::split::{early_movers, split_retracking, SplitConfig};
 use reset_tracks::{Flow, Sampling, TrackError, Tracks};
 use serde::Serialize;
 
@@ -77,7 +77,8 @@ pub fn score_samples(ds: &LeRobotDataset) -> Result<Vec<ScoreSample>, GenError> 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FlowSample {
     pub episode: usize,
-    /// Frames of the action in its episode (the first is the network's input image).
+    /// Frames of the sample in its episode: from where the previous action left the scene (or
+    /// the video's start) to the end of this action; the first is the network's input image.
     pub frames: Range<usize>,
     /// 18-frame relative flow of the 20×20 grid queried on the first frame.
     pub flow: Flow,
@@ -97,16 +98,50 @@ pub fn human_flow_samples(
         let actions = split_retracking(len, &SplitConfig::default(), |s| {
             track(episode, s..len, SPLIT_GRID)
         })?;
-        for frames in actions {
-            let clip = track(episode, frames.clone(), GRID)?;
-            out.push(FlowSample {
-                episode,
-                flow: Flow::of_clip(&clip, sampling)?,
-                frames,
-            });
+        // Each sample runs from where the scene was left (the video's first frame, or the
+        // previous action's last) to the end of its action: the network's input is then a
+        // scene as the robot will see it, before any hand reaches for the object, and the
+        // flow is everything that happens to the scene in between. The hand's own points
+        // (what moves first) are made still: the flow is the objects' motion.
+        let mut lead_in = 0;
+        for action in actions {
+            let frames = lead_in.min(action.start)..action.end;
+            lead_in = action.end.saturating_sub(1);
+            out.push(flow_sample(episode, frames, sampling, |f| {
+                track(episode, f, GRID)
+            })?);
         }
     }
     Ok(out)
+}
+
+/// The flow sample of `frames` of `episode`, tracked by `track` (a [`GRID`] query grid on the
+/// first frame), with the manipulator's points (what moves first) made still.
+pub fn flow_sample(
+    episode: usize,
+    frames: Range<usize>,
+    sampling: Sampling,
+    track: impl FnOnce(Range<usize>) -> Result<Tracks, TrackError>,
+) -> Result<FlowSample, TrackError> {
+    let clip = track(frames.clone())?;
+    let hand = early_movers(&clip, 2, SplitConfig::default().move_px);
+    Ok(FlowSample {
+        episode,
+        flow: Flow::of_clip(&clip, sampling)?.with_still(&hand),
+        frames,
+    })
+}
+
+/// Later starts of a sample, for training: every `stride`-th frame after its first from which
+/// at least 3 frames of it remain. From each, the rest of the video is how the person would
+/// go on, so a video teaches the flow generator from the object at every point of its path,
+/// not only from where it began.
+pub fn later_starts(sample: &FlowSample, stride: usize) -> Vec<Range<usize>> {
+    let f = &sample.frames;
+    (f.start + stride.max(1)..f.end.saturating_sub(2))
+        .step_by(stride.max(1))
+        .map(|s| s..f.end)
+        .collect()
 }
 
 /// One robot-play primitive: its flow and its label from the end-effector log.
@@ -195,9 +230,14 @@ pub fn play_samples(
                 .as_ref()
                 .and_then(|c| c.get(frames.end - 1))
                 .and_then(|&c| PrimitiveClass::ALL.get(c as usize).copied());
+            // As for human videos, the manipulator (what moves first) is made still, and
+            // points are frozen where the tracker loses them (under the gripper or the arm):
+            // the reduction policy then learns from object motion, which is what the flow
+            // generator predicts.
+            let arm = early_movers(&clip, 2, SplitConfig::default().move_px);
             out.push(PlaySample {
                 episode,
-                flow: Flow::of_clip(&clip, sampling)?,
+                flow: Flow::of_clip(&clip, sampling)?.with_still(&arm),
                 frames,
                 label,
                 executed,
@@ -276,9 +316,21 @@ mod tests {
         })
         .unwrap();
         assert_eq!(s.len(), 2, "{s:?}");
-        assert_eq!(s[0].flow.total(0), [18.0, 0.0]);
+        // Each sample starts where the scene was left: the video's start, then the first
+        // action's last frame.
+        assert_eq!(s[0].frames.start, 0);
+        assert_eq!(s[1].frames.start, s[0].frames.end - 1);
+        // 18 px each (less the interpolated deltas under a pixel, which are zeroed as jitter).
+        let near = |a: [f32; 2], b: [f32; 2]| (a[0] - b[0]).hypot(a[1] - b[1]) < 1.0;
+        assert!(near(s[0].flow.total(0), [18.0, 0.0]), "{:?}", s[0].flow.total(0));
         assert_eq!(s[0].flow.total(1), [0.0, 0.0]);
-        assert_eq!(s[1].flow.total(1), [0.0, 18.0]);
+        assert!(near(s[1].flow.total(1), [0.0, 18.0]), "{:?}", s[1].flow.total(1));
         assert_eq!((s[0].flow.steps, s[0].flow.points), (17, 2));
+        // Later starts keep the end and at least 3 frames.
+        let starts = later_starts(&s[0], 4);
+        let f = &s[0].frames;
+        assert_eq!(starts.first(), Some(&(f.start + 4..f.end)));
+        assert!(starts.iter().all(|r| r.end == f.end && r.len() >= 3));
+        assert_eq!(starts.len(), (f.len() - 3) / 4);
     }
 }

@@ -17,6 +17,13 @@
 //! linear head is `cell_head = 0`.
 //!
 //! Flows are predicted in units of `flow_scale` pixels (targets are divided by it).
+//!
+//! With `cumulative` (the `cpu` default) the head's output at step `t` is each point's
+//! displacement from its start, and the per-step flow is the difference of consecutive
+//! outputs: where an object ends up is then one output, not a sum of 17 that must each be
+//! right, and the loss adds `cumulative_weight` × the error of those displacements. The
+//! loss counts only the (step, point) pairs the tracker followed (a mask of 1s and 0s):
+//! a lost point's positions are the tracker's guesses, not motion to imitate.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -62,12 +69,23 @@ pub struct FlowGeneratorConfig {
     /// authors' linear head over the token alone).
     #[config(default = 0)]
     pub cell_head: usize,
+    /// Predict displacements from the start and take their differences (see the module docs;
+    /// the authors predict the per-step flow directly).
+    #[config(default = false)]
+    pub cumulative: bool,
+    /// Weight of the displacement-from-start error in the loss (0: the authors' MSE on the
+    /// per-step flow alone).
+    #[config(default = 0.0)]
+    pub cumulative_weight: f32,
 }
 
 impl FlowGeneratorConfig {
     /// The default size: trains in minutes on two cores.
     pub fn cpu(channels: usize) -> Self {
-        Self::new(channels).with_cell_head(32)
+        Self::new(channels)
+            .with_cell_head(32)
+            .with_cumulative(true)
+            .with_cumulative_weight(1.0)
     }
 
     /// The authors' size: 16 blocks, d 768, 16 heads.
@@ -113,6 +131,8 @@ impl FlowGeneratorConfig {
             group: self.group,
             steps: self.steps,
             flow_scale: self.flow_scale,
+            cumulative: self.cumulative,
+            cumulative_weight: self.cumulative_weight,
         }
     }
 }
@@ -153,6 +173,31 @@ pub struct FlowGenerator {
     group: usize,
     steps: usize,
     flow_scale: f32,
+    cumulative: bool,
+    cumulative_weight: f32,
+}
+
+/// Running sums over dim 1 of `[B, T, N, 2]`: the displacement from the start after each step.
+fn cumsum_steps(flow: Tensor<4>) -> Tensor<4> {
+    let [b, t, n, two] = flow.dims();
+    let lower: Vec<f32> = (0..t * t)
+        .map(|k| if k % t <= k / t { 1.0 } else { 0.0 })
+        .collect();
+    let lower = Tensor::<2>::from_data(burn::tensor::TensorData::new(lower, [t, t]), &flow.device())
+        .unsqueeze_dim::<3>(0)
+        .repeat_dim(0, b);
+    lower
+        .matmul(flow.reshape([b, t, n * two]))
+        .reshape([b, t, n, two])
+}
+
+/// Differences over dim 1 of `[B, T, N, 2]` displacements from the start (the inverse of
+/// [`cumsum_steps`]).
+fn steps_of(displacement: Tensor<4>) -> Tensor<4> {
+    let [b, t, n, two] = displacement.dims();
+    let zero = Tensor::<4>::zeros([b, 1, n, two], &displacement.device());
+    let before = Tensor::cat(vec![zero, displacement.clone().narrow(1, 0, t - 1)], 1);
+    displacement - before
 }
 
 impl FlowGenerator {
@@ -160,6 +205,14 @@ impl FlowGenerator {
     /// flow `[B, T, G·G, 2]` in pixels (T = 17; points in row-major grid order, as
     /// `reset_tracks::grid_queries` lays them out).
     pub fn forward(&self, grid: Tensor<4>, instruction: Option<Tensor<1, Int>>) -> Tensor<4> {
+        let raw = self.head_output(grid, instruction);
+        let flow = if self.cumulative { steps_of(raw) } else { raw };
+        flow.mul_scalar(self.flow_scale)
+    }
+
+    /// The head's output `[B, T, G², 2]` in units of `flow_scale`: displacements from the
+    /// start when `cumulative`, else the per-step flow.
+    fn head_output(&self, grid: Tensor<4>, instruction: Option<Tensor<1, Int>>) -> Tensor<4> {
         let [b, gh, gw, c] = grid.dims();
         assert_eq!(
             (gh, gw),
@@ -207,20 +260,62 @@ impl FlowGenerator {
         y.reshape([b, t, n, n, k, k, 2])
             .permute([0, 1, 2, 4, 3, 5, 6])
             .reshape([b, t, n * n * k * k, 2])
-            .mul_scalar(self.flow_scale)
     }
 
-    /// Mean squared error (in output units) against target flows `[B, T, G², 2]` in pixels.
+    /// Masked squared error (in units of `flow_scale`) against target flows `[B, T, G², 2]`
+    /// in pixels: the per-step flow's, plus `cumulative_weight` × the displacement-from-start's,
+    /// each averaged over the (step, point) pairs where `mask [B, T, G²]` is 1 (the
+    /// tracker's prefix visibility: 1 until a point is lost).
     pub fn loss(
         &self,
         grid: Tensor<4>,
         instruction: Option<Tensor<1, Int>>,
         target: Tensor<4>,
+        mask: Tensor<3>,
     ) -> Tensor<1> {
         let s = 1.0 / self.flow_scale;
-        (self.forward(grid, instruction) - target)
-            .mul_scalar(s)
-            .powf_scalar(2.0)
-            .mean()
+        let raw = self.head_output(grid, instruction);
+        let target = target.mul_scalar(s);
+        let (steps, displacement) = if self.cumulative {
+            (steps_of(raw.clone()), raw)
+        } else {
+            (raw.clone(), cumsum_steps(raw))
+        };
+        let mask = mask.unsqueeze_dim::<4>(3);
+        let count = mask.clone().sum().mul_scalar(2.0).add_scalar(1e-6);
+        let masked_mse = |pred: Tensor<4>, truth: Tensor<4>| {
+            ((pred - truth).powf_scalar(2.0) * mask.clone()).sum() / count.clone()
+        };
+        let per_step = masked_mse(steps, target.clone());
+        if self.cumulative_weight == 0.0 {
+            return per_step;
+        }
+        per_step + masked_mse(displacement, cumsum_steps(target)).mul_scalar(self.cumulative_weight)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Device, TensorData};
+
+    #[test]
+    fn cumulative_sums_and_differences_invert_each_other() {
+        let dev = Device::flex();
+        // One point, three steps: deltas (1, 0), (2, -1), (0, 4) → displacements
+        // (1, 0), (3, -1), (3, 3).
+        let d = Tensor::<4>::from_data(
+            TensorData::new(vec![1.0f32, 0.0, 2.0, -1.0, 0.0, 4.0], [1, 3, 1, 2]),
+            &dev,
+        );
+        let c = cumsum_steps(d.clone());
+        assert_eq!(
+            c.clone().into_data().to_vec::<f32>().unwrap(),
+            vec![1.0, 0.0, 3.0, -1.0, 3.0, 3.0]
+        );
+        assert_eq!(
+            steps_of(c).into_data().to_vec::<f32>().unwrap(),
+            d.into_data().to_vec::<f32>().unwrap()
+        );
     }
 }

@@ -10,6 +10,11 @@
 //! the flow) and a learnable action token join them; a 2-layer transformer (d 128, 4 heads)
 //! reads the action token out into class logits and parameters. Loss = CE + λ·MSE on the
 //! parameters, normalised to the table (metres / 0.3, radians / π).
+//!
+//! With `displacement` (the `cpu` default) each point also carries its total displacement and
+//! where it ends (grid units): pooled with the motion weights these are where the moved
+//! object starts and ends, which the primitive's positions follow; from unit directions and
+//! log speeds alone the network must integrate 17 steps through a nonlinearity to find them.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -53,12 +58,16 @@ pub struct ReductionConfig {
     /// Probability of dropping the image token in training.
     #[config(default = 0.5)]
     pub image_dropout: f64,
+    /// Add each point's total displacement and end position to its features (see the module
+    /// docs; the authors' features are directions and speeds only).
+    #[config(default = false)]
+    pub displacement: bool,
 }
 
 impl ReductionConfig {
-    /// The authors' size is already small: the same for CPU and paper presets.
+    /// The authors' size (it is already small), with displacement features.
     pub fn cpu(channels: usize) -> Self {
-        Self::new(channels)
+        Self::new(channels).with_displacement(true)
     }
 
     /// The authors' size (2 layers, d 128, 4 heads).
@@ -70,7 +79,7 @@ impl ReductionConfig {
     pub fn init(&self, init: &mut Init) -> ReductionPolicy {
         let d = self.d_model;
         // Per point: direction and log speed per step, and its grid position; pooled two ways.
-        let f = 2 * (3 * self.steps + 2);
+        let f = 2 * (3 * self.steps + 2 + if self.displacement { 4 } else { 0 });
         ReductionPolicy {
             action_token: init.normal([1, 1, d], 0.02),
             flow_proj: init.linear(f, d, true),
@@ -83,6 +92,7 @@ impl ReductionConfig {
             param_head: init.linear(d, PARAMS, true),
             grid: self.grid,
             lambda_reg: self.lambda_reg,
+            displacement: self.displacement,
         }
     }
 }
@@ -106,6 +116,7 @@ pub struct ReductionPolicy {
     pub param_head: Linear,
     grid: usize,
     lambda_reg: f32,
+    displacement: bool,
 }
 
 /// What the policy predicts for a batch.
@@ -136,9 +147,14 @@ pub fn class_of(logits: &[f32]) -> usize {
 impl ReductionPolicy {
     /// Per-point flow features: for each step, unit direction and `ln(1 + speed)` of the
     /// flow / 200, then the point's grid position in [-1, 1] (`[B, T, N, 2]` px →
-    /// `[B, N, 3T + 2]`; the position is what locates the motion once pooled), and each
-    /// point's total path length (`[B, N]`, px) for weighting.
-    fn point_features(flow: Tensor<4>, grid: usize) -> (Tensor<3>, Tensor<2>) {
+    /// `[B, N, 3T + 2]`; the position is what locates the motion once pooled) and, with
+    /// `displacement`, its total displacement and end position in grid units (`[B, N, 3T +
+    /// 6]`); and each point's total path length (`[B, N]`, px) for weighting.
+    fn point_features(
+        flow: Tensor<4>,
+        grid: usize,
+        displacement: bool,
+    ) -> (Tensor<3>, Tensor<2>) {
         let [b, t, n, _] = flow.dims();
         let g = grid.max(1);
         let coords: Vec<f32> = (0..n)
@@ -151,6 +167,12 @@ impl ReductionPolicy {
         let coords = Tensor::<2>::from_data(TensorData::new(coords, [n, 2]), &flow.device())
             .unsqueeze_dim::<3>(0)
             .repeat_dim(0, b);
+        // Total displacement in grid units (the 224-px image spans 2): [B, N, 2].
+        let total = flow
+            .clone()
+            .sum_dim(1)
+            .reshape([b, n, 2])
+            .div_scalar(112.0);
         let f = flow.div_scalar(200.0);
         let speed = f.clone().powf_scalar(2.0).sum_dim(3).sqrt(); // [B, T, N, 1]
         let dir = f / speed.clone().add_scalar(1e-6);
@@ -158,7 +180,12 @@ impl ReductionPolicy {
         let feats = Tensor::cat(vec![dir, logs], 3) // [B, T, N, 3]
             .swap_dims(1, 2)
             .reshape([b, n, 3 * t]);
-        let feats = Tensor::cat(vec![feats, coords], 2);
+        let feats = if displacement {
+            let end = coords.clone() + total.clone();
+            Tensor::cat(vec![feats, coords, total, end], 2)
+        } else {
+            Tensor::cat(vec![feats, coords], 2)
+        };
         let path = speed.sum_dim(1).reshape([b, n]).mul_scalar(200.0);
         (feats, path)
     }
@@ -173,7 +200,7 @@ impl ReductionPolicy {
     ) -> ReductionOutput {
         let [b, _, n, _] = flow.dims();
         let device = flow.device();
-        let (feats, path) = Self::point_features(flow, self.grid);
+        let (feats, path) = Self::point_features(flow, self.grid, self.displacement);
         // Quadrant membership [N, 4] of the row-major grid.
         let g = self.grid;
         let mut member = vec![0.0f32; n * 4];
@@ -182,16 +209,16 @@ impl ReductionPolicy {
             member[p * 4 + usize::from(row >= g / 2) * 2 + usize::from(col >= g / 2)] = 1.0;
         }
         let member = Tensor::<2>::from_data(TensorData::new(member, [n, 4]), &device);
-        // Plain mean per quadrant: [B, 3T, N] × [N, 4] / count → [B, 4, 3T].
+        // Plain mean per quadrant: [B, F, N] × [N, 4] / count → [B, 4, F].
         let counts = member.clone().sum_dim(0).clamp_min(1.0); // [1, 4]
-        let ft = feats.clone().swap_dims(1, 2); // [B, 3T+2, N]
+        let ft = feats.clone().swap_dims(1, 2); // [B, F, N], F = 3T + 2 (+ 4)
         let mean = ft.clone().matmul(member.clone().unsqueeze_dim::<3>(0))
             / counts.clone().unsqueeze_dim::<3>(0);
         // Motion-weighted mean: weights = path length.
         let w = path.unsqueeze_dim::<3>(2) * member.unsqueeze_dim::<3>(0); // [B, N, 4]
         let wsum = w.clone().sum_dim(1).add_scalar(1e-6); // [B, 1, 4]
         let weighted = ft.matmul(w) / wsum;
-        let quadrants = Tensor::cat(vec![mean, weighted], 1).swap_dims(1, 2); // [B, 4, 2(3T+2)]
+        let quadrants = Tensor::cat(vec![mean, weighted], 1).swap_dims(1, 2); // [B, 4, 2F]
         let flow_tokens = self.flow_proj.forward(quadrants); // [B, 4, d]
         let [_, hp, wp, c] = image.dims();
         let pooled = image.reshape([b, hp * wp, c]).mean_dim(1); // [B, 1, C]

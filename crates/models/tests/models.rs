@@ -90,18 +90,30 @@ fn flow_generator_shapes_instruction_and_fit() {
         }
     }
     let target = Tensor::<4>::from_data(TensorData::new(target, [2, 3, 400, 2]), &dev);
+    // Every point counted except (0, 1), whose target is made absurd: masked, it must not
+    // pull the fit.
+    let mut mask = vec![1.0f32; 2 * 3 * 400];
+    let mut target_v = values(target.clone());
+    for b in 0..2 {
+        for t in 0..3 {
+            mask[(b * 3 + t) * 400 + 1] = 0.0;
+            target_v[((b * 3 + t) * 400 + 1) * 2] = 1000.0;
+        }
+    }
+    let target = Tensor::<4>::from_data(TensorData::new(target_v, [2, 3, 400, 2]), &dev);
+    let mask = Tensor::<3>::from_data(TensorData::new(mask, [2, 3, 400]), &dev);
     let mut optim = adamw(0.0);
     let first: f32 = net
-        .loss(grid.clone(), Some(ids.clone()), target.clone())
+        .loss(grid.clone(), Some(ids.clone()), target.clone(), mask.clone())
         .into_scalar();
     for step in 0..200 {
-        let loss = net.loss(grid.clone(), Some(ids.clone()), target.clone());
+        let loss = net.loss(grid.clone(), Some(ids.clone()), target.clone(), mask.clone());
         net = train_step(net, &mut optim, loss, 1e-2, Some(1.0), step)
             .unwrap()
             .0;
     }
     let last: f32 = net
-        .loss(grid.clone(), Some(ids.clone()), target)
+        .loss(grid.clone(), Some(ids.clone()), target, mask)
         .into_scalar();
     assert!(last < 0.1 * first, "flow loss {first} → {last}");
     // And the fitted flow is where the target put it: point (0, 0) moves, point (19, 19) not.
@@ -112,6 +124,8 @@ fn flow_generator_shapes_instruction_and_fit() {
         f[0],
         f[399 * 2]
     );
+    // The masked point (0, 1) learned like its group, not toward 1000 px.
+    assert!(f[2] < 20.0, "masked point {}", f[2]);
 }
 
 #[test]

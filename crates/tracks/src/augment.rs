@@ -105,17 +105,22 @@ impl Dihedral {
             return None;
         }
         let mut dxy = vec![[0.0f32; 2]; flow.dxy.len()];
+        let mut visible = vec![true; flow.visible.len()];
         for step in 0..flow.steps {
             for p in 0..flow.points {
                 let (c, r) = self.map_index(p % grid, p / grid, grid);
-                dxy[step * flow.points + r * grid + c] =
-                    self.map_vector(flow.dxy[step * flow.points + p]);
+                let to = step * flow.points + r * grid + c;
+                dxy[to] = self.map_vector(flow.dxy[step * flow.points + p]);
+                if !visible.is_empty() {
+                    visible[to] = flow.step_visible(step, p);
+                }
             }
         }
         Some(Flow {
             steps: flow.steps,
             points: flow.points,
             dxy,
+            visible,
         })
     }
 }
@@ -146,10 +151,13 @@ mod tests {
         rgb[(side + 3) * 3] = 255;
         let mut dxy = vec![[0.0f32; 2]; 16];
         dxy[side + 3] = [1.0, 2.0];
+        let mut visible = vec![true; 16];
+        visible[side + 3] = false;
         let flow = Flow {
             steps: 1,
             points: 16,
             dxy,
+            visible,
         };
         for d in Dihedral::all() {
             let img = d.apply_rgb(&rgb, side);
@@ -162,6 +170,11 @@ mod tests {
             assert_eq!(
                 lit, moving,
                 "{d:?}: the lit pixel and the moving point coincide"
+            );
+            assert_eq!(
+                f.visible.iter().position(|v| !v),
+                Some(moving),
+                "{d:?}: visibility travels with its point"
             );
             let v = f.dxy[moving];
             assert_eq!(v[0].abs() + v[1].abs(), 3.0, "{d:?}: length kept");

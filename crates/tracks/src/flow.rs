@@ -115,6 +115,11 @@ pub struct Flow {
     pub points: usize,
     /// Step-major deltas: element `step * points + point`.
     pub dxy: Vec<[f32; 2]>,
+    /// Step-major: is the point tracked at both ends of the step? A tracker's positions for a
+    /// lost point are guesses, so losses should not count them. Empty means all visible
+    /// (flows written before this field existed, or made by hand).
+    #[serde(default)]
+    pub visible: Vec<bool>,
 }
 
 impl Flow {
@@ -129,9 +134,12 @@ impl Flow {
         }
         let n = tracks.points();
         let mut dxy = Vec::with_capacity((tracks.frames() - 1) * n);
+        let mut visible = Vec::with_capacity((tracks.frames() - 1) * n);
         for f in 1..tracks.frames() {
             let (a, b) = (tracks.frame_xy(f - 1), tracks.frame_xy(f));
+            let (va, vb) = (tracks.frame_visible(f - 1), tracks.frame_visible(f));
             for p in 0..n {
+                visible.push(va[p] && vb[p]);
                 let d = [b[p][0] - a[p][0], b[p][1] - a[p][1]];
                 dxy.push(if d[0].hypot(d[1]) < zero_below {
                     [0.0, 0.0]
@@ -144,7 +152,69 @@ impl Flow {
             steps: tracks.frames() - 1,
             points: n,
             dxy,
+            visible,
         })
+    }
+
+    /// Is `point` tracked at both ends of `step`? (Always, when the flow has no visibility.)
+    pub fn step_visible(&self, step: usize, point: usize) -> bool {
+        self.visible
+            .get(step * self.points + point)
+            .copied()
+            .unwrap_or(true)
+    }
+
+    /// Is `point` tracked through every step (its total displacement is then trustworthy)?
+    pub fn always_visible(&self, point: usize) -> bool {
+        (0..self.steps).all(|s| self.step_visible(s, point))
+    }
+
+    /// Per step and point (step-major), 1 where the point has been tracked through every
+    /// step up to and including this one, else 0: where its position relative to the start
+    /// is known. Once a tracker loses a point, what follows is not its motion.
+    pub fn tracked_prefix(&self) -> Vec<f32> {
+        let n = self.points;
+        let mut out = vec![0.0f32; self.steps * n];
+        for p in 0..n {
+            for s in 0..self.steps {
+                if !self.step_visible(s, p) {
+                    break;
+                }
+                out[s * n + p] = 1.0;
+            }
+        }
+        out
+    }
+
+    /// The same flow with each point's motion stopped where the tracker first lost it (its
+    /// later deltas zeroed): what a network given this flow as input should see of a point
+    /// whose further positions are guesses.
+    pub fn frozen_when_lost(mut self) -> Flow {
+        let n = self.points;
+        for p in 0..n {
+            if let Some(lost) = (0..self.steps).find(|&s| !self.step_visible(s, p)) {
+                for s in lost..self.steps {
+                    self.dxy[s * n + p] = [0.0, 0.0];
+                }
+            }
+        }
+        self
+    }
+
+    /// The same flow with the points in `still` (e.g. the hand's) made motionless and
+    /// visible: a rearrangement is what the objects do, not the manipulator.
+    pub fn with_still(mut self, still: &[bool]) -> Flow {
+        let n = self.points;
+        if self.visible.is_empty() {
+            self.visible = vec![true; self.dxy.len()];
+        }
+        for (p, _) in still.iter().enumerate().filter(|(_, &s)| s).take(n) {
+            for s in 0..self.steps {
+                self.dxy[s * n + p] = [0.0, 0.0];
+                self.visible[s * n + p] = true;
+            }
+        }
+        self
     }
 
     /// The flow of a clip as the networks see it: [`FLOW_FRAMES`] frames sampled with
@@ -272,5 +342,34 @@ mod tests {
         let tr = line(3, [1.0, 1.0]);
         assert!(resample(&tr, &[0.0, 2.5]).is_err());
         assert!(resample(&tr, &[f32::NAN]).is_err());
+    }
+
+    #[test]
+    fn visibility_prefix_and_still_points() {
+        // Point 0 moves and is lost at frame 2 of 4; point 1 is still and always seen.
+        let xy = (0..4)
+            .flat_map(|f| [[10.0 + 2.0 * f as f32, 0.0], [5.0, 5.0]])
+            .collect();
+        let vis = vec![true, true, true, true, false, true, false, true];
+        let flow = Flow::from_tracks(&Tracks::new(4, 2, xy, vis).unwrap(), 1.0).unwrap();
+        // Step 1 ends on frame 2, where point 0 is lost.
+        assert_eq!(flow.visible, vec![true, true, false, true, false, true]);
+        assert!(!flow.always_visible(0) && flow.always_visible(1));
+        assert_eq!(flow.tracked_prefix(), vec![1.0, 1.0, 0.0, 1.0, 0.0, 1.0]);
+        // Frozen where it is lost: point 0 keeps its first step only.
+        assert_eq!(flow.clone().frozen_when_lost().total(0), [2.0, 0.0]);
+        // Making point 0 still zeroes its motion and trusts it again.
+        let still = flow.with_still(&[true, false]);
+        assert_eq!(still.total(0), [0.0, 0.0]);
+        assert!(still.always_visible(0));
+        // A flow without visibility counts every point as seen.
+        let bare = Flow {
+            steps: 1,
+            points: 1,
+            dxy: vec![[1.0, 0.0]],
+            visible: Vec::new(),
+        };
+        assert!(bare.step_visible(0, 0));
+        assert_eq!(bare.tracked_prefix(), vec![1.0]);
     }
 }

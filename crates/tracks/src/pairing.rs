@@ -98,6 +98,7 @@ mod tests {
             steps: 2,
             points: 3,
             dxy: vec![v; 6],
+            visible: Vec::new(),
         }
     }
 

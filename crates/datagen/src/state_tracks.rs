@@ -1,0 +1,198 @@
+//! Object-state tracks: point tracks of a simulated dataset's episode made from the object
+//! poses it records (`sim.objects`), not from its pixels.
+//!
+//! Each query point is attached, on the query frame, to the topmost visible object whose
+//! footprint contains it (or to the table) and follows that object's recorded pose exactly;
+//! it is visible while its object is not hidden. The manipulator (hand or robot arm) carries
+//! no points: these are the flows of the manipulated objects, which is what the paper records
+//! with CoTracker3 (§4.2) and what the flow generator learns to predict. They are exact for
+//! simulated data and need no rendering, so they serve as the training tracker where a
+//! dataset carries its object states; Lucas–Kanade (`reset_tracks::klt`) is the tracker for
+//! video without them, and `reset-il track eval` measures how far it is from these.
+
+use std::ops::Range;
+
+use reset_dataset::{Column, LeRobotDataset};
+use reset_render::Camera;
+use reset_sim::geometry::Pose;
+use reset_tracks::{TrackError, Tracks};
+
+use crate::dynamics_data::ObjectState;
+use crate::{GenError, OBJECT_SLOTS, OBJECT_VALUES};
+
+/// Slot values: `[kind, x, y, θ, hidden, held]`.
+const X: usize = 1;
+const HIDDEN: usize = 4;
+
+/// What a query point is attached to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Attachment {
+    /// The table: it never moves.
+    Table,
+    /// Object slot `slot`, at `(lx, ly)` in the object's frame.
+    Object { slot: usize, lx: f32, ly: f32 },
+}
+
+fn pose_of(state: &ObjectState, slot: usize) -> Pose {
+    let s = state.slots[slot];
+    Pose::new(s[X], s[X + 1], s[X + 2])
+}
+
+/// The topmost visible object of `state` under world point `(x, y)` (by height, then
+/// drawing layer), if any.
+fn object_under(state: &ObjectState, x: f32, y: f32) -> Option<(usize, f32, f32)> {
+    (0..state.slots.len())
+        .filter_map(|slot| {
+            let kind = state.kind(slot)?;
+            if state.slots[slot][HIDDEN] > 0.5 {
+                return None;
+            }
+            let spec = kind.spec();
+            let (lx, ly) = pose_of(state, slot).inverse_transform_point(x, y);
+            spec.shape
+                .contains_local(lx, ly, 0.0)
+                .then_some((slot, lx, ly, spec.height, spec.layer))
+        })
+        .max_by(|a, b| a.3.total_cmp(&b.3).then(a.4.cmp(&b.4)))
+        .map(|(slot, lx, ly, _, _)| (slot, lx, ly))
+}
+
+/// Tracks of `queries` (pixels of a `size`×`size` top-down image) over `states`, one per
+/// frame, queried on the first.
+pub fn state_tracks(
+    states: &[ObjectState],
+    size: u32,
+    queries: &[[f32; 2]],
+) -> Result<Tracks, TrackError> {
+    let Some(first) = states.first() else {
+        return Err(TrackError::Shape(
+            "object-state tracks need at least one frame".into(),
+        ));
+    };
+    let camera = Camera::new(size, size);
+    let attached: Vec<Attachment> = queries
+        .iter()
+        .map(|q| {
+            let (x, y) = camera.pixel_to_world(q[0], q[1]);
+            match object_under(first, x, y) {
+                Some((slot, lx, ly)) => Attachment::Object { slot, lx, ly },
+                None => Attachment::Table,
+            }
+        })
+        .collect();
+    let mut xy = Vec::with_capacity(states.len() * queries.len());
+    let mut visible = Vec::with_capacity(states.len() * queries.len());
+    for state in states {
+        for (q, a) in queries.iter().zip(&attached) {
+            match *a {
+                Attachment::Table => {
+                    xy.push(*q);
+                    visible.push(true);
+                }
+                Attachment::Object { slot, lx, ly } => {
+                    let (x, y) = pose_of(state, slot).transform_point(lx, ly);
+                    let (u, v) = camera.world_to_pixel(x, y);
+                    xy.push([u, v]);
+                    visible.push(state.slots[slot][HIDDEN] <= 0.5);
+                }
+            }
+        }
+    }
+    Tracks::new(states.len(), queries.len(), xy, visible)
+}
+
+/// The recorded object states of every frame of one episode (`sim.objects`).
+pub fn episode_states(ds: &LeRobotDataset, episode: usize) -> Result<Vec<ObjectState>, GenError> {
+    let rows = ds.episode(episode)?;
+    let width = OBJECT_SLOTS * OBJECT_VALUES;
+    let Some(Column::F32 { width: w, data }) = rows.get("sim.objects") else {
+        return Err(GenError::Invalid(format!(
+            "{}: episode {episode} has no `sim.objects` column: object-state tracks need a \
+             simulated dataset that records its object poses (use the Lucas–Kanade tracker \
+             for other video)",
+            ds.root().display()
+        )));
+    };
+    if *w != width {
+        return Err(GenError::Invalid(format!(
+            "{}: episode {episode}: `sim.objects` has width {w}, expected {width}",
+            ds.root().display()
+        )));
+    }
+    data.chunks_exact(width)
+        .enumerate()
+        .map(|(f, row)| {
+            ObjectState::from_row(
+                row,
+                &format!("{} episode {episode} frame {f}", ds.root().display()),
+            )
+        })
+        .collect()
+}
+
+/// Object-state tracks of `frames` of an episode whose states are `states` (see
+/// [`episode_states`]), queried on the first of them.
+pub fn clip_tracks(
+    states: &[ObjectState],
+    frames: Range<usize>,
+    size: u32,
+    queries: &[[f32; 2]],
+) -> Result<Tracks, TrackError> {
+    let clip = states.get(frames.clone()).ok_or_else(|| {
+        TrackError::Shape(format!(
+            "frames {frames:?} are outside the episode's {} frames",
+            states.len()
+        ))
+    })?;
+    state_tracks(clip, size, queries)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use reset_sim::{Embodiment, ObjectKind, Scene};
+
+    #[test]
+    fn points_follow_their_object_and_the_table_stays() {
+        // A bowl at the table centre, moved 0.1 m in +x and turned a quarter in the next frame.
+        let mut scene = Scene::new(Embodiment::Human);
+        let bowl = scene.add(ObjectKind::Bowl, Pose::new(0.0, 0.0, 0.0));
+        let before = ObjectState::of_scene(&scene);
+        let mut after = before.clone();
+        after.slots[bowl][X] = 0.1;
+        after.slots[bowl][X + 2] = std::f32::consts::FRAC_PI_2;
+        let cam = Camera::new(224, 224);
+        let (cu, cv) = cam.world_to_pixel(0.0, 0.0);
+        let (ou, ov) = cam.world_to_pixel(0.01, 0.0);
+        // Bowl centre, a point 1 cm off centre, and a far table corner.
+        let queries = [[cu, cv], [ou, ov], [5.0, 5.0]];
+        let t = state_tracks(&[before, after], 224, &queries).unwrap();
+        let (mu, mv) = cam.world_to_pixel(0.1, 0.0);
+        let near = |a: [f32; 2], b: (f32, f32)| (a[0] - b.0).hypot(a[1] - b.1) < 1e-3;
+        assert!(near(t.at(1, 0).0, (mu, mv)), "{:?}", t.at(1, 0));
+        // The off-centre point turned with the bowl: now 1 cm along +y.
+        assert!(near(t.at(1, 1).0, cam.world_to_pixel(0.1, 0.01)), "{:?}", t.at(1, 1));
+        assert_eq!(t.at(1, 2).0, [5.0, 5.0]);
+        assert!(t.at(1, 0).1 && t.at(1, 2).1);
+    }
+
+    #[test]
+    fn hidden_objects_carry_no_visible_points_and_covers_win() {
+        // A cup over a block: the point goes to the cup (the block is hidden).
+        let mut scene = Scene::new(Embodiment::Human);
+        let block = scene.add(ObjectKind::Block, Pose::new(0.0, 0.0, 0.0));
+        let cup = scene.add(ObjectKind::Cup, Pose::new(0.0, 0.0, 0.0));
+        let mut s = ObjectState::of_scene(&scene);
+        s.slots[block][HIDDEN] = 1.0;
+        let cam = Camera::new(224, 224);
+        let (u, v) = cam.world_to_pixel(0.0, 0.0);
+        let x = cam.pixel_to_world(u, v);
+        assert_eq!(object_under(&s, x.0, x.1).map(|o| o.0), Some(cup));
+        // When the cup is hidden too (say, in a box), its points are not visible.
+        let mut hidden = s.clone();
+        hidden.slots[cup][HIDDEN] = 1.0;
+        let t = state_tracks(&[s, hidden], 224, &[[u, v]]).unwrap();
+        assert!(t.at(0, 0).1 && !t.at(1, 0).1);
+        assert!(state_tracks(&[], 224, &[[u, v]]).is_err());
+    }
+}
