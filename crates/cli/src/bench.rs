@@ -323,8 +323,17 @@ fn generate(plan: &Plan) -> Result<()> {
 // ---------------------------------------------------------------------------------------
 // Stage 2: training
 
-/// Train into `dir` unless it already holds a run made with `key`.
+/// The version of how the benchmark trains its models: bumped whenever a change to the
+/// training code (data, features, losses) makes runs trained before it stale, so that a second
+/// `bench` in an old output directory retrains them instead of reusing them.
+const TRAINING_RECIPE: u32 = 2;
+
+/// Train into `dir` unless it already holds a run made with `key` (and this
+/// [`TRAINING_RECIPE`]).
 fn reuse_or_train(dir: &Path, key: &Value, train: impl FnOnce() -> Result<Value>) -> Result<()> {
+    let mut key = key.clone();
+    key["recipe"] = json!(TRAINING_RECIPE);
+    let key = &key;
     let key_path = dir.join("bench-key.json");
     if let Ok(text) = std::fs::read_to_string(&key_path) {
         if serde_json::from_str::<Value>(&text).ok().as_ref() == Some(key)
@@ -443,7 +452,7 @@ fn train_all(plan: &Plan) -> Result<()> {
                     &job(plan, &dir, &cache, &data, s.flow_steps, 16),
                     task,
                     false,
-                    crate::train::LATER_START_STRIDE,
+                    1,
                 )
             })?;
         }

@@ -19,8 +19,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use reset_datagen::play_labels::WorldLabel;
 use reset_datagen::samples::{
-    flow_sample, human_flow_samples, later_starts, play_samples, score_samples, FlowSample,
-    PlaySample,
+    human_flow_samples, play_samples, score_samples, FlowSample, PlaySample,
 };
 use reset_datagen::CAMERA;
 use reset_dataset::LeRobotDataset;
@@ -100,10 +99,10 @@ enum TrainCommand {
         /// (`OUT/viz/action-K.png`: truth left, prediction right).
         #[arg(long)]
         viz: bool,
-        /// Also train from every N-th later frame of each training action (the rest of the
-        /// action from there); 0: only from where each action began.
-        #[arg(long, default_value_t = LATER_START_STRIDE)]
-        later_stride: usize,
+        /// Dihedral views of each video to train on (1: as recorded; 8: every flip and
+        /// quarter turn, for tasks whose goal is symmetric).
+        #[arg(long, default_value_t = 1)]
+        views: usize,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -273,11 +272,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
         TrainCommand::Flow {
             task,
             viz,
-            later_stride,
+            views,
             run,
         } => {
             let task: TaskId = task.parse()?;
-            let r = train_flow(&Job::new(&run, 800, 16), task, viz, later_stride)?;
+            let r = train_flow(&Job::new(&run, 800, 16), task, viz, views)?;
             let line = format!(
                 "{}: held-out end within 2 cm {:.3}, right object {:.3} ({:.0} s)",
                 task.name(),
@@ -639,9 +638,6 @@ pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> 
     Ok(report)
 }
 
-/// The flow generator's default stride of later starts (frames; see `train flow --help`).
-pub(crate) const LATER_START_STRIDE: usize = 3;
-
 /// Pixels per centimetre at 224 px for the 0.6 m table.
 const PX_PER_CM: f64 = 224.0 / 60.0;
 
@@ -649,7 +645,7 @@ pub(crate) fn train_flow(
     job: &Job,
     task: TaskId,
     viz: bool,
-    later_stride: usize,
+    views: usize,
 ) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
@@ -669,7 +665,7 @@ pub(crate) fn train_flow(
         episode_instruction.push(id as i64);
         lens.push(rows.len());
     }
-    let mut samples = track_human(&human, &lens, job.tracks)?;
+    let samples = track_human(&human, &lens, job.tracks)?;
     if samples.len() < 2 {
         bail!(
             "{}: only {} action(s) found in the videos",
@@ -678,20 +674,6 @@ pub(crate) fn train_flow(
         );
     }
     let (_, val_eps) = train_val_split(human.num_episodes(), 0.2, job.seed);
-    let actions = samples.len();
-    if later_stride > 0 {
-        // Training videos also teach from later frames: the rest of the action from there.
-        let mut tracker = ClipTracker::new(&human, job.tracks, "later starts");
-        let mut extra = Vec::new();
-        for s in samples.iter().filter(|s| !val_eps.contains(&s.episode)) {
-            for frames in later_starts(s, later_stride) {
-                extra.push(flow_sample(s.episode, frames, Sampling::Even, |f| {
-                    tracker.track(s.episode, f, 20)
-                })?);
-            }
-        }
-        samples.extend(extra);
-    }
     let device = Device::flex();
     let encoder = crate::encoder::default_encoder(job.encoder, &device)?;
     let cache = FeatureCache::new(job.cache);
@@ -699,9 +681,12 @@ pub(crate) fn train_flow(
         .iter()
         .map(|s| (s.episode, s.frames.start))
         .collect();
-    // Eight views of every action (flips and quarter turns of frame and flow together): with
-    // 20 videos per task the generator otherwise memorises them.
-    let views = Dihedral::all();
+    // Flips and quarter turns of frame and flow together multiply the 20 videos by eight, but
+    // they also move where the person puts things: the goal is a place on the table, and in a
+    // mirrored view it is somewhere else, told apart only by the other objects' layout. So
+    // the default is the video as recorded (`--views 8` for tasks that are symmetric).
+    let all = Dihedral::all();
+    let views = &all[..views.clamp(1, all.len())];
     let nv_views = views.len();
     let images = encode_views(&human, &wanted, &views, &encoder, &cache)?;
     let view_flows: Vec<reset_tracks::Flow> = samples
@@ -725,7 +710,7 @@ pub(crate) fn train_flow(
         0
     });
     let net = config.init(&mut Init::new(&train_dev, job.seed));
-    // Items: view j of action i is item i · 8 + j; held-out actions are scored on view 0.
+    // Items: view j of action i is item i · views + j; held-out actions are scored on view 0.
     let train_items: Vec<usize> = train_idx
         .iter()
         .flat_map(|&i| (0..nv_views).map(move |j| i * nv_views + j))
@@ -808,8 +793,7 @@ pub(crate) fn train_flow(
             let moved: Vec<usize> = (0..n)
                 .filter(|&p| {
                     let d = truth.total(p);
-                    truth.always_visible(p) &&
-                    (d[0] as f64).hypot(d[1] as f64) > 2.0 * PX_PER_CM
+                    truth.always_visible(p) && (d[0] as f64).hypot(d[1] as f64) > 2.0 * PX_PER_CM
                 })
                 .collect();
             let err: Vec<f64> = moved
@@ -869,9 +853,7 @@ pub(crate) fn train_flow(
         "task": task.name(),
         "end_within_2cm": within as f64 / nv,
         "right_object": right as f64 / nv,
-        "train_actions": actions - val_idx.len(),
-        "train_samples": train_idx.len(),
-        "later_start_stride": later_stride,
+        "train_actions": train_idx.len(),
         "views": nv_views,
         "held_out_mse_px2": sq / count.max(1) as f64,
         "held_out_zero_flow_mse_px2": sq_zero / count.max(1) as f64,
@@ -944,9 +926,7 @@ impl<'a> ClipTracker<'a> {
         if self.loaded.as_ref().map(|l| l.0) != Some(k) {
             let source = match self.tracks {
                 FlowTracks::Klt => EpisodeSource::Frames(
-                    self.ds
-                        .frames(k, CAMERA)
-                        .map_err(|e| bad(e.to_string()))?,
+                    self.ds.frames(k, CAMERA).map_err(|e| bad(e.to_string()))?,
                 ),
                 FlowTracks::State => EpisodeSource::States(
                     reset_datagen::state_tracks::episode_states(self.ds, k)
@@ -960,7 +940,9 @@ impl<'a> ClipTracker<'a> {
         match &self.loaded.as_ref().expect("loaded above").1 {
             EpisodeSource::Frames(frames) => {
                 let clip = frames.get(range.clone()).ok_or_else(|| {
-                    bad(format!("episode {k}: frames {range:?} are outside the video"))
+                    bad(format!(
+                        "episode {k}: frames {range:?} are outside the video"
+                    ))
                 })?;
                 let refs: Vec<&[u8]> = clip.iter().map(Vec::as_slice).collect();
                 self.klt.track(&refs, 224, 224, &queries)
@@ -994,9 +976,11 @@ fn track_human(
     tracks: FlowTracks,
 ) -> Result<Vec<FlowSample>> {
     let mut tracker = ClipTracker::new(human, tracks, "human videos");
-    Ok(human_flow_samples(lens, Sampling::Even, |k, range, grid| {
-        tracker.track(k, range, grid)
-    })?)
+    Ok(human_flow_samples(
+        lens,
+        Sampling::Even,
+        |k, range, grid| tracker.track(k, range, grid),
+    )?)
 }
 
 /// Encoded frames of some episodes: one `[20, 20, C]` grid per frame.

@@ -132,18 +132,6 @@ pub fn flow_sample(
     })
 }
 
-/// Later starts of a sample, for training: every `stride`-th frame after its first from which
-/// at least 3 frames of it remain. From each, the rest of the video is how the person would
-/// go on, so a video teaches the flow generator from the object at every point of its path,
-/// not only from where it began.
-pub fn later_starts(sample: &FlowSample, stride: usize) -> Vec<Range<usize>> {
-    let f = &sample.frames;
-    (f.start + stride.max(1)..f.end.saturating_sub(2))
-        .step_by(stride.max(1))
-        .map(|s| s..f.end)
-        .collect()
-}
-
 /// One robot-play primitive: its flow and its label from the end-effector log.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PlaySample {
@@ -322,15 +310,17 @@ mod tests {
         assert_eq!(s[1].frames.start, s[0].frames.end - 1);
         // 18 px each (less the interpolated deltas under a pixel, which are zeroed as jitter).
         let near = |a: [f32; 2], b: [f32; 2]| (a[0] - b[0]).hypot(a[1] - b[1]) < 1.0;
-        assert!(near(s[0].flow.total(0), [18.0, 0.0]), "{:?}", s[0].flow.total(0));
+        assert!(
+            near(s[0].flow.total(0), [18.0, 0.0]),
+            "{:?}",
+            s[0].flow.total(0)
+        );
         assert_eq!(s[0].flow.total(1), [0.0, 0.0]);
-        assert!(near(s[1].flow.total(1), [0.0, 18.0]), "{:?}", s[1].flow.total(1));
+        assert!(
+            near(s[1].flow.total(1), [0.0, 18.0]),
+            "{:?}",
+            s[1].flow.total(1)
+        );
         assert_eq!((s[0].flow.steps, s[0].flow.points), (17, 2));
-        // Later starts keep the end and at least 3 frames.
-        let starts = later_starts(&s[0], 4);
-        let f = &s[0].frames;
-        assert_eq!(starts.first(), Some(&(f.start + 4..f.end)));
-        assert!(starts.iter().all(|r| r.end == f.end && r.len() >= 3));
-        assert_eq!(starts.len(), (f.len() - 3) / 4);
     }
 }

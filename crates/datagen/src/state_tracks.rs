@@ -49,9 +49,13 @@ fn object_under(state: &ObjectState, x: f32, y: f32) -> Option<(usize, f32, f32)
             }
             let spec = kind.spec();
             let (lx, ly) = pose_of(state, slot).inverse_transform_point(x, y);
-            spec.shape
-                .contains_local(lx, ly, 0.0)
-                .then_some((slot, lx, ly, spec.height, spec.layer))
+            spec.shape.contains_local(lx, ly, 0.0).then_some((
+                slot,
+                lx,
+                ly,
+                spec.height,
+                spec.layer,
+            ))
         })
         .max_by(|a, b| a.3.total_cmp(&b.3).then(a.4.cmp(&b.4)))
         .map(|(slot, lx, ly, _, _)| (slot, lx, ly))
@@ -171,7 +175,11 @@ mod tests {
         let near = |a: [f32; 2], b: (f32, f32)| (a[0] - b.0).hypot(a[1] - b.1) < 1e-3;
         assert!(near(t.at(1, 0).0, (mu, mv)), "{:?}", t.at(1, 0));
         // The off-centre point turned with the bowl: now 1 cm along +y.
-        assert!(near(t.at(1, 1).0, cam.world_to_pixel(0.1, 0.01)), "{:?}", t.at(1, 1));
+        assert!(
+            near(t.at(1, 1).0, cam.world_to_pixel(0.1, 0.01)),
+            "{:?}",
+            t.at(1, 1)
+        );
         assert_eq!(t.at(1, 2).0, [5.0, 5.0]);
         assert!(t.at(1, 0).1 && t.at(1, 2).1);
     }

@@ -24,6 +24,14 @@
 //! right, and the loss adds `cumulative_weight` × the error of those displacements. The
 //! loss counts only the (step, point) pairs the tracker followed (a mask of 1s and 0s):
 //! a lost point's positions are the tracker's guesses, not motion to imitate.
+//!
+//! With `goal_head` (the `cpu` default; needs `cumulative` and the per-point head) each
+//! point's displacement is a learned blend `a·(A_t − p) + (1 − a)·D_t` of going to an
+//! absolute place `A_t` on the image and moving by a relative `D_t`, with the gate `a` its
+//! own. People put things in places (the bowl where the demos had it, the plate on its
+//! spot): for such an object `A_t` is the same in every video while the displacement `G − p`
+//! depends on where it started, which 20 videos cannot teach a regression to extrapolate;
+//! a turn in place is a displacement. The network learns per point which it is.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -77,6 +85,9 @@ pub struct FlowGeneratorConfig {
     /// per-step flow alone).
     #[config(default = 0.0)]
     pub cumulative_weight: f32,
+    /// Blend an absolute goal and a relative displacement per point (see the module docs).
+    #[config(default = false)]
+    pub goal_head: bool,
 }
 
 impl FlowGeneratorConfig {
@@ -86,6 +97,7 @@ impl FlowGeneratorConfig {
             .with_cell_head(32)
             .with_cumulative(true)
             .with_cumulative_weight(1.0)
+            .with_goal_head(true)
     }
 
     /// The authors' size: 16 blocks, d 768, 16 heads.
@@ -125,7 +137,15 @@ impl FlowGeneratorConfig {
                 norm: init.layer_norm(self.channels),
                 cell: init.linear(self.channels, self.cell_head, true),
                 token: init.linear(d, self.cell_head, true),
-                out: init.linear(self.cell_head, 2, true),
+                out: init.linear(
+                    self.cell_head,
+                    if self.goal_head && self.cumulative {
+                        5
+                    } else {
+                        2
+                    },
+                    true,
+                ),
             }),
             grid: self.grid,
             group: self.group,
@@ -133,6 +153,7 @@ impl FlowGeneratorConfig {
             flow_scale: self.flow_scale,
             cumulative: self.cumulative,
             cumulative_weight: self.cumulative_weight,
+            goal_head: self.goal_head && self.cumulative && self.cell_head > 0,
         }
     }
 }
@@ -175,6 +196,7 @@ pub struct FlowGenerator {
     flow_scale: f32,
     cumulative: bool,
     cumulative_weight: f32,
+    goal_head: bool,
 }
 
 /// Running sums over dim 1 of `[B, T, N, 2]`: the displacement from the start after each step.
@@ -183,9 +205,10 @@ fn cumsum_steps(flow: Tensor<4>) -> Tensor<4> {
     let lower: Vec<f32> = (0..t * t)
         .map(|k| if k % t <= k / t { 1.0 } else { 0.0 })
         .collect();
-    let lower = Tensor::<2>::from_data(burn::tensor::TensorData::new(lower, [t, t]), &flow.device())
-        .unsqueeze_dim::<3>(0)
-        .repeat_dim(0, b);
+    let lower =
+        Tensor::<2>::from_data(burn::tensor::TensorData::new(lower, [t, t]), &flow.device())
+            .unsqueeze_dim::<3>(0)
+            .repeat_dim(0, b);
     lower
         .matmul(flow.reshape([b, t, n * two]))
         .reshape([b, t, n, two])
@@ -198,6 +221,32 @@ fn steps_of(displacement: Tensor<4>) -> Tensor<4> {
     let zero = Tensor::<4>::zeros([b, 1, n, two], &displacement.device());
     let before = Tensor::cat(vec![zero, displacement.clone().narrow(1, 0, t - 1)], 1);
     displacement - before
+}
+
+/// The goal head's output `[B, T, G², 5]` (relative `D`, absolute `A` about the image centre,
+/// gate logit) → displacement `a·(A − p) + (1 − a)·D` `[B, T, G², 2]`, all in units of
+/// `flow_scale` pixels, `p` each point's query position on the 224-px image.
+fn blend_goal(y: Tensor<4>, grid: usize, flow_scale: f32) -> Tensor<4> {
+    let g = grid;
+    let cell = 224.0 / g as f32;
+    let centre = 112.0 / flow_scale;
+    let query: Vec<f32> = (0..g * g)
+        .flat_map(|q| {
+            [
+                (((q % g) as f32 + 0.5) * cell) / flow_scale - centre,
+                (((q / g) as f32 + 0.5) * cell) / flow_scale - centre,
+            ]
+        })
+        .collect();
+    let query = Tensor::<2>::from_data(
+        burn::tensor::TensorData::new(query, [g * g, 2]),
+        &y.device(),
+    )
+    .reshape([1, 1, g * g, 2]);
+    let relative = y.clone().narrow(3, 0, 2);
+    let goal = y.clone().narrow(3, 2, 2);
+    let gate = burn::tensor::activation::sigmoid(y.narrow(3, 4, 1));
+    (goal - query) * gate.clone() + relative * gate.neg().add_scalar(1.0)
 }
 
 impl FlowGenerator {
@@ -257,9 +306,15 @@ impl FlowGenerator {
             (None, Some(linear)) => linear.forward(x).reshape([b, t, n * n, k * k, 2]),
             (None, None) => unreachable!("init builds one of the heads"),
         };
-        y.reshape([b, t, n, n, k, k, 2])
+        let channels = y.dims()[4];
+        let y = y
+            .reshape([b, t, n, n, k, k, channels])
             .permute([0, 1, 2, 4, 3, 5, 6])
-            .reshape([b, t, n * n * k * k, 2])
+            .reshape([b, t, n * n * k * k, channels]);
+        if !self.goal_head {
+            return y;
+        }
+        blend_goal(y, self.grid, self.flow_scale)
     }
 
     /// Masked squared error (in units of `flow_scale`) against target flows `[B, T, G², 2]`
@@ -298,6 +353,29 @@ impl FlowGenerator {
 mod tests {
     use super::*;
     use burn::tensor::{Device, TensorData};
+
+    #[test]
+    fn goal_head_blends_a_place_and_a_displacement() {
+        let dev = Device::flex();
+        // A 2×2 query grid (cells of 112 px, centres at 56 and 168) and flow_scale 56: query
+        // positions about the centre are ±1. Every point: D = (3, 4), A = (0.5, 0.5).
+        let row = |gate: f32| [3.0f32, 4.0, 0.5, 0.5, gate];
+        let y: Vec<f32> = (0..4)
+            .flat_map(|_| row(50.0))
+            .chain((0..4).flat_map(|_| row(-50.0)))
+            .collect();
+        let y = Tensor::<4>::from_data(TensorData::new(y, [2, 1, 4, 5]), &dev);
+        let out = blend_goal(y, 2, 56.0).into_data().to_vec::<f32>().unwrap();
+        // Gate open: A − p; point 0 is at (−1, −1), point 3 at (1, 1).
+        assert_eq!(&out[0..2], &[1.5, 1.5]);
+        assert_eq!(&out[6..8], &[-0.5, -0.5]);
+        // Gate shut: D for every point.
+        assert!(
+            out[8..].chunks(2).all(|d| d == [3.0, 4.0]),
+            "{:?}",
+            &out[8..]
+        );
+    }
 
     #[test]
     fn cumulative_sums_and_differences_invert_each_other() {

@@ -62,12 +62,20 @@ pub struct ReductionConfig {
     /// docs; the authors' features are directions and speeds only).
     #[config(default = false)]
     pub displacement: bool,
+    /// Give the image token, besides the mean patch feature, the patch features under the
+    /// moving points (motion-weighted; query point `p` lies in patch `p` when the grids
+    /// match): what kind of object moves says which primitives it allows (a bowl is dragged,
+    /// not picked). The authors' token is the image alone.
+    #[config(default = false)]
+    pub moving_image: bool,
 }
 
 impl ReductionConfig {
     /// The authors' size (it is already small), with displacement features.
     pub fn cpu(channels: usize) -> Self {
-        Self::new(channels).with_displacement(true)
+        Self::new(channels)
+            .with_displacement(true)
+            .with_moving_image(true)
     }
 
     /// The authors' size (2 layers, d 128, 4 heads).
@@ -83,7 +91,11 @@ impl ReductionConfig {
         ReductionPolicy {
             action_token: init.normal([1, 1, d], 0.02),
             flow_proj: init.linear(f, d, true),
-            image_proj: init.linear(self.channels, d, true),
+            image_proj: init.linear(
+                if self.moving_image { 2 } else { 1 } * self.channels,
+                d,
+                true,
+            ),
             position: LearnedPositionConfig::new(6, d).init(init),
             layers: TransformerConfig::new(d, self.n_heads, 4 * d)
                 .with_n_layers(self.n_layers)
@@ -93,6 +105,7 @@ impl ReductionConfig {
             grid: self.grid,
             lambda_reg: self.lambda_reg,
             displacement: self.displacement,
+            moving_image: self.moving_image,
         }
     }
 }
@@ -117,6 +130,7 @@ pub struct ReductionPolicy {
     grid: usize,
     lambda_reg: f32,
     displacement: bool,
+    moving_image: bool,
 }
 
 /// What the policy predicts for a batch.
@@ -150,11 +164,7 @@ impl ReductionPolicy {
     /// `[B, N, 3T + 2]`; the position is what locates the motion once pooled) and, with
     /// `displacement`, its total displacement and end position in grid units (`[B, N, 3T +
     /// 6]`); and each point's total path length (`[B, N]`, px) for weighting.
-    fn point_features(
-        flow: Tensor<4>,
-        grid: usize,
-        displacement: bool,
-    ) -> (Tensor<3>, Tensor<2>) {
+    fn point_features(flow: Tensor<4>, grid: usize, displacement: bool) -> (Tensor<3>, Tensor<2>) {
         let [b, t, n, _] = flow.dims();
         let g = grid.max(1);
         let coords: Vec<f32> = (0..n)
@@ -168,11 +178,7 @@ impl ReductionPolicy {
             .unsqueeze_dim::<3>(0)
             .repeat_dim(0, b);
         // Total displacement in grid units (the 224-px image spans 2): [B, N, 2].
-        let total = flow
-            .clone()
-            .sum_dim(1)
-            .reshape([b, n, 2])
-            .div_scalar(112.0);
+        let total = flow.clone().sum_dim(1).reshape([b, n, 2]).div_scalar(112.0);
         let f = flow.div_scalar(200.0);
         let speed = f.clone().powf_scalar(2.0).sum_dim(3).sqrt(); // [B, T, N, 1]
         let dir = f / speed.clone().add_scalar(1e-6);
@@ -215,13 +221,28 @@ impl ReductionPolicy {
         let mean = ft.clone().matmul(member.clone().unsqueeze_dim::<3>(0))
             / counts.clone().unsqueeze_dim::<3>(0);
         // Motion-weighted mean: weights = path length.
-        let w = path.unsqueeze_dim::<3>(2) * member.unsqueeze_dim::<3>(0); // [B, N, 4]
+        let w = path.clone().unsqueeze_dim::<3>(2) * member.unsqueeze_dim::<3>(0); // [B, N, 4]
         let wsum = w.clone().sum_dim(1).add_scalar(1e-6); // [B, 1, 4]
         let weighted = ft.matmul(w) / wsum;
         let quadrants = Tensor::cat(vec![mean, weighted], 1).swap_dims(1, 2); // [B, 4, 2F]
         let flow_tokens = self.flow_proj.forward(quadrants); // [B, 4, d]
         let [_, hp, wp, c] = image.dims();
-        let pooled = image.reshape([b, hp * wp, c]).mean_dim(1); // [B, 1, C]
+        let cells = image.reshape([b, hp * wp, c]);
+        let mean_image = cells.clone().mean_dim(1); // [B, 1, C]
+        let pooled = if self.moving_image {
+            // Motion-weighted patch features [B, 1, N] × [B, N, C] (the plain mean when the
+            // patch grid is not the query grid; zero when nothing moves).
+            let moving = if hp * wp == n {
+                let w = path.unsqueeze_dim::<3>(1); // [B, 1, N]
+                let total = w.clone().sum_dim(2).add_scalar(1e-6);
+                w.matmul(cells) / total
+            } else {
+                mean_image.clone()
+            };
+            Tensor::cat(vec![mean_image, moving], 2) // [B, 1, 2C]
+        } else {
+            mean_image
+        };
         let image_token = self.image_proj.forward(pooled) * keep_image.reshape([b, 1, 1]);
         let d = flow_tokens.dims()[2];
         let action = self.action_token.val().repeat_dim(0, b);

@@ -104,10 +104,20 @@ fn flow_generator_shapes_instruction_and_fit() {
     let mask = Tensor::<3>::from_data(TensorData::new(mask, [2, 3, 400]), &dev);
     let mut optim = adamw(0.0);
     let first: f32 = net
-        .loss(grid.clone(), Some(ids.clone()), target.clone(), mask.clone())
+        .loss(
+            grid.clone(),
+            Some(ids.clone()),
+            target.clone(),
+            mask.clone(),
+        )
         .into_scalar();
     for step in 0..200 {
-        let loss = net.loss(grid.clone(), Some(ids.clone()), target.clone(), mask.clone());
+        let loss = net.loss(
+            grid.clone(),
+            Some(ids.clone()),
+            target.clone(),
+            mask.clone(),
+        );
         net = train_step(net, &mut optim, loss, 1e-2, Some(1.0), step)
             .unwrap()
             .0;

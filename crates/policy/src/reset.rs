@@ -27,7 +27,8 @@ use reset_models::reduction::{ReductionConfig, ReductionOutput, ReductionPolicy}
 use reset_models::score::{ScoreConfig, ScoreNet};
 use reset_nn::Init;
 use reset_render::Camera;
-use reset_sim::{Primitive, PrimitiveClass, TaskId};
+use reset_sim::{Action, Embodiment, Grip, Manipulator, Primitive, PrimitiveClass, TaskId};
+use reset_tracks::flow::ZERO_BELOW_PX;
 
 use crate::checkpoint::load_model;
 use crate::error::{PolicyError, Result};
@@ -236,7 +237,7 @@ impl ResetNetworks {
                 };
                 let flow = generator.forward(grid.clone(), ids); // [1, T, N, 2]
                 let [_, t, n, _] = flow.dims();
-                let values =
+                let mut values =
                     flow.clone().into_data().try_to_vec::<f32>().map_err(|e| {
                         PolicyError::NonFinite(format!("flow generator output: {e:?}"))
                     })?;
@@ -245,6 +246,19 @@ impl ResetNetworks {
                         "the flow generator produced a non-finite flow".into(),
                     ));
                 }
+                // The same preprocessing as the flows the reduction policy learned from: steps
+                // under a pixel are zeroed. A regression leaves a little motion everywhere,
+                // and the policy's per-step unit directions would turn it into full-strength
+                // noise on every still point.
+                for d in values.chunks_exact_mut(2) {
+                    if d[0].hypot(d[1]) < ZERO_BELOW_PX {
+                        d.fill(0.0);
+                    }
+                }
+                let flow = Tensor::<4>::from_data(
+                    TensorData::new(values.clone(), [1, t, n, 2]),
+                    &self.device,
+                );
                 let dxy: Vec<Vec<[f32; 2]>> = (0..t)
                     .map(|s| {
                         (0..n)
@@ -454,8 +468,17 @@ fn strongest_component(moved: &[bool], total: &[[f32; 2]], grid: usize) -> Vec<u
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Phase {
     Rearrange,
+    /// Taking the arm back to where the base policy's demonstrations started it.
+    Homing {
+        steps: usize,
+    },
     Base,
 }
+
+/// Homing ends within this distance (m) and turn (rad) of the home pose, or after this many
+/// steps (the arm covers the table in well under a second).
+const HOME_TOLERANCE: (f32, f32) = (0.01, 0.05);
+const MAX_HOMING_STEPS: usize = 30;
 
 /// The controller: ReSET (or ReSET-Naive) in front of a base policy.
 pub struct ResetController {
@@ -549,9 +572,32 @@ impl Policy for ResetController {
                 self.done += 1;
                 return Ok(Command::Primitive(proposal.primitive));
             }
-            self.phase = Phase::Base;
-            self.events.push(RolloutEvent::Handover { step: obs.step });
-        } else if self.score_every_step {
+            // A primitive leaves the arm where it ended; the base policy was only ever shown
+            // starts with the arm at home, so the arm goes back there first (as a real robot
+            // is homed before a policy runs).
+            self.phase = if self.done > 0 {
+                Phase::Homing { steps: 0 }
+            } else {
+                self.handover(obs.step)
+            };
+        }
+        if let Phase::Homing { steps } = self.phase {
+            let home = Manipulator::new(Embodiment::Robot).pose;
+            let s = &obs.state;
+            let near = s.len() >= 3
+                && (s[0] - home.x).hypot(s[1] - home.y) <= HOME_TOLERANCE.0
+                && reset_sim::geometry::wrap_angle(s[2] - home.theta).abs() <= HOME_TOLERANCE.1;
+            if !near && steps < MAX_HOMING_STEPS {
+                self.phase = Phase::Homing { steps: steps + 1 };
+                return Ok(Command::Action(Action::new(
+                    home.x,
+                    home.y,
+                    home.theta,
+                    Grip::Open,
+                )));
+            }
+            self.phase = self.handover(obs.step);
+        } else if self.phase == Phase::Base && self.score_every_step {
             let score = self.nets.score(self.nets.encode(obs)?)?;
             self.events.push(RolloutEvent::Score {
                 step: obs.step,
@@ -571,6 +617,14 @@ impl Policy for ResetController {
 
     fn drain_events(&mut self) -> Vec<RolloutEvent> {
         std::mem::take(&mut self.events)
+    }
+}
+
+impl ResetController {
+    /// Record the hand-over at `step`; the base phase follows.
+    fn handover(&mut self, step: u64) -> Phase {
+        self.events.push(RolloutEvent::Handover { step });
+        Phase::Base
     }
 }
 
