@@ -67,7 +67,9 @@ impl Default for BuildOptions {
     fn default() -> Self {
         Self {
             no_base: false,
-            grounding: Grounding::Network,
+            // Measured on carrot_bowl (README): anchor rate 0.90 grounded in the flow, 0.05
+            // from the reduction policy's positions.
+            grounding: Grounding::Flow,
             max_primitives: 3,
             score_every_step: false,
         }

@@ -36,9 +36,10 @@ pub struct MethodArgs {
     /// rearrangement alone.
     #[arg(long)]
     no_base: bool,
-    /// ReSET only: where primitive positions come from (network: the reduction policy's
-    /// parameters; flow: the predicted flow's moved points through the camera model).
-    #[arg(long, default_value = "network")]
+    /// ReSET only: where primitive positions come from (flow: the predicted flow's moved
+    /// points through the camera model, the default; network: the reduction policy's
+    /// parameters, as the paper). The class and the rotation are the reduction policy's.
+    #[arg(long, default_value = "flow")]
     grounding: String,
     /// At most this many primitives before hand-over (K).
     #[arg(long, default_value_t = 3)]

@@ -582,19 +582,9 @@ impl Policy for ResetController {
             };
         }
         if let Phase::Homing { steps } = self.phase {
-            let home = Manipulator::new(Embodiment::Robot).pose;
-            let s = &obs.state;
-            let near = s.len() >= 3
-                && (s[0] - home.x).hypot(s[1] - home.y) <= HOME_TOLERANCE.0
-                && reset_sim::geometry::wrap_angle(s[2] - home.theta).abs() <= HOME_TOLERANCE.1;
-            if !near && steps < MAX_HOMING_STEPS {
+            if let Some(action) = homing_action(&obs.state, steps) {
                 self.phase = Phase::Homing { steps: steps + 1 };
-                return Ok(Command::Action(Action::new(
-                    home.x,
-                    home.y,
-                    home.theta,
-                    Grip::Open,
-                )));
+                return Ok(Command::Action(action));
             }
             self.phase = self.handover(obs.step);
         } else if self.phase == Phase::Base && self.score_every_step {
@@ -620,6 +610,17 @@ impl Policy for ResetController {
     }
 }
 
+/// The next homing action for robot state `state` (`[x, y, θ, …]`) after `steps` of homing:
+/// a pose target at home with the gripper open, or `None` once the arm is there (or homing
+/// has taken [`MAX_HOMING_STEPS`]).
+fn homing_action(state: &[f32], steps: usize) -> Option<Action> {
+    let home = Manipulator::new(Embodiment::Robot).pose;
+    let near = state.len() >= 3
+        && (state[0] - home.x).hypot(state[1] - home.y) <= HOME_TOLERANCE.0
+        && reset_sim::geometry::wrap_angle(state[2] - home.theta).abs() <= HOME_TOLERANCE.1;
+    (!near && steps < MAX_HOMING_STEPS).then(|| Action::new(home.x, home.y, home.theta, Grip::Open))
+}
+
 impl ResetController {
     /// Record the hand-over at `step`; the base phase follows.
     fn handover(&mut self, step: u64) -> Phase {
@@ -631,6 +632,21 @@ impl ResetController {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn homing_targets_home_until_the_arm_is_there() {
+        let home = Manipulator::new(Embodiment::Robot).pose;
+        let away = [0.2, 0.1, 1.0, 0.0, 0.0];
+        let a = homing_action(&away, 0).expect("the arm is away");
+        assert_eq!(
+            (a.x, a.y, a.theta, a.grip),
+            (home.x, home.y, home.theta, Grip::Open)
+        );
+        // Within 1 cm and 0.05 rad: done; and homing gives up after its step budget.
+        let there = [home.x + 0.005, home.y, home.theta + 0.02, 0.0, 0.0];
+        assert!(homing_action(&there, 3).is_none());
+        assert!(homing_action(&away, MAX_HOMING_STEPS).is_none());
+    }
 
     #[test]
     fn flow_grounding_maps_moved_points_through_the_camera() {
