@@ -688,7 +688,7 @@ pub(crate) fn train_flow(
     let all = Dihedral::all();
     let views = &all[..views.clamp(1, all.len())];
     let nv_views = views.len();
-    let images = encode_views(&human, &wanted, &views, &encoder, &cache)?;
+    let images = encode_views(&human, &wanted, views, &encoder, &cache)?;
     let view_flows: Vec<reset_tracks::Flow> = samples
         .iter()
         .flat_map(|s| {
@@ -912,7 +912,7 @@ impl<'a> ClipTracker<'a> {
             klt: KltTracker::default(),
             pb: crate::progress_bar(
                 ds.num_episodes() as u64,
-                &format!("tracking {what} ({})", tracks.name()),
+                format!("tracking {what} ({})", tracks.name()),
             ),
         }
     }

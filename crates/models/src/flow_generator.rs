@@ -365,7 +365,7 @@ mod tests {
             .chain((0..4).flat_map(|_| row(-50.0)))
             .collect();
         let y = Tensor::<4>::from_data(TensorData::new(y, [2, 1, 4, 5]), &dev);
-        let out = blend_goal(y, 2, 56.0).into_data().to_vec::<f32>().unwrap();
+        let out = blend_goal(y, 2, 56.0).into_data().try_to_vec::<f32>().unwrap();
         // Gate open: A − p; point 0 is at (−1, −1), point 3 at (1, 1).
         assert_eq!(&out[0..2], &[1.5, 1.5]);
         assert_eq!(&out[6..8], &[-0.5, -0.5]);
@@ -388,12 +388,12 @@ mod tests {
         );
         let c = cumsum_steps(d.clone());
         assert_eq!(
-            c.clone().into_data().to_vec::<f32>().unwrap(),
+            c.clone().into_data().try_to_vec::<f32>().unwrap(),
             vec![1.0, 0.0, 3.0, -1.0, 3.0, 3.0]
         );
         assert_eq!(
-            steps_of(c).into_data().to_vec::<f32>().unwrap(),
-            d.into_data().to_vec::<f32>().unwrap()
+            steps_of(c).into_data().try_to_vec::<f32>().unwrap(),
+            d.into_data().try_to_vec::<f32>().unwrap()
         );
     }
 }
