@@ -365,7 +365,10 @@ mod tests {
             .chain((0..4).flat_map(|_| row(-50.0)))
             .collect();
         let y = Tensor::<4>::from_data(TensorData::new(y, [2, 1, 4, 5]), &dev);
-        let out = blend_goal(y, 2, 56.0).into_data().try_to_vec::<f32>().unwrap();
+        let out = blend_goal(y, 2, 56.0)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         // Gate open: A − p; point 0 is at (−1, −1), point 3 at (1, 1).
         assert_eq!(&out[0..2], &[1.5, 1.5]);
         assert_eq!(&out[6..8], &[-0.5, -0.5]);
