@@ -23,6 +23,7 @@ use crate::{GenError, OBJECT_SLOTS, OBJECT_VALUES};
 /// Slot values: `[kind, x, y, θ, hidden, held]`.
 const X: usize = 1;
 const HIDDEN: usize = 4;
+const HELD: usize = 5;
 
 /// What a query point is attached to.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -38,8 +39,9 @@ fn pose_of(state: &ObjectState, slot: usize) -> Pose {
     Pose::new(s[X], s[X + 1], s[X + 2])
 }
 
-/// The topmost visible object of `state` under world point `(x, y)` (by height, then
-/// drawing layer), if any.
+/// The topmost visible object of `state` under world point `(x, y)`, if any: in the
+/// renderer's order, a held object above all, then by drawing layer (a lid above its taller
+/// box, a cup above what it covers), then by slot.
 fn object_under(state: &ObjectState, x: f32, y: f32) -> Option<(usize, f32, f32)> {
     (0..state.slots.len())
         .filter_map(|slot| {
@@ -49,16 +51,13 @@ fn object_under(state: &ObjectState, x: f32, y: f32) -> Option<(usize, f32, f32)
             }
             let spec = kind.spec();
             let (lx, ly) = pose_of(state, slot).inverse_transform_point(x, y);
-            spec.shape.contains_local(lx, ly, 0.0).then_some((
-                slot,
-                lx,
-                ly,
-                spec.height,
-                spec.layer,
-            ))
+            let held = state.slots[slot][HELD] > 0.5;
+            spec.shape
+                .contains_local(lx, ly, 0.0)
+                .then_some(((held, spec.layer, slot), lx, ly))
         })
-        .max_by(|a, b| a.3.total_cmp(&b.3).then(a.4.cmp(&b.4)))
-        .map(|(slot, lx, ly, _, _)| (slot, lx, ly))
+        .max_by_key(|c| c.0)
+        .map(|((_, _, slot), lx, ly)| (slot, lx, ly))
 }
 
 /// Tracks of `queries` (pixels of a `size`×`size` top-down image) over `states`, one per
@@ -196,6 +195,12 @@ mod tests {
         let (u, v) = cam.world_to_pixel(0.0, 0.0);
         let x = cam.pixel_to_world(u, v);
         assert_eq!(object_under(&s, x.0, x.1).map(|o| o.0), Some(cup));
+        // A lid on a box (the box is taller, the lid is drawn over it): the lid.
+        let mut boxed = Scene::new(Embodiment::Human);
+        boxed.add(ObjectKind::Box, Pose::new(0.0, 0.0, 0.0));
+        let lid = boxed.add(ObjectKind::Lid, Pose::new(0.0, 0.0, 0.0));
+        let b = ObjectState::of_scene(&boxed);
+        assert_eq!(object_under(&b, x.0, x.1).map(|o| o.0), Some(lid));
         // When the cup is hidden too (say, in a box), its points are not visible.
         let mut hidden = s.clone();
         hidden.slots[cup][HIDDEN] = 1.0;
