@@ -407,15 +407,51 @@ pub fn ground_in_flow(
             place: [x1, y1],
             theta,
         },
-        Primitive::PushPull { .. } => Primitive::PushPull {
-            start: [x0, y0],
-            end: [x1, y1],
-        },
+        Primitive::PushPull { .. } => {
+            // Drag by the group's rim: at its centre the gripper would press on whatever
+            // rests there (the food on a plate that moves with it) and drag that instead.
+            let rim = rim_point(&moved, grid, [u0, v0], query);
+            let (xs, ys) = camera.pixel_to_world(rim[0], rim[1]);
+            let (xe, ye) = camera.pixel_to_world(rim[0] + du / k, rim[1] + dv / k);
+            Primitive::PushPull {
+                start: [xs, ys],
+                end: [xe, ye],
+            }
+        }
         Primitive::Rotate { delta, .. } => Primitive::Rotate {
             at: [x0, y0],
             delta,
         },
     }
+}
+
+/// The query pixel of the member of `group` (grid points) on its boundary (a 4-neighbour
+/// outside it or off the grid) nearest to `centre`.
+fn rim_point(
+    group: &[usize],
+    grid: usize,
+    centre: [f32; 2],
+    query: impl Fn(usize) -> [f32; 2],
+) -> [f32; 2] {
+    let inside = |r: isize, c: isize| {
+        r >= 0
+            && c >= 0
+            && (r as usize) < grid
+            && (c as usize) < grid
+            && group.contains(&(r as usize * grid + c as usize))
+    };
+    group
+        .iter()
+        .filter(|&&p| {
+            let (r, c) = ((p / grid) as isize, (p % grid) as isize);
+            !(inside(r - 1, c) && inside(r + 1, c) && inside(r, c - 1) && inside(r, c + 1))
+        })
+        .map(|&p| query(p))
+        .min_by(|a, b| {
+            let d = |q: &[f32; 2]| (q[0] - centre[0]).hypot(q[1] - centre[1]);
+            d(a).total_cmp(&d(b))
+        })
+        .unwrap_or(centre)
 }
 
 /// The 4-connected component of moved grid points with the largest summed motion: one
@@ -632,6 +668,24 @@ impl ResetController {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn drags_start_on_the_rim_of_the_moved_group() {
+        // A 3×3 block (rows and columns 1..=3) of a 5×5 grid; query pixel = (col, row).
+        let group: Vec<usize> = (1..4)
+            .flat_map(|r| (1..4).map(move |c| r * 5 + c))
+            .collect();
+        let q = |p: usize| [(p % 5) as f32, (p / 5) as f32];
+        let rim = rim_point(&group, 5, [2.0, 2.0], q);
+        // The centre (2, 2) is inside; the nearest rim points are one cell away.
+        assert_ne!(rim, [2.0, 2.0]);
+        assert!(
+            ((rim[0] - 2.0).hypot(rim[1] - 2.0) - 1.0).abs() < 1e-6,
+            "{rim:?}"
+        );
+        // A single point is its own rim.
+        assert_eq!(rim_point(&[7], 5, [2.0, 1.0], q), [2.0, 1.0]);
+    }
 
     #[test]
     fn homing_targets_home_until_the_arm_is_there() {
