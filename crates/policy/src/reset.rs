@@ -201,12 +201,14 @@ impl ResetNetworks {
     }
 
     /// Propose the next primitive for the scene of `grid` (observation `obs`).
-    pub fn propose(&self, grid: Tensor<4>, obs: &Observation) -> Result<Proposal> {
+    /// Propose the next primitive; `rank` 0 takes the most likely class, 1 the next, and so
+    /// on (the controller moves down the ranking when a primitive changed nothing).
+    pub fn propose(&self, grid: Tensor<4>, obs: &Observation, rank: usize) -> Result<Proposal> {
         match &self.proposer {
             Proposer::Naive(net) => {
                 let out = net.forward(grid);
                 Ok(Proposal {
-                    primitive: decode(out)?,
+                    primitive: decode(out, rank)?,
                     flow: None,
                 })
             }
@@ -270,7 +272,7 @@ impl ResetNetworks {
                     })
                     .collect();
                 let keep = Tensor::<1>::ones([1], &self.device);
-                let mut primitive = decode(reduction.forward(flow, grid, keep))?;
+                let mut primitive = decode(reduction.forward(flow, grid, keep), rank)?;
                 if *grounding == Grounding::Flow {
                     primitive = ground_in_flow(primitive, &dxy, obs.width, obs.height);
                 }
@@ -332,8 +334,9 @@ fn finite(v: f32, what: &str) -> Result<f32> {
     }
 }
 
-/// Class logits + normalised parameters of a batch of one → a primitive in table units.
-fn decode(out: ReductionOutput) -> Result<Primitive> {
+/// Class logits + normalised parameters of a batch of one → a primitive in table units, of
+/// the `rank`-th most likely class (0: the most likely).
+fn decode(out: ReductionOutput, rank: usize) -> Result<Primitive> {
     let (logits, params) = out.into_vecs();
     if logits.len() != 3
         || params.len() != 5
@@ -343,7 +346,7 @@ fn decode(out: ReductionOutput) -> Result<Primitive> {
             "the primitive network produced a non-finite or mis-shaped output".into(),
         ));
     }
-    let class = reset_models::reduction::class_of(&logits);
+    let class = ranked_class(&logits, rank);
     let mut p = [0.0f32; 5];
     p.copy_from_slice(&params);
     Ok(Primitive::from_params(
@@ -527,6 +530,9 @@ pub struct ResetController {
     pub score_every_step: bool,
     phase: Phase,
     done: usize,
+    /// The frame the last primitive was proposed on, and the class rank it used.
+    last_frame: Option<Vec<u8>>,
+    rank: usize,
     events: Vec<RolloutEvent>,
 }
 
@@ -542,6 +548,8 @@ impl ResetController {
             score_every_step: false,
             phase: Phase::Rearrange,
             done: 0,
+            last_frame: None,
+            rank: 0,
             events: Vec::new(),
         }
     }
@@ -558,7 +566,7 @@ impl ResetController {
         if score <= self.nets.threshold {
             return Ok((score, None));
         }
-        Ok((score, Some(self.nets.propose(grid, obs)?)))
+        Ok((score, Some(self.nets.propose(grid, obs, 0)?)))
     }
 }
 
@@ -570,6 +578,8 @@ impl Policy for ResetController {
     fn reset(&mut self, task: &str, instruction: usize) {
         self.phase = Phase::Rearrange;
         self.done = 0;
+        self.last_frame = None;
+        self.rank = 0;
         self.events.clear();
         if let Some(base) = self.base.as_mut() {
             base.reset(task, instruction);
@@ -593,7 +603,15 @@ impl Policy for ResetController {
                 threshold: self.nets.threshold,
             });
             if score > self.nets.threshold && self.done < self.max_primitives {
-                let proposal = self.nets.propose(grid, obs)?;
+                // A primitive that changed nothing (the skill found nothing to grasp, say) is
+                // not proposed again: the next most likely class is.
+                let unchanged = self
+                    .last_frame
+                    .as_ref()
+                    .is_some_and(|f| same_frame(f, &obs.rgb));
+                self.rank = if unchanged { self.rank + 1 } else { 0 };
+                let proposal = self.nets.propose(grid, obs, self.rank)?;
+                self.last_frame = Some(obs.rgb.clone());
                 if let Some(dxy) = proposal.flow {
                     self.events.push(RolloutEvent::Flow {
                         step: obs.step,
@@ -646,6 +664,25 @@ impl Policy for ResetController {
     }
 }
 
+/// The index of the `rank`-th largest logit (the last when `rank` is past the end).
+fn ranked_class(logits: &[f32], rank: usize) -> usize {
+    let mut order: Vec<usize> = (0..logits.len()).collect();
+    order.sort_by(|&a, &b| logits[b].total_cmp(&logits[a]));
+    order[rank.min(order.len().saturating_sub(1))]
+}
+
+/// Whether two frames show the same scene: mean absolute difference under half a grey level
+/// (the renderer is deterministic; a camera's noise would need a looser bound).
+fn same_frame(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len()
+        && a.iter()
+            .zip(b)
+            .map(|(x, y)| x.abs_diff(*y) as u64)
+            .sum::<u64>()
+            * 2
+            < a.len() as u64
+}
+
 /// The next homing action for robot state `state` (`[x, y, θ, …]`) after `steps` of homing:
 /// a pose target at home with the gripper open, or `None` once the arm is there (or homing
 /// has taken [`MAX_HOMING_STEPS`]).
@@ -685,6 +722,22 @@ mod tests {
         );
         // A single point is its own rim.
         assert_eq!(rim_point(&[7], 5, [2.0, 1.0], q), [2.0, 1.0]);
+    }
+
+    #[test]
+    fn classes_by_rank_and_unchanged_frames() {
+        let logits = [0.1, 2.0, -1.0];
+        assert_eq!(
+            (0..4).map(|r| ranked_class(&logits, r)).collect::<Vec<_>>(),
+            vec![1, 0, 2, 2]
+        );
+        let a = vec![100u8; 12];
+        let mut b = a.clone();
+        b[0] = 105; // mean difference 5/12 < 0.5: the same scene
+        assert!(same_frame(&a, &b));
+        b[1] = 110; // 15/12 > 0.5: something changed
+        assert!(!same_frame(&a, &b));
+        assert!(!same_frame(&a, &a[..6]));
     }
 
     #[test]
