@@ -201,14 +201,14 @@ impl ResetNetworks {
     }
 
     /// Propose the next primitive for the scene of `grid` (observation `obs`).
-    /// Propose the next primitive; `rank` 0 takes the most likely class, 1 the next, and so
-    /// on (the controller moves down the ranking when a primitive changed nothing).
-    pub fn propose(&self, grid: Tensor<4>, obs: &Observation, rank: usize) -> Result<Proposal> {
+    /// Propose the next primitive, of the most likely class not in `skip` (the controller
+    /// skips classes whose primitive changed nothing earlier in the episode).
+    pub fn propose(&self, grid: Tensor<4>, obs: &Observation, skip: &[usize]) -> Result<Proposal> {
         match &self.proposer {
             Proposer::Naive(net) => {
                 let out = net.forward(grid);
                 Ok(Proposal {
-                    primitive: decode(out, rank)?,
+                    primitive: decode(out, skip)?,
                     flow: None,
                 })
             }
@@ -272,7 +272,7 @@ impl ResetNetworks {
                     })
                     .collect();
                 let keep = Tensor::<1>::ones([1], &self.device);
-                let mut primitive = decode(reduction.forward(flow, grid, keep), rank)?;
+                let mut primitive = decode(reduction.forward(flow, grid, keep), skip)?;
                 if *grounding == Grounding::Flow {
                     primitive = ground_in_flow(primitive, &dxy, obs.width, obs.height);
                 }
@@ -335,8 +335,8 @@ fn finite(v: f32, what: &str) -> Result<f32> {
 }
 
 /// Class logits + normalised parameters of a batch of one → a primitive in table units, of
-/// the `rank`-th most likely class (0: the most likely).
-fn decode(out: ReductionOutput, rank: usize) -> Result<Primitive> {
+/// the most likely class not in `skip`.
+fn decode(out: ReductionOutput, skip: &[usize]) -> Result<Primitive> {
     let (logits, params) = out.into_vecs();
     if logits.len() != 3
         || params.len() != 5
@@ -346,7 +346,7 @@ fn decode(out: ReductionOutput, rank: usize) -> Result<Primitive> {
             "the primitive network produced a non-finite or mis-shaped output".into(),
         ));
     }
-    let class = ranked_class(&logits, rank);
+    let class = best_class(&logits, skip);
     let mut p = [0.0f32; 5];
     p.copy_from_slice(&params);
     Ok(Primitive::from_params(
@@ -530,9 +530,10 @@ pub struct ResetController {
     pub score_every_step: bool,
     phase: Phase,
     done: usize,
-    /// The frame the last primitive was proposed on, and the class rank it used.
-    last_frame: Option<Vec<u8>>,
-    rank: usize,
+    /// The frame the last primitive was proposed on and its class index.
+    last: Option<(Vec<u8>, usize)>,
+    /// Classes whose primitive changed nothing in this episode.
+    skip: Vec<usize>,
     events: Vec<RolloutEvent>,
 }
 
@@ -548,8 +549,8 @@ impl ResetController {
             score_every_step: false,
             phase: Phase::Rearrange,
             done: 0,
-            last_frame: None,
-            rank: 0,
+            last: None,
+            skip: Vec::new(),
             events: Vec::new(),
         }
     }
@@ -566,7 +567,7 @@ impl ResetController {
         if score <= self.nets.threshold {
             return Ok((score, None));
         }
-        Ok((score, Some(self.nets.propose(grid, obs, 0)?)))
+        Ok((score, Some(self.nets.propose(grid, obs, &[])?)))
     }
 }
 
@@ -578,8 +579,8 @@ impl Policy for ResetController {
     fn reset(&mut self, task: &str, instruction: usize) {
         self.phase = Phase::Rearrange;
         self.done = 0;
-        self.last_frame = None;
-        self.rank = 0;
+        self.last = None;
+        self.skip.clear();
         self.events.clear();
         if let Some(base) = self.base.as_mut() {
             base.reset(task, instruction);
@@ -603,15 +604,19 @@ impl Policy for ResetController {
                 threshold: self.nets.threshold,
             });
             if score > self.nets.threshold && self.done < self.max_primitives {
-                // A primitive that changed nothing (the skill found nothing to grasp, say) is
-                // not proposed again: the next most likely class is.
-                let unchanged = self
-                    .last_frame
-                    .as_ref()
-                    .is_some_and(|f| same_frame(f, &obs.rgb));
-                self.rank = if unchanged { self.rank + 1 } else { 0 };
-                let proposal = self.nets.propose(grid, obs, self.rank)?;
-                self.last_frame = Some(obs.rgb.clone());
+                // A class whose primitive changed nothing (the skill found nothing it could
+                // grasp, say) is not proposed again in this episode: the next most likely is.
+                if let Some((frame, class)) = &self.last {
+                    if same_frame(frame, &obs.rgb) && !self.skip.contains(class) {
+                        self.skip.push(*class);
+                    }
+                }
+                let proposal = self.nets.propose(grid, obs, &self.skip)?;
+                let class = PrimitiveClass::ALL
+                    .iter()
+                    .position(|&c| c == proposal.primitive.class())
+                    .unwrap_or(0);
+                self.last = Some((obs.rgb.clone(), class));
                 if let Some(dxy) = proposal.flow {
                     self.events.push(RolloutEvent::Flow {
                         step: obs.step,
@@ -664,11 +669,16 @@ impl Policy for ResetController {
     }
 }
 
-/// The index of the `rank`-th largest logit (the last when `rank` is past the end).
-fn ranked_class(logits: &[f32], rank: usize) -> usize {
-    let mut order: Vec<usize> = (0..logits.len()).collect();
-    order.sort_by(|&a, &b| logits[b].total_cmp(&logits[a]));
-    order[rank.min(order.len().saturating_sub(1))]
+/// The index of the largest logit not in `skip` (of all, when every class is skipped).
+fn best_class(logits: &[f32], skip: &[usize]) -> usize {
+    let best = |allowed: &dyn Fn(usize) -> bool| {
+        (0..logits.len())
+            .filter(|&c| allowed(c))
+            .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
+    };
+    best(&|c| !skip.contains(&c))
+        .or_else(|| best(&|_| true))
+        .unwrap_or(0)
 }
 
 /// Whether two frames show the same scene: mean absolute difference under half a grey level
@@ -727,10 +737,10 @@ mod tests {
     #[test]
     fn classes_by_rank_and_unchanged_frames() {
         let logits = [0.1, 2.0, -1.0];
-        assert_eq!(
-            (0..4).map(|r| ranked_class(&logits, r)).collect::<Vec<_>>(),
-            vec![1, 0, 2, 2]
-        );
+        assert_eq!(best_class(&logits, &[]), 1);
+        assert_eq!(best_class(&logits, &[1]), 0);
+        assert_eq!(best_class(&logits, &[1, 0]), 2);
+        assert_eq!(best_class(&logits, &[0, 1, 2]), 1, "all skipped: the best");
         let a = vec![100u8; 12];
         let mut b = a.clone();
         b[0] = 105; // mean difference 5/12 < 0.5: the same scene
