@@ -186,21 +186,6 @@ impl Flow {
         out
     }
 
-    /// The same flow with each point's motion stopped where the tracker first lost it (its
-    /// later deltas zeroed): what a network given this flow as input should see of a point
-    /// whose further positions are guesses.
-    pub fn frozen_when_lost(mut self) -> Flow {
-        let n = self.points;
-        for p in 0..n {
-            if let Some(lost) = (0..self.steps).find(|&s| !self.step_visible(s, p)) {
-                for s in lost..self.steps {
-                    self.dxy[s * n + p] = [0.0, 0.0];
-                }
-            }
-        }
-        self
-    }
-
     /// The same flow with the points in `still` (e.g. the hand's) made motionless and
     /// visible: a rearrangement is what the objects do, not the manipulator.
     pub fn with_still(mut self, still: &[bool]) -> Flow {
@@ -356,8 +341,6 @@ mod tests {
         assert_eq!(flow.visible, vec![true, true, false, true, false, true]);
         assert!(!flow.always_visible(0) && flow.always_visible(1));
         assert_eq!(flow.tracked_prefix(), vec![1.0, 1.0, 0.0, 1.0, 0.0, 1.0]);
-        // Frozen where it is lost: point 0 keeps its first step only.
-        assert_eq!(flow.clone().frozen_when_lost().total(0), [2.0, 0.0]);
         // Making point 0 still zeroes its motion and trusts it again.
         let still = flow.with_still(&[true, false]);
         assert_eq!(still.total(0), [0.0, 0.0]);
