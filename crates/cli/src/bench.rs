@@ -1014,6 +1014,14 @@ fn markdown(plan: &Plan, results: &Value) -> String {
         md.push_str("> **Quick scale**: a smoke run of the whole pipeline with tiny training budgets and a handful of scenarios. Its numbers say that every stage runs, not how well the methods work; use `--full` for the paper's experiments.\n\n");
     }
     md.push_str(
+        "How ReSET runs here: its flow generator and reduction policy learn from object-state \
+         flows (points follow the datasets' recorded object poses, standing in for CoTracker3 \
+         on real video; `reset-il train … --tracks klt` uses Lucas–Kanade instead); primitive \
+         classes and rotations are the reduction policy's, positions are grounded in the \
+         predicted flow through the camera model; the arm is homed before hand-over to the \
+         Diffusion Policy.\n\n",
+    );
+    md.push_str(
         "## Data budget per method\n\n| method | episodes | simulated minutes |\n|---|---|---|\n",
     );
     let demo_min = s.demos as f64 * 25.0 / 60.0;
