@@ -654,6 +654,57 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
         .join(if cell.ood { "ood" } else { "id" })
 }
 
+/// The version of how the benchmark evaluates (the controller, the harness): bumped when a
+/// change makes stored scenario results stale without any retraining.
+const EVAL_RECIPE: u32 = 2;
+
+/// What a task's scenario results were computed with: the evaluation recipe and the
+/// `bench-key.json` of every trained run they can depend on (the task's runs and the shared
+/// reduction policy and dynamics model). Shards compute the same value from the same runs.
+fn eval_fingerprint(plan: &Plan, task: TaskId) -> Value {
+    let layout = plan.layout();
+    let mut runs = serde_json::Map::new();
+    let mut dirs = vec![layout.reduction(), layout.runs.join("dynamics")];
+    if let Ok(entries) = std::fs::read_dir(layout.runs.join(task.name())) {
+        let mut task_dirs: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
+        task_dirs.sort();
+        dirs.extend(task_dirs);
+    }
+    for dir in dirs {
+        if let Ok(text) = std::fs::read_to_string(dir.join("bench-key.json")) {
+            let key = serde_json::from_str::<Value>(&text).unwrap_or(Value::String(text));
+            runs.insert(dir.display().to_string(), key);
+        }
+    }
+    json!({"eval_recipe": EVAL_RECIPE, "runs": runs})
+}
+
+/// Remove a cell's stored results unless they were computed with `fingerprint`, and record it:
+/// a retrained network (or a changed controller) must not be reported with old rollouts.
+fn refresh_cell(dir: &Path, fingerprint: &Value) -> Result<()> {
+    let path = dir.join("computed-with.json");
+    let current = std::fs::read_to_string(&path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<Value>(&t).ok());
+    if current.as_ref() == Some(fingerprint) {
+        return Ok(());
+    }
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "json") {
+                std::fs::remove_file(&p)?;
+            }
+        }
+    }
+    std::fs::create_dir_all(dir)?;
+    reset_dataset::fsutil::atomic_bytes(
+        &path,
+        serde_json::to_string_pretty(fingerprint)?.as_bytes(),
+    )?;
+    Ok(())
+}
+
 fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize)) -> Result<()> {
     let layout = plan.layout();
     let device = Device::flex();
@@ -667,6 +718,7 @@ fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize)) -> Result<()> {
     let mut index = 0usize;
     for cell in &all {
         let dir = cell_dir(plan, cell);
+        refresh_cell(&dir, &eval_fingerprint(plan, cell.task))?;
         let specs = cell_specs(plan, cell);
         let mut policy = None;
         for (k, spec) in specs.iter().enumerate() {
@@ -708,6 +760,18 @@ fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize)) -> Result<()> {
 /// Every rollout of a cell; an error listing the missing scenario files if some are absent.
 fn load_cell(plan: &Plan, cell: &Cell) -> Result<Vec<Rollout>> {
     let dir = cell_dir(plan, cell);
+    let stamp = dir.join("computed-with.json");
+    let stored = std::fs::read_to_string(&stamp)
+        .ok()
+        .and_then(|t| serde_json::from_str::<Value>(&t).ok());
+    if stored.is_some() && stored != Some(eval_fingerprint(plan, cell.task)) {
+        bail!(
+            "{}: these results were computed with other trained runs or another evaluation \
+             recipe than those under {}; rerun the shards",
+            dir.display(),
+            plan.layout().runs.display()
+        );
+    }
     let n = cell_specs(plan, cell).len();
     let mut out = Vec::with_capacity(n);
     let mut missing = Vec::new();
@@ -1144,4 +1208,35 @@ fn markdown(plan: &Plan, results: &Value) -> String {
         wilson(0, 20)[1]
     ));
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stale_scenario_results_are_removed_and_current_ones_kept() {
+        let dir = std::env::temp_dir().join(format!("reset-bench-cell-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let old = dir.join("000.json");
+        std::fs::write(&old, "{}").unwrap();
+        // No stamp: results of unknown provenance are stale.
+        let a = json!({"eval_recipe": 1, "runs": {}});
+        refresh_cell(&dir, &a).unwrap();
+        assert!(!old.exists());
+        // Same fingerprint: kept.
+        std::fs::write(&old, "{}").unwrap();
+        refresh_cell(&dir, &a).unwrap();
+        assert!(old.exists());
+        // A retrained run changes the fingerprint: removed, new stamp written.
+        let b = json!({"eval_recipe": 1, "runs": {"runs/x/flow": {"steps": 2}}});
+        refresh_cell(&dir, &b).unwrap();
+        assert!(!old.exists());
+        let stamp: Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("computed-with.json")).unwrap())
+                .unwrap();
+        assert_eq!(stamp, b);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
