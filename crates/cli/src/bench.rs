@@ -1029,7 +1029,13 @@ fn gifs(plan: &Plan) -> Result<()> {
     std::fs::create_dir_all(&dir)?;
     for &task in &plan.tasks {
         let gif = dir.join(format!("{}-reset.gif", task.name()));
-        if gif.exists() {
+        // Redrawn when the runs (or the controller) changed since it was drawn.
+        let stamp = dir.join(format!("{}-reset.computed-with.json", task.name()));
+        let fingerprint = eval_fingerprint(plan, task);
+        let drawn_with = std::fs::read_to_string(&stamp)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok());
+        if gif.exists() && drawn_with.as_ref() == Some(&fingerprint) {
             continue;
         }
         let Some(spec) = scenarios(task, plan.scale.set)
@@ -1048,6 +1054,10 @@ fn gifs(plan: &Plan) -> Result<()> {
             &spec,
             &gif,
             Some(&dir.join(format!("{}-reset.png", task.name()))),
+        )?;
+        reset_dataset::fsutil::atomic_bytes(
+            &stamp,
+            serde_json::to_string_pretty(&fingerprint)?.as_bytes(),
         )?;
     }
     Ok(())
