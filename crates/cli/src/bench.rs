@@ -137,7 +137,7 @@ impl Scale {
             mix: 100,
             sweep: vec![20, 40, 60, 100],
             score_steps: 600,
-            flow_steps: 500,
+            flow_steps: 800,
             reduction_steps: 1500,
             naive_steps: 800,
             dp_steps: 1500,
