@@ -335,13 +335,9 @@ fn reuse_or_train(dir: &Path, key: &Value, train: impl FnOnce() -> Result<Value>
     key["recipe"] = json!(TRAINING_RECIPE);
     let key = &key;
     let key_path = dir.join("bench-key.json");
-    if let Ok(text) = std::fs::read_to_string(&key_path) {
-        if serde_json::from_str::<Value>(&text).ok().as_ref() == Some(key)
-            && dir.join("metrics.json").exists()
-        {
-            eprintln!("reusing {}", dir.display());
-            return Ok(());
-        }
+    if read_json(&key_path) == *key && dir.join("metrics.json").exists() {
+        eprintln!("reusing {}", dir.display());
+        return Ok(());
     }
     let t0 = Instant::now();
     train().with_context(|| format!("training {}", dir.display()))?;
@@ -671,8 +667,8 @@ fn eval_fingerprint(plan: &Plan, task: TaskId) -> Value {
         dirs.extend(task_dirs);
     }
     for dir in dirs {
-        if let Ok(text) = std::fs::read_to_string(dir.join("bench-key.json")) {
-            let key = serde_json::from_str::<Value>(&text).unwrap_or(Value::String(text));
+        let key = read_json(&dir.join("bench-key.json"));
+        if !key.is_null() {
             runs.insert(dir.display().to_string(), key);
         }
     }
@@ -683,10 +679,7 @@ fn eval_fingerprint(plan: &Plan, task: TaskId) -> Value {
 /// a retrained network (or a changed controller) must not be reported with old rollouts.
 fn refresh_cell(dir: &Path, fingerprint: &Value) -> Result<()> {
     let path = dir.join("computed-with.json");
-    let current = std::fs::read_to_string(&path)
-        .ok()
-        .and_then(|t| serde_json::from_str::<Value>(&t).ok());
-    if current.as_ref() == Some(fingerprint) {
+    if read_json(&path) == *fingerprint {
         return Ok(());
     }
     if let Ok(entries) = std::fs::read_dir(dir) {
@@ -716,9 +709,17 @@ fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize)) -> Result<()> {
     let total: usize = all.iter().map(|c| cell_specs(plan, c).len()).sum();
     let pb = crate::progress_bar(total as u64, "evaluating");
     let mut index = 0usize;
+    // Training is over: each task's fingerprint is read once.
+    let fingerprints: Vec<(TaskId, Value)> = plan
+        .tasks
+        .iter()
+        .map(|&t| (t, eval_fingerprint(plan, t)))
+        .collect();
     for cell in &all {
         let dir = cell_dir(plan, cell);
-        refresh_cell(&dir, &eval_fingerprint(plan, cell.task))?;
+        if let Some((_, fingerprint)) = fingerprints.iter().find(|(t, _)| *t == cell.task) {
+            refresh_cell(&dir, fingerprint)?;
+        }
         let specs = cell_specs(plan, cell);
         let mut policy = None;
         for (k, spec) in specs.iter().enumerate() {
@@ -760,11 +761,8 @@ fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize)) -> Result<()> {
 /// Every rollout of a cell; an error listing the missing scenario files if some are absent.
 fn load_cell(plan: &Plan, cell: &Cell) -> Result<Vec<Rollout>> {
     let dir = cell_dir(plan, cell);
-    let stamp = dir.join("computed-with.json");
-    let stored = std::fs::read_to_string(&stamp)
-        .ok()
-        .and_then(|t| serde_json::from_str::<Value>(&t).ok());
-    if stored.is_some() && stored != Some(eval_fingerprint(plan, cell.task)) {
+    let stored = read_json(&dir.join("computed-with.json"));
+    if !stored.is_null() && stored != eval_fingerprint(plan, cell.task) {
         bail!(
             "{}: these results were computed with other trained runs or another evaluation \
              recipe than those under {}; rerun the shards",
@@ -835,6 +833,7 @@ impl From<RolloutRecord> for Rollout {
 // ---------------------------------------------------------------------------------------
 // Stage 4: report
 
+/// The JSON value stored at `path` (`null` when it is missing or does not parse).
 fn read_json(path: &Path) -> Value {
     std::fs::read_to_string(path)
         .ok()
@@ -1032,10 +1031,7 @@ fn gifs(plan: &Plan) -> Result<()> {
         // Redrawn when the runs (or the controller) changed since it was drawn.
         let stamp = dir.join(format!("{}-reset.computed-with.json", task.name()));
         let fingerprint = eval_fingerprint(plan, task);
-        let drawn_with = std::fs::read_to_string(&stamp)
-            .ok()
-            .and_then(|t| serde_json::from_str::<Value>(&t).ok());
-        if gif.exists() && drawn_with.as_ref() == Some(&fingerprint) {
+        if gif.exists() && read_json(&stamp) == fingerprint {
             continue;
         }
         let Some(spec) = scenarios(task, plan.scale.set)
