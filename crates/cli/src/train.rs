@@ -868,8 +868,7 @@ pub(crate) fn train_flow(
 }
 
 /// Which tracker makes the flows the networks learn from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub(crate) enum FlowTracks {
     /// The dataset's recorded object poses (`sim.objects`): exact object flows, no
     /// manipulator (`reset_datagen::state_tracks`); simulated data only.

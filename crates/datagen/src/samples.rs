@@ -124,12 +124,19 @@ pub fn flow_sample(
     track: impl FnOnce(Range<usize>) -> Result<Tracks, TrackError>,
 ) -> Result<FlowSample, TrackError> {
     let clip = track(frames.clone())?;
-    let hand = early_movers(&clip, 2, SplitConfig::default().move_px);
     Ok(FlowSample {
         episode,
-        flow: Flow::of_clip(&clip, sampling)?.with_still(&hand),
+        flow: object_flow(&clip, sampling)?,
         frames,
     })
+}
+
+/// The flow of a clip with the manipulator's points (what moves first: the hand, the arm)
+/// made still, so that it is the objects' motion, which the flow generator predicts and the
+/// reduction policy reads.
+fn object_flow(clip: &Tracks, sampling: Sampling) -> Result<Flow, TrackError> {
+    let manipulator = early_movers(clip, 2, SplitConfig::default().move_px);
+    Ok(Flow::of_clip(clip, sampling)?.with_still(&manipulator))
 }
 
 /// One robot-play primitive: its flow and its label from the end-effector log.
@@ -218,14 +225,9 @@ pub fn play_samples(
                 .as_ref()
                 .and_then(|c| c.get(frames.end - 1))
                 .and_then(|&c| PrimitiveClass::ALL.get(c as usize).copied());
-            // As for human videos, the manipulator (what moves first) is made still, and
-            // points are frozen where the tracker loses them (under the gripper or the arm):
-            // the reduction policy then learns from object motion, which is what the flow
-            // generator predicts.
-            let arm = early_movers(&clip, 2, SplitConfig::default().move_px);
             out.push(PlaySample {
                 episode,
-                flow: Flow::of_clip(&clip, sampling)?.with_still(&arm),
+                flow: object_flow(&clip, sampling)?,
                 frames,
                 label,
                 executed,

@@ -184,6 +184,22 @@ mod tests {
     }
 
     #[test]
+    fn a_dataset_without_object_states_is_one_clear_error() {
+        // A dataset written by the `lerobot` package itself: video and state, no `sim.objects`.
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../dataset/tests/fixtures/lerobot_v3_h264");
+        let ds = LeRobotDataset::open(&dir).unwrap();
+        let err = episode_states(&ds, 0).unwrap_err().to_string();
+        assert!(
+            err.contains("sim.objects") && err.contains("lerobot_v3_h264") && err.contains("Lucas"),
+            "{err}"
+        );
+        // Frames outside the episode are refused, not clipped.
+        let state = ObjectState::of_scene(&Scene::new(Embodiment::Human));
+        assert!(clip_tracks(&[state], 0..3, 224, &[[1.0, 1.0]]).is_err());
+    }
+
+    #[test]
     fn hidden_objects_carry_no_visible_points_and_covers_win() {
         // A cup over a block: the point goes to the cup (the block is hidden).
         let mut scene = Scene::new(Embodiment::Human);

@@ -122,6 +122,8 @@ impl FlowGeneratorConfig {
             self.group
         );
         let (d, g2c) = (self.d_model, self.group * self.group * self.channels);
+        // The goal head needs displacements from the start and the per-point head.
+        let goal_head = self.goal_head && self.cumulative && self.cell_head > 0;
         FlowGenerator {
             in_norm: init.layer_norm(g2c),
             proj: init.linear(g2c, d, true),
@@ -137,15 +139,7 @@ impl FlowGeneratorConfig {
                 norm: init.layer_norm(self.channels),
                 cell: init.linear(self.channels, self.cell_head, true),
                 token: init.linear(d, self.cell_head, true),
-                out: init.linear(
-                    self.cell_head,
-                    if self.goal_head && self.cumulative {
-                        5
-                    } else {
-                        2
-                    },
-                    true,
-                ),
+                out: init.linear(self.cell_head, if goal_head { 5 } else { 2 }, true),
             }),
             grid: self.grid,
             group: self.group,
@@ -153,7 +147,7 @@ impl FlowGeneratorConfig {
             flow_scale: self.flow_scale,
             cumulative: self.cumulative,
             cumulative_weight: self.cumulative_weight,
-            goal_head: self.goal_head && self.cumulative && self.cell_head > 0,
+            goal_head,
         }
     }
 }

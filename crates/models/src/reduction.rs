@@ -71,7 +71,8 @@ pub struct ReductionConfig {
 }
 
 impl ReductionConfig {
-    /// The authors' size (it is already small), with displacement features.
+    /// The authors' size (it is already small), with displacement features and the
+    /// moving-object image token.
     pub fn cpu(channels: usize) -> Self {
         Self::new(channels)
             .with_displacement(true)
@@ -178,7 +179,8 @@ impl ReductionPolicy {
             .unsqueeze_dim::<3>(0)
             .repeat_dim(0, b);
         // Total displacement in grid units (the 224-px image spans 2): [B, N, 2].
-        let total = flow.clone().sum_dim(1).reshape([b, n, 2]).div_scalar(112.0);
+        let total =
+            displacement.then(|| flow.clone().sum_dim(1).reshape([b, n, 2]).div_scalar(112.0));
         let f = flow.div_scalar(200.0);
         let speed = f.clone().powf_scalar(2.0).sum_dim(3).sqrt(); // [B, T, N, 1]
         let dir = f / speed.clone().add_scalar(1e-6);
@@ -186,11 +188,12 @@ impl ReductionPolicy {
         let feats = Tensor::cat(vec![dir, logs], 3) // [B, T, N, 3]
             .swap_dims(1, 2)
             .reshape([b, n, 3 * t]);
-        let feats = if displacement {
-            let end = coords.clone() + total.clone();
-            Tensor::cat(vec![feats, coords, total, end], 2)
-        } else {
-            Tensor::cat(vec![feats, coords], 2)
+        let feats = match total {
+            Some(total) => {
+                let end = coords.clone() + total.clone();
+                Tensor::cat(vec![feats, coords, total, end], 2)
+            }
+            None => Tensor::cat(vec![feats, coords], 2),
         };
         let path = speed.sum_dim(1).reshape([b, n]).mul_scalar(200.0);
         (feats, path)

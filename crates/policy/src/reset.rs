@@ -200,8 +200,8 @@ impl ResetNetworks {
         finite(v, "scene score")
     }
 
-    /// Propose the next primitive for the scene of `grid` (observation `obs`).
-    /// Propose the next primitive, of the most likely class not in `skip` (the controller
+    /// Propose the next primitive for the scene of `grid` (observation `obs`), of the most
+    /// likely class not in `skip` (the controller
     /// skips classes whose primitive changed nothing earlier in the episode).
     pub fn propose(&self, grid: Tensor<4>, obs: &Observation, skip: &[usize]) -> Result<Proposal> {
         match &self.proposer {
@@ -612,11 +612,7 @@ impl Policy for ResetController {
                     }
                 }
                 let proposal = self.nets.propose(grid, obs, &self.skip)?;
-                let class = PrimitiveClass::ALL
-                    .iter()
-                    .position(|&c| c == proposal.primitive.class())
-                    .unwrap_or(0);
-                self.last = Some((obs.rgb.clone(), class));
+                self.last = Some((obs.rgb.clone(), proposal.primitive.class().index()));
                 if let Some(dxy) = proposal.flow {
                     self.events.push(RolloutEvent::Flow {
                         step: obs.step,
@@ -671,14 +667,10 @@ impl Policy for ResetController {
 
 /// The index of the largest logit not in `skip` (of all, when every class is skipped).
 fn best_class(logits: &[f32], skip: &[usize]) -> usize {
-    let best = |allowed: &dyn Fn(usize) -> bool| {
-        (0..logits.len())
-            .filter(|&c| allowed(c))
-            .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
-    };
-    best(&|c| !skip.contains(&c))
-        .or_else(|| best(&|_| true))
-        .unwrap_or(0)
+    (0..logits.len())
+        .filter(|c| !skip.contains(c))
+        .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
+        .unwrap_or_else(|| reset_models::reduction::class_of(logits))
 }
 
 /// Whether two frames show the same scene: mean absolute difference under half a grey level

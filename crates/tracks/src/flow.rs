@@ -193,7 +193,7 @@ impl Flow {
         if self.visible.is_empty() {
             self.visible = vec![true; self.dxy.len()];
         }
-        for (p, _) in still.iter().enumerate().filter(|(_, &s)| s).take(n) {
+        for (p, _) in still.iter().take(n).enumerate().filter(|(_, &s)| s) {
             for s in 0..self.steps {
                 self.dxy[s * n + p] = [0.0, 0.0];
                 self.visible[s * n + p] = true;
