@@ -647,6 +647,13 @@ pub(crate) fn train_flow(
     viz: bool,
     views: usize,
 ) -> Result<serde_json::Value> {
+    let all = Dihedral::all();
+    if !(1..=all.len()).contains(&views) {
+        bail!(
+            "--views {views}: a video has 1 to {} dihedral views (1: as recorded)",
+            all.len()
+        );
+    }
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
     // Instructions: one id per distinct episode task string.
@@ -685,8 +692,7 @@ pub(crate) fn train_flow(
     // they also move where the person puts things: the goal is a place on the table, and in a
     // mirrored view it is somewhere else, told apart only by the other objects' layout. So
     // the default is the video as recorded (`--views 8` for tasks that are symmetric).
-    let all = Dihedral::all();
-    let views = &all[..views.clamp(1, all.len())];
+    let views = &all[..views];
     let nv_views = views.len();
     let images = encode_views(&human, &wanted, views, &encoder, &cache)?;
     let view_flows: Vec<reset_tracks::Flow> = samples

@@ -286,4 +286,21 @@ fn missing_data_is_one_clear_error() {
     let o = run(&["train", "score", "--task", "nope", "--out", s(&root)]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));
+    // A view count a video does not have is refused before any work.
+    let o = run(&[
+        "train",
+        "flow",
+        "--task",
+        "carrot_bowl",
+        "--views",
+        "9",
+        "--data",
+        s(&root),
+        "--out",
+        s(&root.join("run")),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--views 9") && err.contains("1 to 8"), "{err}");
+    assert!(!root.join("run").exists(), "no partial output");
 }
