@@ -3,9 +3,9 @@
 //! thing's own frame, and follows it exactly; it is visible when the object-id buffer shows the
 //! same owner at its new position. Used to test trackers and as their upper bound.
 
-use reset_render::{manipulator_links, PixelOwner, Renderer};
+use reset_render::{human_forearm, manipulator_links, PixelOwner, Renderer};
 use reset_sim::geometry::Pose;
-use reset_sim::Scene;
+use reset_sim::{Embodiment, Scene};
 use reset_tracks::{TrackError, Tracks};
 
 #[derive(Debug, Clone, Copy)]
@@ -24,6 +24,12 @@ enum Anchor {
         lx: f32,
         ly: f32,
     },
+    /// On the robot parked at home while a person acts (human videos): still, seen while the
+    /// id buffer shows the manipulator there.
+    Parked {
+        x: f32,
+        y: f32,
+    },
     /// On an arm link: `along` its length (fraction) and `across` it (metres), so the point
     /// follows the link as the arm bends.
     Link {
@@ -35,6 +41,22 @@ enum Anchor {
 
 /// Points further than this from the hand pose are on an arm link, not the gripper/hand (m).
 const HAND_RADIUS: f32 = 0.045;
+
+/// Half the width of the human forearm as drawn, with a margin (m).
+const FOREARM_HALF_WIDTH: f32 = 0.035;
+
+/// Whether a manipulator pixel at world `(x, y)` belongs to the robot the renderer draws
+/// parked at home in a human's scene: neither the hand nor the forearm is there.
+fn on_parked_robot(scene: &Scene, x: f32, y: f32) -> bool {
+    let hand = scene.hand();
+    if hand.embodiment != Embodiment::Human || hand.pose.distance_to(x, y) <= HAND_RADIUS {
+        return false;
+    }
+    let forearm = human_forearm(hand.pose);
+    let (a, _) = link_coords(forearm, x, y);
+    let (px, py) = link_point(forearm, a.clamp(0.0, 1.0), 0.0);
+    (px - x).hypot(py - y) > FOREARM_HALF_WIDTH
+}
 
 /// Coordinates of `(x, y)` along and across the segment `seg`.
 fn link_coords(seg: ((f32, f32), (f32, f32)), x: f32, y: f32) -> (f32, f32) {
@@ -86,6 +108,9 @@ impl GroundTruthTracker {
                         let (lx, ly) = first.object(id).pose.inverse_transform_point(x, y);
                         Anchor::Object { id, lx, ly }
                     }
+                    PixelOwner::Manipulator if on_parked_robot(first, x, y) => {
+                        Anchor::Parked { x, y }
+                    }
                     PixelOwner::Manipulator => {
                         let hand = first.hand().pose;
                         if hand.distance_to(x, y) <= HAND_RADIUS {
@@ -132,6 +157,7 @@ impl GroundTruthTracker {
         for a in &self.anchors {
             let (world, owner): ((f32, f32), PixelOwner) = match *a {
                 Anchor::Table { x, y } => ((x, y), PixelOwner::Table),
+                Anchor::Parked { x, y } => ((x, y), PixelOwner::Manipulator),
                 Anchor::Object { id, lx, ly } => (
                     scene.object(id).pose.transform_point(lx, ly),
                     PixelOwner::Object(id),
@@ -222,5 +248,48 @@ mod tests {
             "the bowl (or the hand) passes over the table point"
         );
         assert!(b0.distance_to(b1.x, b1.y) > 0.1, "the bowl really moved");
+    }
+
+    /// In a human video the robot stands parked at home: a point on its gripper stays where
+    /// it is, seen, while the person's hand moves.
+    #[test]
+    fn points_on_the_parked_robot_stay_still() {
+        let spec = EpisodeSpec {
+            task: TaskId::ScrewdriverRack,
+            start: Start::Ood("rotated".into()),
+            seed: 3,
+        };
+        let mut ep = Episode::build(&spec, Embodiment::Human).unwrap();
+        let home = reset_sim::scene::Manipulator::new(Embodiment::Robot).pose;
+        let mut renderer = Renderer::new(224, 224);
+        let cam = *renderer.camera();
+        // The gripper's centre disc, and a point on the arm behind it.
+        let (gu, gv) = cam.world_to_pixel(home.x, home.y);
+        let (au, av) = cam.world_to_pixel(home.x + 0.1, home.y - 0.02);
+        let ids = renderer.render_ids(&ep.scene);
+        for (u, v) in [(gu, gv), (au, av)] {
+            assert_eq!(
+                ids[(v as usize) * 224 + u as usize],
+                PixelOwner::Manipulator
+            );
+        }
+        let mut gt = GroundTruthTracker::new(&ep.scene, 224, &[[gu, gv], [au, av]]);
+        let mut human = ScriptedAgent::human_for(&spec);
+        let opts = RunOptions {
+            stop_on_success: false,
+            max_steps: None,
+        };
+        run_episode(&mut ep, &mut human, opts, |e, _| gt.push(&e.scene)).unwrap();
+        let t = gt.finish().unwrap();
+        for f in 0..t.frames() {
+            for (p, (u, v)) in [(gu, gv), (au, av)].into_iter().enumerate() {
+                let ([x, y], _) = t.at(f, p);
+                assert!(
+                    (x - u).abs() < 1e-3 && (y - v).abs() < 1e-3,
+                    "frame {f}: moved"
+                );
+            }
+        }
+        assert!(t.point_visible(1).iter().filter(|&&v| v).count() > t.frames() / 2);
     }
 }

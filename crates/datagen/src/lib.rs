@@ -445,9 +445,63 @@ fn source_name(s: Source) -> &'static str {
     }
 }
 
-fn reuse(dir: &Path, source: Source, task: Option<TaskId>) -> Option<DatasetReport> {
-    let ds = LeRobotDataset::open(dir).ok()?;
-    Some(DatasetReport {
+impl Source {
+    /// The version of how this source's episodes are generated: bumped whenever a change to
+    /// the simulator, renderer or agents makes data generated before it stale (2, human
+    /// videos: the robot is drawn parked in the person's scene).
+    pub fn generator_version(self) -> u32 {
+        match self {
+            Source::Human => 2,
+            Source::DemosId | Source::DemosMix | Source::Play => 1,
+        }
+    }
+}
+
+/// Where a generated dataset records how it was made (`generator`, `amount` — episodes, or
+/// minutes of play — and `seed`), so
+/// that a stale one is regenerated instead of reused.
+const STAMP: &str = "meta/reset_generator.json";
+
+fn stamp(source: Source, amount: f64, seed: u64) -> serde_json::Value {
+    serde_json::json!({"generator": source.generator_version(), "amount": amount, "seed": seed})
+}
+
+/// The existing dataset at `dir` if it was generated as asked; a stale one (another
+/// generator version, amount or seed) is removed so that it is generated again.
+/// Datasets from before the stamp count as version 1 of the asked count and seed.
+fn reuse(
+    dir: &Path,
+    source: Source,
+    task: Option<TaskId>,
+    amount: f64,
+    seed: u64,
+) -> Result<Option<DatasetReport>> {
+    if !dir.exists() {
+        return Ok(None);
+    }
+    let want = stamp(source, amount, seed);
+    let found = match std::fs::read_to_string(dir.join(STAMP)) {
+        Ok(text) => serde_json::from_str(&text).unwrap_or(serde_json::Value::Null),
+        Err(_) => {
+            let mut old = want.clone();
+            old["generator"] = serde_json::json!(1);
+            old
+        }
+    };
+    let ds = match LeRobotDataset::open(dir) {
+        Ok(ds) if found == want => ds,
+        _ => {
+            eprintln!("regenerating {} (stale or unreadable)", dir.display());
+            std::fs::remove_dir_all(dir).map_err(|e| {
+                GenError::Invalid(format!(
+                    "{}: cannot remove the stale dataset: {e}",
+                    dir.display()
+                ))
+            })?;
+            return Ok(None);
+        }
+    };
+    Ok(Some(DatasetReport {
         source,
         task,
         path: dir.to_path_buf(),
@@ -456,7 +510,16 @@ fn reuse(dir: &Path, source: Source, task: Option<TaskId>) -> Option<DatasetRepo
         bytes: reset_dataset::fsutil::dir_size(dir),
         agent_rate: None,
         reused: true,
-    })
+    }))
+}
+
+/// Record how the dataset at `dir` was generated (see [`STAMP`]), atomically.
+fn write_stamp(dir: &Path, source: Source, amount: f64, seed: u64) -> Result<()> {
+    let text = stamp(source, amount, seed).to_string();
+    Ok(reset_dataset::fsutil::atomic_bytes(
+        &dir.join(STAMP),
+        text.as_bytes(),
+    )?)
 }
 
 /// Generate the demos or human videos of one task. `tick` is called after every episode.
@@ -469,7 +532,7 @@ pub fn generate_task_source(
     mut tick: impl FnMut(),
 ) -> Result<DatasetReport> {
     let dir = source.dir(out, Some(task));
-    if let Some(r) = reuse(&dir, source, Some(task)) {
+    if let Some(r) = reuse(&dir, source, Some(task), n as f64, seed)? {
         return Ok(r);
     }
     let mut writer = LeRobotWriter::create(&dir, spec_for(source))?;
@@ -523,6 +586,7 @@ pub fn generate_task_source(
         tick();
     }
     let s = writer.finish()?;
+    write_stamp(&dir, source, n as f64, seed)?;
     Ok(DatasetReport {
         source,
         task: Some(task),
@@ -543,7 +607,7 @@ pub fn generate_play(
     mut tick: impl FnMut(),
 ) -> Result<DatasetReport> {
     let dir = Source::Play.dir(out, None);
-    if let Some(r) = reuse(&dir, Source::Play, None) {
+    if let Some(r) = reuse(&dir, Source::Play, None, minutes as f64, seed)? {
         return Ok(r);
     }
     let total = (minutes.max(0.0) * 60.0 * 10.0).round() as usize;
@@ -590,6 +654,7 @@ pub fn generate_play(
         tick();
     }
     let s = writer.finish()?;
+    write_stamp(&dir, Source::Play, minutes as f64, seed)?;
     Ok(DatasetReport {
         source: Source::Play,
         task: None,

@@ -95,6 +95,20 @@ fn same_seed_gives_byte_identical_datasets_and_resume_reuses() {
     })
     .unwrap();
     assert!(again.reused);
+    // Asked for another count or seed, or stamped by an older generator, the dataset is made
+    // again instead of reused.
+    let more = generate_task_source(&a, Source::DemosId, TaskId::CarrotBowl, 3, 7, || {}).unwrap();
+    assert!(!more.reused);
+    assert_eq!(more.episodes, 3);
+    let stamp = a.join("carrot_bowl/demos_id/meta/reset_generator.json");
+    std::fs::write(&stamp, r#"{"generator":0,"amount":3.0,"seed":7}"#).unwrap();
+    let fresh = generate_task_source(&a, Source::DemosId, TaskId::CarrotBowl, 3, 7, || {}).unwrap();
+    assert!(!fresh.reused);
+    assert!(
+        generate_task_source(&a, Source::DemosId, TaskId::CarrotBowl, 3, 7, || {})
+            .unwrap()
+            .reused
+    );
     // A different seed gives different data.
     let c = tmp("det-c");
     generate_task_source(&c, Source::DemosId, TaskId::CarrotBowl, 2, 8, || {}).unwrap();

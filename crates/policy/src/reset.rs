@@ -60,6 +60,8 @@ impl FromStr for Grounding {
 
 /// Pixels a point must travel in the predicted flow to count as moved (2 cm at 224 px).
 const MOVED_PX: f32 = 2.0 * 224.0 / 60.0;
+/// A point turning with an object moves more than this (pixels) over the flow.
+const TURNING_PX: f32 = 1.5;
 
 /// How primitives are proposed.
 pub enum Proposer {
@@ -421,11 +423,68 @@ pub fn ground_in_flow(
                 end: [xe, ye],
             }
         }
-        Primitive::Rotate { delta, .. } => Primitive::Rotate {
-            at: [x0, y0],
-            delta,
-        },
+        Primitive::Rotate { delta, .. } => {
+            // Points near the turning centre move little: a 2 cm threshold splits a turned
+            // screwdriver into its two ends, so a turn takes the group moving > 1.5 px.
+            let is_turning: Vec<bool> = (0..n)
+                .map(|p| total[p][0].hypot(total[p][1]) > TURNING_PX)
+                .collect();
+            let turning = strongest_component(&is_turning, &total, grid);
+            let k = turning.len().max(1) as f32;
+            let (su, sv) = turning.iter().fold((0.0, 0.0), |(su, sv), &p| {
+                let q = query(p);
+                (su + q[0], sv + q[1])
+            });
+            let (x, y) = camera.pixel_to_world(su / k, sv / k);
+            Primitive::Rotate {
+                at: [x, y],
+                delta: flow_rotation(&turning, &total, query, &camera).unwrap_or(delta),
+            }
+        }
     }
+}
+
+/// The rotation (radians, on the table) that best carries the moved points' start positions
+/// to their ends, by a least-squares rigid fit of the centred point sets (2-D Procrustes);
+/// `None` when the points are too few or too close together to say.
+fn flow_rotation(
+    moved: &[usize],
+    total: &[[f32; 2]],
+    query: impl Fn(usize) -> [f32; 2],
+    camera: &Camera,
+) -> Option<f32> {
+    if moved.len() < 3 {
+        return None;
+    }
+    let pairs: Vec<((f32, f32), (f32, f32))> = moved
+        .iter()
+        .map(|&p| {
+            let q = query(p);
+            (
+                camera.pixel_to_world(q[0], q[1]),
+                camera.pixel_to_world(q[0] + total[p][0], q[1] + total[p][1]),
+            )
+        })
+        .collect();
+    let k = pairs.len() as f32;
+    let mean = |f: fn(&((f32, f32), (f32, f32))) -> (f32, f32)| {
+        let (sx, sy) = pairs
+            .iter()
+            .map(f)
+            .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+        (sx / k, sy / k)
+    };
+    let (ca, cb) = (mean(|p| p.0), mean(|p| p.1));
+    let (mut dot, mut cross, mut spread) = (0.0f32, 0.0f32, 0.0f32);
+    for (a, b) in &pairs {
+        let (ax, ay) = (a.0 - ca.0, a.1 - ca.1);
+        let (bx, by) = (b.0 - cb.0, b.1 - cb.1);
+        dot += ax * bx + ay * by;
+        cross += ax * by - ay * bx;
+        spread += ax * ax + ay * ay;
+    }
+    // Points within a centimetre of their centre carry no usable direction.
+    (spread / k > 1e-4).then(|| cross.atan2(dot))
 }
 
 /// The query pixel of the member of `group` (grid points) on its boundary (a 4-neighbour
@@ -783,5 +842,47 @@ mod tests {
         // Nothing moves: unchanged.
         let still = vec![vec![[0.5f32, 0.0]; 4]; 2];
         assert_eq!(ground_in_flow(p, &still, 224, 224), p);
+    }
+
+    #[test]
+    fn rotations_come_from_a_rigid_fit_of_the_moved_points() {
+        // A 20×20 grid on 224 px; a 3×3 block of points centred on grid (10, 10) turns by
+        // +0.6 rad about its centre on the table. In pixels (v grows down the table's −y) a
+        // turn by +a on the table is a turn by −a on the image.
+        let (grid, size, a) = (20usize, 224u32, 0.6f32);
+        let cell = size as f32 / grid as f32;
+        let centre = [10.5 * cell, 10.5 * cell];
+        let mut total = vec![[0.0f32; 2]; grid * grid];
+        for r in 9..12 {
+            for c in 9..12 {
+                let q = [(c as f32 + 0.5) * cell, (r as f32 + 0.5) * cell];
+                let (du, dv) = (q[0] - centre[0], q[1] - centre[1]);
+                let (s, co) = (-a).sin_cos();
+                let end = [centre[0] + du * co - dv * s, centre[1] + du * s + dv * co];
+                total[r * grid + c] = [end[0] - q[0], end[1] - q[1]];
+            }
+        }
+        let dxy = vec![total];
+        let p = Primitive::Rotate {
+            at: [0.0, 0.0],
+            delta: -2.0,
+        };
+        let camera = Camera::new(size, size);
+        match ground_in_flow(p, &dxy, size, size) {
+            Primitive::Rotate { at, delta } => {
+                assert!((delta - a).abs() < 1e-3, "delta {delta}");
+                let (x, y) = camera.pixel_to_world(centre[0], centre[1]);
+                assert!((at[0] - x).abs() < 1e-4 && (at[1] - y).abs() < 1e-4);
+            }
+            other => panic!("class changed: {other:?}"),
+        }
+        // The centre point does not move (so only 8 are "moved"); two points are too few.
+        let mut two = vec![[0.0f32; 2]; grid * grid];
+        two[0] = [5.0, 0.0];
+        two[1] = [5.0, 0.0];
+        match ground_in_flow(p, &[two], size, size) {
+            Primitive::Rotate { delta, .. } => assert_eq!(delta, -2.0),
+            other => panic!("class changed: {other:?}"),
+        }
     }
 }

@@ -5,7 +5,7 @@
 use crate::camera::Camera;
 use crate::texture::{object_texture, table_texture, TEXEL, TEX_SIZE};
 use reset_sim::geometry::{Pose, Shape};
-use reset_sim::scene::{Embodiment, Hold, ROBOT_BASE};
+use reset_sim::scene::{Embodiment, Hold, Manipulator, ROBOT_BASE};
 use reset_sim::task::screwdriver_rack::{SLOT_LOCAL, TOOL_SLOTS};
 use reset_sim::{Object, ObjectKind, Scene, SimRng};
 use tiny_skia::{
@@ -714,51 +714,13 @@ impl Renderer {
         let hand = scene.hand();
         let p = hand.pose;
         match hand.embodiment {
-            Embodiment::Robot => {
-                // Two-link arm from the base beyond the near edge to the wrist.
-                let [(base, elbow), _] = robot_arm_links(p);
-                let arm = segment(base, elbow);
-                let fore = segment(elbow, (p.x, p.y));
-                for (path, w) in [(&arm, 0.05), (&fore, 0.036)] {
-                    self.stroke(path, [70, 72, 80], w + 0.004, cam);
-                    self.stroke(path, [150, 154, 165], w, cam);
-                }
-                self.fill(
-                    &circle(elbow.0, elbow.1, 0.026),
-                    &solid([95, 98, 108], 255),
-                    cam,
-                );
-                let ts = cam.pre_concat(pose_ts(&p));
-                let opening = match hand.hold {
-                    Hold::Free => 0.036,
-                    Hold::Holding { obj, .. } => {
-                        let (_, hy) = scene.object(obj).spec.shape.half_extents();
-                        hy.min(0.03) + 0.004
-                    }
-                    _ => 0.012,
-                };
-                let lowered = matches!(
-                    hand.hold,
-                    Hold::Dragging { .. } | Hold::Pushing | Hold::PressIdle
-                );
-                if lowered {
-                    self.fill(&circle(0.0, 0.0, 0.02), &solid([20, 20, 20], 90), ts);
-                }
-                self.fill(
-                    &rounded_rect(0.0, 0.0, 0.014, opening + 0.012, 0.004),
-                    &solid([45, 47, 55], 255),
-                    ts,
-                );
-                for s in [-1.0f32, 1.0] {
-                    self.fill(
-                        &rounded_rect(0.0, s * opening, 0.02, 0.0045, 0.002),
-                        &solid([230, 120, 20], 255),
-                        ts,
-                    );
-                }
-                self.fill(&circle(0.0, 0.0, 0.009), &solid([200, 200, 210], 255), ts);
-            }
+            Embodiment::Robot => self.draw_robot(scene, p, hand.hold, cam),
             Embodiment::Human => {
+                // The person works in the robot's cell, the robot parked at home (as a lab
+                // records its human videos with the robot's own camera): the robot is part
+                // of every scene the networks see, not only of the robot's.
+                let home = Manipulator::new(Embodiment::Robot).pose;
+                self.draw_robot(scene, home, Hold::Free, cam);
                 // Forearm from the far edge (the person sits opposite the robot).
                 let skin = [226, 178, 140];
                 let (elbow, wrist) = human_forearm(p);
@@ -788,6 +750,52 @@ impl Renderer {
                 );
             }
         }
+    }
+
+    /// The robot arm and gripper with the wrist at `p`, the gripper as `hold` opens it.
+    fn draw_robot(&mut self, scene: &Scene, p: Pose, hold: Hold, cam: Transform) {
+        // Two-link arm from the base beyond the near edge to the wrist.
+        let [(base, elbow), _] = robot_arm_links(p);
+        let arm = segment(base, elbow);
+        let fore = segment(elbow, (p.x, p.y));
+        for (path, w) in [(&arm, 0.05), (&fore, 0.036)] {
+            self.stroke(path, [70, 72, 80], w + 0.004, cam);
+            self.stroke(path, [150, 154, 165], w, cam);
+        }
+        self.fill(
+            &circle(elbow.0, elbow.1, 0.026),
+            &solid([95, 98, 108], 255),
+            cam,
+        );
+        let ts = cam.pre_concat(pose_ts(&p));
+        let opening = match hold {
+            Hold::Free => 0.036,
+            Hold::Holding { obj, .. } => {
+                let (_, hy) = scene.object(obj).spec.shape.half_extents();
+                hy.min(0.03) + 0.004
+            }
+            _ => 0.012,
+        };
+        let lowered = matches!(
+            hold,
+            Hold::Dragging { .. } | Hold::Pushing | Hold::PressIdle
+        );
+        if lowered {
+            self.fill(&circle(0.0, 0.0, 0.02), &solid([20, 20, 20], 90), ts);
+        }
+        self.fill(
+            &rounded_rect(0.0, 0.0, 0.014, opening + 0.012, 0.004),
+            &solid([45, 47, 55], 255),
+            ts,
+        );
+        for s in [-1.0f32, 1.0] {
+            self.fill(
+                &rounded_rect(0.0, s * opening, 0.02, 0.0045, 0.002),
+                &solid([230, 120, 20], 255),
+                ts,
+            );
+        }
+        self.fill(&circle(0.0, 0.0, 0.009), &solid([200, 200, 210], 255), ts);
     }
 
     /// Copy the canvas into an RGB buffer, applying the jitter.
