@@ -1022,7 +1022,6 @@ fn encode_views(
         let frames = ds.frames(k, CAMERA)?;
         let picks: Vec<usize> = wanted.iter().filter(|w| w.0 == k).map(|w| w.1).collect();
         let mut rgb = Vec::new();
-        let mut keys = Vec::new();
         for &f in &picks {
             let Some(frame) = frames.get(f) else {
                 bail!("{}: episode {k} has no frame {f}", ds.root().display());
@@ -1030,15 +1029,16 @@ fn encode_views(
             for view in views {
                 if *view == Dihedral::IDENTITY {
                     rgb.extend_from_slice(frame);
-                    keys.push(format!("{}#{k}#{f}", ds.root().display()));
                 } else {
                     rgb.extend(view.apply_rgb(frame, 224));
-                    keys.push(format!("{}#{k}#{f}#{}", ds.root().display(), view.name()));
                 }
             }
         }
         let n = picks.len() * views.len();
-        let (feats, _) = cache.encode(encoder, &rgb, [n, 224, 224], Some(&keys), 16)?;
+        // Keyed by the pixels themselves: a dataset regenerated at the same path (new
+        // renderer, new seed) must miss the old entries, and hashing a frame costs far less
+        // than encoding it.
+        let (feats, _) = cache.encode(encoder, &rgb, [n, 224, 224], None, 16)?;
         for f in feats {
             shape = [f.shape[0], f.shape[1], f.shape[2]];
             grids.push(f.data);
