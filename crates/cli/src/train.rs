@@ -103,6 +103,10 @@ enum TrainCommand {
         /// quarter turn, for tasks whose goal is symmetric).
         #[arg(long, default_value_t = 1)]
         views: usize,
+        /// Weigh every point alike in the loss (by default the points that move weigh as
+        /// much, together, as the still ones: a screwdriver is five of 400 points).
+        #[arg(long)]
+        unbalanced: bool,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -273,10 +277,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
             task,
             viz,
             views,
+            unbalanced,
             run,
         } => {
             let task: TaskId = task.parse()?;
-            let r = train_flow(&Job::new(&run, 800, 16), task, viz, views)?;
+            let r = train_flow(&Job::new(&run, 800, 16), task, viz, views, !unbalanced)?;
             let line = format!(
                 "{}: held-out end within 2 cm {:.3}, right object {:.3} ({:.0} s)",
                 task.name(),
@@ -641,11 +646,48 @@ pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> 
 /// Pixels per centimetre at 224 px for the 0.6 m table.
 const PX_PER_CM: f64 = 224.0 / 60.0;
 
+/// A point whose total motion over a training flow exceeds this (pixels) counts as moving
+/// when the loss is balanced.
+const BALANCE_MOVING_PX: f32 = 2.0;
+/// The most a moving point may weigh against a still one.
+const BALANCE_MAX_WEIGHT: f32 = 40.0;
+
+/// The loss mask of `flow` ([`reset_tracks::Flow::tracked_prefix`]) with every point that
+/// moves more than [`BALANCE_MOVING_PX`] weighted by (still points / moving points), at most
+/// [`BALANCE_MAX_WEIGHT`]: the moving points together weigh as much as the still ones. Without
+/// it a thin object's few points are lost in the table's, and the generator learns to
+/// predict that nothing moves (screwdriver_rack: held-out error above predicting nothing).
+fn motion_balanced_mask(flow: &reset_tracks::Flow) -> Vec<f32> {
+    let mut mask = flow.tracked_prefix();
+    let n = flow.points;
+    let moving: Vec<bool> = (0..n)
+        .map(|p| {
+            let (x, y) = (0..flow.steps).fold((0.0f32, 0.0f32), |(x, y), s| {
+                let d = flow.dxy[s * n + p];
+                (x + d[0], y + d[1])
+            });
+            x.hypot(y) > BALANCE_MOVING_PX
+        })
+        .collect();
+    let k = moving.iter().filter(|&&m| m).count();
+    if k == 0 || k == n {
+        return mask;
+    }
+    let weight = ((n - k) as f32 / k as f32).clamp(1.0, BALANCE_MAX_WEIGHT);
+    for (i, m) in mask.iter_mut().enumerate() {
+        if moving[i % n] {
+            *m *= weight;
+        }
+    }
+    mask
+}
+
 pub(crate) fn train_flow(
     job: &Job,
     task: TaskId,
     viz: bool,
     views: usize,
+    balanced: bool,
 ) -> Result<serde_json::Value> {
     let all = Dihedral::all();
     if !(1..=all.len()).contains(&views) {
@@ -730,12 +772,19 @@ pub(crate) fn train_flow(
             .collect();
         Tensor::<4>::from_data(TensorData::new(v, [idx.len(), f.steps, f.points, 2]), dev)
     };
-    // 1 where the tracker has followed the point so far (see `FlowGenerator::loss`).
+    // Non-zero where the tracker has followed the point so far (see `FlowGenerator::loss`),
+    // weighted so that the moving points count (see `motion_balanced_mask`).
     let masks = |idx: &[usize], dev: &Device| {
         let f = &view_flows[idx[0]];
         let v: Vec<f32> = idx
             .iter()
-            .flat_map(|&i| view_flows[i].tracked_prefix())
+            .flat_map(|&i| {
+                if balanced {
+                    motion_balanced_mask(&view_flows[i])
+                } else {
+                    view_flows[i].tracked_prefix()
+                }
+            })
             .collect();
         Tensor::<3>::from_data(TensorData::new(v, [idx.len(), f.steps, f.points]), dev)
     };
@@ -1220,6 +1269,36 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn moving_points_weigh_as_much_as_the_still_ones() {
+        // Four points over two steps: point 1 moves 3 px in total, point 2 only 1 px (still);
+        // point 3 is lost at step 1. Weight of a moving point: 3 still / 1 moving = 3.
+        let mut dxy = vec![[0.0f32; 2]; 8];
+        dxy[1] = [1.5, 0.0];
+        dxy[4 + 1] = [1.5, 0.0];
+        dxy[2] = [1.0, 0.0];
+        let mut visible = vec![true; 8];
+        visible[4 + 3] = false;
+        let flow = reset_tracks::Flow {
+            steps: 2,
+            points: 4,
+            dxy,
+            visible,
+        };
+        assert_eq!(
+            motion_balanced_mask(&flow),
+            vec![1.0, 3.0, 1.0, 1.0, 1.0, 3.0, 1.0, 0.0]
+        );
+        // Nothing moves: the plain mask.
+        let still = reset_tracks::Flow {
+            steps: 1,
+            points: 2,
+            dxy: vec![[0.0; 2]; 2],
+            visible: vec![],
+        };
+        assert_eq!(motion_balanced_mask(&still), vec![1.0, 1.0]);
+    }
 
     #[test]
     fn dihedral_labels_follow_the_camera() {
