@@ -447,12 +447,13 @@ fn source_name(s: Source) -> &'static str {
 
 impl Source {
     /// The version of how this source's episodes are generated: bumped whenever a change to
-    /// the simulator, renderer or agents makes data generated before it stale (2, human
-    /// videos: the robot is drawn parked in the person's scene).
+    /// the simulator, renderer or agents makes data generated before it stale (human videos
+    /// 2: the robot is drawn parked in the person's scene; play 2: primitive classes follow
+    /// each object's habits, [`reset_sim::play::class_weights`]).
     pub fn generator_version(self) -> u32 {
         match self {
-            Source::Human => 2,
-            Source::DemosId | Source::DemosMix | Source::Play => 1,
+            Source::Human | Source::Play => 2,
+            Source::DemosId | Source::DemosMix => 1,
         }
     }
 }

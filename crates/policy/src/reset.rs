@@ -435,7 +435,22 @@ pub fn ground_in_flow(
                 let q = query(p);
                 (su + q[0], sv + q[1])
             });
-            let (x, y) = camera.pixel_to_world(su / k, sv / k);
+            // Press at the group's centre, or, where no member is within a grid cell of it
+            // (a bent group: a screwdriver 2 cm wide turned about one end), on the member
+            // nearest it, so that there is something to press.
+            let centre = [su / k, sv / k];
+            let dist = |q: &[f32; 2]| (q[0] - centre[0]).hypot(q[1] - centre[1]);
+            let nearest = turning
+                .iter()
+                .map(|&p| query(p))
+                .min_by(|a, b| dist(a).total_cmp(&dist(b)))
+                .unwrap_or(centre);
+            let press = if dist(&nearest) <= cw.max(ch) * 1.01 {
+                centre
+            } else {
+                nearest
+            };
+            let (x, y) = camera.pixel_to_world(press[0], press[1]);
             Primitive::Rotate {
                 at: [x, y],
                 delta: flow_rotation(&turning, &total, query, &camera).unwrap_or(delta),

@@ -2,7 +2,7 @@
 //! primitives on them (the paper's teleoperated play data, here scripted).
 
 use crate::geometry::{wrap_angle, Pose};
-use crate::object::{ObjectId, ObjectKind};
+use crate::object::{ObjectId, ObjectKind, ObjectSpec};
 use crate::primitive::{MotionStyle, Primitive, PrimitiveClass, PrimitiveExecutor};
 use crate::rng::SimRng;
 use crate::scene::{Embodiment, Relation, Scene, WORKSPACE};
@@ -94,6 +94,32 @@ fn move_to(scene: &mut Scene, id: ObjectId, pose: Pose) {
     scene.teleport(id, pose);
 }
 
+/// How often a teleoperator at play uses each primitive class on an object (push-pull,
+/// pick-and-place, rotate, as [`PrimitiveClass::ALL`]): covers (cups, lids) are mostly
+/// lifted, since sliding one drags what is under it; other graspable things are lifted,
+/// slid or turned; what cannot be grasped (plates, bowls, boxes) is slid or turned. Play is
+/// still task-agnostic (no task's goal is in it), but not uniform over classes: from a
+/// top-down flow a lift and a slide look alike, and these habits are what tells them apart.
+pub fn class_weights(spec: &ObjectSpec) -> [f32; 3] {
+    match (spec.graspable, spec.cover || spec.lid) {
+        (true, true) => [0.2, 0.7, 0.1],
+        (true, false) => [0.3, 0.45, 0.25],
+        (false, _) => [0.7, 0.0, 0.3],
+    }
+}
+
+fn play_class(spec: &ObjectSpec, rng: &mut SimRng) -> PrimitiveClass {
+    let w = class_weights(spec);
+    let mut u = rng.uniform() * w.iter().sum::<f32>();
+    for (class, weight) in PrimitiveClass::ALL.into_iter().zip(w) {
+        if u < weight {
+            return class;
+        }
+        u -= weight;
+    }
+    PrimitiveClass::Rotate
+}
+
 /// A random primitive that is feasible in `scene` (up to 50 draws; `None` if none was).
 pub fn random_primitive(scene: &Scene, rng: &mut SimRng) -> Option<Primitive> {
     let style = MotionStyle::robot();
@@ -110,7 +136,7 @@ pub fn random_primitive(scene: &Scene, rng: &mut SimRng) -> Option<Primitive> {
     for _ in 0..50 {
         let id = *rng.pick(&movable);
         let o = scene.object(id);
-        let class = *rng.pick(&PrimitiveClass::ALL);
+        let class = play_class(&o.spec, rng);
         // Act on a random point of the object, found by rejection in its bounding box.
         let (hx, hy) = o.spec.shape.half_extents();
         let (lx, ly) = (rng.sym(hx * 0.8), rng.sym(hy * 0.8));
@@ -152,4 +178,29 @@ pub fn random_primitive(scene: &Scene, rng: &mut SimRng) -> Option<Primitive> {
         }
     }
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn play_classes_follow_each_objects_habits() {
+        let mut rng = SimRng::new(5);
+        let count = |kind: ObjectKind, rng: &mut SimRng| {
+            let spec = kind.spec();
+            let mut n = [0usize; 3];
+            for _ in 0..4000 {
+                n[play_class(&spec, rng).index()] += 1;
+            }
+            n.map(|c| c as f32 / 4000.0)
+        };
+        let cup = count(ObjectKind::Cup, &mut rng);
+        assert!((cup[1] - 0.7).abs() < 0.03, "cup {cup:?}");
+        let plate = count(ObjectKind::BurgerPlate, &mut rng);
+        assert_eq!(plate[1], 0.0, "a plate is never lifted");
+        assert!((plate[0] - 0.7).abs() < 0.03, "plate {plate:?}");
+        let carrot = count(ObjectKind::Carrot, &mut rng);
+        assert!(carrot.iter().all(|&f| f > 0.2), "carrot {carrot:?}");
+    }
 }
