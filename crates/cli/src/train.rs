@@ -111,7 +111,7 @@ enum TrainCommand {
         run: RunArgs,
     },
     /// The reduction policy (shared by all tasks), from the robot-play data labelled by its
-    /// end-effector log; flows by Lucas–Kanade on each primitive's clip.
+    /// end-effector log; flows of each primitive's clip from `--tracks` (object states by default).
     Reduction {
         #[command(flatten)]
         run: RunArgs,

@@ -900,4 +900,34 @@ mod tests {
             other => panic!("class changed: {other:?}"),
         }
     }
+
+    #[test]
+    fn a_bent_group_is_pressed_on_one_of_its_points() {
+        // An L of moved points on a 20×20 grid: row 5, columns 5..=9, and column 9, rows
+        // 6..=9. Their centre lies off the L, more than a cell from any member; the press
+        // point must be a member (the one nearest that centre).
+        let (grid, size) = (20usize, 224u32);
+        let cell = size as f32 / grid as f32;
+        let mut total = vec![[0.0f32; 2]; grid * grid];
+        let members: Vec<(usize, usize)> = (5..=9)
+            .map(|c| (5, c))
+            .chain((6..=9).map(|r| (r, 9)))
+            .collect();
+        for &(r, c) in &members {
+            total[r * grid + c] = [0.0, 10.0];
+        }
+        let p = Primitive::Rotate {
+            at: [0.0, 0.0],
+            delta: 0.5,
+        };
+        let camera = Camera::new(size, size);
+        let Primitive::Rotate { at, .. } = ground_in_flow(p, &[total], size, size) else {
+            panic!("class changed");
+        };
+        let on_member = members.iter().any(|&(r, c)| {
+            let (x, y) = camera.pixel_to_world((c as f32 + 0.5) * cell, (r as f32 + 0.5) * cell);
+            (x - at[0]).abs() < 1e-5 && (y - at[1]).abs() < 1e-5
+        });
+        assert!(on_member, "pressed at {at:?}, off the L");
+    }
 }
