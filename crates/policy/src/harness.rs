@@ -130,7 +130,11 @@ pub fn run_policy(
     let mut renderer = Renderer::new(opts.image_size, opts.image_size);
     let limit = opts.max_steps.unwrap_or_else(|| ep.step_limit());
     let start_poses = poses(&ep.scene);
+    // Where the policy handed over: at its `Handover` event, or, for a policy that emits none
+    // (a base policy alone), at its first low-level action. A controller's own actions
+    // (taking the arm home between primitives) are not a hand-over.
     let mut handover: Option<(u64, Vec<ObjectPose>, bool)> = None;
+    let mut first_action: Option<(u64, Vec<ObjectPose>, bool)> = None;
     let mut primitives = Vec::new();
     let mut events = Vec::new();
     let mut steps = 0u64;
@@ -141,14 +145,21 @@ pub fn run_policy(
         let obs = observe(&mut renderer, ep, opts.image_size);
         let command = policy.act(&obs)?;
         let fresh = policy.drain_events();
+        if handover.is_none()
+            && fresh
+                .iter()
+                .any(|e| matches!(e, RolloutEvent::Handover { .. }))
+        {
+            handover = Some((steps, poses(&ep.scene), ep.in_distribution()));
+        }
         match command {
             Command::Done => {
                 events.extend(fresh);
                 break;
             }
             Command::Action(action) => {
-                if handover.is_none() {
-                    handover = Some((steps, poses(&ep.scene), ep.in_distribution()));
+                if first_action.is_none() {
+                    first_action = Some((steps, poses(&ep.scene), ep.in_distribution()));
                 }
                 ep.scene.step(&action)?;
                 steps += 1;
@@ -181,8 +192,9 @@ pub fn run_policy(
         events.extend(fresh);
         success = ep.success();
     }
-    let (handover_step, handover_poses, anchor) =
-        handover.unwrap_or_else(|| (steps, poses(&ep.scene), ep.in_distribution()));
+    let (handover_step, handover_poses, anchor) = handover
+        .or(first_action)
+        .unwrap_or_else(|| (steps, poses(&ep.scene), ep.in_distribution()));
     Ok(Rollout {
         method: policy.name().to_string(),
         task,

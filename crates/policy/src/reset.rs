@@ -602,12 +602,17 @@ pub struct ResetController {
     pub max_primitives: usize,
     /// Keep scoring every observation after hand-over (for plots; costs one encode per step).
     pub score_every_step: bool,
+    /// After a first primitive, go on below Ĉ while the predicted flow still moves an object
+    /// (see `act`); off: the paper's loop, the score alone decides.
+    pub refine: bool,
     phase: Phase,
     done: usize,
     /// The frame the last primitive was proposed on and its class index.
     last: Option<(Vec<u8>, usize)>,
     /// Classes whose primitive changed nothing in this episode.
     skip: Vec<usize>,
+    /// Steps spent taking the arm home since the last primitive.
+    homing: usize,
     events: Vec<RolloutEvent>,
 }
 
@@ -621,10 +626,12 @@ impl ResetController {
             base,
             max_primitives: 3,
             score_every_step: false,
+            refine: true,
             phase: Phase::Rearrange,
             done: 0,
             last: None,
             skip: Vec::new(),
+            homing: 0,
             events: Vec::new(),
         }
     }
@@ -655,6 +662,7 @@ impl Policy for ResetController {
         self.done = 0;
         self.last = None;
         self.skip.clear();
+        self.homing = 0;
         self.events.clear();
         if let Some(base) = self.base.as_mut() {
             base.reset(task, instruction);
@@ -670,6 +678,15 @@ impl Policy for ResetController {
             )));
         }
         if self.phase == Phase::Rearrange {
+            // Every observation is scored from home: the networks learned from scenes with
+            // the robot parked there (human videos, demo starts), and an arm left where a
+            // primitive ended reads as a scene still to rearrange.
+            if self.done > 0 {
+                if let Some(action) = homing_action(&obs.state, self.homing) {
+                    self.homing += 1;
+                    return Ok(Command::Action(action));
+                }
+            }
             let grid = self.nets.encode(obs)?;
             let score = self.nets.score(grid.clone())?;
             self.events.push(RolloutEvent::Score {
@@ -677,7 +694,12 @@ impl Policy for ResetController {
                 score,
                 threshold: self.nets.threshold,
             });
-            if score > self.nets.threshold && self.done < self.max_primitives {
+            // Once rearranging, the score says whether to go on and the flow when a move is
+            // finished: below Ĉ, another primitive is made only while the generator still
+            // moves an object by more than 2 cm (a bowl dragged 3 cm short scores like an
+            // anchor state, but the generator still wants it moved).
+            let refining = self.refine && self.done > 0 && score <= self.nets.threshold;
+            if (score > self.nets.threshold || refining) && self.done < self.max_primitives {
                 // A class whose primitive changed nothing (the skill found nothing it could
                 // grasp, say) is not proposed again in this episode: the next most likely is.
                 if let Some((frame, class)) = &self.last {
@@ -686,20 +708,24 @@ impl Policy for ResetController {
                     }
                 }
                 let proposal = self.nets.propose(grid, obs, &self.skip)?;
-                self.last = Some((obs.rgb.clone(), proposal.primitive.class().index()));
-                if let Some(dxy) = proposal.flow {
-                    self.events.push(RolloutEvent::Flow {
+                let still_moving = proposal.flow.as_deref().is_some_and(flow_moves);
+                if !refining || still_moving {
+                    self.last = Some((obs.rgb.clone(), proposal.primitive.class().index()));
+                    if let Some(dxy) = proposal.flow {
+                        self.events.push(RolloutEvent::Flow {
+                            step: obs.step,
+                            grid: 20,
+                            dxy,
+                        });
+                    }
+                    self.events.push(RolloutEvent::Primitive {
                         step: obs.step,
-                        grid: 20,
-                        dxy,
+                        primitive: proposal.primitive,
                     });
+                    self.done += 1;
+                    self.homing = 0;
+                    return Ok(Command::Primitive(proposal.primitive));
                 }
-                self.events.push(RolloutEvent::Primitive {
-                    step: obs.step,
-                    primitive: proposal.primitive,
-                });
-                self.done += 1;
-                return Ok(Command::Primitive(proposal.primitive));
             }
             // A primitive leaves the arm where it ended; the base policy was only ever shown
             // starts with the arm at home, so the arm goes back there first (as a real robot
@@ -737,6 +763,18 @@ impl Policy for ResetController {
     fn drain_events(&mut self) -> Vec<RolloutEvent> {
         std::mem::take(&mut self.events)
     }
+}
+
+/// Whether a predicted flow (`[T][N]` px per step) carries some point more than
+/// [`MOVED_PX`] in total.
+fn flow_moves(dxy: &[Vec<[f32; 2]>]) -> bool {
+    let n = dxy.first().map_or(0, Vec::len);
+    (0..n).any(|p| {
+        let (x, y) = dxy.iter().fold((0.0f32, 0.0f32), |(x, y), step| {
+            (x + step[p][0], y + step[p][1])
+        });
+        x.hypot(y) > MOVED_PX
+    })
 }
 
 /// The index of the largest logit not in `skip` (of all, when every class is skipped).
