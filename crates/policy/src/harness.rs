@@ -211,3 +211,71 @@ pub fn run_policy(
         handover_step,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use reset_sim::protocol::{scenarios, ScenarioSet};
+    use reset_sim::{Embodiment, TaskId};
+
+    /// Moves the arm for `own` steps, then announces a hand-over, then keeps acting.
+    struct Scripted {
+        own: u64,
+        announce: bool,
+        events: Vec<RolloutEvent>,
+    }
+
+    impl Policy for Scripted {
+        fn name(&self) -> &str {
+            "scripted"
+        }
+        fn reset(&mut self, _: &str, _: usize) {}
+        fn act(&mut self, obs: &Observation) -> crate::Result<Command> {
+            if self.announce && obs.step == self.own {
+                self.events.push(RolloutEvent::Handover { step: obs.step });
+            }
+            let s = obs.state;
+            Ok(Command::Action(Action::new(
+                s[0] + 0.01,
+                s[1],
+                s[2],
+                reset_sim::Grip::Open,
+            )))
+        }
+        fn drain_events(&mut self) -> Vec<RolloutEvent> {
+            std::mem::take(&mut self.events)
+        }
+    }
+
+    #[test]
+    fn hand_over_is_the_policys_event_or_its_first_action() {
+        let spec = &scenarios(TaskId::CarrotBowl, ScenarioSet::Test)[0];
+        let opts = RolloutOptions {
+            max_steps: Some(12),
+            image_size: 32,
+            ..RolloutOptions::default()
+        };
+        let mut announcing = Scripted {
+            own: 5,
+            announce: true,
+            events: Vec::new(),
+        };
+        let mut ep = Episode::build(spec, Embodiment::Robot).unwrap();
+        let r = run_policy(&mut ep, &mut announcing, opts, |_, _| {}).unwrap();
+        assert_eq!(
+            r.handover_step, 5,
+            "the controller's own actions are not a hand-over"
+        );
+        let mut silent = Scripted {
+            own: 5,
+            announce: false,
+            events: Vec::new(),
+        };
+        let mut ep = Episode::build(spec, Embodiment::Robot).unwrap();
+        let r = run_policy(&mut ep, &mut silent, opts, |_, _| {}).unwrap();
+        assert_eq!(
+            r.handover_step, 0,
+            "a base policy hands over at its first action"
+        );
+    }
+}

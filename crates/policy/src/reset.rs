@@ -471,7 +471,9 @@ fn flow_rotation(
     if moved.len() < 3 {
         return None;
     }
-    let pairs: Vec<((f32, f32), (f32, f32))> = moved
+    // (start, end) of each moved point on the table.
+    type Points = Vec<(f32, f32)>;
+    let (starts, ends): (Points, Points) = moved
         .iter()
         .map(|&p| {
             let q = query(p);
@@ -480,18 +482,15 @@ fn flow_rotation(
                 camera.pixel_to_world(q[0] + total[p][0], q[1] + total[p][1]),
             )
         })
-        .collect();
-    let k = pairs.len() as f32;
-    let mean = |f: fn(&((f32, f32), (f32, f32))) -> (f32, f32)| {
-        let (sx, sy) = pairs
-            .iter()
-            .map(f)
-            .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+        .unzip();
+    let k = starts.len() as f32;
+    let mean = |v: &[(f32, f32)]| {
+        let (sx, sy) = v.iter().fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
         (sx / k, sy / k)
     };
-    let (ca, cb) = (mean(|p| p.0), mean(|p| p.1));
+    let (ca, cb) = (mean(&starts), mean(&ends));
     let (mut dot, mut cross, mut spread) = (0.0f32, 0.0f32, 0.0f32);
-    for (a, b) in &pairs {
+    for (a, b) in starts.iter().zip(&ends) {
         let (ax, ay) = (a.0 - ca.0, a.1 - ca.1);
         let (bx, by) = (b.0 - cb.0, b.1 - cb.1);
         dot += ax * bx + ay * by;
