@@ -103,10 +103,11 @@ enum TrainCommand {
         /// quarter turn, for tasks whose goal is symmetric).
         #[arg(long, default_value_t = 1)]
         views: usize,
-        /// Weigh every point alike in the loss (by default the points that move weigh as
-        /// much, together, as the still ones: a screwdriver is five of 400 points).
-        #[arg(long)]
-        unbalanced: bool,
+        /// How the loss weighs the points that move against the still ones (a screwdriver
+        /// is five of 400 points): `none` alike, `full` together as much as the still ones,
+        /// `sqrt` by the square root of that weight.
+        #[arg(long, default_value = "sqrt")]
+        balance: MotionBalance,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -277,11 +278,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
             task,
             viz,
             views,
-            unbalanced,
+            balance,
             run,
         } => {
             let task: TaskId = task.parse()?;
-            let r = train_flow(&Job::new(&run, 800, 16), task, viz, views, !unbalanced)?;
+            let r = train_flow(&Job::new(&run, 800, 16), task, viz, views, balance)?;
             let line = format!(
                 "{}: held-out end within 2 cm {:.3}, right object {:.3} ({:.0} s)",
                 task.name(),
@@ -652,13 +653,29 @@ const BALANCE_MOVING_PX: f32 = 2.0;
 /// The most a moving point may weigh against a still one.
 const BALANCE_MAX_WEIGHT: f32 = 40.0;
 
+/// How the flow generator's loss weighs moving points against still ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MotionBalance {
+    /// Every point alike.
+    None,
+    /// The square root of `Full`'s weight.
+    Sqrt,
+    /// The moving points together weigh as much as the still ones.
+    Full,
+}
+
 /// The loss mask of `flow` ([`reset_tracks::Flow::tracked_prefix`]) with every point that
-/// moves more than [`BALANCE_MOVING_PX`] weighted by (still points / moving points), at most
-/// [`BALANCE_MAX_WEIGHT`]: the moving points together weigh as much as the still ones. Without
-/// it a thin object's few points are lost in the table's, and the generator learns to
-/// predict that nothing moves (screwdriver_rack: held-out error above predicting nothing).
-fn motion_balanced_mask(flow: &reset_tracks::Flow) -> Vec<f32> {
+/// moves more than [`BALANCE_MOVING_PX`] weighted by w = (still points / moving points), at
+/// most [`BALANCE_MAX_WEIGHT`] (`Full`), or by √w (`Sqrt`). Unweighted, a thin object's few
+/// points are lost in the table's and the generator learns that nothing moves
+/// (screwdriver_rack: held-out error above predicting nothing); fully weighted, a large
+/// object's flow got worse (carrot_bowl's bowl).
+fn motion_balanced_mask(flow: &reset_tracks::Flow, balance: MotionBalance) -> Vec<f32> {
     let mut mask = flow.tracked_prefix();
+    if balance == MotionBalance::None {
+        return mask;
+    }
     let n = flow.points;
     let moving: Vec<bool> = (0..n)
         .map(|p| {
@@ -673,7 +690,12 @@ fn motion_balanced_mask(flow: &reset_tracks::Flow) -> Vec<f32> {
     if k == 0 || k == n {
         return mask;
     }
-    let weight = ((n - k) as f32 / k as f32).clamp(1.0, BALANCE_MAX_WEIGHT);
+    let full = ((n - k) as f32 / k as f32).clamp(1.0, BALANCE_MAX_WEIGHT);
+    let weight = if balance == MotionBalance::Sqrt {
+        full.sqrt()
+    } else {
+        full
+    };
     for (i, m) in mask.iter_mut().enumerate() {
         if moving[i % n] {
             *m *= weight;
@@ -687,7 +709,7 @@ pub(crate) fn train_flow(
     task: TaskId,
     viz: bool,
     views: usize,
-    balanced: bool,
+    balance: MotionBalance,
 ) -> Result<serde_json::Value> {
     let all = Dihedral::all();
     if !(1..=all.len()).contains(&views) {
@@ -778,13 +800,7 @@ pub(crate) fn train_flow(
         let f = &view_flows[idx[0]];
         let v: Vec<f32> = idx
             .iter()
-            .flat_map(|&i| {
-                if balanced {
-                    motion_balanced_mask(&view_flows[i])
-                } else {
-                    view_flows[i].tracked_prefix()
-                }
-            })
+            .flat_map(|&i| motion_balanced_mask(&view_flows[i], balance))
             .collect();
         Tensor::<3>::from_data(TensorData::new(v, [idx.len(), f.steps, f.points]), dev)
     };
@@ -910,6 +926,7 @@ pub(crate) fn train_flow(
         "right_object": right as f64 / nv,
         "train_actions": train_idx.len(),
         "views": nv_views,
+        "balance": balance,
         "held_out_mse_px2": sq / count.max(1) as f64,
         "held_out_zero_flow_mse_px2": sq_zero / count.max(1) as f64,
         "held_out_actions": val_idx.len(),
@@ -1287,8 +1304,17 @@ mod tests {
             visible,
         };
         assert_eq!(
-            motion_balanced_mask(&flow),
+            motion_balanced_mask(&flow, MotionBalance::Full),
             vec![1.0, 3.0, 1.0, 1.0, 1.0, 3.0, 1.0, 0.0]
+        );
+        let r = 3.0f32.sqrt();
+        assert_eq!(
+            motion_balanced_mask(&flow, MotionBalance::Sqrt),
+            vec![1.0, r, 1.0, 1.0, 1.0, r, 1.0, 0.0]
+        );
+        assert_eq!(
+            motion_balanced_mask(&flow, MotionBalance::None),
+            flow.tracked_prefix()
         );
         // Nothing moves: the plain mask.
         let still = reset_tracks::Flow {
@@ -1297,7 +1323,10 @@ mod tests {
             dxy: vec![[0.0; 2]; 2],
             visible: vec![],
         };
-        assert_eq!(motion_balanced_mask(&still), vec![1.0, 1.0]);
+        assert_eq!(
+            motion_balanced_mask(&still, MotionBalance::Full),
+            vec![1.0, 1.0]
+        );
     }
 
     #[test]
