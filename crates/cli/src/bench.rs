@@ -326,7 +326,7 @@ fn generate(plan: &Plan) -> Result<()> {
 /// The version of how the benchmark trains its models: bumped whenever a change to the
 /// training code (data, features, losses) makes runs trained before it stale, so that a second
 /// `bench` in an old output directory retrains them instead of reusing them.
-const TRAINING_RECIPE: u32 = 2;
+const TRAINING_RECIPE: u32 = 3;
 
 /// Train into `dir` unless it already holds a run made with `key` (and this
 /// [`TRAINING_RECIPE`]).
@@ -653,7 +653,7 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 
 /// The version of how the benchmark evaluates (the controller, the harness): bumped when a
 /// change makes stored scenario results stale without any retraining.
-const EVAL_RECIPE: u32 = 2;
+const EVAL_RECIPE: u32 = 3;
 
 /// What a task's scenario results were computed with: the evaluation recipe and the
 /// `bench-key.json` of every trained run they can depend on (the task's runs and the shared

@@ -93,6 +93,8 @@ pub struct Proposal {
     pub primitive: Primitive,
     /// The predicted flow `[T][400]` (px), for the ReSET proposer.
     pub flow: Option<Vec<Vec<[f32; 2]>>>,
+    /// The group of points the flow moves most, before and after (table, m).
+    pub group: Option<GroupMotion>,
 }
 
 fn no_instruction(task: TaskId, text: &str) -> PolicyError {
@@ -212,6 +214,7 @@ impl ResetNetworks {
                 Ok(Proposal {
                     primitive: decode(out, skip)?,
                     flow: None,
+                    group: None,
                 })
             }
             Proposer::Flow {
@@ -274,13 +277,18 @@ impl ResetNetworks {
                     })
                     .collect();
                 let keep = Tensor::<1>::ones([1], &self.device);
-                let mut primitive = decode(reduction.forward(flow, grid, keep), skip)?;
-                if *grounding == Grounding::Flow {
-                    primitive = ground_in_flow(primitive, &dxy, obs.width, obs.height);
-                }
+                let decoded = decode(reduction.forward(flow, grid, keep), skip)?;
+                let (grounded, group) =
+                    ground_in_flow_with_group(decoded, &dxy, obs.width, obs.height);
+                let primitive = if *grounding == Grounding::Flow {
+                    grounded
+                } else {
+                    decoded
+                };
                 Ok(Proposal {
                     primitive,
                     flow: Some(dxy),
+                    group,
                 })
             }
         }
@@ -367,10 +375,24 @@ pub fn ground_in_flow(
     width: u32,
     height: u32,
 ) -> Primitive {
+    ground_in_flow_with_group(primitive, dxy, width, height).0
+}
+
+/// A moved group's centroid on the table before and after the predicted flow (m).
+pub type GroupMotion = ([f32; 2], [f32; 2]);
+
+/// [`ground_in_flow`], with the moved group's centroid before and after the flow (`None`
+/// when the flow moves nothing).
+pub fn ground_in_flow_with_group(
+    primitive: Primitive,
+    dxy: &[Vec<[f32; 2]>],
+    width: u32,
+    height: u32,
+) -> (Primitive, Option<GroupMotion>) {
     let n = dxy.first().map_or(0, Vec::len);
     let grid = (n as f64).sqrt().round() as usize;
     if grid * grid != n || n == 0 {
-        return primitive;
+        return (primitive, None);
     }
     let camera = Camera::new(width, height);
     let total: Vec<[f32; 2]> = (0..n)
@@ -384,7 +406,7 @@ pub fn ground_in_flow(
         .collect();
     let moved = strongest_component(&is_moved, &total, grid);
     if moved.is_empty() {
-        return primitive;
+        return (primitive, None);
     }
     // Grid query pixel of point p (row-major, cell centres), as reset_tracks::grid_queries.
     let (cw, ch) = (width as f32 / grid as f32, height as f32 / grid as f32);
@@ -406,7 +428,8 @@ pub fn ground_in_flow(
     let (u0, v0) = (su / k, sv / k);
     let (x0, y0) = camera.pixel_to_world(u0, v0);
     let (x1, y1) = camera.pixel_to_world(u0 + du / k, v0 + dv / k);
-    match primitive {
+    let group = Some(([x0, y0], [x1, y1]));
+    let grounded = match primitive {
         Primitive::PickPlace { theta, .. } => Primitive::PickPlace {
             pick: [x0, y0],
             place: [x1, y1],
@@ -456,7 +479,8 @@ pub fn ground_in_flow(
                 delta: flow_rotation(&turning, &total, query, &camera).unwrap_or(delta),
             }
         }
-    }
+    };
+    (grounded, group)
 }
 
 /// The rotation (radians, on the table) that best carries the moved points' start positions
@@ -612,6 +636,8 @@ pub struct ResetController {
     skip: Vec<usize>,
     /// Steps spent taking the arm home since the last primitive.
     homing: usize,
+    /// Where the last primitive's predicted group ended (table, m).
+    last_end: Option<[f32; 2]>,
     events: Vec<RolloutEvent>,
 }
 
@@ -631,6 +657,7 @@ impl ResetController {
             last: None,
             skip: Vec::new(),
             homing: 0,
+            last_end: None,
             events: Vec::new(),
         }
     }
@@ -662,6 +689,7 @@ impl Policy for ResetController {
         self.last = None;
         self.skip.clear();
         self.homing = 0;
+        self.last_end = None;
         self.events.clear();
         if let Some(base) = self.base.as_mut() {
             base.reset(task, instruction);
@@ -707,8 +735,17 @@ impl Policy for ResetController {
                     }
                 }
                 let proposal = self.nets.propose(grid, obs, &self.skip)?;
-                let still_moving = proposal.flow.as_deref().is_some_and(flow_moves);
-                if !refining || still_moving {
+                // Refining finishes the last move: the flow must still move something, and
+                // begin where the last primitive left off (not take up another object, which
+                // on a scene already made ready is the generator's invention).
+                let continues = match (self.last_end, proposal.group) {
+                    (Some(end), Some((start, _))) => {
+                        (start[0] - end[0]).hypot(start[1] - end[1]) <= REFINE_RADIUS
+                    }
+                    _ => false,
+                };
+                if !refining || continues {
+                    self.last_end = proposal.group.map(|(_, end)| end);
                     self.last = Some((obs.rgb.clone(), proposal.primitive.class().index()));
                     if let Some(dxy) = proposal.flow {
                         self.events.push(RolloutEvent::Flow {
@@ -764,17 +801,9 @@ impl Policy for ResetController {
     }
 }
 
-/// Whether a predicted flow (`[T][N]` px per step) carries some point more than
-/// [`MOVED_PX`] in total.
-fn flow_moves(dxy: &[Vec<[f32; 2]>]) -> bool {
-    let n = dxy.first().map_or(0, Vec::len);
-    (0..n).any(|p| {
-        let (x, y) = dxy.iter().fold((0.0f32, 0.0f32), |(x, y), step| {
-            (x + step[p][0], y + step[p][1])
-        });
-        x.hypot(y) > MOVED_PX
-    })
-}
+/// A refining primitive's moved group starts at most this far (m) from where the last
+/// one's ended.
+const REFINE_RADIUS: f32 = 0.05;
 
 /// The index of the largest logit not in `skip` (of all, when every class is skipped).
 fn best_class(logits: &[f32], skip: &[usize]) -> usize {
@@ -891,9 +920,17 @@ mod tests {
             }
             other => panic!("class changed: {other:?}"),
         }
-        // Nothing moves: unchanged.
+        // The moved group: from point 3's query pixel to 28 px right of it.
+        let (_, group) = ground_in_flow_with_group(p, &dxy, 224, 224);
+        let (from, to) = group.expect("a group moves");
+        let (x0, y0) = camera.pixel_to_world(168.0, 168.0);
+        let (x1, y1) = camera.pixel_to_world(196.0, 168.0);
+        assert!((from[0] - x0).abs() < 1e-6 && (from[1] - y0).abs() < 1e-6);
+        assert!((to[0] - x1).abs() < 1e-6 && (to[1] - y1).abs() < 1e-6);
+        // Nothing moves: unchanged, and no group.
         let still = vec![vec![[0.5f32, 0.0]; 4]; 2];
         assert_eq!(ground_in_flow(p, &still, 224, 224), p);
+        assert_eq!(ground_in_flow_with_group(p, &still, 224, 224).1, None);
     }
 
     #[test]
