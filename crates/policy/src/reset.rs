@@ -438,7 +438,17 @@ pub fn ground_in_flow_with_group(
         Primitive::PushPull { .. } => {
             // Drag by the group's rim: at its centre the gripper would press on whatever
             // rests there (the food on a plate that moves with it) and drag that instead.
+            // A rim point may be a stray point beside the object, so press half a cell in
+            // from it, towards the centre.
             let rim = rim_point(&moved, grid, [u0, v0], query);
+            let (cu, cv) = (u0 - rim[0], v0 - rim[1]);
+            let len = cu.hypot(cv);
+            let inward = if len > 1e-3 {
+                (0.5 * cw).min(len) / len
+            } else {
+                0.0
+            };
+            let rim = [rim[0] + cu * inward, rim[1] + cv * inward];
             let (xs, ys) = camera.pixel_to_world(rim[0], rim[1]);
             let (xe, ye) = camera.pixel_to_world(rim[0] + du / k, rim[1] + dv / k);
             Primitive::PushPull {
