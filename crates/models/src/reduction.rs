@@ -72,11 +72,13 @@ pub struct ReductionConfig {
 
 impl ReductionConfig {
     /// The authors' size (it is already small), with displacement features and the
-    /// moving-object image token.
+    /// moving-object image token, dropped less often (0.1): what moves is what tells a lift
+    /// from a slide, which a top-down flow does not.
     pub fn cpu(channels: usize) -> Self {
         Self::new(channels)
             .with_displacement(true)
             .with_moving_image(true)
+            .with_image_dropout(0.1)
     }
 
     /// The authors' size (2 layers, d 128, 4 heads).
