@@ -61,6 +61,8 @@ pub struct BuildOptions {
     pub max_primitives: usize,
     /// Score every step after hand-over too (for rollout plots).
     pub score_every_step: bool,
+    /// ReSET only: refine below Ĉ (see `ResetController::refine`).
+    pub refine: bool,
 }
 
 impl Default for BuildOptions {
@@ -72,6 +74,7 @@ impl Default for BuildOptions {
             grounding: Grounding::Flow,
             max_primitives: 3,
             score_every_step: false,
+            refine: true,
         }
     }
 }
@@ -143,6 +146,7 @@ pub fn build(
             let mut c = ResetController::new(name, nets, base);
             c.max_primitives = opts.max_primitives;
             c.score_every_step = opts.score_every_step;
+            c.refine = opts.refine;
             Ok(Box::new(c))
         }
         other => diffusion_runner(layout, task, other, device),

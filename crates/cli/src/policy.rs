@@ -44,6 +44,10 @@ pub struct MethodArgs {
     /// At most this many primitives before hand-over (K).
     #[arg(long, default_value_t = 3)]
     max_primitives: usize,
+    /// ReSET only: the paper's loop, the score alone deciding (by default, once rearranging,
+    /// the controller also refines while the predicted flow still moves the last-moved group).
+    #[arg(long)]
+    no_refine: bool,
 }
 
 impl MethodArgs {
@@ -59,6 +63,7 @@ impl MethodArgs {
             grounding: self.grounding.parse::<Grounding>()?,
             max_primitives: self.max_primitives,
             score_every_step: false,
+            refine: !self.no_refine,
         };
         Ok((task, layout, opts))
     }
