@@ -449,7 +449,7 @@ fn train_all(plan: &Plan) -> Result<()> {
                     task,
                     false,
                     1,
-                    crate::train::MotionBalance::Sqrt,
+                    crate::train::MotionBalance::Full,
                 )
             })?;
         }

@@ -106,7 +106,7 @@ enum TrainCommand {
         /// How the loss weighs the points that move against the still ones (a screwdriver
         /// is five of 400 points): `none` alike, `full` together as much as the still ones,
         /// `sqrt` by the square root of that weight.
-        #[arg(long, default_value = "sqrt")]
+        #[arg(long, default_value = "full")]
         balance: MotionBalance,
         #[command(flatten)]
         run: RunArgs,
@@ -669,8 +669,9 @@ pub enum MotionBalance {
 /// moves more than [`BALANCE_MOVING_PX`] weighted by w = (still points / moving points), at
 /// most [`BALANCE_MAX_WEIGHT`] (`Full`), or by √w (`Sqrt`). Unweighted, a thin object's few
 /// points are lost in the table's and the generator learns that nothing moves
-/// (screwdriver_rack: held-out error above predicting nothing); fully weighted, a large
-/// object's flow got worse (carrot_bowl's bowl).
+/// (screwdriver_rack: held-out error above predicting nothing). Measured with the
+/// controller alone (80 OOD starts): screwdriver_rack anchors 0.10 (none) / 0.04 (sqrt) /
+/// 0.33 (full); carrot_bowl 0.46 / 0.36 / 0.40. `Full` is the default.
 fn motion_balanced_mask(flow: &reset_tracks::Flow, balance: MotionBalance) -> Vec<f32> {
     let mut mask = flow.tracked_prefix();
     if balance == MotionBalance::None {
