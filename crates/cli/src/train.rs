@@ -970,16 +970,23 @@ enum EpisodeSource {
 struct ClipTracker<'a> {
     ds: &'a LeRobotDataset,
     tracks: FlowTracks,
+    /// Query points held still by the object-state tracker (those on the robot parked in
+    /// human videos), per grid size.
+    still: Option<(usize, Vec<bool>)>,
+    parked_robot: bool,
     loaded: Option<(usize, EpisodeSource)>,
     klt: KltTracker,
     pb: indicatif::ProgressBar,
 }
 
 impl<'a> ClipTracker<'a> {
-    fn new(ds: &'a LeRobotDataset, tracks: FlowTracks, what: &str) -> Self {
+    /// `parked_robot`: the videos show the robot parked at home (human videos).
+    fn new(ds: &'a LeRobotDataset, tracks: FlowTracks, what: &str, parked_robot: bool) -> Self {
         Self {
             ds,
             tracks,
+            still: None,
+            parked_robot,
             loaded: None,
             klt: KltTracker::default(),
             pb: crate::progress_bar(
@@ -1020,7 +1027,12 @@ impl<'a> ClipTracker<'a> {
                 self.klt.track(&refs, 224, 224, &queries)
             }
             EpisodeSource::States(states) => {
-                reset_datagen::state_tracks::clip_tracks(states, range, 224, &queries)
+                if self.parked_robot && self.still.as_ref().map(|s| s.0) != Some(grid) {
+                    let mask = reset_datagen::state_tracks::on_parked_robot(224, &queries);
+                    self.still = Some((grid, mask));
+                }
+                let still = self.still.as_ref().map_or(&[][..], |s| &s.1[..]);
+                reset_datagen::state_tracks::clip_tracks(states, range, 224, &queries, still)
             }
         }
     }
@@ -1034,7 +1046,7 @@ impl Drop for ClipTracker<'_> {
 
 /// Flows of every primitive of a robot-play dataset, labelled by its end-effector log.
 fn track_play(play: &LeRobotDataset, tracks: FlowTracks) -> Result<Vec<PlaySample>> {
-    let mut tracker = ClipTracker::new(play, tracks, "play clips");
+    let mut tracker = ClipTracker::new(play, tracks, "play clips", false);
     Ok(play_samples(play, Sampling::Even, |k, range| {
         tracker.track(k, range, 20)
     })?)
@@ -1047,7 +1059,7 @@ fn track_human(
     lens: &[usize],
     tracks: FlowTracks,
 ) -> Result<Vec<FlowSample>> {
-    let mut tracker = ClipTracker::new(human, tracks, "human videos");
+    let mut tracker = ClipTracker::new(human, tracks, "human videos", true);
     Ok(human_flow_samples(
         lens,
         Sampling::Even,

@@ -15,6 +15,7 @@ use std::ops::Range;
 use reset_dataset::{Column, LeRobotDataset};
 use reset_render::Camera;
 use reset_sim::geometry::Pose;
+use reset_sim::{Embodiment, Scene};
 use reset_tracks::{TrackError, Tracks};
 
 use crate::dynamics_data::ObjectState;
@@ -67,6 +68,18 @@ pub fn state_tracks(
     size: u32,
     queries: &[[f32; 2]],
 ) -> Result<Tracks, TrackError> {
+    state_tracks_with_still(states, size, queries, &[])
+}
+
+/// [`state_tracks`], with the queries marked in `still` held where they are, as a tracker
+/// sees a point on something that does not move in front of the objects (the robot parked
+/// over the bowl in a human video: a point there shows the gripper, not the bowl).
+pub fn state_tracks_with_still(
+    states: &[ObjectState],
+    size: u32,
+    queries: &[[f32; 2]],
+    still: &[bool],
+) -> Result<Tracks, TrackError> {
     let Some(first) = states.first() else {
         return Err(TrackError::Shape(
             "object-state tracks need at least one frame".into(),
@@ -75,7 +88,11 @@ pub fn state_tracks(
     let camera = Camera::new(size, size);
     let attached: Vec<Attachment> = queries
         .iter()
-        .map(|q| {
+        .enumerate()
+        .map(|(i, q)| {
+            if still.get(i).copied().unwrap_or(false) {
+                return Attachment::Table;
+            }
             let (x, y) = camera.pixel_to_world(q[0], q[1]);
             match object_under(first, x, y) {
                 Some((slot, lx, ly)) => Attachment::Object { slot, lx, ly },
@@ -133,13 +150,38 @@ pub fn episode_states(ds: &LeRobotDataset, episode: usize) -> Result<Vec<ObjectS
         .collect()
 }
 
+/// Which of `queries` (pixels of a `size`×`size` image) fall on the robot the renderer draws
+/// parked at home in a person's scene (see `reset_render`): in a human video those points
+/// show the robot, which stays where it is.
+pub fn on_parked_robot(size: u32, queries: &[[f32; 2]]) -> Vec<bool> {
+    let scene = Scene::new(Embodiment::Human);
+    let mut renderer = reset_render::Renderer::new(size, size);
+    let ids = renderer.render_ids(&scene);
+    let camera = *renderer.camera();
+    queries
+        .iter()
+        .map(|q| {
+            let (u, v) = (
+                (q[0].max(0.0) as u32).min(size - 1),
+                (q[1].max(0.0) as u32).min(size - 1),
+            );
+            let (_, y) = camera.pixel_to_world(q[0], q[1]);
+            // The person's hand waits at the far edge (y > 0); what the id buffer calls the
+            // manipulator on the near half is the parked robot.
+            ids[(v * size + u) as usize] == reset_render::PixelOwner::Manipulator && y < 0.0
+        })
+        .collect()
+}
+
 /// Object-state tracks of `frames` of an episode whose states are `states` (see
-/// [`episode_states`]), queried on the first of them.
+/// [`episode_states`]), queried on the first of them; queries marked in `still` stay put
+/// ([`state_tracks_with_still`]).
 pub fn clip_tracks(
     states: &[ObjectState],
     frames: Range<usize>,
     size: u32,
     queries: &[[f32; 2]],
+    still: &[bool],
 ) -> Result<Tracks, TrackError> {
     let clip = states.get(frames.clone()).ok_or_else(|| {
         TrackError::Shape(format!(
@@ -147,7 +189,7 @@ pub fn clip_tracks(
             states.len()
         ))
     })?;
-    state_tracks(clip, size, queries)
+    state_tracks_with_still(clip, size, queries, still)
 }
 
 #[cfg(test)]
@@ -196,7 +238,7 @@ mod tests {
         );
         // Frames outside the episode are refused, not clipped.
         let state = ObjectState::of_scene(&Scene::new(Embodiment::Human));
-        assert!(clip_tracks(&[state], 0..3, 224, &[[1.0, 1.0]]).is_err());
+        assert!(clip_tracks(&[state], 0..3, 224, &[[1.0, 1.0]], &[]).is_err());
     }
 
     #[test]
@@ -223,5 +265,32 @@ mod tests {
         let t = state_tracks(&[s, hidden], 224, &[[u, v]]).unwrap();
         assert!(t.at(0, 0).1 && !t.at(1, 0).1);
         assert!(state_tracks(&[], 224, &[[u, v]]).is_err());
+    }
+
+    #[test]
+    fn points_on_the_parked_robot_are_held_still() {
+        let camera = Camera::new(224, 224);
+        let home = reset_sim::scene::Manipulator::new(Embodiment::Robot).pose;
+        let hand = reset_sim::scene::Manipulator::new(Embodiment::Human).pose;
+        let on_robot = camera.world_to_pixel(home.x, home.y);
+        let on_hand = camera.world_to_pixel(hand.x, hand.y);
+        let on_table = camera.world_to_pixel(0.15, 0.0);
+        let q = [
+            [on_robot.0, on_robot.1],
+            [on_hand.0, on_hand.1],
+            [on_table.0, on_table.1],
+        ];
+        assert_eq!(on_parked_robot(224, &q), vec![true, false, false]);
+        // An object under the parked gripper moves, but the point there stays.
+        let mut scene = Scene::new(Embodiment::Human);
+        scene.add(ObjectKind::Bowl, Pose::new(home.x, home.y, 0.0));
+        let start = ObjectState::of_scene(&scene);
+        scene.teleport(0, Pose::new(home.x + 0.1, home.y + 0.1, 0.0));
+        let end = ObjectState::of_scene(&scene);
+        let states = [start, end];
+        let moved = state_tracks(&states, 224, &q[..1]).unwrap();
+        let held = state_tracks_with_still(&states, 224, &q[..1], &[true]).unwrap();
+        assert!((moved.at(1, 0).0[0] - q[0][0]).abs() > 10.0);
+        assert_eq!(held.at(1, 0).0, q[0]);
     }
 }
