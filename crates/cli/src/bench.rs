@@ -1087,10 +1087,12 @@ fn markdown(plan: &Plan, results: &Value) -> String {
     md.push_str(
         "How ReSET runs here: its flow generator and reduction policy learn from object-state \
          flows (points follow the datasets' recorded object poses, standing in for CoTracker3 \
-         on real video; `reset-il train … --tracks klt` uses Lucas–Kanade instead); primitive \
-         classes and rotations are the reduction policy's, positions are grounded in the \
-         predicted flow through the camera model; the arm is homed before hand-over to the \
-         Diffusion Policy.\n\n",
+         on real video; `reset-il train … --tracks klt` uses Lucas–Kanade instead); human videos \
+         show the robot parked at home; primitive classes are the reduction policy's, \
+         positions and rotations are grounded in the predicted flow through the camera model; \
+         the arm is homed after every primitive, before the next observation and before \
+         hand-over to the Diffusion Policy; below Ĉ the controller refines (another primitive, \
+         within K, while the predicted flow still moves the group the last one moved).\n\n",
     );
     md.push_str(
         "## Data budget per method\n\n| method | episodes | simulated minutes |\n|---|---|---|\n",
