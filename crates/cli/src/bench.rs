@@ -346,7 +346,7 @@ fn reuse_or_train(dir: &Path, key: &Value, train: impl FnOnce() -> Result<Value>
         dir.display(),
         t0.elapsed().as_secs_f64()
     );
-    reset_dataset::fsutil::atomic_bytes(&key_path, serde_json::to_string_pretty(key)?.as_bytes())?;
+    write_json(&key_path, key)?;
     Ok(())
 }
 
@@ -425,10 +425,7 @@ fn train_all(plan: &Plan) -> Result<()> {
                 )?;
                 pb.finish_and_clear();
                 let v = serde_json::to_value(&r)?;
-                reset_dataset::fsutil::atomic_bytes(
-                    &dynamics_dir.join("metrics.json"),
-                    serde_json::to_string_pretty(&v)?.as_bytes(),
-                )?;
+                write_json(&dynamics_dir.join("metrics.json"), &v)?;
                 Ok(v)
             },
         )?;
@@ -546,10 +543,7 @@ fn train_dp_run(
         })?;
         pb.finish_and_clear();
         let v = serde_json::to_value(&r)?;
-        reset_dataset::fsutil::atomic_bytes(
-            &dir.join("metrics.json"),
-            serde_json::to_string_pretty(&v)?.as_bytes(),
-        )?;
+        write_json(&dir.join("metrics.json"), &v)?;
         Ok(v)
     })
 }
@@ -575,12 +569,12 @@ fn recoveries(plan: &Plan, task: TaskId, model_dir: &Path, out: &Path) -> Result
     })?;
     pb.finish_and_clear();
     std::fs::create_dir_all(plan.out.join("recoveries"))?;
-    reset_dataset::fsutil::atomic_bytes(
+    write_json(
         &plan
             .out
             .join("recoveries")
             .join(format!("{}.json", task.name())),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
+        &report,
     )?;
     Ok(())
 }
@@ -692,10 +686,7 @@ fn refresh_cell(dir: &Path, fingerprint: &Value) -> Result<()> {
         }
     }
     std::fs::create_dir_all(dir)?;
-    reset_dataset::fsutil::atomic_bytes(
-        &path,
-        serde_json::to_string_pretty(fingerprint)?.as_bytes(),
-    )?;
+    write_json(&path, fingerprint)?;
     Ok(())
 }
 
@@ -842,6 +833,12 @@ fn read_json(path: &Path) -> Value {
         .unwrap_or(Value::Null)
 }
 
+/// Write `value` as pretty JSON to `path`, atomically.
+fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    reset_dataset::fsutil::atomic_bytes(path, serde_json::to_string_pretty(value)?.as_bytes())?;
+    Ok(())
+}
+
 fn report(plan: &Plan, wall_seconds: f64) -> Result<Value> {
     let layout = plan.layout();
     let mut tasks_json = serde_json::Map::new();
@@ -937,10 +934,7 @@ fn report(plan: &Plan, wall_seconds: f64) -> Result<Value> {
         "wall_seconds": wall_seconds,
     });
     std::fs::create_dir_all(&plan.out)?;
-    reset_dataset::fsutil::atomic_bytes(
-        &plan.out.join("results.json"),
-        serde_json::to_string_pretty(&results)?.as_bytes(),
-    )?;
+    write_json(&plan.out.join("results.json"), &results)?;
     plots(plan, &results)?;
     gifs(plan)?;
     let md = markdown(plan, &results);
@@ -1052,10 +1046,7 @@ fn gifs(plan: &Plan) -> Result<()> {
             &gif,
             Some(&dir.join(format!("{}-reset.png", task.name()))),
         )?;
-        reset_dataset::fsutil::atomic_bytes(
-            &stamp,
-            serde_json::to_string_pretty(&fingerprint)?.as_bytes(),
-        )?;
+        write_json(&stamp, &fingerprint)?;
     }
     Ok(())
 }

@@ -680,10 +680,7 @@ fn motion_balanced_mask(flow: &reset_tracks::Flow, balance: MotionBalance) -> Ve
     let n = flow.points;
     let moving: Vec<bool> = (0..n)
         .map(|p| {
-            let (x, y) = (0..flow.steps).fold((0.0f32, 0.0f32), |(x, y), s| {
-                let d = flow.dxy[s * n + p];
-                (x + d[0], y + d[1])
-            });
+            let [x, y] = flow.total(p);
             x.hypot(y) > BALANCE_MOVING_PX
         })
         .collect();
@@ -796,12 +793,17 @@ pub(crate) fn train_flow(
         Tensor::<4>::from_data(TensorData::new(v, [idx.len(), f.steps, f.points, 2]), dev)
     };
     // Non-zero where the tracker has followed the point so far (see `FlowGenerator::loss`),
-    // weighted so that the moving points count (see `motion_balanced_mask`).
+    // weighted so that the moving points count (see `motion_balanced_mask`); fixed per item,
+    // so computed once.
+    let item_masks: Vec<Vec<f32>> = view_flows
+        .iter()
+        .map(|f| motion_balanced_mask(f, balance))
+        .collect();
     let masks = |idx: &[usize], dev: &Device| {
         let f = &view_flows[idx[0]];
         let v: Vec<f32> = idx
             .iter()
-            .flat_map(|&i| motion_balanced_mask(&view_flows[i], balance))
+            .flat_map(|&i| item_masks[i].iter().copied())
             .collect();
         Tensor::<3>::from_data(TensorData::new(v, [idx.len(), f.steps, f.points]), dev)
     };

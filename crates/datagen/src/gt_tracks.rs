@@ -47,7 +47,7 @@ const FOREARM_HALF_WIDTH: f32 = 0.035;
 
 /// Whether a manipulator pixel at world `(x, y)` belongs to the robot the renderer draws
 /// parked at home in a human's scene: neither the hand nor the forearm is there.
-fn on_parked_robot(scene: &Scene, x: f32, y: f32) -> bool {
+pub(crate) fn on_parked_robot(scene: &Scene, x: f32, y: f32) -> bool {
     let hand = scene.hand();
     if hand.embodiment != Embodiment::Human || hand.pose.distance_to(x, y) <= HAND_RADIUS {
         return false;
@@ -208,6 +208,18 @@ mod tests {
     use reset_agents::{run_episode, RunOptions, ScriptedAgent};
     use reset_sim::{Embodiment, Episode, EpisodeSpec, ObjectKind, Start, TaskId};
 
+    /// Run the scripted human on `ep` (to the end of its rearrangement), feeding `gt` every
+    /// frame, and return the tracks.
+    fn track_human(ep: &mut Episode, spec: &EpisodeSpec, mut gt: GroundTruthTracker) -> Tracks {
+        let mut human = ScriptedAgent::human_for(spec);
+        let opts = RunOptions {
+            stop_on_success: false,
+            max_steps: None,
+        };
+        run_episode(ep, &mut human, opts, |e, _| gt.push(&e.scene)).unwrap();
+        gt.finish().unwrap()
+    }
+
     #[test]
     fn points_on_a_dragged_bowl_follow_it_and_table_points_get_covered() {
         let spec = EpisodeSpec {
@@ -223,14 +235,8 @@ mod tests {
         // A table point on the bowl's way back: half way between its start and the demos' spot.
         let (mx, my) = ((b0.x + 0.08) / 2.0, (b0.y + 0.02) / 2.0);
         let (tu, tv) = cam.world_to_pixel(mx, my);
-        let mut gt = GroundTruthTracker::new(&ep.scene, 224, &[[u, v], [tu, tv]]);
-        let mut human = ScriptedAgent::human_for(&spec);
-        let opts = RunOptions {
-            stop_on_success: false,
-            max_steps: None,
-        };
-        run_episode(&mut ep, &mut human, opts, |e, _| gt.push(&e.scene)).unwrap();
-        let t = gt.finish().unwrap();
+        let gt = GroundTruthTracker::new(&ep.scene, 224, &[[u, v], [tu, tv]]);
+        let t = track_human(&mut ep, &spec, gt);
         let last = t.frames() - 1;
         let b1 = ep.scene.object(bowl).pose;
         let (lx, ly) = b0.inverse_transform_point(b0.x + 0.03, b0.y);
@@ -273,14 +279,8 @@ mod tests {
                 PixelOwner::Manipulator
             );
         }
-        let mut gt = GroundTruthTracker::new(&ep.scene, 224, &[[gu, gv], [au, av]]);
-        let mut human = ScriptedAgent::human_for(&spec);
-        let opts = RunOptions {
-            stop_on_success: false,
-            max_steps: None,
-        };
-        run_episode(&mut ep, &mut human, opts, |e, _| gt.push(&e.scene)).unwrap();
-        let t = gt.finish().unwrap();
+        let gt = GroundTruthTracker::new(&ep.scene, 224, &[[gu, gv], [au, av]]);
+        let t = track_human(&mut ep, &spec, gt);
         for f in 0..t.frames() {
             for (p, (u, v)) in [(gu, gv), (au, av)].into_iter().enumerate() {
                 let ([x, y], _) = t.at(f, p);

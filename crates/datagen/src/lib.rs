@@ -104,6 +104,17 @@ impl Source {
             (Source::Human, Some(t)) => out.join(t.name()).join("human"),
         }
     }
+
+    /// The version of how this source's episodes are generated: bumped whenever a change to
+    /// the simulator, renderer or agents makes data generated before it stale (human videos
+    /// 2: the robot is drawn parked in the person's scene; play 2: primitive classes follow
+    /// each object's habits, [`reset_sim::play::class_weights`]).
+    pub fn generator_version(self) -> u32 {
+        match self {
+            Source::Human | Source::Play => 2,
+            Source::DemosId | Source::DemosMix => 1,
+        }
+    }
 }
 
 /// One generated (or reused) dataset.
@@ -445,22 +456,8 @@ fn source_name(s: Source) -> &'static str {
     }
 }
 
-impl Source {
-    /// The version of how this source's episodes are generated: bumped whenever a change to
-    /// the simulator, renderer or agents makes data generated before it stale (human videos
-    /// 2: the robot is drawn parked in the person's scene; play 2: primitive classes follow
-    /// each object's habits, [`reset_sim::play::class_weights`]).
-    pub fn generator_version(self) -> u32 {
-        match self {
-            Source::Human | Source::Play => 2,
-            Source::DemosId | Source::DemosMix => 1,
-        }
-    }
-}
-
 /// Where a generated dataset records how it was made (`generator`, `amount` — episodes, or
-/// minutes of play — and `seed`), so
-/// that a stale one is regenerated instead of reused.
+/// minutes of play — and `seed`), so that a stale one is regenerated instead of reused.
 const STAMP: &str = "meta/reset_generator.json";
 
 fn stamp(source: Source, amount: f64, seed: u64) -> serde_json::Value {

@@ -165,10 +165,9 @@ pub fn on_parked_robot(size: u32, queries: &[[f32; 2]]) -> Vec<bool> {
                 (q[0].max(0.0) as u32).min(size - 1),
                 (q[1].max(0.0) as u32).min(size - 1),
             );
-            let (_, y) = camera.pixel_to_world(q[0], q[1]);
-            // The person's hand waits at the far edge (y > 0); what the id buffer calls the
-            // manipulator on the near half is the parked robot.
-            ids[(v * size + u) as usize] == reset_render::PixelOwner::Manipulator && y < 0.0
+            let (x, y) = camera.pixel_to_world(q[0], q[1]);
+            ids[(v * size + u) as usize] == reset_render::PixelOwner::Manipulator
+                && crate::gt_tracks::on_parked_robot(&scene, x, y)
         })
         .collect()
 }

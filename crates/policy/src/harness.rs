@@ -255,26 +255,25 @@ mod tests {
             image_size: 32,
             ..RolloutOptions::default()
         };
-        let mut announcing = Scripted {
-            own: 5,
-            announce: true,
-            events: Vec::new(),
+        let handover_step = |announce: bool| {
+            let mut policy = Scripted {
+                own: 5,
+                announce,
+                events: Vec::new(),
+            };
+            let mut ep = Episode::build(spec, Embodiment::Robot).unwrap();
+            run_policy(&mut ep, &mut policy, opts, |_, _| {})
+                .unwrap()
+                .handover_step
         };
-        let mut ep = Episode::build(spec, Embodiment::Robot).unwrap();
-        let r = run_policy(&mut ep, &mut announcing, opts, |_, _| {}).unwrap();
         assert_eq!(
-            r.handover_step, 5,
+            handover_step(true),
+            5,
             "the controller's own actions are not a hand-over"
         );
-        let mut silent = Scripted {
-            own: 5,
-            announce: false,
-            events: Vec::new(),
-        };
-        let mut ep = Episode::build(spec, Embodiment::Robot).unwrap();
-        let r = run_policy(&mut ep, &mut silent, opts, |_, _| {}).unwrap();
         assert_eq!(
-            r.handover_step, 0,
+            handover_step(false),
+            0,
             "a base policy hands over at its first action"
         );
     }

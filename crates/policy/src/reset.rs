@@ -472,17 +472,13 @@ pub fn ground_in_flow_with_group(
             // (a bent group: a screwdriver 2 cm wide turned about one end), on the member
             // nearest it, so that there is something to press.
             let centre = [su / k, sv / k];
-            let dist = |q: &[f32; 2]| (q[0] - centre[0]).hypot(q[1] - centre[1]);
-            let nearest = turning
-                .iter()
-                .map(|&p| query(p))
-                .min_by(|a, b| dist(a).total_cmp(&dist(b)))
-                .unwrap_or(centre);
-            let press = if dist(&nearest) <= cw.max(ch) * 1.01 {
-                centre
-            } else {
-                nearest
-            };
+            let nearest = nearest_to(turning.iter().map(|&p| query(p)), centre).unwrap_or(centre);
+            let press =
+                if (nearest[0] - centre[0]).hypot(nearest[1] - centre[1]) <= cw.max(ch) * 1.01 {
+                    centre
+                } else {
+                    nearest
+                };
             let (x, y) = camera.pixel_to_world(press[0], press[1]);
             Primitive::Rotate {
                 at: [x, y],
@@ -550,18 +546,20 @@ fn rim_point(
             && (c as usize) < grid
             && group.contains(&(r as usize * grid + c as usize))
     };
-    group
+    let rim = group
         .iter()
         .filter(|&&p| {
             let (r, c) = ((p / grid) as isize, (p % grid) as isize);
             !(inside(r - 1, c) && inside(r + 1, c) && inside(r, c - 1) && inside(r, c + 1))
         })
-        .map(|&p| query(p))
-        .min_by(|a, b| {
-            let d = |q: &[f32; 2]| (q[0] - centre[0]).hypot(q[1] - centre[1]);
-            d(a).total_cmp(&d(b))
-        })
-        .unwrap_or(centre)
+        .map(|&p| query(p));
+    nearest_to(rim, centre).unwrap_or(centre)
+}
+
+/// The point of `points` nearest to `centre` (pixels).
+fn nearest_to(points: impl Iterator<Item = [f32; 2]>, centre: [f32; 2]) -> Option<[f32; 2]> {
+    let d = |q: &[f32; 2]| (q[0] - centre[0]).hypot(q[1] - centre[1]);
+    points.min_by(|a, b| d(a).total_cmp(&d(b)))
 }
 
 /// The 4-connected component of moved grid points with the largest summed motion: one
@@ -732,9 +730,9 @@ impl Policy for ResetController {
                 threshold: self.nets.threshold,
             });
             // Once rearranging, the score says whether to go on and the flow when a move is
-            // finished: below Ĉ, another primitive is made only while the generator still
-            // moves an object by more than 2 cm (a bowl dragged 3 cm short scores like an
-            // anchor state, but the generator still wants it moved).
+            // finished: below Ĉ, another primitive is made only to finish the last one (a
+            // bowl dragged 3 cm short scores like an anchor state, but the generator still
+            // wants it moved).
             let refining = self.refine && self.done > 0 && score <= self.nets.threshold;
             if (score > self.nets.threshold || refining) && self.done < self.max_primitives {
                 // A class whose primitive changed nothing (the skill found nothing it could
