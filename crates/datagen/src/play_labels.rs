@@ -9,7 +9,7 @@
 //! human executed.
 
 use crate::gt_tracks::GroundTruthTracker;
-use crate::track_eval::{clip_from, Clip};
+use crate::track_eval::{clip_from, Clip, GRID};
 use crate::{GenError, IMAGE_SIZE};
 use reset_agents::{run_episode, PlayAgent, RunOptions, ScriptedAgent};
 use reset_render::Camera;
@@ -25,6 +25,10 @@ use serde::Serialize;
 
 /// Primitives recorded per play scene (each becomes one clip).
 pub const PRIMITIVES_PER_SCENE: usize = 3;
+
+/// Query grid of the play clips the video-only labeller reads: denser than the networks'
+/// 20×20, whose 11-px spacing misses small objects (a block, a carrot seen end on) entirely.
+pub const LABEL_GRID: usize = 40;
 
 /// One robot-play clip: exactly one primitive, from the scene before its first action to the
 /// scene after its last.
@@ -87,7 +91,7 @@ pub fn play_clips(n: usize, seed: u64) -> Result<Vec<PlayClip>, GenError> {
             let mut state = vec![crate::robot_state(&scene)];
             let mut action = Some(first_action);
             let mut err = None;
-            let clip = clip_from(&start, |push| {
+            let clip = clip_from(&start, LABEL_GRID, |push| {
                 while let Some(a) = action {
                     if let Err(e) = scene.step(&a) {
                         err = Some(e);
@@ -142,7 +146,7 @@ pub fn human_videos_in(stream: &str, n: usize, seed: u64) -> Result<Vec<HumanVid
         };
         let mut result = None;
         let mut scenes = vec![first.clone()];
-        let clip = clip_from(&first, |push| {
+        let clip = clip_from(&first, GRID, |push| {
             result = Some(run_episode(&mut ep, &mut human, opts, |e, _| {
                 push(&e.scene);
                 scenes.push(e.scene.clone());

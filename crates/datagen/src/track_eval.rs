@@ -43,11 +43,14 @@ pub struct Clip {
     pub moving: Vec<bool>,
 }
 
+/// Render a clip from `scenes_first` and the scenes `run` pushes, with ground-truth tracks of a
+/// `grid`×`grid` query grid.
 pub(crate) fn clip_from(
     scenes_first: &Scene,
+    grid: usize,
     run: impl FnOnce(&mut dyn FnMut(&Scene)),
 ) -> Result<Clip, TrackError> {
-    let queries = grid_queries(IMAGE_SIZE as usize, IMAGE_SIZE as usize, GRID);
+    let queries = grid_queries(IMAGE_SIZE as usize, IMAGE_SIZE as usize, grid);
     let mut renderer = Renderer::new(IMAGE_SIZE, IMAGE_SIZE);
     let mut frames = vec![renderer.render(scenes_first).rgb];
     let mut gt = GroundTruthTracker::new(scenes_first, IMAGE_SIZE, &queries);
@@ -88,7 +91,7 @@ pub fn eval_clips(n: usize, seed: u64) -> Result<Vec<Clip>, crate::GenError> {
         let mut agent = PlayAgent::new(derive_seed(seed, "track-eval/agent", i as u64));
         let first = scene.clone();
         let mut err = None;
-        let clip = clip_from(&first, |push| {
+        let clip = clip_from(&first, GRID, |push| {
             for _ in 0..PLAY_CLIP_STEPS {
                 let Some(a) = agent.act_on(&scene) else { break };
                 if let Err(e) = scene.step(&a) {

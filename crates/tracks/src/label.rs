@@ -55,6 +55,11 @@ pub struct LabelConfig {
     pub rigid_tolerance_px: f32,
     /// A manipulator slower than this (px per frame) while the object turned was rotating it.
     pub still_speed_px: f32,
+    /// A point has set off once it moves by more than this fraction of its own largest
+    /// per-frame displacement…
+    pub relative_onset: f32,
+    /// …and by more than this (px; below it, tracking noise).
+    pub still_px: f32,
 }
 
 impl Default for LabelConfig {
@@ -65,9 +70,11 @@ impl Default for LabelConfig {
             manipulator_frames: 1,
             min_turn: 0.25,
             centre_margin_px: 6.0,
-            carry_speed_px: 10.0,
+            carry_speed_px: 9.5,
             rigid_tolerance_px: 3.0,
             still_speed_px: 3.0,
+            relative_onset: 0.25,
+            still_px: 0.1,
         }
     }
 }
@@ -127,6 +134,15 @@ pub fn label_play_clip(
     let onset: Vec<Option<usize>> = (0..n)
         .map(|p| (1..t).find(|&f| delta(f, p).is_some_and(|d| d > cfg.window_px)))
         .collect();
+    // Onset relative to each point's own top speed: a link near the robot's base moves a
+    // fraction of a pixel per frame from the first frame on, as fast relative to its top
+    // speed as the gripper is; an object is still until the manipulator reaches it.
+    let relative_onset: Vec<Option<usize>> = (0..n)
+        .map(|p| {
+            let at = (cfg.relative_onset * max_delta[p]).max(cfg.still_px);
+            (1..t).find(|&f| delta(f, p).is_some_and(|d| d > at))
+        })
+        .collect();
     let candidate = |p: usize| max_delta[p] > cfg.moved_px;
     // The object starts moving when the manipulator reaches it: the first onset (after the
     // first frames) among the points that moved fast, at least half as fast as the fastest
@@ -143,7 +159,10 @@ pub fn label_play_clip(
         .min()
         .unwrap_or(t);
     let manipulator: Vec<bool> = (0..n)
-        .map(|p| onset[p].is_some_and(|o| o <= cfg.manipulator_frames || o + 1 < object_onset))
+        .map(|p| {
+            relative_onset[p].is_some_and(|o| o <= cfg.manipulator_frames)
+                || onset[p].is_some_and(|o| o <= cfg.manipulator_frames || o + 1 < object_onset)
+        })
         .collect();
     let mut moved: Vec<bool> = (0..n).map(|p| !manipulator[p] && candidate(p)).collect();
     let mut idx: Vec<usize> = (0..n).filter(|&p| moved[p]).collect();
@@ -263,14 +282,18 @@ pub fn label_play_clip(
     manip_speeds.sort_by(f32::total_cmp);
     let manipulator_speed_px = manip_speeds.get(manip_speeds.len() * 3 / 4).copied();
     let rotated = fit.turn.abs() >= cfg.min_turn;
-    let class = match manipulator_speed_px {
-        Some(v) if v < cfg.still_speed_px => MotionClass::Rotate,
-        Some(v) if v > cfg.carry_speed_px => MotionClass::PickPlace,
-        Some(_) => MotionClass::PushPull,
-        // No manipulator in view: judge from the object alone.
-        None if rotated && centre_distance_px <= cfg.centre_margin_px => MotionClass::Rotate,
-        None if speed_px > cfg.carry_speed_px => MotionClass::PickPlace,
-        None => MotionClass::PushPull,
+    // A manipulator that stays put while the object moves is turning it; without one in view
+    // the object's own motion must show a turn about a centre on it.
+    let turned = match manipulator_speed_px {
+        Some(v) => v < cfg.still_speed_px,
+        None => rotated && centre_distance_px <= cfg.centre_margin_px,
+    };
+    let class = if turned {
+        MotionClass::Rotate
+    } else if speed_px > cfg.carry_speed_px {
+        MotionClass::PickPlace
+    } else {
+        MotionClass::PushPull
     };
     // Where the manipulator took hold: the centre of the object's points it covered as it
     // arrived (visible at the clip's start, hidden just before the window); the centroid when
@@ -404,6 +427,53 @@ mod tests {
             }
         }
         Tracks::new(frames, base.len(), xy, vec![true; frames * base.len()]).unwrap()
+    }
+
+    /// `tracks` with extra points appended, at `arm(f)` in frame `f` (always visible).
+    fn with_arm(tracks: &Tracks, arm: impl Fn(usize) -> Vec<[f32; 2]>) -> Tracks {
+        let extra = arm(0).len();
+        let n = tracks.points() + extra;
+        let mut xy = Vec::new();
+        for f in 0..tracks.frames() {
+            xy.extend_from_slice(tracks.frame_xy(f));
+            xy.extend(arm(f));
+        }
+        Tracks::new(tracks.frames(), n, xy, vec![true; tracks.frames() * n]).unwrap()
+    }
+
+    #[test]
+    fn the_object_speed_tells_a_carry_and_slow_arm_links_are_not_the_object() {
+        // The object is carried 60 px in 5 frames (12 px/frame) from frame 3. The gripper
+        // arrives at 13 px/frame over frames 1–3 and then moves with the object; a link near
+        // the robot's base moves 0.4 px/frame on the way and 1.5 px/frame during the carry, so
+        // it passes 0.5 px only when the object sets off.
+        let object = clip(5, |k, p| [p[0] + 60.0 * k, p[1]]);
+        let carried = |f: usize| 60.0 * (f.saturating_sub(3)).min(5) as f32 / 5.0;
+        let tr = with_arm(&object, |f| {
+            let approach = 13.0 * f.min(3) as f32;
+            let link = 0.4 * f.min(3) as f32 + 0.125 * carried(f);
+            vec![
+                [100.0 - 39.0 + approach + carried(f), 100.0],
+                [20.0 + link, 220.0],
+            ]
+        });
+        let l = label_play_clip(&tr, &LabelConfig::default())
+            .unwrap()
+            .unwrap();
+        assert_eq!(l.class, MotionClass::PickPlace, "{l:?}");
+        assert!(l.manipulator[29] && l.manipulator[30], "{l:?}");
+        assert!(!l.moved[30], "the slow link is not part of the object");
+        assert!((l.shift[0] - 60.0).abs() < 1e-3, "{l:?}");
+        // The same motion at 6 px/frame is a push.
+        let object = clip(10, |k, p| [p[0] + 60.0 * k, p[1]]);
+        let tr = with_arm(&object, |f| {
+            let pushed = 60.0 * (f.saturating_sub(3)).min(10) as f32 / 10.0;
+            vec![[100.0 - 39.0 + 13.0 * f.min(3) as f32 + pushed, 100.0]]
+        });
+        let l = label_play_clip(&tr, &LabelConfig::default())
+            .unwrap()
+            .unwrap();
+        assert_eq!(l.class, MotionClass::PushPull, "{l:?}");
     }
 
     #[test]

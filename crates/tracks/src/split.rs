@@ -24,6 +24,10 @@ pub struct SplitConfig {
     pub moved_px: f32,
     /// Frames added before and after each action (clipped to the video).
     pub pad: usize,
+    /// A point moving by more than this (pixels) in the first two frames of a search is the
+    /// hand's: much less than `move_px`, because the forearm's far end moves a fraction of a
+    /// pixel per frame while the hand sets off, and only later faster.
+    pub hand_px: f32,
 }
 
 impl Default for SplitConfig {
@@ -35,6 +39,7 @@ impl Default for SplitConfig {
             min_active: 3,
             moved_px: 4.0,
             pad: 1,
+            hand_px: 0.1,
         }
     }
 }
@@ -75,6 +80,18 @@ pub fn early_movers(tracks: &Tracks, frames: usize, move_px: f32) -> Vec<bool> {
         .collect()
 }
 
+/// The hand's points at the start of a search: the [`early_movers`], and the points hidden
+/// in any of those first frames (parts of the hand that its fingers cover, which show up
+/// again moving with it; an object the hand covers is judged again by the next search).
+pub fn hand_points(tracks: &Tracks, frames: usize, move_px: f32) -> Vec<bool> {
+    let last = frames.min(tracks.frames().saturating_sub(1));
+    early_movers(tracks, frames, move_px)
+        .into_iter()
+        .enumerate()
+        .map(|(p, early)| early || (0..=last).any(|f| !tracks.at(f, p).1))
+        .collect()
+}
+
 /// The frame ranges of the separate actions in `tracks` (each range includes the frame before
 /// its first motion, so its first frame shows the scene before the action). Points in
 /// `exclude` (e.g. known to lie on the hand) are ignored; pass `&[]` to use all.
@@ -83,10 +100,10 @@ pub fn split_by_motion(
     cfg: &SplitConfig,
     exclude: &[bool],
 ) -> Result<Vec<Range<usize>>, TrackError> {
-    if !(cfg.move_px >= 0.0 && cfg.moved_px >= 0.0) {
+    if !(cfg.move_px >= 0.0 && cfg.moved_px >= 0.0 && cfg.hand_px >= 0.0) {
         return Err(TrackError::InvalidConfig(format!(
-            "split thresholds must be non-negative numbers (move_px {}, moved_px {})",
-            cfg.move_px, cfg.moved_px
+            "split thresholds must be non-negative numbers (move_px {}, moved_px {}, hand_px {})",
+            cfg.move_px, cfg.moved_px, cfg.hand_px
         )));
     }
     if !exclude.is_empty() && exclude.len() != tracks.points() {
@@ -135,7 +152,8 @@ pub fn split_by_motion(
 /// action uncovers (the block under a lifted cup), so after each action the query grid is
 /// laid anew on the action's last frame and the rest of the video tracked again.
 /// `track_from(s)` returns tracks of frames `s..n_frames` queried on frame `s`; the hand is
-/// recognised as the points that move in the first two frames ([`early_movers`]).
+/// recognised as the points that move in the first two frames or are hidden by it there
+/// ([`hand_points`]).
 pub fn split_retracking(
     n_frames: usize,
     cfg: &SplitConfig,
@@ -152,7 +170,7 @@ pub fn split_retracking(
                 n_frames - start
             )));
         }
-        let hand = early_movers(&tracks, 2, cfg.move_px);
+        let hand = hand_points(&tracks, 2, cfg.hand_px);
         let Some(first) = split_by_motion(&tracks, cfg, &hand)?.into_iter().next() else {
             break;
         };
@@ -205,6 +223,36 @@ mod tests {
             xy.extend_from_slice(&pos);
         }
         Tracks::new(frames, 10, xy, vec![true; frames * 10]).unwrap()
+    }
+
+    #[test]
+    fn hand_parts_hidden_at_the_start_are_the_hand_not_an_action() {
+        // Point 0 is hidden in frame 1 (under the fingers), then moves with the hand at
+        // 5 px/frame from frame 5 on; point 1 is the table, still.
+        let frames = 10usize;
+        let mut xy = Vec::new();
+        let mut vis = Vec::new();
+        for f in 0..frames {
+            xy.push([50.0 + 5.0 * f.saturating_sub(4) as f32, 50.0]);
+            xy.push([120.0, 120.0]);
+            vis.extend([f != 1, true]);
+        }
+        let tracks = Tracks::new(frames, 2, xy, vis).unwrap();
+        let cfg = SplitConfig::default();
+        let seen_moving_early = early_movers(&tracks, 2, cfg.hand_px);
+        assert!(
+            !seen_moving_early[0],
+            "hidden early on, so not seen moving early"
+        );
+        assert_eq!(
+            split_by_motion(&tracks, &cfg, &seen_moving_early)
+                .unwrap()
+                .len(),
+            1
+        );
+        let hand = hand_points(&tracks, 2, cfg.hand_px);
+        assert_eq!(hand, vec![true, false]);
+        assert!(split_by_motion(&tracks, &cfg, &hand).unwrap().is_empty());
     }
 
     #[test]
