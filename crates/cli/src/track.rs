@@ -81,9 +81,9 @@ enum TrackCommand {
         window: usize,
         #[arg(long, default_value_t = 1.0)]
         fb_threshold: f32,
-        /// Revive lost points whose appearance matches again (see `KltConfig::revive`).
+        /// Do not look for lost points again (see `KltConfig::revive`; on by default).
         #[arg(long)]
-        revive: bool,
+        no_revive: bool,
         #[arg(long)]
         json: bool,
     },
@@ -128,7 +128,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
             levels,
             window,
             fb_threshold,
-            revive,
+            no_revive,
             json,
         } => {
             if clips == 0 {
@@ -149,7 +149,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
                     levels,
                     window,
                     fb_threshold,
-                    revive,
+                    revive: !no_revive,
                     ..KltConfig::default()
                 })?),
             };

@@ -32,6 +32,7 @@
 //! index coordinates (pixel centres at integers) scaled by `2^-l`, which is exact for
 //! `pyrDown`'s decimation.
 
+use std::rc::Rc;
 use std::time::Instant;
 
 use serde::Serialize;
@@ -70,17 +71,28 @@ pub struct KltConfig {
     /// Carry lost points along with their live neighbours (default on). Lucas–Kanade alone
     /// keeps a lost point where it was lost, forever; objects in rearrangement videos are
     /// briefly covered by the hand or gripper and move on, so a lost point is moved by the
-    /// median motion of the live points within `recover_radius` px.
+    /// median motion of the live points within `recover_radius` px (of the 8 nearest live
+    /// points when none is that near).
     pub recover: bool,
-    /// Also mark a carried point visible again once the 7×7 patch at its new place
-    /// correlates (NCC) with its last visible appearance at `recover_ncc` or better (default
-    /// off: on the simulated clips it raises visibility F1 from 0.60 to 0.70 but revives
-    /// some points on the wrong surface, which then drift: median error 0.34 → 2.9 px).
+    /// Look for lost points again (default on). An object point is lost when the hand or
+    /// gripper covers it, or when the window around it changes too much (an edge of the
+    /// gripper arriving), and shows again later; every frame, each lost point is tracked by
+    /// Lucas–Kanade from its last sighting (that frame's pyramid, kept for up to
+    /// `revive_frames` frames) to the current frame, starting at its carried position, and
+    /// is visible again when that match passes the forward–backward test, lands within
+    /// `revive_radius` px of the carried position and its 7×7 patch correlates (NCC) with
+    /// the sighting's at `recover_ncc` or better.
     pub revive: bool,
     /// Neighbourhood radius (px) for carrying lost points (default 24).
     pub recover_radius: f32,
-    /// Normalised cross-correlation needed to revive a lost point (default 0.9; see `revive`).
+    /// Normalised cross-correlation needed to revive a lost point (default 0.8; see `revive`).
     pub recover_ncc: f32,
+    /// How far (px) a revived point may be from where it was carried (default 8).
+    pub revive_radius: f32,
+
+    /// How many frames a lost point's last sighting is kept for revival (default 60: six
+    /// seconds at 10 Hz; each kept frame holds one pyramid, about 1 MB at 224×224).
+    pub revive_frames: usize,
 }
 
 impl Default for KltConfig {
@@ -94,9 +106,11 @@ impl Default for KltConfig {
             min_eig: 1e-4,
             max_residual: f32::INFINITY,
             recover: true,
-            revive: false,
+            revive: true,
             recover_radius: 24.0,
-            recover_ncc: 0.9,
+            recover_ncc: 0.8,
+            revive_radius: 8.0,
+            revive_frames: 60,
         }
     }
 }
@@ -111,6 +125,7 @@ impl KltConfig {
         if self.window < 3 || self.window > 63 || self.window % 2 == 0 {
             return bad(format!("window = {} (must be odd, 3..=63)", self.window));
         }
+
         if self.iterations == 0 {
             return bad("iterations = 0 (must be at least 1)".into());
         }
@@ -142,6 +157,12 @@ impl KltConfig {
             return bad(format!(
                 "recover_radius = {} (must be finite and > 0)",
                 self.recover_radius
+            ));
+        }
+        if !(self.revive_radius.is_finite() && self.revive_radius > 0.0) {
+            return bad(format!(
+                "revive_radius = {} (must be finite and > 0)",
+                self.revive_radius
             ));
         }
         if !(-1.0..=1.0).contains(&self.recover_ncc) {
@@ -808,14 +829,13 @@ impl KltTracker {
         let mut alive = vec![true; n];
         let mut losses = vec![None; n];
         self.prev.build(frames[0], width, height, levels, pad);
-        let mut patches: Vec<Patch> = pts
-            .iter()
-            .map(|&p| Patch::at(&self.prev.levels[0], p))
-            .collect();
+        let mut sightings: Vec<Option<Sighting>> = (0..n).map(|_| None).collect();
         let mut before = pts.clone();
+        let mut was_alive = alive.clone();
         for (t, frame) in frames.iter().enumerate().skip(1) {
             self.next.build(frame, width, height, levels, pad);
             before.copy_from_slice(&pts);
+            was_alive.copy_from_slice(&alive);
             let job = Pair {
                 a: &self.prev,
                 b: &self.next,
@@ -825,15 +845,39 @@ impl KltTracker {
                 frame: t,
             };
             track_pair(self.simd, &prm, job, &mut self.window);
+            if self.config.revive {
+                // Points lost in this pair were last seen in the previous frame: keep its
+                // pyramid (one copy, shared) to look for them again.
+                let mut shared: Option<Rc<Pyramid>> = None;
+                for i in (0..n).filter(|&i| was_alive[i] && !alive[i]) {
+                    let pyramid = shared
+                        .get_or_insert_with(|| Rc::new(self.prev.clone()))
+                        .clone();
+                    sightings[i] = Some(Sighting {
+                        pyramid,
+                        at: before[i],
+                        frame: t - 1,
+                    });
+                }
+            }
             if self.config.recover {
-                recover_lost(
+                carry_lost(
                     &self.config,
                     &self.next.levels[0],
                     &before,
                     &mut pts,
-                    &mut alive,
-                    &mut patches,
+                    &alive,
                 );
+            }
+            if self.config.revive {
+                let job = Revival {
+                    b: &self.next,
+                    pts: &mut pts,
+                    alive: &mut alive,
+                    sightings: &mut sightings,
+                    frame: t,
+                };
+                revive_lost(&self.config, &prm, job, &mut self.window);
             }
             xy.extend(pts.iter().map(|p| [p[0] + 0.5, p[1] + 0.5]));
             visible.extend_from_slice(&alive);
@@ -888,31 +932,43 @@ impl Patch {
     }
 }
 
-/// Carry each lost point by the median motion of the live points near it and revive it
-/// where it looks as it last did (see [`KltConfig::recover`]). `before` are the positions
-/// before this frame pair; `pts`/`alive` the tracker's result, updated in place; `patches`
-/// hold each point's last visible appearance and are refreshed for live points.
-fn recover_lost(
+/// Live points whose motion carries a lost point that has none within `recover_radius`.
+const CARRY_NEAREST: usize = 8;
+
+/// Carry each lost point by the median motion of the live points near it (see
+/// [`KltConfig::recover`]), or of the [`CARRY_NEAREST`] nearest when none is that near. `before` are the positions before this frame pair; `pts` the
+/// tracker's result, updated in place for the lost points.
+fn carry_lost(
     cfg: &KltConfig,
     lv: &Level,
     before: &[[f32; 2]],
     pts: &mut [[f32; 2]],
-    alive: &mut [bool],
-    patches: &mut [Patch],
+    alive: &[bool],
 ) {
     let r2 = cfg.recover_radius * cfg.recover_radius;
     let live: Vec<usize> = (0..pts.len()).filter(|&i| alive[i]).collect();
     let (mut dx, mut dy) = (Vec::new(), Vec::new());
-    for i in 0..pts.len() {
-        if alive[i] {
-            patches[i] = Patch::at(lv, pts[i]);
-            continue;
-        }
+    for i in (0..pts.len()).filter(|&i| !alive[i]) {
         dx.clear();
         dy.clear();
         for &j in &live {
             let (ex, ey) = (before[j][0] - before[i][0], before[j][1] - before[i][1]);
             if ex * ex + ey * ey <= r2 {
+                dx.push(pts[j][0] - before[j][0]);
+                dy.push(pts[j][1] - before[j][1]);
+            }
+        }
+        if dx.is_empty() && !live.is_empty() {
+            // Deep inside a covered region: the nearest live points' motion.
+            let mut near: Vec<(f32, usize)> = live
+                .iter()
+                .map(|&j| {
+                    let (ex, ey) = (before[j][0] - before[i][0], before[j][1] - before[i][1]);
+                    (ex * ex + ey * ey, j)
+                })
+                .collect();
+            near.sort_by(|a, b| a.0.total_cmp(&b.0));
+            for &(_, j) in near.iter().take(CARRY_NEAREST) {
                 dx.push(pts[j][0] - before[j][0]);
                 dy.push(pts[j][1] - before[j][1]);
             }
@@ -923,13 +979,89 @@ fn recover_lost(
             dy.sort_by(f32::total_cmp);
             p = [p[0] + dx[dx.len() / 2], p[1] + dy[dy.len() / 2]];
         }
-        p = [
+        pts[i] = [
             p[0].clamp(-0.5, lv.w as f32 - 0.5),
             p[1].clamp(-0.5, lv.h as f32 - 0.5),
         ];
-        pts[i] = p;
-        if cfg.revive && Patch::at(lv, p).ncc(&patches[i]) >= cfg.recover_ncc {
+    }
+}
+
+/// Where a lost point was last seen: that frame's pyramid (shared by the points lost in the
+/// same frame pair) and its position there (level-0 index coordinates).
+struct Sighting {
+    pyramid: Rc<Pyramid>,
+    at: [f32; 2],
+    frame: usize,
+}
+
+/// What one revival pass works on: the current frame's pyramid and the per-point state.
+struct Revival<'a> {
+    b: &'a Pyramid,
+    pts: &'a mut [[f32; 2]],
+    alive: &'a mut [bool],
+    sightings: &'a mut [Option<Sighting>],
+    frame: usize,
+}
+
+/// Look for every lost point again (see [`KltConfig::revive`]), dispatching on the padded
+/// window width like [`track_pair`].
+fn revive_lost(cfg: &KltConfig, prm: &Params, job: Revival<'_>, wb: &mut Window) {
+    match wb.wpad {
+        8 => revive_lost_n::<8>(cfg, prm, job, wb),
+        16 => revive_lost_n::<16>(cfg, prm, job, wb),
+        24 => revive_lost_n::<24>(cfg, prm, job, wb),
+        32 => revive_lost_n::<32>(cfg, prm, job, wb),
+        40 => revive_lost_n::<40>(cfg, prm, job, wb),
+        48 => revive_lost_n::<48>(cfg, prm, job, wb),
+        56 => revive_lost_n::<56>(cfg, prm, job, wb),
+        64 => revive_lost_n::<64>(cfg, prm, job, wb),
+        n => unreachable!("window rows of {n} px (validate() allows windows up to 63)"),
+    }
+}
+
+fn revive_lost_n<const N: usize>(cfg: &KltConfig, prm: &Params, job: Revival<'_>, wb: &mut Window) {
+    let Revival {
+        b,
+        pts,
+        alive,
+        sightings,
+        frame,
+    } = job;
+    let (w, h) = (b.levels[0].w as f32, b.levels[0].h as f32);
+    let r2 = cfg.revive_radius * cfg.revive_radius;
+    for i in 0..pts.len() {
+        if alive[i] {
+            continue;
+        }
+        let Some(s) = &sightings[i] else { continue };
+        if frame - s.frame > cfg.revive_frames {
+            sightings[i] = None;
+            continue;
+        }
+        let then = Patch::at(&s.pyramid.levels[0], s.at);
+        // Two places to look: where the point was carried, and where it was last seen (what
+        // an occluder sweeps over stays put, while its neighbours' median motion is the
+        // occluder's).
+        let found = [pts[i], s.at].into_iter().find_map(|guess| {
+            let (p1, residual) = track_point::<N>(prm, &s.pyramid, b, s.at, guess, wb).ok()?;
+            let (x, y) = (p1[0] + 0.5, p1[1] + 0.5);
+            let (gx, gy) = (p1[0] - guess[0], p1[1] - guess[1]);
+            if !(x >= 0.0 && x < w && y >= 0.0 && y < h)
+                || residual > prm.max_residual
+                || gx * gx + gy * gy > r2
+            {
+                return None;
+            }
+            let (back, _) = track_point::<N>(prm, b, &s.pyramid, p1, s.at, wb).ok()?;
+            let (ex, ey) = (back[0] - s.at[0], back[1] - s.at[1]);
+            (ex * ex + ey * ey < prm.fb2
+                && Patch::at(&b.levels[0], p1).ncc(&then) >= cfg.recover_ncc)
+                .then_some(p1)
+        });
+        if let Some(p1) = found {
+            pts[i] = p1;
             alive[i] = true;
+            sightings[i] = None;
         }
     }
 }

@@ -114,8 +114,10 @@ fn large_translation_needs_the_pyramid() {
     assert!(a.visible > 0.95, "only {} visible", a.visible);
     // Without the pyramid the same motion is mostly lost (the forward–backward check catches
     // the wrong matches).
+    // (Without looking for lost points again, which would find some of them.)
     let single = KltConfig {
         levels: 1,
+        revive: false,
         ..KltConfig::default()
     };
     let tracks = run(single, &frames, &q);
@@ -162,9 +164,11 @@ fn points_leaving_the_image_become_invisible() {
     let tex = synth::Texture::new(14, 32);
     let q = grid_queries(W, H, 20);
     let (frames, truth) = synth::translating(&tex, W, H, 12, [6.0, 1.5], &q);
-    // Without carrying lost points along, so that "lost" means "stays where it was lost".
+    // Without carrying lost points along or looking for them again, so that "lost" means
+    // "stays where it was lost".
     let mut tracker = KltTracker::new(KltConfig {
         recover: false,
+        revive: false,
         ..KltConfig::default()
     })
     .unwrap();
@@ -235,6 +239,59 @@ fn sd(p: [f32; 2]) -> f32 {
     } else {
         (dx.max(0.0).powi(2) + dy.max(0.0).powi(2)).sqrt()
     }
+}
+
+#[test]
+fn points_uncovered_again_are_found_where_they_are() {
+    // A translating texture covered in its middle by a static flat square during frames
+    // 5..9: the covered points are invisible while covered and visible again, on the texture,
+    // once it is gone; without revival they stay lost.
+    let tex = synth::Texture::new(16, 32);
+    let q = grid_queries(W, H, 20);
+    let (mut frames, truth) = synth::translating(&tex, W, H, 14, [1.5, 0.8], &q);
+    for f in &mut frames[5..9] {
+        paint_square(f);
+    }
+    let covered: Vec<_> = (0..q.len())
+        .filter(|&i| (5..9).all(|t| sd(truth[t][i]) < -8.0))
+        .collect();
+    assert!(covered.len() >= 9, "{covered:?}");
+    let tracks = run(KltConfig::default(), &frames, &q);
+    let (mut back, mut seen) = (0, 0);
+    for &i in &covered {
+        for t in 5..9 {
+            assert!(
+                !tracks.at(t, i).1,
+                "point {i} frame {t} is covered but visible"
+            );
+        }
+        for t in 10..14 {
+            let (p, vis) = tracks.at(t, i);
+            seen += 1;
+            if vis {
+                back += 1;
+                assert!(
+                    dist(p, truth[t][i]) < 0.5,
+                    "point {i} frame {t}: revived at {p:?}, true {:?}",
+                    truth[t][i]
+                );
+            }
+        }
+    }
+    println!("uncovered again: {back} of {seen} entries visible");
+    assert!(
+        back as f32 > 0.9 * seen as f32,
+        "{back} of {seen} visible again"
+    );
+    let off = run(
+        KltConfig {
+            revive: false,
+            ..KltConfig::default()
+        },
+        &frames,
+        &q,
+    );
+    assert!(covered.iter().all(|&i| !off.at(13, i).1));
 }
 
 #[test]
