@@ -5,10 +5,16 @@
 //!
 //! Every stage is reused on a second run: datasets are reused by the generator, a trained run
 //! is reused when its directory holds `bench-key.json` equal to the settings it would be
-//! trained with, and every evaluated scenario is one JSON file. `--shard i/n` evaluates only
-//! the scenarios whose index is `i` modulo `n` (each shard trains what it lacks, with the same
-//! seeds, so shards agree); `bench merge` then builds the report from all scenario files and
-//! fails, listing them, if some are missing.
+//! trained with, and every evaluated scenario is one JSON file.
+//!
+//! On a cluster, `--stage data|train|eval` runs one stage and `--shard i/n` splits it: every
+//! stage is a fixed list of work units (datasets; trained runs; evaluated scenarios), and
+//! shard `i` does the units whose index is `i` modulo `n`. Run the stages in order over a
+//! shared output directory (a job array per stage, each depending on the previous), then
+//! `bench merge`. Units are seeded by what they are, not by who runs them, so the merged
+//! report is the one an unsharded run writes. Without `--stage` a shard generates and trains
+//! whatever it lacks itself and splits only the evaluation. `bench merge` fails, listing
+//! them, if some scenario files are missing.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -45,9 +51,17 @@ pub struct BenchArgs {
     /// Comma-separated methods (default: all five).
     #[arg(long, value_delimiter = ',')]
     methods: Vec<String>,
-    /// Evaluate only shard `i` of `n` (`i/n`, 0-based); combine with `bench merge`.
+    /// Do only shard `i` of `n` (`i/n`, 0-based) of the stage's work; combine with `bench
+    /// merge`.
     #[arg(long)]
     shard: Option<String>,
+    /// Run one stage only (`data`, `train`, `eval`), each after the previous one has finished
+    /// in every shard; default `all`.
+    #[arg(long, value_enum, default_value = "all")]
+    stage: Stage,
+    /// A tiny scale for the command's own tests (seconds, meaningless numbers).
+    #[arg(long, hide = true, conflicts_with = "full")]
+    tiny: bool,
     /// The default encoder's weights (trained there first if missing).
     #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
     encoder: PathBuf,
@@ -64,6 +78,8 @@ enum BenchCommand {
     Merge {
         #[arg(long)]
         full: bool,
+        #[arg(long, hide = true, conflicts_with = "full")]
+        tiny: bool,
         #[arg(long)]
         out: Option<PathBuf>,
         #[arg(long, value_delimiter = ',')]
@@ -77,6 +93,47 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// The stages of a benchmark run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Stage {
+    /// Every stage (a shard generates and trains what it lacks, and evaluates its share).
+    All,
+    /// Generate the datasets.
+    Data,
+    /// Train every model (the datasets must be there).
+    Train,
+    /// Evaluate every method (the trained runs must be there).
+    Eval,
+}
+
+/// Which of a stage's work units this process does: unit `k` (in the stage's fixed order)
+/// belongs to shard `k mod n`.
+struct Units {
+    shard: usize,
+    shards: usize,
+    next: usize,
+}
+
+impl Units {
+    /// Every unit.
+    fn all() -> Self {
+        Self::of((0, 1))
+    }
+    fn of((shard, shards): (usize, usize)) -> Self {
+        Self {
+            shard,
+            shards,
+            next: 0,
+        }
+    }
+    /// Whether this process does the next unit.
+    fn take(&mut self) -> bool {
+        let k = self.next;
+        self.next += 1;
+        k % self.shards == self.shard
+    }
 }
 
 /// Everything that sets the size of a benchmark run.
@@ -125,6 +182,37 @@ impl Scale {
             id_limit: Some(2),
             sweep_limit: Some(4),
             max_steps: Some(150),
+        }
+    }
+
+    fn pick(full: bool, tiny: bool) -> Self {
+        match (full, tiny) {
+            (true, _) => Self::full(),
+            (_, true) => Self::tiny(),
+            _ => Self::quick(),
+        }
+    }
+
+    /// For the command's own end-to-end tests: every stage, in seconds.
+    fn tiny() -> Self {
+        Self {
+            name: "tiny",
+            demos: 3,
+            human: 3,
+            play_minutes: 1.0,
+            mix: 4,
+            sweep: vec![2, 4],
+            score_steps: 2,
+            flow_steps: 2,
+            reduction_steps: 2,
+            naive_steps: 2,
+            dp_steps: 2,
+            dynamics_steps: 2,
+            set: ScenarioSet::Test,
+            ood_limit: Some(1),
+            id_limit: Some(1),
+            sweep_limit: Some(1),
+            max_steps: Some(12),
         }
     }
 
@@ -182,14 +270,14 @@ struct Plan {
 
 impl Plan {
     fn new(
-        full: bool,
+        scale: Scale,
         out: Option<PathBuf>,
         tasks: &[String],
         methods: &[String],
         encoder: PathBuf,
         seed: u64,
     ) -> Result<Self> {
-        let scale = if full { Scale::full() } else { Scale::quick() };
+        let full = scale.name == "full";
         let out = out.unwrap_or_else(|| PathBuf::from("out/bench").join(scale.name));
         let tasks: Vec<TaskId> = if tasks.is_empty() {
             if full {
@@ -235,6 +323,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     match args.command {
         Some(BenchCommand::Merge {
             full,
+            tiny,
             out,
             tasks,
             methods,
@@ -242,14 +331,21 @@ pub fn run(args: BenchArgs) -> Result<()> {
             seed,
             json,
         }) => {
-            let plan = Plan::new(full, out, &tasks, &methods, encoder, seed)?;
+            let plan = Plan::new(
+                Scale::pick(full, tiny),
+                out,
+                &tasks,
+                &methods,
+                encoder,
+                seed,
+            )?;
             let results = report(&plan, 0.0)?;
             finish(&plan, &results, json)
         }
         None => {
             let t0 = Instant::now();
             let plan = Plan::new(
-                args.full,
+                Scale::pick(args.full, args.tiny),
                 args.out,
                 &args.tasks,
                 &args.methods,
@@ -264,13 +360,36 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 plan.methods.join(", "),
                 plan.out.display()
             );
-            generate(&plan)?;
-            train_all(&plan)?;
-            evaluate_all(&plan, shard)?;
-            if shard.1 > 1 {
+            let stage = args.stage;
+            let units = |this: Stage| {
+                if stage == this {
+                    Units::of(shard)
+                } else {
+                    Units::all()
+                }
+            };
+            if matches!(stage, Stage::All | Stage::Data) {
+                generate(&plan, units(Stage::Data))?;
+            }
+            if stage == Stage::Train {
+                check_data(&plan)?;
+            }
+            if matches!(stage, Stage::All | Stage::Train) {
+                train_all(&plan, units(Stage::Train))?;
+            }
+            if matches!(stage, Stage::All | Stage::Eval) {
+                evaluate_all(&plan, shard)?;
+            }
+            let next = match stage {
+                Stage::Data => Some("--stage train"),
+                Stage::Train => Some("--stage eval"),
+                Stage::Eval | Stage::All if shard.1 > 1 => Some("`bench merge`"),
+                Stage::Eval | Stage::All => None,
+            };
+            if let Some(next) = next {
                 eprintln!(
-                    "shard {}/{} done; run `reset-il bench merge` with the same options once every shard is",
-                    shard.0, shard.1
+                    "stage {:?}, shard {}/{} done; once every shard is, go on with {next} and the same options",
+                    stage, shard.0, shard.1
                 );
                 return Ok(());
             }
@@ -296,27 +415,67 @@ fn finish(plan: &Plan, results: &Value, json: bool) -> Result<()> {
 // ---------------------------------------------------------------------------------------
 // Stage 1: data
 
-fn generate(plan: &Plan) -> Result<()> {
+/// The task datasets of a run, in the data stage's unit order (the shared play data is the
+/// last unit).
+fn task_datasets(plan: &Plan) -> Vec<(TaskId, Source, usize)> {
+    let s = &plan.scale;
+    plan.tasks
+        .iter()
+        .flat_map(|&task| {
+            [
+                (task, Source::DemosId, s.demos),
+                (task, Source::DemosMix, s.mix),
+                (task, Source::Human, s.human),
+            ]
+        })
+        .collect()
+}
+
+fn generate(plan: &Plan, mut units: Units) -> Result<()> {
     let s = &plan.scale;
     let data = plan.data();
-    for &task in &plan.tasks {
-        for (source, n) in [
-            (Source::DemosId, s.demos),
-            (Source::DemosMix, s.mix),
-            (Source::Human, s.human),
-        ] {
-            let pb = crate::progress_bar(n as u64, format!("data {} {:?}", task.name(), source));
-            generate_task_source(&data, source, task, n, plan.seed, || pb.inc(1))?;
-            pb.finish_and_clear();
+    for (task, source, n) in task_datasets(plan) {
+        if !units.take() {
+            continue;
         }
+        let pb = crate::progress_bar(n as u64, format!("data {} {:?}", task.name(), source));
+        generate_task_source(&data, source, task, n, plan.seed, || pb.inc(1))?;
+        pb.finish_and_clear();
     }
-    let steps = (s.play_minutes * 600.0).round() as u64;
-    let pb = crate::progress_bar(
-        steps.div_ceil(reset_datagen::PLAY_EPISODE_STEPS as u64),
-        "data robot play",
-    );
-    generate_play(&data, s.play_minutes, plan.seed, || pb.inc(1))?;
-    pb.finish_and_clear();
+    if units.take() {
+        let steps = (s.play_minutes * 600.0).round() as u64;
+        let pb = crate::progress_bar(
+            steps.div_ceil(reset_datagen::PLAY_EPISODE_STEPS as u64),
+            "data robot play",
+        );
+        generate_play(&data, s.play_minutes, plan.seed, || pb.inc(1))?;
+        pb.finish_and_clear();
+    }
+    Ok(())
+}
+
+/// Before a training stage run on its own: every dataset is there, as this run would
+/// generate it (one error listing what is missing).
+fn check_data(plan: &Plan) -> Result<()> {
+    let data = plan.data();
+    let seed = plan.seed;
+    let mut missing: Vec<String> = task_datasets(plan)
+        .into_iter()
+        .filter(|&(task, source, n)| {
+            !reset_datagen::is_generated(&data, source, Some(task), n as f64, seed)
+        })
+        .map(|(task, source, _)| source.dir(&data, Some(task)).display().to_string())
+        .collect();
+    let play_minutes = plan.scale.play_minutes as f64;
+    if !reset_datagen::is_generated(&data, Source::Play, None, play_minutes, seed) {
+        missing.push(Source::Play.dir(&data, None).display().to_string());
+    }
+    if !missing.is_empty() {
+        bail!(
+            "missing or incomplete dataset(s), generated for other settings or not yet: {}; run `reset-il bench --stage data` with the same options (every shard) first",
+            missing.join(", ")
+        );
+    }
     Ok(())
 }
 
@@ -375,7 +534,7 @@ fn needs(plan: &Plan, m: &str) -> bool {
     plan.methods.contains(&m)
 }
 
-fn train_all(plan: &Plan) -> Result<()> {
+fn train_all(plan: &Plan, mut units: Units) -> Result<()> {
     let s = &plan.scale;
     let layout = plan.layout();
     let (data, cache) = (plan.data(), plan.cache());
@@ -385,7 +544,7 @@ fn train_all(plan: &Plan) -> Result<()> {
     let dp_needed = ["reset", "reset-naive", "dp"]
         .iter()
         .any(|m| needs(plan, m));
-    if needs(plan, "reset") {
+    if needs(plan, "reset") && units.take() {
         let dir = layout.reduction();
         reuse_or_train(
             &dir,
@@ -403,7 +562,9 @@ fn train_all(plan: &Plan) -> Result<()> {
         )?;
     }
     let dynamics_dir = layout.runs.join("dynamics");
-    if needs(plan, "dynamics-dp") {
+    // The dynamics model is one unit; a shard that trains a task's Dynamics-DP without it
+    // trains it too (deterministic, so every shard gets the same model).
+    let train_dynamics = || {
         reuse_or_train(
             &dynamics_dir,
             &key("dynamics", s.dynamics_steps, Value::Null),
@@ -428,17 +589,20 @@ fn train_all(plan: &Plan) -> Result<()> {
                 write_json(&dynamics_dir.join("metrics.json"), &v)?;
                 Ok(v)
             },
-        )?;
+        )
+    };
+    if needs(plan, "dynamics-dp") && units.take() {
+        train_dynamics()?;
     }
     for &task in &plan.tasks {
         let t = task.name();
-        if needs(plan, "reset") || needs(plan, "reset-naive") {
+        if (needs(plan, "reset") || needs(plan, "reset-naive")) && units.take() {
             let dir = layout.task_run(task, "score");
             reuse_or_train(&dir, &key("score", s.score_steps, json!(t)), || {
                 crate::train::train_score(&job(plan, &dir, &cache, &data, s.score_steps, 32), task)
             })?;
         }
-        if needs(plan, "reset") {
+        if needs(plan, "reset") && units.take() {
             let dir = layout.task_run(task, "flow");
             reuse_or_train(&dir, &key("flow", s.flow_steps, json!(t)), || {
                 crate::train::train_flow(
@@ -450,14 +614,14 @@ fn train_all(plan: &Plan) -> Result<()> {
                 )
             })?;
         }
-        if needs(plan, "reset-naive") {
+        if needs(plan, "reset-naive") && units.take() {
             let dir = layout.task_run(task, "naive");
             reuse_or_train(&dir, &key("naive", s.naive_steps, json!(t)), || {
                 crate::train::train_naive(&job(plan, &dir, &cache, &data, s.naive_steps, 32), task)
             })?;
         }
         let demos_id = Source::DemosId.dir(&data, Some(task));
-        if dp_needed {
+        if dp_needed && units.take() {
             train_dp_run(
                 plan,
                 task,
@@ -467,7 +631,7 @@ fn train_all(plan: &Plan) -> Result<()> {
                 reset_models::diffusion_policy::Objective::Ddpm,
             )?;
         }
-        if needs(plan, "flow-matching") {
+        if needs(plan, "flow-matching") && units.take() {
             train_dp_run(
                 plan,
                 task,
@@ -477,7 +641,8 @@ fn train_all(plan: &Plan) -> Result<()> {
                 reset_models::diffusion_policy::Objective::FlowMatching,
             )?;
         }
-        if needs(plan, "dynamics-dp") {
+        if needs(plan, "dynamics-dp") && units.take() {
+            train_dynamics()?;
             let rec_dir = reset_policy::dynamics_dp::recoveries_dir(&data, task);
             if !rec_dir.join("meta").join("info.json").exists() {
                 recoveries(plan, task, &dynamics_dir, &rec_dir)?;
@@ -498,6 +663,9 @@ fn train_all(plan: &Plan) -> Result<()> {
         if needs(plan, "dp") {
             let mix = Source::DemosMix.dir(&data, Some(task));
             for &n in &s.sweep {
+                if !units.take() {
+                    continue;
+                }
                 train_dp_run(
                     plan,
                     task,

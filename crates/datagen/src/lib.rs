@@ -511,6 +511,23 @@ fn reuse(
     }))
 }
 
+/// Whether `source`'s dataset under `out` (for `task`) is there, complete and generated with
+/// this `amount` (episodes, or minutes of play) and `seed`: what a later stage checks before
+/// it reads data that another process generated. Changes nothing on disk.
+pub fn is_generated(
+    out: &Path,
+    source: Source,
+    task: Option<TaskId>,
+    amount: f64,
+    seed: u64,
+) -> bool {
+    let dir = source.dir(out, task);
+    let found = std::fs::read_to_string(dir.join(STAMP))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    found == Some(stamp(source, amount, seed)) && LeRobotDataset::open(&dir).is_ok()
+}
+
 /// Record how the dataset at `dir` was generated (see [`STAMP`]), atomically.
 fn write_stamp(dir: &Path, source: Source, amount: f64, seed: u64) -> Result<()> {
     let text = stamp(source, amount, seed).to_string();

@@ -265,15 +265,15 @@ fn points_uncovered_again_are_found_where_they_are() {
                 "point {i} frame {t} is covered but visible"
             );
         }
-        for t in 10..14 {
+        for (t, tt) in truth.iter().enumerate().skip(10) {
             let (p, vis) = tracks.at(t, i);
             seen += 1;
             if vis {
                 back += 1;
                 assert!(
-                    dist(p, truth[t][i]) < 0.5,
+                    dist(p, tt[i]) < 0.5,
                     "point {i} frame {t}: revived at {p:?}, true {:?}",
-                    truth[t][i]
+                    tt[i]
                 );
             }
         }

@@ -1,0 +1,135 @@
+//! End-to-end test of `reset-il bench` run the way a cluster runs it: each stage (`--stage
+//! data|train|eval`) split over two shards, then `bench merge`, on the hidden tiny scale; every
+//! evaluated scenario and every figure of the merged results must equal an unsharded run's.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn run(cwd: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .current_dir(cwd)
+        .args(args)
+        .output()
+        .expect("binary runs")
+}
+
+fn ok(o: &Output) -> &Output {
+    assert!(
+        o.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("reset-il-bench-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+/// The scenario result files under `dir/eval`, relative to it, sorted.
+fn scenario_files(dir: &Path) -> Vec<PathBuf> {
+    fn walk(root: &Path, dir: &Path, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(dir).expect("readable eval dir").flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else if p.extension().is_some_and(|x| x == "json")
+                && !p.ends_with("computed-with.json")
+            {
+                out.push(p.strip_prefix(root).expect("under root").to_path_buf());
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, &dir.join("eval"), &mut out);
+    out.sort();
+    out
+}
+
+/// `results.json` without what differs between any two runs (wall and training times, and
+/// paths that name the output directory).
+fn figures(v: &Value, out: &str) -> Value {
+    match v {
+        Value::Object(m) => Value::Object(
+            m.iter()
+                .filter(|(k, _)| !k.ends_with("seconds"))
+                .map(|(k, x)| (k.clone(), figures(x, out)))
+                .collect(),
+        ),
+        Value::Array(a) => Value::Array(a.iter().map(|x| figures(x, out)).collect()),
+        Value::String(s) => Value::String(s.replace(out, "OUT")),
+        x => x.clone(),
+    }
+}
+
+#[test]
+fn staged_shards_merge_into_the_unsharded_report() {
+    let root = tmp("stages");
+    ok(&run(
+        &root,
+        &[
+            "encoder",
+            "train",
+            "--out",
+            "enc.safetensors",
+            "--frames",
+            "40",
+            "--steps",
+            "3",
+        ],
+    ));
+    let common = [
+        "--tiny",
+        "--encoder",
+        "enc.safetensors",
+        "--methods",
+        "reset,dp,dynamics-dp",
+    ];
+    let bench = |extra: &[&str]| {
+        let mut args = vec!["bench"];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&common);
+        run(&root, &args)
+    };
+    // Training before the data is there: one error that says which stage to run first.
+    let early = bench(&["--out", "staged", "--stage", "train", "--shard", "0/2"]);
+    assert!(!early.status.success());
+    let err = String::from_utf8_lossy(&early.stderr);
+    assert!(
+        err.contains("--stage data") && err.contains("demos_id"),
+        "{err}"
+    );
+    ok(&bench(&["--out", "whole", "--json"]));
+    for stage in ["data", "train", "eval"] {
+        for shard in ["0/2", "1/2"] {
+            ok(&bench(&[
+                "--out", "staged", "--stage", stage, "--shard", shard,
+            ]));
+        }
+    }
+    let mut args = vec!["bench", "merge", "--out", "staged", "--json"];
+    args.extend_from_slice(&common);
+    let merged = ok(&run(&root, &args)).stdout.clone();
+    let (whole, staged) = (root.join("whole"), root.join("staged"));
+    let files = scenario_files(&whole);
+    assert!(files.len() >= 6, "{files:?}");
+    assert_eq!(files, scenario_files(&staged));
+    for f in &files {
+        let a = std::fs::read(whole.join(f)).expect("scenario file");
+        let b = std::fs::read(staged.join(f)).expect("scenario file");
+        assert!(a == b, "{} differs between the runs", f.display());
+    }
+    let a: Value = serde_json::from_slice(
+        &std::fs::read(whole.join("results.json")).expect("unsharded results"),
+    )
+    .expect("JSON");
+    let b: Value = serde_json::from_slice(&merged).expect("merge prints JSON");
+    assert_eq!(figures(&a, "whole"), figures(&b, "staged"));
+    assert!(staged.join("report.md").exists());
+    let _ = std::fs::remove_dir_all(&root);
+}
