@@ -148,8 +148,14 @@ pub fn label_play_clip(
     // first frames) among the points that moved fast, at least half as fast as the fastest
     // point that did not start with the manipulator. Slow points that started earlier are
     // the manipulator's far links, whose onsets straggle as the arm speeds up.
+    // An object is seen standing still before it moves: a point hidden in the first frames
+    // (a part of the gripper under another) that shows up moving is the manipulator's.
+    let seen_still =
+        |p: usize| (0..=cfg.manipulator_frames + 1).all(|f| tracks.at(f.min(t - 1), p).1);
     let late: Vec<usize> = (0..n)
-        .filter(|&p| candidate(p) && onset[p].is_some_and(|o| o > cfg.manipulator_frames))
+        .filter(|&p| {
+            candidate(p) && seen_still(p) && onset[p].is_some_and(|o| o > cfg.manipulator_frames)
+        })
         .collect();
     let fastest = late.iter().map(|&p| max_delta[p]).fold(0.0f32, f32::max);
     let object_onset = late
@@ -161,6 +167,7 @@ pub fn label_play_clip(
     let manipulator: Vec<bool> = (0..n)
         .map(|p| {
             relative_onset[p].is_some_and(|o| o <= cfg.manipulator_frames)
+                || (candidate(p) && !seen_still(p))
                 || onset[p].is_some_and(|o| o <= cfg.manipulator_frames || o + 1 < object_onset)
         })
         .collect();
