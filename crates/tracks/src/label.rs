@@ -9,7 +9,10 @@
 //! it is reached) and are left out. The class comes from a least-squares rigid fit
 //! (Kabsch/Umeyama in 2-D) of the object's points from the window's start to its end: a turn
 //! about a centre on the object is a rotation; otherwise the object translated, and a carried
-//! object travels faster than a pushed one.
+//! object travels faster than a pushed one. Positions come from the gripper where it is in
+//! view (the manipulator's points that moved rigidly with the object): where it took hold
+//! and let go, or for a push where it was set down (the still frame before it slid into the
+//! object); a rotation holds at the fitted turn's centre.
 
 use std::ops::Range;
 
@@ -302,9 +305,69 @@ pub fn label_play_clip(
     } else {
         MotionClass::PushPull
     };
-    // Where the manipulator took hold: the centre of the object's points it covered as it
-    // arrived (visible at the clip's start, hidden just before the window); the centroid when
-    // none was covered. A rotation holds at its centre.
+    // Without the gripper in view, where the manipulator took hold: the centre of the
+    // object's points it covered as it arrived (visible at the clip's start, hidden just
+    // before the window); the centroid when none was covered. A rotation holds at its centre.
+    // The gripper: manipulator points that moved rigidly with the object over the window.
+    let gripper: Vec<usize> = (0..n)
+        .filter(|&p| manipulator[p])
+        .filter(|&p| {
+            let (a, va) = tracks.at(f0, p);
+            let (b, vb) = tracks.at(f1, p);
+            va && vb && !outlier(&fit, a, b)
+        })
+        .collect();
+    let centroid_at = |f: usize| -> Option<[f32; 2]> {
+        let pts: Vec<[f32; 2]> = gripper
+            .iter()
+            .filter_map(|&p| {
+                let (q, v) = tracks.at(f, p);
+                v.then_some(q)
+            })
+            .collect();
+        (!pts.is_empty()).then(|| {
+            let s = pts
+                .iter()
+                .fold([0.0, 0.0], |a, q| [a[0] + q[0], a[1] + q[1]]);
+            [s[0] / pts.len() as f32, s[1] / pts.len() as f32]
+        })
+    };
+    // Where the gripper set down: back from the window's start while it was still sliding.
+    let set_down = || -> Option<[f32; 2]> {
+        let mut f = f0;
+        let mut at = centroid_at(f)?;
+        while f > 0 {
+            let Some(prev) = centroid_at(f - 1) else {
+                break;
+            };
+            if (at[0] - prev[0]).hypot(at[1] - prev[1]) <= cfg.window_px {
+                break;
+            }
+            at = prev;
+            f -= 1;
+        }
+        Some(at)
+    };
+    let held = match class {
+        MotionClass::Rotate => None,
+        MotionClass::PickPlace => centroid_at(f0).zip(centroid_at(f1)),
+        MotionClass::PushPull => set_down().zip(centroid_at(f1)),
+    };
+    if let Some((s0, s1)) = held {
+        return Ok(Some(PlayLabel {
+            class,
+            params: [s0[0], s0[1], s1[0], s1[1], fit.turn],
+            moved,
+            manipulator,
+            window,
+            bbox,
+            turn: fit.turn,
+            shift: [fit.c1[0] - fit.c0[0], fit.c1[1] - fit.c0[1]],
+            speed_px,
+            manipulator_speed_px,
+            centre_distance_px,
+        }));
+    }
     let start = match class {
         MotionClass::Rotate => centre.unwrap_or(fit.c0),
         _ => {
@@ -471,16 +534,28 @@ mod tests {
         assert!(l.manipulator[29] && l.manipulator[30], "{l:?}");
         assert!(!l.moved[30], "the slow link is not part of the object");
         assert!((l.shift[0] - 60.0).abs() < 1e-3, "{l:?}");
-        // The same motion at 6 px/frame is a push.
+        // Picked and placed where the gripper, which moved with the object, was then.
+        let near = |a: f32, b: f32| (a - b).abs() < 1e-3;
+        assert!(
+            near(l.params[0], 100.0) && near(l.params[1], 100.0),
+            "{l:?}"
+        );
+        assert!(
+            near(l.params[2], 160.0) && near(l.params[3], 100.0),
+            "{l:?}"
+        );
+        // The same motion at 6 px/frame is a push, by a gripper set down at x = 87 (it
+        // stands still over frames 2–3) that then slides it.
         let object = clip(10, |k, p| [p[0] + 60.0 * k, p[1]]);
         let tr = with_arm(&object, |f| {
             let pushed = 60.0 * (f.saturating_sub(3)).min(10) as f32 / 10.0;
-            vec![[100.0 - 39.0 + 13.0 * f.min(3) as f32 + pushed, 100.0]]
+            vec![[61.0 + 13.0 * f.min(2) as f32 + pushed, 100.0]]
         });
         let l = label_play_clip(&tr, &LabelConfig::default())
             .unwrap()
             .unwrap();
         assert_eq!(l.class, MotionClass::PushPull, "{l:?}");
+        assert!(near(l.params[0], 87.0) && near(l.params[2], 147.0), "{l:?}");
     }
 
     #[test]
