@@ -1088,13 +1088,32 @@ fn report(plan: &Plan, wall_seconds: f64) -> Result<Value> {
             sweep_json.insert(task.name().into(), Value::Object(sw));
         }
     }
+    // The reduction policy's `anchor_rate_ood` (issue: fed with flows from g on OOD starts, do
+    // its primitives leave an anchor state?) is what ReSET's OOD rollouts measured at hand-over,
+    // over every task; `train reduction` alone has no flow generators to measure it with.
+    let mut reduction = read_json(&layout.reduction().join("metrics.json"));
+    if needs(plan, "reset") {
+        let (mut anchored, mut n, mut by_task) = (0.0, 0usize, serde_json::Map::new());
+        for (name, t) in &tasks_json {
+            let e = &t["methods"]["reset"];
+            if let (Some(rate), Some(k)) = (e["ood_anchor_rate"].as_f64(), e["ood_n"].as_u64()) {
+                anchored += rate * k as f64;
+                n += k as usize;
+                by_task.insert(name.clone(), json!(rate));
+            }
+        }
+        if let (Some(r), true) = (reduction.as_object_mut(), n > 0) {
+            r.insert("anchor_rate_ood".into(), json!(anchored / n as f64));
+            r.insert("anchor_rate_ood_by_task".into(), Value::Object(by_task));
+        }
+    }
     let results = json!({
         "schema": "reset-bench-1",
         "scale": plan.scale,
         "tasks": tasks_json,
         "sweep": sweep_json,
         "shared_training": {
-            "reduction": read_json(&layout.reduction().join("metrics.json")),
+            "reduction": reduction,
             "dynamics": read_json(&layout.runs.join("dynamics").join("metrics.json")),
         },
         "seed": plan.seed,

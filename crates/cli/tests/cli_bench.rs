@@ -131,5 +131,9 @@ fn staged_shards_merge_into_the_unsharded_report() {
     let b: Value = serde_json::from_slice(&merged).expect("merge prints JSON");
     assert_eq!(figures(&a, "whole"), figures(&b, "staged"));
     assert!(staged.join("report.md").exists());
+    // The reduction policy's anchor rate comes from ReSET's OOD rollouts.
+    let reduction = &b["shared_training"]["reduction"];
+    assert!(reduction["anchor_rate_ood"].is_number(), "{reduction}");
+    assert!(reduction["anchor_rate_ood_by_task"]["carrot_bowl"].is_number());
     let _ = std::fs::remove_dir_all(&root);
 }
