@@ -95,6 +95,31 @@ fn same_seed_gives_byte_identical_datasets_and_resume_reuses() {
     })
     .unwrap();
     assert!(again.reused);
+    // What a later stage checks before reading it: there, with this amount and seed.
+    let cb = Some(TaskId::CarrotBowl);
+    assert!(reset_datagen::is_generated(&a, Source::DemosId, cb, 2.0, 7));
+    assert!(reset_datagen::is_generated(
+        &a,
+        Source::Play,
+        None,
+        0.2f32 as f64,
+        7
+    ));
+    assert!(!reset_datagen::is_generated(
+        &a,
+        Source::DemosId,
+        cb,
+        3.0,
+        7
+    ));
+    assert!(!reset_datagen::is_generated(
+        &a,
+        Source::DemosId,
+        cb,
+        2.0,
+        8
+    ));
+    assert!(!reset_datagen::is_generated(&a, Source::Human, cb, 2.0, 7));
     // Asked for another count or seed, or stamped by an older generator, the dataset is made
     // again instead of reused.
     let more = generate_task_source(&a, Source::DemosId, TaskId::CarrotBowl, 3, 7, || {}).unwrap();
