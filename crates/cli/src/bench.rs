@@ -611,6 +611,7 @@ fn train_all(plan: &Plan, mut units: Units) -> Result<()> {
                     false,
                     1,
                     crate::train::MotionBalance::Full,
+                    None,
                 )
             })?;
         }

@@ -108,8 +108,36 @@ enum TrainCommand {
         /// `sqrt` by the square root of that weight.
         #[arg(long, default_value = "full")]
         balance: MotionBalance,
+        /// Also score the trained generator on every action of the human videos of this
+        /// data root (e.g. `reset-il data gen --seed 1 --human 40 --out DIR`): keys `eval_*`.
+        #[arg(long)]
+        eval_data: Option<PathBuf>,
         #[command(flatten)]
         run: RunArgs,
+    },
+    /// Score a trained flow generator, without training, on every action of another data
+    /// root's human videos (e.g. `reset-il data gen --seed 1 --human 40 --out DIR`): the
+    /// `eval_*` figures of `train flow --eval-data`, for runs trained without it.
+    FlowEval {
+        #[arg(long)]
+        task: String,
+        /// The flow generator's run directory (`reset-il train flow --out`).
+        #[arg(long)]
+        run: PathBuf,
+        /// Data root whose TASK/human videos are scored.
+        #[arg(long)]
+        data: PathBuf,
+        /// The default encoder's weights (the ones the generator was trained on).
+        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
+        encoder: PathBuf,
+        /// Feature cache directory.
+        #[arg(long, default_value = "out/cache/features")]
+        cache: PathBuf,
+        /// Where the flows come from (as for training).
+        #[arg(long, value_enum, default_value = "state")]
+        tracks: FlowTracks,
+        #[arg(long)]
+        json: bool,
     },
     /// The reduction policy (shared by all tasks), from the robot-play data labelled by its
     /// end-effector log; flows of each primitive's clip from `--tracks` (object states by default).
@@ -279,10 +307,18 @@ pub fn run(args: TrainArgs) -> Result<()> {
             viz,
             views,
             balance,
+            eval_data,
             run,
         } => {
             let task: TaskId = task.parse()?;
-            let r = train_flow(&Job::new(&run, 800, 16), task, viz, views, balance)?;
+            let r = train_flow(
+                &Job::new(&run, 800, 16),
+                task,
+                viz,
+                views,
+                balance,
+                eval_data.as_deref(),
+            )?;
             let line = format!(
                 "{}: held-out end within 2 cm {:.3}, right object {:.3} ({:.0} s)",
                 task.name(),
@@ -291,6 +327,27 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 num(&r, "train_seconds")
             );
             (r, run.json, line)
+        }
+        TrainCommand::FlowEval {
+            task,
+            run,
+            data,
+            encoder,
+            cache,
+            tracks,
+            json,
+        } => {
+            let task: TaskId = task.parse()?;
+            let r = eval_flow_run(task, &run, &data, &encoder, &cache, tracks)?;
+            let line = format!(
+                "{}: {} actions of {}: end within 2 cm {:.3}, right object {:.3}",
+                task.name(),
+                num(&r, "eval_actions"),
+                data.display(),
+                num(&r, "eval_end_within_2cm"),
+                num(&r, "eval_right_object"),
+            );
+            (r, json, line)
         }
         TrainCommand::Naive { task, run } => {
             let task: TaskId = task.parse()?;
@@ -708,6 +765,7 @@ pub(crate) fn train_flow(
     viz: bool,
     views: usize,
     balance: MotionBalance,
+    eval_data: Option<&Path>,
 ) -> Result<serde_json::Value> {
     let all = Dihedral::all();
     if !(1..=all.len()).contains(&views) {
@@ -832,19 +890,149 @@ pub(crate) fn train_flow(
         },
     )?;
     let model = net.valid();
-    // Held out: on the points the human moved (total motion > 2 cm), is the predicted end
-    // within 2 cm of the true one, and is the point the model moves most one of them?
-    let (mut within, mut right) = (0usize, 0usize);
-    // Mean squared error per coordinate (px²) of the prediction and of predicting no motion.
-    let (mut sq, mut sq_zero, mut count) = (0.0f64, 0.0f64, 0usize);
-    for chunk in val_items.chunks(16) {
+    let held_out = score_flow_items(
+        &model,
+        &images,
+        &view_flows,
+        &val_items,
+        &ids,
+        &device,
+        |i, j, pred| {
+            if !viz {
+                return Ok(());
+            }
+            let truth = &view_flows[i];
+            let (t, n) = (truth.steps, truth.points);
+            let s = &samples[i / nv_views];
+            let frames = human.frames(s.episode, CAMERA)?;
+            let frame = reset_render::Frame {
+                width: 224,
+                height: 224,
+                rgb: frames[s.frames.start].clone(),
+            };
+            let steps = |f: &dyn Fn(usize, usize) -> [f32; 2]| -> Vec<Vec<[f32; 2]>> {
+                (0..t)
+                    .map(|st| (0..n).map(|p| f(st, p)).collect())
+                    .collect()
+            };
+            let truth_dxy = steps(&|st, p| truth.dxy[st * n + p]);
+            let pred_dxy = steps(&|st, p| {
+                let o = ((j * t + st) * n + p) * 2;
+                [pred[o], pred[o + 1]]
+            });
+            let min = 2.0 * PX_PER_CM as f32;
+            let pair = [
+                reset_render::draw_flow(&frame, &truth_dxy, 20, min),
+                reset_render::draw_flow(&frame, &pred_dxy, 20, min),
+            ];
+            if let Some(sheet) = reset_render::contact_sheet(&pair, 2) {
+                let dir = job.out.join("viz");
+                std::fs::create_dir_all(&dir)?;
+                reset_render::save_png(&dir.join(format!("action-{i}.png")), &sheet)?;
+            }
+            Ok(())
+        },
+    )?;
+    // Optionally, every action of another dataset's human videos (generated with another
+    // seed), so that the figures rest on more than the few held-out actions of 20 videos.
+    let external = match eval_data {
+        None => None,
+        Some(dir) => Some(score_flow_dataset(
+            &model,
+            dir,
+            task,
+            &instructions,
+            conditioned,
+            job.tracks,
+            &encoder,
+            &cache,
+            &device,
+        )?),
+    };
+    let train_seconds = t0.elapsed().as_secs_f64();
+    let config_json = serde_json::to_value(&config)?;
+    let state = json!({"task": task.name(), "instructions": instructions,
+                       "encoder": encoder.name(), "encoder_weights": encoder.weight_hash()});
+    let mut report = json!({
+        "task": task.name(),
+        "end_within_2cm": held_out.within_2cm(),
+        "right_object": held_out.right_object(),
+        "train_actions": train_idx.len(),
+        "views": nv_views,
+        "balance": balance,
+        "held_out_mse_px2": held_out.mse(),
+        "held_out_zero_flow_mse_px2": held_out.zero_flow_mse(),
+        "held_out_actions": held_out.actions,
+        "instructions": instructions.len(),
+        "steps": job.steps,
+        "tracks": job.tracks.name(),
+        "train_seconds": train_seconds,
+    });
+    if let (Some(e), Some(dir)) = (&external, eval_data) {
+        report["eval_data"] = json!(dir.display().to_string());
+        report["eval_end_within_2cm"] = json!(e.within_2cm());
+        report["eval_right_object"] = json!(e.right_object());
+        report["eval_mse_px2"] = json!(e.mse());
+        report["eval_zero_flow_mse_px2"] = json!(e.zero_flow_mse());
+        report["eval_actions"] = json!(e.actions);
+    }
+    finish_run(job, &model, &optim, (&config_json, &state), &report)?;
+    Ok(report)
+}
+
+/// A flow generator's figures on some actions: on the points the human moved (total motion
+/// > 2 cm, tracked throughout), is the median predicted end within 2 cm of the true one, and
+/// is the point the model moves most one of them; and the mean squared error per coordinate
+/// (px²) of the prediction and of predicting no motion, on tracked steps.
+#[derive(Debug, Default)]
+struct FlowScores {
+    within: usize,
+    right: usize,
+    sq: f64,
+    sq_zero: f64,
+    count: usize,
+    actions: usize,
+}
+
+impl FlowScores {
+    fn within_2cm(&self) -> f64 {
+        self.within as f64 / self.actions.max(1) as f64
+    }
+    fn right_object(&self) -> f64 {
+        self.right as f64 / self.actions.max(1) as f64
+    }
+    fn mse(&self) -> f64 {
+        self.sq / self.count.max(1) as f64
+    }
+    fn zero_flow_mse(&self) -> f64 {
+        self.sq_zero / self.count.max(1) as f64
+    }
+}
+
+/// Score `model` on `items` (indices into `enc` and `flows`); `each(item, j, pred)` sees each
+/// item's prediction (`pred`: the chunk's [B, T, N, 2] flows, the item at row `j`).
+#[allow(clippy::too_many_arguments)]
+fn score_flow_items(
+    model: &reset_models::flow_generator::FlowGenerator,
+    enc: &Encoded,
+    flows: &[reset_tracks::Flow],
+    items: &[usize],
+    ids: &dyn Fn(&[usize], &Device) -> Option<Tensor<1, Int>>,
+    device: &Device,
+    mut each: impl FnMut(usize, usize, &[f32]) -> Result<()>,
+) -> Result<FlowScores> {
+    let mut sc = FlowScores {
+        actions: items.len(),
+        ..FlowScores::default()
+    };
+    for chunk in items.chunks(16) {
         let pred = model
-            .forward(batch_tensor(&images, chunk, &device), ids(chunk, &device))
+            .forward(batch_tensor(enc, chunk, device), ids(chunk, device))
             .into_data()
             .try_to_vec::<f32>()
             .unwrap_or_default();
         for (j, &i) in chunk.iter().enumerate() {
-            let truth = &view_flows[i];
+            let truth = &flows[i];
             let (t, n) = (truth.steps, truth.points);
             let tracked = truth.tracked_prefix();
             for (k, d) in truth.dxy.iter().enumerate() {
@@ -852,10 +1040,10 @@ pub(crate) fn train_flow(
                     continue;
                 }
                 let o = (j * t * n + k) * 2;
-                sq += (pred[o] as f64 - d[0] as f64).powi(2)
+                sc.sq += (pred[o] as f64 - d[0] as f64).powi(2)
                     + (pred[o + 1] as f64 - d[1] as f64).powi(2);
-                sq_zero += (d[0] as f64).powi(2) + (d[1] as f64).powi(2);
-                count += 2;
+                sc.sq_zero += (d[0] as f64).powi(2) + (d[1] as f64).powi(2);
+                sc.count += 2;
             }
             let total = |p: usize| {
                 (0..t).fold([0.0f64; 2], |a, st| {
@@ -878,7 +1066,7 @@ pub(crate) fn train_flow(
                 })
                 .collect();
             if !err.is_empty() && median(err) <= 2.0 * PX_PER_CM {
-                within += 1;
+                sc.within += 1;
             }
             let most = (0..n)
                 .max_by(|&a, &b| {
@@ -886,60 +1074,127 @@ pub(crate) fn train_flow(
                     x[0].hypot(x[1]).total_cmp(&y[0].hypot(y[1]))
                 })
                 .unwrap_or(0);
-            right += usize::from(moved.contains(&most));
-            if viz {
-                let s = &samples[i / nv_views];
-                let frames = human.frames(s.episode, CAMERA)?;
-                let frame = reset_render::Frame {
-                    width: 224,
-                    height: 224,
-                    rgb: frames[s.frames.start].clone(),
-                };
-                let steps = |f: &dyn Fn(usize, usize) -> [f32; 2]| -> Vec<Vec<[f32; 2]>> {
-                    (0..t)
-                        .map(|st| (0..n).map(|p| f(st, p)).collect())
-                        .collect()
-                };
-                let truth_dxy = steps(&|st, p| truth.dxy[st * n + p]);
-                let pred_dxy = steps(&|st, p| {
-                    let o = ((j * t + st) * n + p) * 2;
-                    [pred[o], pred[o + 1]]
-                });
-                let min = 2.0 * PX_PER_CM as f32;
-                let pair = [
-                    reset_render::draw_flow(&frame, &truth_dxy, 20, min),
-                    reset_render::draw_flow(&frame, &pred_dxy, 20, min),
-                ];
-                if let Some(sheet) = reset_render::contact_sheet(&pair, 2) {
-                    let dir = job.out.join("viz");
-                    std::fs::create_dir_all(&dir)?;
-                    reset_render::save_png(&dir.join(format!("action-{i}.png")), &sheet)?;
-                }
-            }
+            sc.right += usize::from(moved.contains(&most));
+            each(i, j, &pred)?;
         }
     }
-    let train_seconds = t0.elapsed().as_secs_f64();
-    let config_json = serde_json::to_value(&config)?;
-    let state = json!({"task": task.name(), "instructions": instructions,
-                       "encoder": encoder.name(), "encoder_weights": encoder.weight_hash()});
-    let nv = val_idx.len() as f64;
-    let report = json!({
+    Ok(sc)
+}
+
+/// `reset-il train flow-eval`: load the flow generator of `run` and score it on `data`.
+fn eval_flow_run(
+    task: TaskId,
+    run: &Path,
+    data: &Path,
+    encoder_path: &Path,
+    cache: &Path,
+    tracks: FlowTracks,
+) -> Result<serde_json::Value> {
+    let device = Device::flex();
+    let (model, _, info) =
+        reset_policy::checkpoint::load_model(run, "flow generator", |c: &FlowGeneratorConfig| {
+            c.init(&mut Init::new(&device, 0))
+        })?;
+    if info.state["task"].as_str() != Some(task.name()) {
+        bail!(
+            "{}: a flow generator for `{}`, not `{}`",
+            run.display(),
+            info.state["task"].as_str().unwrap_or("?"),
+            task.name()
+        );
+    }
+    let encoder = crate::encoder::default_encoder(encoder_path, &device)?;
+    if info.state["encoder_weights"].as_str() != Some(encoder.weight_hash()) {
+        bail!(
+            "{}: trained on other encoder weights than {}",
+            run.display(),
+            encoder_path.display()
+        );
+    }
+    let instructions: Vec<String> = info.state["instructions"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|v| v.as_str().map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default();
+    let conditioned = instructions.len() > 1;
+    let sc = score_flow_dataset(
+        &model,
+        data,
+        task,
+        &instructions,
+        conditioned,
+        tracks,
+        &encoder,
+        &FeatureCache::new(cache),
+        &device,
+    )?;
+    Ok(json!({
         "task": task.name(),
-        "end_within_2cm": within as f64 / nv,
-        "right_object": right as f64 / nv,
-        "train_actions": train_idx.len(),
-        "views": nv_views,
-        "balance": balance,
-        "held_out_mse_px2": sq / count.max(1) as f64,
-        "held_out_zero_flow_mse_px2": sq_zero / count.max(1) as f64,
-        "held_out_actions": val_idx.len(),
-        "instructions": instructions.len(),
-        "steps": job.steps,
-        "tracks": job.tracks.name(),
-        "train_seconds": train_seconds,
-    });
-    finish_run(job, &model, &optim, (&config_json, &state), &report)?;
-    Ok(report)
+        "run": run.display().to_string(),
+        "eval_data": data.display().to_string(),
+        "eval_end_within_2cm": sc.within_2cm(),
+        "eval_right_object": sc.right_object(),
+        "eval_mse_px2": sc.mse(),
+        "eval_zero_flow_mse_px2": sc.zero_flow_mse(),
+        "eval_actions": sc.actions,
+    }))
+}
+
+/// Score `model` on every action of the human videos under `data` (`TASK/human`), tracked and
+/// encoded as for training; instructions must be ones the model was trained with.
+#[allow(clippy::too_many_arguments)]
+fn score_flow_dataset(
+    model: &reset_models::flow_generator::FlowGenerator,
+    data: &Path,
+    task: TaskId,
+    instructions: &[String],
+    conditioned: bool,
+    tracks: FlowTracks,
+    encoder: &dyn Encoder,
+    cache: &FeatureCache,
+    device: &Device,
+) -> Result<FlowScores> {
+    let dir = data.join(task.name()).join("human");
+    let human = LeRobotDataset::open(&dir)
+        .with_context(|| format!("{}: no human videos to evaluate on", dir.display()))?;
+    let mut lens = Vec::new();
+    let mut instruction_of = Vec::new();
+    for k in 0..human.num_episodes() {
+        let rows = human.episode(k)?;
+        let Some(id) = instructions.iter().position(|t| *t == rows.task) else {
+            bail!(
+                "{}: episode {k} has the instruction `{}`, which the flow generator was not trained with",
+                dir.display(),
+                rows.task
+            );
+        };
+        instruction_of.push(id as i64);
+        lens.push(rows.len());
+    }
+    let samples = track_human(&human, &lens, tracks)?;
+    if samples.is_empty() {
+        bail!("{}: no action found in the videos", dir.display());
+    }
+    let wanted: Vec<(usize, usize)> = samples
+        .iter()
+        .map(|s| (s.episode, s.frames.start))
+        .collect();
+    let enc = encode_views(&human, &wanted, &Dihedral::all()[..1], encoder, cache)?;
+    let flows: Vec<reset_tracks::Flow> = samples.iter().map(|s| s.flow.clone()).collect();
+    let items: Vec<usize> = (0..samples.len()).collect();
+    let ids = |idx: &[usize], dev: &Device| {
+        conditioned.then(|| {
+            let v: Vec<i64> = idx
+                .iter()
+                .map(|&i| instruction_of[samples[i].episode])
+                .collect();
+            Tensor::<1, Int>::from_data(TensorData::new(v, [idx.len()]), dev)
+        })
+    };
+    score_flow_items(model, &enc, &flows, &items, &ids, device, |_, _, _| Ok(()))
 }
 
 /// Which tracker makes the flows the networks learn from.

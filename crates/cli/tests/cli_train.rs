@@ -118,12 +118,45 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         "3",
         "--batch",
         "4",
+        "--eval-data",
+        s(&data),
         "--json",
     ]));
-    for key in ["end_within_2cm", "right_object", "train_seconds"] {
+    for key in [
+        "end_within_2cm",
+        "right_object",
+        "train_seconds",
+        "eval_end_within_2cm",
+        "eval_right_object",
+    ] {
         assert!(r[key].is_number(), "{key} missing in {r}");
     }
+    assert!(r["eval_actions"].as_u64().unwrap() > 0, "{r}");
     assert!(flow_dir.join("latest").exists());
+    // Scoring the saved run afterwards gives the figures training reported.
+    let e = ok_json(&run(&[
+        "train",
+        "flow-eval",
+        "--task",
+        "carrot_bowl",
+        "--run",
+        s(&flow_dir),
+        "--data",
+        s(&data),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+        "--json",
+    ]));
+    for key in [
+        "eval_end_within_2cm",
+        "eval_right_object",
+        "eval_mse_px2",
+        "eval_actions",
+    ] {
+        assert_eq!(e[key], r[key], "{key}: {e} vs {r}");
+    }
     assert!(
         score_dir.join("loss.png").exists(),
         "a loss curve was drawn"
