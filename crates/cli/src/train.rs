@@ -980,9 +980,9 @@ pub(crate) fn train_flow(
     Ok(report)
 }
 
-/// A flow generator's figures on some actions: on the points the human moved (total motion
-/// > 2 cm, tracked throughout), is the median predicted end within 2 cm of the true one, and
-/// is the point the model moves most one of them; and the mean squared error per coordinate
+/// A flow generator's figures on some actions: on the points the human moved (by more than
+/// 2 cm, tracked throughout), is the median predicted end within 2 cm of the true one, and is
+/// the point the model moves most one of them; and the mean squared error per coordinate
 /// (px²) of the prediction and of predicting no motion, on tracked steps.
 #[derive(Debug, Default)]
 struct FlowScores {
@@ -1009,6 +1009,9 @@ impl FlowScores {
     }
 }
 
+/// The instruction ids of a batch of items (`None`: an unconditioned generator).
+type InstructionIds<'a> = dyn Fn(&[usize], &Device) -> Option<Tensor<1, Int>> + 'a;
+
 /// Score `model` on `items` (indices into `enc` and `flows`); `each(item, j, pred)` sees each
 /// item's prediction (`pred`: the chunk's [B, T, N, 2] flows, the item at row `j`).
 #[allow(clippy::too_many_arguments)]
@@ -1017,7 +1020,7 @@ fn score_flow_items(
     enc: &Encoded,
     flows: &[reset_tracks::Flow],
     items: &[usize],
-    ids: &dyn Fn(&[usize], &Device) -> Option<Tensor<1, Int>>,
+    ids: &InstructionIds<'_>,
     device: &Device,
     mut each: impl FnMut(usize, usize, &[f32]) -> Result<()>,
 ) -> Result<FlowScores> {
