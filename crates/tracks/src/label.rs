@@ -89,7 +89,8 @@ pub struct PlayLabel {
     pub class: MotionClass,
     /// Parameters in the shared layout `[start x, start y, end x, end y, angle]` (pixels and
     /// radians, image axes: angle positive from +x toward +y, i.e. clockwise on screen):
-    /// where the manipulator took hold of the object, where that point ended, and the turn.
+    /// where the manipulator took hold of the object (for a push, where it was set down) and
+    /// where it let go (a rotation: its centre, twice), and the object's turn.
     pub params: [f32; 5],
     /// Per query point: on the moved object.
     pub moved: Vec<bool>,
