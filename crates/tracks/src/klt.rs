@@ -936,8 +936,11 @@ impl Patch {
 const CARRY_NEAREST: usize = 8;
 
 /// Carry each lost point by the median motion of the live points near it (see
-/// [`KltConfig::recover`]), or of the [`CARRY_NEAREST`] nearest when none is that near. `before` are the positions before this frame pair; `pts` the
-/// tracker's result, updated in place for the lost points.
+/// [`KltConfig::recover`]), or of the [`CARRY_NEAREST`] nearest when none is that near.
+/// `before` are the positions before this frame pair; `pts` the tracker's result, updated in
+/// place for the lost points. (Carrying by the neighbours that moved with the point before it
+/// was lost, and holding it still when none is left, was tried: mean error 11.2 → 8.9 px but
+/// median 0.13 → 0.20 px, F1 0.76 → 0.75, KLT splitting 0.63 → 0.54.)
 fn carry_lost(
     cfg: &KltConfig,
     lv: &Level,
