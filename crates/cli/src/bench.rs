@@ -485,7 +485,7 @@ fn check_data(plan: &Plan) -> Result<()> {
 /// The version of how the benchmark trains its models: bumped whenever a change to the
 /// training code (data, features, losses) makes runs trained before it stale, so that a second
 /// `bench` in an old output directory retrains them instead of reusing them.
-const TRAINING_RECIPE: u32 = 3;
+const TRAINING_RECIPE: u32 = 4;
 
 /// Train into `dir` unless it already holds a run made with `key` (and this
 /// [`TRAINING_RECIPE`]).
@@ -610,7 +610,7 @@ fn train_all(plan: &Plan, mut units: Units) -> Result<()> {
                     task,
                     false,
                     1,
-                    crate::train::MotionBalance::Full,
+                    crate::train::MotionBalance::None,
                     None,
                 )
             })?;

@@ -104,9 +104,9 @@ enum TrainCommand {
         #[arg(long, default_value_t = 1)]
         views: usize,
         /// How the loss weighs the points that move against the still ones (a screwdriver
-        /// is five of 400 points): `none` alike, `full` together as much as the still ones,
-        /// `sqrt` by the square root of that weight.
-        #[arg(long, default_value = "full")]
+        /// is five of 400 points): `none` alike (the default), `full` together as much as the
+        /// still ones, `sqrt` by the square root of that weight.
+        #[arg(long, default_value = "none")]
         balance: MotionBalance,
         /// Also score the trained generator on every action of the human videos of this
         /// data root (e.g. `reset-il data gen --seed 1 --human 40 --out DIR`): keys `eval_*`.
@@ -727,8 +727,11 @@ pub enum MotionBalance {
 /// most [`BALANCE_MAX_WEIGHT`] (`Full`), or by √w (`Sqrt`). Unweighted, a thin object's few
 /// points are lost in the table's and the generator learns that nothing moves
 /// (screwdriver_rack: held-out error above predicting nothing). Measured with the
-/// controller alone (80 OOD starts): screwdriver_rack anchors 0.10 (none) / 0.04 (sqrt) /
-/// 0.33 (full); carrot_bowl 0.46 / 0.36 / 0.40. `Full` is the default.
+/// controller alone (80 OOD starts), one training each: screwdriver_rack anchors 0.10 (none)
+/// / 0.04 (sqrt) / 0.33 (full); carrot_bowl 0.46 / 0.36 / 0.40. Over three trainings of each
+/// (two seeds this session, one the last), though, `none` anchored carrot_bowl on 0.595 of
+/// its starts against 0.41 for `full`, and screwdriver_rack on 0.14 against 0.20: `None` is
+/// the default, `Full` the option for thin objects.
 fn motion_balanced_mask(flow: &reset_tracks::Flow, balance: MotionBalance) -> Vec<f32> {
     let mut mask = flow.tracked_prefix();
     if balance == MotionBalance::None {
