@@ -326,12 +326,7 @@ pub fn label_play_clip(
                 v.then_some(q)
             })
             .collect();
-        (!pts.is_empty()).then(|| {
-            let s = pts
-                .iter()
-                .fold([0.0, 0.0], |a, q| [a[0] + q[0], a[1] + q[1]]);
-            [s[0] / pts.len() as f32, s[1] / pts.len() as f32]
-        })
+        mean_point(&pts)
     };
     // Where the gripper set down: back from the window's start while it was still sliding.
     let set_down = || -> Option<[f32; 2]> {
@@ -354,41 +349,23 @@ pub fn label_play_clip(
         MotionClass::PickPlace => centroid_at(f0).zip(centroid_at(f1)),
         MotionClass::PushPull => set_down().zip(centroid_at(f1)),
     };
-    if let Some((s0, s1)) = held {
-        return Ok(Some(PlayLabel {
-            class,
-            params: [s0[0], s0[1], s1[0], s1[1], fit.turn],
-            moved,
-            manipulator,
-            window,
-            bbox,
-            turn: fit.turn,
-            shift: [fit.c1[0] - fit.c0[0], fit.c1[1] - fit.c0[1]],
-            speed_px,
-            manipulator_speed_px,
-            centre_distance_px,
-        }));
-    }
-    let start = match class {
-        MotionClass::Rotate => centre.unwrap_or(fit.c0),
-        _ => {
-            let covered: Vec<[f32; 2]> = idx
-                .iter()
-                .filter(|&&p| tracks.at(0, p).1 && !tracks.at(f0, p).1)
-                .map(|&p| tracks.at(0, p).0)
-                .collect();
-            if covered.is_empty() {
-                fit.c0
-            } else {
-                let k = covered.len() as f32;
-                let s = covered
-                    .iter()
-                    .fold([0.0, 0.0], |a, p| [a[0] + p[0], a[1] + p[1]]);
-                [s[0] / k, s[1] / k]
-            }
+    let [start, end] = match held {
+        Some((s0, s1)) => [s0, s1],
+        None => {
+            let start = match class {
+                MotionClass::Rotate => centre.unwrap_or(fit.c0),
+                _ => {
+                    let covered: Vec<[f32; 2]> = idx
+                        .iter()
+                        .filter(|&&p| tracks.at(0, p).1 && !tracks.at(f0, p).1)
+                        .map(|&p| tracks.at(0, p).0)
+                        .collect();
+                    mean_point(&covered).unwrap_or(fit.c0)
+                }
+            };
+            [start, fit.apply(start)]
         }
     };
-    let end = fit.apply(start);
     Ok(Some(PlayLabel {
         class,
         params: [start[0], start[1], end[0], end[1], fit.turn],
@@ -402,6 +379,16 @@ pub fn label_play_clip(
         manipulator_speed_px,
         centre_distance_px,
     }))
+}
+
+/// The mean of `pts` (`None` when there are none).
+fn mean_point(pts: &[[f32; 2]]) -> Option<[f32; 2]> {
+    (!pts.is_empty()).then(|| {
+        let s = pts
+            .iter()
+            .fold([0.0, 0.0], |a, q| [a[0] + q[0], a[1] + q[1]]);
+        [s[0] / pts.len() as f32, s[1] / pts.len() as f32]
+    })
 }
 
 /// A point at the start and at the end of a motion.
