@@ -1117,14 +1117,7 @@ fn eval_flow_run(
             encoder_path.display()
         );
     }
-    let instructions: Vec<String> = info.state["instructions"]
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .filter_map(|v| v.as_str().map(str::to_string))
-                .collect()
-        })
-        .unwrap_or_default();
+    let instructions = reset_policy::checkpoint::stored_instructions(&info.state);
     let conditioned = instructions.len() > 1;
     let sc = score_flow_dataset(
         &model,

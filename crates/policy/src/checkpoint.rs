@@ -51,3 +51,16 @@ where
     })?;
     Ok((model, config, info))
 }
+
+/// The instruction texts a run's state records (`state["instructions"]`, in id order; empty
+/// when it records none).
+pub fn stored_instructions(state: &serde_json::Value) -> Vec<String> {
+    state["instructions"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|v| v.as_str().map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default()
+}

@@ -140,14 +140,7 @@ impl ResetNetworks {
                     })?;
                 check_task(flow_dir, &finfo.state, task)?;
                 check_encoder(flow_dir, &finfo.state, &encoder)?;
-                let instructions: Vec<String> = finfo.state["instructions"]
-                    .as_array()
-                    .map(|a| {
-                        a.iter()
-                            .filter_map(|v| v.as_str().map(str::to_string))
-                            .collect()
-                    })
-                    .unwrap_or_default();
+                let instructions = crate::checkpoint::stored_instructions(&finfo.state);
                 let (reduction, _, rinfo) =
                     load_model(reduction_dir, "reduction policy", |c: &ReductionConfig| {
                         c.init(&mut Init::new(device, 0))
