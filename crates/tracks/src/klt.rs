@@ -854,6 +854,7 @@ impl KltTracker {
                         .get_or_insert_with(|| Rc::new(self.prev.clone()))
                         .clone();
                     sightings[i] = Some(Sighting {
+                        patch: Patch::at(&pyramid.levels[0], before[i]),
                         pyramid,
                         at: before[i],
                         frame: t - 1,
@@ -995,6 +996,8 @@ struct Sighting {
     pyramid: Rc<Pyramid>,
     at: [f32; 2],
     frame: usize,
+    /// Its 7×7 patch there, which a match must correlate with.
+    patch: Patch,
 }
 
 /// What one revival pass works on: the current frame's pyramid and the per-point state.
@@ -1041,7 +1044,6 @@ fn revive_lost_n<const N: usize>(cfg: &KltConfig, prm: &Params, job: Revival<'_>
             sightings[i] = None;
             continue;
         }
-        let then = Patch::at(&s.pyramid.levels[0], s.at);
         // Two places to look: where the point was carried, and where it was last seen (what
         // an occluder sweeps over stays put, while its neighbours' median motion is the
         // occluder's).
@@ -1058,7 +1060,7 @@ fn revive_lost_n<const N: usize>(cfg: &KltConfig, prm: &Params, job: Revival<'_>
             let (back, _) = track_point::<N>(prm, b, &s.pyramid, p1, s.at, wb).ok()?;
             let (ex, ey) = (back[0] - s.at[0], back[1] - s.at[1]);
             (ex * ex + ey * ey < prm.fb2
-                && Patch::at(&b.levels[0], p1).ncc(&then) >= cfg.recover_ncc)
+                && Patch::at(&b.levels[0], p1).ncc(&s.patch) >= cfg.recover_ncc)
                 .then_some(p1)
         });
         if let Some(p1) = found {
