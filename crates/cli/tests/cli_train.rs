@@ -157,6 +157,27 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     ] {
         assert_eq!(e[key], r[key], "{key}: {e} vs {r}");
     }
+    // A run of another task, or no run at all: one error naming the directory.
+    for (task, dir) in [
+        ("serve", flow_dir.clone()),
+        ("carrot_bowl", root.join("nope")),
+    ] {
+        let o = run(&[
+            "train",
+            "flow-eval",
+            "--task",
+            task,
+            "--run",
+            s(&dir),
+            "--data",
+            s(&data),
+            "--encoder",
+            s(&enc),
+        ]);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(s(&dir)), "{err}");
+    }
     assert!(
         score_dir.join("loss.png").exists(),
         "a loss curve was drawn"
