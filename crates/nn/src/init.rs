@@ -10,6 +10,10 @@
 
 use burn::module::{Param, ParamId};
 use burn::nn::conv::{Conv1d, Conv1dConfig, Conv2d, Conv2dConfig};
+/// The ε of every LayerNorm [`Init::layer_norm`] builds (burn's default); the fused LayerNorm
+/// ([`crate::fused::layer_norm`]) uses it, since burn keeps a module's ε private.
+pub const LAYER_NORM_EPS: f64 = 1e-5;
+
 use burn::nn::{GroupNorm, GroupNormConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, TensorData};
 
@@ -84,9 +88,11 @@ impl Init {
         l
     }
 
-    /// burn's [`LayerNorm`] over `d` features (scale 1, shift 0, ε = 1e-5).
+    /// burn's [`LayerNorm`] over `d` features (scale 1, shift 0, ε = [`LAYER_NORM_EPS`]).
     pub fn layer_norm(&mut self, d: usize) -> LayerNorm {
-        let mut n = LayerNormConfig::new(d).init(&self.device);
+        let mut n = LayerNormConfig::new(d)
+            .with_epsilon(LAYER_NORM_EPS)
+            .init(&self.device);
         n.gamma = self.constant([d], 1.0);
         n.beta = Some(self.constant([d], 0.0));
         n

@@ -5,6 +5,8 @@
 //! - [`device`]: `cpu` / `cuda:N` chosen at run time.
 //! - [`blocks`]: attention, transformer, spatio-temporal, position encodings, FiLM, 1-D
 //!   conditional residual block, keypoint CNN.
+//! - [`fused`]: LayerNorm, bias + GELU and packed-QKV attention as single autodiff nodes with
+//!   hand-written backward passes (Flex CPU backend; composed ops elsewhere).
 //! - [`rng`], [`init`]: seeded generator and deterministic parameter construction.
 //! - [`bench`]: our transformer vs burn's stock encoder, training-step timing.
 //! - [`demo`]: `fit-demo`, a tiny model trained with all of the above (crash/resume fixture).
@@ -14,6 +16,7 @@ pub mod bench;
 pub mod blocks;
 pub mod demo;
 pub mod device;
+pub mod fused;
 pub mod init;
 pub mod rng;
 pub mod train;

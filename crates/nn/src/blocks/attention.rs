@@ -4,8 +4,10 @@
 //! One `Linear(d, 3d)` parameter holds the query, key and value projections (`(q | k | v)`
 //! along the output features, heads contiguous inside each); the forward pass applies its three
 //! column blocks as three products, so gradients of the split land on the small weight rather
-//! than on the activations. Attention itself is burn's `attention` module op (a fused kernel on the Flex backend
-//! for inference; under autodiff burn decomposes it into differentiable ops).
+//! than on the activations. On the Flex CPU backend the whole attention (after the packed
+//! projection) is one fused op with a hand-written backward ([`crate::fused::qkv_attention`]);
+//! elsewhere it is burn's `attention` module op for inference and an explicit differentiable
+//! graph ([`explicit_attention`]) for training.
 
 use burn::config::Config;
 use burn::module::Module;
@@ -87,6 +89,14 @@ impl MultiHeadAttention {
     ///
     /// Shapes: `x [B, L, D]` → `[B, L, D]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        if crate::fused::fusable(&x) {
+            // One packed projection, one fused attention node (its backward writes the packed
+            // gradient directly, so nothing is sliced).
+            let qkv = self.qkv.forward(x);
+            let theta = self.rope.then_some(self.rope_theta);
+            let ctx = crate::fused::qkv_attention(qkv, self.n_heads, self.causal, theta);
+            return self.out.forward(ctx);
+        }
         let [b, l, d] = x.dims();
         let h = self.n_heads;
         let hd = d / h;

@@ -8,10 +8,10 @@
 //!    over the time index;
 //! 3. a 4× GELU MLP per token.
 
+use crate::fused::{layer_norm, linear_gelu};
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{LayerNorm, Linear};
-use burn::tensor::activation::gelu;
 use burn::tensor::Tensor;
 
 use super::attention::{AttentionConfig, MultiHeadAttention};
@@ -73,17 +73,17 @@ impl SpatioTemporalBlock {
         let [b, t, s, d] = x.dims();
         // Spatial: [B·T, S, D].
         let xs = x.reshape([b * t, s, d]);
-        let xs = xs.clone() + self.spatial.forward(self.ln_s.forward(xs));
+        let xs = xs.clone() + self.spatial.forward(layer_norm(xs, &self.ln_s));
         // Temporal: [B, T, S, D] → [B, S, T, D] → [B·S, T, D].
         let xt = xs
             .reshape([b, t, s, d])
             .swap_dims(1, 2)
             .reshape([b * s, t, d]);
-        let xt = xt.clone() + self.temporal.forward(self.ln_t.forward(xt));
+        let xt = xt.clone() + self.temporal.forward(layer_norm(xt, &self.ln_t));
         let x = xt.reshape([b, s, t, d]).swap_dims(1, 2);
         let h = self
             .mlp2
-            .forward(gelu(self.mlp1.forward(self.ln_m.forward(x.clone()))));
+            .forward(linear_gelu(layer_norm(x.clone(), &self.ln_m), &self.mlp1));
         x + h
     }
 }

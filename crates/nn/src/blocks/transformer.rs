@@ -6,15 +6,16 @@
 //! x ← x + W₂ · GELU(W₁ · LN₂(x))
 //! ```
 //!
-//! No dropout (the ReSET networks train without it); GELU is the exact (erf) form.
+//! No dropout (the ReSET networks train without it); GELU is the exact (erf) form. The norms,
+//! the attention and the GELU run as fused ops on the Flex CPU backend ([`crate::fused`]).
 
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{LayerNorm, Linear};
-use burn::tensor::activation::gelu;
 use burn::tensor::Tensor;
 
 use super::attention::{AttentionConfig, MultiHeadAttention};
+use crate::fused::{layer_norm, linear_gelu};
 use crate::Init;
 
 /// Configuration of [`TransformerLayer`] / [`TransformerStack`].
@@ -82,10 +83,10 @@ pub struct TransformerLayer {
 impl TransformerLayer {
     /// Shapes: `x [B, L, D]` → `[B, L, D]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let x = x.clone() + self.attn.forward(self.ln1.forward(x));
+        let x = x.clone() + self.attn.forward(layer_norm(x, &self.ln1));
         let h = self
             .ff2
-            .forward(gelu(self.ff1.forward(self.ln2.forward(x.clone()))));
+            .forward(linear_gelu(layer_norm(x.clone(), &self.ln2), &self.ff1));
         x + h
     }
 }
@@ -105,7 +106,7 @@ impl TransformerStack {
         for layer in &self.layers {
             x = layer.forward(x);
         }
-        self.ln_out.forward(x)
+        layer_norm(x, &self.ln_out)
     }
 }
 

@@ -1,0 +1,281 @@
+//! The fused ops as a burn backend extension ([`FusedOps`]): implemented for the Flex CPU
+//! backend (forward only, for inference) and for `Autodiff<Flex>` (forward that keeps what the
+//! backward needs, and a hand-written backward node per op).
+//!
+//! Each autodiff op registers one graph node with all its inputs as parents, so a LayerNorm is
+//! one node instead of burn's dozen (mean, subtract, square, …, each with its own saved tensors
+//! and gradient pass), and attention one node instead of the reshape/matmul/softmax chain.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::Autodiff;
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
+use burn::tensor::{Shape, TensorData};
+
+use super::kernels::{self, AttentionShape};
+
+/// Fused kernels for the blocks' hot paths. Call them through [`super::layer_norm`],
+/// [`super::linear_gelu`] and [`super::qkv_attention`], which check that the tensor lives on a
+/// backend that has them and fall back to composed burn ops otherwise.
+#[backend_extension(Flex, Autodiff)]
+pub trait FusedOps: Backend {
+    /// LayerNorm over the last axis. Shapes: `x [.., d]`, `gamma, beta [d]` → `[.., d]`.
+    fn fused_layer_norm(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        eps: f64,
+    ) -> FloatTensor<Self>;
+
+    /// `GELU(h + bias)`. Shapes: `h [.., f]`, `bias [f]` → `[.., f]`.
+    fn fused_bias_gelu(h: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self>;
+
+    /// Multi-head softmax self-attention from the packed projection `(q | k | v)`, RoPE with
+    /// base `rope_theta` when it is positive. Shapes: `qkv [B, L, 3D]` → `[B, L, D]`.
+    fn fused_qkv_attention(
+        qkv: FloatTensor<Self>,
+        heads: usize,
+        causal: bool,
+        rope_theta: f64,
+    ) -> FloatTensor<Self>;
+}
+
+/// The tensor's elements in row-major order (copied only when it is a strided view).
+fn contiguous(t: FlexTensor) -> FlexTensor {
+    if t.as_slice::<f32>().is_some() {
+        t
+    } else {
+        t.to_contiguous()
+    }
+}
+
+fn values(t: &FlexTensor) -> &[f32] {
+    t.as_slice::<f32>()
+        .expect("fused ops take contiguous f32 tensors (checked by the callers)")
+}
+
+fn tensor(v: Vec<f32>, shape: Shape) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(v, shape))
+}
+
+fn last_dim(shape: &Shape) -> usize {
+    shape[shape.num_dims() - 1]
+}
+
+fn attention_shape(qkv: &Shape, heads: usize, causal: bool, rope_theta: f64) -> AttentionShape {
+    assert_eq!(qkv.num_dims(), 3, "fused attention takes qkv [B, L, 3D]");
+    let d = qkv[2] / 3;
+    assert!(
+        qkv[2] == 3 * d && heads > 0 && d % heads == 0,
+        "fused attention: {} features is not 3·D with D divisible by {heads} heads",
+        qkv[2]
+    );
+    AttentionShape {
+        batch: qkv[0],
+        len: qkv[1],
+        d_model: d,
+        heads,
+        causal,
+        rope_theta: (rope_theta > 0.0).then_some(rope_theta),
+    }
+}
+
+fn attention_out_shape(s: &AttentionShape) -> Shape {
+    Shape::new([s.batch, s.len, s.d_model])
+}
+
+impl FusedOps for Flex {
+    fn fused_layer_norm(
+        x: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        eps: f64,
+    ) -> FlexTensor {
+        let shape = x.shape();
+        let (x, gamma, beta) = (contiguous(x), contiguous(gamma), contiguous(beta));
+        let (y, _) = kernels::layer_norm_forward(
+            values(&x),
+            last_dim(&shape),
+            values(&gamma),
+            values(&beta),
+            eps as f32,
+        );
+        tensor(y, shape)
+    }
+
+    fn fused_bias_gelu(h: FlexTensor, bias: FlexTensor) -> FlexTensor {
+        let shape = h.shape();
+        let (h, bias) = (contiguous(h), contiguous(bias));
+        tensor(kernels::bias_gelu_forward(values(&h), values(&bias)), shape)
+    }
+
+    fn fused_qkv_attention(
+        qkv: FlexTensor,
+        heads: usize,
+        causal: bool,
+        rope_theta: f64,
+    ) -> FlexTensor {
+        let s = attention_shape(&qkv.shape(), heads, causal, rope_theta);
+        let qkv = contiguous(qkv);
+        let (out, _) = kernels::attention_forward(values(&qkv), s, false);
+        tensor(out, attention_out_shape(&s))
+    }
+}
+
+/// Backward node of the LayerNorm: state `(x, γ, per-row (μ, 1/σ), shape)`.
+#[derive(Debug)]
+struct LayerNormBackward;
+
+impl Backward<Flex, 3> for LayerNormBackward {
+    type State = (FlexTensor, FlexTensor, FlexTensor, Shape);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let (x, gamma, stats, shape) = ops.state;
+        let dy = contiguous(grads.consume::<Flex>(&ops.node));
+        let d = last_dim(&shape);
+        let (dx, dgamma, dbeta) = kernels::layer_norm_backward(
+            values(&x),
+            d,
+            values(&gamma),
+            values(&stats),
+            values(&dy),
+        );
+        let [node_x, node_gamma, node_beta] = ops.parents;
+        if let Some(node) = node_x {
+            grads.register::<Flex>(node.id, tensor(dx, shape));
+        }
+        if let Some(node) = node_gamma {
+            grads.register::<Flex>(node.id, tensor(dgamma, Shape::new([d])));
+        }
+        if let Some(node) = node_beta {
+            grads.register::<Flex>(node.id, tensor(dbeta, Shape::new([d])));
+        }
+    }
+}
+
+/// Backward node of `GELU(h + bias)`: state `(h, bias, shape)`; the pre-activation is
+/// recomputed rather than stored.
+#[derive(Debug)]
+struct BiasGeluBackward;
+
+impl Backward<Flex, 2> for BiasGeluBackward {
+    type State = (FlexTensor, FlexTensor, Shape);
+
+    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let (h, bias, shape) = ops.state;
+        let dy = contiguous(grads.consume::<Flex>(&ops.node));
+        let f = last_dim(&shape);
+        let (dh, db) = kernels::bias_gelu_backward(values(&h), values(&bias), values(&dy));
+        let [node_h, node_bias] = ops.parents;
+        if let Some(node) = node_h {
+            grads.register::<Flex>(node.id, tensor(dh, shape));
+        }
+        if let Some(node) = node_bias {
+            grads.register::<Flex>(node.id, tensor(db, Shape::new([f])));
+        }
+    }
+}
+
+/// Backward node of the packed attention: state `(qkv, softmax probabilities, shape)`.
+#[derive(Debug)]
+struct QkvAttentionBackward;
+
+impl Backward<Flex, 1> for QkvAttentionBackward {
+    type State = (FlexTensor, FlexTensor, AttentionShape);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let (qkv, probs, s) = ops.state;
+        let dout = contiguous(grads.consume::<Flex>(&ops.node));
+        let [node_qkv] = ops.parents;
+        if let Some(node) = node_qkv {
+            let dqkv = kernels::attention_backward(values(&qkv), values(&probs), values(&dout), s);
+            grads.register::<Flex>(
+                node.id,
+                tensor(dqkv, Shape::new([s.batch, s.len, 3 * s.d_model])),
+            );
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
+    fn fused_layer_norm(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        eps: f64,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), gamma.node(), beta.node()];
+        let shape = x.shape();
+        let x = contiguous(x.into_primitive());
+        let gamma = contiguous(gamma.into_primitive());
+        let beta = contiguous(beta.into_primitive());
+        let (y, stats) = kernels::layer_norm_forward(
+            values(&x),
+            last_dim(&shape),
+            values(&gamma),
+            values(&beta),
+            eps as f32,
+        );
+        let rows = stats.len() / 2;
+        let y = tensor(y, shape.clone());
+        match LayerNormBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                prep.finish((x, gamma, tensor(stats, Shape::new([rows, 2])), shape), y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
+    fn fused_bias_gelu(h: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self> {
+        let nodes = [h.node(), bias.node()];
+        let shape = h.shape();
+        let h = contiguous(h.into_primitive());
+        let bias = contiguous(bias.into_primitive());
+        let y = tensor(
+            kernels::bias_gelu_forward(values(&h), values(&bias)),
+            shape.clone(),
+        );
+        match BiasGeluBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish((h, bias, shape), y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
+    fn fused_qkv_attention(
+        qkv: FloatTensor<Self>,
+        heads: usize,
+        causal: bool,
+        rope_theta: f64,
+    ) -> FloatTensor<Self> {
+        let nodes = [qkv.node()];
+        let s = attention_shape(&qkv.shape(), heads, causal, rope_theta);
+        let qkv = contiguous(qkv.into_primitive());
+        match QkvAttentionBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let (out, probs) = kernels::attention_forward(values(&qkv), s, true);
+                let probs = tensor(probs, Shape::new([s.probs_len()]));
+                prep.finish((qkv, probs, s), tensor(out, attention_out_shape(&s)))
+            }
+            OpsKind::UnTracked(prep) => {
+                let (out, _) = kernels::attention_forward(values(&qkv), s, false);
+                prep.finish(tensor(out, attention_out_shape(&s)))
+            }
+        }
+    }
+}

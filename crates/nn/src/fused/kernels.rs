@@ -1,0 +1,832 @@
+//! The plain-slice kernels behind [`super`]'s fused ops: LayerNorm, bias + GELU and packed-QKV
+//! softmax attention, each with its hand-written backward pass.
+//!
+//! Everything works on contiguous row-major `f32` slices and knows nothing of burn, so each
+//! kernel is tested here against a naive `f64` computation. Work is split over rayon in chunks
+//! of a fixed number of rows, and every reduction across rows (the parameter gradients) sums
+//! one partial per chunk in chunk order: the result does not depend on the thread count or on
+//! work stealing, which keeps training bit-reproducible.
+//!
+//! The loops are written branch-free over contiguous rows so the compiler vectorises them; the
+//! exponential is a polynomial ([`exp`]) rather than libm's scalar call for the same reason.
+//! The attention's matrix products go to the `gemm` crate (the kernels burn-flex itself uses,
+//! dispatched at run time to AVX2/AVX-512) on strided views, so the packed `[B, L, 3D]`
+//! projection is read in place, never split or transposed.
+
+use rayon::prelude::*;
+
+/// Rows per parallel work item. Fixed (not derived from the thread count) so that the order of
+/// every floating-point reduction is too.
+const ROWS_PER_TASK: usize = 32;
+
+/// A raw pointer that may cross threads. Used where parallel tasks write disjoint, strided parts
+/// of one buffer (heads of an attention output), which slices cannot express.
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+// SAFETY: every user writes a set of elements no other task touches (documented at each use).
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
+
+impl SendPtr {
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+/// `e^x` in `f32`, branch-free so loops over it vectorise: `x = k·ln 2 + r` with `|r| ≤ ln2/2`
+/// and a degree-6 Taylor polynomial for `e^r` (relative error < 2·10⁻⁷); inputs are clamped to
+/// `[-87, 88]` (below: ≈ 0, the smallest normal range; `-inf` gives ≈ 1.6·10⁻³⁸, not 0, which
+/// is harmless in a softmax whose other terms are ≥ 1).
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    // Adding 1.5·2²³ rounds to the nearest integer in the mantissa (no `round` call, which
+    // would not vectorise without SSE4.1).
+    const MAGIC: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let t = x * LOG2E + MAGIC;
+    let k = t - MAGIC;
+    let r = x - k * LN2_HI - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let ki = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+    p * f32::from_bits(((ki + 127) << 23) as u32)
+}
+
+/// `erf(z)` and `e^{-z²}` together (the GELU needs both): Abramowitz & Stegun 7.1.26
+/// (absolute error ≤ 1.5·10⁻⁷), odd extension for `z < 0`.
+#[inline(always)]
+fn erf_and_gauss(z: f32) -> (f32, f32) {
+    const P: f32 = 0.327_591_1;
+    const A: [f32; 5] = [
+        0.254_829_6,
+        -0.284_496_74,
+        1.421_413_7,
+        -1.453_152_1,
+        1.061_405_4,
+    ];
+    let a = z.abs();
+    let t = 1.0 / (1.0 + P * a);
+    let poly = t * (A[0] + t * (A[1] + t * (A[2] + t * (A[3] + t * A[4]))));
+    let g = exp(-a * a);
+    let e = 1.0 - poly * g;
+    (e.copysign(z), g)
+}
+
+/// GELU (exact, erf form) of `u` and its derivative `Φ(u) + u·φ(u)`.
+#[inline(always)]
+pub fn gelu_and_slope(u: f32) -> (f32, f32) {
+    const SQRT_HALF: f32 = std::f32::consts::FRAC_1_SQRT_2;
+    // 1/√(2π)
+    const INV_SQRT_TAU: f32 = 0.398_942_3;
+    let (e, g) = erf_and_gauss(u * SQRT_HALF);
+    let cdf = 0.5 * (1.0 + e);
+    (u * cdf, cdf + u * INV_SQRT_TAU * g)
+}
+
+/// Sum the per-chunk partials (each `width` long) in chunk order.
+fn sum_partials(partials: Vec<Vec<f32>>, width: usize) -> Vec<f32> {
+    let mut total = vec![0.0f32; width];
+    for p in partials {
+        for (t, v) in total.iter_mut().zip(p) {
+            *t += v;
+        }
+    }
+    total
+}
+
+/// LayerNorm forward over rows of width `d`: `y = (x − μ)/√(σ² + ε)·γ + β` (biased variance,
+/// like burn and PyTorch). Also returns each row's `(μ, 1/√(σ² + ε))` for the backward pass.
+///
+/// Shapes: `x [n, d]`, `gamma [d]`, `beta [d]` → `(y [n, d], stats [n, 2])`.
+pub fn layer_norm_forward(
+    x: &[f32],
+    d: usize,
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let n = x.len() / d;
+    let mut y = vec![0.0f32; n * d];
+    let mut stats = vec![0.0f32; n * 2];
+    y.par_chunks_mut(ROWS_PER_TASK * d)
+        .zip(stats.par_chunks_mut(ROWS_PER_TASK * 2))
+        .zip(x.par_chunks(ROWS_PER_TASK * d))
+        .for_each(|((y, st), x)| {
+            for ((yr, s), xr) in y.chunks_mut(d).zip(st.chunks_mut(2)).zip(x.chunks(d)) {
+                let mean = xr.iter().sum::<f32>() / d as f32;
+                let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+                let rstd = 1.0 / (var + eps).sqrt();
+                for (((o, &v), &g), &b) in yr.iter_mut().zip(xr).zip(gamma).zip(beta) {
+                    *o = (v - mean) * rstd * g + b;
+                }
+                s[0] = mean;
+                s[1] = rstd;
+            }
+        });
+    (y, stats)
+}
+
+/// LayerNorm backward. With `x̂ = (x − μ)·r` and `g = dy·γ`:
+/// `dx = r·(g − mean(g) − x̂·mean(g·x̂))`, `dγ = Σ_rows dy·x̂`, `dβ = Σ_rows dy`.
+///
+/// Shapes: `x, dy [n, d]`, `gamma [d]`, `stats [n, 2]` → `(dx [n, d], dγ [d], dβ [d])`.
+pub fn layer_norm_backward(
+    x: &[f32],
+    d: usize,
+    gamma: &[f32],
+    stats: &[f32],
+    dy: &[f32],
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let n = x.len() / d;
+    let mut dx = vec![0.0f32; n * d];
+    let partials: Vec<Vec<f32>> = dx
+        .par_chunks_mut(ROWS_PER_TASK * d)
+        .zip(x.par_chunks(ROWS_PER_TASK * d))
+        .zip(dy.par_chunks(ROWS_PER_TASK * d))
+        .zip(stats.par_chunks(ROWS_PER_TASK * 2))
+        .map(|(((dx, x), dy), st)| {
+            // [dγ | dβ] of this chunk.
+            let mut part = vec![0.0f32; 2 * d];
+            let mut xhat = vec![0.0f32; d];
+            for (((dxr, xr), dyr), s) in dx
+                .chunks_mut(d)
+                .zip(x.chunks(d))
+                .zip(dy.chunks(d))
+                .zip(st.chunks(2))
+            {
+                let (mean, rstd) = (s[0], s[1]);
+                let mut sum_g = 0.0f32;
+                let mut sum_gx = 0.0f32;
+                for ((h, &v), (&g, &o)) in xhat.iter_mut().zip(xr).zip(gamma.iter().zip(dyr)) {
+                    *h = (v - mean) * rstd;
+                    sum_g += o * g;
+                    sum_gx += o * g * *h;
+                }
+                let (mg, mgx) = (sum_g / d as f32, sum_gx / d as f32);
+                for (((o, &h), &g), &t) in dxr.iter_mut().zip(&xhat).zip(gamma).zip(dyr) {
+                    *o = rstd * (t * g - mg - h * mgx);
+                }
+                let (pg, pb) = part.split_at_mut(d);
+                for (((a, b), &h), &t) in pg.iter_mut().zip(pb.iter_mut()).zip(&xhat).zip(dyr) {
+                    *a += t * h;
+                    *b += t;
+                }
+            }
+            part
+        })
+        .collect();
+    let total = sum_partials(partials, 2 * d);
+    let (dgamma, dbeta) = total.split_at(d);
+    (dx, dgamma.to_vec(), dbeta.to_vec())
+}
+
+/// `GELU(h + b)` over rows of width `f`.
+///
+/// Shapes: `h [n, f]`, `bias [f]` → `[n, f]`.
+pub fn bias_gelu_forward(h: &[f32], bias: &[f32]) -> Vec<f32> {
+    let f = bias.len();
+    let mut y = vec![0.0f32; h.len()];
+    y.par_chunks_mut(ROWS_PER_TASK * f)
+        .zip(h.par_chunks(ROWS_PER_TASK * f))
+        .for_each(|(y, h)| {
+            for (yr, hr) in y.chunks_mut(f).zip(h.chunks(f)) {
+                for ((o, &v), &b) in yr.iter_mut().zip(hr).zip(bias) {
+                    *o = gelu_and_slope(v + b).0;
+                }
+            }
+        });
+    y
+}
+
+/// Backward of [`bias_gelu_forward`]: `du = dy·GELU'(h + b)`; returns `(dh = du, db = Σ_rows du)`.
+///
+/// Shapes: `h, dy [n, f]`, `bias [f]` → `(dh [n, f], db [f])`.
+pub fn bias_gelu_backward(h: &[f32], bias: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let f = bias.len();
+    let mut dh = vec![0.0f32; h.len()];
+    let partials: Vec<Vec<f32>> = dh
+        .par_chunks_mut(ROWS_PER_TASK * f)
+        .zip(h.par_chunks(ROWS_PER_TASK * f))
+        .zip(dy.par_chunks(ROWS_PER_TASK * f))
+        .map(|((dh, h), dy)| {
+            let mut db = vec![0.0f32; f];
+            for ((dr, hr), yr) in dh.chunks_mut(f).zip(h.chunks(f)).zip(dy.chunks(f)) {
+                for ((((o, &v), &b), &t), s) in
+                    dr.iter_mut().zip(hr).zip(bias).zip(yr).zip(db.iter_mut())
+                {
+                    let g = t * gelu_and_slope(v + b).1;
+                    *o = g;
+                    *s += g;
+                }
+            }
+            db
+        })
+        .collect();
+    (dh, sum_partials(partials, f))
+}
+
+/// Shape of one packed-QKV attention call.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttentionShape {
+    /// Batch.
+    pub batch: usize,
+    /// Sequence length (queries = keys).
+    pub len: usize,
+    /// Model width `D` (the packed input has `3D` features: `q | k | v`, heads contiguous).
+    pub d_model: usize,
+    /// Heads (`D` divisible by it).
+    pub heads: usize,
+    /// Mask keys after the query.
+    pub causal: bool,
+    /// RoPE base θ on queries and keys (rotate-half, positions along the sequence), if any.
+    pub rope_theta: Option<f64>,
+}
+
+impl AttentionShape {
+    fn head_dim(&self) -> usize {
+        self.d_model / self.heads
+    }
+
+    /// Elements of the saved softmax probabilities `[B, H, L, L]`.
+    pub fn probs_len(&self) -> usize {
+        self.batch * self.heads * self.len * self.len
+    }
+}
+
+/// `cos`/`sin` tables `[L, hd/2]` of RoPE (angle `p·θ^(−2i/hd)`, computed in `f64`).
+fn rope_tables(len: usize, hd: usize, theta: f64) -> (Vec<f32>, Vec<f32>) {
+    let half = hd / 2;
+    let mut c = Vec::with_capacity(len * half);
+    let mut s = Vec::with_capacity(len * half);
+    for p in 0..len {
+        for i in 0..half {
+            let (si, co) = (p as f64 * theta.powf(-(2.0 * i as f64) / hd as f64)).sin_cos();
+            c.push(co as f32);
+            s.push(si as f32);
+        }
+    }
+    (c, s)
+}
+
+/// Rotate the `L` head vectors at `src` (row stride `stride`) into the contiguous `dst [L, hd]`;
+/// `sign` −1 applies the inverse rotation (for gradients).
+fn rotate(
+    src: &[f32],
+    stride: usize,
+    dst: &mut [f32],
+    hd: usize,
+    tables: &(Vec<f32>, Vec<f32>),
+    sign: f32,
+) {
+    let half = hd / 2;
+    for (p, out) in dst.chunks_mut(hd).enumerate() {
+        let row = &src[p * stride..p * stride + hd];
+        let (c, s) = (&tables.0[p * half..][..half], &tables.1[p * half..][..half]);
+        let (o1, o2) = out.split_at_mut(half);
+        for i in 0..half {
+            let (a, b) = (row[i], row[half + i]);
+            let sn = sign * s[i];
+            o1[i] = a * c[i] - b * sn;
+            o2[i] = b * c[i] + a * sn;
+        }
+    }
+}
+
+/// One strided matrix product `dst[m×n] = scale · lhs[m×k] · rhs[k×n]` (or `+=` when
+/// `accumulate`), each operand given by its row and column strides.
+///
+/// # Safety
+/// Every pointer must be valid for the extents its strides imply, and `dst` must not alias
+/// the operands.
+#[allow(clippy::too_many_arguments)]
+unsafe fn matmul(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    (dst_rs, dst_cs): (usize, usize),
+    accumulate: bool,
+    lhs: *const f32,
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: *const f32,
+    (rhs_rs, rhs_cs): (usize, usize),
+    scale: f32,
+) {
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst,
+        dst_cs as isize,
+        dst_rs as isize,
+        accumulate,
+        lhs,
+        lhs_cs as isize,
+        lhs_rs as isize,
+        rhs,
+        rhs_cs as isize,
+        rhs_rs as isize,
+        1.0,
+        scale,
+        false,
+        false,
+        false,
+        gemm::Parallelism::None,
+    );
+}
+
+/// Row-wise softmax of the `[L, L]` scores in place, keys after the query masked when causal.
+fn softmax_rows(s: &mut [f32], len: usize, causal: bool) {
+    for (i, row) in s.chunks_mut(len).enumerate() {
+        let valid = if causal { i + 1 } else { len };
+        let max = row[..valid]
+            .iter()
+            .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+        let mut sum = 0.0f32;
+        for v in &mut row[..valid] {
+            *v = exp(*v - max);
+            sum += *v;
+        }
+        let inv = 1.0 / sum;
+        for v in &mut row[..valid] {
+            *v *= inv;
+        }
+        for v in &mut row[valid..] {
+            *v = 0.0;
+        }
+    }
+}
+
+/// Multi-head softmax attention from the packed projection: for each batch and head,
+/// `O = softmax(Q Kᵀ/√hd [+ causal mask]) V`, written to the head's columns of the output.
+/// When `probs` is given, the softmax probabilities are kept there for the backward pass.
+///
+/// Shapes: `qkv [B, L, 3D]` → `(out [B, L, D], probs [B, H, L, L])`.
+pub fn attention_forward(
+    qkv: &[f32],
+    shape: AttentionShape,
+    keep_probs: bool,
+) -> (Vec<f32>, Vec<f32>) {
+    let AttentionShape {
+        batch,
+        len,
+        d_model: d,
+        heads,
+        causal,
+        rope_theta,
+    } = shape;
+    let hd = shape.head_dim();
+    let scale = (hd as f32).powf(-0.5);
+    let tables = rope_theta.map(|t| rope_tables(len, hd, t));
+    let mut out = vec![0.0f32; batch * len * d];
+    let mut probs = vec![0.0f32; if keep_probs { shape.probs_len() } else { 0 }];
+    let out_ptr = SendPtr(out.as_mut_ptr());
+    let probs_ptr = SendPtr(probs.as_mut_ptr());
+    (0..batch * heads).into_par_iter().for_each(|bh| {
+        let (b, h) = (bh / heads, bh % heads);
+        let base = &qkv[b * len * 3 * d..(b + 1) * len * 3 * d];
+        let (q_off, k_off, v_off) = (h * hd, d + h * hd, 2 * d + h * hd);
+        // Rotated copies of this head's queries and keys, or the packed rows in place.
+        let mut rot = Vec::new();
+        let (q, k, qk_rs): (*const f32, *const f32, usize) = match &tables {
+            Some(t) => {
+                rot = vec![0.0f32; 2 * len * hd];
+                let (rq, rk) = rot.split_at_mut(len * hd);
+                rotate(&base[q_off..], 3 * d, rq, hd, t, 1.0);
+                rotate(&base[k_off..], 3 * d, rk, hd, t, 1.0);
+                (rq.as_ptr(), rk.as_ptr(), hd)
+            }
+            None => (base[q_off..].as_ptr(), base[k_off..].as_ptr(), 3 * d),
+        };
+        let mut scratch = if keep_probs {
+            Vec::new()
+        } else {
+            vec![0.0f32; len * len]
+        };
+        let s: &mut [f32] = if keep_probs {
+            // SAFETY: task `bh` alone owns probs[bh·L² .. (bh+1)·L²].
+            unsafe {
+                std::slice::from_raw_parts_mut(probs_ptr.get().add(bh * len * len), len * len)
+            }
+        } else {
+            &mut scratch
+        };
+        // SAFETY: q, k are [L, hd] views with row stride qk_rs inside `base`/`rot`; s is L×L;
+        // the output block (rows of batch b, columns h·hd..) is written by this task only.
+        unsafe {
+            matmul(
+                (len, len, hd),
+                s.as_mut_ptr(),
+                (len, 1),
+                false,
+                q,
+                (qk_rs, 1),
+                k,
+                (1, qk_rs),
+                scale,
+            );
+            softmax_rows(s, len, causal);
+            matmul(
+                (len, hd, len),
+                out_ptr.get().add(b * len * d + h * hd),
+                (d, 1),
+                false,
+                s.as_ptr(),
+                (len, 1),
+                base[v_off..].as_ptr(),
+                (3 * d, 1),
+                1.0,
+            );
+        }
+        drop(rot);
+    });
+    (out, probs)
+}
+
+/// Backward of [`attention_forward`], from the saved probabilities `P`:
+/// `dV = Pᵀ dO`, `dP = dO Vᵀ`, `dS = P ⊙ (dP − rowsum(dP ⊙ P))/√hd`, `dQ = dS K`, `dK = dSᵀ Q`
+/// (through the inverse rotation when RoPE is on).
+///
+/// Shapes: `qkv [B, L, 3D]`, `probs [B, H, L, L]`, `dout [B, L, D]` → `dqkv [B, L, 3D]`.
+pub fn attention_backward(
+    qkv: &[f32],
+    probs: &[f32],
+    dout: &[f32],
+    shape: AttentionShape,
+) -> Vec<f32> {
+    let AttentionShape {
+        batch,
+        len,
+        d_model: d,
+        heads,
+        rope_theta,
+        ..
+    } = shape;
+    let hd = shape.head_dim();
+    let scale = (hd as f32).powf(-0.5);
+    let tables = rope_theta.map(|t| rope_tables(len, hd, t));
+    let mut dqkv = vec![0.0f32; batch * len * 3 * d];
+    let dptr = SendPtr(dqkv.as_mut_ptr());
+    (0..batch * heads).into_par_iter().for_each(|bh| {
+        let (b, h) = (bh / heads, bh % heads);
+        let base = &qkv[b * len * 3 * d..(b + 1) * len * 3 * d];
+        let p = &probs[bh * len * len..(bh + 1) * len * len];
+        let dob = dout[b * len * d + h * hd..].as_ptr();
+        let (q_off, k_off, v_off) = (h * hd, d + h * hd, 2 * d + h * hd);
+        let mut rot = Vec::new();
+        let (q, k, qk_rs): (*const f32, *const f32, usize) = match &tables {
+            Some(t) => {
+                rot = vec![0.0f32; 2 * len * hd];
+                let (rq, rk) = rot.split_at_mut(len * hd);
+                rotate(&base[q_off..], 3 * d, rq, hd, t, 1.0);
+                rotate(&base[k_off..], 3 * d, rk, hd, t, 1.0);
+                (rq.as_ptr(), rk.as_ptr(), hd)
+            }
+            None => (base[q_off..].as_ptr(), base[k_off..].as_ptr(), 3 * d),
+        };
+        let mut ds = vec![0.0f32; len * len];
+        // SAFETY: this task writes only the q/k/v columns of head h in batch b's rows of dqkv;
+        // all operands are views of buffers of the documented shapes.
+        unsafe {
+            let dq_base = dptr.get().add(b * len * 3 * d);
+            // dV = Pᵀ dO
+            matmul(
+                (len, hd, len),
+                dq_base.add(v_off),
+                (3 * d, 1),
+                false,
+                p.as_ptr(),
+                (1, len),
+                dob,
+                (d, 1),
+                1.0,
+            );
+            // dP = dO Vᵀ
+            matmul(
+                (len, len, hd),
+                ds.as_mut_ptr(),
+                (len, 1),
+                false,
+                dob,
+                (d, 1),
+                base[v_off..].as_ptr(),
+                (1, 3 * d),
+                1.0,
+            );
+        }
+        for (dr, pr) in ds.chunks_mut(len).zip(p.chunks(len)) {
+            let dot: f32 = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
+            for (g, &pv) in dr.iter_mut().zip(pr) {
+                *g = pv * (*g - dot) * scale;
+            }
+        }
+        unsafe {
+            let dq_base = dptr.get().add(b * len * 3 * d);
+            match &tables {
+                None => {
+                    matmul(
+                        (len, hd, len),
+                        dq_base.add(q_off),
+                        (3 * d, 1),
+                        false,
+                        ds.as_ptr(),
+                        (len, 1),
+                        k,
+                        (qk_rs, 1),
+                        1.0,
+                    );
+                    matmul(
+                        (len, hd, len),
+                        dq_base.add(k_off),
+                        (3 * d, 1),
+                        false,
+                        ds.as_ptr(),
+                        (1, len),
+                        q,
+                        (qk_rs, 1),
+                        1.0,
+                    );
+                }
+                Some(t) => {
+                    // Gradients w.r.t. the rotated q, k, then rotated back into dqkv.
+                    let mut g = vec![0.0f32; 2 * len * hd];
+                    let (gq, gk) = g.split_at_mut(len * hd);
+                    matmul(
+                        (len, hd, len),
+                        gq.as_mut_ptr(),
+                        (hd, 1),
+                        false,
+                        ds.as_ptr(),
+                        (len, 1),
+                        k,
+                        (qk_rs, 1),
+                        1.0,
+                    );
+                    matmul(
+                        (len, hd, len),
+                        gk.as_mut_ptr(),
+                        (hd, 1),
+                        false,
+                        ds.as_ptr(),
+                        (1, len),
+                        q,
+                        (qk_rs, 1),
+                        1.0,
+                    );
+                    let mut back = vec![0.0f32; len * hd];
+                    for (grad, off) in [(&*gq, q_off), (&*gk, k_off)] {
+                        rotate(grad, hd, &mut back, hd, t, -1.0);
+                        for (p, row) in back.chunks(hd).enumerate() {
+                            let dst = dq_base.add(p * 3 * d + off);
+                            for (i, &v) in row.iter().enumerate() {
+                                *dst.add(i) = v;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        drop(rot);
+    });
+    dqkv
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::blocks::naive;
+    use crate::NnRng;
+
+    fn randn(n: usize, seed: u64) -> Vec<f32> {
+        let mut r = NnRng::new(seed);
+        (0..n).map(|_| r.normal() as f32).collect()
+    }
+
+    fn f64s(v: &[f32]) -> Vec<f64> {
+        v.iter().map(|&a| a as f64).collect()
+    }
+
+    #[test]
+    fn exp_matches_std_to_float_precision() {
+        for i in -8700..=8800 {
+            let x = i as f32 * 0.01;
+            let (got, want) = (exp(x) as f64, (x as f64).exp());
+            assert!(
+                ((got - want) / want).abs() < 4e-7,
+                "exp({x}) = {got}, want {want}"
+            );
+        }
+        assert!(exp(f32::NEG_INFINITY) < 1e-37);
+    }
+
+    #[test]
+    fn gelu_and_slope_match_erf_form_and_finite_difference() {
+        for i in -800..=800 {
+            let u = i as f32 * 0.01;
+            let (g, s) = gelu_and_slope(u);
+            // erf's 1.5e-7 bound, scaled by u/2, plus f32 rounding.
+            let tol = 2e-7 * (1.0 + u.abs() as f64);
+            assert!((g as f64 - naive::gelu(u as f64)).abs() < tol, "gelu({u})");
+            let h = 1e-4;
+            let fd = (naive::gelu(u as f64 + h) - naive::gelu(u as f64 - h)) / (2.0 * h);
+            assert!((s as f64 - fd).abs() < 1e-6, "gelu'({u}) = {s}, fd {fd}");
+        }
+    }
+
+    /// Central differences of a scalar function of `x`, for checking backward passes.
+    fn numeric_grad(x: &[f64], f: impl Fn(&[f64]) -> f64) -> Vec<f64> {
+        let h = 1e-5;
+        (0..x.len())
+            .map(|i| {
+                let mut a = x.to_vec();
+                let mut b = x.to_vec();
+                a[i] += h;
+                b[i] -= h;
+                (f(&a) - f(&b)) / (2.0 * h)
+            })
+            .collect()
+    }
+
+    fn dot(a: &[f64], b: &[f64]) -> f64 {
+        a.iter().zip(b).map(|(x, y)| x * y).sum()
+    }
+
+    #[test]
+    fn layer_norm_forward_and_backward_match_naive() {
+        // 70 rows: more than two work items, the last one partial.
+        let (n, d) = (70, 12);
+        let x = randn(n * d, 1);
+        let gamma = randn(d, 2);
+        let beta = randn(d, 3);
+        let dy = randn(n * d, 4);
+        let (y, stats) = layer_norm_forward(&x, d, &gamma, &beta, 1e-5);
+        let want = naive::layer_norm(&f64s(&x), d, &f64s(&gamma), &f64s(&beta), 1e-5);
+        naive::assert_close(&f64s(&y), &want, 1e-5, "layer norm");
+        let (dx, dg, db) = layer_norm_backward(&x, d, &gamma, &stats, &dy);
+        let loss_x = |xv: &[f64]| {
+            dot(
+                &naive::layer_norm(xv, d, &f64s(&gamma), &f64s(&beta), 1e-5),
+                &f64s(&dy),
+            )
+        };
+        naive::assert_close(&f64s(&dx), &numeric_grad(&f64s(&x), loss_x), 1e-4, "dx");
+        let loss_g = |g: &[f64]| {
+            dot(
+                &naive::layer_norm(&f64s(&x), d, g, &f64s(&beta), 1e-5),
+                &f64s(&dy),
+            )
+        };
+        naive::assert_close(
+            &f64s(&dg),
+            &numeric_grad(&f64s(&gamma), loss_g),
+            1e-3,
+            "dgamma",
+        );
+        let loss_b = |b: &[f64]| {
+            dot(
+                &naive::layer_norm(&f64s(&x), d, &f64s(&gamma), b, 1e-5),
+                &f64s(&dy),
+            )
+        };
+        naive::assert_close(
+            &f64s(&db),
+            &numeric_grad(&f64s(&beta), loss_b),
+            1e-3,
+            "dbeta",
+        );
+    }
+
+    #[test]
+    fn bias_gelu_forward_and_backward_match_naive() {
+        let (n, f) = (40, 9);
+        let h = randn(n * f, 5);
+        let bias = randn(f, 6);
+        let dy = randn(n * f, 7);
+        let naive_fwd = |hv: &[f64], bv: &[f64]| -> Vec<f64> {
+            hv.iter()
+                .enumerate()
+                .map(|(i, &v)| naive::gelu(v + bv[i % f]))
+                .collect()
+        };
+        let y = bias_gelu_forward(&h, &bias);
+        naive::assert_close(
+            &f64s(&y),
+            &naive_fwd(&f64s(&h), &f64s(&bias)),
+            1e-6,
+            "bias gelu",
+        );
+        let (dh, db) = bias_gelu_backward(&h, &bias, &dy);
+        let want_dh = numeric_grad(&f64s(&h), |hv| {
+            dot(&naive_fwd(hv, &f64s(&bias)), &f64s(&dy))
+        });
+        naive::assert_close(&f64s(&dh), &want_dh, 1e-4, "dh");
+        let want_db = numeric_grad(&f64s(&bias), |bv| {
+            dot(&naive_fwd(&f64s(&h), bv), &f64s(&dy))
+        });
+        naive::assert_close(&f64s(&db), &want_db, 1e-3, "db");
+    }
+
+    /// Naive attention on the packed projection (no output projection): split q, k, v from
+    /// `qkv [b, l, 3d]`, per-head softmax attention, heads concatenated → `[b, l, d]`.
+    fn naive_packed(qkv: &[f64], s: AttentionShape) -> Vec<f64> {
+        let (l, d, hd) = (s.len, s.d_model, s.head_dim());
+        let mut out = vec![0.0; s.batch * l * d];
+        for b in 0..s.batch {
+            for h in 0..s.heads {
+                let head = |part: usize, p: usize| -> Vec<f64> {
+                    let at = (b * l + p) * 3 * d + part * d + h * hd;
+                    let mut v = qkv[at..at + hd].to_vec();
+                    if let (Some(theta), true) = (s.rope_theta, part < 2) {
+                        naive::rope(&mut v, p, theta);
+                    }
+                    v
+                };
+                for i in 0..l {
+                    let q = head(0, i);
+                    let keys = if s.causal { i + 1 } else { l };
+                    let scores: Vec<f64> = (0..keys)
+                        .map(|j| dot(&q, &head(1, j)) / (hd as f64).sqrt())
+                        .collect();
+                    let m = scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                    let e: Vec<f64> = scores.iter().map(|v| (v - m).exp()).collect();
+                    let z: f64 = e.iter().sum();
+                    for (j, w) in e.iter().enumerate() {
+                        let v = head(2, j);
+                        for c in 0..hd {
+                            out[(b * l + i) * d + h * hd + c] += w / z * v[c];
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn check_attention(causal: bool, rope: bool) {
+        let s = AttentionShape {
+            batch: 2,
+            len: 7,
+            d_model: 8,
+            heads: 2,
+            causal,
+            rope_theta: rope.then_some(10_000.0),
+        };
+        let qkv = randn(s.batch * s.len * 3 * s.d_model, 8);
+        let dout = randn(s.batch * s.len * s.d_model, 9);
+        let (out, probs) = attention_forward(&qkv, s, true);
+        naive::assert_close(
+            &f64s(&out),
+            &naive_packed(&f64s(&qkv), s),
+            1e-5,
+            "attention",
+        );
+        let (out2, none) = attention_forward(&qkv, s, false);
+        assert_eq!(out, out2, "keeping the probabilities changes nothing");
+        assert!(none.is_empty());
+        let dqkv = attention_backward(&qkv, &probs, &dout, s);
+        let want = numeric_grad(&f64s(&qkv), |v| dot(&naive_packed(v, s), &f64s(&dout)));
+        naive::assert_close(&f64s(&dqkv), &want, 1e-4, "dqkv");
+    }
+
+    #[test]
+    fn attention_matches_naive() {
+        check_attention(false, false);
+    }
+
+    #[test]
+    fn causal_attention_matches_naive() {
+        check_attention(true, false);
+    }
+
+    #[test]
+    fn rope_attention_matches_naive() {
+        check_attention(false, true);
+        check_attention(true, true);
+    }
+
+    #[test]
+    fn reductions_do_not_depend_on_the_thread_count() {
+        let (n, d) = (300, 16);
+        let x = randn(n * d, 10);
+        let g = randn(d, 11);
+        let dy = randn(n * d, 12);
+        let (_, st) = layer_norm_forward(&x, d, &g, &g, 1e-5);
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let three = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        let a = one.install(|| layer_norm_backward(&x, d, &g, &st, &dy));
+        let b = three.install(|| layer_norm_backward(&x, d, &g, &st, &dy));
+        assert_eq!(a, b);
+        let a = one.install(|| bias_gelu_backward(&x, &g, &dy));
+        let b = three.install(|| bias_gelu_backward(&x, &g, &dy));
+        assert_eq!(a, b);
+    }
+}

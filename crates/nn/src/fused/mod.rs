@@ -1,0 +1,221 @@
+//! Fused kernels with hand-written backward passes for the transformer blocks' hot paths:
+//! LayerNorm, `GELU(x·W + b)` and packed-QKV softmax attention (causal and RoPE optional).
+//!
+//! Under burn's autodiff each of these is otherwise a chain of small ops, each allocating its
+//! output, saving its inputs and running its own gradient pass; here each is one graph node
+//! whose forward and backward are single passes over the data ([`kernels`]). They are a burn
+//! backend extension ([`backend::FusedOps`]) implemented for the Flex CPU backend and
+//! `Autodiff<Flex>`. The functions below take ordinary tensors and modules: on Flex with `f32`
+//! they call the fused op, anywhere else (CUDA, other dtypes) the composed burn ops, with the
+//! same results up to rounding (tests below compare both, values and gradients).
+
+pub mod backend;
+pub mod kernels;
+
+use burn::backend::Dispatch;
+use burn::nn::{LayerNorm, Linear};
+use burn::tensor::activation::gelu;
+use burn::tensor::{DType, Tensor};
+
+use backend::FusedOps;
+
+/// Whether `x` lives where the fused ops are implemented (Flex, with or without autodiff, f32).
+pub fn fusable<const D: usize>(x: &Tensor<D>) -> bool {
+    x.dtype() == DType::F32
+        && matches!(
+            x.device().inner().as_dispatch(),
+            burn::backend::DispatchDevice::Flex(_)
+        )
+}
+
+/// LayerNorm `norm` over the last axis. The fused path uses ε = [`crate::init::LAYER_NORM_EPS`],
+/// the ε of every LayerNorm built by [`crate::Init::layer_norm`] (burn keeps a module's ε
+/// private); a norm without β takes the composed path.
+///
+/// Shapes: `x [.., d]` → `[.., d]`.
+pub fn layer_norm<const D: usize>(x: Tensor<D>, norm: &LayerNorm) -> Tensor<D> {
+    match &norm.beta {
+        Some(beta) if fusable(&x) => {
+            Tensor::from_dispatch(<Dispatch as FusedOps>::fused_layer_norm(
+                x.into_dispatch(),
+                norm.gamma.val().into_dispatch(),
+                beta.val().into_dispatch(),
+                crate::init::LAYER_NORM_EPS,
+            ))
+        }
+        _ => norm.forward(x),
+    }
+}
+
+/// `GELU(x·W + b)` (exact erf GELU) for a linear layer with bias; the bias add is fused into
+/// the activation. Without a bias, or off Flex, the composed ops.
+///
+/// Shapes: `x [.., d_in]` → `[.., d_out]`.
+pub fn linear_gelu<const D: usize>(x: Tensor<D>, lin: &Linear) -> Tensor<D> {
+    match &lin.bias {
+        Some(bias) if fusable(&x) => {
+            let h = burn::tensor::module::linear(x, lin.weight.val(), None);
+            Tensor::from_dispatch(<Dispatch as FusedOps>::fused_bias_gelu(
+                h.into_dispatch(),
+                bias.val().into_dispatch(),
+            ))
+        }
+        _ => gelu(lin.forward(x)),
+    }
+}
+
+/// Multi-head softmax self-attention from a packed projection `(q | k | v)` (heads contiguous
+/// inside each third), scaled by `1/√hd`, keys after the query masked when `causal`, RoPE
+/// (rotate-half, positions along `L`) on queries and keys when `rope_theta` is given. Returns
+/// the heads concatenated, ready for the output projection.
+///
+/// Shapes: `qkv [B, L, 3D]` → `[B, L, D]`.
+pub fn qkv_attention(
+    qkv: Tensor<3>,
+    heads: usize,
+    causal: bool,
+    rope_theta: Option<f64>,
+) -> Tensor<3> {
+    if fusable(&qkv) {
+        Tensor::from_dispatch(<Dispatch as FusedOps>::fused_qkv_attention(
+            qkv.into_dispatch(),
+            heads,
+            causal,
+            rope_theta.unwrap_or(0.0),
+        ))
+    } else {
+        composed_qkv_attention(qkv, heads, causal, rope_theta)
+    }
+}
+
+/// [`qkv_attention`] from burn's differentiable ops (the path off Flex, and the reference the
+/// fused op is tested against).
+///
+/// Shapes: `qkv [B, L, 3D]` → `[B, L, D]`.
+pub fn composed_qkv_attention(
+    qkv: Tensor<3>,
+    heads: usize,
+    causal: bool,
+    rope_theta: Option<f64>,
+) -> Tensor<3> {
+    let [b, l, d3] = qkv.dims();
+    let d = d3 / 3;
+    let hd = d / heads;
+    let part = |i: usize| {
+        qkv.clone()
+            .narrow(2, i * d, d)
+            .reshape([b, l, heads, hd])
+            .swap_dims(1, 2) // [B, H, L, hd]
+    };
+    let (mut q, mut k, v) = (part(0), part(1), part(2));
+    if let Some(theta) = rope_theta {
+        q = crate::blocks::rope::apply_rope(q, theta);
+        k = crate::blocks::rope::apply_rope(k, theta);
+    }
+    crate::blocks::attention::explicit_attention(q, k, v, causal)
+        .swap_dims(1, 2)
+        .reshape([b, l, d])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::blocks::naive;
+    use crate::{Init, NnRng};
+    use burn::tensor::{Device, TensorData};
+
+    fn randn<const D: usize>(shape: [usize; D], seed: u64, dev: &Device) -> Tensor<D> {
+        let mut r = NnRng::new(seed);
+        let n = shape.iter().product();
+        let v: Vec<f32> = (0..n).map(|_| r.normal() as f32).collect();
+        Tensor::from_data(TensorData::new(v, shape), dev)
+    }
+
+    /// Gradient of `Σ f(x)·w` with respect to `x` and to the parameters `params`.
+    fn grads<const D: usize, const E: usize>(
+        x: Tensor<D>,
+        w: Tensor<E>,
+        params: &[Tensor<1>],
+        f: impl Fn(Tensor<D>) -> Tensor<E>,
+    ) -> (Vec<f64>, Vec<f64>, Vec<Vec<f64>>) {
+        let x = x.require_grad();
+        let y = f(x.clone());
+        let out = naive::values(y.clone());
+        let g = (y * w).sum().backward();
+        let gx = naive::values(x.grad(&g).expect("x has a gradient"));
+        let gp = params
+            .iter()
+            .map(|p| naive::values(p.grad(&g).expect("parameter has a gradient")))
+            .collect();
+        (out, gx, gp)
+    }
+
+    #[test]
+    fn fused_ops_are_used_on_flex_only() {
+        let t = Tensor::<1>::zeros([2], &Device::flex());
+        assert!(fusable(&t));
+        assert!(fusable(&Tensor::<1>::zeros(
+            [2],
+            &Device::flex().autodiff()
+        )));
+        assert!(!fusable(&t.cast(DType::F64)));
+    }
+
+    #[test]
+    fn layer_norm_matches_burn_values_and_gradients() {
+        let dev = Device::flex().autodiff();
+        let mut init = Init::new(&dev, 1);
+        let mut norm = init.layer_norm(6);
+        norm.gamma = norm.gamma.map(|_| randn([6], 2, &dev).require_grad());
+        norm.beta = norm
+            .beta
+            .map(|b| b.map(|_| randn([6], 3, &dev).require_grad()));
+        let x = randn([3, 5, 6], 4, &dev);
+        let w = randn([3, 5, 6], 5, &dev);
+        let params = [norm.gamma.val(), norm.beta.as_ref().unwrap().val()];
+        let fused = grads(x.clone(), w.clone(), &params, |x| layer_norm(x, &norm));
+        let stock = grads(x, w, &params, |x| norm.forward(x));
+        naive::assert_close(&fused.0, &stock.0, 1e-5, "values");
+        naive::assert_close(&fused.1, &stock.1, 1e-4, "dx");
+        naive::assert_close(&fused.2[0], &stock.2[0], 1e-4, "dgamma");
+        naive::assert_close(&fused.2[1], &stock.2[1], 1e-4, "dbeta");
+    }
+
+    #[test]
+    fn linear_gelu_matches_burn_values_and_gradients() {
+        let dev = Device::flex().autodiff();
+        let lin = Init::new(&dev, 6).linear(5, 7, true);
+        let x = randn([2, 4, 5], 7, &dev);
+        let w = randn([2, 4, 7], 8, &dev);
+        let params = [lin.bias.as_ref().unwrap().val()];
+        let fused = grads(x.clone(), w.clone(), &params, |x| linear_gelu(x, &lin));
+        let stock = grads(x, w, &params, |x| gelu(lin.forward(x)));
+        naive::assert_close(&fused.0, &stock.0, 1e-5, "values");
+        naive::assert_close(&fused.1, &stock.1, 1e-4, "dx");
+        naive::assert_close(&fused.2[0], &stock.2[0], 1e-4, "dbias");
+    }
+
+    #[test]
+    fn qkv_attention_matches_composed_values_and_gradients() {
+        let dev = Device::flex().autodiff();
+        for (causal, rope) in [(false, None), (true, None), (true, Some(10_000.0))] {
+            let x = randn([2, 6, 3 * 8], 9, &dev);
+            let w = randn([2, 6, 8], 10, &dev);
+            let fused = grads(x.clone(), w.clone(), &[], |x| {
+                qkv_attention(x, 2, causal, rope)
+            });
+            let stock = grads(x, w, &[], |x| composed_qkv_attention(x, 2, causal, rope));
+            naive::assert_close(&fused.0, &stock.0, 1e-5, "values");
+            naive::assert_close(&fused.1, &stock.1, 1e-4, "dqkv");
+        }
+    }
+
+    #[test]
+    fn inference_path_matches_training_path() {
+        let x = randn([2, 5, 12], 11, &Device::flex());
+        let xa = randn([2, 5, 12], 11, &Device::flex().autodiff());
+        let a = naive::values(qkv_attention(x, 2, true, None));
+        let b = naive::values(qkv_attention(xa, 2, true, None));
+        assert_eq!(a, b);
+    }
+}
