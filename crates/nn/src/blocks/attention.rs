@@ -90,13 +90,36 @@ impl MultiHeadAttention {
     /// Shapes: `x [B, L, D]` → `[B, L, D]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         if crate::fused::fusable(&x) {
-            // One packed projection, one fused attention node (its backward writes the packed
-            // gradient directly, so nothing is sliced).
-            let qkv = self.qkv.forward(x);
-            let theta = self.rope.then_some(self.rope_theta);
-            let ctx = crate::fused::qkv_attention(qkv, self.n_heads, self.causal, theta);
-            return self.out.forward(ctx);
+            let ctx = self.fused_context(x);
+            return crate::fused::linear(ctx, &self.out);
         }
+        self.composed_forward(x)
+    }
+
+    /// `residual + self.forward(x)`, with the sum folded into the output projection on Flex.
+    ///
+    /// Shapes: `x, residual [B, L, D]` → `[B, L, D]`.
+    pub fn forward_residual(&self, x: Tensor<3>, residual: Tensor<3>) -> Tensor<3> {
+        if crate::fused::fusable(&x) {
+            let ctx = self.fused_context(x);
+            return crate::fused::linear_residual(ctx, &self.out, residual);
+        }
+        residual + self.composed_forward(x)
+    }
+
+    /// The heads' outputs before the output projection, on Flex: one packed projection and one
+    /// fused attention node (its backward writes the packed gradient directly, so nothing is
+    /// sliced).
+    ///
+    /// Shapes: `x [B, L, D]` → `[B, L, D]`.
+    fn fused_context(&self, x: Tensor<3>) -> Tensor<3> {
+        let qkv = crate::fused::linear(x, &self.qkv);
+        let theta = self.rope.then_some(self.rope_theta);
+        crate::fused::qkv_attention(qkv, self.n_heads, self.causal, theta)
+    }
+
+    /// The forward pass from burn's ops (off Flex).
+    fn composed_forward(&self, x: Tensor<3>) -> Tensor<3> {
         let [b, l, d] = x.dims();
         let h = self.n_heads;
         let hd = d / h;

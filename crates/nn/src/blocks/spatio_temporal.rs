@@ -8,7 +8,7 @@
 //!    over the time index;
 //! 3. a 4× GELU MLP per token.
 
-use crate::fused::{layer_norm, linear_gelu};
+use crate::fused::{layer_norm, linear_gelu, linear_residual};
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{LayerNorm, Linear};
@@ -73,18 +73,20 @@ impl SpatioTemporalBlock {
         let [b, t, s, d] = x.dims();
         // Spatial: [B·T, S, D].
         let xs = x.reshape([b * t, s, d]);
-        let xs = xs.clone() + self.spatial.forward(layer_norm(xs, &self.ln_s));
+        let xs = self
+            .spatial
+            .forward_residual(layer_norm(xs.clone(), &self.ln_s), xs);
         // Temporal: [B, T, S, D] → [B, S, T, D] → [B·S, T, D].
         let xt = xs
             .reshape([b, t, s, d])
             .swap_dims(1, 2)
             .reshape([b * s, t, d]);
-        let xt = xt.clone() + self.temporal.forward(layer_norm(xt, &self.ln_t));
+        let xt = self
+            .temporal
+            .forward_residual(layer_norm(xt.clone(), &self.ln_t), xt);
         let x = xt.reshape([b, s, t, d]).swap_dims(1, 2);
-        let h = self
-            .mlp2
-            .forward(linear_gelu(layer_norm(x.clone(), &self.ln_m), &self.mlp1));
-        x + h
+        let h = linear_gelu(layer_norm(x.clone(), &self.ln_m), &self.mlp1);
+        linear_residual(h, &self.mlp2, x)
     }
 }
 

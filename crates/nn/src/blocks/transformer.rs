@@ -15,7 +15,7 @@ use burn::nn::{LayerNorm, Linear};
 use burn::tensor::Tensor;
 
 use super::attention::{AttentionConfig, MultiHeadAttention};
-use crate::fused::{layer_norm, linear_gelu};
+use crate::fused::{layer_norm, linear_gelu, linear_residual};
 use crate::Init;
 
 /// Configuration of [`TransformerLayer`] / [`TransformerStack`].
@@ -83,11 +83,11 @@ pub struct TransformerLayer {
 impl TransformerLayer {
     /// Shapes: `x [B, L, D]` → `[B, L, D]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let x = x.clone() + self.attn.forward(layer_norm(x, &self.ln1));
-        let h = self
-            .ff2
-            .forward(linear_gelu(layer_norm(x.clone(), &self.ln2), &self.ff1));
-        x + h
+        let x = self
+            .attn
+            .forward_residual(layer_norm(x.clone(), &self.ln1), x);
+        let h = linear_gelu(layer_norm(x.clone(), &self.ln2), &self.ff1);
+        linear_residual(h, &self.ff2, x)
     }
 }
 

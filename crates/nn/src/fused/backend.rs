@@ -16,10 +16,11 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
 use burn::tensor::{Shape, TensorData};
 
-use super::kernels::{self, AttentionShape};
+use super::kernels::{self, AttentionShape, Epilogue};
 
 /// Fused kernels for the blocks' hot paths. Call them through [`super::layer_norm`],
-/// [`super::linear_gelu`] and [`super::qkv_attention`], which check that the tensor lives on a
+/// [`super::linear`], [`super::linear_residual`], [`super::linear_gelu`] and
+/// [`super::qkv_attention`], which check that the tensor lives on a
 /// backend that has them and fall back to composed burn ops otherwise.
 #[backend_extension(Flex, Autodiff)]
 pub trait FusedOps: Backend {
@@ -31,8 +32,27 @@ pub trait FusedOps: Backend {
         eps: f64,
     ) -> FloatTensor<Self>;
 
-    /// `GELU(h + bias)`. Shapes: `h [.., f]`, `bias [f]` → `[.., f]`.
-    fn fused_bias_gelu(h: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// `x·W + b`. Shapes: `x [.., d]`, `w [d, f]`, `b [f]` → `[.., f]`.
+    fn fused_linear(
+        x: FloatTensor<Self>,
+        w: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+
+    /// `r + x·W + b`. Shapes: `x [.., d]`, `w [d, f]`, `b [f]`, `r [.., f]` → `[.., f]`.
+    fn fused_linear_residual(
+        x: FloatTensor<Self>,
+        w: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+        r: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+
+    /// `GELU(x·W + b)`. Shapes: `x [.., d]`, `w [d, f]`, `b [f]` → `[.., f]`.
+    fn fused_linear_gelu(
+        x: FloatTensor<Self>,
+        w: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
 
     /// Multi-head softmax self-attention from the packed projection `(q | k | v)`, RoPE with
     /// base `rope_theta` when it is positive. Shapes: `qkv [B, L, 3D]` → `[B, L, D]`.
@@ -88,6 +108,35 @@ fn attention_out_shape(s: &AttentionShape) -> Shape {
     Shape::new([s.batch, s.len, s.d_model])
 }
 
+/// Output shape of a linear layer: `x`'s with the last axis replaced by `w`'s output width.
+fn linear_out_shape(x: &Shape, w: &Shape) -> Shape {
+    let mut dims: Vec<usize> = x.iter().copied().collect();
+    let last = dims.len() - 1;
+    dims[last] = w[1];
+    Shape::from(dims)
+}
+
+/// The forward pass of the three linear ops, without autodiff.
+fn linear_inference(
+    x: FlexTensor,
+    w: FlexTensor,
+    b: FlexTensor,
+    r: Option<FlexTensor>,
+    epilogue: Epilogue,
+) -> FlexTensor {
+    let shape = linear_out_shape(&x.shape(), &w.shape());
+    let (x, w, b) = (contiguous(x), contiguous(w), contiguous(b));
+    let r = r.map(contiguous);
+    let (y, _) = kernels::linear_forward(
+        values(&x),
+        values(&w),
+        values(&b),
+        epilogue,
+        r.as_ref().map(values),
+    );
+    tensor(y, shape)
+}
+
 impl FusedOps for Flex {
     fn fused_layer_norm(
         x: FlexTensor,
@@ -107,10 +156,21 @@ impl FusedOps for Flex {
         tensor(y, shape)
     }
 
-    fn fused_bias_gelu(h: FlexTensor, bias: FlexTensor) -> FlexTensor {
-        let shape = h.shape();
-        let (h, bias) = (contiguous(h), contiguous(bias));
-        tensor(kernels::bias_gelu_forward(values(&h), values(&bias)), shape)
+    fn fused_linear(x: FlexTensor, w: FlexTensor, b: FlexTensor) -> FlexTensor {
+        linear_inference(x, w, b, None, Epilogue::Bias)
+    }
+
+    fn fused_linear_residual(
+        x: FlexTensor,
+        w: FlexTensor,
+        b: FlexTensor,
+        r: FlexTensor,
+    ) -> FlexTensor {
+        linear_inference(x, w, b, Some(r), Epilogue::Residual)
+    }
+
+    fn fused_linear_gelu(x: FlexTensor, w: FlexTensor, b: FlexTensor) -> FlexTensor {
+        linear_inference(x, w, b, None, Epilogue::Gelu)
     }
 
     fn fused_qkv_attention(
@@ -157,26 +217,64 @@ impl Backward<Flex, 3> for LayerNormBackward {
     }
 }
 
-/// Backward node of `GELU(h + bias)`: state `(h, bias, shape)`; the pre-activation is
-/// recomputed rather than stored.
+/// Backward node of the linear ops (3 parents `x, W, b`, or 4 with the residual `r`).
 #[derive(Debug)]
-struct BiasGeluBackward;
+struct LinearBackward;
 
-impl Backward<Flex, 2> for BiasGeluBackward {
-    type State = (FlexTensor, FlexTensor, Shape);
+/// What the linear ops' backward pass keeps.
+#[derive(Debug, Clone)]
+struct LinearState {
+    x: FlexTensor,
+    w: FlexTensor,
+    /// `x·W + b` before the GELU; `None` without one.
+    pre: Option<FlexTensor>,
+    out_shape: Shape,
+}
 
-    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let (h, bias, shape) = ops.state;
-        let dy = contiguous(grads.consume::<Flex>(&ops.node));
-        let f = last_dim(&shape);
-        let (dh, db) = kernels::bias_gelu_backward(values(&h), values(&bias), values(&dy));
-        let [node_h, node_bias] = ops.parents;
-        if let Some(node) = node_h {
-            grads.register::<Flex>(node.id, tensor(dh, shape));
+fn linear_backward_into<const N: usize>(ops: Ops<LinearState, N>, grads: &mut Gradients) {
+    let LinearState {
+        x,
+        w,
+        pre,
+        out_shape,
+    } = ops.state;
+    let dy = contiguous(grads.consume::<Flex>(&ops.node));
+    let dh = match &pre {
+        Some(pre) => tensor(kernels::gelu_backward(values(pre), values(&dy)), out_shape),
+        None => dy,
+    };
+    let f = w.shape()[1];
+    let [node_x, node_w, node_b] = [0, 1, 2].map(|i| ops.parents[i].clone());
+    let want = (node_x.is_some(), node_w.is_some(), node_b.is_some());
+    let (dx, dw, db) = kernels::linear_backward(values(&x), values(&w), values(&dh), f, want);
+    for (node, grad, shape) in [
+        (node_x, dx, x.shape()),
+        (node_w, dw, w.shape()),
+        (node_b, db, Shape::new([f])),
+    ] {
+        if let (Some(node), Some(g)) = (node, grad) {
+            grads.register::<Flex>(node.id, tensor(g, shape));
         }
-        if let Some(node) = node_bias {
-            grads.register::<Flex>(node.id, tensor(db, Shape::new([f])));
-        }
+    }
+    // The residual's gradient is the output's, unchanged (a shared handle, not a copy).
+    if let Some(Some(node)) = ops.parents.get(3) {
+        grads.register::<Flex>(node.id, dh);
+    }
+}
+
+impl Backward<Flex, 3> for LinearBackward {
+    type State = LinearState;
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        linear_backward_into(ops, grads);
+    }
+}
+
+impl Backward<Flex, 4> for LinearBackward {
+    type State = LinearState;
+
+    fn backward(self, ops: Ops<Self::State, 4>, grads: &mut Gradients, _: &mut Checkpointer) {
+        linear_backward_into(ops, grads);
     }
 }
 
@@ -199,6 +297,34 @@ impl Backward<Flex, 1> for QkvAttentionBackward {
             );
         }
     }
+}
+
+/// The forward pass of the three linear ops, keeping what their backward needs.
+fn linear_train(
+    x: FlexTensor,
+    w: FlexTensor,
+    b: FlexTensor,
+    r: Option<FlexTensor>,
+    epilogue: Epilogue,
+) -> (FlexTensor, LinearState) {
+    let out_shape = linear_out_shape(&x.shape(), &w.shape());
+    let (x, w, b) = (contiguous(x), contiguous(w), contiguous(b));
+    let r = r.map(contiguous);
+    let (y, pre) = kernels::linear_forward(
+        values(&x),
+        values(&w),
+        values(&b),
+        epilogue,
+        r.as_ref().map(values),
+    );
+    let pre = (epilogue == Epilogue::Gelu).then(|| tensor(pre, out_shape.clone()));
+    let state = LinearState {
+        x,
+        w,
+        pre,
+        out_shape: out_shape.clone(),
+    };
+    (tensor(y, out_shape), state)
 }
 
 impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
@@ -234,21 +360,57 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         }
     }
 
-    fn fused_bias_gelu(h: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self> {
-        let nodes = [h.node(), bias.node()];
-        let shape = h.shape();
-        let h = contiguous(h.into_primitive());
-        let bias = contiguous(bias.into_primitive());
-        let y = tensor(
-            kernels::bias_gelu_forward(values(&h), values(&bias)),
-            shape.clone(),
-        );
-        match BiasGeluBackward
+    fn fused_linear(
+        x: FloatTensor<Self>,
+        w: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), w.node(), b.node()];
+        let (x, w, b) = (x.into_primitive(), w.into_primitive(), b.into_primitive());
+        let (y, state) = linear_train(x, w, b, None, Epilogue::Bias);
+        match LinearBackward
             .prepare::<C>(nodes)
             .compute_bound()
             .stateful()
         {
-            OpsKind::Tracked(prep) => prep.finish((h, bias, shape), y),
+            OpsKind::Tracked(prep) => prep.finish(state, y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
+    fn fused_linear_residual(
+        x: FloatTensor<Self>,
+        w: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+        r: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), w.node(), b.node(), r.node()];
+        let (x, w, b) = (x.into_primitive(), w.into_primitive(), b.into_primitive());
+        let (y, state) = linear_train(x, w, b, Some(r.into_primitive()), Epilogue::Residual);
+        match LinearBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish(state, y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
+    fn fused_linear_gelu(
+        x: FloatTensor<Self>,
+        w: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), w.node(), b.node()];
+        let (x, w, b) = (x.into_primitive(), w.into_primitive(), b.into_primitive());
+        let (y, state) = linear_train(x, w, b, None, Epilogue::Gelu);
+        match LinearBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish(state, y),
             OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }

@@ -1,5 +1,6 @@
-//! The plain-slice kernels behind [`super`]'s fused ops: LayerNorm, bias + GELU and packed-QKV
-//! softmax attention, each with its hand-written backward pass.
+//! The plain-slice kernels behind [`super`]'s fused ops: LayerNorm, linear layers with a bias,
+//! residual or GELU epilogue, and packed-QKV softmax attention, each with its hand-written
+//! backward pass.
 //!
 //! Everything works on contiguous row-major `f32` slices and knows nothing of burn, so each
 //! kernel is tested here against a naive `f64` computation. Work is split over rayon in chunks
@@ -185,49 +186,165 @@ pub fn layer_norm_backward(
     (dx, dgamma.to_vec(), dbeta.to_vec())
 }
 
-/// `GELU(h + b)` over rows of width `f`.
+/// What follows the matrix product in [`linear_forward`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Epilogue {
+    /// `y = x·W + b`.
+    Bias,
+    /// `y = r + x·W + b` (a residual connection; `r` has the output's shape).
+    Residual,
+    /// `y = GELU(x·W + b)` (exact erf GELU).
+    Gelu,
+}
+
+/// Column sums of `m [n, f]`, one partial per fixed chunk of rows, summed in chunk order.
+fn column_sums(m: &[f32], f: usize) -> Vec<f32> {
+    let partials: Vec<Vec<f32>> = m
+        .par_chunks(ROWS_PER_TASK * f)
+        .map(|rows| {
+            let mut part = vec![0.0f32; f];
+            for row in rows.chunks(f) {
+                for (p, &v) in part.iter_mut().zip(row) {
+                    *p += v;
+                }
+            }
+            part
+        })
+        .collect();
+    sum_partials(partials, f)
+}
+
+/// A linear layer and its epilogue over rows: the output starts as the bias (plus the residual)
+/// and the product `x·W` is accumulated into it by one `gemm` call, so the bias and the
+/// residual cost no pass of their own.
 ///
-/// Shapes: `h [n, f]`, `bias [f]` → `[n, f]`.
-pub fn bias_gelu_forward(h: &[f32], bias: &[f32]) -> Vec<f32> {
+/// Shapes: `x [n, d]`, `w [d, f]`, `bias [f]`, `residual [n, f]` (only for
+/// [`Epilogue::Residual`]) → `(y [n, f], pre [n, f])`, where `pre` is the pre-activation
+/// `x·W + b` for [`Epilogue::Gelu`] (kept for the backward pass) and empty otherwise.
+pub fn linear_forward(
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    epilogue: Epilogue,
+    residual: Option<&[f32]>,
+) -> (Vec<f32>, Vec<f32>) {
     let f = bias.len();
-    let mut y = vec![0.0f32; h.len()];
+    let d = w.len() / f;
+    let n = x.len() / d;
+    let mut y = vec![0.0f32; n * f];
     y.par_chunks_mut(ROWS_PER_TASK * f)
-        .zip(h.par_chunks(ROWS_PER_TASK * f))
-        .for_each(|(y, h)| {
-            for (yr, hr) in y.chunks_mut(f).zip(h.chunks(f)) {
-                for ((o, &v), &b) in yr.iter_mut().zip(hr).zip(bias) {
-                    *o = gelu_and_slope(v + b).0;
+        .enumerate()
+        .for_each(|(c, rows)| {
+            for (i, row) in rows.chunks_mut(f).enumerate() {
+                row.copy_from_slice(bias);
+                if let Some(r) = residual {
+                    let at = (c * ROWS_PER_TASK + i) * f;
+                    for (o, &v) in row.iter_mut().zip(&r[at..at + f]) {
+                        *o += v;
+                    }
                 }
             }
         });
-    y
+    // SAFETY: x is [n, d], w is [d, f], y is [n, f], all row-major and distinct.
+    unsafe {
+        matmul(
+            (n, f, d),
+            y.as_mut_ptr(),
+            (f, 1),
+            true,
+            x.as_ptr(),
+            (d, 1),
+            w.as_ptr(),
+            (f, 1),
+            1.0,
+            gemm::Parallelism::Rayon(0),
+        );
+    }
+    if epilogue != Epilogue::Gelu {
+        return (y, Vec::new());
+    }
+    let mut act = vec![0.0f32; n * f];
+    act.par_chunks_mut(ROWS_PER_TASK * f)
+        .zip(y.par_chunks(ROWS_PER_TASK * f))
+        .for_each(|(a, h)| {
+            for (o, &v) in a.iter_mut().zip(h) {
+                *o = gelu_and_slope(v).0;
+            }
+        });
+    (act, y)
 }
 
-/// Backward of [`bias_gelu_forward`]: `du = dy·GELU'(h + b)`; returns `(dh = du, db = Σ_rows du)`.
-///
-/// Shapes: `h, dy [n, f]`, `bias [f]` → `(dh [n, f], db [f])`.
-pub fn bias_gelu_backward(h: &[f32], bias: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f32>) {
-    let f = bias.len();
-    let mut dh = vec![0.0f32; h.len()];
-    let partials: Vec<Vec<f32>> = dh
-        .par_chunks_mut(ROWS_PER_TASK * f)
-        .zip(h.par_chunks(ROWS_PER_TASK * f))
-        .zip(dy.par_chunks(ROWS_PER_TASK * f))
-        .map(|((dh, h), dy)| {
-            let mut db = vec![0.0f32; f];
-            for ((dr, hr), yr) in dh.chunks_mut(f).zip(h.chunks(f)).zip(dy.chunks(f)) {
-                for ((((o, &v), &b), &t), s) in
-                    dr.iter_mut().zip(hr).zip(bias).zip(yr).zip(db.iter_mut())
-                {
-                    let g = t * gelu_and_slope(v + b).1;
-                    *o = g;
-                    *s += g;
-                }
+/// `dy·GELU'(pre)`: the gradient at the pre-activation of [`Epilogue::Gelu`].
+pub fn gelu_backward(pre: &[f32], dy: &[f32]) -> Vec<f32> {
+    let mut g = vec![0.0f32; pre.len()];
+    g.par_chunks_mut(ROWS_PER_TASK * 64)
+        .zip(pre.par_chunks(ROWS_PER_TASK * 64))
+        .zip(dy.par_chunks(ROWS_PER_TASK * 64))
+        .for_each(|((g, p), t)| {
+            for ((o, &v), &d) in g.iter_mut().zip(p).zip(t) {
+                *o = d * gelu_and_slope(v).1;
             }
-            db
-        })
-        .collect();
-    (dh, sum_partials(partials, f))
+        });
+    g
+}
+
+/// `(dx, dW, db)` of [`linear_backward`], each `None` when not asked for.
+pub type LinearGrads = (Option<Vec<f32>>, Option<Vec<f32>>, Option<Vec<f32>>);
+
+/// Gradients of `y = x·W + b` from the gradient `dy` at its output: `dx = dy·Wᵀ`,
+/// `dW = xᵀ·dy`, `db = Σ_rows dy`, each only when asked for. The transposes are strides given
+/// to `gemm`, never copies.
+///
+/// Shapes: `x [n, d]`, `w [d, f]`, `dy [n, f]` → `(dx [n, d], dW [d, f], db [f])`.
+pub fn linear_backward(
+    x: &[f32],
+    w: &[f32],
+    dy: &[f32],
+    f: usize,
+    (want_dx, want_dw, want_db): (bool, bool, bool),
+) -> LinearGrads {
+    let d = w.len() / f;
+    let n = x.len() / d;
+    let dx = want_dx.then(|| {
+        let mut dx = vec![0.0f32; n * d];
+        // SAFETY: dy [n, f] · (w [d, f])ᵀ into dx [n, d].
+        unsafe {
+            matmul(
+                (n, d, f),
+                dx.as_mut_ptr(),
+                (d, 1),
+                false,
+                dy.as_ptr(),
+                (f, 1),
+                w.as_ptr(),
+                (1, f),
+                1.0,
+                gemm::Parallelism::Rayon(0),
+            );
+        }
+        dx
+    });
+    let dw = want_dw.then(|| {
+        let mut dw = vec![0.0f32; d * f];
+        // SAFETY: (x [n, d])ᵀ · dy [n, f] into dw [d, f].
+        unsafe {
+            matmul(
+                (d, f, n),
+                dw.as_mut_ptr(),
+                (f, 1),
+                false,
+                x.as_ptr(),
+                (1, d),
+                dy.as_ptr(),
+                (f, 1),
+                1.0,
+                gemm::Parallelism::Rayon(0),
+            );
+        }
+        dw
+    });
+    let db = want_db.then(|| column_sums(dy, f));
+    (dx, dw, db)
 }
 
 /// Shape of one packed-QKV attention call.
@@ -314,6 +431,7 @@ unsafe fn matmul(
     rhs: *const f32,
     (rhs_rs, rhs_cs): (usize, usize),
     scale: f32,
+    parallelism: gemm::Parallelism,
 ) {
     gemm::gemm(
         m,
@@ -334,8 +452,39 @@ unsafe fn matmul(
         false,
         false,
         false,
-        gemm::Parallelism::None,
+        parallelism,
     );
+}
+
+/// [`matmul`] on one thread: the attention's per-head products are small and already run in
+/// parallel across heads.
+///
+/// # Safety
+/// As for [`matmul`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn head_matmul(
+    mnk: (usize, usize, usize),
+    dst: *mut f32,
+    dst_strides: (usize, usize),
+    accumulate: bool,
+    lhs: *const f32,
+    lhs_strides: (usize, usize),
+    rhs: *const f32,
+    rhs_strides: (usize, usize),
+    scale: f32,
+) {
+    matmul(
+        mnk,
+        dst,
+        dst_strides,
+        accumulate,
+        lhs,
+        lhs_strides,
+        rhs,
+        rhs_strides,
+        scale,
+        gemm::Parallelism::None,
+    )
 }
 
 /// Row-wise softmax of the `[L, L]` scores in place, keys after the query masked when causal.
@@ -417,7 +566,7 @@ pub fn attention_forward(
         // SAFETY: q, k are [L, hd] views with row stride qk_rs inside `base`/`rot`; s is L×L;
         // the output block (rows of batch b, columns h·hd..) is written by this task only.
         unsafe {
-            matmul(
+            head_matmul(
                 (len, len, hd),
                 s.as_mut_ptr(),
                 (len, 1),
@@ -429,7 +578,7 @@ pub fn attention_forward(
                 scale,
             );
             softmax_rows(s, len, causal);
-            matmul(
+            head_matmul(
                 (len, hd, len),
                 out_ptr.get().add(b * len * d + h * hd),
                 (d, 1),
@@ -493,7 +642,7 @@ pub fn attention_backward(
         unsafe {
             let dq_base = dptr.get().add(b * len * 3 * d);
             // dV = Pᵀ dO
-            matmul(
+            head_matmul(
                 (len, hd, len),
                 dq_base.add(v_off),
                 (3 * d, 1),
@@ -505,7 +654,7 @@ pub fn attention_backward(
                 1.0,
             );
             // dP = dO Vᵀ
-            matmul(
+            head_matmul(
                 (len, len, hd),
                 ds.as_mut_ptr(),
                 (len, 1),
@@ -527,7 +676,7 @@ pub fn attention_backward(
             let dq_base = dptr.get().add(b * len * 3 * d);
             match &tables {
                 None => {
-                    matmul(
+                    head_matmul(
                         (len, hd, len),
                         dq_base.add(q_off),
                         (3 * d, 1),
@@ -538,7 +687,7 @@ pub fn attention_backward(
                         (qk_rs, 1),
                         1.0,
                     );
-                    matmul(
+                    head_matmul(
                         (len, hd, len),
                         dq_base.add(k_off),
                         (3 * d, 1),
@@ -554,7 +703,7 @@ pub fn attention_backward(
                     // Gradients w.r.t. the rotated q, k, then rotated back into dqkv.
                     let mut g = vec![0.0f32; 2 * len * hd];
                     let (gq, gk) = g.split_at_mut(len * hd);
-                    matmul(
+                    head_matmul(
                         (len, hd, len),
                         gq.as_mut_ptr(),
                         (hd, 1),
@@ -565,7 +714,7 @@ pub fn attention_backward(
                         (qk_rs, 1),
                         1.0,
                     );
-                    matmul(
+                    head_matmul(
                         (len, hd, len),
                         gk.as_mut_ptr(),
                         (hd, 1),
@@ -700,33 +849,45 @@ mod tests {
     }
 
     #[test]
-    fn bias_gelu_forward_and_backward_match_naive() {
-        let (n, f) = (40, 9);
-        let h = randn(n * f, 5);
-        let bias = randn(f, 6);
-        let dy = randn(n * f, 7);
-        let naive_fwd = |hv: &[f64], bv: &[f64]| -> Vec<f64> {
-            hv.iter()
-                .enumerate()
-                .map(|(i, &v)| naive::gelu(v + bv[i % f]))
-                .collect()
+    fn linear_epilogues_and_backward_match_naive() {
+        // 70 rows: more than two work items, the last one partial.
+        let (n, d, f) = (70, 6, 9);
+        let x = randn(n * d, 5);
+        let w = randn(d * f, 6);
+        let bias = randn(f, 7);
+        let r = randn(n * f, 8);
+        let dy = randn(n * f, 9);
+        let pre = naive::linear(&f64s(&x), n, d, &f64s(&w), Some(&f64s(&bias)), f);
+        let (y, none) = linear_forward(&x, &w, &bias, Epilogue::Bias, None);
+        naive::assert_close(&f64s(&y), &pre, 1e-5, "linear");
+        assert!(none.is_empty());
+        let (y, _) = linear_forward(&x, &w, &bias, Epilogue::Residual, Some(&r));
+        let want: Vec<f64> = pre.iter().zip(&r).map(|(a, &b)| a + b as f64).collect();
+        naive::assert_close(&f64s(&y), &want, 1e-5, "linear + residual");
+        let (y, kept) = linear_forward(&x, &w, &bias, Epilogue::Gelu, None);
+        naive::assert_close(&f64s(&kept), &pre, 1e-5, "pre-activation");
+        let want: Vec<f64> = pre.iter().map(|&v| naive::gelu(v)).collect();
+        naive::assert_close(&f64s(&y), &want, 1e-5, "linear + gelu");
+
+        let loss = |xv: &[f64], wv: &[f64], bv: &[f64]| {
+            let h = naive::linear(xv, n, d, wv, Some(bv), f);
+            let act: Vec<f64> = h.into_iter().map(naive::gelu).collect();
+            dot(&act, &f64s(&dy))
         };
-        let y = bias_gelu_forward(&h, &bias);
-        naive::assert_close(
-            &f64s(&y),
-            &naive_fwd(&f64s(&h), &f64s(&bias)),
-            1e-6,
-            "bias gelu",
+        let g = gelu_backward(&kept, &dy);
+        let (dx, dw, db) = linear_backward(&x, &w, &g, f, (true, true, true));
+        let (xs, ws, bs) = (f64s(&x), f64s(&w), f64s(&bias));
+        let want_dx = numeric_grad(&xs, |v| loss(v, &ws, &bs));
+        naive::assert_close(&f64s(&dx.unwrap()), &want_dx, 1e-3, "dx");
+        let want_dw = numeric_grad(&ws, |v| loss(&xs, v, &bs));
+        naive::assert_close(&f64s(&dw.unwrap()), &want_dw, 1e-3, "dW");
+        let want_db = numeric_grad(&bs, |v| loss(&xs, &ws, v));
+        naive::assert_close(&f64s(&db.unwrap()), &want_db, 1e-3, "db");
+        assert_eq!(
+            linear_backward(&x, &w, &g, f, (false, false, true)).0,
+            None,
+            "only what is asked for"
         );
-        let (dh, db) = bias_gelu_backward(&h, &bias, &dy);
-        let want_dh = numeric_grad(&f64s(&h), |hv| {
-            dot(&naive_fwd(hv, &f64s(&bias)), &f64s(&dy))
-        });
-        naive::assert_close(&f64s(&dh), &want_dh, 1e-4, "dh");
-        let want_db = numeric_grad(&f64s(&bias), |bv| {
-            dot(&naive_fwd(&f64s(&h), bv), &f64s(&dy))
-        });
-        naive::assert_close(&f64s(&db), &want_db, 1e-3, "db");
     }
 
     /// Naive attention on the packed projection (no output projection): split q, k, v from
@@ -825,8 +986,8 @@ mod tests {
         let a = one.install(|| layer_norm_backward(&x, d, &g, &st, &dy));
         let b = three.install(|| layer_norm_backward(&x, d, &g, &st, &dy));
         assert_eq!(a, b);
-        let a = one.install(|| bias_gelu_backward(&x, &g, &dy));
-        let b = three.install(|| bias_gelu_backward(&x, &g, &dy));
+        let a = one.install(|| linear_backward(&x, &dy[..d * d], &dy, d, (true, true, true)));
+        let b = three.install(|| linear_backward(&x, &dy[..d * d], &dy, d, (true, true, true)));
         assert_eq!(a, b);
     }
 }

@@ -1,5 +1,6 @@
 //! Fused kernels with hand-written backward passes for the transformer blocks' hot paths:
-//! LayerNorm, `GELU(x·W + b)` and packed-QKV softmax attention (causal and RoPE optional).
+//! LayerNorm, linear layers (`x·W + b`, with a residual `r + x·W + b`, or `GELU(x·W + b)`) and
+//! packed-QKV softmax attention (causal and RoPE optional).
 //!
 //! Under burn's autodiff each of these is otherwise a chain of small ops, each allocating its
 //! output, saving its inputs and running its own gradient pass; here each is one graph node
@@ -47,16 +48,52 @@ pub fn layer_norm<const D: usize>(x: Tensor<D>, norm: &LayerNorm) -> Tensor<D> {
     }
 }
 
-/// `GELU(x·W + b)` (exact erf GELU) for a linear layer with bias; the bias add is fused into
-/// the activation. Without a bias, or off Flex, the composed ops.
+/// `lin(x) = x·W + b` as one node (the bias is the product's starting value, not a pass of its
+/// own). Without a bias, or off Flex, burn's linear.
+///
+/// Shapes: `x [.., d_in]` → `[.., d_out]`.
+pub fn linear<const D: usize>(x: Tensor<D>, lin: &Linear) -> Tensor<D> {
+    match &lin.bias {
+        Some(bias) if fusable(&x) => Tensor::from_dispatch(<Dispatch as FusedOps>::fused_linear(
+            x.into_dispatch(),
+            lin.weight.val().into_dispatch(),
+            bias.val().into_dispatch(),
+        )),
+        _ => lin.forward(x),
+    }
+}
+
+/// `residual + lin(x)`: a residual connection folded into the linear layer (the sum starts
+/// from the residual). Without a bias, or off Flex, the composed ops.
+///
+/// Shapes: `x [.., d_in]`, `residual [.., d_out]` → `[.., d_out]`.
+pub fn linear_residual<const D: usize>(
+    x: Tensor<D>,
+    lin: &Linear,
+    residual: Tensor<D>,
+) -> Tensor<D> {
+    match &lin.bias {
+        Some(bias) if fusable(&x) && fusable(&residual) => {
+            Tensor::from_dispatch(<Dispatch as FusedOps>::fused_linear_residual(
+                x.into_dispatch(),
+                lin.weight.val().into_dispatch(),
+                bias.val().into_dispatch(),
+                residual.into_dispatch(),
+            ))
+        }
+        _ => residual + lin.forward(x),
+    }
+}
+
+/// `GELU(lin(x))` (exact erf GELU) as one node. Without a bias, or off Flex, the composed ops.
 ///
 /// Shapes: `x [.., d_in]` → `[.., d_out]`.
 pub fn linear_gelu<const D: usize>(x: Tensor<D>, lin: &Linear) -> Tensor<D> {
     match &lin.bias {
         Some(bias) if fusable(&x) => {
-            let h = burn::tensor::module::linear(x, lin.weight.val(), None);
-            Tensor::from_dispatch(<Dispatch as FusedOps>::fused_bias_gelu(
-                h.into_dispatch(),
+            Tensor::from_dispatch(<Dispatch as FusedOps>::fused_linear_gelu(
+                x.into_dispatch(),
+                lin.weight.val().into_dispatch(),
                 bias.val().into_dispatch(),
             ))
         }
@@ -182,17 +219,57 @@ mod tests {
     }
 
     #[test]
-    fn linear_gelu_matches_burn_values_and_gradients() {
+    fn linear_ops_match_burn_values_and_gradients() {
         let dev = Device::flex().autodiff();
-        let lin = Init::new(&dev, 6).linear(5, 7, true);
+        let mut lin = Init::new(&dev, 6).linear(5, 7, true);
+        lin.bias = lin
+            .bias
+            .map(|b| b.map(|_| randn([7], 12, &dev).require_grad()));
         let x = randn([2, 4, 5], 7, &dev);
+        let r = randn([2, 4, 7], 13, &dev).require_grad();
         let w = randn([2, 4, 7], 8, &dev);
         let params = [lin.bias.as_ref().unwrap().val()];
-        let fused = grads(x.clone(), w.clone(), &params, |x| linear_gelu(x, &lin));
-        let stock = grads(x, w, &params, |x| gelu(lin.forward(x)));
-        naive::assert_close(&fused.0, &stock.0, 1e-5, "values");
-        naive::assert_close(&fused.1, &stock.1, 1e-4, "dx");
-        naive::assert_close(&fused.2[0], &stock.2[0], 1e-4, "dbias");
+        type Op<'a> = Box<dyn Fn(Tensor<3>) -> Tensor<3> + 'a>;
+        let cases: [(&str, Op, Op); 3] = [
+            (
+                "linear",
+                Box::new(|x| linear(x, &lin)),
+                Box::new(|x| lin.forward(x)),
+            ),
+            (
+                "linear + residual",
+                Box::new(|x| linear_residual(x, &lin, r.clone())),
+                Box::new(|x| r.clone() + lin.forward(x)),
+            ),
+            (
+                "linear + gelu",
+                Box::new(|x| linear_gelu(x, &lin)),
+                Box::new(|x| gelu(lin.forward(x))),
+            ),
+        ];
+        for (what, fused_op, stock_op) in cases {
+            let fused = grads(x.clone(), w.clone(), &params, &fused_op);
+            let stock = grads(x.clone(), w.clone(), &params, &stock_op);
+            naive::assert_close(&fused.0, &stock.0, 1e-5, what);
+            naive::assert_close(&fused.1, &stock.1, 1e-4, what);
+            naive::assert_close(&fused.2[0], &stock.2[0], 1e-4, what);
+            // The weight's gradient too.
+            let wg = |op: &Op| {
+                let g = (op(x.clone()) * w.clone()).sum().backward();
+                naive::values(lin.weight.val().grad(&g).expect("weight gradient"))
+            };
+            naive::assert_close(&wg(&fused_op), &wg(&stock_op), 1e-4, what);
+        }
+        // The residual's gradient is the output's.
+        let g = (linear_residual(x, &lin, r.clone()) * w.clone())
+            .sum()
+            .backward();
+        naive::assert_close(
+            &naive::values(r.grad(&g).unwrap()),
+            &naive::values(w),
+            0.0,
+            "dr",
+        );
     }
 
     #[test]
@@ -208,6 +285,31 @@ mod tests {
             naive::assert_close(&fused.0, &stock.0, 1e-5, "values");
             naive::assert_close(&fused.1, &stock.1, 1e-4, "dqkv");
         }
+    }
+
+    #[test]
+    fn layer_gradients_do_not_depend_on_the_thread_count() {
+        // Big enough for gemm to split its products across threads.
+        let dev = Device::flex().autodiff();
+        let layer = crate::blocks::TransformerConfig::new(64, 4, 256)
+            .with_causal(true)
+            .init_layer(&mut Init::new(&dev, 14));
+        let x = randn([4, 64, 64], 15, &dev);
+        let run = || {
+            let x = x.clone().require_grad();
+            let g = layer.forward(x.clone()).powf_scalar(2.0).sum().backward();
+            let gw = layer.ff1.weight.val().grad(&g).unwrap();
+            (naive::values(x.grad(&g).unwrap()), naive::values(gw))
+        };
+        let pool = |n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap()
+        };
+        let one = pool(1).install(run);
+        let three = pool(3).install(run);
+        assert!(one == three, "gradients differ between 1 and 3 threads");
     }
 
     #[test]
