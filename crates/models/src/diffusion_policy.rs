@@ -33,7 +33,6 @@ use burn::module::{Module, Param};
 use burn::nn::conv::Conv2d;
 use burn::nn::conv::{Conv1d, Conv1dConfig, Conv2dConfig, ConvTranspose1d, ConvTranspose1dConfig};
 use burn::nn::{GroupNorm, Linear, PaddingConfig1d, PaddingConfig2d};
-use burn::tensor::activation::mish;
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_diffusion::{
@@ -42,6 +41,7 @@ use reset_diffusion::{
 };
 use reset_nn::blocks::cond_res1d::{CondRes1dConfig, ConditionalResidualBlock1d, Conv1dBlock};
 use reset_nn::blocks::keypoint_cnn::spatial_softmax;
+use reset_nn::fused::{group_norm, mish};
 use reset_nn::Init;
 use serde::{Deserialize, Serialize};
 
@@ -540,7 +540,7 @@ impl KeypointEncoder {
     pub fn forward(&self, img: Tensor<4>) -> Tensor<3> {
         let mut x = img;
         for (conv, norm) in self.convs.iter().zip(&self.norms) {
-            x = relu(norm.forward(conv.forward(x)));
+            x = relu(group_norm(conv.forward(x), norm));
         }
         let maps = self.head.forward(x);
         let k = maps.dims()[1];

@@ -10,11 +10,11 @@
 //!
 //! Convolutions use "same" padding (`k/2` each side), so the length is kept.
 
+use crate::fused::{group_norm, mish};
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{GroupNorm, PaddingConfig1d};
-use burn::tensor::activation::mish;
 use burn::tensor::Tensor;
 
 use super::film::{Film, FilmConfig};
@@ -49,7 +49,7 @@ pub struct Conv1dBlock {
 impl Conv1dBlock {
     /// Shapes: `x [B, Cin, L]` → `[B, Cout, L]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        mish(self.norm.forward(self.conv.forward(x)))
+        mish(group_norm(self.conv.forward(x), &self.norm))
     }
 }
 

@@ -4,10 +4,10 @@
 //! Following Diffusion Policy's conditional UNet, the projection is `Linear(Mish(cond))` and the
 //! output is laid out `(γ | β)`.
 
+use crate::fused::mish;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::Linear;
-use burn::tensor::activation::mish;
 use burn::tensor::Tensor;
 
 use crate::Init;

@@ -19,6 +19,7 @@ use burn::tensor::{Shape, TensorData};
 use super::kernels::{self, AttentionShape, Epilogue};
 
 /// Fused kernels for the blocks' hot paths. Call them through [`super::layer_norm`],
+/// [`super::group_norm`], [`super::mish`],
 /// [`super::linear`], [`super::linear_residual`], [`super::linear_gelu`] and
 /// [`super::qkv_attention`], which check that the tensor lives on a
 /// backend that has them and fall back to composed burn ops otherwise.
@@ -31,6 +32,18 @@ pub trait FusedOps: Backend {
         beta: FloatTensor<Self>,
         eps: f64,
     ) -> FloatTensor<Self>;
+
+    /// GroupNorm with `groups` groups over `x [B, C, ...]`. Shapes: `gamma, beta [C]` → `x`'s.
+    fn fused_group_norm(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        groups: usize,
+        eps: f64,
+    ) -> FloatTensor<Self>;
+
+    /// Mish `x·tanh(softplus(x))`. Shapes: any → the same.
+    fn fused_mish(x: FloatTensor<Self>) -> FloatTensor<Self>;
 
     /// `x·W + b`. Shapes: `x [.., d]`, `w [d, f]`, `b [f]` → `[.., f]`.
     fn fused_linear(
@@ -108,6 +121,12 @@ fn attention_out_shape(s: &AttentionShape) -> Shape {
     Shape::new([s.batch, s.len, s.d_model])
 }
 
+/// `(C, S)` of a `[B, C, ...]` tensor: channels and the product of the trailing axes.
+fn channels_and_rest(shape: &Shape) -> (usize, usize) {
+    assert!(shape.num_dims() >= 2, "GroupNorm takes [B, C, ...]");
+    (shape[1], shape.iter().skip(2).product())
+}
+
 /// Output shape of a linear layer: `x`'s with the last axis replaced by `w`'s output width.
 fn linear_out_shape(x: &Shape, w: &Shape) -> Shape {
     let mut dims: Vec<usize> = x.iter().copied().collect();
@@ -154,6 +173,32 @@ impl FusedOps for Flex {
             eps as f32,
         );
         tensor(y, shape)
+    }
+
+    fn fused_group_norm(
+        x: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        groups: usize,
+        eps: f64,
+    ) -> FlexTensor {
+        let shape = x.shape();
+        let (x, gamma, beta) = (contiguous(x), contiguous(gamma), contiguous(beta));
+        let (y, _) = kernels::group_norm_forward(
+            values(&x),
+            channels_and_rest(&shape),
+            groups,
+            values(&gamma),
+            values(&beta),
+            eps as f32,
+        );
+        tensor(y, shape)
+    }
+
+    fn fused_mish(x: FlexTensor) -> FlexTensor {
+        let shape = x.shape();
+        let x = contiguous(x);
+        tensor(kernels::mish_forward(values(&x)), shape)
     }
 
     fn fused_linear(x: FlexTensor, w: FlexTensor, b: FlexTensor) -> FlexTensor {
@@ -213,6 +258,56 @@ impl Backward<Flex, 3> for LayerNormBackward {
         }
         if let Some(node) = node_beta {
             grads.register::<Flex>(node.id, tensor(dbeta, Shape::new([d])));
+        }
+    }
+}
+
+/// Backward node of the GroupNorm: state `(x, γ, per-block (μ, 1/σ), groups, shape)`.
+#[derive(Debug)]
+struct GroupNormBackward;
+
+impl Backward<Flex, 3> for GroupNormBackward {
+    type State = (FlexTensor, FlexTensor, FlexTensor, usize, Shape);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let (x, gamma, stats, groups, shape) = ops.state;
+        let dy = contiguous(grads.consume::<Flex>(&ops.node));
+        let cs = channels_and_rest(&shape);
+        let (dx, dgamma, dbeta) = kernels::group_norm_backward(
+            values(&x),
+            cs,
+            groups,
+            values(&gamma),
+            values(&stats),
+            values(&dy),
+        );
+        let [node_x, node_gamma, node_beta] = ops.parents;
+        if let Some(node) = node_x {
+            grads.register::<Flex>(node.id, tensor(dx, shape));
+        }
+        if let Some(node) = node_gamma {
+            grads.register::<Flex>(node.id, tensor(dgamma, Shape::new([cs.0])));
+        }
+        if let Some(node) = node_beta {
+            grads.register::<Flex>(node.id, tensor(dbeta, Shape::new([cs.0])));
+        }
+    }
+}
+
+/// Backward node of Mish: state `(x, shape)`.
+#[derive(Debug)]
+struct MishBackward;
+
+impl Backward<Flex, 1> for MishBackward {
+    type State = (FlexTensor, Shape);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let (x, shape) = ops.state;
+        let dy = contiguous(grads.consume::<Flex>(&ops.node));
+        let [node_x] = ops.parents;
+        if let Some(node) = node_x {
+            let dx = kernels::mish_backward(values(&x), values(&dy));
+            grads.register::<Flex>(node.id, tensor(dx, shape));
         }
     }
 }
@@ -356,6 +451,58 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
             OpsKind::Tracked(prep) => {
                 prep.finish((x, gamma, tensor(stats, Shape::new([rows, 2])), shape), y)
             }
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
+    fn fused_group_norm(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        groups: usize,
+        eps: f64,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), gamma.node(), beta.node()];
+        let shape = x.shape();
+        let x = contiguous(x.into_primitive());
+        let gamma = contiguous(gamma.into_primitive());
+        let beta = contiguous(beta.into_primitive());
+        let (y, stats) = kernels::group_norm_forward(
+            values(&x),
+            channels_and_rest(&shape),
+            groups,
+            values(&gamma),
+            values(&beta),
+            eps as f32,
+        );
+        let blocks = stats.len() / 2;
+        let y = tensor(y, shape.clone());
+        match GroupNormBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish(
+                (
+                    x,
+                    gamma,
+                    tensor(stats, Shape::new([blocks, 2])),
+                    groups,
+                    shape,
+                ),
+                y,
+            ),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
+    fn fused_mish(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        let nodes = [x.node()];
+        let shape = x.shape();
+        let x = contiguous(x.into_primitive());
+        let y = tensor(kernels::mish_forward(values(&x)), shape.clone());
+        match MishBackward.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => prep.finish((x, shape), y),
             OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }

@@ -20,6 +20,9 @@ use rayon::prelude::*;
 /// every floating-point reduction is too.
 const ROWS_PER_TASK: usize = 32;
 
+/// Elements per parallel work item of the elementwise kernels.
+const ELEMENTS_PER_TASK: usize = 16 * 1024;
+
 /// A raw pointer that may cross threads. Used where parallel tasks write disjoint, strided parts
 /// of one buffer (heads of an attention output), which slices cannot express.
 #[derive(Clone, Copy)]
@@ -186,6 +189,154 @@ pub fn layer_norm_backward(
     (dx, dgamma.to_vec(), dbeta.to_vec())
 }
 
+/// GroupNorm forward on `x [B, C, S]` (`S` = the product of any trailing axes) with `groups`
+/// groups: each `(b, group)` block of `C/groups · S` contiguous values is normalised by its own
+/// mean and biased variance, then scaled and shifted per channel. Also returns each block's
+/// `(μ, 1/√(σ² + ε))`.
+///
+/// Shapes: `x [B, C, S]`, `gamma, beta [C]` → `(y [B, C, S], stats [B·groups, 2])`.
+pub fn group_norm_forward(
+    x: &[f32],
+    (c, s): (usize, usize),
+    groups: usize,
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let cg = c / groups;
+    let block = cg * s;
+    let mut y = vec![0.0f32; x.len()];
+    let mut stats = vec![0.0f32; x.len() / block * 2];
+    y.par_chunks_mut(block)
+        .zip(stats.par_chunks_mut(2))
+        .zip(x.par_chunks(block))
+        .enumerate()
+        .for_each(|(i, ((yb, st), xb))| {
+            let n = block as f32;
+            let mean = xb.iter().sum::<f32>() / n;
+            let var = xb.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+            let rstd = 1.0 / (var + eps).sqrt();
+            let c0 = (i % groups) * cg;
+            for (j, (yr, xr)) in yb.chunks_mut(s).zip(xb.chunks(s)).enumerate() {
+                let (g, b) = (gamma[c0 + j] * rstd, beta[c0 + j]);
+                for (o, &v) in yr.iter_mut().zip(xr) {
+                    *o = (v - mean) * g + b;
+                }
+            }
+            st[0] = mean;
+            st[1] = rstd;
+        });
+    (y, stats)
+}
+
+/// GroupNorm backward, per `(b, group)` block with `x̂ = (x − μ)·r` and `g = dy·γ_c`:
+/// `dx = r·(g − mean(g) − x̂·mean(g·x̂))`; `dγ_c = Σ dy·x̂`, `dβ_c = Σ dy` over batch and `S`
+/// (one partial per block, summed in block order).
+///
+/// Shapes: `x, dy [B, C, S]`, `gamma [C]`, `stats [B·groups, 2]` → `(dx, dγ [C], dβ [C])`.
+pub fn group_norm_backward(
+    x: &[f32],
+    (c, s): (usize, usize),
+    groups: usize,
+    gamma: &[f32],
+    stats: &[f32],
+    dy: &[f32],
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let cg = c / groups;
+    let block = cg * s;
+    let mut dx = vec![0.0f32; x.len()];
+    // Per block: [dγ | dβ] of its cg channels.
+    let partials: Vec<Vec<f32>> = dx
+        .par_chunks_mut(block)
+        .zip(x.par_chunks(block))
+        .zip(dy.par_chunks(block))
+        .zip(stats.par_chunks(2))
+        .enumerate()
+        .map(|(i, (((dxb, xb), dyb), st))| {
+            let (mean, rstd) = (st[0], st[1]);
+            let c0 = (i % groups) * cg;
+            let mut part = vec![0.0f32; 2 * cg];
+            let (mut sum_g, mut sum_gx) = (0.0f32, 0.0f32);
+            for (j, (xr, yr)) in xb.chunks(s).zip(dyb.chunks(s)).enumerate() {
+                let gm = gamma[c0 + j];
+                let (mut a, mut b) = (0.0f32, 0.0f32);
+                for (&v, &t) in xr.iter().zip(yr) {
+                    let h = (v - mean) * rstd;
+                    a += t * h;
+                    b += t;
+                }
+                part[j] = a;
+                part[cg + j] = b;
+                sum_g += gm * b;
+                sum_gx += gm * a;
+            }
+            let n = block as f32;
+            let (mg, mgx) = (sum_g / n, sum_gx / n);
+            for (j, (dr, (xr, yr))) in dxb
+                .chunks_mut(s)
+                .zip(xb.chunks(s).zip(dyb.chunks(s)))
+                .enumerate()
+            {
+                let gm = gamma[c0 + j];
+                for ((o, &v), &t) in dr.iter_mut().zip(xr).zip(yr) {
+                    let h = (v - mean) * rstd;
+                    *o = rstd * (t * gm - mg - h * mgx);
+                }
+            }
+            part
+        })
+        .collect();
+    let mut dgamma = vec![0.0f32; c];
+    let mut dbeta = vec![0.0f32; c];
+    for (i, part) in partials.iter().enumerate() {
+        let c0 = (i % groups) * cg;
+        for j in 0..cg {
+            dgamma[c0 + j] += part[j];
+            dbeta[c0 + j] += part[cg + j];
+        }
+    }
+    (dx, dgamma, dbeta)
+}
+
+/// Mish `x·tanh(softplus(x))` and its derivative from one exponential: with `e = eˣ`,
+/// `tanh(ln(1 + e)) = n/(n + 2)` where `n = e·(e + 2)`, and
+/// `mish'(x) = t + x·(1 − t²)·σ(x)`. `eˣ` is capped at `x = 20`, where `t` is 1 in `f32`.
+#[inline(always)]
+pub fn mish_and_slope(x: f32) -> (f32, f32) {
+    let e = exp(x.min(20.0));
+    let n = e * (e + 2.0);
+    let t = n / (n + 2.0);
+    let sigmoid = e / (1.0 + e);
+    (x * t, t + x * (1.0 - t * t) * sigmoid)
+}
+
+/// Elementwise Mish. Shapes: any → the same.
+pub fn mish_forward(x: &[f32]) -> Vec<f32> {
+    let mut y = vec![0.0f32; x.len()];
+    y.par_chunks_mut(ELEMENTS_PER_TASK)
+        .zip(x.par_chunks(ELEMENTS_PER_TASK))
+        .for_each(|(y, x)| {
+            for (o, &v) in y.iter_mut().zip(x) {
+                *o = mish_and_slope(v).0;
+            }
+        });
+    y
+}
+
+/// `dy·mish'(x)`. Shapes: `x, dy` the same → the same.
+pub fn mish_backward(x: &[f32], dy: &[f32]) -> Vec<f32> {
+    let mut g = vec![0.0f32; x.len()];
+    g.par_chunks_mut(ELEMENTS_PER_TASK)
+        .zip(x.par_chunks(ELEMENTS_PER_TASK))
+        .zip(dy.par_chunks(ELEMENTS_PER_TASK))
+        .for_each(|((g, x), t)| {
+            for ((o, &v), &d) in g.iter_mut().zip(x).zip(t) {
+                *o = d * mish_and_slope(v).1;
+            }
+        });
+    g
+}
+
 /// What follows the matrix product in [`linear_forward`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Epilogue {
@@ -277,9 +428,9 @@ pub fn linear_forward(
 /// `dy·GELU'(pre)`: the gradient at the pre-activation of [`Epilogue::Gelu`].
 pub fn gelu_backward(pre: &[f32], dy: &[f32]) -> Vec<f32> {
     let mut g = vec![0.0f32; pre.len()];
-    g.par_chunks_mut(ROWS_PER_TASK * 64)
-        .zip(pre.par_chunks(ROWS_PER_TASK * 64))
-        .zip(dy.par_chunks(ROWS_PER_TASK * 64))
+    g.par_chunks_mut(ELEMENTS_PER_TASK)
+        .zip(pre.par_chunks(ELEMENTS_PER_TASK))
+        .zip(dy.par_chunks(ELEMENTS_PER_TASK))
         .for_each(|((g, p), t)| {
             for ((o, &v), &d) in g.iter_mut().zip(p).zip(t) {
                 *o = d * gelu_and_slope(v).1;
@@ -846,6 +997,56 @@ mod tests {
             1e-3,
             "dbeta",
         );
+    }
+
+    #[test]
+    fn mish_and_slope_match_naive_and_finite_difference() {
+        for i in -3000..=3000 {
+            let x = i as f32 * 0.01;
+            let (m, s) = mish_and_slope(x);
+            let tol = 3e-7 * (1.0 + x.abs() as f64);
+            assert!(
+                (m as f64 - naive::mish(x as f64)).abs() < tol,
+                "mish({x}) = {m}"
+            );
+            let h = 1e-4;
+            let fd = (naive::mish(x as f64 + h) - naive::mish(x as f64 - h)) / (2.0 * h);
+            assert!((s as f64 - fd).abs() < 2e-6, "mish'({x}) = {s}, fd {fd}");
+        }
+        assert_eq!(mish_and_slope(100.0), (100.0, 1.0));
+        assert!(mish_and_slope(-200.0).0.abs() < 1e-30);
+        let x = randn(40_000, 20);
+        let dy = randn(40_000, 21);
+        let want: Vec<f64> = x.iter().map(|&v| naive::mish(v as f64)).collect();
+        naive::assert_close(&f64s(&mish_forward(&x)), &want, 1e-5, "mish");
+        let g = mish_backward(&x, &dy);
+        assert_eq!(g[123], dy[123] * mish_and_slope(x[123]).1);
+    }
+
+    #[test]
+    fn group_norm_forward_and_backward_match_naive() {
+        let (b, c, s, groups) = (3, 6, 5, 2);
+        let x = randn(b * c * s, 22);
+        let gamma = randn(c, 23);
+        let beta = randn(c, 24);
+        let dy = randn(b * c * s, 25);
+        let naive_gn =
+            |xv: &[f64], g: &[f64], bt: &[f64]| naive::group_norm(xv, b, c, s, groups, g, bt, 1e-5);
+        let (y, stats) = group_norm_forward(&x, (c, s), groups, &gamma, &beta, 1e-5);
+        naive::assert_close(
+            &f64s(&y),
+            &naive_gn(&f64s(&x), &f64s(&gamma), &f64s(&beta)),
+            1e-5,
+            "gn",
+        );
+        let (dx, dg, db) = group_norm_backward(&x, (c, s), groups, &gamma, &stats, &dy);
+        let (xs, gs, bs, ys) = (f64s(&x), f64s(&gamma), f64s(&beta), f64s(&dy));
+        let want = numeric_grad(&xs, |v| dot(&naive_gn(v, &gs, &bs), &ys));
+        naive::assert_close(&f64s(&dx), &want, 1e-4, "dx");
+        let want = numeric_grad(&gs, |v| dot(&naive_gn(&xs, v, &bs), &ys));
+        naive::assert_close(&f64s(&dg), &want, 1e-3, "dgamma");
+        let want = numeric_grad(&bs, |v| dot(&naive_gn(&xs, &gs, v), &ys));
+        naive::assert_close(&f64s(&db), &want, 1e-3, "dbeta");
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! Fused kernels with hand-written backward passes for the transformer blocks' hot paths:
-//! LayerNorm, linear layers (`x·W + b`, with a residual `r + x·W + b`, or `GELU(x·W + b)`) and
+//! LayerNorm, GroupNorm, Mish, linear layers (`x·W + b`, with a residual `r + x·W + b`, or `GELU(x·W + b)`) and
 //! packed-QKV softmax attention (causal and RoPE optional).
 //!
 //! Under burn's autodiff each of these is otherwise a chain of small ops, each allocating its
@@ -14,7 +14,7 @@ pub mod backend;
 pub mod kernels;
 
 use burn::backend::Dispatch;
-use burn::nn::{LayerNorm, Linear};
+use burn::nn::{GroupNorm, LayerNorm, Linear};
 use burn::tensor::activation::gelu;
 use burn::tensor::{DType, Tensor};
 
@@ -45,6 +45,36 @@ pub fn layer_norm<const D: usize>(x: Tensor<D>, norm: &LayerNorm) -> Tensor<D> {
             ))
         }
         _ => norm.forward(x),
+    }
+}
+
+/// GroupNorm `norm` over `x [B, C, ...]` (any trailing axes). Without an affine γ and β, or off
+/// Flex, burn's GroupNorm.
+///
+/// Shapes: `x [B, C, ...]` → the same.
+pub fn group_norm<const D: usize>(x: Tensor<D>, norm: &GroupNorm) -> Tensor<D> {
+    match (&norm.gamma, &norm.beta) {
+        (Some(gamma), Some(beta)) if fusable(&x) => {
+            Tensor::from_dispatch(<Dispatch as FusedOps>::fused_group_norm(
+                x.into_dispatch(),
+                gamma.val().into_dispatch(),
+                beta.val().into_dispatch(),
+                norm.num_groups,
+                norm.epsilon,
+            ))
+        }
+        _ => norm.forward(x),
+    }
+}
+
+/// Mish `x·tanh(softplus(x))` as one node (one exponential per element); off Flex, burn's.
+///
+/// Shapes: any → the same.
+pub fn mish<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if fusable(&x) {
+        Tensor::from_dispatch(<Dispatch as FusedOps>::fused_mish(x.into_dispatch()))
+    } else {
+        burn::tensor::activation::mish(x)
     }
 }
 
@@ -270,6 +300,47 @@ mod tests {
             0.0,
             "dr",
         );
+    }
+
+    #[test]
+    fn group_norm_and_mish_match_burn_values_and_gradients() {
+        let dev = Device::flex().autodiff();
+        let mut norm = Init::new(&dev, 16).group_norm(2, 4);
+        norm.gamma = norm
+            .gamma
+            .map(|g| g.map(|_| randn([4], 17, &dev).require_grad()));
+        norm.beta = norm
+            .beta
+            .map(|b| b.map(|_| randn([4], 18, &dev).require_grad()));
+        let params = [
+            norm.gamma.as_ref().unwrap().val(),
+            norm.beta.as_ref().unwrap().val(),
+        ];
+        // [B, C, L] (the UNet) and [B, C, H, W] (the image encoder).
+        let x = randn([3, 4, 5], 19, &dev);
+        let w = randn([3, 4, 5], 20, &dev);
+        let fused = grads(x.clone(), w.clone(), &params, |x| {
+            mish(group_norm(x, &norm))
+        });
+        let stock = grads(x, w, &params, |x| {
+            burn::tensor::activation::mish(norm.forward(x))
+        });
+        for (i, what) in ["values", "dx"].iter().enumerate() {
+            let (a, b) = if i == 0 {
+                (&fused.0, &stock.0)
+            } else {
+                (&fused.1, &stock.1)
+            };
+            naive::assert_close(a, b, 1e-4, what);
+        }
+        naive::assert_close(&fused.2[0], &stock.2[0], 1e-4, "dgamma");
+        naive::assert_close(&fused.2[1], &stock.2[1], 1e-4, "dbeta");
+        let x = randn([2, 4, 3, 3], 21, &dev);
+        let w = randn([2, 4, 3, 3], 22, &dev);
+        let fused = grads(x.clone(), w.clone(), &params, |x| group_norm(x, &norm));
+        let stock = grads(x, w, &params, |x| norm.forward(x));
+        naive::assert_close(&fused.1, &stock.1, 1e-4, "dx 2-D");
+        naive::assert_close(&fused.2[0], &stock.2[0], 1e-4, "dgamma 2-D");
     }
 
     #[test]
