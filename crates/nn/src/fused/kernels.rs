@@ -23,6 +23,78 @@ const ROWS_PER_TASK: usize = 32;
 /// Elements per parallel work item of the elementwise kernels.
 const ELEMENTS_PER_TASK: usize = 16 * 1024;
 
+/// Below this many elements a kernel runs in the calling thread: a rayon call from outside the
+/// pool costs a thread hop (tens of µs), more than a small tensor's work (batch-1 inference
+/// calls dozens of these per action chunk).
+const MIN_PARALLEL_ELEMENTS: usize = 64 * 1024;
+
+/// Whether work over `elements` values is worth the rayon pool.
+fn parallel(elements: usize) -> bool {
+    elements >= MIN_PARALLEL_ELEMENTS
+}
+
+/// One chunk iterator of [`for_each_chunk!`] / [`map_chunks!`]: `(mut v, n)` for mutable chunks
+/// of `n`, `(ref v, n)` for shared ones; `par` or `seq`.
+macro_rules! chunk_iter {
+    (par (mut $a:expr, $n:expr)) => {
+        $a.par_chunks_mut($n)
+    };
+    (par (ref $a:expr, $n:expr)) => {
+        $a.par_chunks($n)
+    };
+    (seq (mut $a:expr, $n:expr)) => {
+        $a.chunks_mut($n)
+    };
+    (seq (ref $a:expr, $n:expr)) => {
+        $a.chunks($n)
+    };
+    ($mode:ident $first:tt $(, $rest:tt)*) => {
+        chunk_iter!($mode $first)$(.zip(chunk_iter!($mode $rest)))*
+    };
+}
+
+/// `for_each_chunk!(parallel, [(mut y, n), (ref x, n)], |(y, x)| …)`: zip the slices' chunks and
+/// run the body on each, over rayon when `parallel`, else in this thread (same chunks, same
+/// order of every reduction either way). `enumerate` before the list numbers the chunks.
+macro_rules! for_each_chunk {
+    ($parallel:expr, enumerate [$($it:tt),+], $body:expr) => {{
+        let body = $body;
+        if $parallel {
+            chunk_iter!(par $($it),+).enumerate().for_each(&body)
+        } else {
+            chunk_iter!(seq $($it),+).enumerate().for_each(&body)
+        }
+    }};
+    ($parallel:expr, [$($it:tt),+], $body:expr) => {{
+        let body = $body;
+        if $parallel {
+            chunk_iter!(par $($it),+).for_each(&body)
+        } else {
+            chunk_iter!(seq $($it),+).for_each(&body)
+        }
+    }};
+}
+
+/// Like [`for_each_chunk!`], collecting the body's results in chunk order.
+macro_rules! map_chunks {
+    ($parallel:expr, enumerate [$($it:tt),+], $body:expr) => {{
+        let body = $body;
+        if $parallel {
+            chunk_iter!(par $($it),+).enumerate().map(&body).collect()
+        } else {
+            chunk_iter!(seq $($it),+).enumerate().map(&body).collect()
+        }
+    }};
+    ($parallel:expr, [$($it:tt),+], $body:expr) => {{
+        let body = $body;
+        if $parallel {
+            chunk_iter!(par $($it),+).map(&body).collect()
+        } else {
+            chunk_iter!(seq $($it),+).map(&body).collect()
+        }
+    }};
+}
+
 /// A raw pointer that may cross threads. Used where parallel tasks write disjoint, strided parts
 /// of one buffer (heads of an attention output), which slices cannot express.
 #[derive(Clone, Copy)]
@@ -117,21 +189,21 @@ pub fn layer_norm_forward(
     let n = x.len() / d;
     let mut y = vec![0.0f32; n * d];
     let mut stats = vec![0.0f32; n * 2];
-    y.par_chunks_mut(ROWS_PER_TASK * d)
-        .zip(stats.par_chunks_mut(ROWS_PER_TASK * 2))
-        .zip(x.par_chunks(ROWS_PER_TASK * d))
-        .for_each(|((y, st), x)| {
-            for ((yr, s), xr) in y.chunks_mut(d).zip(st.chunks_mut(2)).zip(x.chunks(d)) {
-                let mean = xr.iter().sum::<f32>() / d as f32;
-                let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
-                let rstd = 1.0 / (var + eps).sqrt();
-                for (((o, &v), &g), &b) in yr.iter_mut().zip(xr).zip(gamma).zip(beta) {
-                    *o = (v - mean) * rstd * g + b;
-                }
-                s[0] = mean;
-                s[1] = rstd;
+    for_each_chunk!(
+    parallel(x.len()),
+    [(mut y, ROWS_PER_TASK * d), (mut stats, ROWS_PER_TASK * 2), (ref x, ROWS_PER_TASK * d)],
+    |((y, st), x): ((&mut [f32], &mut [f32]), &[f32])| {
+        for ((yr, s), xr) in y.chunks_mut(d).zip(st.chunks_mut(2)).zip(x.chunks(d)) {
+            let mean = xr.iter().sum::<f32>() / d as f32;
+            let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+            let rstd = 1.0 / (var + eps).sqrt();
+            for (((o, &v), &g), &b) in yr.iter_mut().zip(xr).zip(gamma).zip(beta) {
+                *o = (v - mean) * rstd * g + b;
             }
-        });
+            s[0] = mean;
+            s[1] = rstd;
+        }
+    });
     (y, stats)
 }
 
@@ -148,12 +220,15 @@ pub fn layer_norm_backward(
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let n = x.len() / d;
     let mut dx = vec![0.0f32; n * d];
-    let partials: Vec<Vec<f32>> = dx
-        .par_chunks_mut(ROWS_PER_TASK * d)
-        .zip(x.par_chunks(ROWS_PER_TASK * d))
-        .zip(dy.par_chunks(ROWS_PER_TASK * d))
-        .zip(stats.par_chunks(ROWS_PER_TASK * 2))
-        .map(|(((dx, x), dy), st)| {
+    let partials: Vec<Vec<f32>> = map_chunks!(
+        parallel(x.len()),
+        [
+            (mut dx, ROWS_PER_TASK * d),
+            (ref x, ROWS_PER_TASK * d),
+            (ref dy, ROWS_PER_TASK * d),
+            (ref stats, ROWS_PER_TASK * 2)
+        ],
+        |(((dx, x), dy), st): (((&mut [f32], &[f32]), &[f32]), &[f32])| {
             // [dγ | dβ] of this chunk.
             let mut part = vec![0.0f32; 2 * d];
             let mut xhat = vec![0.0f32; d];
@@ -182,8 +257,8 @@ pub fn layer_norm_backward(
                 }
             }
             part
-        })
-        .collect();
+        }
+    );
     let total = sum_partials(partials, 2 * d);
     let (dgamma, dbeta) = total.split_at(d);
     (dx, dgamma.to_vec(), dbeta.to_vec())
@@ -207,25 +282,24 @@ pub fn group_norm_forward(
     let block = cg * s;
     let mut y = vec![0.0f32; x.len()];
     let mut stats = vec![0.0f32; x.len() / block * 2];
-    y.par_chunks_mut(block)
-        .zip(stats.par_chunks_mut(2))
-        .zip(x.par_chunks(block))
-        .enumerate()
-        .for_each(|(i, ((yb, st), xb))| {
-            let n = block as f32;
-            let mean = xb.iter().sum::<f32>() / n;
-            let var = xb.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
-            let rstd = 1.0 / (var + eps).sqrt();
-            let c0 = (i % groups) * cg;
-            for (j, (yr, xr)) in yb.chunks_mut(s).zip(xb.chunks(s)).enumerate() {
-                let (g, b) = (gamma[c0 + j] * rstd, beta[c0 + j]);
-                for (o, &v) in yr.iter_mut().zip(xr) {
-                    *o = (v - mean) * g + b;
-                }
+    for_each_chunk!(
+    parallel(x.len()),
+    enumerate [(mut y, block), (mut stats, 2), (ref x, block)],
+    |(i, ((yb, st), xb)): (usize, ((&mut [f32], &mut [f32]), &[f32]))| {
+        let n = block as f32;
+        let mean = xb.iter().sum::<f32>() / n;
+        let var = xb.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+        let rstd = 1.0 / (var + eps).sqrt();
+        let c0 = (i % groups) * cg;
+        for (j, (yr, xr)) in yb.chunks_mut(s).zip(xb.chunks(s)).enumerate() {
+            let (g, b) = (gamma[c0 + j] * rstd, beta[c0 + j]);
+            for (o, &v) in yr.iter_mut().zip(xr) {
+                *o = (v - mean) * g + b;
             }
-            st[0] = mean;
-            st[1] = rstd;
-        });
+        }
+        st[0] = mean;
+        st[1] = rstd;
+    });
     (y, stats)
 }
 
@@ -246,13 +320,10 @@ pub fn group_norm_backward(
     let block = cg * s;
     let mut dx = vec![0.0f32; x.len()];
     // Per block: [dγ | dβ] of its cg channels.
-    let partials: Vec<Vec<f32>> = dx
-        .par_chunks_mut(block)
-        .zip(x.par_chunks(block))
-        .zip(dy.par_chunks(block))
-        .zip(stats.par_chunks(2))
-        .enumerate()
-        .map(|(i, (((dxb, xb), dyb), st))| {
+    let partials: Vec<Vec<f32>> = map_chunks!(
+        parallel(x.len()),
+        enumerate [(mut dx, block), (ref x, block), (ref dy, block), (ref stats, 2)],
+        |(i, (((dxb, xb), dyb), st)): (usize, (((&mut [f32], &[f32]), &[f32]), &[f32]))| {
             let (mean, rstd) = (st[0], st[1]);
             let c0 = (i % groups) * cg;
             let mut part = vec![0.0f32; 2 * cg];
@@ -284,8 +355,8 @@ pub fn group_norm_backward(
                 }
             }
             part
-        })
-        .collect();
+        }
+    );
     let mut dgamma = vec![0.0f32; c];
     let mut dbeta = vec![0.0f32; c];
     for (i, part) in partials.iter().enumerate() {
@@ -313,27 +384,30 @@ pub fn mish_and_slope(x: f32) -> (f32, f32) {
 /// Elementwise Mish. Shapes: any → the same.
 pub fn mish_forward(x: &[f32]) -> Vec<f32> {
     let mut y = vec![0.0f32; x.len()];
-    y.par_chunks_mut(ELEMENTS_PER_TASK)
-        .zip(x.par_chunks(ELEMENTS_PER_TASK))
-        .for_each(|(y, x)| {
+    for_each_chunk!(
+        parallel(x.len()),
+        [(mut y, ELEMENTS_PER_TASK), (ref x, ELEMENTS_PER_TASK)],
+        |(y, x): (&mut [f32], &[f32])| {
             for (o, &v) in y.iter_mut().zip(x) {
                 *o = mish_and_slope(v).0;
             }
-        });
+        }
+    );
     y
 }
 
 /// `dy·mish'(x)`. Shapes: `x, dy` the same → the same.
 pub fn mish_backward(x: &[f32], dy: &[f32]) -> Vec<f32> {
     let mut g = vec![0.0f32; x.len()];
-    g.par_chunks_mut(ELEMENTS_PER_TASK)
-        .zip(x.par_chunks(ELEMENTS_PER_TASK))
-        .zip(dy.par_chunks(ELEMENTS_PER_TASK))
-        .for_each(|((g, x), t)| {
+    for_each_chunk!(
+        parallel(x.len()),
+        [(mut g, ELEMENTS_PER_TASK), (ref x, ELEMENTS_PER_TASK), (ref dy, ELEMENTS_PER_TASK)],
+        |((g, x), t): ((&mut [f32], &[f32]), &[f32])| {
             for ((o, &v), &d) in g.iter_mut().zip(x).zip(t) {
                 *o = d * mish_and_slope(v).1;
             }
-        });
+        }
+    );
     g
 }
 
@@ -348,11 +422,22 @@ pub enum Epilogue {
     Gelu,
 }
 
+/// Threads for one `m×k · k×n` product: all of them from about 192³ multiply-adds (burn-flex's
+/// own threshold), one below.
+fn gemm_parallelism(m: usize, n: usize, k: usize) -> gemm::Parallelism {
+    if m.saturating_mul(n).saturating_mul(k) >= 192 * 192 * 192 {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    }
+}
+
 /// Column sums of `m [n, f]`, one partial per fixed chunk of rows, summed in chunk order.
 fn column_sums(m: &[f32], f: usize) -> Vec<f32> {
-    let partials: Vec<Vec<f32>> = m
-        .par_chunks(ROWS_PER_TASK * f)
-        .map(|rows| {
+    let partials: Vec<Vec<f32>> = map_chunks!(
+        parallel(m.len()),
+        [(ref m, ROWS_PER_TASK * f)],
+        |rows: &[f32]| {
             let mut part = vec![0.0f32; f];
             for row in rows.chunks(f) {
                 for (p, &v) in part.iter_mut().zip(row) {
@@ -360,8 +445,8 @@ fn column_sums(m: &[f32], f: usize) -> Vec<f32> {
                 }
             }
             part
-        })
-        .collect();
+        }
+    );
     sum_partials(partials, f)
 }
 
@@ -383,19 +468,20 @@ pub fn linear_forward(
     let d = w.len() / f;
     let n = x.len() / d;
     let mut y = vec![0.0f32; n * f];
-    y.par_chunks_mut(ROWS_PER_TASK * f)
-        .enumerate()
-        .for_each(|(c, rows)| {
-            for (i, row) in rows.chunks_mut(f).enumerate() {
-                row.copy_from_slice(bias);
-                if let Some(r) = residual {
-                    let at = (c * ROWS_PER_TASK + i) * f;
-                    for (o, &v) in row.iter_mut().zip(&r[at..at + f]) {
-                        *o += v;
-                    }
+    for_each_chunk!(
+    parallel(y.len()),
+    enumerate [(mut y, ROWS_PER_TASK * f)],
+    |(c, rows): (usize, &mut [f32])| {
+        for (i, row) in rows.chunks_mut(f).enumerate() {
+            row.copy_from_slice(bias);
+            if let Some(r) = residual {
+                let at = (c * ROWS_PER_TASK + i) * f;
+                for (o, &v) in row.iter_mut().zip(&r[at..at + f]) {
+                    *o += v;
                 }
             }
-        });
+        }
+    });
     // SAFETY: x is [n, d], w is [d, f], y is [n, f], all row-major and distinct.
     unsafe {
         matmul(
@@ -408,34 +494,36 @@ pub fn linear_forward(
             w.as_ptr(),
             (f, 1),
             1.0,
-            gemm::Parallelism::Rayon(0),
+            gemm_parallelism(n, f, d),
         );
     }
     if epilogue != Epilogue::Gelu {
         return (y, Vec::new());
     }
     let mut act = vec![0.0f32; n * f];
-    act.par_chunks_mut(ROWS_PER_TASK * f)
-        .zip(y.par_chunks(ROWS_PER_TASK * f))
-        .for_each(|(a, h)| {
-            for (o, &v) in a.iter_mut().zip(h) {
-                *o = gelu_and_slope(v).0;
-            }
-        });
+    for_each_chunk!(
+    parallel(y.len()),
+    [(mut act, ROWS_PER_TASK * f), (ref y, ROWS_PER_TASK * f)],
+    |(a, h): (&mut [f32], &[f32])| {
+        for (o, &v) in a.iter_mut().zip(h) {
+            *o = gelu_and_slope(v).0;
+        }
+    });
     (act, y)
 }
 
 /// `dy·GELU'(pre)`: the gradient at the pre-activation of [`Epilogue::Gelu`].
 pub fn gelu_backward(pre: &[f32], dy: &[f32]) -> Vec<f32> {
     let mut g = vec![0.0f32; pre.len()];
-    g.par_chunks_mut(ELEMENTS_PER_TASK)
-        .zip(pre.par_chunks(ELEMENTS_PER_TASK))
-        .zip(dy.par_chunks(ELEMENTS_PER_TASK))
-        .for_each(|((g, p), t)| {
+    for_each_chunk!(
+        parallel(pre.len()),
+        [(mut g, ELEMENTS_PER_TASK), (ref pre, ELEMENTS_PER_TASK), (ref dy, ELEMENTS_PER_TASK)],
+        |((g, p), t): ((&mut [f32], &[f32]), &[f32])| {
             for ((o, &v), &d) in g.iter_mut().zip(p).zip(t) {
                 *o = d * gelu_and_slope(v).1;
             }
-        });
+        }
+    );
     g
 }
 
@@ -470,7 +558,7 @@ pub fn linear_backward(
                 w.as_ptr(),
                 (1, f),
                 1.0,
-                gemm::Parallelism::Rayon(0),
+                gemm_parallelism(n, d, f),
             );
         }
         dx
@@ -489,7 +577,7 @@ pub fn linear_backward(
                 dy.as_ptr(),
                 (f, 1),
                 1.0,
-                gemm::Parallelism::Rayon(0),
+                gemm_parallelism(d, f, n),
             );
         }
         dw
@@ -562,6 +650,15 @@ fn rotate(
             o1[i] = a * c[i] - b * sn;
             o2[i] = b * c[i] + a * sn;
         }
+    }
+}
+
+/// `f(i)` for every `i < n`, over rayon when `parallel`, else in this thread.
+fn for_each_index(n: usize, parallel: bool, f: impl Fn(usize) + Send + Sync) {
+    if parallel {
+        (0..n).into_par_iter().for_each(f)
+    } else {
+        (0..n).for_each(f)
     }
 }
 
@@ -685,64 +782,68 @@ pub fn attention_forward(
     let mut probs = vec![0.0f32; if keep_probs { shape.probs_len() } else { 0 }];
     let out_ptr = SendPtr(out.as_mut_ptr());
     let probs_ptr = SendPtr(probs.as_mut_ptr());
-    (0..batch * heads).into_par_iter().for_each(|bh| {
-        let (b, h) = (bh / heads, bh % heads);
-        let base = &qkv[b * len * 3 * d..(b + 1) * len * 3 * d];
-        let (q_off, k_off, v_off) = (h * hd, d + h * hd, 2 * d + h * hd);
-        // Rotated copies of this head's queries and keys, or the packed rows in place.
-        let mut rot = Vec::new();
-        let (q, k, qk_rs): (*const f32, *const f32, usize) = match &tables {
-            Some(t) => {
-                rot = vec![0.0f32; 2 * len * hd];
-                let (rq, rk) = rot.split_at_mut(len * hd);
-                rotate(&base[q_off..], 3 * d, rq, hd, t, 1.0);
-                rotate(&base[k_off..], 3 * d, rk, hd, t, 1.0);
-                (rq.as_ptr(), rk.as_ptr(), hd)
-            }
-            None => (base[q_off..].as_ptr(), base[k_off..].as_ptr(), 3 * d),
-        };
-        let mut scratch = if keep_probs {
-            Vec::new()
-        } else {
-            vec![0.0f32; len * len]
-        };
-        let s: &mut [f32] = if keep_probs {
-            // SAFETY: task `bh` alone owns probs[bh·L² .. (bh+1)·L²].
+    for_each_index(
+        batch * heads,
+        parallel(batch * heads * len * len * 8),
+        |bh| {
+            let (b, h) = (bh / heads, bh % heads);
+            let base = &qkv[b * len * 3 * d..(b + 1) * len * 3 * d];
+            let (q_off, k_off, v_off) = (h * hd, d + h * hd, 2 * d + h * hd);
+            // Rotated copies of this head's queries and keys, or the packed rows in place.
+            let mut rot = Vec::new();
+            let (q, k, qk_rs): (*const f32, *const f32, usize) = match &tables {
+                Some(t) => {
+                    rot = vec![0.0f32; 2 * len * hd];
+                    let (rq, rk) = rot.split_at_mut(len * hd);
+                    rotate(&base[q_off..], 3 * d, rq, hd, t, 1.0);
+                    rotate(&base[k_off..], 3 * d, rk, hd, t, 1.0);
+                    (rq.as_ptr(), rk.as_ptr(), hd)
+                }
+                None => (base[q_off..].as_ptr(), base[k_off..].as_ptr(), 3 * d),
+            };
+            let mut scratch = if keep_probs {
+                Vec::new()
+            } else {
+                vec![0.0f32; len * len]
+            };
+            let s: &mut [f32] = if keep_probs {
+                // SAFETY: task `bh` alone owns probs[bh·L² .. (bh+1)·L²].
+                unsafe {
+                    std::slice::from_raw_parts_mut(probs_ptr.get().add(bh * len * len), len * len)
+                }
+            } else {
+                &mut scratch
+            };
+            // SAFETY: q, k are [L, hd] views with row stride qk_rs inside `base`/`rot`; s is L×L;
+            // the output block (rows of batch b, columns h·hd..) is written by this task only.
             unsafe {
-                std::slice::from_raw_parts_mut(probs_ptr.get().add(bh * len * len), len * len)
+                head_matmul(
+                    (len, len, hd),
+                    s.as_mut_ptr(),
+                    (len, 1),
+                    false,
+                    q,
+                    (qk_rs, 1),
+                    k,
+                    (1, qk_rs),
+                    scale,
+                );
+                softmax_rows(s, len, causal);
+                head_matmul(
+                    (len, hd, len),
+                    out_ptr.get().add(b * len * d + h * hd),
+                    (d, 1),
+                    false,
+                    s.as_ptr(),
+                    (len, 1),
+                    base[v_off..].as_ptr(),
+                    (3 * d, 1),
+                    1.0,
+                );
             }
-        } else {
-            &mut scratch
-        };
-        // SAFETY: q, k are [L, hd] views with row stride qk_rs inside `base`/`rot`; s is L×L;
-        // the output block (rows of batch b, columns h·hd..) is written by this task only.
-        unsafe {
-            head_matmul(
-                (len, len, hd),
-                s.as_mut_ptr(),
-                (len, 1),
-                false,
-                q,
-                (qk_rs, 1),
-                k,
-                (1, qk_rs),
-                scale,
-            );
-            softmax_rows(s, len, causal);
-            head_matmul(
-                (len, hd, len),
-                out_ptr.get().add(b * len * d + h * hd),
-                (d, 1),
-                false,
-                s.as_ptr(),
-                (len, 1),
-                base[v_off..].as_ptr(),
-                (3 * d, 1),
-                1.0,
-            );
-        }
-        drop(rot);
-    });
+            drop(rot);
+        },
+    );
     (out, probs)
 }
 
@@ -770,127 +871,131 @@ pub fn attention_backward(
     let tables = rope_theta.map(|t| rope_tables(len, hd, t));
     let mut dqkv = vec![0.0f32; batch * len * 3 * d];
     let dptr = SendPtr(dqkv.as_mut_ptr());
-    (0..batch * heads).into_par_iter().for_each(|bh| {
-        let (b, h) = (bh / heads, bh % heads);
-        let base = &qkv[b * len * 3 * d..(b + 1) * len * 3 * d];
-        let p = &probs[bh * len * len..(bh + 1) * len * len];
-        let dob = dout[b * len * d + h * hd..].as_ptr();
-        let (q_off, k_off, v_off) = (h * hd, d + h * hd, 2 * d + h * hd);
-        let mut rot = Vec::new();
-        let (q, k, qk_rs): (*const f32, *const f32, usize) = match &tables {
-            Some(t) => {
-                rot = vec![0.0f32; 2 * len * hd];
-                let (rq, rk) = rot.split_at_mut(len * hd);
-                rotate(&base[q_off..], 3 * d, rq, hd, t, 1.0);
-                rotate(&base[k_off..], 3 * d, rk, hd, t, 1.0);
-                (rq.as_ptr(), rk.as_ptr(), hd)
-            }
-            None => (base[q_off..].as_ptr(), base[k_off..].as_ptr(), 3 * d),
-        };
-        let mut ds = vec![0.0f32; len * len];
-        // SAFETY: this task writes only the q/k/v columns of head h in batch b's rows of dqkv;
-        // all operands are views of buffers of the documented shapes.
-        unsafe {
-            let dq_base = dptr.get().add(b * len * 3 * d);
-            // dV = Pᵀ dO
-            head_matmul(
-                (len, hd, len),
-                dq_base.add(v_off),
-                (3 * d, 1),
-                false,
-                p.as_ptr(),
-                (1, len),
-                dob,
-                (d, 1),
-                1.0,
-            );
-            // dP = dO Vᵀ
-            head_matmul(
-                (len, len, hd),
-                ds.as_mut_ptr(),
-                (len, 1),
-                false,
-                dob,
-                (d, 1),
-                base[v_off..].as_ptr(),
-                (1, 3 * d),
-                1.0,
-            );
-        }
-        for (dr, pr) in ds.chunks_mut(len).zip(p.chunks(len)) {
-            let dot: f32 = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
-            for (g, &pv) in dr.iter_mut().zip(pr) {
-                *g = pv * (*g - dot) * scale;
-            }
-        }
-        unsafe {
-            let dq_base = dptr.get().add(b * len * 3 * d);
-            match &tables {
-                None => {
-                    head_matmul(
-                        (len, hd, len),
-                        dq_base.add(q_off),
-                        (3 * d, 1),
-                        false,
-                        ds.as_ptr(),
-                        (len, 1),
-                        k,
-                        (qk_rs, 1),
-                        1.0,
-                    );
-                    head_matmul(
-                        (len, hd, len),
-                        dq_base.add(k_off),
-                        (3 * d, 1),
-                        false,
-                        ds.as_ptr(),
-                        (1, len),
-                        q,
-                        (qk_rs, 1),
-                        1.0,
-                    );
-                }
+    for_each_index(
+        batch * heads,
+        parallel(batch * heads * len * len * 8),
+        |bh| {
+            let (b, h) = (bh / heads, bh % heads);
+            let base = &qkv[b * len * 3 * d..(b + 1) * len * 3 * d];
+            let p = &probs[bh * len * len..(bh + 1) * len * len];
+            let dob = dout[b * len * d + h * hd..].as_ptr();
+            let (q_off, k_off, v_off) = (h * hd, d + h * hd, 2 * d + h * hd);
+            let mut rot = Vec::new();
+            let (q, k, qk_rs): (*const f32, *const f32, usize) = match &tables {
                 Some(t) => {
-                    // Gradients w.r.t. the rotated q, k, then rotated back into dqkv.
-                    let mut g = vec![0.0f32; 2 * len * hd];
-                    let (gq, gk) = g.split_at_mut(len * hd);
-                    head_matmul(
-                        (len, hd, len),
-                        gq.as_mut_ptr(),
-                        (hd, 1),
-                        false,
-                        ds.as_ptr(),
-                        (len, 1),
-                        k,
-                        (qk_rs, 1),
-                        1.0,
-                    );
-                    head_matmul(
-                        (len, hd, len),
-                        gk.as_mut_ptr(),
-                        (hd, 1),
-                        false,
-                        ds.as_ptr(),
-                        (1, len),
-                        q,
-                        (qk_rs, 1),
-                        1.0,
-                    );
-                    let mut back = vec![0.0f32; len * hd];
-                    for (grad, off) in [(&*gq, q_off), (&*gk, k_off)] {
-                        rotate(grad, hd, &mut back, hd, t, -1.0);
-                        for (p, row) in back.chunks(hd).enumerate() {
-                            let dst = dq_base.add(p * 3 * d + off);
-                            for (i, &v) in row.iter().enumerate() {
-                                *dst.add(i) = v;
+                    rot = vec![0.0f32; 2 * len * hd];
+                    let (rq, rk) = rot.split_at_mut(len * hd);
+                    rotate(&base[q_off..], 3 * d, rq, hd, t, 1.0);
+                    rotate(&base[k_off..], 3 * d, rk, hd, t, 1.0);
+                    (rq.as_ptr(), rk.as_ptr(), hd)
+                }
+                None => (base[q_off..].as_ptr(), base[k_off..].as_ptr(), 3 * d),
+            };
+            let mut ds = vec![0.0f32; len * len];
+            // SAFETY: this task writes only the q/k/v columns of head h in batch b's rows of dqkv;
+            // all operands are views of buffers of the documented shapes.
+            unsafe {
+                let dq_base = dptr.get().add(b * len * 3 * d);
+                // dV = Pᵀ dO
+                head_matmul(
+                    (len, hd, len),
+                    dq_base.add(v_off),
+                    (3 * d, 1),
+                    false,
+                    p.as_ptr(),
+                    (1, len),
+                    dob,
+                    (d, 1),
+                    1.0,
+                );
+                // dP = dO Vᵀ
+                head_matmul(
+                    (len, len, hd),
+                    ds.as_mut_ptr(),
+                    (len, 1),
+                    false,
+                    dob,
+                    (d, 1),
+                    base[v_off..].as_ptr(),
+                    (1, 3 * d),
+                    1.0,
+                );
+            }
+            for (dr, pr) in ds.chunks_mut(len).zip(p.chunks(len)) {
+                let dot: f32 = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
+                for (g, &pv) in dr.iter_mut().zip(pr) {
+                    *g = pv * (*g - dot) * scale;
+                }
+            }
+            unsafe {
+                let dq_base = dptr.get().add(b * len * 3 * d);
+                match &tables {
+                    None => {
+                        head_matmul(
+                            (len, hd, len),
+                            dq_base.add(q_off),
+                            (3 * d, 1),
+                            false,
+                            ds.as_ptr(),
+                            (len, 1),
+                            k,
+                            (qk_rs, 1),
+                            1.0,
+                        );
+                        head_matmul(
+                            (len, hd, len),
+                            dq_base.add(k_off),
+                            (3 * d, 1),
+                            false,
+                            ds.as_ptr(),
+                            (1, len),
+                            q,
+                            (qk_rs, 1),
+                            1.0,
+                        );
+                    }
+                    Some(t) => {
+                        // Gradients w.r.t. the rotated q, k, then rotated back into dqkv.
+                        let mut g = vec![0.0f32; 2 * len * hd];
+                        let (gq, gk) = g.split_at_mut(len * hd);
+                        head_matmul(
+                            (len, hd, len),
+                            gq.as_mut_ptr(),
+                            (hd, 1),
+                            false,
+                            ds.as_ptr(),
+                            (len, 1),
+                            k,
+                            (qk_rs, 1),
+                            1.0,
+                        );
+                        head_matmul(
+                            (len, hd, len),
+                            gk.as_mut_ptr(),
+                            (hd, 1),
+                            false,
+                            ds.as_ptr(),
+                            (1, len),
+                            q,
+                            (qk_rs, 1),
+                            1.0,
+                        );
+                        let mut back = vec![0.0f32; len * hd];
+                        for (grad, off) in [(&*gq, q_off), (&*gk, k_off)] {
+                            rotate(grad, hd, &mut back, hd, t, -1.0);
+                            for (p, row) in back.chunks(hd).enumerate() {
+                                let dst = dq_base.add(p * 3 * d + off);
+                                for (i, &v) in row.iter().enumerate() {
+                                    *dst.add(i) = v;
+                                }
                             }
                         }
                     }
                 }
             }
-        }
-        drop(rot);
-    });
+            drop(rot);
+        },
+    );
     dqkv
 }
 
