@@ -95,6 +95,13 @@ macro_rules! map_chunks {
     }};
 }
 
+/// A mutable chunk, as the chunk macros hand it to their bodies.
+type Out<'a> = &'a mut [f32];
+/// A shared chunk.
+type In<'a> = &'a [f32];
+/// One output chunk zipped with three inputs.
+type OutInInIn<'a> = (((Out<'a>, In<'a>), In<'a>), In<'a>);
+
 /// A raw pointer that may cross threads. Used where parallel tasks write disjoint, strided parts
 /// of one buffer (heads of an attention output), which slices cannot express.
 #[derive(Clone, Copy)]
@@ -228,7 +235,7 @@ pub fn layer_norm_backward(
             (ref dy, ROWS_PER_TASK * d),
             (ref stats, ROWS_PER_TASK * 2)
         ],
-        |(((dx, x), dy), st): (((&mut [f32], &[f32]), &[f32]), &[f32])| {
+        |(((dx, x), dy), st): OutInInIn| {
             // [dγ | dβ] of this chunk.
             let mut part = vec![0.0f32; 2 * d];
             let mut xhat = vec![0.0f32; d];
@@ -285,7 +292,7 @@ pub fn group_norm_forward(
     for_each_chunk!(
     parallel(x.len()),
     enumerate [(mut y, block), (mut stats, 2), (ref x, block)],
-    |(i, ((yb, st), xb)): (usize, ((&mut [f32], &mut [f32]), &[f32]))| {
+    |(i, ((yb, st), xb)): (usize, ((Out, Out), In))| {
         let n = block as f32;
         let mean = xb.iter().sum::<f32>() / n;
         let var = xb.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
@@ -323,7 +330,7 @@ pub fn group_norm_backward(
     let partials: Vec<Vec<f32>> = map_chunks!(
         parallel(x.len()),
         enumerate [(mut dx, block), (ref x, block), (ref dy, block), (ref stats, 2)],
-        |(i, (((dxb, xb), dyb), st)): (usize, (((&mut [f32], &[f32]), &[f32]), &[f32]))| {
+        |(i, (((dxb, xb), dyb), st)): (usize, OutInInIn)| {
             let (mean, rstd) = (st[0], st[1]);
             let c0 = (i % groups) * cg;
             let mut part = vec![0.0f32; 2 * cg];
