@@ -17,6 +17,7 @@
 //! them, if some scenario files are missing.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -67,6 +68,10 @@ pub struct BenchArgs {
     encoder: PathBuf,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Trainings and evaluation episodes run at once (0: one per CPU core). The results do
+    /// not depend on it.
+    #[arg(long, default_value_t = 0)]
+    jobs: usize,
     /// Print results.json on stdout.
     #[arg(long)]
     json: bool,
@@ -361,6 +366,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 plan.out.display()
             );
             let stage = args.stage;
+            let jobs = match args.jobs {
+                0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+                n => n,
+            };
             let units = |this: Stage| {
                 if stage == this {
                     Units::of(shard)
@@ -375,10 +384,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 check_data(&plan)?;
             }
             if matches!(stage, Stage::All | Stage::Train) {
-                train_all(&plan, units(Stage::Train))?;
+                train_all(&plan, units(Stage::Train), jobs)?;
             }
             if matches!(stage, Stage::All | Stage::Eval) {
-                evaluate_all(&plan, shard)?;
+                evaluate_all(&plan, shard, jobs)?;
             }
             let next = match stage {
                 Stage::Data => Some("--stage train"),
@@ -534,39 +543,27 @@ fn needs(plan: &Plan, m: &str) -> bool {
     plan.methods.contains(&m)
 }
 
-fn train_all(plan: &Plan, mut units: Units) -> Result<()> {
+/// A training unit waiting for a worker.
+type TrainUnit<'a> = Box<dyn FnOnce() -> Result<()> + Send + 'a>;
+
+fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
     let s = &plan.scale;
     let layout = plan.layout();
     let (data, cache) = (plan.data(), plan.cache());
     // The encoder first (trained once per machine, cached).
     crate::encoder::default_encoder(&plan.encoder, &Device::flex())?;
     let key = |what: &str, steps: u64, extra: Value| json!({"what": what, "steps": steps, "seed": plan.seed, "scale": s.name, "extra": extra});
-    let dp_needed = ["reset", "reset-naive", "dp"]
-        .iter()
-        .any(|m| needs(plan, m));
-    if needs(plan, "reset") && units.take() {
-        let dir = layout.reduction();
-        reuse_or_train(
-            &dir,
-            &key("reduction", s.reduction_steps, Value::Null),
-            || {
-                crate::train::train_reduction(&job(
-                    plan,
-                    &dir,
-                    &cache,
-                    &data,
-                    s.reduction_steps,
-                    64,
-                ))
-            },
-        )?;
-    }
-    let dynamics_dir = layout.runs.join("dynamics");
+    let (layout, data, cache, key) = (&layout, &data, &cache, &key);
+    let dynamics_buf = layout.runs.join("dynamics");
+    let dynamics_dir = &dynamics_buf;
+
+    let dynamics_lock = std::sync::Mutex::new(());
     // The dynamics model is one unit; a shard that trains a task's Dynamics-DP without it
     // trains it too (deterministic, so every shard gets the same model).
     let train_dynamics = || {
+        let _only_one = dynamics_lock.lock().unwrap_or_else(|e| e.into_inner());
         reuse_or_train(
-            &dynamics_dir,
+            dynamics_dir,
             &key("dynamics", s.dynamics_steps, Value::Null),
             || {
                 let settings = reset_policy::dynamics_dp::DynamicsSettings {
@@ -576,9 +573,9 @@ fn train_all(plan: &Plan, mut units: Units) -> Result<()> {
                 };
                 let pb = crate::progress_bar(s.dynamics_steps, "training dynamics model");
                 let r = reset_policy::dynamics_dp::train_dynamics(
-                    &Source::Play.dir(&data, None),
+                    &Source::Play.dir(data, None),
                     &settings,
-                    &dynamics_dir,
+                    dynamics_dir,
                     |_, loss| {
                         pb.set_message(format!("loss {loss:.4}"));
                         pb.inc(1);
@@ -591,94 +588,158 @@ fn train_all(plan: &Plan, mut units: Units) -> Result<()> {
             },
         )
     };
+    // This process's units, in the stage's fixed order; run below by `jobs` workers. Units are
+    // independent (each writes its own run directory) except for the dynamics model, which the
+    // Dynamics-DP units train under a lock if it is not there yet.
+    let mut todo: Vec<TrainUnit> = Vec::new();
+    let dp_needed = ["reset", "reset-naive", "dp"]
+        .iter()
+        .any(|m| needs(plan, m));
+    if needs(plan, "reset") && units.take() {
+        todo.push(Box::new(move || {
+            let dir = layout.reduction();
+            reuse_or_train(
+                &dir,
+                &key("reduction", s.reduction_steps, Value::Null),
+                || {
+                    crate::train::train_reduction(&job(
+                        plan,
+                        &dir,
+                        cache,
+                        data,
+                        s.reduction_steps,
+                        64,
+                    ))
+                },
+            )
+        }));
+    }
+    let train_dynamics = &train_dynamics;
     if needs(plan, "dynamics-dp") && units.take() {
-        train_dynamics()?;
+        todo.push(Box::new(train_dynamics));
     }
     for &task in &plan.tasks {
         let t = task.name();
         if (needs(plan, "reset") || needs(plan, "reset-naive")) && units.take() {
-            let dir = layout.task_run(task, "score");
-            reuse_or_train(&dir, &key("score", s.score_steps, json!(t)), || {
-                crate::train::train_score(&job(plan, &dir, &cache, &data, s.score_steps, 32), task)
-            })?;
+            todo.push(Box::new(move || {
+                let dir = layout.task_run(task, "score");
+                reuse_or_train(&dir, &key("score", s.score_steps, json!(t)), || {
+                    crate::train::train_score(
+                        &job(plan, &dir, cache, data, s.score_steps, 32),
+                        task,
+                    )
+                })
+            }));
         }
         if needs(plan, "reset") && units.take() {
-            let dir = layout.task_run(task, "flow");
-            reuse_or_train(&dir, &key("flow", s.flow_steps, json!(t)), || {
-                crate::train::train_flow(
-                    &job(plan, &dir, &cache, &data, s.flow_steps, 16),
-                    task,
-                    false,
-                    1,
-                    crate::train::MotionBalance::None,
-                    None,
-                )
-            })?;
+            todo.push(Box::new(move || {
+                let dir = layout.task_run(task, "flow");
+                reuse_or_train(&dir, &key("flow", s.flow_steps, json!(t)), || {
+                    crate::train::train_flow(
+                        &job(plan, &dir, cache, data, s.flow_steps, 16),
+                        task,
+                        false,
+                        1,
+                        crate::train::MotionBalance::None,
+                        None,
+                    )
+                })
+            }));
         }
         if needs(plan, "reset-naive") && units.take() {
-            let dir = layout.task_run(task, "naive");
-            reuse_or_train(&dir, &key("naive", s.naive_steps, json!(t)), || {
-                crate::train::train_naive(&job(plan, &dir, &cache, &data, s.naive_steps, 32), task)
-            })?;
+            todo.push(Box::new(move || {
+                let dir = layout.task_run(task, "naive");
+                reuse_or_train(&dir, &key("naive", s.naive_steps, json!(t)), || {
+                    crate::train::train_naive(
+                        &job(plan, &dir, cache, data, s.naive_steps, 32),
+                        task,
+                    )
+                })
+            }));
         }
-        let demos_id = Source::DemosId.dir(&data, Some(task));
+        let demos_id = Source::DemosId.dir(data, Some(task));
         if dp_needed && units.take() {
-            train_dp_run(
-                plan,
-                task,
-                "dp",
-                std::slice::from_ref(&demos_id),
-                None,
-                reset_models::diffusion_policy::Objective::Ddpm,
-            )?;
+            let demos_id = demos_id.clone();
+            todo.push(Box::new(move || {
+                train_dp_run(
+                    plan,
+                    task,
+                    "dp",
+                    std::slice::from_ref(&demos_id),
+                    None,
+                    reset_models::diffusion_policy::Objective::Ddpm,
+                )
+            }));
         }
         if needs(plan, "flow-matching") && units.take() {
-            train_dp_run(
-                plan,
-                task,
-                "flow-matching",
-                std::slice::from_ref(&demos_id),
-                None,
-                reset_models::diffusion_policy::Objective::FlowMatching,
-            )?;
+            let demos_id = demos_id.clone();
+            todo.push(Box::new(move || {
+                train_dp_run(
+                    plan,
+                    task,
+                    "flow-matching",
+                    std::slice::from_ref(&demos_id),
+                    None,
+                    reset_models::diffusion_policy::Objective::FlowMatching,
+                )
+            }));
         }
         if needs(plan, "dynamics-dp") && units.take() {
-            train_dynamics()?;
-            let rec_dir = reset_policy::dynamics_dp::recoveries_dir(&data, task);
-            if !rec_dir.join("meta").join("info.json").exists() {
-                recoveries(plan, task, &dynamics_dir, &rec_dir)?;
-            }
-            let mut sets = vec![demos_id.clone()];
-            if rec_dir.join("meta").join("info.json").exists() {
-                sets.push(rec_dir);
-            }
-            train_dp_run(
-                plan,
-                task,
-                "dynamics-dp",
-                &sets,
-                None,
-                reset_models::diffusion_policy::Objective::Ddpm,
-            )?;
-        }
-        if needs(plan, "dp") {
-            let mix = Source::DemosMix.dir(&data, Some(task));
-            for &n in &s.sweep {
-                if !units.take() {
-                    continue;
+            let demos_id = demos_id.clone();
+            todo.push(Box::new(move || {
+                train_dynamics()?;
+                let rec_dir = reset_policy::dynamics_dp::recoveries_dir(data, task);
+                if !rec_dir.join("meta").join("info.json").exists() {
+                    recoveries(plan, task, dynamics_dir, &rec_dir)?;
+                }
+                let mut sets = vec![demos_id.clone()];
+                if rec_dir.join("meta").join("info.json").exists() {
+                    sets.push(rec_dir);
                 }
                 train_dp_run(
                     plan,
                     task,
-                    &format!("sweep-{n}"),
-                    std::slice::from_ref(&mix),
-                    Some(n),
+                    "dynamics-dp",
+                    &sets,
+                    None,
                     reset_models::diffusion_policy::Objective::Ddpm,
-                )?;
+                )
+            }));
+        }
+        if needs(plan, "dp") {
+            let mix = Source::DemosMix.dir(data, Some(task));
+            for &n in &s.sweep {
+                if !units.take() {
+                    continue;
+                }
+                let mix = mix.clone();
+                todo.push(Box::new(move || {
+                    train_dp_run(
+                        plan,
+                        task,
+                        &format!("sweep-{n}"),
+                        std::slice::from_ref(&mix),
+                        Some(n),
+                        reset_models::diffusion_policy::Objective::Ddpm,
+                    )
+                }));
             }
         }
     }
-    Ok(())
+    // Workers take the units in order; each unit's result does not depend on which worker ran
+    // it or on what ran beside it (every training is seeded and thread-count independent).
+    let queue = std::sync::Mutex::new(std::collections::VecDeque::from(todo));
+    let failed = AtomicBool::new(false);
+    run_workers(jobs, &failed, || loop {
+        if failed.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        let unit = queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front();
+        match unit {
+            Some(unit) => unit()?,
+            None => return Ok(()),
+        }
+    })
 }
 
 fn train_dp_run(
@@ -859,39 +920,65 @@ fn refresh_cell(dir: &Path, fingerprint: &Value) -> Result<()> {
     Ok(())
 }
 
-fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize)) -> Result<()> {
-    let layout = plan.layout();
-    let device = Device::flex();
-    let opts = RolloutOptions {
-        max_steps: plan.scale.max_steps,
-        ..RolloutOptions::default()
-    };
+/// One episode of the evaluation: scenario `k` of cell `cell`, written to `file`.
+struct EvalItem {
+    cell: usize,
+    spec: EpisodeSpec,
+    file: PathBuf,
+}
+
+fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize), jobs: usize) -> Result<()> {
     let all = cells(plan);
-    let total: usize = all.iter().map(|c| cell_specs(plan, c).len()).sum();
-    let pb = crate::progress_bar(total as u64, "evaluating");
-    let mut index = 0usize;
-    // Training is over: each task's fingerprint is read once.
+    // Training is over: each task's fingerprint is read once, and every cell's stale results
+    // are cleared before any episode runs.
     let fingerprints: Vec<(TaskId, Value)> = plan
         .tasks
         .iter()
         .map(|&t| (t, eval_fingerprint(plan, t)))
         .collect();
-    for cell in &all {
+    let mut items = Vec::new();
+    let mut index = 0usize;
+    for (c, cell) in all.iter().enumerate() {
         let dir = cell_dir(plan, cell);
         if let Some((_, fingerprint)) = fingerprints.iter().find(|(t, _)| *t == cell.task) {
             refresh_cell(&dir, fingerprint)?;
         }
-        let specs = cell_specs(plan, cell);
-        let mut policy = None;
-        for (k, spec) in specs.iter().enumerate() {
+        for (k, spec) in cell_specs(plan, cell).into_iter().enumerate() {
             let mine = index % shards == shard;
             index += 1;
-            pb.inc(1);
             let file = dir.join(format!("{k:03}.json"));
-            if !mine || file.exists() {
-                continue;
+            if mine && !file.exists() {
+                items.push(EvalItem {
+                    cell: c,
+                    spec,
+                    file,
+                });
             }
-            if policy.is_none() {
+        }
+    }
+    let pb = crate::progress_bar(items.len() as u64, "evaluating");
+    // Workers take the episodes in order from a shared counter. Each episode's result depends
+    // only on its scenario and the trained runs (stochastic policies are seeded per episode),
+    // so the files are the same whichever worker writes them.
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let worker = || -> Result<()> {
+        let device = Device::flex();
+        let opts = RolloutOptions {
+            max_steps: plan.scale.max_steps,
+            ..RolloutOptions::default()
+        };
+        let layout = plan.layout();
+        // The policy of the cell this worker last ran.
+        let mut policy: Option<(usize, Box<dyn reset_policy::Policy>)> = None;
+        loop {
+            let i = next.fetch_add(1, Ordering::SeqCst);
+            if i >= items.len() || failed.load(Ordering::SeqCst) {
+                return Ok(());
+            }
+            let item = &items[i];
+            let cell = &all[item.cell];
+            if policy.as_ref().map(|(c, _)| *c) != Some(item.cell) {
                 let p = if let Some(n) = cell.method.strip_prefix("sweep-") {
                     let d = layout.task_run(cell.task, &format!("sweep-{n}"));
                     Box::new(reset_policy::dp::DiffusionPolicyRunner::load(&d, &device)?)
@@ -905,18 +992,54 @@ fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize)) -> Result<()> {
                         &device,
                     )?
                 };
-                policy = Some(p);
+                policy = Some((item.cell, p));
             }
-            let Some(p) = policy.as_mut() else { continue };
+            let Some((_, p)) = policy.as_mut() else {
+                continue;
+            };
             pb.set_message(format!("{} {}", cell.task.name(), cell.method));
-            let mut ep = Episode::build(spec, Embodiment::Robot)?;
+            let mut ep = Episode::build(&item.spec, Embodiment::Robot)?;
             let r = run_policy(&mut ep, p.as_mut(), opts, |_, _| {})?;
-            std::fs::create_dir_all(&dir)?;
-            reset_dataset::fsutil::atomic_bytes(&file, serde_json::to_string(&r)?.as_bytes())?;
+            if let Some(dir) = item.file.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            reset_dataset::fsutil::atomic_bytes(&item.file, serde_json::to_string(&r)?.as_bytes())?;
+            pb.inc(1);
         }
-    }
+    };
+    run_workers(jobs, &failed, worker)?;
     pb.finish_and_clear();
     Ok(())
+}
+
+/// Run `worker` on `jobs` threads (in this one when `jobs` is 1) and return the first error;
+/// a worker that fails sets `failed`, which the others check before taking more work.
+fn run_workers(
+    jobs: usize,
+    failed: &AtomicBool,
+    worker: impl Fn() -> Result<()> + Sync,
+) -> Result<()> {
+    let guarded = || {
+        let r = worker();
+        if r.is_err() {
+            failed.store(true, Ordering::SeqCst);
+        }
+        r
+    };
+    if jobs <= 1 {
+        return guarded();
+    }
+    let results: Vec<Result<()>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..jobs).map(|_| scope.spawn(guarded)).collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(anyhow::anyhow!("a benchmark worker panicked")))
+            })
+            .collect()
+    });
+    results.into_iter().collect()
 }
 
 /// Every rollout of a cell; an error listing the missing scenario files if some are absent.

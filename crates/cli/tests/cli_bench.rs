@@ -1,6 +1,7 @@
 //! End-to-end test of `reset-il bench` run the way a cluster runs it: each stage (`--stage
 //! data|train|eval`) split over two shards, then `bench merge`, on the hidden tiny scale; every
-//! evaluated scenario and every figure of the merged results must equal an unsharded run's.
+//! evaluated scenario and every figure of the merged results must equal an unsharded run's
+//! (the unsharded run with one worker, the shards with two each: `--jobs` changes nothing).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -104,11 +105,12 @@ fn staged_shards_merge_into_the_unsharded_report() {
         err.contains("--stage data") && err.contains("demos_id"),
         "{err}"
     );
-    ok(&bench(&["--out", "whole", "--json"]));
+    // One worker for the whole run, two per shard: the files must not depend on either.
+    ok(&bench(&["--out", "whole", "--json", "--jobs", "1"]));
     for stage in ["data", "train", "eval"] {
         for shard in ["0/2", "1/2"] {
             ok(&bench(&[
-                "--out", "staged", "--stage", stage, "--shard", shard,
+                "--out", "staged", "--stage", stage, "--shard", shard, "--jobs", "2",
             ]));
         }
     }

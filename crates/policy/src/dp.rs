@@ -732,6 +732,8 @@ pub struct DiffusionPolicyRunner {
     seed: u64,
     rng: SplitMix64,
     episodes: u64,
+    /// The next episode's seed, from [`Policy::seed_episode`].
+    episode_seed: Option<u64>,
 }
 
 /// Resolve a run directory (with `latest`) or a checkpoint directory (with `state.json`).
@@ -867,6 +869,7 @@ impl DiffusionPolicyRunner {
             seed: 0,
             rng: SplitMix64::new(0),
             episodes: 0,
+            episode_seed: None,
         }
     }
 
@@ -977,11 +980,21 @@ impl Policy for DiffusionPolicyRunner {
         self.config.objective.method_name()
     }
 
+    fn seed_episode(&mut self, episode_seed: u64) {
+        self.episode_seed = Some(episode_seed);
+    }
+
     fn reset(&mut self, _task: &str, instruction: usize) {
         self.history.clear();
         self.queue.clear();
         self.instruction = instruction;
-        self.rng = SplitMix64::new(self.seed.wrapping_add(self.episodes));
+        // The episode's own seed when the harness gave one (then the samples do not depend on
+        // the episodes run before), else the count of episodes so far.
+        let stream = match self.episode_seed.take() {
+            Some(s) => SplitMix64::new(s).next_u64(),
+            None => self.episodes,
+        };
+        self.rng = SplitMix64::new(self.seed.wrapping_add(stream));
         self.episodes += 1;
     }
 

@@ -126,6 +126,7 @@ pub fn run_policy(
     mut on_frame: impl FnMut(&Episode, &[RolloutEvent]),
 ) -> crate::Result<Rollout> {
     let task = ep.spec.task.name().to_string();
+    policy.seed_episode(ep.spec.seed);
     policy.reset(&task, ep.instruction);
     let mut renderer = Renderer::new(opts.image_size, opts.image_size);
     let limit = opts.max_steps.unwrap_or_else(|| ep.step_limit());

@@ -35,6 +35,11 @@ pub enum Command {
 pub trait Policy {
     /// The method name used everywhere (`reset`, `dp`, …).
     fn name(&self) -> &str;
+    /// Called by the harness before [`Policy::reset`] with the episode's own seed (its
+    /// scenario's), so a stochastic policy draws the same samples for an episode however many
+    /// episodes this instance ran before: shards, parallel workers and a single sequential run
+    /// then give identical rollouts. Deterministic policies ignore it.
+    fn seed_episode(&mut self, _episode_seed: u64) {}
     fn reset(&mut self, task: &str, instruction: usize);
     fn act(&mut self, obs: &Observation) -> crate::Result<Command>;
     /// Events a policy wants drawn or logged (scores, predicted flows), drained by the harness

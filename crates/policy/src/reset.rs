@@ -684,6 +684,12 @@ impl Policy for ResetController {
         &self.name
     }
 
+    fn seed_episode(&mut self, episode_seed: u64) {
+        if let Some(base) = self.base.as_mut() {
+            base.seed_episode(episode_seed);
+        }
+    }
+
     fn reset(&mut self, task: &str, instruction: usize) {
         self.phase = Phase::Rearrange;
         self.done = 0;
