@@ -378,7 +378,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 }
             };
             if matches!(stage, Stage::All | Stage::Data) {
-                generate(&plan, units(Stage::Data))?;
+                generate(&plan, units(Stage::Data), jobs)?;
             }
             if stage == Stage::Train {
                 check_data(&plan)?;
@@ -440,27 +440,35 @@ fn task_datasets(plan: &Plan) -> Vec<(TaskId, Source, usize)> {
         .collect()
 }
 
-fn generate(plan: &Plan, mut units: Units) -> Result<()> {
+fn generate(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
     let s = &plan.scale;
-    let data = plan.data();
+    let data = &plan.data();
+    // Every dataset is its own unit (its own directory); `jobs` workers take them in order.
+    let mut todo: Vec<TrainUnit> = Vec::new();
     for (task, source, n) in task_datasets(plan) {
         if !units.take() {
             continue;
         }
-        let pb = crate::progress_bar(n as u64, format!("data {} {:?}", task.name(), source));
-        generate_task_source(&data, source, task, n, plan.seed, || pb.inc(1))?;
-        pb.finish_and_clear();
+        todo.push(Box::new(move || {
+            let pb = crate::progress_bar(n as u64, format!("data {} {:?}", task.name(), source));
+            generate_task_source(data, source, task, n, plan.seed, || pb.inc(1))?;
+            pb.finish_and_clear();
+            Ok(())
+        }));
     }
     if units.take() {
-        let steps = (s.play_minutes * 600.0).round() as u64;
-        let pb = crate::progress_bar(
-            steps.div_ceil(reset_datagen::PLAY_EPISODE_STEPS as u64),
-            "data robot play",
-        );
-        generate_play(&data, s.play_minutes, plan.seed, || pb.inc(1))?;
-        pb.finish_and_clear();
+        todo.push(Box::new(move || {
+            let steps = (s.play_minutes * 600.0).round() as u64;
+            let pb = crate::progress_bar(
+                steps.div_ceil(reset_datagen::PLAY_EPISODE_STEPS as u64),
+                "data robot play",
+            );
+            generate_play(data, s.play_minutes, plan.seed, || pb.inc(1))?;
+            pb.finish_and_clear();
+            Ok(())
+        }));
     }
-    Ok(())
+    run_units(todo, jobs)
 }
 
 /// Before a training stage run on its own: every dataset is there, as this run would
@@ -543,7 +551,7 @@ fn needs(plan: &Plan, m: &str) -> bool {
     plan.methods.contains(&m)
 }
 
-/// A training unit waiting for a worker.
+/// A unit of work (a dataset to generate, a model to train) waiting for a worker.
 type TrainUnit<'a> = Box<dyn FnOnce() -> Result<()> + Send + 'a>;
 
 fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
@@ -726,8 +734,13 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
             }
         }
     }
-    // Workers take the units in order; each unit's result does not depend on which worker ran
-    // it or on what ran beside it (every training is seeded and thread-count independent).
+    run_units(todo, jobs)
+}
+
+/// Run the units on `jobs` workers, which take them in order; each unit's result does not
+/// depend on which worker ran it or on what ran beside it (every generator and training is
+/// seeded and thread-count independent). The first error is returned.
+fn run_units(todo: Vec<TrainUnit>, jobs: usize) -> Result<()> {
     let queue = std::sync::Mutex::new(std::collections::VecDeque::from(todo));
     let failed = AtomicBool::new(false);
     run_workers(jobs, &failed, || loop {
