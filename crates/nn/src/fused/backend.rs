@@ -9,7 +9,7 @@
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, NodeGuard, Ops, OpsKind};
 use burn::backend::autodiff::Autodiff;
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
@@ -394,6 +394,23 @@ impl Backward<Flex, 1> for QkvAttentionBackward {
     }
 }
 
+/// The autodiff output `y` of `op` over the inputs `nodes`: a graph node holding `state` for the
+/// backward pass when any input is tracked, a plain result otherwise.
+fn record<Op, const N: usize, C: CheckpointStrategy>(
+    op: Op,
+    nodes: [NodeGuard; N],
+    state: Op::State,
+    y: FlexTensor,
+) -> FloatTensor<Autodiff<Flex, C>>
+where
+    Op: Backward<Flex, N>,
+{
+    match op.prepare::<C>(nodes).compute_bound().stateful() {
+        OpsKind::Tracked(prep) => prep.finish(state, y),
+        OpsKind::UnTracked(prep) => prep.finish(y),
+    }
+}
+
 /// The forward pass of the three linear ops, keeping what their backward needs.
 fn linear_train(
     x: FlexTensor,
@@ -443,16 +460,8 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         );
         let rows = stats.len() / 2;
         let y = tensor(y, shape.clone());
-        match LayerNormBackward
-            .prepare::<C>(nodes)
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => {
-                prep.finish((x, gamma, tensor(stats, Shape::new([rows, 2])), shape), y)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        }
+        let state = (x, gamma, tensor(stats, Shape::new([rows, 2])), shape);
+        record::<_, _, C>(LayerNormBackward, nodes, state, y)
     }
 
     fn fused_group_norm(
@@ -477,23 +486,13 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         );
         let blocks = stats.len() / 2;
         let y = tensor(y, shape.clone());
-        match GroupNormBackward
-            .prepare::<C>(nodes)
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish(
-                (
-                    x,
-                    gamma,
-                    tensor(stats, Shape::new([blocks, 2])),
-                    groups,
-                    shape,
-                ),
-                y,
-            ),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        }
+        let stats = tensor(stats, Shape::new([blocks, 2]));
+        record::<_, _, C>(
+            GroupNormBackward,
+            nodes,
+            (x, gamma, stats, groups, shape),
+            y,
+        )
     }
 
     fn fused_mish(x: FloatTensor<Self>) -> FloatTensor<Self> {
@@ -501,10 +500,7 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         let shape = x.shape();
         let x = contiguous(x.into_primitive());
         let y = tensor(kernels::mish_forward(values(&x)), shape.clone());
-        match MishBackward.prepare::<C>(nodes).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => prep.finish((x, shape), y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        }
+        record::<_, _, C>(MishBackward, nodes, (x, shape), y)
     }
 
     fn fused_linear(
@@ -515,14 +511,7 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         let nodes = [x.node(), w.node(), b.node()];
         let (x, w, b) = (x.into_primitive(), w.into_primitive(), b.into_primitive());
         let (y, state) = linear_train(x, w, b, None, Epilogue::Bias);
-        match LinearBackward
-            .prepare::<C>(nodes)
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish(state, y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        }
+        record::<_, _, C>(LinearBackward, nodes, state, y)
     }
 
     fn fused_linear_residual(
@@ -534,14 +523,7 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         let nodes = [x.node(), w.node(), b.node(), r.node()];
         let (x, w, b) = (x.into_primitive(), w.into_primitive(), b.into_primitive());
         let (y, state) = linear_train(x, w, b, Some(r.into_primitive()), Epilogue::Residual);
-        match LinearBackward
-            .prepare::<C>(nodes)
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish(state, y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        }
+        record::<_, _, C>(LinearBackward, nodes, state, y)
     }
 
     fn fused_linear_gelu(
@@ -552,14 +534,7 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         let nodes = [x.node(), w.node(), b.node()];
         let (x, w, b) = (x.into_primitive(), w.into_primitive(), b.into_primitive());
         let (y, state) = linear_train(x, w, b, None, Epilogue::Gelu);
-        match LinearBackward
-            .prepare::<C>(nodes)
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish(state, y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        }
+        record::<_, _, C>(LinearBackward, nodes, state, y)
     }
 
     fn fused_qkv_attention(

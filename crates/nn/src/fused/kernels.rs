@@ -742,6 +742,28 @@ unsafe fn head_matmul(
     )
 }
 
+/// One head's queries and keys as `(q, k, row stride)` views of `base` (one batch's packed
+/// `[L, 3D]` rows): the packed rows in place, or, with RoPE tables, rotated copies written to
+/// `rot`, which must outlive the pointers.
+fn head_queries_keys(
+    base: &[f32],
+    (q_off, k_off): (usize, usize),
+    (len, d, hd): (usize, usize, usize),
+    tables: Option<&(Vec<f32>, Vec<f32>)>,
+    rot: &mut Vec<f32>,
+) -> (*const f32, *const f32, usize) {
+    match tables {
+        Some(t) => {
+            *rot = vec![0.0f32; 2 * len * hd];
+            let (rq, rk) = rot.split_at_mut(len * hd);
+            rotate(&base[q_off..], 3 * d, rq, hd, t, 1.0);
+            rotate(&base[k_off..], 3 * d, rk, hd, t, 1.0);
+            (rq.as_ptr(), rk.as_ptr(), hd)
+        }
+        None => (base[q_off..].as_ptr(), base[k_off..].as_ptr(), 3 * d),
+    }
+}
+
 /// Row-wise softmax of the `[L, L]` scores in place, keys after the query masked when causal.
 fn softmax_rows(s: &mut [f32], len: usize, causal: bool) {
     for (i, row) in s.chunks_mut(len).enumerate() {
@@ -796,18 +818,14 @@ pub fn attention_forward(
             let (b, h) = (bh / heads, bh % heads);
             let base = &qkv[b * len * 3 * d..(b + 1) * len * 3 * d];
             let (q_off, k_off, v_off) = (h * hd, d + h * hd, 2 * d + h * hd);
-            // Rotated copies of this head's queries and keys, or the packed rows in place.
             let mut rot = Vec::new();
-            let (q, k, qk_rs): (*const f32, *const f32, usize) = match &tables {
-                Some(t) => {
-                    rot = vec![0.0f32; 2 * len * hd];
-                    let (rq, rk) = rot.split_at_mut(len * hd);
-                    rotate(&base[q_off..], 3 * d, rq, hd, t, 1.0);
-                    rotate(&base[k_off..], 3 * d, rk, hd, t, 1.0);
-                    (rq.as_ptr(), rk.as_ptr(), hd)
-                }
-                None => (base[q_off..].as_ptr(), base[k_off..].as_ptr(), 3 * d),
-            };
+            let (q, k, qk_rs) = head_queries_keys(
+                base,
+                (q_off, k_off),
+                (len, d, hd),
+                tables.as_ref(),
+                &mut rot,
+            );
             let mut scratch = if keep_probs {
                 Vec::new()
             } else {
@@ -888,16 +906,13 @@ pub fn attention_backward(
             let dob = dout[b * len * d + h * hd..].as_ptr();
             let (q_off, k_off, v_off) = (h * hd, d + h * hd, 2 * d + h * hd);
             let mut rot = Vec::new();
-            let (q, k, qk_rs): (*const f32, *const f32, usize) = match &tables {
-                Some(t) => {
-                    rot = vec![0.0f32; 2 * len * hd];
-                    let (rq, rk) = rot.split_at_mut(len * hd);
-                    rotate(&base[q_off..], 3 * d, rq, hd, t, 1.0);
-                    rotate(&base[k_off..], 3 * d, rk, hd, t, 1.0);
-                    (rq.as_ptr(), rk.as_ptr(), hd)
-                }
-                None => (base[q_off..].as_ptr(), base[k_off..].as_ptr(), 3 * d),
-            };
+            let (q, k, qk_rs) = head_queries_keys(
+                base,
+                (q_off, k_off),
+                (len, d, hd),
+                tables.as_ref(),
+                &mut rot,
+            );
             let mut ds = vec![0.0f32; len * len];
             // SAFETY: this task writes only the q/k/v columns of head h in batch b's rows of dqkv;
             // all operands are views of buffers of the documented shapes.
