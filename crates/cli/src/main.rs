@@ -54,7 +54,24 @@ enum Command {
     Nn(nn::NnArgs),
 }
 
+/// Keep freed memory in the process instead of handing it back to the kernel at once.
+///
+/// Training allocates and frees the same few megabyte-sized tensors every step. With glibc's
+/// defaults those above the (adaptive) mmap threshold are unmapped on free, and the top of the
+/// heap is trimmed, so every step pays page faults and zeroing for fresh pages: 10–15% of a
+/// Diffusion Policy training step here. A fixed 32 MiB threshold (glibc's maximum) and a 1 GiB
+/// trim threshold keep those pages; peak memory is unchanged.
+fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+}
+
 fn main() {
+    tune_allocator();
     let cli = Cli::parse();
     let result: Result<()> = match cli.command {
         Command::Sim(args) => sim::run(args),
