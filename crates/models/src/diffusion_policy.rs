@@ -41,7 +41,7 @@ use reset_diffusion::{
 };
 use reset_nn::blocks::cond_res1d::{CondRes1dConfig, ConditionalResidualBlock1d, Conv1dBlock};
 use reset_nn::blocks::keypoint_cnn::spatial_softmax;
-use reset_nn::fused::{group_norm, mish};
+use reset_nn::fused::{conv1d, conv2d, group_norm, mish};
 use reset_nn::Init;
 use serde::{Deserialize, Serialize};
 
@@ -540,9 +540,9 @@ impl KeypointEncoder {
     pub fn forward(&self, img: Tensor<4>) -> Tensor<3> {
         let mut x = img;
         for (conv, norm) in self.convs.iter().zip(&self.norms) {
-            x = relu(group_norm(conv.forward(x), norm));
+            x = relu(group_norm(conv2d(x, conv), norm));
         }
-        let maps = self.head.forward(x);
+        let maps = conv2d(x, &self.head);
         let k = maps.dims()[1];
         let gain = self.log_gain.val().exp().reshape([1, k, 1, 1]);
         spatial_softmax(maps * gain)
@@ -666,7 +666,7 @@ impl ConditionalUnet1d {
             x = level.res2.forward(x, g.clone());
             skips.push(x.clone());
             if let Some(down) = &level.down {
-                x = down.forward(x);
+                x = conv1d(x, down);
             }
         }
         for block in &self.mid {
@@ -680,7 +680,7 @@ impl ConditionalUnet1d {
             x = level.res2.forward(x, g.clone());
             x = level.up.forward(x);
         }
-        let y = self.final_conv.forward(self.final_block.forward(x));
+        let y = conv1d(self.final_block.forward(x), &self.final_conv);
         y.swap_dims(1, 2)
     }
 }

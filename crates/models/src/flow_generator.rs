@@ -36,12 +36,12 @@
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, Linear};
-use burn::tensor::activation::gelu;
 use burn::tensor::{Int, Tensor};
 use reset_nn::blocks::pos_encoding::{
     sinusoidal_table, LearnedPositionConfig, LearnedPositionEncoding,
 };
 use reset_nn::blocks::spatio_temporal::{SpatioTemporalBlock, SpatioTemporalConfig};
+use reset_nn::fused::{gelu, layer_norm, linear};
 use reset_nn::Init;
 
 /// Configuration of [`FlowGenerator`].
@@ -270,7 +270,7 @@ impl FlowGenerator {
             .permute([0, 1, 3, 2, 4, 5])
             .reshape([b, n * n, k * k * c]);
         let cells = tokens.clone().reshape([b, n * n, k * k, c]); // [B, S, k², C]
-        let x = self.proj.forward(self.in_norm.forward(tokens)); // [B, S, d]
+        let x = linear(layer_norm(tokens, &self.in_norm), &self.proj); // [B, S, d]
         let (d, device) = (x.dims()[2], x.device());
         let x = x + sinusoidal_table(n * n, d, &device).unsqueeze_dim::<3>(0);
         // Repeat over time, add the step encoding: [B, T, S, d].
@@ -286,18 +286,15 @@ impl FlowGenerator {
             x = block.forward(x);
         }
         // [B, T, S, 2k²] → [B, T, n, n, k, k, 2] → [B, T, n, k, n, k, 2] → [B, T, G², 2].
-        let x = self.out_norm.forward(x);
+        let x = layer_norm(x, &self.out_norm);
         let y = match (&self.cell, &self.head) {
             (Some(head), _) => {
                 // [B, T, S, 1, h] + [B, 1, S, k², h] → [B, T, S, k², 2].
-                let tok = head.token.forward(x).unsqueeze_dim::<5>(3);
-                let cell = head
-                    .cell
-                    .forward(head.norm.forward(cells))
-                    .unsqueeze_dim::<5>(1);
-                head.out.forward(gelu(tok + cell))
+                let tok = linear(x, &head.token).unsqueeze_dim::<5>(3);
+                let cell = linear(layer_norm(cells, &head.norm), &head.cell).unsqueeze_dim::<5>(1);
+                linear(gelu(tok + cell), &head.out)
             }
-            (None, Some(linear)) => linear.forward(x).reshape([b, t, n * n, k * k, 2]),
+            (None, Some(lin)) => linear(x, lin).reshape([b, t, n * n, k * k, 2]),
             (None, None) => unreachable!("init builds one of the heads"),
         };
         let channels = y.dims()[4];

@@ -15,6 +15,7 @@ use burn::nn::{LayerNorm, Linear};
 use burn::tensor::{Int, Tensor};
 use reset_nn::blocks::pos_encoding::{LearnedPositionConfig, LearnedPositionEncoding};
 use reset_nn::blocks::transformer::{TransformerConfig, TransformerStack};
+use reset_nn::fused::{layer_norm, linear};
 use reset_nn::Init;
 
 use crate::reduction::{primitive_loss, ReductionOutput, CLASSES, PARAMS};
@@ -101,7 +102,7 @@ impl NaivePolicy {
         let pooled = self.pool.forward(grid.permute([0, 3, 1, 2])); // [B, C, g, g]
         let [_, _, gh, gw] = pooled.dims();
         let tokens = pooled.reshape([b, c, gh * gw]).swap_dims(1, 2); // [B, S, C]
-        let x = self.proj.forward(self.in_norm.forward(tokens)); // [B, S, d]
+        let x = linear(layer_norm(tokens, &self.in_norm), &self.proj); // [B, S, d]
         let d = x.dims()[2];
         let action = self.action_token.val().repeat_dim(0, b);
         let x = self

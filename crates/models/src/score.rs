@@ -10,9 +10,9 @@
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{LayerNorm, Linear};
-use burn::tensor::activation::gelu;
 use burn::tensor::Tensor;
 use reset_nn::blocks::transformer::{TransformerConfig, TransformerStack};
+use reset_nn::fused::{layer_norm, linear, linear_gelu};
 use reset_nn::Init;
 
 /// Configuration of [`ScoreNet`].
@@ -101,13 +101,14 @@ impl ScoreNet {
         };
         let x = self
             .layers
-            .forward(self.proj.forward(grid.reshape([b, h * w, c])));
+            .forward(linear(grid.reshape([b, h * w, c]), &self.proj));
         let d = x.dims()[2];
         // Mean and max over the patches: [B, 1, 2d] → [B, 2d].
         let pooled = Tensor::cat(vec![x.clone().mean_dim(1), x.max_dim(1)], 2).reshape([b, 2 * d]);
-        let y = self
-            .out
-            .forward(gelu(self.hidden.forward(self.norm.forward(pooled))));
+        let y = linear(
+            linear_gelu(layer_norm(pooled, &self.norm), &self.hidden),
+            &self.out,
+        );
         y.reshape([b])
     }
 

@@ -10,7 +10,7 @@
 //!
 //! Convolutions use "same" padding (`k/2` each side), so the length is kept.
 
-use crate::fused::{group_norm, mish};
+use crate::fused::{conv1d, group_norm, mish};
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
@@ -49,7 +49,7 @@ pub struct Conv1dBlock {
 impl Conv1dBlock {
     /// Shapes: `x [B, Cin, L]` → `[B, Cout, L]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        mish(group_norm(self.conv.forward(x), &self.norm))
+        mish(group_norm(conv1d(x, &self.conv), &self.norm))
     }
 }
 
@@ -98,7 +98,7 @@ impl ConditionalResidualBlock1d {
         let h = self.film.forward(h, cond);
         let h = self.block2.forward(h);
         let r = match &self.residual {
-            Some(c) => c.forward(x),
+            Some(c) => conv1d(x, c),
             None => x,
         };
         h + r

@@ -13,6 +13,7 @@ use burn::nn::PaddingConfig2d;
 use burn::tensor::activation::{relu, softmax};
 use burn::tensor::{Tensor, TensorData};
 
+use crate::fused::conv2d;
 use crate::Init;
 
 /// Configuration of [`KeypointCnn`].
@@ -92,9 +93,9 @@ impl KeypointCnn {
     pub fn feature_maps(&self, img: Tensor<4>) -> Tensor<4> {
         let mut x = img;
         for c in &self.convs {
-            x = relu(c.forward(x));
+            x = relu(conv2d(x, c));
         }
-        self.head.forward(x)
+        conv2d(x, &self.head)
     }
 
     /// Shapes: `img [B, C, H, W]` → keypoints `[B, K, 2]` in `[-1, 1]`.

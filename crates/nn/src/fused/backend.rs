@@ -16,6 +16,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
 use burn::tensor::{Shape, TensorData};
 
+use super::conv::{self, ConvShape};
 use super::kernels::{self, AttentionShape, Epilogue};
 
 /// Fused kernels for the blocks' hot paths. Call them through [`super::layer_norm`],
@@ -44,6 +45,9 @@ pub trait FusedOps: Backend {
 
     /// Mish `x·tanh(softplus(x))`. Shapes: any → the same.
     fn fused_mish(x: FloatTensor<Self>) -> FloatTensor<Self>;
+
+    /// GELU (exact, erf form). Shapes: any → the same.
+    fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self>;
 
     /// `x·W + b`. Shapes: `x [.., d]`, `w [d, f]`, `b [f]` → `[.., f]`.
     fn fused_linear(
@@ -74,6 +78,16 @@ pub trait FusedOps: Backend {
         heads: usize,
         causal: bool,
         rope_theta: f64,
+    ) -> FloatTensor<Self>;
+
+    /// 2-D convolution (groups 1, dilation 1), zero padding `[top, left, bottom, right]`.
+    /// Shapes: `x [B, C, H, W]`, `w [O, C, kh, kw]`, `b [O]` → `[B, O, Ho, Wo]`.
+    fn fused_conv2d(
+        x: FloatTensor<Self>,
+        w: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+        stride: [usize; 2],
+        padding: [usize; 4],
     ) -> FloatTensor<Self>;
 }
 
@@ -119,6 +133,33 @@ fn attention_shape(qkv: &Shape, heads: usize, causal: bool, rope_theta: f64) -> 
 
 fn attention_out_shape(s: &AttentionShape) -> Shape {
     Shape::new([s.batch, s.len, s.d_model])
+}
+
+/// The geometry of a convolution of `x [B, C, H, W]` by `w [O, C, kh, kw]`.
+fn conv_shape(x: &Shape, w: &Shape, stride: [usize; 2], padding: [usize; 4]) -> ConvShape {
+    assert!(
+        x.num_dims() == 4 && w.num_dims() == 4 && x[1] == w[1],
+        "fused conv2d takes x [B, C, H, W] and w [O, C, kh, kw]"
+    );
+    let s = ConvShape {
+        batch: x[0],
+        in_channels: x[1],
+        out_channels: w[0],
+        input: [x[2], x[3]],
+        kernel: [w[2], w[3]],
+        stride,
+        padding,
+    };
+    assert!(
+        s.output().is_some(),
+        "fused conv2d: the kernel does not fit the padded input"
+    );
+    s
+}
+
+fn conv_out_shape(s: &ConvShape) -> Shape {
+    let [ho, wo] = s.output().unwrap_or([0, 0]);
+    Shape::new([s.batch, s.out_channels, ho, wo])
 }
 
 /// `(C, S)` of a `[B, C, ...]` tensor: channels and the product of the trailing axes.
@@ -201,6 +242,12 @@ impl FusedOps for Flex {
         tensor(kernels::mish_forward(values(&x)), shape)
     }
 
+    fn fused_gelu(x: FlexTensor) -> FlexTensor {
+        let shape = x.shape();
+        let x = contiguous(x);
+        tensor(kernels::gelu_forward(values(&x)), shape)
+    }
+
     fn fused_linear(x: FlexTensor, w: FlexTensor, b: FlexTensor) -> FlexTensor {
         linear_inference(x, w, b, None, Epilogue::Bias)
     }
@@ -228,6 +275,19 @@ impl FusedOps for Flex {
         let qkv = contiguous(qkv);
         let (out, _) = kernels::attention_forward(values(&qkv), s, false);
         tensor(out, attention_out_shape(&s))
+    }
+
+    fn fused_conv2d(
+        x: FlexTensor,
+        w: FlexTensor,
+        b: FlexTensor,
+        stride: [usize; 2],
+        padding: [usize; 4],
+    ) -> FlexTensor {
+        let s = conv_shape(&x.shape(), &w.shape(), stride, padding);
+        let (x, w, b) = (contiguous(x), contiguous(w), contiguous(b));
+        let (y, _) = conv::conv2d_forward(values(&x), values(&w), values(&b), &s, false);
+        tensor(y, conv_out_shape(&s))
     }
 }
 
@@ -294,11 +354,18 @@ impl Backward<Flex, 3> for GroupNormBackward {
     }
 }
 
-/// Backward node of Mish: state `(x, shape)`.
-#[derive(Debug)]
-struct MishBackward;
+/// The elementwise activations with a fused node.
+#[derive(Debug, Clone, Copy)]
+enum Activation {
+    Mish,
+    Gelu,
+}
 
-impl Backward<Flex, 1> for MishBackward {
+/// Backward node of an elementwise activation: state `(x, shape)`.
+#[derive(Debug)]
+struct ActivationBackward(Activation);
+
+impl Backward<Flex, 1> for ActivationBackward {
     type State = (FlexTensor, Shape);
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
@@ -306,7 +373,10 @@ impl Backward<Flex, 1> for MishBackward {
         let dy = contiguous(grads.consume::<Flex>(&ops.node));
         let [node_x] = ops.parents;
         if let Some(node) = node_x {
-            let dx = kernels::mish_backward(values(&x), values(&dy));
+            let dx = match self.0 {
+                Activation::Mish => kernels::mish_backward(values(&x), values(&dy)),
+                Activation::Gelu => kernels::gelu_backward(values(&x), values(&dy)),
+            };
             grads.register::<Flex>(node.id, tensor(dx, shape));
         }
     }
@@ -390,6 +460,32 @@ impl Backward<Flex, 1> for QkvAttentionBackward {
                 node.id,
                 tensor(dqkv, Shape::new([s.batch, s.len, 3 * s.d_model])),
             );
+        }
+    }
+}
+
+/// Backward node of the convolution: state `(x, w, patch matrices, shape)`.
+#[derive(Debug)]
+struct Conv2dBackward;
+
+impl Backward<Flex, 3> for Conv2dBackward {
+    type State = (FlexTensor, FlexTensor, FlexTensor, ConvShape);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let (x, w, cols, s) = ops.state;
+        let dy = contiguous(grads.consume::<Flex>(&ops.node));
+        let [node_x, node_w, node_b] = ops.parents;
+        let want = (node_x.is_some(), node_w.is_some(), node_b.is_some());
+        let (dx, dw, db) =
+            conv::conv2d_backward(values(&x), values(&w), values(&cols), values(&dy), &s, want);
+        for (node, grad, shape) in [
+            (node_x, dx, x.shape()),
+            (node_w, dw, w.shape()),
+            (node_b, db, Shape::new([s.out_channels])),
+        ] {
+            if let (Some(node), Some(g)) = (node, grad) {
+                grads.register::<Flex>(node.id, tensor(g, shape));
+            }
         }
     }
 }
@@ -500,7 +596,15 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         let shape = x.shape();
         let x = contiguous(x.into_primitive());
         let y = tensor(kernels::mish_forward(values(&x)), shape.clone());
-        record::<_, _, C>(MishBackward, nodes, (x, shape), y)
+        record::<_, _, C>(ActivationBackward(Activation::Mish), nodes, (x, shape), y)
+    }
+
+    fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        let nodes = [x.node()];
+        let shape = x.shape();
+        let x = contiguous(x.into_primitive());
+        let y = tensor(kernels::gelu_forward(values(&x)), shape.clone());
+        record::<_, _, C>(ActivationBackward(Activation::Gelu), nodes, (x, shape), y)
     }
 
     fn fused_linear(
@@ -559,6 +663,37 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
             OpsKind::UnTracked(prep) => {
                 let (out, _) = kernels::attention_forward(values(&qkv), s, false);
                 prep.finish(tensor(out, attention_out_shape(&s)))
+            }
+        }
+    }
+
+    fn fused_conv2d(
+        x: FloatTensor<Self>,
+        w: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+        stride: [usize; 2],
+        padding: [usize; 4],
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), w.node(), b.node()];
+        let s = conv_shape(&x.shape(), &w.shape(), stride, padding);
+        let x = contiguous(x.into_primitive());
+        let w = contiguous(w.into_primitive());
+        let b = contiguous(b.into_primitive());
+        // Keep the patch matrices only when the graph will run the backward pass.
+        match Conv2dBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let (y, cols) = conv::conv2d_forward(values(&x), values(&w), values(&b), &s, true);
+                let n = cols.len();
+                let cols = tensor(cols, Shape::new([n]));
+                prep.finish((x, w, cols, s), tensor(y, conv_out_shape(&s)))
+            }
+            OpsKind::UnTracked(prep) => {
+                let (y, _) = conv::conv2d_forward(values(&x), values(&w), values(&b), &s, false);
+                prep.finish(tensor(y, conv_out_shape(&s)))
             }
         }
     }

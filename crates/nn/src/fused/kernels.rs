@@ -29,7 +29,7 @@ const ELEMENTS_PER_TASK: usize = 16 * 1024;
 const MIN_PARALLEL_ELEMENTS: usize = 64 * 1024;
 
 /// Whether work over `elements` values is worth the rayon pool.
-fn parallel(elements: usize) -> bool {
+pub(super) fn parallel(elements: usize) -> bool {
     elements >= MIN_PARALLEL_ELEMENTS
 }
 
@@ -172,7 +172,7 @@ pub fn gelu_and_slope(u: f32) -> (f32, f32) {
 }
 
 /// Sum the per-chunk partials (each `width` long) in chunk order.
-fn sum_partials(partials: Vec<Vec<f32>>, width: usize) -> Vec<f32> {
+pub(super) fn sum_partials(partials: Vec<Vec<f32>>, width: usize) -> Vec<f32> {
     let mut total = vec![0.0f32; width];
     for p in partials {
         for (t, v) in total.iter_mut().zip(p) {
@@ -388,19 +388,30 @@ pub fn mish_and_slope(x: f32) -> (f32, f32) {
     (x * t, t + x * (1.0 - t * t) * sigmoid)
 }
 
-/// Elementwise Mish. Shapes: any → the same.
-pub fn mish_forward(x: &[f32]) -> Vec<f32> {
+/// `f` of every element, in chunks over rayon for large inputs.
+fn map_elements(x: &[f32], f: impl Fn(f32) -> f32 + Sync) -> Vec<f32> {
     let mut y = vec![0.0f32; x.len()];
     for_each_chunk!(
         parallel(x.len()),
         [(mut y, ELEMENTS_PER_TASK), (ref x, ELEMENTS_PER_TASK)],
         |(y, x): (&mut [f32], &[f32])| {
             for (o, &v) in y.iter_mut().zip(x) {
-                *o = mish_and_slope(v).0;
+                *o = f(v);
             }
         }
     );
     y
+}
+
+/// Elementwise Mish. Shapes: any → the same.
+pub fn mish_forward(x: &[f32]) -> Vec<f32> {
+    map_elements(x, |v| mish_and_slope(v).0)
+}
+
+/// Elementwise GELU (exact, erf form; the erf is a vectorisable polynomial, not libm's).
+/// Shapes: any → the same.
+pub fn gelu_forward(x: &[f32]) -> Vec<f32> {
+    map_elements(x, |v| gelu_and_slope(v).0)
 }
 
 /// `dy·mish'(x)`. Shapes: `x, dy` the same → the same.
@@ -431,7 +442,7 @@ pub enum Epilogue {
 
 /// Threads for one `m×k · k×n` product: all of them from about 192³ multiply-adds (burn-flex's
 /// own threshold), one below.
-fn gemm_parallelism(m: usize, n: usize, k: usize) -> gemm::Parallelism {
+pub(super) fn gemm_parallelism(m: usize, n: usize, k: usize) -> gemm::Parallelism {
     if m.saturating_mul(n).saturating_mul(k) >= 192 * 192 * 192 {
         gemm::Parallelism::Rayon(0)
     } else {
@@ -676,7 +687,7 @@ fn for_each_index(n: usize, parallel: bool, f: impl Fn(usize) + Send + Sync) {
 /// Every pointer must be valid for the extents its strides imply, and `dst` must not alias
 /// the operands.
 #[allow(clippy::too_many_arguments)]
-unsafe fn matmul(
+pub(super) unsafe fn matmul(
     (m, n, k): (usize, usize, usize),
     dst: *mut f32,
     (dst_rs, dst_cs): (usize, usize),

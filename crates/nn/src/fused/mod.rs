@@ -11,11 +11,12 @@
 //! same results up to rounding (tests below compare both, values and gradients).
 
 pub mod backend;
+pub mod conv;
 pub mod kernels;
 
 use burn::backend::Dispatch;
-use burn::nn::{GroupNorm, LayerNorm, Linear};
-use burn::tensor::activation::gelu;
+use burn::nn::conv::{Conv1d, Conv2d};
+use burn::nn::{GroupNorm, LayerNorm, Linear, PaddingConfig1d, PaddingConfig2d};
 use burn::tensor::{DType, Tensor};
 
 use backend::FusedOps;
@@ -78,6 +79,17 @@ pub fn mish<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     }
 }
 
+/// GELU (exact, erf form) as one node, with a vectorised erf; off Flex, burn's.
+///
+/// Shapes: any → the same.
+pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if fusable(&x) {
+        Tensor::from_dispatch(<Dispatch as FusedOps>::fused_gelu(x.into_dispatch()))
+    } else {
+        burn::tensor::activation::gelu(x)
+    }
+}
+
 /// `lin(x) = x·W + b` as one node (the bias is the product's starting value, not a pass of its
 /// own). Without a bias, or off Flex, burn's linear.
 ///
@@ -127,7 +139,7 @@ pub fn linear_gelu<const D: usize>(x: Tensor<D>, lin: &Linear) -> Tensor<D> {
                 bias.val().into_dispatch(),
             ))
         }
-        _ => gelu(lin.forward(x)),
+        _ => burn::tensor::activation::gelu(lin.forward(x)),
     }
 }
 
@@ -153,6 +165,85 @@ pub fn qkv_attention(
     } else {
         composed_qkv_attention(qkv, heads, causal, rope_theta)
     }
+}
+
+/// `conv` (burn's [`Conv2d`]) as one node: im2col and matrix products forward and backward
+/// ([`conv`]). Grouped or dilated convolutions, `Same` padding, no bias, or off Flex: burn's.
+///
+/// Shapes: `x [B, C, H, W]` → `[B, O, Ho, Wo]`.
+pub fn conv2d(x: Tensor<4>, conv: &Conv2d) -> Tensor<4> {
+    let padding = match &conv.padding {
+        PaddingConfig2d::Valid => Some([0; 4]),
+        PaddingConfig2d::Explicit(t, l, b, r) => Some([*t, *l, *b, *r]),
+        PaddingConfig2d::Same => None,
+    };
+    match (&conv.bias, padding) {
+        (Some(bias), Some(padding))
+            if fusable(&x)
+                && conv.groups == 1
+                && conv.dilation == [1, 1]
+                && fits(x.dims(), conv.weight.dims(), conv.stride, padding) =>
+        {
+            Tensor::from_dispatch(<Dispatch as FusedOps>::fused_conv2d(
+                x.into_dispatch(),
+                conv.weight.val().into_dispatch(),
+                bias.val().into_dispatch(),
+                conv.stride,
+                padding,
+            ))
+        }
+        _ => conv.forward(x),
+    }
+}
+
+/// `conv` (burn's [`Conv1d`]) as one node: the one-row case of [`conv2d`]. Grouped or dilated
+/// convolutions, `Same` padding, no bias, or off Flex: burn's.
+///
+/// Shapes: `x [B, C, L]` → `[B, O, Lo]`.
+pub fn conv1d(x: Tensor<3>, conv: &Conv1d) -> Tensor<3> {
+    let padding = match &conv.padding {
+        PaddingConfig1d::Valid => Some([0; 4]),
+        PaddingConfig1d::Explicit(l, r) => Some([0, *l, 0, *r]),
+        PaddingConfig1d::Same => None,
+    };
+    let [b, c, l] = x.dims();
+    let [o, _, k] = conv.weight.dims();
+    let stride = [1, conv.stride];
+    match (&conv.bias, padding) {
+        (Some(bias), Some(padding))
+            if fusable(&x)
+                && conv.groups == 1
+                && conv.dilation == 1
+                && fits([b, c, 1, l], [o, c, 1, k], stride, padding) =>
+        {
+            let y = Tensor::<4>::from_dispatch(<Dispatch as FusedOps>::fused_conv2d(
+                x.reshape([b, c, 1, l]).into_dispatch(),
+                conv.weight.val().reshape([o, c, 1, k]).into_dispatch(),
+                bias.val().into_dispatch(),
+                stride,
+                padding,
+            ));
+            let [_, _, _, lo] = y.dims();
+            y.reshape([b, o, lo])
+        }
+        _ => conv.forward(x),
+    }
+}
+
+/// Whether a convolution of `x` by `w` has a non-empty output (else burn's reports it).
+fn fits(x: [usize; 4], w: [usize; 4], stride: [usize; 2], padding: [usize; 4]) -> bool {
+    x[1] == w[1]
+        && conv::ConvShape {
+            batch: x[0],
+            in_channels: x[1],
+            out_channels: w[0],
+            input: [x[2], x[3]],
+            kernel: [w[2], w[3]],
+            stride,
+            padding,
+        }
+        .output()
+        .is_some()
 }
 
 /// [`qkv_attention`] from burn's differentiable ops (the path off Flex, and the reference the
@@ -274,7 +365,7 @@ mod tests {
             (
                 "linear + gelu",
                 Box::new(|x| linear_gelu(x, &lin)),
-                Box::new(|x| gelu(lin.forward(x))),
+                Box::new(|x| burn::tensor::activation::gelu(lin.forward(x))),
             ),
         ];
         for (what, fused_op, stock_op) in cases {
@@ -319,6 +410,13 @@ mod tests {
         // [B, C, L] (the UNet) and [B, C, H, W] (the image encoder).
         let x = randn([3, 4, 5], 19, &dev);
         let w = randn([3, 4, 5], 20, &dev);
+        // GELU alone too (no parameters).
+        let xg = randn([3, 4, 5], 25, &dev);
+        let wg = randn([3, 4, 5], 26, &dev);
+        let fused = grads(xg.clone(), wg.clone(), &[], gelu);
+        let stock = grads(xg, wg, &[], burn::tensor::activation::gelu);
+        naive::assert_close(&fused.0, &stock.0, 1e-5, "gelu values");
+        naive::assert_close(&fused.1, &stock.1, 1e-5, "gelu dx");
         let fused = grads(x.clone(), w.clone(), &params, |x| {
             mish(group_norm(x, &norm))
         });
@@ -356,6 +454,83 @@ mod tests {
             naive::assert_close(&fused.0, &stock.0, 1e-5, "values");
             naive::assert_close(&fused.1, &stock.1, 1e-4, "dqkv");
         }
+    }
+
+    #[test]
+    fn convolutions_match_burn_values_and_gradients() {
+        use burn::nn::conv::{Conv1dConfig, Conv2dConfig};
+        let dev = Device::flex().autodiff();
+        let mut init = Init::new(&dev, 23);
+        // The DP encoder's stride-2 3×3 layer, an asymmetric explicit padding, and a 1×1 head.
+        for (i, config) in [
+            Conv2dConfig::new([3, 4], [3, 3])
+                .with_stride([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
+            Conv2dConfig::new([3, 4], [2, 3]).with_padding(PaddingConfig2d::Explicit(0, 2, 1, 0)),
+            Conv2dConfig::new([3, 4], [1, 1]),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let conv = init.conv2d(config);
+            let x = randn([2, 3, 7, 6], 24 + i as u64, &dev);
+            let y = conv2d(x.clone(), &conv);
+            let w = randn(y.dims(), 30 + i as u64, &dev);
+            let params = [conv.bias.as_ref().unwrap().val()];
+            let fused = grads(x.clone(), w.clone(), &params, |x| conv2d(x, &conv));
+            let stock = grads(x.clone(), w.clone(), &params, |x| conv.forward(x));
+            naive::assert_close(&fused.0, &stock.0, 1e-5, "conv2d values");
+            naive::assert_close(&fused.1, &stock.1, 1e-4, "conv2d dx");
+            naive::assert_close(&fused.2[0], &stock.2[0], 1e-4, "conv2d db");
+            let wg = |f: &dyn Fn(Tensor<4>) -> Tensor<4>| {
+                let g = (f(x.clone()) * w.clone()).sum().backward();
+                naive::values(conv.weight.val().grad(&g).expect("weight gradient"))
+            };
+            naive::assert_close(
+                &wg(&|x| conv2d(x, &conv)),
+                &wg(&|x| conv.forward(x)),
+                1e-4,
+                "conv2d dW",
+            );
+        }
+        // The UNet's kernel-5 same-padded convolution and its stride-2 downsampling.
+        for (i, config) in [
+            Conv1dConfig::new(6, 5, 5).with_padding(PaddingConfig1d::Explicit(2, 2)),
+            Conv1dConfig::new(6, 6, 3)
+                .with_stride(2)
+                .with_padding(PaddingConfig1d::Explicit(1, 1)),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let conv = init.conv1d(config);
+            let x = randn([3, 6, 8], 40 + i as u64, &dev);
+            let y = conv1d(x.clone(), &conv);
+            let w = randn(y.dims(), 50 + i as u64, &dev);
+            let params = [conv.bias.as_ref().unwrap().val()];
+            let fused = grads(x.clone(), w.clone(), &params, |x| conv1d(x, &conv));
+            let stock = grads(x.clone(), w.clone(), &params, |x| conv.forward(x));
+            naive::assert_close(&fused.0, &stock.0, 1e-5, "conv1d values");
+            naive::assert_close(&fused.1, &stock.1, 1e-4, "conv1d dx");
+            naive::assert_close(&fused.2[0], &stock.2[0], 1e-4, "conv1d db");
+            let g = (conv1d(x.clone(), &conv) * w.clone()).sum().backward();
+            let gs = (conv.forward(x.clone()) * w.clone()).sum().backward();
+            naive::assert_close(
+                &naive::values(conv.weight.val().grad(&g).unwrap()),
+                &naive::values(conv.weight.val().grad(&gs).unwrap()),
+                1e-4,
+                "conv1d dW",
+            );
+        }
+        // Inference (no autodiff) gives the training path's values.
+        let conv = Init::new(&Device::flex(), 60).conv2d(Conv2dConfig::new([3, 4], [3, 3]));
+        let x = randn([2, 3, 5, 5], 61, &Device::flex());
+        naive::assert_close(
+            &naive::values(conv2d(x.clone(), &conv)),
+            &naive::values(conv.forward(x)),
+            1e-5,
+            "conv2d inference",
+        );
     }
 
     #[test]
