@@ -11,6 +11,7 @@ use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, NodeGuard, Ops, OpsKind};
 use burn::backend::autodiff::Autodiff;
+use burn::backend::autodiff::NodeId;
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
@@ -141,15 +142,8 @@ fn conv_shape(x: &Shape, w: &Shape, stride: [usize; 2], padding: [usize; 4]) -> 
         x.num_dims() == 4 && w.num_dims() == 4 && x[1] == w[1],
         "fused conv2d takes x [B, C, H, W] and w [O, C, kh, kw]"
     );
-    let s = ConvShape {
-        batch: x[0],
-        in_channels: x[1],
-        out_channels: w[0],
-        input: [x[2], x[3]],
-        kernel: [w[2], w[3]],
-        stride,
-        padding,
-    };
+    let dims = |t: &Shape| [t[0], t[1], t[2], t[3]];
+    let s = ConvShape::new(dims(x), dims(w), stride, padding);
     assert!(
         s.output().is_some(),
         "fused conv2d: the kernel does not fit the padded input"
@@ -166,6 +160,19 @@ fn conv_out_shape(s: &ConvShape) -> Shape {
 fn channels_and_rest(shape: &Shape) -> (usize, usize) {
     assert!(shape.num_dims() >= 2, "GroupNorm takes [B, C, ...]");
     (shape[1], shape.iter().skip(2).product())
+}
+
+/// Register what a backward pass computed, `(parent, gradient, its shape)` per input: skipped
+/// where the parent is not tracked or the gradient was not asked for.
+fn register_grads<const N: usize>(
+    grads: &mut Gradients,
+    items: [(Option<NodeId>, Option<Vec<f32>>, Shape); N],
+) {
+    for (node, grad, shape) in items {
+        if let (Some(node), Some(g)) = (node, grad) {
+            grads.register::<Flex>(node, tensor(g, shape));
+        }
+    }
 }
 
 /// Output shape of a linear layer: `x`'s with the last axis replaced by `w`'s output width.
@@ -309,16 +316,15 @@ impl Backward<Flex, 3> for LayerNormBackward {
             values(&stats),
             values(&dy),
         );
-        let [node_x, node_gamma, node_beta] = ops.parents;
-        if let Some(node) = node_x {
-            grads.register::<Flex>(node.id, tensor(dx, shape));
-        }
-        if let Some(node) = node_gamma {
-            grads.register::<Flex>(node.id, tensor(dgamma, Shape::new([d])));
-        }
-        if let Some(node) = node_beta {
-            grads.register::<Flex>(node.id, tensor(dbeta, Shape::new([d])));
-        }
+        let [node_x, node_gamma, node_beta] = ops.parents.map(|n| n.map(|n| n.id));
+        register_grads(
+            grads,
+            [
+                (node_x, Some(dx), shape),
+                (node_gamma, Some(dgamma), Shape::new([d])),
+                (node_beta, Some(dbeta), Shape::new([d])),
+            ],
+        );
     }
 }
 
@@ -341,16 +347,15 @@ impl Backward<Flex, 3> for GroupNormBackward {
             values(&stats),
             values(&dy),
         );
-        let [node_x, node_gamma, node_beta] = ops.parents;
-        if let Some(node) = node_x {
-            grads.register::<Flex>(node.id, tensor(dx, shape));
-        }
-        if let Some(node) = node_gamma {
-            grads.register::<Flex>(node.id, tensor(dgamma, Shape::new([cs.0])));
-        }
-        if let Some(node) = node_beta {
-            grads.register::<Flex>(node.id, tensor(dbeta, Shape::new([cs.0])));
-        }
+        let [node_x, node_gamma, node_beta] = ops.parents.map(|n| n.map(|n| n.id));
+        register_grads(
+            grads,
+            [
+                (node_x, Some(dx), shape),
+                (node_gamma, Some(dgamma), Shape::new([cs.0])),
+                (node_beta, Some(dbeta), Shape::new([cs.0])),
+            ],
+        );
     }
 }
 
@@ -412,15 +417,14 @@ fn linear_backward_into<const N: usize>(ops: Ops<LinearState, N>, grads: &mut Gr
     let [node_x, node_w, node_b] = [0, 1, 2].map(|i| ops.parents[i].clone());
     let want = (node_x.is_some(), node_w.is_some(), node_b.is_some());
     let (dx, dw, db) = kernels::linear_backward(values(&x), values(&w), values(&dh), f, want);
-    for (node, grad, shape) in [
-        (node_x, dx, x.shape()),
-        (node_w, dw, w.shape()),
-        (node_b, db, Shape::new([f])),
-    ] {
-        if let (Some(node), Some(g)) = (node, grad) {
-            grads.register::<Flex>(node.id, tensor(g, shape));
-        }
-    }
+    register_grads(
+        grads,
+        [
+            (node_x.map(|n| n.id), dx, x.shape()),
+            (node_w.map(|n| n.id), dw, w.shape()),
+            (node_b.map(|n| n.id), db, Shape::new([f])),
+        ],
+    );
     // The residual's gradient is the output's, unchanged (a shared handle, not a copy).
     if let Some(Some(node)) = ops.parents.get(3) {
         grads.register::<Flex>(node.id, dh);
@@ -478,15 +482,14 @@ impl Backward<Flex, 3> for Conv2dBackward {
         let want = (node_x.is_some(), node_w.is_some(), node_b.is_some());
         let (dx, dw, db) =
             conv::conv2d_backward(values(&x), values(&w), values(&cols), values(&dy), &s, want);
-        for (node, grad, shape) in [
-            (node_x, dx, x.shape()),
-            (node_w, dw, w.shape()),
-            (node_b, db, Shape::new([s.out_channels])),
-        ] {
-            if let (Some(node), Some(g)) = (node, grad) {
-                grads.register::<Flex>(node.id, tensor(g, shape));
-            }
-        }
+        register_grads(
+            grads,
+            [
+                (node_x.map(|n| n.id), dx, x.shape()),
+                (node_w.map(|n| n.id), dw, w.shape()),
+                (node_b.map(|n| n.id), db, Shape::new([s.out_channels])),
+            ],
+        );
     }
 }
 

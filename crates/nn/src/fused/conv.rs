@@ -43,6 +43,20 @@ pub struct ConvShape {
 }
 
 impl ConvShape {
+    /// The convolution of `x [B, C, H, W]` by `w [O, C, kh, kw]` (the input channels are `x`'s;
+    /// callers check that `w` agrees).
+    pub fn new(x: [usize; 4], w: [usize; 4], stride: [usize; 2], padding: [usize; 4]) -> Self {
+        Self {
+            batch: x[0],
+            in_channels: x[1],
+            out_channels: w[0],
+            input: [x[2], x[3]],
+            kernel: [w[2], w[3]],
+            stride,
+            padding,
+        }
+    }
+
     /// Output `[Ho, Wo]`, or `None` when the kernel does not fit the padded input or a stride
     /// is zero.
     pub fn output(&self) -> Option<[usize; 2]> {
@@ -233,17 +247,7 @@ pub fn conv2d_forward(
     } else {
         (&mut dummy, 1)
     };
-    if par {
-        y.par_chunks_mut(yc)
-            .zip(x.par_chunks(xc))
-            .zip(kept.par_chunks_mut(kc))
-            .for_each(task);
-    } else {
-        y.chunks_mut(yc)
-            .zip(x.chunks(xc))
-            .zip(kept.chunks_mut(kc))
-            .for_each(task);
-    }
+    for_each_chunk!(par, [(mut y, yc), (ref x, xc), (mut kept, kc)], task);
     (y, cols)
 }
 
@@ -333,31 +337,18 @@ pub fn conv2d_backward(
         (dw, db)
     };
     let (xc, yc) = (SAMPLES_PER_TASK * si, SAMPLES_PER_TASK * so);
-    let partials: Vec<(Vec<f32>, Vec<f32>)> = match (dx.as_deref_mut(), par) {
-        (Some(dx), true) => dx
-            .par_chunks_mut(xc)
-            .zip(x.par_chunks(xc).zip(dy.par_chunks(yc)))
-            .enumerate()
-            .map(|(c, (d, (xs, dys)))| task(c, Some(d), xs, dys))
-            .collect(),
-        (Some(dx), false) => dx
-            .chunks_mut(xc)
-            .zip(x.chunks(xc).zip(dy.chunks(yc)))
-            .enumerate()
-            .map(|(c, (d, (xs, dys)))| task(c, Some(d), xs, dys))
-            .collect(),
-        (None, true) => x
-            .par_chunks(xc)
-            .zip(dy.par_chunks(yc))
-            .enumerate()
-            .map(|(c, (xs, dys))| task(c, None, xs, dys))
-            .collect(),
-        (None, false) => x
-            .chunks(xc)
-            .zip(dy.chunks(yc))
-            .enumerate()
-            .map(|(c, (xs, dys))| task(c, None, xs, dys))
-            .collect(),
+    type Chunk<'a> = (usize, ((&'a mut [f32], &'a [f32]), &'a [f32]));
+    let partials: Vec<(Vec<f32>, Vec<f32>)> = match dx.as_deref_mut() {
+        Some(dx) => map_chunks!(
+            par,
+            enumerate [(mut dx, xc), (ref x, xc), (ref dy, yc)],
+            |(c, ((d, xs), dys)): Chunk| task(c, Some(d), xs, dys)
+        ),
+        None => map_chunks!(
+            par,
+            enumerate [(ref x, xc), (ref dy, yc)],
+            |(c, (xs, dys)): (usize, (&[f32], &[f32]))| task(c, None, xs, dys)
+        ),
     };
     let (dws, dbs): (Vec<Vec<f32>>, Vec<Vec<f32>>) = partials.into_iter().unzip();
     let dw = want_dw.then(|| sum_partials(dws, o * k));
@@ -368,6 +359,7 @@ pub fn conv2d_backward(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fused::with_threads;
 
     fn rand(n: usize, seed: u64) -> Vec<f32> {
         let mut r = crate::NnRng::new(seed);
@@ -521,14 +513,8 @@ mod tests {
             let (dx, dw, db) = conv2d_backward(&x, &w, &cols, &g, &s, (true, true, true));
             (y, dx, dw, db)
         };
-        let pool = |n| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(n)
-                .build()
-                .unwrap()
-        };
-        let one = pool(1).install(run);
-        let three = pool(3).install(run);
+        let one = with_threads(1, run);
+        let three = with_threads(3, run);
         assert!(one == three, "results differ between 1 and 3 threads");
         let (y, dx, dw, db) = naive(&x, &w, &bias, &g, &s);
         close(&one.0, &y, "y");

@@ -416,13 +416,19 @@ pub fn gelu_forward(x: &[f32]) -> Vec<f32> {
 
 /// `dy·mish'(x)`. Shapes: `x, dy` the same → the same.
 pub fn mish_backward(x: &[f32], dy: &[f32]) -> Vec<f32> {
+    chain_rule(x, dy, |v| mish_and_slope(v).1)
+}
+
+/// `dy·f'(x)` elementwise for an activation whose slope is `slope`, in chunks over rayon for
+/// large inputs. Shapes: `x, dy` the same → the same.
+fn chain_rule(x: &[f32], dy: &[f32], slope: impl Fn(f32) -> f32 + Sync) -> Vec<f32> {
     let mut g = vec![0.0f32; x.len()];
     for_each_chunk!(
         parallel(x.len()),
         [(mut g, ELEMENTS_PER_TASK), (ref x, ELEMENTS_PER_TASK), (ref dy, ELEMENTS_PER_TASK)],
         |((g, x), t): ((&mut [f32], &[f32]), &[f32])| {
             for ((o, &v), &d) in g.iter_mut().zip(x).zip(t) {
-                *o = d * mish_and_slope(v).1;
+                *o = d * slope(v);
             }
         }
     );
@@ -530,19 +536,10 @@ pub fn linear_forward(
     (act, y)
 }
 
-/// `dy·GELU'(pre)`: the gradient at the pre-activation of [`Epilogue::Gelu`].
+/// `dy·GELU'(pre)`: the gradient at the pre-activation of [`Epilogue::Gelu`] (and of
+/// [`gelu_forward`]).
 pub fn gelu_backward(pre: &[f32], dy: &[f32]) -> Vec<f32> {
-    let mut g = vec![0.0f32; pre.len()];
-    for_each_chunk!(
-        parallel(pre.len()),
-        [(mut g, ELEMENTS_PER_TASK), (ref pre, ELEMENTS_PER_TASK), (ref dy, ELEMENTS_PER_TASK)],
-        |((g, p), t): ((&mut [f32], &[f32]), &[f32])| {
-            for ((o, &v), &d) in g.iter_mut().zip(p).zip(t) {
-                *o = d * gelu_and_slope(v).1;
-            }
-        }
-    );
-    g
+    chain_rule(pre, dy, |v| gelu_and_slope(v).1)
 }
 
 /// `(dx, dW, db)` of [`linear_backward`], each `None` when not asked for.
@@ -1036,6 +1033,7 @@ pub fn attention_backward(
 mod tests {
     use super::*;
     use crate::blocks::naive;
+    use crate::fused::with_threads;
     use crate::NnRng;
 
     fn randn(n: usize, seed: u64) -> Vec<f32> {
@@ -1314,19 +1312,15 @@ mod tests {
         let g = randn(d, 11);
         let dy = randn(n * d, 12);
         let (_, st) = layer_norm_forward(&x, d, &g, &g, 1e-5);
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
-        let three = rayon::ThreadPoolBuilder::new()
-            .num_threads(3)
-            .build()
-            .unwrap();
-        let a = one.install(|| layer_norm_backward(&x, d, &g, &st, &dy));
-        let b = three.install(|| layer_norm_backward(&x, d, &g, &st, &dy));
+        let a = with_threads(1, || layer_norm_backward(&x, d, &g, &st, &dy));
+        let b = with_threads(3, || layer_norm_backward(&x, d, &g, &st, &dy));
         assert_eq!(a, b);
-        let a = one.install(|| linear_backward(&x, &dy[..d * d], &dy, d, (true, true, true)));
-        let b = three.install(|| linear_backward(&x, &dy[..d * d], &dy, d, (true, true, true)));
+        let a = with_threads(1, || {
+            linear_backward(&x, &dy[..d * d], &dy, d, (true, true, true))
+        });
+        let b = with_threads(3, || {
+            linear_backward(&x, &dy[..d * d], &dy, d, (true, true, true))
+        });
         assert_eq!(a, b);
     }
 }

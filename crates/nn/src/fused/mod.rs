@@ -10,9 +10,12 @@
 //! they call the fused op, anywhere else (CUDA, other dtypes) the composed burn ops, with the
 //! same results up to rounding (tests below compare both, values and gradients).
 
+// `kernels` first: its chunk macros (`for_each_chunk!`, `map_chunks!`) serve `conv` too.
+#[macro_use]
+pub mod kernels;
+
 pub mod backend;
 pub mod conv;
-pub mod kernels;
 
 use burn::backend::Dispatch;
 use burn::nn::conv::{Conv1d, Conv2d};
@@ -233,17 +236,20 @@ pub fn conv1d(x: Tensor<3>, conv: &Conv1d) -> Tensor<3> {
 /// Whether a convolution of `x` by `w` has a non-empty output (else burn's reports it).
 fn fits(x: [usize; 4], w: [usize; 4], stride: [usize; 2], padding: [usize; 4]) -> bool {
     x[1] == w[1]
-        && conv::ConvShape {
-            batch: x[0],
-            in_channels: x[1],
-            out_channels: w[0],
-            input: [x[2], x[3]],
-            kernel: [w[2], w[3]],
-            stride,
-            padding,
-        }
-        .output()
-        .is_some()
+        && conv::ConvShape::new(x, w, stride, padding)
+            .output()
+            .is_some()
+}
+
+/// Run `f` on a fresh rayon pool of `n` threads: the tests that check results do not depend on
+/// the thread count.
+#[cfg(test)]
+pub(crate) fn with_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .expect("a test thread pool")
+        .install(f)
 }
 
 /// [`qkv_attention`] from burn's differentiable ops (the path off Flex, and the reference the
@@ -547,14 +553,8 @@ mod tests {
             let gw = layer.ff1.weight.val().grad(&g).unwrap();
             (naive::values(x.grad(&g).unwrap()), naive::values(gw))
         };
-        let pool = |n| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(n)
-                .build()
-                .unwrap()
-        };
-        let one = pool(1).install(run);
-        let three = pool(3).install(run);
+        let one = with_threads(1, run);
+        let three = with_threads(3, run);
         assert!(one == three, "gradients differ between 1 and 3 threads");
     }
 
