@@ -16,6 +16,8 @@
 //! depend on the thread count. The patch matrices are rebuilt in the backward pass rather than
 //! kept (cheap next to the products, and it keeps the graph's memory at the input's size).
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 use super::kernels::{gemm_parallelism, matmul, parallel, sum_partials};
@@ -105,11 +107,12 @@ fn valid_range(tap: usize, pad: usize, stride: usize, size: usize, out: usize) -
 }
 
 /// Walk the patch matrix of one sample: `f(input_row, col_segment, first, end, offset)` for
-/// every (patch row, output row) pair whose input row exists. `input_row` and `col_segment` are
-/// the offsets of that input row in `x [C, H, W]` and of that output row in `col`; the outputs
-/// `first..end` of the segment read `x[input_row + o·sw + offset]` (`offset = tap − pad`), the
-/// others fall in the padding. Shared by im2col and col2im so the two cannot disagree.
-fn for_each_patch_row(s: &ConvShape, mut f: impl FnMut(usize, usize, usize, usize, isize)) {
+/// every (patch row, output row) pair. `col_segment` is the offset of that output row (`Wo`
+/// values) in `col`; `input_row` is the offset of the input row it reads in `x [C, H, W]`, or
+/// `None` when that row falls in the padding. The outputs `first..end` of the segment read
+/// `x[input_row + o·sw + offset]` (`offset = tap − pad`), the others fall in the padding.
+/// Shared by im2col and col2im so the two cannot disagree.
+fn for_each_patch_row(s: &ConvShape, mut f: impl FnMut(Option<usize>, usize, usize, usize, isize)) {
     let [h, w] = s.input;
     let [kh, kw] = s.kernel;
     let [sh, sw] = s.stride;
@@ -121,10 +124,12 @@ fn for_each_patch_row(s: &ConvShape, mut f: impl FnMut(usize, usize, usize, usiz
             for j in 0..kw {
                 let r = (c * kh + i) * kw + j;
                 let (ow0, ow1) = valid_range(j, pl, sw, w, wo);
-                for oh in oh0..oh1 {
-                    let ih = oh * sh + i - pt;
+                for oh in 0..ho {
+                    let src = (oh0..oh1)
+                        .contains(&oh)
+                        .then(|| c * h * w + (oh * sh + i - pt) * w);
                     f(
-                        c * h * w + ih * w,
+                        src,
                         r * ho * wo + oh * wo,
                         ow0,
                         ow1,
@@ -136,38 +141,61 @@ fn for_each_patch_row(s: &ConvShape, mut f: impl FnMut(usize, usize, usize, usiz
     }
 }
 
-/// The patch matrix `col [C·kh·kw, Ho·Wo]` of one sample `x [C, H, W]` (zeros where a tap falls
-/// in the padding).
-fn im2col(x: &[f32], s: &ConvShape, col: &mut [f32]) {
+/// The patch matrix `col [C·kh·kw, Ho·Wo]` of one sample `x [C, H, W]`, zeros where a tap falls
+/// in the padding. Every element of `col` is written (so it may start uninitialised): the walk
+/// visits every output row of every patch row and fills each one whole.
+fn im2col(x: &[f32], s: &ConvShape, col: &mut [MaybeUninit<f32>]) {
     let sw = s.stride[1];
-    if s.padding.iter().any(|&p| p > 0) {
-        col.fill(0.0);
-    }
+    let wo = s.out_hw()[1];
+    let zero = |seg: &mut [MaybeUninit<f32>]| {
+        for v in seg {
+            v.write(0.0);
+        }
+    };
     for_each_patch_row(s, |src, dst, ow0, ow1, offset| {
-        let out = &mut col[dst + ow0..dst + ow1];
+        let row = &mut col[dst..dst + wo];
+        let Some(src) = src else {
+            zero(row);
+            return;
+        };
+        zero(&mut row[..ow0]);
+        zero(&mut row[ow1..]);
+        let out = &mut row[ow0..ow1];
         let start = (src as isize + ow0 as isize * sw as isize + offset) as usize;
         match sw {
-            1 => out.copy_from_slice(&x[start..start + out.len()]),
+            1 => {
+                let n = out.len();
+                for (o, &v) in out.iter_mut().zip(&x[start..start + n]) {
+                    o.write(v);
+                }
+            }
             // Pairs as fixed-size chunks: the compiler turns the strided read into shuffles.
             2 => {
                 let n = out.len();
                 let pairs = x[start..].chunks_exact(2).take(n);
                 let got = pairs.len();
                 for (o, pair) in out.iter_mut().zip(pairs) {
-                    *o = pair[0];
+                    o.write(pair[0]);
                 }
                 // The last output may sit on the row's final element (no partner).
                 if got < n {
-                    out[n - 1] = x[start + 2 * (n - 1)];
+                    out[n - 1].write(x[start + 2 * (n - 1)]);
                 }
             }
             _ => {
                 for (k, o) in out.iter_mut().enumerate() {
-                    *o = x[start + k * sw];
+                    o.write(x[start + k * sw]);
                 }
             }
         }
     });
+}
+
+/// `buf` as a slice to write through [`im2col`] (which writes only initialised values, so the
+/// `f32` view stays valid).
+fn as_uninit(buf: &mut [f32]) -> &mut [MaybeUninit<f32>] {
+    // SAFETY: same layout; every write through the result stores an initialised f32.
+    unsafe { &mut *(buf as *mut [f32] as *mut [MaybeUninit<f32>]) }
 }
 
 /// Add the patch-matrix gradient `dcol [C·kh·kw, Ho·Wo]` back onto `dx [C, H, W]` (col2im:
@@ -175,6 +203,7 @@ fn im2col(x: &[f32], s: &ConvShape, col: &mut [f32]) {
 fn col2im(dcol: &[f32], s: &ConvShape, dx: &mut [f32]) {
     let sw = s.stride[1];
     for_each_patch_row(s, |src, dst, ow0, ow1, offset| {
+        let Some(src) = src else { return };
         let grad = &dcol[dst + ow0..dst + ow1];
         let start = (src as isize + ow0 as isize * sw as isize + offset) as usize;
         if sw == 1 {
@@ -201,8 +230,12 @@ pub fn conv2d_forward(
 ) -> (Vec<f32>, Vec<f32>) {
     let (k, p, o) = (s.patch(), s.positions(), s.out_channels);
     let (si, so) = (s.sample_in(), s.sample_out());
-    let mut y = vec![0.0f32; s.batch * so];
-    let mut cols = vec![0.0f32; if keep { s.batch * k * p } else { 0 }];
+    // Neither buffer is zeroed first: the bias rows cover `y` whole and im2col every patch
+    // matrix (the patch matrices are the largest buffers of a training step, and zeroing them
+    // was ~4% of a Diffusion Policy step).
+    let (ny, ncols) = (s.batch * so, if keep { s.batch * k * p } else { 0 });
+    let mut y: Vec<f32> = Vec::with_capacity(ny);
+    let mut cols: Vec<f32> = Vec::with_capacity(ncols);
     let par = parallel(s.batch * k * p);
     // One thread per product when the samples already run in parallel.
     let threads = if par {
@@ -210,28 +243,35 @@ pub fn conv2d_forward(
     } else {
         gemm_parallelism(o, p, k)
     };
-    let task = |((ys, xs), kept): ((&mut [f32], &[f32]), &mut [f32])| {
+    type Chunk<'a> = (
+        (&'a mut [MaybeUninit<f32>], &'a [f32]),
+        &'a mut [MaybeUninit<f32>],
+    );
+    let task = |((ys, xs), kept): Chunk| {
         let mut scratch = vec![0.0f32; if keep { 0 } else { k * p }];
         for (b, (yb, xb)) in ys.chunks_mut(so).zip(xs.chunks(si)).enumerate() {
             let col = if keep {
                 &mut kept[b * k * p..(b + 1) * k * p]
             } else {
-                &mut scratch[..]
+                as_uninit(&mut scratch)
             };
             im2col(xb, s, col);
             for (row, &b) in yb.chunks_mut(p).zip(bias) {
-                row.fill(b);
+                for v in row {
+                    v.write(b);
+                }
             }
-            // SAFETY: w is [O, K], col is [K, P], yb is [O, P], all row-major and distinct.
+            // SAFETY: w is [O, K], col is [K, P], yb is [O, P], all row-major, distinct and
+            // initialised (just written whole).
             unsafe {
                 matmul(
                     (o, p, k),
-                    yb.as_mut_ptr(),
+                    yb.as_mut_ptr().cast::<f32>(),
                     (p, 1),
                     true,
                     w.as_ptr(),
                     (k, 1),
-                    col.as_ptr(),
+                    col.as_ptr().cast::<f32>(),
                     (p, 1),
                     1.0,
                     threads,
@@ -241,13 +281,24 @@ pub fn conv2d_forward(
     };
     let (yc, xc) = (SAMPLES_PER_TASK * so, SAMPLES_PER_TASK * si);
     // Without kept matrices each task still needs a (dummy, one-element) chunk to zip with.
-    let mut dummy = vec![0.0f32; s.batch.div_ceil(SAMPLES_PER_TASK)];
-    let (kept, kc): (&mut [f32], usize) = if keep {
-        (&mut cols, SAMPLES_PER_TASK * k * p)
+    let mut dummy = vec![MaybeUninit::new(0.0f32); s.batch.div_ceil(SAMPLES_PER_TASK)];
+    let (kept, kc): (&mut [MaybeUninit<f32>], usize) = if keep {
+        (
+            &mut cols.spare_capacity_mut()[..ncols],
+            SAMPLES_PER_TASK * k * p,
+        )
     } else {
         (&mut dummy, 1)
     };
-    for_each_chunk!(par, [(mut y, yc), (ref x, xc), (mut kept, kc)], task);
+    let yu = &mut y.spare_capacity_mut()[..ny];
+    for_each_chunk!(par, [(mut yu, yc), (ref x, xc), (mut kept, kc)], task);
+    // SAFETY: every sample's output rows were filled with the bias, then accumulated into, and
+    // with `keep` every sample's patch matrix was written whole by im2col (see
+    // `im2col_writes_every_element`).
+    unsafe {
+        y.set_len(ny);
+        cols.set_len(ncols);
+    }
     (y, cols)
 }
 
@@ -288,7 +339,7 @@ pub fn conv2d_backward(
         for (b, (xb, dyb)) in xs.chunks(si).zip(dys.chunks(so)).enumerate() {
             if want_dw {
                 let col: &[f32] = if rebuild {
-                    im2col(xb, s, &mut col);
+                    im2col(xb, s, as_uninit(&mut col));
                     &col
                 } else {
                     let at = (first + b) * k * p;
@@ -489,6 +540,36 @@ mod tests {
                 stride: [1, stride],
                 padding: [0, pad, 0, pad],
             });
+        }
+    }
+
+    #[test]
+    fn im2col_writes_every_element() {
+        // The forward pass hands im2col uninitialised memory: a buffer that starts as NaN must
+        // come out equal to one that starts as zeros, in every padding layout.
+        for (input, kernel, stride, padding) in [
+            ([7, 9], [3, 3], [1, 1], [1, 1, 1, 1]),
+            ([7, 9], [3, 3], [2, 2], [1, 2, 0, 1]),
+            ([5, 5], [5, 5], [3, 1], [4, 4, 4, 4]),
+            ([1, 11], [1, 5], [1, 1], [0, 2, 0, 2]),
+            ([6, 6], [1, 1], [1, 1], [0, 0, 0, 0]),
+        ] {
+            let s = ConvShape::new(
+                [1, 2, input[0], input[1]],
+                [3, 2, kernel[0], kernel[1]],
+                stride,
+                padding,
+            );
+            let x = rand(s.sample_in(), 9);
+            let n = s.patch() * s.positions();
+            let (mut zeros, mut nans) = (vec![0.0f32; n], vec![f32::NAN; n]);
+            im2col(&x, &s, as_uninit(&mut zeros));
+            im2col(&x, &s, as_uninit(&mut nans));
+            assert!(
+                nans.iter().all(|v| v.is_finite()),
+                "{s:?}: an element left unwritten"
+            );
+            assert_eq!(zeros, nans, "{s:?}");
         }
     }
 
