@@ -73,7 +73,26 @@ fn tune_allocator() {
 fn main() {
     tune_allocator();
     let cli = Cli::parse();
-    let result: Result<()> = match cli.command {
+    // The command runs on a worker of its own rayon pool (RAYON_NUM_THREADS or one per core),
+    // not on the main thread: a parallel operation started from outside a pool hands its work
+    // to the pool and sleeps until it is done, and with the thousands of small parallel ops
+    // of a training step those hand-overs (a futex wake each) were ~8% of a step on this VM.
+    let result: Result<()> = match rayon::ThreadPoolBuilder::new()
+        .stack_size(8 << 20)
+        .thread_name(|i| format!("reset-il-{i}"))
+        .build()
+    {
+        Ok(pool) => pool.install(|| run(cli.command)),
+        Err(_) => run(cli.command),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(command: Command) -> Result<()> {
+    match command {
         Command::Sim(args) => sim::run(args),
         Command::Data(args) => data::run(args),
         Command::Track(args) => track::run(args),
@@ -84,10 +103,6 @@ fn main() {
         Command::Eval(args) => policy::run_eval(args),
         Command::Rollout(args) => policy::run_rollout(args),
         Command::Policy(args) => policy::run_policy_command(args),
-    };
-    if let Err(e) = result {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
     }
 }
 
