@@ -129,6 +129,9 @@ fn write_png(path: &Path, buf: &[u8], (width, height): (u32, u32)) -> Result<(),
     atomic_write(path, &png_bytes).map_err(|e| TrainError::io(path, e))
 }
 
+/// Width in pixels of [`plot_lines`]' legend column (at most a third of the image).
+const LEGEND_COLUMN: u32 = 250;
+
 const PALETTE: [RGBColor; 6] = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
 
 /// One bar series: a label and one value per group (NaN: no bar), with optional error bars
@@ -238,7 +241,9 @@ pub fn plot_bars(
     write_png(path, &buf, (width, height))
 }
 
-/// Lines with markers on a [0, 1] y axis against a numeric x (success against demos).
+/// Lines with markers on a [0, 1] y axis against a numeric x (success against demos). The
+/// legend sits in a column right of the plot, where it cannot hide a line (success rates
+/// reach every corner of the unit square).
 pub fn plot_lines(
     path: &Path,
     title: &str,
@@ -267,7 +272,9 @@ pub fn plot_lines(
     {
         let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| perr(e.to_string()))?;
-        let mut chart = ChartBuilder::on(&root)
+        let legend_width = LEGEND_COLUMN.min(width / 3);
+        let (plot_area, legend_area) = root.split_horizontally(width - legend_width);
+        let mut chart = ChartBuilder::on(&plot_area)
             .caption(title, ("sans-serif", 22))
             .margin(12)
             .x_label_area_size(36)
@@ -292,23 +299,28 @@ pub fn plot_lines(
                 .collect();
             chart
                 .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
-                .map_err(|e| perr(e.to_string()))?
-                .label(c.label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-                });
+                .map_err(|e| perr(e.to_string()))?;
             chart
                 .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
                 .map_err(|e| perr(e.to_string()))?;
+            // Legend entry i: a short line with a marker, then the label, one row each
+            // from the top of the plot's frame down.
+            let y = 48 + 22 * i as i32;
+            legend_area
+                .draw(&PathElement::new(
+                    vec![(6, y), (30, y)],
+                    color.stroke_width(2),
+                ))
+                .and_then(|_| legend_area.draw(&Circle::new((18, y), 4, color.filled())))
+                .and_then(|_| {
+                    legend_area.draw(&Text::new(
+                        c.label.clone(),
+                        (36, y - 8),
+                        ("sans-serif", 13).into_font().color(&BLACK),
+                    ))
+                })
+                .map_err(|e| perr(e.to_string()))?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(|e| perr(e.to_string()))?;
         root.present().map_err(|e| perr(e.to_string()))?;
     }
     write_png(path, &buf, (width, height))
