@@ -25,7 +25,9 @@ use clap::{Args, Subcommand};
 use reset_datagen::{generate_play, generate_task_source, Source};
 use reset_encoders::burn::tensor::Device;
 use reset_nn::train::{plot_bars, plot_lines, Bars, Curve};
-use reset_policy::eval::{summarize, trace_covariance, wilson};
+use reset_policy::eval::{
+    scene_levers, summarize, trace_covariance, trace_covariance_with_heading, wilson,
+};
 use reset_policy::harness::{run_policy, RolloutOptions};
 use reset_policy::Rollout;
 use reset_sim::protocol::scenarios;
@@ -599,120 +601,141 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
     // This process's units, in the stage's fixed order; run below by `jobs` workers. Units are
     // independent (each writes its own run directory) except for the dynamics model, which the
     // Dynamics-DP units train under a lock if it is not there yet.
-    let mut todo: Vec<TrainUnit> = Vec::new();
+    let mut todo: Vec<(f64, TrainUnit)> = Vec::new();
     let dp_needed = ["reset", "reset-naive", "dp"]
         .iter()
         .any(|m| needs(plan, m));
     if needs(plan, "reset") && units.take() {
-        todo.push(Box::new(move || {
-            let dir = layout.reduction();
-            reuse_or_train(
-                &dir,
-                &key("reduction", s.reduction_steps, Value::Null),
-                || {
-                    crate::train::train_reduction(&job(
-                        plan,
-                        &dir,
-                        cache,
-                        data,
-                        s.reduction_steps,
-                        64,
-                    ))
-                },
-            )
-        }));
+        todo.push((
+            cost("reduction", s.reduction_steps),
+            Box::new(move || {
+                let dir = layout.reduction();
+                reuse_or_train(
+                    &dir,
+                    &key("reduction", s.reduction_steps, Value::Null),
+                    || {
+                        crate::train::train_reduction(&job(
+                            plan,
+                            &dir,
+                            cache,
+                            data,
+                            s.reduction_steps,
+                            64,
+                        ))
+                    },
+                )
+            }),
+        ));
     }
     let train_dynamics = &train_dynamics;
     if needs(plan, "dynamics-dp") && units.take() {
-        todo.push(Box::new(train_dynamics));
+        todo.push((cost("dynamics", s.dynamics_steps), Box::new(train_dynamics)));
     }
     for &task in &plan.tasks {
         let t = task.name();
         if (needs(plan, "reset") || needs(plan, "reset-naive")) && units.take() {
-            todo.push(Box::new(move || {
-                let dir = layout.task_run(task, "score");
-                reuse_or_train(&dir, &key("score", s.score_steps, json!(t)), || {
-                    crate::train::train_score(
-                        &job(plan, &dir, cache, data, s.score_steps, 32),
-                        task,
-                    )
-                })
-            }));
+            todo.push((
+                cost("score", s.score_steps),
+                Box::new(move || {
+                    let dir = layout.task_run(task, "score");
+                    reuse_or_train(&dir, &key("score", s.score_steps, json!(t)), || {
+                        crate::train::train_score(
+                            &job(plan, &dir, cache, data, s.score_steps, 32),
+                            task,
+                        )
+                    })
+                }),
+            ));
         }
         if needs(plan, "reset") && units.take() {
-            todo.push(Box::new(move || {
-                let dir = layout.task_run(task, "flow");
-                reuse_or_train(&dir, &key("flow", s.flow_steps, json!(t)), || {
-                    crate::train::train_flow(
-                        &job(plan, &dir, cache, data, s.flow_steps, 16),
-                        task,
-                        false,
-                        1,
-                        crate::train::MotionBalance::None,
-                        None,
-                    )
-                })
-            }));
+            todo.push((
+                cost("flow", s.flow_steps),
+                Box::new(move || {
+                    let dir = layout.task_run(task, "flow");
+                    reuse_or_train(&dir, &key("flow", s.flow_steps, json!(t)), || {
+                        crate::train::train_flow(
+                            &job(plan, &dir, cache, data, s.flow_steps, 16),
+                            task,
+                            false,
+                            1,
+                            crate::train::MotionBalance::None,
+                            None,
+                        )
+                    })
+                }),
+            ));
         }
         if needs(plan, "reset-naive") && units.take() {
-            todo.push(Box::new(move || {
-                let dir = layout.task_run(task, "naive");
-                reuse_or_train(&dir, &key("naive", s.naive_steps, json!(t)), || {
-                    crate::train::train_naive(
-                        &job(plan, &dir, cache, data, s.naive_steps, 32),
-                        task,
-                    )
-                })
-            }));
+            todo.push((
+                cost("naive", s.naive_steps),
+                Box::new(move || {
+                    let dir = layout.task_run(task, "naive");
+                    reuse_or_train(&dir, &key("naive", s.naive_steps, json!(t)), || {
+                        crate::train::train_naive(
+                            &job(plan, &dir, cache, data, s.naive_steps, 32),
+                            task,
+                        )
+                    })
+                }),
+            ));
         }
         let demos_id = Source::DemosId.dir(data, Some(task));
         if dp_needed && units.take() {
             let demos_id = demos_id.clone();
-            todo.push(Box::new(move || {
-                train_dp_run(
-                    plan,
-                    task,
-                    "dp",
-                    std::slice::from_ref(&demos_id),
-                    None,
-                    reset_models::diffusion_policy::Objective::Ddpm,
-                )
-            }));
+            todo.push((
+                cost("dp", s.dp_steps),
+                Box::new(move || {
+                    train_dp_run(
+                        plan,
+                        task,
+                        "dp",
+                        std::slice::from_ref(&demos_id),
+                        None,
+                        reset_models::diffusion_policy::Objective::Ddpm,
+                    )
+                }),
+            ));
         }
         if needs(plan, "flow-matching") && units.take() {
             let demos_id = demos_id.clone();
-            todo.push(Box::new(move || {
-                train_dp_run(
-                    plan,
-                    task,
-                    "flow-matching",
-                    std::slice::from_ref(&demos_id),
-                    None,
-                    reset_models::diffusion_policy::Objective::FlowMatching,
-                )
-            }));
+            todo.push((
+                cost("dp", s.dp_steps),
+                Box::new(move || {
+                    train_dp_run(
+                        plan,
+                        task,
+                        "flow-matching",
+                        std::slice::from_ref(&demos_id),
+                        None,
+                        reset_models::diffusion_policy::Objective::FlowMatching,
+                    )
+                }),
+            ));
         }
         if needs(plan, "dynamics-dp") && units.take() {
             let demos_id = demos_id.clone();
-            todo.push(Box::new(move || {
-                train_dynamics()?;
-                let rec_dir = reset_policy::dynamics_dp::recoveries_dir(data, task);
-                if !rec_dir.join("meta").join("info.json").exists() {
-                    recoveries(plan, task, dynamics_dir, &rec_dir)?;
-                }
-                let mut sets = vec![demos_id.clone()];
-                if rec_dir.join("meta").join("info.json").exists() {
-                    sets.push(rec_dir);
-                }
-                train_dp_run(
-                    plan,
-                    task,
-                    "dynamics-dp",
-                    &sets,
-                    None,
-                    reset_models::diffusion_policy::Objective::Ddpm,
-                )
-            }));
+            todo.push((
+                cost("dynamics-dp", s.dp_steps),
+                Box::new(move || {
+                    train_dynamics()?;
+                    let rec_dir = reset_policy::dynamics_dp::recoveries_dir(data, task);
+                    if !rec_dir.join("meta").join("info.json").exists() {
+                        recoveries(plan, task, dynamics_dir, &rec_dir)?;
+                    }
+                    let mut sets = vec![demos_id.clone()];
+                    if rec_dir.join("meta").join("info.json").exists() {
+                        sets.push(rec_dir);
+                    }
+                    train_dp_run(
+                        plan,
+                        task,
+                        "dynamics-dp",
+                        &sets,
+                        None,
+                        reset_models::diffusion_policy::Objective::Ddpm,
+                    )
+                }),
+            ));
         }
         if needs(plan, "dp") {
             let mix = Source::DemosMix.dir(data, Some(task));
@@ -721,20 +744,43 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     continue;
                 }
                 let mix = mix.clone();
-                todo.push(Box::new(move || {
-                    train_dp_run(
-                        plan,
-                        task,
-                        &format!("sweep-{n}"),
-                        std::slice::from_ref(&mix),
-                        Some(n),
-                        reset_models::diffusion_policy::Objective::Ddpm,
-                    )
-                }));
+                todo.push((
+                    cost("dp", s.dp_steps),
+                    Box::new(move || {
+                        train_dp_run(
+                            plan,
+                            task,
+                            &format!("sweep-{n}"),
+                            std::slice::from_ref(&mix),
+                            Some(n),
+                            reset_models::diffusion_policy::Objective::Ddpm,
+                        )
+                    }),
+                ));
             }
         }
     }
-    run_units(todo, jobs)
+    // Longest first, so that the last units to finish are short ones and no worker idles
+    // long at the end (the order changes no result: units are independent and seeded).
+    todo.sort_by(|a, b| b.0.total_cmp(&a.0));
+    run_units(todo.into_iter().map(|(_, unit)| unit).collect(), jobs)
+}
+
+/// A training unit's rough cost in seconds at one thread: steps × the seconds per step each
+/// kind took in the full benchmark on this 2-core VM (2026-12-19, two jobs at a time). Only
+/// the order matters.
+fn cost(kind: &str, steps: u64) -> f64 {
+    let per_step = match kind {
+        "flow" => 0.32,
+        "naive" => 0.15,
+        // Dynamics-DP trains on the demos and the recoveries, and makes the recoveries first.
+        "dynamics-dp" => 0.12,
+        "dp" => 0.095,
+        "score" => 0.083,
+        "reduction" => 0.065,
+        _ => 0.02,
+    };
+    steps as f64 * per_step
 }
 
 /// Run the units on `jobs` workers, which take them in order; each unit's result does not
@@ -765,7 +811,13 @@ fn train_dp_run(
 ) -> Result<()> {
     let s = &plan.scale;
     let dir = plan.layout().task_run(task, name);
-    let sets: Vec<String> = datasets.iter().map(|p| p.display().to_string()).collect();
+    // Named relative to the data root, so that a copied or moved benchmark directory still
+    // finds its trained runs.
+    let data = plan.data();
+    let sets: Vec<String> = datasets
+        .iter()
+        .map(|p| p.strip_prefix(&data).unwrap_or(p).display().to_string())
+        .collect();
     let key = json!({"what": name, "steps": s.dp_steps, "seed": plan.seed, "scale": s.name,
                      "extra": {"task": task.name(), "datasets": sets, "max_demos": max_demos}});
     reuse_or_train(&dir, &key, || {
@@ -907,7 +959,9 @@ fn eval_fingerprint(plan: &Plan, task: TaskId) -> Value {
     for dir in dirs {
         let key = read_json(&dir.join("bench-key.json"));
         if !key.is_null() {
-            runs.insert(dir.display().to_string(), key);
+            // Relative to the runs root: a copied benchmark directory keeps its results.
+            let name = dir.strip_prefix(&layout.runs).unwrap_or(&dir);
+            runs.insert(name.display().to_string(), key);
         }
     }
     json!({"eval_recipe": EVAL_RECIPE, "runs": runs})
@@ -1042,8 +1096,21 @@ fn run_workers(
     if jobs <= 1 {
         return guarded();
     }
+    // Each worker gets its own rayon pool with its share of the cores and runs inside it: a
+    // thread spawned here would otherwise hand every parallel operation to the one global
+    // pool and sleep until it is done (a futex hand-over per op, thousands per training
+    // step), and the workers' operations would queue behind each other there.
+    let per_worker = (rayon::current_num_threads() / jobs).max(1);
+    let in_own_pool = || match rayon::ThreadPoolBuilder::new()
+        .num_threads(per_worker)
+        .stack_size(8 << 20)
+        .build()
+    {
+        Ok(pool) => pool.install(guarded),
+        Err(_) => guarded(),
+    };
     let results: Vec<Result<()>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..jobs).map(|_| scope.spawn(guarded)).collect();
+        let handles: Vec<_> = (0..jobs).map(|_| scope.spawn(in_own_pool)).collect();
         handles
             .into_iter()
             .map(|h| {
@@ -1182,9 +1249,30 @@ fn report(plan: &Plan, wall_seconds: f64) -> Result<Value> {
             )?;
             let s0: Vec<_> = rs.iter().map(|r| r.start_poses.clone()).collect();
             let sa: Vec<_> = rs.iter().map(|r| r.handover_poses.clone()).collect();
-            let (t0, ta) = (trace_covariance(&s0), trace_covariance(&sa));
+            // The whole pose (centres and headings, see `trace_covariance_with_heading`): the
+            // paper's Σ is over the state, and screwdriver_rack's OOD starts differ in heading.
+            let levers = match cell_specs(
+                plan,
+                &Cell {
+                    task,
+                    method: "reset".into(),
+                    ood: true,
+                },
+            )
+            .first()
+            {
+                Some(spec) => scene_levers(&Episode::build(spec, Embodiment::Robot)?.scene),
+                None => Vec::new(),
+            };
+            let (t0, ta) = (
+                trace_covariance_with_heading(&s0, &levers),
+                trace_covariance_with_heading(&sa, &levers),
+            );
             t.insert("trace_sigma0".into(), json!(t0));
             t.insert("trace_sigma_a".into(), json!(ta));
+            // Centres only, as reported before headings were counted.
+            t.insert("trace_sigma0_xy".into(), json!(trace_covariance(&s0)));
+            t.insert("trace_sigma_a_xy".into(), json!(trace_covariance(&sa)));
             t.insert(
                 "bound_ratio".into(),
                 json!(if t0 > 0.0 { (ta / t0).sqrt() } else { f64::NAN }),
@@ -1469,17 +1557,19 @@ fn markdown(plan: &Plan, results: &Value) -> String {
         md.push_str("\n![sweep](sweep.png)\n\n");
     }
     if needs(plan, "reset") {
-        md.push_str("## Anchor states (true object positions, ReSET's OOD rollouts)\n\n| task | tr(Σ₀) m² | tr(Σ_a) m² | √(tr Σ_a / tr Σ₀) | tr(Σ_a) < tr(Σ₀) |\n|---|---|---|---|---|\n");
+        md.push_str("## Anchor states (true object poses, ReSET's OOD rollouts)\n\nEach movable object's state is its centre and its heading as a point on a circle whose radius is the distance to the object's farthest point (a turn by δ moves that point by radius·δ), so both add up in m²; round objects count by their centre. The centres alone are in the last two columns.\n\n| task | tr(Σ₀) m² | tr(Σ_a) m² | √(tr Σ_a / tr Σ₀) | tr(Σ_a) < tr(Σ₀) | centres: tr(Σ₀) | centres: tr(Σ_a) |\n|---|---|---|---|---|---|---|\n");
         for t in &plan.tasks {
             let e = &results["tasks"][t.name()];
             let (a, b) = (f(&e["trace_sigma0"]), f(&e["trace_sigma_a"]));
             md.push_str(&format!(
-                "| {} | {:.5} | {:.5} | {:.3} | {} |\n",
+                "| {} | {:.5} | {:.5} | {:.3} | {} | {:.5} | {:.5} |\n",
                 t.name(),
                 a,
                 b,
                 f(&e["bound_ratio"]),
-                if b < a { "yes" } else { "**no (missed)**" }
+                if b < a { "yes" } else { "**no (missed)**" },
+                f(&e["trace_sigma0_xy"]),
+                f(&e["trace_sigma_a_xy"]),
             ));
         }
         md.push('\n');
@@ -1517,6 +1607,25 @@ fn markdown(plan: &Plan, results: &Value) -> String {
         md.push_str(&format!(
             "- ReSET matches or beats DP with 60 demos in every task — **{}**.\n",
             if ok { "met" } else { "missed" }
+        ));
+    }
+    if needs(plan, "reset") {
+        let missed: Vec<&str> = plan
+            .tasks
+            .iter()
+            .filter(|t| {
+                let e = &results["tasks"][t.name()];
+                f(&e["trace_sigma_a"]) >= f(&e["trace_sigma0"])
+            })
+            .map(|t| t.name())
+            .collect();
+        md.push_str(&format!(
+            "- tr(Σ_a) < tr(Σ₀) in every task (whole poses) — **{}**.\n",
+            if missed.is_empty() {
+                "met".to_string()
+            } else {
+                format!("missed on {}", missed.join(", "))
+            }
         ));
     }
     md.push_str("\n## Rollouts\n\n");

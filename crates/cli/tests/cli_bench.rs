@@ -52,6 +52,18 @@ fn scenario_files(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("target dir");
+    for e in std::fs::read_dir(from).expect("readable dir").flatten() {
+        let (src, dst) = (e.path(), to.join(e.file_name()));
+        if src.is_dir() {
+            copy_dir(&src, &dst);
+        } else {
+            std::fs::copy(&src, &dst).expect("file copies");
+        }
+    }
+}
+
 /// `results.json` without what differs between any two runs (wall and training times, and
 /// paths that name the output directory).
 fn figures(v: &Value, out: &str) -> Value {
@@ -137,5 +149,24 @@ fn staged_shards_merge_into_the_unsharded_report() {
     let reduction = &b["shared_training"]["reduction"];
     assert!(reduction["anchor_rate_ood"].is_number(), "{reduction}");
     assert!(reduction["anchor_rate_ood_by_task"]["carrot_bowl"].is_number());
+    // A copied benchmark directory reuses everything: no network is retrained and no
+    // scenario is evaluated again (run keys and fingerprints name paths relative to it).
+    let moved = root.join("moved");
+    copy_dir(&whole, &moved);
+    let stamp = |f: &PathBuf| {
+        std::fs::metadata(moved.join(f))
+            .and_then(|m| m.modified())
+            .expect("scenario file")
+    };
+    let stamps: Vec<_> = files.iter().map(stamp).collect();
+    let again = ok(&bench(&["--out", "moved", "--json", "--jobs", "1"])).clone();
+    let log = String::from_utf8_lossy(&again.stderr);
+    assert!(log.contains("reusing"), "{log}");
+    assert!(!log.contains("trained "), "retrained after a copy: {log}");
+    let c: Value = serde_json::from_slice(&again.stdout).expect("JSON");
+    assert_eq!(figures(&a, "whole"), figures(&c, "moved"));
+    for (f, before) in files.iter().zip(&stamps) {
+        assert_eq!(stamp(f), *before, "{} was evaluated again", f.display());
+    }
     let _ = std::fs::remove_dir_all(&root);
 }
