@@ -164,7 +164,11 @@ fn staged_shards_merge_into_the_unsharded_report() {
     assert!(log.contains("reusing"), "{log}");
     assert!(!log.contains("trained "), "retrained after a copy: {log}");
     let c: Value = serde_json::from_slice(&again.stdout).expect("JSON");
-    assert_eq!(figures(&a, "whole"), figures(&c, "moved"));
+    // The reused runs' metrics still name the directory they were trained in.
+    assert_eq!(
+        figures(&a, "whole"),
+        figures(&figures(&c, "moved"), "whole")
+    );
     for (f, before) in files.iter().zip(&stamps) {
         assert_eq!(stamp(f), *before, "{} was evaluated again", f.display());
     }
