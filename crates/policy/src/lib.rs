@@ -17,6 +17,7 @@ pub mod dp;
 pub mod dynamics_dp;
 pub mod error;
 pub mod eval;
+pub mod grasp;
 pub mod harness;
 pub mod policy;
 pub mod reset;

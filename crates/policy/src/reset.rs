@@ -43,6 +43,9 @@ pub enum Grounding {
     Network,
     /// The predicted flow's moved points, through the camera model.
     Flow,
+    /// As `Flow`, with the grasp (pick-and-place) and press (rotate) points snapped onto the
+    /// object the observation shows there ([`crate::grasp`]).
+    FlowSnap,
 }
 
 impl FromStr for Grounding {
@@ -51,8 +54,9 @@ impl FromStr for Grounding {
         match s {
             "network" => Ok(Self::Network),
             "flow" => Ok(Self::Flow),
+            "flow-snap" => Ok(Self::FlowSnap),
             _ => Err(PolicyError::Config(format!(
-                "unknown grounding `{s}` (valid: network, flow)"
+                "unknown grounding `{s}` (valid: network, flow, flow-snap)"
             ))),
         }
     }
@@ -273,10 +277,13 @@ impl ResetNetworks {
                 let decoded = decode(reduction.forward(flow, grid, keep), skip)?;
                 let (grounded, group) =
                     ground_in_flow_with_group(decoded, &dxy, obs.width, obs.height);
-                let primitive = if *grounding == Grounding::Flow {
-                    grounded
-                } else {
-                    decoded
+                let primitive = match grounding {
+                    Grounding::Network => decoded,
+                    Grounding::Flow => grounded,
+                    Grounding::FlowSnap => {
+                        let grid = (n as f32).sqrt().round().max(1.0);
+                        crate::grasp::snap_primitive(grounded, obs, obs.width as f32 / grid)
+                    }
                 };
                 Ok(Proposal {
                     primitive,

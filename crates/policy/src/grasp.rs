@@ -1,0 +1,292 @@
+//! Grasp refinement on the observation: move a grasp or press point that a predicted flow put
+//! beside a thin object onto it.
+//!
+//! The flow generator's query grid has a cell of 11 px at 224 px (about 2.8 cm of table), and
+//! a screwdriver is 2 cm wide: the centroid of the grid points a flow moves can lie off the
+//! object, so the gripper closes on the table and the primitive moves nothing (165 of the
+//! 235 primitives on screwdriver_rack's OOD starts did, before this). A real robot's grasp
+//! pipeline snaps to what the camera sees; this does it with a colour model of the table
+//! alone, no object ids: the table is most of the image, so its colour is the image's median,
+//! and an object pixel is one far from it.
+
+use reset_render::Camera;
+use reset_sim::Primitive;
+
+use crate::policy::Observation;
+
+/// An object pixel differs from the table's median colour by more than this (L1 over RGB).
+/// The simulator's wood texture stays within ~50 of its median; objects are 90 and more.
+pub const OBJECT_COLOUR_L1: u32 = 60;
+
+/// Squared distance from the centre of pixel (x, y) to `p`: pixel centres are at +0.5, as
+/// in the camera model's continuous coordinates.
+fn pixel_dist2(x: isize, y: isize, p: [f32; 2]) -> f32 {
+    let (dx, dy) = (x as f32 + 0.5 - p[0], y as f32 + 0.5 - p[1]);
+    dx * dx + dy * dy
+}
+
+/// A snapped point: where the object is, near the point asked for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Snap {
+    /// The new point (pixels).
+    pub at: [f32; 2],
+    /// Object pixels in the component the point was snapped to.
+    pub pixels: usize,
+}
+
+/// The table's colour model of one observation: the per-channel median of a sparse sample.
+pub struct TableModel<'a> {
+    rgb: &'a [u8],
+    width: usize,
+    height: usize,
+    median: [u8; 3],
+}
+
+impl<'a> TableModel<'a> {
+    /// `rgb`: row-major `height × width × 3`. `None` when the buffer has another size.
+    pub fn new(rgb: &'a [u8], width: u32, height: u32) -> Option<Self> {
+        let (width, height) = (width as usize, height as usize);
+        if width == 0 || height == 0 || rgb.len() != width * height * 3 {
+            return None;
+        }
+        // Every third pixel of every third row: ~5,600 samples at 224², plenty for a median.
+        let mut channels: [Vec<u8>; 3] = Default::default();
+        for y in (0..height).step_by(3) {
+            for x in (0..width).step_by(3) {
+                let o = (y * width + x) * 3;
+                for (c, values) in channels.iter_mut().enumerate() {
+                    values.push(rgb[o + c]);
+                }
+            }
+        }
+        let median = channels.map(|mut v| {
+            let mid = v.len() / 2;
+            *v.select_nth_unstable(mid).1
+        });
+        Some(Self {
+            rgb,
+            width,
+            height,
+            median,
+        })
+    }
+
+    /// Whether pixel (x, y) shows something other than the table.
+    pub fn is_object(&self, x: usize, y: usize) -> bool {
+        let o = (y * self.width + x) * 3;
+        let d: u32 = (0..3)
+            .map(|c| (self.rgb[o + c] as i32 - self.median[c] as i32).unsigned_abs())
+            .sum();
+        d > OBJECT_COLOUR_L1
+    }
+
+    /// The centre of the object pixel nearest to `at` within `seek` pixels (`at` itself when
+    /// it is on an object); `None` when there is none or `at` is not finite.
+    pub fn nearest_object_pixel(&self, at: [f32; 2], seek: f32) -> Option<[f32; 2]> {
+        let (x, y) = self.seed(at, seek)?;
+        let (ax, ay) = (at[0].floor() as isize, at[1].floor() as isize);
+        Some(if (x, y) == (ax, ay) {
+            at
+        } else {
+            [x as f32 + 0.5, y as f32 + 0.5]
+        })
+    }
+
+    fn seed(&self, at: [f32; 2], seek: f32) -> Option<(isize, isize)> {
+        if !(at[0].is_finite() && at[1].is_finite()) {
+            return None;
+        }
+        let (w, h) = (self.width as isize, self.height as isize);
+        let r = seek.ceil() as isize;
+        let (cx, cy) = (at[0].floor() as isize, at[1].floor() as isize);
+        let mut seed: Option<(isize, isize, f32)> = None;
+        for y in (cy - r).max(0)..=(cy + r).min(h - 1) {
+            for x in (cx - r).max(0)..=(cx + r).min(w - 1) {
+                let d = pixel_dist2(x, y, at);
+                if d <= seek * seek
+                    && self.is_object(x as usize, y as usize)
+                    && seed.is_none_or(|s| d < s.2)
+                {
+                    seed = Some((x, y, d));
+                }
+            }
+        }
+        seed.map(|(x, y, _)| (x, y))
+    }
+
+    /// Snap `at` (pixels) onto the nearest object: the object pixel nearest to `at` within
+    /// `seek` pixels starts a 4-connected component, grown within `extent` pixels of that
+    /// seed (so that an object touching the parked arm does not become one with it); the
+    /// result is the component's centroid, or, where that falls off it (a bent or merged
+    /// component), its pixel nearest the centroid. `None` when no object pixel is within
+    /// `seek`, or `at` is not finite.
+    pub fn snap(&self, at: [f32; 2], seek: f32, extent: f32) -> Option<Snap> {
+        let (sx, sy) = self.seed(at, seek)?;
+        let (w, h) = (self.width as isize, self.height as isize);
+        let seed_centre = [sx as f32 + 0.5, sy as f32 + 0.5];
+        let mut seen = vec![false; self.width * self.height];
+        let mut stack = vec![(sx, sy)];
+        let mut members = Vec::new();
+        seen[(sy * w + sx) as usize] = true;
+        while let Some((x, y)) = stack.pop() {
+            members.push((x, y));
+            for (nx, ny) in [(x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)] {
+                if nx < 0 || ny < 0 || nx >= w || ny >= h {
+                    continue;
+                }
+                let i = (ny * w + nx) as usize;
+                if seen[i] || pixel_dist2(nx, ny, seed_centre) > extent * extent {
+                    continue;
+                }
+                seen[i] = true;
+                if self.is_object(nx as usize, ny as usize) {
+                    stack.push((nx, ny));
+                }
+            }
+        }
+        let k = members.len() as f32;
+        let (mx, my) = members.iter().fold((0.0f32, 0.0f32), |a, &(x, y)| {
+            (a.0 + x as f32 + 0.5, a.1 + y as f32 + 0.5)
+        });
+        let centroid = [mx / k, my / k];
+        let (px, py) = (centroid[0].floor() as isize, centroid[1].floor() as isize);
+        let on_it = px >= 0 && py >= 0 && px < w && py < h && members.contains(&(px, py));
+        let at = if on_it {
+            centroid
+        } else {
+            let &(x, y) = members.iter().min_by(|a, b| {
+                pixel_dist2(a.0, a.1, centroid).total_cmp(&pixel_dist2(b.0, b.1, centroid))
+            })?;
+            [x as f32 + 0.5, y as f32 + 0.5]
+        };
+        Some(Snap {
+            at,
+            pixels: members.len(),
+        })
+    }
+}
+
+/// Snap a grounded primitive's grasp (pick-and-place) or press point (rotate) onto the object
+/// the observation shows there: sought within one query-grid cell (`cell_px`), the object's
+/// extent taken within three (a screwdriver's half-length at 224 px). A pick-and-place keeps
+/// its displacement: the place moves with the pick. Push-pulls are left alone (they press on
+/// a rim on purpose), and so is a point with no object near it.
+pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> Primitive {
+    let Some(table) = TableModel::new(&obs.rgb, obs.width, obs.height) else {
+        return primitive;
+    };
+    let camera = Camera::new(obs.width, obs.height);
+    let snap = |p: [f32; 2]| -> Option<[f32; 2]> {
+        let (u, v) = camera.world_to_pixel(p[0], p[1]);
+        let s = table.snap([u, v], cell_px, 3.0 * cell_px)?;
+        let (x, y) = camera.pixel_to_world(s.at[0], s.at[1]);
+        Some([x, y])
+    };
+    match primitive {
+        Primitive::PickPlace { pick, place, theta } => match snap(pick) {
+            Some(s) => Primitive::PickPlace {
+                pick: s,
+                place: [place[0] + s[0] - pick[0], place[1] + s[1] - pick[1]],
+                theta,
+            },
+            None => primitive,
+        },
+        Primitive::Rotate { at, delta } => Primitive::Rotate {
+            at: snap(at).unwrap_or(at),
+            delta,
+        },
+        Primitive::PushPull { start, end } => {
+            // Only onto the object, not to its middle: a drag presses near the rim on
+            // purpose (at the middle of a plate it would press on the food).
+            let (u, v) = camera.world_to_pixel(start[0], start[1]);
+            match table.nearest_object_pixel([u, v], cell_px) {
+                Some(p) => {
+                    let (x, y) = camera.pixel_to_world(p[0], p[1]);
+                    Primitive::PushPull {
+                        start: [x, y],
+                        end: [end[0] + x - start[0], end[1] + y - start[1]],
+                    }
+                }
+                None => primitive,
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 40×30 table of colour (180, 145, 108) with a little texture, and rectangles of
+    /// another colour.
+    fn image(rects: &[(usize, usize, usize, usize)]) -> Vec<u8> {
+        let (w, h) = (40, 30);
+        let mut rgb = Vec::with_capacity(w * h * 3);
+        for y in 0..h {
+            for x in 0..w {
+                let t = ((x * 7 + y * 13) % 11) as u8; // texture within ±11
+                let inside = rects
+                    .iter()
+                    .any(|&(x0, y0, x1, y1)| (x0..x1).contains(&x) && (y0..y1).contains(&y));
+                if inside {
+                    rgb.extend_from_slice(&[30, 30, 35]);
+                } else {
+                    rgb.extend_from_slice(&[175 + t, 140 + t, 103 + t]);
+                }
+            }
+        }
+        rgb
+    }
+
+    #[test]
+    fn a_point_beside_a_bar_moves_onto_its_middle() {
+        // A horizontal bar 2 px high, x 10..30, y 14..16: its centroid is (20, 15).
+        let rgb = image(&[(10, 14, 30, 16)]);
+        let table = TableModel::new(&rgb, 40, 30).expect("sizes match");
+        assert!(table.is_object(12, 14) && !table.is_object(12, 13));
+        // Asked for (14.5, 18.5): 3 px below the bar, near its left end; the whole bar is
+        // within the extent, so the grasp goes to its centroid.
+        let s = table
+            .snap([14.5, 18.5], 5.0, 30.0)
+            .expect("bar within reach");
+        assert_eq!(s.pixels, 40);
+        assert!(
+            (s.at[0] - 20.0).abs() < 1e-4 && (s.at[1] - 15.0).abs() < 1e-4,
+            "{s:?}"
+        );
+        // With a short extent only the bar's part near the seed (14, 15) counts (x 10..=20):
+        // the centroid stays on the bar, left of its middle.
+        let short = table
+            .snap([14.5, 18.5], 5.0, 6.0)
+            .expect("bar within reach");
+        assert!(
+            short.at[0] < 20.0 && (14.0..=16.0).contains(&short.at[1]),
+            "{short:?}"
+        );
+        // Nothing within reach: no snap.
+        assert_eq!(table.snap([35.0, 3.0], 5.0, 30.0), None);
+        assert_eq!(table.snap([f32::NAN, 3.0], 5.0, 30.0), None);
+        // The nearest object pixel: the bar's pixel (14, 15) below the point; a point on the
+        // bar stays where it is.
+        assert_eq!(
+            table.nearest_object_pixel([14.5, 18.5], 5.0),
+            Some([14.5, 15.5])
+        );
+        assert_eq!(
+            table.nearest_object_pixel([20.2, 14.7], 5.0),
+            Some([20.2, 14.7])
+        );
+    }
+
+    #[test]
+    fn an_l_shaped_component_snaps_onto_itself() {
+        // An L: its centroid (inside the bend) is off it; the snap is the member nearest it.
+        let rgb = image(&[(5, 5, 25, 7), (5, 5, 7, 25)]);
+        let table = TableModel::new(&rgb, 40, 30).expect("sizes match");
+        let s = table.snap([8.0, 8.0], 4.0, 40.0).expect("L within reach");
+        let (x, y) = (s.at[0].floor() as usize, s.at[1].floor() as usize);
+        assert!(table.is_object(x, y), "{s:?}");
+        // A buffer of the wrong size is refused.
+        assert!(TableModel::new(&rgb, 41, 30).is_none());
+    }
+}
