@@ -70,8 +70,10 @@ impl Default for BuildOptions {
         Self {
             no_base: false,
             // Measured on carrot_bowl (README): anchor rate 0.90 grounded in the flow, 0.05
-            // from the reduction policy's positions.
-            grounding: Grounding::Flow,
+            // from the reduction policy's positions; snapped onto what the image shows, the
+            // full benchmark's screwdriver_rack networks anchor 22% of OOD starts instead of 4%
+            // (the other tasks the same or better).
+            grounding: Grounding::FlowSnap,
             max_primitives: 3,
             score_every_step: false,
             refine: true,

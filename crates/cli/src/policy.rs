@@ -36,10 +36,12 @@ pub struct MethodArgs {
     /// rearrangement alone.
     #[arg(long)]
     no_base: bool,
-    /// ReSET only: where primitive positions come from (flow: the predicted flow's moved
-    /// points through the camera model, the default; network: the reduction policy's
-    /// parameters, as the paper). The class and the rotation are the reduction policy's.
-    #[arg(long, default_value = "flow")]
+    /// ReSET only: where primitive positions come from (flow-snap, the default: the predicted
+    /// flow's moved points through the camera model, grasp and press points then snapped onto
+    /// the object the image shows there; flow: without the snap; network: the reduction
+    /// policy's parameters, as the paper). The class and the rotation are the reduction
+    /// policy's.
+    #[arg(long, default_value = "flow-snap")]
     grounding: String,
     /// At most this many primitives before hand-over (K).
     #[arg(long, default_value_t = 3)]
