@@ -71,7 +71,7 @@ impl Default for BuildOptions {
             no_base: false,
             // Measured on carrot_bowl (README): anchor rate 0.90 grounded in the flow, 0.05
             // from the reduction policy's positions; snapped onto what the image shows, the
-            // full benchmark's screwdriver_rack networks anchor 22% of OOD starts instead of 4%
+            // full benchmark's screwdriver_rack networks anchor 22.5% of OOD starts instead of 4%
             // (the other tasks the same or better).
             grounding: Grounding::FlowSnap,
             max_primitives: 3,
