@@ -679,37 +679,36 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                 }),
             ));
         }
+        use reset_models::diffusion_policy::Objective;
+        // A DP-like training on one dataset (the first `max_demos` episodes of it, if set).
+        let dp_unit = |name: String, set: PathBuf, max_demos: Option<usize>, objective| {
+            let unit: TrainUnit = Box::new(move || {
+                train_dp_run(
+                    plan,
+                    task,
+                    &name,
+                    std::slice::from_ref(&set),
+                    max_demos,
+                    objective,
+                )
+            });
+            (cost("dp", s.dp_steps), unit)
+        };
         let demos_id = Source::DemosId.dir(data, Some(task));
         if dp_needed && units.take() {
-            let demos_id = demos_id.clone();
-            todo.push((
-                cost("dp", s.dp_steps),
-                Box::new(move || {
-                    train_dp_run(
-                        plan,
-                        task,
-                        "dp",
-                        std::slice::from_ref(&demos_id),
-                        None,
-                        reset_models::diffusion_policy::Objective::Ddpm,
-                    )
-                }),
+            todo.push(dp_unit(
+                "dp".into(),
+                demos_id.clone(),
+                None,
+                Objective::Ddpm,
             ));
         }
         if needs(plan, "flow-matching") && units.take() {
-            let demos_id = demos_id.clone();
-            todo.push((
-                cost("dp", s.dp_steps),
-                Box::new(move || {
-                    train_dp_run(
-                        plan,
-                        task,
-                        "flow-matching",
-                        std::slice::from_ref(&demos_id),
-                        None,
-                        reset_models::diffusion_policy::Objective::FlowMatching,
-                    )
-                }),
+            todo.push(dp_unit(
+                "flow-matching".into(),
+                demos_id.clone(),
+                None,
+                Objective::FlowMatching,
             ));
         }
         if needs(plan, "dynamics-dp") && units.take() {
@@ -726,14 +725,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     if rec_dir.join("meta").join("info.json").exists() {
                         sets.push(rec_dir);
                     }
-                    train_dp_run(
-                        plan,
-                        task,
-                        "dynamics-dp",
-                        &sets,
-                        None,
-                        reset_models::diffusion_policy::Objective::Ddpm,
-                    )
+                    train_dp_run(plan, task, "dynamics-dp", &sets, None, Objective::Ddpm)
                 }),
             ));
         }
@@ -743,19 +735,11 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                 if !units.take() {
                     continue;
                 }
-                let mix = mix.clone();
-                todo.push((
-                    cost("dp", s.dp_steps),
-                    Box::new(move || {
-                        train_dp_run(
-                            plan,
-                            task,
-                            &format!("sweep-{n}"),
-                            std::slice::from_ref(&mix),
-                            Some(n),
-                            reset_models::diffusion_policy::Objective::Ddpm,
-                        )
-                    }),
+                todo.push(dp_unit(
+                    format!("sweep-{n}"),
+                    mix.clone(),
+                    Some(n),
+                    Objective::Ddpm,
                 ));
             }
         }

@@ -150,7 +150,13 @@ impl<'a> TableModel<'a> {
         });
         let centroid = [mx / k, my / k];
         let (px, py) = (centroid[0].floor() as isize, centroid[1].floor() as isize);
-        let on_it = px >= 0 && py >= 0 && px < w && py < h && members.contains(&(px, py));
+        // A pixel is a member if the fill reached it and it is an object's.
+        let on_it = px >= 0
+            && py >= 0
+            && px < w
+            && py < h
+            && seen[(py * w + px) as usize]
+            && self.is_object(px as usize, py as usize);
         let at = if on_it {
             centroid
         } else {
@@ -168,48 +174,50 @@ impl<'a> TableModel<'a> {
 
 /// Snap a grounded primitive's grasp (pick-and-place) or press point (rotate) onto the object
 /// the observation shows there: sought within one query-grid cell (`cell_px`), the object's
-/// extent taken within three (a screwdriver's half-length at 224 px). A pick-and-place keeps
-/// its displacement: the place moves with the pick. Push-pulls are left alone (they press on
-/// a rim on purpose), and so is a point with no object near it.
+/// extent taken within three (a screwdriver's half-length at 224 px). A push-pull's start only
+/// moves onto the object's nearest pixel (it presses near a rim on purpose). Each primitive
+/// keeps its displacement: the place or end moves with the pick or start. A point with no
+/// object near it is left alone.
 pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> Primitive {
     let Some(table) = TableModel::new(&obs.rgb, obs.width, obs.height) else {
         return primitive;
     };
     let camera = Camera::new(obs.width, obs.height);
-    let snap = |p: [f32; 2]| -> Option<[f32; 2]> {
+    // A table point → the snapped table point, through the image.
+    let through_image = |p: [f32; 2], on_image: &dyn Fn([f32; 2]) -> Option<[f32; 2]>| {
         let (u, v) = camera.world_to_pixel(p[0], p[1]);
-        let s = table.snap([u, v], cell_px, 3.0 * cell_px)?;
-        let (x, y) = camera.pixel_to_world(s.at[0], s.at[1]);
+        let q = on_image([u, v])?;
+        let (x, y) = camera.pixel_to_world(q[0], q[1]);
         Some([x, y])
     };
+    let to_centre = |p| through_image(p, &|q| Some(table.snap(q, cell_px, 3.0 * cell_px)?.at));
+    let to_nearest = |p| through_image(p, &|q| table.nearest_object_pixel(q, cell_px));
+    // The other end of a primitive follows its snapped start.
+    let shifted = |end: [f32; 2], from: [f32; 2], to: [f32; 2]| {
+        [end[0] + to[0] - from[0], end[1] + to[1] - from[1]]
+    };
     match primitive {
-        Primitive::PickPlace { pick, place, theta } => match snap(pick) {
+        Primitive::PickPlace { pick, place, theta } => match to_centre(pick) {
             Some(s) => Primitive::PickPlace {
                 pick: s,
-                place: [place[0] + s[0] - pick[0], place[1] + s[1] - pick[1]],
+                place: shifted(place, pick, s),
                 theta,
             },
             None => primitive,
         },
         Primitive::Rotate { at, delta } => Primitive::Rotate {
-            at: snap(at).unwrap_or(at),
+            at: to_centre(at).unwrap_or(at),
             delta,
         },
-        Primitive::PushPull { start, end } => {
-            // Only onto the object, not to its middle: a drag presses near the rim on
-            // purpose (at the middle of a plate it would press on the food).
-            let (u, v) = camera.world_to_pixel(start[0], start[1]);
-            match table.nearest_object_pixel([u, v], cell_px) {
-                Some(p) => {
-                    let (x, y) = camera.pixel_to_world(p[0], p[1]);
-                    Primitive::PushPull {
-                        start: [x, y],
-                        end: [end[0] + x - start[0], end[1] + y - start[1]],
-                    }
-                }
-                None => primitive,
-            }
-        }
+        // Only onto the object, not to its middle: a drag presses near the rim on purpose
+        // (at the middle of a plate it would press on the food).
+        Primitive::PushPull { start, end } => match to_nearest(start) {
+            Some(s) => Primitive::PushPull {
+                start: s,
+                end: shifted(end, start, s),
+            },
+            None => primitive,
+        },
     }
 }
 

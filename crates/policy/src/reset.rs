@@ -863,6 +863,23 @@ mod tests {
     use super::*;
 
     #[test]
+    fn groundings_parse_by_name_and_bad_names_list_the_valid_ones() {
+        assert_eq!(
+            "flow-snap".parse::<Grounding>().ok(),
+            Some(Grounding::FlowSnap)
+        );
+        assert_eq!("flow".parse::<Grounding>().ok(), Some(Grounding::Flow));
+        let err = "snap"
+            .parse::<Grounding>()
+            .expect_err("unknown name")
+            .to_string();
+        assert!(
+            err.contains("`snap`") && err.contains("network, flow, flow-snap"),
+            "{err}"
+        );
+    }
+
+    #[test]
     fn drags_start_on_the_rim_of_the_moved_group() {
         // A 3×3 block (rows and columns 1..=3) of a 5×5 grid; query pixel = (col, row).
         let group: Vec<usize> = (1..4)
