@@ -506,6 +506,11 @@ fn check_data(plan: &Plan) -> Result<()> {
 /// `bench` in an old output directory retrains them instead of reusing them.
 const TRAINING_RECIPE: u32 = 4;
 
+/// The version of the score network's training alone (2: conditioned on the instruction in
+/// the multi-task case): bumping it retrains only the score networks, not every model as
+/// [`TRAINING_RECIPE`] does.
+const SCORE_RECIPE: u32 = 2;
+
 /// Train into `dir` unless it already holds a run made with `key` (and this
 /// [`TRAINING_RECIPE`]).
 fn reuse_or_train(dir: &Path, key: &Value, train: impl FnOnce() -> Result<Value>) -> Result<()> {
@@ -638,7 +643,8 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                 cost("score", s.score_steps),
                 Box::new(move || {
                     let dir = layout.task_run(task, "score");
-                    reuse_or_train(&dir, &key("score", s.score_steps, json!(t)), || {
+                    let extra = json!({"task": t, "score_recipe": SCORE_RECIPE});
+                    reuse_or_train(&dir, &key("score", s.score_steps, extra), || {
                         crate::train::train_score(
                             &job(plan, &dir, cache, data, s.score_steps, 32),
                             task,
@@ -926,7 +932,7 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 
 /// The version of how the benchmark evaluates (the controller, the harness): bumped when a
 /// change makes stored scenario results stale without any retraining.
-const EVAL_RECIPE: u32 = 4;
+const EVAL_RECIPE: u32 = 5;
 
 /// What a task's scenario results were computed with: the evaluation recipe and the
 /// `bench-key.json` of every trained run they can depend on (the task's runs and the shared

@@ -779,22 +779,10 @@ pub(crate) fn train_flow(
     }
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
-    // Instructions: one id per distinct episode task string.
-    let mut instructions: Vec<String> = Vec::new();
-    let mut episode_instruction = Vec::new();
-    let mut lens = Vec::new();
-    for k in 0..human.num_episodes() {
-        let rows = human.episode(k)?;
-        let id = match instructions.iter().position(|t| *t == rows.task) {
-            Some(i) => i,
-            None => {
-                instructions.push(rows.task.clone());
-                instructions.len() - 1
-            }
-        };
-        episode_instruction.push(id as i64);
-        lens.push(rows.len());
-    }
+    let (instructions, episode_instruction) = episode_instructions(&human)?;
+    let lens: Vec<usize> = (0..human.num_episodes())
+        .map(|k| human.episode(k).map(|rows| rows.len()))
+        .collect::<Result<_, _>>()?;
     let samples = track_human(&human, &lens, job.tracks)?;
     if samples.len() < 2 {
         bail!(
@@ -1393,11 +1381,12 @@ fn batch_tensor(enc: &Encoded, idx: &[usize], device: &Device) -> Tensor<4> {
     Tensor::from_data(TensorData::new(data, [idx.len(), h, w, c]), device)
 }
 
-fn predict(net: &ScoreNet, enc: &Encoded, device: &Device) -> Vec<f32> {
+/// Scores of every grid of `enc` (`ids`: each grid's instruction id, empty if unconditioned).
+fn predict(net: &ScoreNet, enc: &Encoded, ids: &[i64], device: &Device) -> Vec<f32> {
     let all: Vec<usize> = (0..enc.grids.len()).collect();
     all.chunks(64)
         .flat_map(|c| {
-            net.forward(batch_tensor(enc, c, device))
+            net.forward(batch_tensor(enc, c, device), ids_tensor(ids, c, device))
                 .into_data()
                 .try_to_vec::<f32>()
                 .unwrap_or_default()
@@ -1457,6 +1446,13 @@ pub fn auroc(pos: &[f32], neg: &[f32]) -> f64 {
     wins / (pos.len() * neg.len()).max(1) as f64
 }
 
+/// The mean of the rates at which `pos` scores above `t` and `neg` at or below it.
+fn balanced_accuracy(pos: &[f32], neg: &[f32], t: f32) -> f64 {
+    let tpr = pos.iter().filter(|&&p| p > t).count() as f64 / pos.len().max(1) as f64;
+    let tnr = neg.iter().filter(|&&n| n <= t).count() as f64 / neg.len().max(1) as f64;
+    0.5 * (tpr + tnr)
+}
+
 /// The threshold between `pos` (above) and `neg` (below) with the best balanced accuracy:
 /// the midpoint between two adjacent sorted scores.
 pub fn best_threshold(pos: &[f32], neg: &[f32]) -> (f32, f64) {
@@ -1465,14 +1461,40 @@ pub fn best_threshold(pos: &[f32], neg: &[f32]) -> (f32, f64) {
     let mut best = (all.first().copied().unwrap_or(0.0), 0.0);
     for w in all.windows(2) {
         let t = 0.5 * (w[0] + w[1]);
-        let tpr = pos.iter().filter(|&&p| p > t).count() as f64 / pos.len().max(1) as f64;
-        let tnr = neg.iter().filter(|&&n| n <= t).count() as f64 / neg.len().max(1) as f64;
-        let acc = 0.5 * (tpr + tnr);
+        let acc = balanced_accuracy(pos, neg, t);
         if acc > best.1 {
             best = (t, acc);
         }
     }
     best
+}
+
+/// The distinct instructions (episode task strings) of `ds` in order of first appearance, and
+/// each episode's id among them.
+fn episode_instructions(ds: &LeRobotDataset) -> Result<(Vec<String>, Vec<i64>)> {
+    let mut instructions: Vec<String> = Vec::new();
+    let mut ids = Vec::with_capacity(ds.num_episodes());
+    for k in 0..ds.num_episodes() {
+        let task = ds.episode(k)?.task;
+        let id = match instructions.iter().position(|t| *t == task) {
+            Some(i) => i,
+            None => {
+                instructions.push(task);
+                instructions.len() - 1
+            }
+        };
+        ids.push(id as i64);
+    }
+    Ok((instructions, ids))
+}
+
+/// The ids of items `idx` (`None` when the network is unconditioned: fewer than two
+/// instructions).
+fn ids_tensor(ids: &[i64], idx: &[usize], device: &Device) -> Option<Tensor<1, Int>> {
+    (!ids.is_empty()).then(|| {
+        let v: Vec<i64> = idx.iter().map(|&i| ids[i]).collect();
+        Tensor::from_data(TensorData::new(v, [idx.len()]), device)
+    })
 }
 
 pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> {
@@ -1486,6 +1508,31 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
     let encoder = crate::encoder::default_encoder(job.encoder, &device)?;
     let cache = FeatureCache::new(job.cache);
     let labels = score_samples(&human)?;
+    // Multi-task: readiness depends on the instruction, so the network is conditioned on it
+    // (the anchors are the ID demos, each with its own instruction).
+    let (instructions, episode_instruction) = episode_instructions(&human)?;
+    let conditioned = instructions.len() > 1;
+    let (item_ids, anchor_ids) = if conditioned {
+        let items: Vec<i64> = labels
+            .iter()
+            .map(|s| episode_instruction[s.episode])
+            .collect();
+        let mut anchors = Vec::with_capacity(demos.num_episodes());
+        for k in 0..demos.num_episodes() {
+            let text = demos.episode(k)?.task;
+            let Some(id) = instructions.iter().position(|t| *t == text) else {
+                bail!(
+                    "{}: episode {k} has the instruction `{text}`, which no human video of {} has",
+                    demos_dir.display(),
+                    task.name()
+                );
+            };
+            anchors.push(id as i64);
+        }
+        (items, anchors)
+    } else {
+        (Vec::new(), Vec::new())
+    };
     let wanted: Vec<(usize, usize)> = labels.iter().map(|s| (s.episode, s.frame)).collect();
     let frames = encode_frames(&human, &wanted, &encoder, &cache)?;
     let anchors_wanted: Vec<(usize, usize)> = (0..demos.num_episodes()).map(|k| (k, 0)).collect();
@@ -1497,7 +1544,11 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
         .filter(|&i| train_eps.contains(&labels[i].episode))
         .collect();
     let train_dev = device.clone().autodiff();
-    let config = ScoreConfig::cpu(frames.shape[2]);
+    let config = ScoreConfig::cpu(frames.shape[2]).with_n_instructions(if conditioned {
+        instructions.len()
+    } else {
+        0
+    });
     let net = config.init(&mut Init::new(&train_dev, job.seed));
     let (net, optim) = fit(
         job,
@@ -1509,12 +1560,12 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
             let x = batch_tensor(&frames, idx, &train_dev);
             let y: Vec<f32> = idx.iter().map(|&i| labels[i].label).collect();
             let y = Tensor::<1>::from_data(TensorData::new(y, [idx.len()]), &train_dev);
-            net.loss(x, y)
+            net.loss(x, ids_tensor(&item_ids, idx, &train_dev), y)
         },
     )?;
     let model = net.valid();
-    let pred = predict(&model, &frames, &device);
-    let anchor_pred = predict(&model, &anchors, &device);
+    let pred = predict(&model, &frames, &item_ids, &device);
+    let anchor_pred = predict(&model, &anchors, &anchor_ids, &device);
     // Held-out: Spearman per video, OOD first frames against anchors.
     let mut rhos = Vec::new();
     let mut starts = Vec::new();
@@ -1535,13 +1586,15 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
     let train_seconds = t0.elapsed().as_secs_f64();
     let config_json = serde_json::to_value(&config)?;
     let state = json!({"task": task.name(), "threshold": threshold, "encoder": encoder.name(),
-                       "encoder_weights": encoder.weight_hash()});
+                       "encoder_weights": encoder.weight_hash(),
+                       "instructions": if conditioned { instructions.clone() } else { Vec::new() }});
     let report = json!({
         "task": task.name(),
         "auroc": auc,
         "spearman": spearman_mean,
         "threshold": threshold,
         "threshold_balanced_accuracy": balanced,
+        "instructions": if conditioned { instructions.len() } else { 0 },
         "held_out_videos": val_eps.len(),
         "anchor_states": anchor_pred.len(),
         "train_frames": train_idx.len(),

@@ -6,11 +6,15 @@
 //! Architecture: the patch grid is average-pooled 2×2, each token is projected to `d`, one or more pre-LN transformer layers
 //! let patches compare (a hidden block is only recognisable by what lies around it), then mean
 //! and max pooling feed a two-layer MLP head.
+//!
+//! Multi-task: readiness depends on the instruction (a scene whose burger plate is near is
+//! ready to serve the burger and not the banana on the far plate), so a learnable embedding
+//! of the instruction is added to every patch token, as in the flow generator.
 
 use burn::config::Config;
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, Linear};
-use burn::tensor::Tensor;
+use burn::tensor::{Int, Tensor};
 use reset_nn::blocks::transformer::{TransformerConfig, TransformerStack};
 use reset_nn::fused::{layer_norm, linear, linear_gelu};
 use reset_nn::Init;
@@ -33,6 +37,9 @@ pub struct ScoreConfig {
     /// attention; the score is a property of the whole scene).
     #[config(default = 2)]
     pub pool: usize,
+    /// Instructions to condition on (0: unconditioned).
+    #[config(default = 0)]
+    pub n_instructions: usize,
 }
 
 impl ScoreConfig {
@@ -55,6 +62,8 @@ impl ScoreConfig {
         let d = self.d_model;
         ScoreNet {
             proj: init.linear(self.channels, d, true),
+            instruction: (self.n_instructions > 0)
+                .then(|| init.normal([self.n_instructions, d], 0.02)),
             layers: TransformerConfig::new(d, self.n_heads, 4 * d)
                 .with_n_layers(self.n_layers)
                 .init_stack(init),
@@ -71,6 +80,8 @@ impl ScoreConfig {
 pub struct ScoreNet {
     /// Patch channels → `d`.
     pub proj: Linear,
+    /// One embedding per instruction (multi-task).
+    pub instruction: Option<Param<Tensor<2>>>,
     /// Pre-LN transformer over the patch tokens.
     pub layers: TransformerStack,
     /// Norm of the pooled features.
@@ -84,8 +95,9 @@ pub struct ScoreNet {
 }
 
 impl ScoreNet {
-    /// Shapes: `grid [B, H_p, W_p, C]` → scores `[B]` (`H_p`, `W_p` multiples of `pool`).
-    pub fn forward(&self, grid: Tensor<4>) -> Tensor<1> {
+    /// Shapes: `grid [B, H_p, W_p, C]` (`H_p`, `W_p` multiples of `pool`), `instruction [B]`
+    /// (ids, if conditioned; ignored otherwise) → scores `[B]`.
+    pub fn forward(&self, grid: Tensor<4>, instruction: Option<Tensor<1, Int>>) -> Tensor<1> {
         let [b, h, w, c] = grid.dims();
         let k = self.pool;
         let (grid, h, w) = if k > 1 && h % k == 0 && w % k == 0 {
@@ -99,9 +111,12 @@ impl ScoreNet {
         } else {
             (grid, h, w)
         };
-        let x = self
-            .layers
-            .forward(linear(grid.reshape([b, h * w, c]), &self.proj));
+        let mut x = linear(grid.reshape([b, h * w, c]), &self.proj); // [B, P, d]
+        if let (Some(table), Some(ids)) = (&self.instruction, instruction) {
+            let d = x.dims()[2];
+            x = x + table.val().select(0, ids).reshape([b, 1, d]);
+        }
+        let x = self.layers.forward(x);
         let d = x.dims()[2];
         // Mean and max over the patches: [B, 1, 2d] → [B, 2d].
         let pooled = Tensor::cat(vec![x.clone().mean_dim(1), x.max_dim(1)], 2).reshape([b, 2 * d]);
@@ -112,8 +127,15 @@ impl ScoreNet {
         y.reshape([b])
     }
 
-    /// Mean squared error against `labels [B]`.
-    pub fn loss(&self, grid: Tensor<4>, labels: Tensor<1>) -> Tensor<1> {
-        (self.forward(grid) - labels).powf_scalar(2.0).mean()
+    /// Mean squared error against `labels [B]` (`instruction` as in [`Self::forward`]).
+    pub fn loss(
+        &self,
+        grid: Tensor<4>,
+        instruction: Option<Tensor<1, Int>>,
+        labels: Tensor<1>,
+    ) -> Tensor<1> {
+        (self.forward(grid, instruction) - labels)
+            .powf_scalar(2.0)
+            .mean()
     }
 }

@@ -25,9 +25,11 @@ fn score_net_shapes_determinism_and_fit() {
     let cfg = ScoreConfig::cpu(8).with_d_model(16).with_n_heads(2);
     let mut net = cfg.init(&mut Init::new(&dev, 1));
     let grid = random([4, 5, 5, 8], 2, &dev);
-    let out = net.forward(grid.clone());
+    let out = net.forward(grid.clone(), None);
     assert_eq!(out.dims(), [4]);
-    let again = cfg.init(&mut Init::new(&dev, 1)).forward(grid.clone());
+    let again = cfg
+        .init(&mut Init::new(&dev, 1))
+        .forward(grid.clone(), None);
     assert_eq!(values(out), values(again), "same seed, same scores");
     // An even grid is pooled 2×2 first: a 4×4 grid whose 2×2 blocks are constant scores as
     // its pooled 2×2 grid does (pooling off).
@@ -38,27 +40,62 @@ fn score_net_shapes_determinism_and_fit() {
         .repeat_dim(2, 2)
         .repeat_dim(4, 2)
         .reshape([1, 4, 4, 8]);
-    let pooled = values(net.forward(fine));
+    let pooled = values(net.forward(fine, None));
     let unpooled = ScoreNet {
         pool: 1,
         ..net.clone()
     };
-    let direct = values(unpooled.forward(coarse));
+    let direct = values(unpooled.forward(coarse, None));
     assert!(
         (pooled[0] - direct[0]).abs() < 1e-5,
         "{pooled:?} vs {direct:?}"
     );
     let labels = Tensor::<1>::from_data(TensorData::new(vec![10.0f32, 7.5, 2.5, 0.0], [4]), &dev);
     let mut optim = adamw(0.0);
-    let first: f32 = net.loss(grid.clone(), labels.clone()).into_scalar();
+    let first: f32 = net.loss(grid.clone(), None, labels.clone()).into_scalar();
     for step in 0..60 {
-        let loss = net.loss(grid.clone(), labels.clone());
+        let loss = net.loss(grid.clone(), None, labels.clone());
         net = train_step(net, &mut optim, loss, 3e-3, Some(1.0), step)
             .unwrap()
             .0;
     }
-    let last: f32 = net.loss(grid, labels).into_scalar();
+    let last: f32 = net.loss(grid, None, labels).into_scalar();
     assert!(last < 0.1 * first, "score loss {first} → {last}");
+}
+
+#[test]
+fn score_net_conditioned_on_the_instruction_tells_the_same_scene_apart() {
+    // One scene, two instructions, opposite labels: only the instruction embedding can fit it.
+    let dev = Device::flex().autodiff();
+    let cfg = ScoreConfig::cpu(8)
+        .with_d_model(16)
+        .with_n_heads(2)
+        .with_n_instructions(2);
+    let mut net = cfg.init(&mut Init::new(&dev, 3));
+    let scene = random([1, 4, 4, 8], 4, &dev);
+    let grid = scene.repeat_dim(0, 2);
+    let ids = || {
+        Some(Tensor::<1, Int>::from_data(
+            TensorData::new(vec![0i64, 1], [2]),
+            &dev,
+        ))
+    };
+    let labels = Tensor::<1>::from_data(TensorData::new(vec![10.0f32, 0.0], [2]), &dev);
+    let mut optim = adamw(0.0);
+    for step in 0..150 {
+        let loss = net.loss(grid.clone(), ids(), labels.clone());
+        net = train_step(net, &mut optim, loss, 3e-3, Some(1.0), step)
+            .unwrap()
+            .0;
+    }
+    let scores = values(net.forward(grid.clone(), ids()));
+    assert!(
+        scores[0] > 8.0 && scores[1] < 2.0,
+        "instruction-conditioned scores {scores:?}"
+    );
+    // Without an instruction the embedding is left out: both rows score alike.
+    let plain = values(net.forward(grid, None));
+    assert!((plain[0] - plain[1]).abs() < 1e-5, "{plain:?}");
 }
 
 #[test]

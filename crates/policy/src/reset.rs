@@ -85,6 +85,8 @@ pub struct ResetNetworks {
     pub task: TaskId,
     pub encoder: SimCnnEncoder,
     pub score: ScoreNet,
+    /// The instruction texts the score network was trained with (empty: unconditioned).
+    pub score_instructions: Vec<String>,
     /// Ĉ: the scene is ready when the score is at or below it.
     pub threshold: f32,
     pub proposer: Proposer,
@@ -101,11 +103,14 @@ pub struct Proposal {
     pub group: Option<GroupMotion>,
 }
 
-fn no_instruction(task: TaskId, text: &str) -> PolicyError {
-    PolicyError::Config(format!(
-        "{}: the flow generator was not trained on the instruction `{text}`",
-        task.name()
-    ))
+/// Only the instructions a network was trained with (more than one) condition it; a single
+/// one is the single-task case.
+fn conditioning(instructions: Vec<String>) -> Vec<String> {
+    if instructions.len() > 1 {
+        instructions
+    } else {
+        Vec::new()
+    }
 }
 
 impl ResetNetworks {
@@ -132,6 +137,7 @@ impl ResetNetworks {
             })? as f32;
         check_task(score_dir, &info.state, task)?;
         check_encoder(score_dir, &info.state, &encoder)?;
+        let score_instructions = conditioning(crate::checkpoint::stored_instructions(&info.state));
         let proposer = match proposer {
             ProposerPaths::Flow {
                 flow_dir,
@@ -150,14 +156,9 @@ impl ResetNetworks {
                         c.init(&mut Init::new(device, 0))
                     })?;
                 check_encoder(reduction_dir, &rinfo.state, &encoder)?;
-                let conditioned = instructions.len() > 1;
                 Proposer::Flow {
                     generator: Box::new(generator),
-                    instructions: if conditioned {
-                        instructions
-                    } else {
-                        Vec::new()
-                    },
+                    instructions: conditioning(instructions),
                     reduction,
                     grounding,
                 }
@@ -175,6 +176,7 @@ impl ResetNetworks {
             task,
             encoder,
             score,
+            score_instructions,
             threshold,
             proposer,
             device: device.clone(),
@@ -195,9 +197,46 @@ impl ResetNetworks {
         self.encoder.encode(frames).map_err(bad)
     }
 
-    /// The scene score of a patch grid.
-    pub fn score(&self, grid: Tensor<4>) -> Result<f32> {
-        let v = first(self.score.forward(grid).into_data().try_to_vec::<f32>())?;
+    /// The id tensor `[1]` of `obs`'s instruction among `instructions` (those a network of
+    /// `what` was trained with; `None` if it is unconditioned).
+    fn instruction_id(
+        &self,
+        instructions: &[String],
+        obs: &Observation,
+        what: &str,
+    ) -> Result<Option<Tensor<1, Int>>> {
+        if instructions.is_empty() {
+            return Ok(None);
+        }
+        let text = self
+            .task
+            .task()
+            .instructions()
+            .get(obs.instruction)
+            .copied()
+            .unwrap_or("");
+        let id = instructions.iter().position(|t| t == text).ok_or_else(|| {
+            PolicyError::Config(format!(
+                "{}: the {what} was not trained on the instruction `{text}`",
+                self.task.name()
+            ))
+        })?;
+        Ok(Some(Tensor::<1, Int>::from_data(
+            TensorData::new(vec![id as i64], [1]),
+            &self.device,
+        )))
+    }
+
+    /// The scene score of a patch grid (of observation `obs`, whose instruction conditions
+    /// the score in the multi-task case).
+    pub fn score(&self, grid: Tensor<4>, obs: &Observation) -> Result<f32> {
+        let ids = self.instruction_id(&self.score_instructions, obs, "score network")?;
+        let v = first(
+            self.score
+                .forward(grid, ids)
+                .into_data()
+                .try_to_vec::<f32>(),
+        )?;
         finite(v, "scene score")
     }
 
@@ -220,25 +259,7 @@ impl ResetNetworks {
                 reduction,
                 grounding,
             } => {
-                let ids = if instructions.is_empty() {
-                    None
-                } else {
-                    let text = self
-                        .task
-                        .task()
-                        .instructions()
-                        .get(obs.instruction)
-                        .copied()
-                        .unwrap_or("");
-                    let id = instructions
-                        .iter()
-                        .position(|t| t == text)
-                        .ok_or_else(|| no_instruction(self.task, text))?;
-                    Some(Tensor::<1, Int>::from_data(
-                        TensorData::new(vec![id as i64], [1]),
-                        &self.device,
-                    ))
-                };
+                let ids = self.instruction_id(instructions, obs, "flow generator")?;
                 let flow = generator.forward(grid.clone(), ids); // [1, T, N, 2]
                 let [_, t, n, _] = flow.dims();
                 let mut values =
@@ -629,7 +650,9 @@ pub struct ResetController {
     name: String,
     nets: ResetNetworks,
     base: Option<Box<dyn Policy>>,
-    /// At most this many primitives per episode (K).
+    /// At most this many primitives per episode (K) that change the scene; one whose scene
+    /// looks unchanged afterwards (the skill found nothing it could grasp, say) is not
+    /// counted, and its class is not proposed again, so at most one per class is retried.
     pub max_primitives: usize,
     /// Keep scoring every observation after hand-over (for plots; costs one encode per step).
     pub score_every_step: bool,
@@ -637,7 +660,10 @@ pub struct ResetController {
     /// (see `act`); off: the paper's loop, the score alone decides.
     pub refine: bool,
     phase: Phase,
+    /// Primitives made in this episode.
     done: usize,
+    /// Of those, the ones that changed nothing (not counted toward K).
+    wasted: usize,
     /// The frame the last primitive was proposed on and its class index.
     last: Option<(Vec<u8>, usize)>,
     /// Classes whose primitive changed nothing in this episode.
@@ -662,6 +688,7 @@ impl ResetController {
             refine: true,
             phase: Phase::Rearrange,
             done: 0,
+            wasted: 0,
             last: None,
             skip: Vec::new(),
             homing: 0,
@@ -678,7 +705,7 @@ impl ResetController {
     /// changing the controller's state: what `policy bench` times.
     pub fn decide(&self, obs: &Observation) -> Result<(f32, Option<Proposal>)> {
         let grid = self.nets.encode(obs)?;
-        let score = self.nets.score(grid.clone())?;
+        let score = self.nets.score(grid.clone(), obs)?;
         if score <= self.nets.threshold {
             return Ok((score, None));
         }
@@ -700,6 +727,7 @@ impl Policy for ResetController {
     fn reset(&mut self, task: &str, instruction: usize) {
         self.phase = Phase::Rearrange;
         self.done = 0;
+        self.wasted = 0;
         self.last = None;
         self.skip.clear();
         self.homing = 0;
@@ -729,7 +757,7 @@ impl Policy for ResetController {
                 }
             }
             let grid = self.nets.encode(obs)?;
-            let score = self.nets.score(grid.clone())?;
+            let score = self.nets.score(grid.clone(), obs)?;
             self.events.push(RolloutEvent::Score {
                 step: obs.step,
                 score,
@@ -739,15 +767,18 @@ impl Policy for ResetController {
             // finished: below Ĉ, another primitive is made only to finish the last one (a
             // bowl dragged 3 cm short scores like an anchor state, but the generator still
             // wants it moved).
-            let refining = self.refine && self.done > 0 && score <= self.nets.threshold;
-            if (score > self.nets.threshold || refining) && self.done < self.max_primitives {
-                // A class whose primitive changed nothing (the skill found nothing it could
-                // grasp, say) is not proposed again in this episode: the next most likely is.
-                if let Some((frame, class)) = &self.last {
-                    if same_frame(frame, &obs.rgb) && !self.skip.contains(class) {
-                        self.skip.push(*class);
-                    }
+            // A class whose primitive changed nothing (the skill found nothing it could
+            // grasp, say) is not proposed again in this episode: the next most likely is. The
+            // wasted primitive does not count toward K (at most one per class is forgiven).
+            if let Some((frame, class)) = self.last.take() {
+                if same_frame(&frame, &obs.rgb) && !self.skip.contains(&class) {
+                    self.skip.push(class);
+                    self.wasted += 1;
                 }
+            }
+            let refining = self.refine && self.done > 0 && score <= self.nets.threshold;
+            let budget_left = self.done - self.wasted < self.max_primitives;
+            if (score > self.nets.threshold || refining) && budget_left {
                 let proposal = self.nets.propose(grid, obs, &self.skip)?;
                 // Refining finishes the last move: the flow must still move something, and
                 // begin where the last primitive left off (not take up another object, which
@@ -793,7 +824,7 @@ impl Policy for ResetController {
             }
             self.phase = self.handover(obs.step);
         } else if self.phase == Phase::Base && self.score_every_step {
-            let score = self.nets.score(self.nets.encode(obs)?)?;
+            let score = self.nets.score(self.nets.encode(obs)?, obs)?;
             self.events.push(RolloutEvent::Score {
                 step: obs.step,
                 score,
