@@ -173,9 +173,11 @@ impl<'a> TableModel<'a> {
 }
 
 /// Snap a grounded primitive's grasp (pick-and-place) or press point (rotate) onto the object
-/// the observation shows there: sought within one query-grid cell (`cell_px`), the object's
-/// extent taken within three (a screwdriver's half-length at 224 px). A push-pull's start only
-/// moves onto the object's nearest pixel (it presses near a rim on purpose). Each primitive
+/// the observation shows there: sought within two query-grid cells (`cell_px`; the flow's
+/// moved group can sit two cells off a thin object: with one, 101 of screwdriver_rack's 334
+/// grasps and presses on its OOD starts found nothing), the object's extent taken within three
+/// (a screwdriver's half-length at 224 px). A push-pull's start only moves onto the object's
+/// nearest pixel within one cell (it presses near a rim on purpose). Each primitive
 /// keeps its displacement: the place or end moves with the pick or start. A point with no
 /// object near it is left alone.
 pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> Primitive {
@@ -190,7 +192,11 @@ pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> 
         let (x, y) = camera.pixel_to_world(q[0], q[1]);
         Some([x, y])
     };
-    let to_centre = |p| through_image(p, &|q| Some(table.snap(q, cell_px, 3.0 * cell_px)?.at));
+    let to_centre = |p| {
+        through_image(p, &|q| {
+            Some(table.snap(q, 2.0 * cell_px, 3.0 * cell_px)?.at)
+        })
+    };
     let to_nearest = |p| through_image(p, &|q| table.nearest_object_pixel(q, cell_px));
     // The other end of a primitive follows its snapped start.
     let shifted = |end: [f32; 2], from: [f32; 2], to: [f32; 2]| {
@@ -284,6 +290,68 @@ mod tests {
             table.nearest_object_pixel([20.2, 14.7], 5.0),
             Some([20.2, 14.7])
         );
+    }
+
+    #[test]
+    fn a_grasp_two_cells_off_a_bar_is_snapped_and_three_cells_off_is_not() {
+        // A 224² table with a vertical bar 6 px wide (x 100..106, y 60..160); cell 11.2 px.
+        let (w, h) = (224usize, 224usize);
+        let mut rgb = Vec::with_capacity(w * h * 3);
+        for y in 0..h {
+            for x in 0..w {
+                let bar = (100..106).contains(&x) && (60..160).contains(&y);
+                rgb.extend_from_slice(if bar { &[30, 30, 35] } else { &[180, 145, 108] });
+            }
+        }
+        let obs = Observation {
+            rgb,
+            width: w as u32,
+            height: h as u32,
+            state: [0.0; 5],
+            instruction: 0,
+            task: "screwdriver_rack".into(),
+            step: 0,
+        };
+        let camera = Camera::new(w as u32, h as u32);
+        let cell = 11.2;
+        let world = |u: f32, v: f32| {
+            let (x, y) = camera.pixel_to_world(u, v);
+            [x, y]
+        };
+        let pixel = |p: [f32; 2]| camera.world_to_pixel(p[0], p[1]);
+        // 1.8 cells right of the bar's edge: onto the bar's centre line, x 103, y 110.
+        let pick = world(106.0 + 1.8 * cell, 110.0);
+        let place = world(106.0 + 1.8 * cell, 60.0);
+        let snapped = snap_primitive(
+            Primitive::PickPlace {
+                pick,
+                place,
+                theta: 0.0,
+            },
+            &obs,
+            cell,
+        );
+        let Primitive::PickPlace {
+            pick: p, place: q, ..
+        } = snapped
+        else {
+            panic!("{snapped:?}")
+        };
+        let (u, v) = pixel(p);
+        assert!(
+            (u - 103.0).abs() < 0.6 && (v - 110.0).abs() < 0.6,
+            "{u} {v}"
+        );
+        // The place moved with the pick.
+        let (du, _) = pixel(q);
+        assert!((du - 103.0).abs() < 0.6, "{du}");
+        // 3 cells off: nothing in reach, the press stays where it was.
+        let far = world(106.0 + 3.0 * cell, 110.0);
+        let rotate = Primitive::Rotate {
+            at: far,
+            delta: 0.5,
+        };
+        assert_eq!(snap_primitive(rotate, &obs, cell), rotate);
     }
 
     #[test]
