@@ -459,13 +459,16 @@ pub fn ground_in_flow_with_group(
         Primitive::PushPull { .. } => {
             // Drag by the group's rim: at its centre the gripper would press on whatever
             // rests there (the food on a plate that moves with it) and drag that instead.
-            // A rim point may be a stray point beside the object, so press half a cell in
-            // from it, towards the centre.
+            // A rim point may be a stray point beside the object, so press a quarter of a
+            // cell in from it, towards the centre (the grasp snap then puts a start still off
+            // the object onto it). Half a cell, as before 2026-12-20, pressed on the burger
+            // of a plate (radius 7 cm, burger 3.5 cm) and dragged it off: serve's OOD success
+            // 36% → 42.5% with a quarter, the other tasks within two episodes.
             let rim = rim_point(&moved, grid, [u0, v0], query);
             let (cu, cv) = (u0 - rim[0], v0 - rim[1]);
             let len = cu.hypot(cv);
             let inward = if len > 1e-3 {
-                (0.5 * cw).min(len) / len
+                (0.25 * cw).min(len) / len
             } else {
                 0.0
             };
@@ -957,6 +960,31 @@ mod tests {
         let there = [home.x + 0.005, home.y, home.theta + 0.02, 0.0, 0.0];
         assert!(homing_action(&there, 3).is_none());
         assert!(homing_action(&away, MAX_HOMING_STEPS).is_none());
+    }
+
+    #[test]
+    fn a_drag_presses_a_quarter_cell_in_from_the_groups_rim() {
+        // A 2×2 grid on a 224 image (cells 112 px): the bottom row, query pixels (56, 168) and
+        // (168, 168), moves right; the group's centre is (112, 168) and both points are on its
+        // rim, 56 px from it. The press is a quarter cell (28 px) in from the rim point.
+        let mut step = vec![[0.0f32; 2]; 4];
+        step[2] = [14.0, 0.0];
+        step[3] = [14.0, 0.0];
+        let dxy = vec![step.clone(), step];
+        let p = Primitive::PushPull {
+            start: [0.0, 0.0],
+            end: [0.0, 0.0],
+        };
+        let camera = Camera::new(224, 224);
+        let Primitive::PushPull { start, end } = ground_in_flow(p, &dxy, 224, 224) else {
+            panic!("class changed")
+        };
+        let (u, v) = camera.world_to_pixel(start[0], start[1]);
+        assert!(((u - 112.0).abs() - 28.0).abs() < 1e-3, "{u}");
+        assert!((v - 168.0).abs() < 1e-3, "{v}");
+        // The drag keeps the group's displacement: 28 px right.
+        let (ue, _) = camera.world_to_pixel(end[0], end[1]);
+        assert!((ue - u - 28.0).abs() < 1e-3, "{ue} - {u}");
     }
 
     #[test]
