@@ -297,6 +297,92 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
 }
 
 #[test]
+fn the_multi_task_score_network_is_conditioned_on_the_instruction() {
+    // serve's videos carry two instructions: the score network learns one embedding each,
+    // stores the texts with its checkpoint, and the controller built from it scores with them.
+    let root = tmp("serve");
+    let data = root.join("data");
+    let gen = run(&[
+        "data",
+        "gen",
+        "--out",
+        s(&data),
+        "--tasks",
+        "serve",
+        "--demos",
+        "3",
+        "--mix-demos",
+        "0",
+        "--human",
+        "6",
+        "--play-minutes",
+        "1",
+    ]);
+    assert!(
+        gen.status.success(),
+        "{}",
+        String::from_utf8_lossy(&gen.stderr)
+    );
+    let enc = root.join("enc.safetensors");
+    ok_json(&run(&[
+        "encoder",
+        "train",
+        "--out",
+        s(&enc),
+        "--frames",
+        "40",
+        "--steps",
+        "3",
+        "--json",
+    ]));
+    let cache = root.join("cache");
+    let runs = root.join("runs");
+    let train = |what: &str, dir: &Path, task: Option<&str>| {
+        let mut args = vec!["train", what, "--data", s(&data), "--out", s(dir)];
+        if let Some(t) = task {
+            args.extend(["--task", t]);
+        }
+        args.extend(["--encoder", s(&enc), "--cache", s(&cache), "--steps", "3"]);
+        args.extend(["--batch", "4", "--json"]);
+        ok_json(&run(&args))
+    };
+    let score_dir = runs.join("serve").join("score");
+    let r = train("score", &score_dir, Some("serve"));
+    assert_eq!(r["instructions"], 2, "{r}");
+    let latest = std::fs::read_to_string(score_dir.join("latest")).expect("latest");
+    let state: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(score_dir.join(latest.trim()).join("state.json"))
+            .expect("state.json"),
+    )
+    .expect("state is JSON");
+    assert_eq!(state["config"]["n_instructions"], 2, "{state}");
+    let texts = state["state"]["instructions"].as_array().expect("texts");
+    assert!(
+        texts.iter().any(|t| t == "serve burger") && texts.iter().any(|t| t == "serve banana"),
+        "{state}"
+    );
+    train("flow", &runs.join("serve").join("flow"), Some("serve"));
+    train("reduction", &runs.join("reduction"), None);
+    let r = ok_json(&run(&[
+        "eval",
+        "--method",
+        "reset",
+        "--task",
+        "serve",
+        "--runs",
+        s(&runs),
+        "--encoder",
+        s(&enc),
+        "--no-base",
+        "--limit",
+        "2",
+        "--json",
+    ]));
+    assert_eq!(r["n"], 2, "{r}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
 fn unknown_methods_and_bad_shards_list_what_is_valid() {
     let o = run(&["eval", "--method", "pi0", "--task", "carrot_bowl"]);
     assert!(!o.status.success());
