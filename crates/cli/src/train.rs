@@ -779,10 +779,11 @@ pub(crate) fn train_flow(
     }
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
-    let (instructions, episode_instruction) = episode_instructions(&human)?;
-    let lens: Vec<usize> = (0..human.num_episodes())
-        .map(|k| human.episode(k).map(|rows| rows.len()))
-        .collect::<Result<_, _>>()?;
+    let EpisodeInstructions {
+        texts: instructions,
+        ids: episode_instruction,
+        lens,
+    } = episode_instructions(&human)?;
     let samples = track_human(&human, &lens, job.tracks)?;
     if samples.len() < 2 {
         bail!(
@@ -1469,23 +1470,33 @@ pub fn best_threshold(pos: &[f32], neg: &[f32]) -> (f32, f64) {
     best
 }
 
-/// The distinct instructions (episode task strings) of `ds` in order of first appearance, and
-/// each episode's id among them.
-fn episode_instructions(ds: &LeRobotDataset) -> Result<(Vec<String>, Vec<i64>)> {
-    let mut instructions: Vec<String> = Vec::new();
+/// The instructions of a dataset's episodes, read in one pass.
+struct EpisodeInstructions {
+    /// The distinct instructions (episode task strings) in order of first appearance.
+    texts: Vec<String>,
+    /// Each episode's id among them.
+    ids: Vec<i64>,
+    /// Each episode's length in frames.
+    lens: Vec<usize>,
+}
+
+fn episode_instructions(ds: &LeRobotDataset) -> Result<EpisodeInstructions> {
+    let mut texts: Vec<String> = Vec::new();
     let mut ids = Vec::with_capacity(ds.num_episodes());
+    let mut lens = Vec::with_capacity(ds.num_episodes());
     for k in 0..ds.num_episodes() {
-        let task = ds.episode(k)?.task;
-        let id = match instructions.iter().position(|t| *t == task) {
+        let rows = ds.episode(k)?;
+        lens.push(rows.len());
+        let id = match texts.iter().position(|t| *t == rows.task) {
             Some(i) => i,
             None => {
-                instructions.push(task);
-                instructions.len() - 1
+                texts.push(rows.task);
+                texts.len() - 1
             }
         };
         ids.push(id as i64);
     }
-    Ok((instructions, ids))
+    Ok(EpisodeInstructions { texts, ids, lens })
 }
 
 /// The ids of items `idx` (`None` when the network is unconditioned: fewer than two
@@ -1510,7 +1521,11 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
     let labels = score_samples(&human)?;
     // Multi-task: readiness depends on the instruction, so the network is conditioned on it
     // (the anchors are the ID demos, each with its own instruction).
-    let (instructions, episode_instruction) = episode_instructions(&human)?;
+    let EpisodeInstructions {
+        texts: instructions,
+        ids: episode_instruction,
+        ..
+    } = episode_instructions(&human)?;
     let conditioned = instructions.len() > 1;
     let (item_ids, anchor_ids) = if conditioned {
         let items: Vec<i64> = labels

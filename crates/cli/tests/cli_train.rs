@@ -32,9 +32,9 @@ fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
 }
 
-#[test]
-fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
-    let root = tmp("e2e");
+/// Tiny data for `task` under `root/data` (3 ID demos, `mix` test-mix demos, `human` videos,
+/// a minute of play) and a tiny encoder at `root/enc.safetensors`.
+fn tiny_data_and_encoder(root: &Path, task: &str, mix: &str, human: &str) -> (PathBuf, PathBuf) {
     let data = root.join("data");
     let gen = run(&[
         "data",
@@ -42,13 +42,13 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         "--out",
         s(&data),
         "--tasks",
-        "carrot_bowl",
+        task,
         "--demos",
         "3",
         "--mix-demos",
-        "1",
+        mix,
         "--human",
-        "5",
+        human,
         "--play-minutes",
         "1",
     ]);
@@ -58,7 +58,7 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         String::from_utf8_lossy(&gen.stderr)
     );
     let enc = root.join("enc.safetensors");
-    let e = run(&[
+    ok_json(&run(&[
         "encoder",
         "train",
         "--out",
@@ -68,8 +68,14 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         "--steps",
         "3",
         "--json",
-    ]);
-    ok_json(&e);
+    ]));
+    (data, enc)
+}
+
+#[test]
+fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
+    let root = tmp("e2e");
+    let (data, enc) = tiny_data_and_encoder(&root, "carrot_bowl", "1", "5");
     let cache = root.join("cache");
     let runs = root.join("runs");
     let score_dir = runs.join("carrot_bowl").join("score");
@@ -301,40 +307,7 @@ fn the_multi_task_score_network_is_conditioned_on_the_instruction() {
     // serve's videos carry two instructions: the score network learns one embedding each,
     // stores the texts with its checkpoint, and the controller built from it scores with them.
     let root = tmp("serve");
-    let data = root.join("data");
-    let gen = run(&[
-        "data",
-        "gen",
-        "--out",
-        s(&data),
-        "--tasks",
-        "serve",
-        "--demos",
-        "3",
-        "--mix-demos",
-        "0",
-        "--human",
-        "6",
-        "--play-minutes",
-        "1",
-    ]);
-    assert!(
-        gen.status.success(),
-        "{}",
-        String::from_utf8_lossy(&gen.stderr)
-    );
-    let enc = root.join("enc.safetensors");
-    ok_json(&run(&[
-        "encoder",
-        "train",
-        "--out",
-        s(&enc),
-        "--frames",
-        "40",
-        "--steps",
-        "3",
-        "--json",
-    ]));
+    let (data, enc) = tiny_data_and_encoder(&root, "serve", "0", "6");
     let cache = root.join("cache");
     let runs = root.join("runs");
     let train = |what: &str, dir: &Path, task: Option<&str>| {

@@ -665,11 +665,10 @@ pub struct ResetController {
     phase: Phase,
     /// Primitives made in this episode.
     done: usize,
-    /// Of those, the ones that changed nothing (not counted toward K).
-    wasted: usize,
     /// The frame the last primitive was proposed on and its class index.
     last: Option<(Vec<u8>, usize)>,
-    /// Classes whose primitive changed nothing in this episode.
+    /// Classes whose primitive changed nothing in this episode (one each: those primitives
+    /// are not counted toward K).
     skip: Vec<usize>,
     /// Steps spent taking the arm home since the last primitive.
     homing: usize,
@@ -691,7 +690,6 @@ impl ResetController {
             refine: true,
             phase: Phase::Rearrange,
             done: 0,
-            wasted: 0,
             last: None,
             skip: Vec::new(),
             homing: 0,
@@ -730,7 +728,6 @@ impl Policy for ResetController {
     fn reset(&mut self, task: &str, instruction: usize) {
         self.phase = Phase::Rearrange;
         self.done = 0;
-        self.wasted = 0;
         self.last = None;
         self.skip.clear();
         self.homing = 0;
@@ -776,11 +773,11 @@ impl Policy for ResetController {
             if let Some((frame, class)) = self.last.take() {
                 if same_frame(&frame, &obs.rgb) && !self.skip.contains(&class) {
                     self.skip.push(class);
-                    self.wasted += 1;
                 }
             }
             let refining = self.refine && self.done > 0 && score <= self.nets.threshold;
-            let budget_left = self.done - self.wasted < self.max_primitives;
+            // Each skipped class stands for one wasted primitive.
+            let budget_left = self.done - self.skip.len() < self.max_primitives;
             if (score > self.nets.threshold || refining) && budget_left {
                 let proposal = self.nets.propose(grid, obs, &self.skip)?;
                 // Refining finishes the last move: the flow must still move something, and
