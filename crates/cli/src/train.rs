@@ -1148,20 +1148,12 @@ fn score_flow_dataset(
     let dir = data.join(task.name()).join("human");
     let human = LeRobotDataset::open(&dir)
         .with_context(|| format!("{}: no human videos to evaluate on", dir.display()))?;
-    let mut lens = Vec::new();
-    let mut instruction_of = Vec::new();
-    for k in 0..human.num_episodes() {
-        let rows = human.episode(k)?;
-        let Some(id) = instructions.iter().position(|t| *t == rows.task) else {
-            bail!(
-                "{}: episode {k} has the instruction `{}`, which the flow generator was not trained with",
-                dir.display(),
-                rows.task
-            );
-        };
-        instruction_of.push(id as i64);
-        lens.push(rows.len());
-    }
+    let (instruction_of, lens) = known_instruction_ids(
+        &human,
+        &dir,
+        instructions,
+        "the flow generator was not trained with",
+    )?;
     let samples = track_human(&human, &lens, tracks)?;
     if samples.is_empty() {
         bail!("{}: no action found in the videos", dir.display());
@@ -1499,6 +1491,31 @@ fn episode_instructions(ds: &LeRobotDataset) -> Result<EpisodeInstructions> {
     Ok(EpisodeInstructions { texts, ids, lens })
 }
 
+/// Each episode's id among the `known` instructions, and its length in frames; an episode
+/// with another instruction is an error naming `dir` (`why`: who lacks the instruction).
+fn known_instruction_ids(
+    ds: &LeRobotDataset,
+    dir: &Path,
+    known: &[String],
+    why: &str,
+) -> Result<(Vec<i64>, Vec<usize>)> {
+    let mut ids = Vec::with_capacity(ds.num_episodes());
+    let mut lens = Vec::with_capacity(ds.num_episodes());
+    for k in 0..ds.num_episodes() {
+        let rows = ds.episode(k)?;
+        let Some(id) = known.iter().position(|t| *t == rows.task) else {
+            bail!(
+                "{}: episode {k} has the instruction `{}`, which {why}",
+                dir.display(),
+                rows.task
+            );
+        };
+        ids.push(id as i64);
+        lens.push(rows.len());
+    }
+    Ok((ids, lens))
+}
+
 /// The ids of items `idx` (`None` when the network is unconditioned: fewer than two
 /// instructions).
 fn ids_tensor(ids: &[i64], idx: &[usize], device: &Device) -> Option<Tensor<1, Int>> {
@@ -1532,18 +1549,8 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
             .iter()
             .map(|s| episode_instruction[s.episode])
             .collect();
-        let mut anchors = Vec::with_capacity(demos.num_episodes());
-        for k in 0..demos.num_episodes() {
-            let text = demos.episode(k)?.task;
-            let Some(id) = instructions.iter().position(|t| *t == text) else {
-                bail!(
-                    "{}: episode {k} has the instruction `{text}`, which no human video of {} has",
-                    demos_dir.display(),
-                    task.name()
-                );
-            };
-            anchors.push(id as i64);
-        }
+        let why = format!("no human video of {} has", task.name());
+        let (anchors, _) = known_instruction_ids(&demos, &demos_dir, &instructions, &why)?;
         (items, anchors)
     } else {
         (Vec::new(), Vec::new())

@@ -32,31 +32,37 @@ fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
 }
 
-/// Tiny data for `task` under `root/data` (3 ID demos, `mix` test-mix demos, `human` videos,
-/// a minute of play) and a tiny encoder at `root/enc.safetensors`.
-fn tiny_data_and_encoder(root: &Path, task: &str, mix: &str, human: &str) -> (PathBuf, PathBuf) {
-    let data = root.join("data");
+/// Generate `task`'s data into `data`: `demos` ID demos, `mix` test-mix demos, `human` videos
+/// and `play` minutes of play.
+fn gen_data(data: &Path, task: &str, demos: &str, mix: &str, human: &str, play: &str) {
     let gen = run(&[
         "data",
         "gen",
         "--out",
-        s(&data),
+        s(data),
         "--tasks",
         task,
         "--demos",
-        "3",
+        demos,
         "--mix-demos",
         mix,
         "--human",
         human,
         "--play-minutes",
-        "1",
+        play,
     ]);
     assert!(
         gen.status.success(),
         "{}",
         String::from_utf8_lossy(&gen.stderr)
     );
+}
+
+/// Tiny data for `task` under `root/data` (3 ID demos, `mix` test-mix demos, `human` videos,
+/// a minute of play) and a tiny encoder at `root/enc.safetensors`.
+fn tiny_data_and_encoder(root: &Path, task: &str, mix: &str, human: &str) -> (PathBuf, PathBuf) {
+    let data = root.join("data");
+    gen_data(&data, task, "3", mix, human, "1");
     let enc = root.join("enc.safetensors");
     ok_json(&run(&[
         "encoder",
@@ -352,7 +358,55 @@ fn the_multi_task_score_network_is_conditioned_on_the_instruction() {
         "--json",
     ]));
     assert_eq!(r["n"], 2, "{r}");
+    // Anchor states whose instruction no human video has (carrot_bowl's demos under serve):
+    // one error naming the demos' directory and the instruction, and no run left behind.
+    gen_data(&data, "carrot_bowl", "1", "0", "1", "0");
+    let mixed = root.join("mixed");
+    copy_dir(
+        &data.join("serve").join("human"),
+        &mixed.join("serve").join("human"),
+    );
+    let demos = mixed.join("serve").join("demos_id");
+    copy_dir(&data.join("carrot_bowl").join("demos_id"), &demos);
+    let bad_run = root.join("bad-score");
+    let o = run(&[
+        "train",
+        "score",
+        "--data",
+        s(&mixed),
+        "--task",
+        "serve",
+        "--out",
+        s(&bad_run),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+        "--steps",
+        "2",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(s(&demos)) && err.contains("which no human video of serve has"),
+        "{err}"
+    );
+    assert!(!bad_run.join("latest").exists(), "no run left behind");
     let _ = std::fs::remove_dir_all(&root);
+}
+
+/// Copy the directory tree `from` to `to`.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("create the copy");
+    for entry in std::fs::read_dir(from).expect("read the directory") {
+        let entry = entry.expect("an entry");
+        let target = to.join(entry.file_name());
+        if entry.file_type().expect("its type").is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).expect("copy a file");
+        }
+    }
 }
 
 #[test]
