@@ -108,10 +108,12 @@ impl Source {
     /// The version of how this source's episodes are generated: bumped whenever a change to
     /// the simulator, renderer or agents makes data generated before it stale (human videos
     /// 2: the robot is drawn parked in the person's scene; play 2: primitive classes follow
-    /// each object's habits, [`reset_sim::play::class_weights`]).
+    /// each object's habits, [`reset_sim::play::class_weights`]; play 3: half the
+    /// pick-and-places keep the object's heading, [`reset_sim::play::PLACE_KEEPS_HEADING`]).
     pub fn generator_version(self) -> u32 {
         match self {
-            Source::Human | Source::Play => 2,
+            Source::Play => 3,
+            Source::Human => 2,
             Source::DemosId | Source::DemosMix => 1,
         }
     }

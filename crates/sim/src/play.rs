@@ -108,6 +108,13 @@ pub fn class_weights(spec: &ObjectSpec) -> [f32; 3] {
     }
 }
 
+/// How often a play pick-and-place sets the object down at the heading it had, as people
+/// and robots mostly do; the others turn it by up to ±1.2 rad. When every placement turned,
+/// a flow that only translated an object was always a push in play, and the reduction policy
+/// reduced a human lifting a cup off a block to a drag that took the block along
+/// (reveal_block: 0 of 20 such drags succeeded; see the README).
+pub const PLACE_KEEPS_HEADING: f32 = 0.5;
+
 fn play_class(spec: &ObjectSpec, rng: &mut SimRng) -> PrimitiveClass {
     let w = class_weights(spec);
     let mut u = rng.uniform() * w.iter().sum::<f32>();
@@ -150,10 +157,15 @@ pub fn random_primitive(scene: &Scene, rng: &mut SimRng) -> Option<Primitive> {
                     rng.range(area.x_min, area.x_max),
                     rng.range(area.y_min, area.y_max),
                 );
+                let turn = if rng.chance(PLACE_KEEPS_HEADING) {
+                    0.0
+                } else {
+                    rng.sym(1.2)
+                };
                 Primitive::PickPlace {
                     pick: [px, py],
                     place: [to.0, to.1],
-                    theta: wrap_angle(o.pose.theta + rng.sym(1.2)),
+                    theta: wrap_angle(o.pose.theta + turn),
                 }
             }
             PrimitiveClass::PushPull => {
@@ -183,6 +195,35 @@ pub fn random_primitive(scene: &Scene, rng: &mut SimRng) -> Option<Primitive> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn about_half_the_play_placements_keep_the_objects_heading() {
+        let mut rng = SimRng::new(11);
+        let (mut kept, mut turned) = (0usize, 0usize);
+        for _ in 0..300 {
+            let scene = play_scene(&mut rng);
+            let Some(Primitive::PickPlace { pick, theta, .. }) = random_primitive(&scene, &mut rng)
+            else {
+                continue;
+            };
+            let o = scene
+                .topmost_at(pick[0], pick[1], 0.0)
+                .map(|id| scene.object(id).pose.theta)
+                .expect("a pick lands on an object");
+            if (wrap_angle(theta - o)).abs() < 1e-6 {
+                kept += 1;
+            } else {
+                turned += 1;
+            }
+        }
+        let n = (kept + turned) as f32;
+        assert!(n > 60.0, "only {n} pick-and-places drawn");
+        let share = kept as f32 / n;
+        assert!(
+            (share - PLACE_KEEPS_HEADING).abs() < 0.12,
+            "{kept} of {n} kept their heading"
+        );
+    }
 
     #[test]
     fn play_classes_follow_each_objects_habits() {
