@@ -172,5 +172,24 @@ fn staged_shards_merge_into_the_unsharded_report() {
     for (f, before) in files.iter().zip(&stamps) {
         assert_eq!(stamp(f), *before, "{} was evaluated again", f.display());
     }
+    // Dynamics-DP's recoveries record the dynamics model that planned them (even when, as at
+    // this size, MPPI kept none), and its run key names that model too; recoveries planned
+    // with another model are planned again.
+    let read = |p: PathBuf| -> Value {
+        serde_json::from_slice(&std::fs::read(&p).unwrap_or_else(|e| panic!("{p:?}: {e}")))
+            .expect("JSON")
+    };
+    let model_key = read(moved.join("runs/dynamics/bench-key.json"));
+    let recoveries = moved.join("data/carrot_bowl/recoveries");
+    assert_eq!(read(recoveries.join("made-with.json")), model_key);
+    let dp_key = read(moved.join("runs/carrot_bowl/dynamics-dp/bench-key.json"));
+    assert_eq!(dp_key["extra"]["made_with"]["dynamics"], model_key);
+    std::fs::write(
+        recoveries.join("made-with.json"),
+        b"{\"an\": \"older model\"}",
+    )
+    .expect("write");
+    ok(&bench(&["--out", "moved", "--json", "--jobs", "1"]));
+    assert_eq!(read(recoveries.join("made-with.json")), model_key);
     let _ = std::fs::remove_dir_all(&root);
 }
