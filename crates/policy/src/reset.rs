@@ -959,19 +959,26 @@ mod tests {
         assert!(homing_action(&away, MAX_HOMING_STEPS).is_none());
     }
 
+    /// A two-step flow on a 2×2 query grid (cells 112 px on a 224 image) in which the points
+    /// `moving` go 14 px right per step, and an unplaced drag to ground in it.
+    fn two_step_flow(moving: &[usize]) -> (Vec<Vec<[f32; 2]>>, Primitive) {
+        let mut step = vec![[0.0f32; 2]; 4];
+        for &p in moving {
+            step[p] = [14.0, 0.0];
+        }
+        let drag = Primitive::PushPull {
+            start: [0.0, 0.0],
+            end: [0.0, 0.0],
+        };
+        (vec![step.clone(), step], drag)
+    }
+
     #[test]
     fn a_drag_presses_a_quarter_cell_in_from_the_groups_rim() {
         // A 2×2 grid on a 224 image (cells 112 px): the bottom row, query pixels (56, 168) and
         // (168, 168), moves right; the group's centre is (112, 168) and both points are on its
         // rim, 56 px from it. The press is a quarter cell (28 px) in from the rim point.
-        let mut step = vec![[0.0f32; 2]; 4];
-        step[2] = [14.0, 0.0];
-        step[3] = [14.0, 0.0];
-        let dxy = vec![step.clone(), step];
-        let p = Primitive::PushPull {
-            start: [0.0, 0.0],
-            end: [0.0, 0.0],
-        };
+        let (dxy, p) = two_step_flow(&[2, 3]);
         let camera = Camera::new(224, 224);
         let Primitive::PushPull { start, end } = ground_in_flow(p, &dxy, 224, 224) else {
             panic!("class changed")
@@ -988,13 +995,7 @@ mod tests {
     fn flow_grounding_maps_moved_points_through_the_camera() {
         // A 2×2 grid on a 224 image: point 3 (bottom right, query pixel (168, 168)) moves
         // 28 px right in total over two steps; the others stay.
-        let mut step = vec![[0.0f32; 2]; 4];
-        step[3] = [14.0, 0.0];
-        let dxy = vec![step.clone(), step];
-        let p = Primitive::PushPull {
-            start: [0.0, 0.0],
-            end: [0.0, 0.0],
-        };
+        let (dxy, p) = two_step_flow(&[3]);
         let camera = Camera::new(224, 224);
         match ground_in_flow(p, &dxy, 224, 224) {
             Primitive::PushPull { start, end } => {
