@@ -3,9 +3,17 @@
 //! falls toward 0 as a person rearranges the scene; the controller keeps rearranging while
 //! `f(o) > Ĉ`.
 //!
-//! Architecture: the patch grid is average-pooled 2×2, each token is projected to `d`, one or more pre-LN transformer layers
-//! let patches compare (a hidden block is only recognisable by what lies around it), then mean
-//! and max pooling feed a two-layer MLP head.
+//! Architecture: the patch grid is average-pooled 2×2, each token is projected to `d` and
+//! given a fixed 2-D sinusoidal position (row and column), one or more pre-LN transformer
+//! layers let patches compare (a hidden block is only recognisable by what lies around it),
+//! then mean and max pooling feed a two-layer MLP head.
+//!
+//! Why the position: readiness is often *where* an object is (carrot_bowl's bowl must stand
+//! where the demos had it), and neither the encoder (a translation-equivariant CNN whose
+//! receptive field is 60 px) nor attention and pooling (permutation-invariant) know where a
+//! patch lies. Without it (`grid_position = false`, as every network trained before
+//! 2026-12-20 was) the full benchmark's carrot_bowl network scored 17 of its 80 OOD starts —
+//! every one with the bowl in the table's far-left quarter — below its threshold.
 //!
 //! Multi-task: readiness depends on the instruction (a scene whose burger plate is near is
 //! ready to serve the burger and not the banana on the far plate), so a learnable embedding
@@ -15,6 +23,7 @@ use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, Linear};
 use burn::tensor::{Int, Tensor};
+use reset_nn::blocks::pos_encoding::sinusoidal_table_2d;
 use reset_nn::blocks::transformer::{TransformerConfig, TransformerStack};
 use reset_nn::fused::{layer_norm, linear, linear_gelu};
 use reset_nn::Init;
@@ -40,18 +49,24 @@ pub struct ScoreConfig {
     /// Instructions to condition on (0: unconditioned).
     #[config(default = 0)]
     pub n_instructions: usize,
+    /// Add a fixed 2-D sinusoidal position to every patch token (see the module docs). The
+    /// presets turn it on; the field's default is off so that checkpoints written before it
+    /// existed load as they were trained.
+    #[config(default = false)]
+    pub grid_position: bool,
 }
 
 impl ScoreConfig {
     /// The default size: trains in a minute or two on two cores.
     pub fn cpu(channels: usize) -> Self {
-        Self::new(channels)
+        Self::new(channels).with_grid_position(true)
     }
 
     /// A larger size for GPU users (the authors do not publish theirs; this matches the
     /// reduction policy's transformer).
     pub fn paper(channels: usize) -> Self {
         Self::new(channels)
+            .with_grid_position(true)
             .with_d_model(256)
             .with_n_heads(8)
             .with_n_layers(4)
@@ -71,6 +86,7 @@ impl ScoreConfig {
             hidden: init.linear(2 * d, d, true),
             out: init.linear(d, 1, true),
             pool: self.pool.max(1),
+            grid_position: self.grid_position,
         }
     }
 }
@@ -92,6 +108,8 @@ pub struct ScoreNet {
     pub out: Linear,
     /// Average-pooling factor applied to the grid first (1: none).
     pub pool: usize,
+    /// Whether tokens get their 2-D position.
+    pub grid_position: bool,
 }
 
 impl ScoreNet {
@@ -112,6 +130,11 @@ impl ScoreNet {
             (grid, h, w)
         };
         let mut x = linear(grid.reshape([b, h * w, c]), &self.proj); // [B, P, d]
+        if self.grid_position {
+            let d = x.dims()[2];
+            let pe = sinusoidal_table_2d(h, w, d, &x.device()).unsqueeze_dim::<3>(0);
+            x = x + pe;
+        }
         if let (Some(table), Some(ids)) = (&self.instruction, instruction) {
             let d = x.dims()[2];
             x = x + table.val().select(0, ids).reshape([b, 1, d]);

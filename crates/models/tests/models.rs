@@ -64,6 +64,51 @@ fn score_net_shapes_determinism_and_fit() {
 }
 
 #[test]
+fn score_net_tells_where_an_object_lies_only_with_its_grid_position() {
+    // Two scenes with the same patches in different places: one object patch at the top left
+    // or at the bottom right of an otherwise uniform 4×4 grid (pooling off).
+    let dev = Device::flex().autodiff();
+    let background = random([1, 1, 1, 8], 5, &dev);
+    let object = random([1, 1, 1, 8], 6, &dev);
+    let scene = |at: usize| {
+        let cells: Vec<Tensor<4>> = (0..16)
+            .map(|k| {
+                if k == at {
+                    object.clone()
+                } else {
+                    background.clone()
+                }
+            })
+            .collect();
+        Tensor::cat(cells, 0).reshape([1, 4, 4, 8])
+    };
+    let grid = Tensor::cat(vec![scene(0), scene(15)], 0);
+    let labels = Tensor::<1>::from_data(TensorData::new(vec![10.0f32, 0.0], [2]), &dev);
+    let cfg = ScoreConfig::cpu(8)
+        .with_d_model(16)
+        .with_n_heads(2)
+        .with_pool(1);
+    // Without positions, attention and pooling see a set: both scenes score exactly alike.
+    let blind = cfg
+        .clone()
+        .with_grid_position(false)
+        .init(&mut Init::new(&dev, 4));
+    let same = values(blind.forward(grid.clone(), None));
+    assert!((same[0] - same[1]).abs() < 1e-5, "{same:?}");
+    // With them, the network fits opposite labels.
+    let mut net = cfg.init(&mut Init::new(&dev, 4));
+    let mut optim = adamw(0.0);
+    for step in 0..150 {
+        let loss = net.loss(grid.clone(), None, labels.clone());
+        net = train_step(net, &mut optim, loss, 3e-3, Some(1.0), step)
+            .unwrap()
+            .0;
+    }
+    let got = values(net.forward(grid, None));
+    assert!(got[0] > 8.0 && got[1] < 2.0, "{got:?}");
+}
+
+#[test]
 fn score_net_conditioned_on_the_instruction_tells_the_same_scene_apart() {
     // One scene, two instructions, opposite labels: only the instruction embedding can fit it.
     let dev = Device::flex().autodiff();

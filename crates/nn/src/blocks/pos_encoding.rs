@@ -23,6 +23,37 @@ pub fn sinusoidal_table(len: usize, d: usize, device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(v, [len, d]), device)
 }
 
+/// A two-dimensional sinusoidal table for an `h × w` grid of tokens in row-major order, shape
+/// `[h·w, d]`: the first `d/2` channels are [`sinusoidal_table`]'s encoding of the row, the
+/// rest its encoding of the column (with `d/2` channels each; an odd `d` gives the column
+/// the extra one). Two tokens that share a row share its half, so a network can read
+/// where a patch lies along each axis separately.
+pub fn sinusoidal_table_2d(h: usize, w: usize, d: usize, device: &Device) -> Tensor<2> {
+    let (dr, dc) = (d / 2, d - d / 2);
+    let channel = |p: usize, j: usize, dim: usize| {
+        let i2 = (j - j % 2) as f64;
+        let angle = p as f64 / 10_000f64.powf(i2 / dim as f64);
+        if j % 2 == 0 {
+            angle.sin()
+        } else {
+            angle.cos()
+        }
+    };
+    let mut v = vec![0.0f32; h * w * d];
+    for r in 0..h {
+        for c in 0..w {
+            let row = &mut v[(r * w + c) * d..(r * w + c + 1) * d];
+            for j in 0..dr {
+                row[j] = channel(r, j, dr) as f32;
+            }
+            for j in 0..dc {
+                row[dr + j] = channel(c, j, dc) as f32;
+            }
+        }
+    }
+    Tensor::from_data(TensorData::new(v, [h * w, d]), device)
+}
+
 /// Add the sinusoidal table to a token sequence.
 ///
 /// Shapes: `x [B, L, D]` → `[B, L, D]`.
@@ -90,6 +121,38 @@ mod tests {
             }
         }
         naive::assert_close(&got, &want, 1e-6, "sinusoidal");
+    }
+
+    #[test]
+    fn sinusoidal_2d_encodes_row_then_column() {
+        let dev = Device::flex();
+        // A 2×3 grid, 4 channels: two for the row, two for the column, each (sin p, cos p)
+        // at frequency 1 (the first pair of a 2-channel table).
+        let got = naive::values(sinusoidal_table_2d(2, 3, 4, &dev).unsqueeze_dim::<3>(0));
+        let mut want = Vec::new();
+        for r in 0..2 {
+            for c in 0..3 {
+                let (r, c) = (r as f64, c as f64);
+                want.extend([r.sin(), r.cos(), c.sin(), c.cos()]);
+            }
+        }
+        naive::assert_close(&got, &want, 1e-6, "sinusoidal 2-d");
+        // Odd width: the column takes the extra channel (a sine at frequency 10000^(-2/3)).
+        let odd = naive::values(sinusoidal_table_2d(1, 2, 5, &dev).unsqueeze_dim::<3>(0));
+        let f = 10_000f64.powf(-2.0 / 3.0);
+        let want = [
+            0.0,
+            1.0,
+            0.0,
+            1.0,
+            0.0,
+            0.0,
+            1.0,
+            1f64.sin(),
+            1f64.cos(),
+            f.sin(),
+        ];
+        naive::assert_close(&odd, &want, 1e-6, "sinusoidal 2-d, odd width");
     }
 
     #[test]
