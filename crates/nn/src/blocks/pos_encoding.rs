@@ -42,12 +42,12 @@ pub fn sinusoidal_table_2d(h: usize, w: usize, d: usize, device: &Device) -> Ten
     let mut v = vec![0.0f32; h * w * d];
     for r in 0..h {
         for c in 0..w {
-            let row = &mut v[(r * w + c) * d..(r * w + c + 1) * d];
-            for j in 0..dr {
-                row[j] = channel(r, j, dr) as f32;
+            let (rows, cols) = v[(r * w + c) * d..(r * w + c + 1) * d].split_at_mut(dr);
+            for (j, x) in rows.iter_mut().enumerate() {
+                *x = channel(r, j, dr) as f32;
             }
-            for j in 0..dc {
-                row[dr + j] = channel(c, j, dc) as f32;
+            for (j, x) in cols.iter_mut().enumerate() {
+                *x = channel(c, j, dc) as f32;
             }
         }
     }
