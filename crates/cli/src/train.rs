@@ -87,6 +87,10 @@ enum TrainCommand {
     Score {
         #[arg(long)]
         task: String,
+        /// Learn from the human videos alone, as the paper does; by default the first frames
+        /// of four fifths of the ID demos are learned as well, labelled 0 (ready).
+        #[arg(long)]
+        human_only: bool,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -289,9 +293,18 @@ fn num(report: &serde_json::Value, key: &str) -> f64 {
 
 pub fn run(args: TrainArgs) -> Result<()> {
     let (report, json, line) = match args.command {
-        TrainCommand::Score { task, run } => {
+        TrainCommand::Score {
+            task,
+            human_only,
+            run,
+        } => {
             let task: TaskId = task.parse()?;
-            let r = train_score(&Job::new(&run, 600, 32), task)?;
+            let anchors = if human_only {
+                ScoreAnchors::HeldOutOnly
+            } else {
+                ScoreAnchors::Learned
+            };
+            let r = train_score(&Job::new(&run, 600, 32), task, anchors)?;
             let line = format!(
                 "{}: held-out AUROC {:.3}, Spearman {:.3}, threshold {:.2} ({:.0} s)",
                 task.name(),
@@ -1525,7 +1538,25 @@ fn ids_tensor(ids: &[i64], idx: &[usize], device: &Device) -> Option<Tensor<1, I
     })
 }
 
-pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> {
+/// What the score network does with the ID demos' first frames (anchor states).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum ScoreAnchors {
+    /// Only judge the held-out figures and the threshold against them (the paper: the score
+    /// is learned from human videos alone).
+    HeldOutOnly,
+    /// Also learn four fifths of them, labelled 0 (the default). Why: the human videos end in
+    /// the anchor states people make, which can be narrower than the demos' starts (serve's
+    /// people always leave both plates on their spots, while half its demos start with the
+    /// other plate elsewhere), and a network that never saw those starts scored 11 of serve's
+    /// 20 anchors above 4.6, which pushed its threshold to 8.0, above many OOD starts.
+    Learned,
+}
+
+pub(crate) fn train_score(
+    job: &Job,
+    task: TaskId,
+    anchor_use: ScoreAnchors,
+) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let task_dir = job.data.join(task.name());
     let (_, human) = open_human(job, task)?;
@@ -1560,11 +1591,31 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
     let anchors_wanted: Vec<(usize, usize)> = (0..demos.num_episodes()).map(|k| (k, 0)).collect();
     let anchors = encode_frames(&demos, &anchors_wanted, &encoder, &cache)?;
 
-    // Hold out a fifth of the videos.
+    // Hold out a fifth of the videos (and, when they are learned, of the anchors).
     let (train_eps, val_eps) = train_val_split(human.num_episodes(), 0.2, job.seed);
-    let train_idx: Vec<usize> = (0..labels.len())
+    let (train_anchors, val_anchors) = match anchor_use {
+        ScoreAnchors::Learned => train_val_split(demos.num_episodes(), 0.2, job.seed ^ 0xA7C4),
+        ScoreAnchors::HeldOutOnly => (Vec::new(), (0..demos.num_episodes()).collect()),
+    };
+    // The training items: every frame of the training videos with its parabolic label, then
+    // the learned anchors with label 0 (items past `labels.len()` index `train_anchors`).
+    let mut train_idx: Vec<usize> = (0..labels.len())
         .filter(|&i| train_eps.contains(&labels[i].episode))
         .collect();
+    train_idx.extend(labels.len()..labels.len() + train_anchors.len());
+    let mut items = Encoded {
+        grids: frames.grids.clone(),
+        shape: frames.shape,
+    };
+    let mut item_label: Vec<f32> = labels.iter().map(|s| s.label).collect();
+    let mut train_item_ids = item_ids.clone();
+    for &k in &train_anchors {
+        items.grids.push(anchors.grids[k].clone());
+        item_label.push(0.0);
+        if conditioned {
+            train_item_ids.push(anchor_ids[k]);
+        }
+    }
     let train_dev = device.clone().autodiff();
     let config = ScoreConfig::cpu(frames.shape[2]).with_n_instructions(if conditioned {
         instructions.len()
@@ -1579,16 +1630,17 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
         50,
         "training score network",
         |net, idx| {
-            let x = batch_tensor(&frames, idx, &train_dev);
-            let y: Vec<f32> = idx.iter().map(|&i| labels[i].label).collect();
+            let x = batch_tensor(&items, idx, &train_dev);
+            let y: Vec<f32> = idx.iter().map(|&i| item_label[i]).collect();
             let y = Tensor::<1>::from_data(TensorData::new(y, [idx.len()]), &train_dev);
-            net.loss(x, ids_tensor(&item_ids, idx, &train_dev), y)
+            net.loss(x, ids_tensor(&train_item_ids, idx, &train_dev), y)
         },
     )?;
     let model = net.valid();
     let pred = predict(&model, &frames, &item_ids, &device);
-    let anchor_pred = predict(&model, &anchors, &anchor_ids, &device);
-    // Held-out: Spearman per video, OOD first frames against anchors.
+    let all_anchor_pred = predict(&model, &anchors, &anchor_ids, &device);
+    let mut anchor_pred: Vec<f32> = val_anchors.iter().map(|&k| all_anchor_pred[k]).collect();
+    // Held-out: Spearman per video, OOD first frames against the held-out anchors.
     let mut rhos = Vec::new();
     let mut starts = Vec::new();
     for &k in &val_eps {
@@ -1600,6 +1652,11 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
         rhos.push(spearman(&p, &l));
         if let Some(&first) = idx.first() {
             starts.push(pred[first]);
+        }
+        // With only a fifth of the demos held out, the held-out videos' last frames (where
+        // people stopped: anchor states) are judged as anchors too.
+        if let (ScoreAnchors::Learned, Some(&last)) = (anchor_use, idx.last()) {
+            anchor_pred.push(pred[last]);
         }
     }
     let spearman_mean = rhos.iter().sum::<f64>() / rhos.len().max(1) as f64;
@@ -1619,6 +1676,11 @@ pub(crate) fn train_score(job: &Job, task: TaskId) -> Result<serde_json::Value> 
         "instructions": if conditioned { instructions.len() } else { 0 },
         "held_out_videos": val_eps.len(),
         "anchor_states": anchor_pred.len(),
+        "anchors_learned": train_anchors.len(),
+        // What the threshold was chosen on: the held-out videos' first frames (to be
+        // rearranged) and the demos' first frames (anchor states).
+        "held_out_start_scores": starts,
+        "anchor_scores": anchor_pred,
         "train_frames": train_idx.len(),
         "steps": job.steps,
         "train_seconds": train_seconds,

@@ -5,7 +5,7 @@
 //! ```text
 //! cargo run --release -p reset-policy --example dp_eval -- \
 //!     --task carrot_bowl --data out/data --out out/runs/dp-carrot [--steps 5000] [--batch 32]
-//!     [--lr 1e-3] [--objective ddpm|flow-matching] [--demos N] [--crop 92] [--ch 16]
+//!     [--lr 1e-3] [--draws K] [--objective ddpm|flow-matching] [--demos N] [--crop 92] [--ch 16]
 //!     [--strides 2,2,1] [--relative 3] [--episodes 20] [--seed S] [--retrain]
 //!     [--val] [--train-starts] [--why] [--trace SEEDHEX]
 //! ```
@@ -44,6 +44,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(s) = get("--batch") {
         settings.batch = s.parse()?;
+    }
+    if let Some(s) = get("--draws") {
+        settings.noise_draws = s.parse()?;
     }
     if let Some(s) = get("--lr") {
         settings.lr = s.parse()?;

@@ -341,6 +341,10 @@ pub struct DpTrainSettings {
     pub weight_decay: f32,
     /// Global gradient-norm clip (`None`: no clipping, as Chi).
     pub max_grad_norm: Option<f64>,
+    /// Noise draws per window and step (1: Chi's one). With `k` the observation encoder runs
+    /// once per window and the noise network on `k` differently noised copies of its action
+    /// sequence: more denoising examples per step at the cost of the noise network alone.
+    pub noise_draws: usize,
     /// Seed of the parameters, batches, crops and noise.
     pub seed: u64,
     /// Use only the first N episodes of the first dataset (the data-efficiency sweep).
@@ -371,6 +375,7 @@ impl Default for DpTrainSettings {
             warmup: 200,
             weight_decay: 1e-6,
             max_grad_norm: None,
+            noise_draws: 1,
             seed: 0,
             max_demos: None,
             held_out: 0,
@@ -478,8 +483,10 @@ pub fn train_dp(
     if datasets.is_empty() {
         return Err(config_err("no dataset given"));
     }
-    if settings.steps == 0 || settings.batch == 0 {
-        return Err(config_err("steps and batch must be at least 1"));
+    if settings.steps == 0 || settings.batch == 0 || settings.noise_draws == 0 {
+        return Err(config_err(
+            "steps, batch and noise draws must be at least 1",
+        ));
     }
     let task = match settings.task {
         Some(t) => t,
@@ -595,9 +602,16 @@ pub fn train_dp(
             || (rng.below(margin + 1), rng.below(margin + 1)),
             &device,
         );
-        let draw = process.draw(&mut rng, ws.len(), len);
-        let cond = model.encode(batch.images, batch.state, batch.instruction);
-        let loss = model.loss(&process, cond, batch.actions, &draw);
+        let k = settings.noise_draws;
+        let draw = process.draw(&mut rng, k * ws.len(), len);
+        let mut cond = model.encode(batch.images, batch.state, batch.instruction);
+        let mut actions = batch.actions;
+        if k > 1 {
+            // [B, ·] → [k·B, ·], copy-major: row `j·B + i` is window `i`'s `j`-th draw.
+            cond = cond.repeat_dim(0, k);
+            actions = actions.repeat_dim(0, k);
+        }
+        let loss = model.loss(&process, cond, actions, &draw);
         let (next, stats) = train_step(
             model,
             &mut optim,
