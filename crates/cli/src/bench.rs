@@ -651,7 +651,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                         crate::train::train_score(
                             &job(plan, &dir, cache, data, s.score_steps, 32),
                             task,
-                            crate::train::ScoreAnchors::Learned,
+                            crate::train::ScoreAnchors::HeldOutOnly,
                         )
                     })
                 }),

@@ -87,10 +87,10 @@ enum TrainCommand {
     Score {
         #[arg(long)]
         task: String,
-        /// Learn from the human videos alone, as the paper does; by default the first frames
-        /// of four fifths of the ID demos are learned as well, labelled 0 (ready).
+        /// Also learn the first frames of four fifths of the ID demos, labelled 0 (ready);
+        /// by default the network learns from the human videos alone, as the paper's does.
         #[arg(long)]
-        human_only: bool,
+        learn_anchors: bool,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -295,14 +295,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let (report, json, line) = match args.command {
         TrainCommand::Score {
             task,
-            human_only,
+            learn_anchors,
             run,
         } => {
             let task: TaskId = task.parse()?;
-            let anchors = if human_only {
-                ScoreAnchors::HeldOutOnly
-            } else {
+            let anchors = if learn_anchors {
                 ScoreAnchors::Learned
+            } else {
+                ScoreAnchors::HeldOutOnly
             };
             let r = train_score(&Job::new(&run, 600, 32), task, anchors)?;
             let line = format!(
@@ -961,6 +961,7 @@ pub(crate) fn train_flow(
     let mut report = json!({
         "task": task.name(),
         "end_within_2cm": held_out.within_2cm(),
+        "median_end_err_cm": held_out.median_end_err_cm(),
         "right_object": held_out.right_object(),
         "train_actions": train_idx.len(),
         "views": nv_views,
@@ -976,6 +977,7 @@ pub(crate) fn train_flow(
     if let (Some(e), Some(dir)) = (&external, eval_data) {
         report["eval_data"] = json!(dir.display().to_string());
         report["eval_end_within_2cm"] = json!(e.within_2cm());
+        report["eval_median_end_err_cm"] = json!(e.median_end_err_cm());
         report["eval_right_object"] = json!(e.right_object());
         report["eval_mse_px2"] = json!(e.mse());
         report["eval_zero_flow_mse_px2"] = json!(e.zero_flow_mse());
@@ -991,6 +993,8 @@ pub(crate) fn train_flow(
 /// (px²) of the prediction and of predicting no motion, on tracked steps.
 #[derive(Debug, Default)]
 struct FlowScores {
+    /// Each scored action's median end error over its moved points, in cm.
+    end_err_cm: Vec<f64>,
     within: usize,
     right: usize,
     sq: f64,
@@ -1002,6 +1006,14 @@ struct FlowScores {
 impl FlowScores {
     fn within_2cm(&self) -> f64 {
         self.within as f64 / self.actions.max(1) as f64
+    }
+    /// The median over actions of their median end error (cm); NaN when none moved > 2 cm.
+    fn median_end_err_cm(&self) -> f64 {
+        if self.end_err_cm.is_empty() {
+            f64::NAN
+        } else {
+            median(self.end_err_cm.clone())
+        }
     }
     fn right_object(&self) -> f64 {
         self.right as f64 / self.actions.max(1) as f64
@@ -1073,8 +1085,10 @@ fn score_flow_items(
                     (a[0] - b[0] as f64).hypot(a[1] - b[1] as f64)
                 })
                 .collect();
-            if !err.is_empty() && median(err) <= 2.0 * PX_PER_CM {
-                sc.within += 1;
+            if !err.is_empty() {
+                let m = median(err);
+                sc.end_err_cm.push(m / PX_PER_CM);
+                sc.within += usize::from(m <= 2.0 * PX_PER_CM);
             }
             let most = (0..n)
                 .max_by(|&a, &b| {
@@ -1137,6 +1151,7 @@ fn eval_flow_run(
         "run": run.display().to_string(),
         "eval_data": data.display().to_string(),
         "eval_end_within_2cm": sc.within_2cm(),
+        "eval_median_end_err_cm": sc.median_end_err_cm(),
         "eval_right_object": sc.right_object(),
         "eval_mse_px2": sc.mse(),
         "eval_zero_flow_mse_px2": sc.zero_flow_mse(),
@@ -1541,14 +1556,17 @@ fn ids_tensor(ids: &[i64], idx: &[usize], device: &Device) -> Option<Tensor<1, I
 /// What the score network does with the ID demos' first frames (anchor states).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum ScoreAnchors {
-    /// Only judge the held-out figures and the threshold against them (the paper: the score
-    /// is learned from human videos alone).
+    /// Only judge the held-out figures and the threshold against them (the default and the
+    /// benchmark's, as the paper: the score is learned from human videos alone).
     HeldOutOnly,
-    /// Also learn four fifths of them, labelled 0 (the default). Why: the human videos end in
-    /// the anchor states people make, which can be narrower than the demos' starts (serve's
-    /// people always leave both plates on their spots, while half its demos start with the
-    /// other plate elsewhere), and a network that never saw those starts scored 11 of serve's
-    /// 20 anchors above 4.6, which pushed its threshold to 8.0, above many OOD starts.
+    /// Also learn four fifths of them, labelled 0 (`--learn-anchors`). Why one would: the
+    /// human videos end in the anchor states people make, which can be narrower than the
+    /// demos' starts (serve's people always leave both plates on their spots, while half its
+    /// demos start with the other plate elsewhere); the full benchmark's serve network, which
+    /// never saw those starts, scored 11 of its 20 anchors above 4.6, which put its threshold
+    /// at 8.0, above some OOD starts. Learned, they score −1.1 to 3.6 and Ĉ is 5.0, but
+    /// ReSET's OOD success did not rise (serve 46% → 42.5%, carrot_bowl 34% → 34%), so it is
+    /// not the default.
     Learned,
 }
 

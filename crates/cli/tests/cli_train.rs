@@ -107,6 +107,35 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     }
     let auroc = r["auroc"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&auroc));
+    // By default (the paper's) the anchors are only judged: all 3 demos' first frames, against
+    // the first frame of each held-out video (1 of 5); the scores are listed.
+    assert_eq!(r["anchors_learned"], 0, "{r}");
+    assert_eq!(r["anchor_states"], 3, "{r}");
+    assert_eq!(r["anchor_scores"].as_array().map(Vec::len), Some(3), "{r}");
+    assert_eq!(r["held_out_videos"], 1, "{r}");
+    assert_eq!(r["held_out_start_scores"].as_array().map(Vec::len), Some(1));
+    // --learn-anchors: 2 of the 3 are learned; the held-out anchors are the third demo and the
+    // held-out video's last frame.
+    let learned = ok_json(&run(&[
+        "train",
+        "score",
+        "--data",
+        s(&data),
+        "--task",
+        "carrot_bowl",
+        "--out",
+        s(&root.join("score-anchors")),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+        "--steps",
+        "4",
+        "--learn-anchors",
+        "--json",
+    ]));
+    assert_eq!(learned["anchors_learned"], 2, "{learned}");
+    assert_eq!(learned["anchor_states"], 2, "{learned}");
     assert!(score_dir.join("metrics.json").exists());
     assert!(
         score_dir.join("latest").exists(),
