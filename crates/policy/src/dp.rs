@@ -343,7 +343,11 @@ pub struct DpTrainSettings {
     pub max_grad_norm: Option<f64>,
     /// Noise draws per window and step (1: Chi's one). With `k` the observation encoder runs
     /// once per window and the noise network on `k` differently noised copies of its action
-    /// sequence: more denoising examples per step at the cost of the noise network alone.
+    /// sequence: more denoising examples per step at the cost of the noise network alone
+    /// (4 draws: 1.7× the step time). Measured on carrot_bowl's 20 ID demos at 1,500 steps
+    /// (`dp_eval --val --episodes 60`): 55% of fresh ID starts with 4 draws against 52% with
+    /// one — not enough to make it the default; the policy fails by not finding the carrot
+    /// (its grasps go to where the carrot usually lies), which is the image encoder's part.
     pub noise_draws: usize,
     /// Seed of the parameters, batches, crops and noise.
     pub seed: u64,
@@ -402,6 +406,9 @@ pub struct DpTrainReport {
     pub windows: usize,
     pub steps: u64,
     pub batch: usize,
+    /// Noise draws per window and step (reports written before it existed: 1).
+    #[serde(default = "one")]
+    pub noise_draws: usize,
     pub lr: f64,
     pub train_seconds: f64,
     /// Mean loss of the last tenth of the steps.
@@ -414,6 +421,10 @@ pub struct DpTrainReport {
     /// The final checkpoint directory.
     pub checkpoint: PathBuf,
     pub config: DiffusionPolicyConfig,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// The policy's data-derived state, saved in the checkpoint's `state.json`.
@@ -688,6 +699,7 @@ pub fn train_dp(
         windows: all.len(),
         steps: settings.steps,
         batch: settings.batch,
+        noise_draws: settings.noise_draws,
         lr: settings.lr,
         train_seconds,
         final_loss,

@@ -207,5 +207,24 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
     )
     .expect_err("no serve episodes");
     assert!(e.to_string().contains("serve"), "{e}");
+
+    // Several noise draws per window train (and say so); none is refused.
+    let draws = |k: usize| DpTrainSettings {
+        noise_draws: k,
+        ..settings(Objective::Ddpm)
+    };
+    let report = train_dp(&[data.as_path()], &draws(3), &root.join("draws"), |_, l| {
+        assert!(l.is_finite())
+    })
+    .expect("three draws train");
+    assert_eq!(report.noise_draws, 3);
+    let e = train_dp(
+        &[data.as_path()],
+        &draws(0),
+        &root.join("no-draws"),
+        |_, _| {},
+    )
+    .expect_err("zero draws");
+    assert!(e.to_string().contains("noise draws"), "{e}");
     let _ = std::fs::remove_dir_all(&root);
 }
