@@ -541,6 +541,27 @@ fn job<'a>(
     steps: u64,
     batch: usize,
 ) -> Job<'a> {
+    job_with_lr(
+        plan,
+        out,
+        cache,
+        data,
+        steps,
+        batch,
+        crate::train::DEFAULT_LR,
+    )
+}
+
+/// [`job`] with another peak learning rate.
+fn job_with_lr<'a>(
+    plan: &'a Plan,
+    out: &'a Path,
+    cache: &'a Path,
+    data: &'a Path,
+    steps: u64,
+    batch: usize,
+    lr: f64,
+) -> Job<'a> {
     Job {
         data,
         out,
@@ -548,7 +569,7 @@ fn job<'a>(
         cache,
         steps,
         batch,
-        lr: 1e-3,
+        lr,
         seed: plan.seed,
         tracks: crate::train::FlowTracks::State,
     }
@@ -662,9 +683,13 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                 cost("flow", s.flow_steps),
                 Box::new(move || {
                     let dir = layout.task_run(task, "flow");
-                    reuse_or_train(&dir, &key("flow", s.flow_steps, json!(t)), || {
+                    // The key names the learning rate (runs from before it was raised have
+                    // none, and are retrained).
+                    let lr = crate::train::FLOW_LR;
+                    let extra = json!({"task": t, "lr": lr});
+                    reuse_or_train(&dir, &key("flow", s.flow_steps, extra), || {
                         crate::train::train_flow(
-                            &job(plan, &dir, cache, data, s.flow_steps, 16),
+                            &job_with_lr(plan, &dir, cache, data, s.flow_steps, 16, lr),
                             task,
                             false,
                             1,
