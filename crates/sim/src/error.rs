@@ -20,7 +20,7 @@ pub enum SimError {
     },
     #[error("unknown start kind '{0}'; valid: id, ood")]
     UnknownStartKind(String),
-    #[error("unknown scenario set '{0}'; valid: test, extended")]
+    #[error("unknown scenario set '{0}'; valid: test, extended, validation")]
     UnknownScenarioSet(String),
     #[error("object {0} does not exist in this scene")]
     NoSuchObject(usize),

@@ -2,6 +2,10 @@
 //! 3 ID) and an extended set of 100 (80 OOD, 20 ID) for confidence intervals, from fixed seeds.
 //! OOD scenarios cycle through the task's variants so every variant is represented. Training
 //! data must draw its seeds from other streams (see [`training_seed`]).
+//!
+//! A third set, `validation` (80 OOD, 20 ID), has the extended set's size and seeds of its
+//! own: it is where settings (learning rates, controller constants) are chosen, so that the
+//! figures reported on `test` and `extended` are not tuned on the scenarios they count.
 
 use crate::error::{Result, SimError};
 use crate::rng::derive_seed;
@@ -19,6 +23,8 @@ pub enum ScenarioSet {
     Test,
     /// 100 scenarios: 80 OOD + 20 ID.
     Extended,
+    /// 100 scenarios (80 OOD + 20 ID) from seeds of their own, for choosing settings.
+    Validation,
 }
 
 impl ScenarioSet {
@@ -26,13 +32,14 @@ impl ScenarioSet {
         match self {
             ScenarioSet::Test => "test",
             ScenarioSet::Extended => "extended",
+            ScenarioSet::Validation => "validation",
         }
     }
     /// (number of OOD, number of ID) scenarios.
     pub fn counts(self) -> (usize, usize) {
         match self {
             ScenarioSet::Test => (12, 3),
-            ScenarioSet::Extended => (80, 20),
+            ScenarioSet::Extended | ScenarioSet::Validation => (80, 20),
         }
     }
 }
@@ -43,6 +50,7 @@ impl FromStr for ScenarioSet {
         match s {
             "test" => Ok(ScenarioSet::Test),
             "extended" => Ok(ScenarioSet::Extended),
+            "validation" => Ok(ScenarioSet::Validation),
             _ => Err(SimError::UnknownScenarioSet(s.to_string())),
         }
     }
@@ -101,6 +109,25 @@ mod tests {
             seeds.dedup();
             assert_eq!(seeds.len(), e.len(), "duplicate seeds in {task}");
         }
+    }
+
+    #[test]
+    fn the_validation_set_shares_no_seed_with_the_reported_sets() {
+        for task in TaskId::ALL {
+            let v = scenarios(task, ScenarioSet::Validation);
+            assert_eq!(v.iter().filter(|s| s.start.is_ood()).count(), 80);
+            assert_eq!(v.len(), 100);
+            let reported: Vec<u64> = [ScenarioSet::Test, ScenarioSet::Extended]
+                .into_iter()
+                .flat_map(|set| scenarios(task, set))
+                .map(|s| s.seed)
+                .collect();
+            assert!(v.iter().all(|s| !reported.contains(&s.seed)), "{task}");
+        }
+        assert_eq!(
+            "validation".parse::<ScenarioSet>().ok(),
+            Some(ScenarioSet::Validation)
+        );
     }
 
     #[test]
