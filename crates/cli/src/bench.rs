@@ -541,27 +541,6 @@ fn job<'a>(
     steps: u64,
     batch: usize,
 ) -> Job<'a> {
-    job_with_lr(
-        plan,
-        out,
-        cache,
-        data,
-        steps,
-        batch,
-        crate::train::DEFAULT_LR,
-    )
-}
-
-/// [`job`] with another peak learning rate.
-fn job_with_lr<'a>(
-    plan: &'a Plan,
-    out: &'a Path,
-    cache: &'a Path,
-    data: &'a Path,
-    steps: u64,
-    batch: usize,
-    lr: f64,
-) -> Job<'a> {
     Job {
         data,
         out,
@@ -569,7 +548,7 @@ fn job_with_lr<'a>(
         cache,
         steps,
         batch,
-        lr,
+        lr: crate::train::DEFAULT_LR,
         seed: plan.seed,
         tracks: crate::train::FlowTracks::State,
     }
@@ -689,7 +668,10 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     let extra = json!({"task": t, "lr": lr});
                     reuse_or_train(&dir, &key("flow", s.flow_steps, extra), || {
                         crate::train::train_flow(
-                            &job_with_lr(plan, &dir, cache, data, s.flow_steps, 16, lr),
+                            &Job {
+                                lr,
+                                ..job(plan, &dir, cache, data, s.flow_steps, 16)
+                            },
                             task,
                             false,
                             1,

@@ -1605,7 +1605,7 @@ pub(crate) fn train_score(
         ..
     } = episode_instructions(&human)?;
     let conditioned = instructions.len() > 1;
-    let (item_ids, anchor_ids) = if conditioned {
+    let (mut item_ids, anchor_ids) = if conditioned {
         let items: Vec<i64> = labels
             .iter()
             .map(|s| episode_instruction[s.episode])
@@ -1617,7 +1617,7 @@ pub(crate) fn train_score(
         (Vec::new(), Vec::new())
     };
     let wanted: Vec<(usize, usize)> = labels.iter().map(|s| (s.episode, s.frame)).collect();
-    let frames = encode_frames(&human, &wanted, &encoder, &cache)?;
+    let mut frames = encode_frames(&human, &wanted, &encoder, &cache)?;
     let anchors_wanted: Vec<(usize, usize)> = (0..demos.num_episodes()).map(|k| (k, 0)).collect();
     let anchors = encode_frames(&demos, &anchors_wanted, &encoder, &cache)?;
 
@@ -1627,23 +1627,19 @@ pub(crate) fn train_score(
         ScoreAnchors::Learned => train_val_split(demos.num_episodes(), 0.2, job.seed ^ 0xA7C4),
         ScoreAnchors::HeldOutOnly => (Vec::new(), (0..demos.num_episodes()).collect()),
     };
-    // The training items: every frame of the training videos with its parabolic label, then
-    // the learned anchors with label 0 (items past `labels.len()` index `train_anchors`).
+    // The items: every human frame with its parabolic label, then the learned anchors with
+    // label 0 appended (items past `labels.len()` index `train_anchors`; the indices of the
+    // human frames are unchanged).
     let mut train_idx: Vec<usize> = (0..labels.len())
         .filter(|&i| train_eps.contains(&labels[i].episode))
         .collect();
     train_idx.extend(labels.len()..labels.len() + train_anchors.len());
-    let mut items = Encoded {
-        grids: frames.grids.clone(),
-        shape: frames.shape,
-    };
     let mut item_label: Vec<f32> = labels.iter().map(|s| s.label).collect();
-    let mut train_item_ids = item_ids.clone();
     for &k in &train_anchors {
-        items.grids.push(anchors.grids[k].clone());
+        frames.grids.push(anchors.grids[k].clone());
         item_label.push(0.0);
         if conditioned {
-            train_item_ids.push(anchor_ids[k]);
+            item_ids.push(anchor_ids[k]);
         }
     }
     let train_dev = device.clone().autodiff();
@@ -1660,10 +1656,10 @@ pub(crate) fn train_score(
         50,
         "training score network",
         |net, idx| {
-            let x = batch_tensor(&items, idx, &train_dev);
+            let x = batch_tensor(&frames, idx, &train_dev);
             let y: Vec<f32> = idx.iter().map(|&i| item_label[i]).collect();
             let y = Tensor::<1>::from_data(TensorData::new(y, [idx.len()]), &train_dev);
-            net.loss(x, ids_tensor(&train_item_ids, idx, &train_dev), y)
+            net.loss(x, ids_tensor(&item_ids, idx, &train_dev), y)
         },
     )?;
     let model = net.valid();

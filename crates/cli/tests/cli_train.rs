@@ -85,23 +85,29 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     let cache = root.join("cache");
     let runs = root.join("runs");
     let score_dir = runs.join("carrot_bowl").join("score");
-    let r = ok_json(&run(&[
-        "train",
-        "score",
-        "--data",
-        s(&data),
-        "--task",
-        "carrot_bowl",
-        "--out",
-        s(&score_dir),
-        "--encoder",
-        s(&enc),
-        "--cache",
-        s(&cache),
-        "--steps",
-        "4",
-        "--json",
-    ]));
+    // Four steps of the score network into `out`, with `extra` flags.
+    let train_score = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "score",
+            "--data",
+            s(&data),
+            "--task",
+            "carrot_bowl",
+            "--out",
+            s(out),
+            "--encoder",
+            s(&enc),
+            "--cache",
+            s(&cache),
+            "--steps",
+            "4",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        ok_json(&run(&args))
+    };
+    let r = train_score(&score_dir, &[]);
     for key in ["auroc", "spearman", "threshold", "train_seconds"] {
         assert!(r[key].is_number(), "{key} missing in {r}");
     }
@@ -116,24 +122,7 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     assert_eq!(r["held_out_start_scores"].as_array().map(Vec::len), Some(1));
     // --learn-anchors: 2 of the 3 are learned; the held-out anchors are the third demo and the
     // held-out video's last frame.
-    let learned = ok_json(&run(&[
-        "train",
-        "score",
-        "--data",
-        s(&data),
-        "--task",
-        "carrot_bowl",
-        "--out",
-        s(&root.join("score-anchors")),
-        "--encoder",
-        s(&enc),
-        "--cache",
-        s(&cache),
-        "--steps",
-        "4",
-        "--learn-anchors",
-        "--json",
-    ]));
+    let learned = train_score(&root.join("score-anchors"), &["--learn-anchors"]);
     assert_eq!(learned["anchors_learned"], 2, "{learned}");
     assert_eq!(learned["anchor_states"], 2, "{learned}");
     assert!(score_dir.join("metrics.json").exists());

@@ -10,8 +10,8 @@ use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::Init;
 
-/// The sinusoidal table, shape `[len, d]`.
-pub fn sinusoidal_table(len: usize, d: usize, device: &Device) -> Tensor<2> {
+/// The sinusoidal table's values, row-major `[len, d]`.
+fn sinusoidal_values(len: usize, d: usize) -> Vec<f32> {
     let mut v = vec![0.0f32; len * d];
     for p in 0..len {
         for j in 0..d {
@@ -20,7 +20,12 @@ pub fn sinusoidal_table(len: usize, d: usize, device: &Device) -> Tensor<2> {
             v[p * d + j] = if j % 2 == 0 { angle.sin() } else { angle.cos() } as f32;
         }
     }
-    Tensor::from_data(TensorData::new(v, [len, d]), device)
+    v
+}
+
+/// The sinusoidal table, shape `[len, d]`.
+pub fn sinusoidal_table(len: usize, d: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(sinusoidal_values(len, d), [len, d]), device)
 }
 
 /// A two-dimensional sinusoidal table for an `h × w` grid of tokens in row-major order, shape
@@ -30,25 +35,12 @@ pub fn sinusoidal_table(len: usize, d: usize, device: &Device) -> Tensor<2> {
 /// where a patch lies along each axis separately.
 pub fn sinusoidal_table_2d(h: usize, w: usize, d: usize, device: &Device) -> Tensor<2> {
     let (dr, dc) = (d / 2, d - d / 2);
-    let channel = |p: usize, j: usize, dim: usize| {
-        let i2 = (j - j % 2) as f64;
-        let angle = p as f64 / 10_000f64.powf(i2 / dim as f64);
-        if j % 2 == 0 {
-            angle.sin()
-        } else {
-            angle.cos()
-        }
-    };
-    let mut v = vec![0.0f32; h * w * d];
+    let (rows, cols) = (sinusoidal_values(h, dr), sinusoidal_values(w, dc));
+    let mut v = Vec::with_capacity(h * w * d);
     for r in 0..h {
         for c in 0..w {
-            let (rows, cols) = v[(r * w + c) * d..(r * w + c + 1) * d].split_at_mut(dr);
-            for (j, x) in rows.iter_mut().enumerate() {
-                *x = channel(r, j, dr) as f32;
-            }
-            for (j, x) in cols.iter_mut().enumerate() {
-                *x = channel(c, j, dc) as f32;
-            }
+            v.extend_from_slice(&rows[r * dr..(r + 1) * dr]);
+            v.extend_from_slice(&cols[c * dc..(c + 1) * dc]);
         }
     }
     Tensor::from_data(TensorData::new(v, [h * w, d]), device)
