@@ -89,8 +89,12 @@ fn diffusion_runner(
     device: &Device,
 ) -> Result<Box<dyn Policy>> {
     let dir = layout.task_run(task, method);
-    let runner = reset_policy::dp::DiffusionPolicyRunner::load(&dir, device)
-        .with_context(|| format!("loading the {method} policy of {}", task.name()))?;
+    let runner = reset_policy::dp::DiffusionPolicyRunner::load_with_encoder(
+        &dir,
+        Some(&layout.encoder),
+        device,
+    )
+    .with_context(|| format!("loading the {method} policy of {}", task.name()))?;
     Ok(Box::new(runner))
 }
 

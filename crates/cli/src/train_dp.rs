@@ -18,6 +18,8 @@ use reset_sim::TaskId;
 pub enum Preset {
     /// Sized for two CPU cores (the default).
     Cpu,
+    /// The CPU preset reading the frozen encoder's patch grid (`--encoder`) instead of pixels.
+    CpuFeatures,
     /// Chi et al.'s horizons and UNet widths.
     Chi,
     /// The ReSET authors' horizons (To 4, Tp 12, Ta 8).
@@ -28,6 +30,7 @@ impl Preset {
     fn config(self) -> DiffusionPolicyConfig {
         match self {
             Preset::Cpu => DiffusionPolicyConfig::cpu(),
+            Preset::CpuFeatures => DiffusionPolicyConfig::cpu_features(),
             Preset::Chi => DiffusionPolicyConfig::chi(),
             Preset::ResetPaper => DiffusionPolicyConfig::reset_paper(),
         }
@@ -69,6 +72,9 @@ pub struct DpArgs {
     /// Network sizes.
     #[arg(long, value_enum, default_value = "cpu")]
     pub preset: Preset,
+    /// The frozen encoder a feature-reading preset uses (ignored by the pixel presets).
+    #[arg(long, default_value = reset_encoders::cnn::DEFAULT_ENCODER_PATH)]
+    pub encoder: PathBuf,
     /// Hold out the last N episodes for the action-error report.
     #[arg(long, default_value_t = 0)]
     pub held_out: usize,
@@ -104,9 +110,17 @@ pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
         held_out: args.held_out,
         objective: args.objective,
         config: args.preset.config(),
+        encoder: Some(args.encoder.clone()),
         device: args.device.parse()?,
         ..defaults
     };
+    if settings.config.reads_features() {
+        // Trained once per machine if it is the default and missing.
+        crate::encoder::default_encoder(
+            &args.encoder,
+            &reset_encoders::burn::tensor::Device::flex(),
+        )?;
+    }
     let pb = crate::progress_bar(
         settings.steps,
         format!("training {}", args.objective.method_name()),

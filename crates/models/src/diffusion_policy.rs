@@ -10,6 +10,11 @@
 //! noisy actions [B, Tp, A], time t ─► conditional 1-D UNet (FiLM on cat(step emb, cond)) ─► [B, Tp, A]
 //! ```
 //!
+//! With [`Vision::EncoderFeatures`] the images are replaced by the frozen image encoder's
+//! patch grids `[B, To, C, G, G]` (computed outside this file), and the keypoint CNN reads
+//! those: the spatial softmax then places keypoints on per-cell semantic features instead of
+//! learning to find a 3-pixel object from pixels.
+//!
 //! The UNet is Chi's `ConditionalUnet1D`: per level two [`ConditionalResidualBlock1d`] and a
 //! stride-2 convolution down; two residual blocks in the middle; on the way up the skip
 //! features are concatenated, two residual blocks, a transposed convolution up; a final
@@ -100,9 +105,32 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
+/// What the keypoint CNN looks at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum Vision {
+    /// Pixels, as Chi et al.: the frame resized to `image_size`, a `crop_size` crop (random
+    /// at training), pixel-unshuffled; the whole CNN is trained end to end.
+    #[default]
+    Pixels,
+    /// The frozen image encoder's patch grid of the full-resolution frame (`grid × grid`
+    /// cells of `channels` features, channels first), the same features the ReSET networks
+    /// read. The keypoint CNN on top is trained end to end; the encoder is not, and there
+    /// is no crop (a shift of one cell is 11 px of a 224 px frame, far more than a crop's).
+    EncoderFeatures {
+        /// Feature channels `C` of the encoder.
+        channels: usize,
+        /// Cells per side of its grid.
+        grid: usize,
+    },
+}
+
 /// Configuration of [`DiffusionPolicy`] (and of its [`NoiseProcess`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DiffusionPolicyConfig {
+    /// Pixels or frozen encoder features (configs written before it existed: pixels).
+    #[serde(default)]
+    pub vision: Vision,
     /// Observation horizon To (frames of history the policy sees).
     pub obs_horizon: usize,
     /// Prediction horizon Tp (length of the denoised action sequence; a multiple of
@@ -126,12 +154,16 @@ pub struct DiffusionPolicyConfig {
     /// A factor of 2 makes the first convolution see 12 channels at half the resolution:
     /// the same receptive field, but 3-channel convolutions are the slowest on the CPU.
     pub pixel_unshuffle: usize,
-    /// Channels of the keypoint CNN's 3×3 layers.
+    /// Channels of the keypoint CNN's layers.
     pub cnn_channels: usize,
-    /// Strides of the keypoint CNN's 3×3 layers, one per layer. The keypoint maps are
+    /// Strides of the keypoint CNN's layers, one per layer. The keypoint maps are
     /// `crop / (pixel_unshuffle · Π strides)` on a side; their resolution bounds how finely
     /// the spatial softmax can place a keypoint, so the CPU preset keeps them at 22×22.
     pub cnn_strides: Vec<usize>,
+    /// Kernel side of the keypoint CNN's layers (odd; configs written before it existed: 3).
+    /// Encoder features are already semantic per cell, so 1×1 layers suffice there.
+    #[serde(default = "three")]
+    pub cnn_kernel: usize,
     /// Keypoints K (spatial-softmax maps).
     pub keypoints: usize,
     /// Instructions of a multi-task policy (0: single instruction, no embedding).
@@ -156,6 +188,10 @@ pub struct DiffusionPolicyConfig {
     pub flow_time_sampling: TimeSampling,
 }
 
+fn three() -> usize {
+    3
+}
+
 impl Default for DiffusionPolicyConfig {
     fn default() -> Self {
         Self::cpu()
@@ -173,6 +209,7 @@ impl DiffusionPolicyConfig {
     /// denoising step against 0.8 ms, which breaks the 20 ms chunk budget).
     pub fn cpu() -> Self {
         Self {
+            vision: Vision::Pixels,
             obs_horizon: 2,
             pred_horizon: 16,
             act_horizon: 8,
@@ -184,6 +221,7 @@ impl DiffusionPolicyConfig {
             pixel_unshuffle: 2,
             cnn_channels: 16,
             cnn_strides: vec![2, 2, 1],
+            cnn_kernel: 3,
             keypoints: 32,
             n_instructions: 0,
             instruction_dim: 32,
@@ -209,6 +247,23 @@ impl DiffusionPolicyConfig {
             keypoints: 64,
             step_embed_dim: 256,
             down_dims: vec![256, 512, 1024],
+            ..Self::cpu()
+        }
+    }
+
+    /// The CPU preset reading the frozen encoder's 20×20 grid of 48 features (the default
+    /// `sim-cnn-v1`; training overrides the sizes with the encoder's own) through one 1×1
+    /// layer of 32 channels: keypoint maps of 20×20 cells. Two 3×3 layers took 2.6× the step
+    /// time and did no better (carrot_bowl, 1,500 steps, 60 fresh ID starts: 73% vs 75%).
+    pub fn cpu_features() -> Self {
+        Self {
+            vision: Vision::EncoderFeatures {
+                channels: 48,
+                grid: 20,
+            },
+            cnn_channels: 32,
+            cnn_strides: vec![1],
+            cnn_kernel: 1,
             ..Self::cpu()
         }
     }
@@ -270,6 +325,9 @@ impl DiffusionPolicyConfig {
                 self.down_dims, self.groups
             ));
         }
+        if self.cnn_kernel % 2 == 0 {
+            return bad(format!("cnn_kernel {} must be odd", self.cnn_kernel));
+        }
         if self.kernel_size % 2 == 0 {
             return bad(format!("kernel_size {} must be odd", self.kernel_size));
         }
@@ -290,6 +348,14 @@ impl DiffusionPolicyConfig {
                 "cnn_channels {} must be divisible by groups {}",
                 self.cnn_channels, self.groups
             ));
+        }
+        if let Vision::EncoderFeatures { channels, grid } = self.vision {
+            if channels == 0 || grid == 0 {
+                return bad(format!(
+                    "encoder features of {channels} channels on a {grid}×{grid} grid: both \
+                     must be positive"
+                ));
+            }
         }
         if self.pixel_unshuffle == 0 || self.crop_size % self.pixel_unshuffle != 0 {
             return bad(format!(
@@ -362,16 +428,16 @@ impl DiffusionPolicyConfig {
         if let Err(e) = self.validate() {
             panic!("{e}");
         }
-        let f = self.pixel_unshuffle;
-        let mut cin = 3 * f * f;
+        let mut cin = self.image_input_shape()[0];
+        let (k, p) = (self.cnn_kernel, self.cnn_kernel / 2);
         let mut convs = Vec::with_capacity(self.cnn_strides.len());
         let mut norms = Vec::with_capacity(self.cnn_strides.len());
         for &s in &self.cnn_strides {
             convs.push(
                 init.conv2d(
-                    Conv2dConfig::new([cin, self.cnn_channels], [3, 3])
+                    Conv2dConfig::new([cin, self.cnn_channels], [k, k])
                         .with_stride([s, s])
-                        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
+                        .with_padding(PaddingConfig2d::Explicit(p, p, p, p)),
                 ),
             );
             norms.push(init.group_norm(self.groups.min(self.cnn_channels), self.cnn_channels));
@@ -501,11 +567,21 @@ pub fn image_input(
 }
 
 impl DiffusionPolicyConfig {
-    /// The shape of one frame of network input, `[3·f², crop/f, crop/f]` (see
-    /// [`image_input`]).
+    /// The shape of one frame of network input: `[3·f², crop/f, crop/f]` for pixels (see
+    /// [`image_input`]), `[C, grid, grid]` for encoder features.
     pub fn image_input_shape(&self) -> [usize; 3] {
-        let f = self.pixel_unshuffle.max(1);
-        [3 * f * f, self.crop_size / f, self.crop_size / f]
+        match self.vision {
+            Vision::Pixels => {
+                let f = self.pixel_unshuffle.max(1);
+                [3 * f * f, self.crop_size / f, self.crop_size / f]
+            }
+            Vision::EncoderFeatures { channels, grid } => [channels, grid, grid],
+        }
+    }
+
+    /// Whether the frames go through the frozen encoder (then [`image_input`] is not used).
+    pub fn reads_features(&self) -> bool {
+        matches!(self.vision, Vision::EncoderFeatures { .. })
     }
 }
 
@@ -525,7 +601,7 @@ pub const KEYPOINT_GAIN_INIT: f32 = 4.0;
 /// keypoints from the first step.
 #[derive(Module, Debug)]
 pub struct KeypointEncoder {
-    /// 3×3 convolutions (strides from the config).
+    /// `cnn_kernel`² convolutions (strides from the config).
     pub convs: Vec<Conv2d>,
     /// One GroupNorm after each convolution.
     pub norms: Vec<GroupNorm>,
@@ -563,7 +639,8 @@ pub struct ObsEncoder {
 
 impl ObsEncoder {
     /// Shapes: `images [B, To, 3·f², H/f, W/f]` (frames laid out by [`image_input`]: in
-    /// `[−1, 1]`, pixel-unshuffled by `f = pixel_unshuffle`), `state [B, To, S]`
+    /// `[−1, 1]`, pixel-unshuffled by `f = pixel_unshuffle`; with [`Vision::EncoderFeatures`]
+    /// the encoder's grids `[B, To, C, G, G]` instead), `state [B, To, S]`
     /// (normalised), `instruction [B]` (ids; required when the encoder has an embedding) →
     /// `[B, cond_dim]`.
     pub fn forward(

@@ -6,11 +6,13 @@
 //! cargo run --release -p reset-policy --example dp_eval -- \
 //!     --task carrot_bowl --data out/data --out out/runs/dp-carrot [--steps 5000] [--batch 32]
 //!     [--lr 1e-3] [--draws K] [--objective ddpm|flow-matching] [--demos N] [--crop 92] [--ch 16]
-//!     [--strides 2,2,1] [--relative 3] [--episodes 20] [--seed S] [--retrain]
-//!     [--val] [--train-starts] [--why] [--trace SEEDHEX]
+//!     [--strides 2,2,1] [--kernel 3] [--relative 3] [--episodes 20] [--seed S] [--train-seed S] [--retrain]
+//!     [--val] [--train-starts] [--why] [--trace SEEDHEX] [--features ENCODER.safetensors]
 //! ```
 //!
-//! `--seed` seeds the sampling noise; `--val` evaluates on fresh ID starts of another seed
+//! `--features` trains the CPU preset that reads the frozen encoder's patch grid
+//! (`DiffusionPolicyConfig::cpu_features`) instead of pixels.
+//! `--seed` seeds the sampling noise (`--train-seed` the parameters, batches and crops); `--val` evaluates on fresh ID starts of another seed
 //! stream instead of the protocol's (model selection), `--train-starts` on the demos' own
 //! starts (a fit check); `--why` prints where the gripper first closed and the end state of
 //! failures, `--trace` every step of one episode. Prints one JSON object: the training report
@@ -39,6 +41,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         task: Some(task),
         ..DpTrainSettings::default()
     };
+    if let Some(s) = get("--features") {
+        settings.config = reset_models::diffusion_policy::DiffusionPolicyConfig::cpu_features();
+        settings.encoder = Some(PathBuf::from(s));
+    }
     if let Some(s) = get("--steps") {
         settings.steps = s.parse()?;
     }
@@ -62,6 +68,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(s) = get("--strides") {
         settings.config.cnn_strides = s.split(',').map(str::parse).collect::<Result<_, _>>()?;
+    }
+    if let Some(s) = get("--train-seed") {
+        settings.seed = s.parse()?;
+    }
+    if let Some(s) = get("--kernel") {
+        settings.config.cnn_kernel = s.parse()?;
     }
     if let Some(s) = get("--ch") {
         settings.config.cnn_channels = s.parse()?;

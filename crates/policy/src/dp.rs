@@ -13,6 +13,10 @@
 //! `obs_horizon − 1` before and `act_horizon − 1` after the episode; the first `obs_horizon`
 //! steps are the observation, all `pred_horizon` actions the target. Each sample gets a random
 //! `crop_size` crop (the same for its whole history); inference crops the centre. With
+//! `vision: EncoderFeatures` the frames instead go once through the frozen image encoder
+//! (`sim-cnn-v1` by default, the ReSET networks' encoder; named in `DpTrainSettings::encoder`
+//! and recorded with its weight hash in `state.json`), whose patch grids are kept channels
+//! first, uncropped. With
 //! `relative_action_dims > 0` the first action dimensions are learned relative to the last
 //! observed state (bounds then come from the windows); the CPU preset keeps Chi's absolute
 //! actions, which did better here (see `DiffusionPolicyConfig::cpu`).
@@ -33,8 +37,10 @@ use burn::module::Module;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use reset_dataset::{windows, LeRobotDataset, MinMax, Window, WindowSpec};
 use reset_diffusion::SplitMix64;
+use reset_encoders::cnn::SimCnnEncoder;
+use reset_encoders::{frames_from_rgb8, to_host, Encoder};
 use reset_models::diffusion_policy::{
-    image_input, DiffusionPolicy, DiffusionPolicyConfig, NoiseProcess, Objective,
+    image_input, DiffusionPolicy, DiffusionPolicyConfig, NoiseProcess, Objective, Vision,
 };
 use reset_nn::train::{
     adamw, dp_decay, load_weights, train_step, BatchSampler, Checkpointer, Ema, MetricsWriter,
@@ -134,10 +140,134 @@ pub fn resize_area(rgb: &[u8], w: usize, h: usize, out: usize) -> Result<Vec<u8>
 // ---------------------------------------------------------------------------------------------
 // Demonstrations
 
+/// An episode's frames as the policy keeps them.
+enum Frames {
+    /// Resized frames, `image_size² · 3` bytes each (cropped per sample).
+    Pixels(Vec<Vec<u8>>),
+    /// Encoder patch grids, `C · grid²` values each, channels first (the network's input).
+    Features(Vec<Vec<f32>>),
+}
+
+impl Frames {
+    fn len(&self) -> usize {
+        match self {
+            Frames::Pixels(f) => f.len(),
+            Frames::Features(f) => f.len(),
+        }
+    }
+
+    /// Append frame `k` as network input, cropped at `origin` (pixels only).
+    fn append_input(
+        &self,
+        dst: &mut Vec<f32>,
+        k: usize,
+        c: &DiffusionPolicyConfig,
+        origin: (usize, usize),
+    ) {
+        match self {
+            Frames::Pixels(f) => image_input(dst, &f[k], c, origin),
+            Frames::Features(f) => dst.extend_from_slice(&f[k]),
+        }
+    }
+}
+
+/// How raw frames become [`Frames`].
+enum FrameMaker<'a> {
+    /// Area-average to this side.
+    Resize(usize),
+    /// Through the frozen encoder, whose grids must hold this many values (`C · G²`).
+    Encode(&'a SimCnnEncoder, usize),
+}
+
+impl FrameMaker<'_> {
+    /// `raw`: frames of `w × h` RGB bytes. Errors are plain messages (the caller names the
+    /// file).
+    fn make(&self, raw: &[Vec<u8>], w: usize, h: usize) -> std::result::Result<Frames, String> {
+        match self {
+            FrameMaker::Resize(side) => raw
+                .iter()
+                .map(|f| resize_area(f, w, h, *side).map_err(|e| e.to_string()))
+                .collect::<std::result::Result<Vec<_>, _>>()
+                .map(Frames::Pixels),
+            FrameMaker::Encode(encoder, len) => {
+                // In slices, so that a long episode does not hold every activation at once.
+                let mut out = Vec::with_capacity(raw.len());
+                for part in raw.chunks(32) {
+                    out.extend(encode_frames(encoder, part, w, h)?);
+                }
+                match out.first() {
+                    Some(g) if g.len() != *len => Err(format!(
+                        "{w}×{h} frames give encoder grids of {} values, the policy reads {len} \
+                         (frames of another size than the encoder's)",
+                        g.len()
+                    )),
+                    _ => Ok(Frames::Features(out)),
+                }
+            }
+        }
+    }
+}
+
+/// Encode `frames` (`w × h` RGB bytes each) into channels-first patch grids `[C · G²]`.
+fn encode_frames(
+    encoder: &SimCnnEncoder,
+    frames: &[Vec<u8>],
+    w: usize,
+    h: usize,
+) -> std::result::Result<Vec<Vec<f32>>, String> {
+    let mut rgb = Vec::with_capacity(frames.len() * w * h * 3);
+    for f in frames {
+        rgb.extend_from_slice(f);
+    }
+    let input =
+        frames_from_rgb8(&rgb, frames.len(), h, w, encoder.device()).map_err(|e| e.to_string())?;
+    let grid = encoder.encode(input).map_err(|e| e.to_string())?; // [N, G, G, C]
+    let (shape, values) = to_host(grid);
+    let (gh, gw, ch) = (shape[1], shape[2], shape[3]);
+    let cells = gh * gw;
+    Ok(values
+        .chunks_exact(cells * ch)
+        .map(|g| {
+            let mut t = vec![0f32; cells * ch];
+            for (p, feats) in g.chunks_exact(ch).enumerate() {
+                for (c, v) in feats.iter().enumerate() {
+                    t[c * cells + p] = *v;
+                }
+            }
+            t
+        })
+        .collect())
+}
+
+/// The frozen encoder a feature-reading policy was trained with.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct EncoderRef {
+    /// Its weights, as given at training.
+    path: PathBuf,
+    weight_hash: String,
+}
+
+/// Load the encoder at `path`, checking it is the one `expected` names (if any).
+fn load_encoder(path: &Path, expected: Option<&str>, device: &Device) -> Result<SimCnnEncoder> {
+    let encoder = SimCnnEncoder::load(path, device).map_err(|e| file_err(path, e.to_string()))?;
+    if let Some(h) = expected {
+        if h != encoder.weight_hash() {
+            return Err(file_err(
+                path,
+                format!(
+                    "the policy was trained on encoder weights {h}, these are {} (pass the \
+                     encoder it was trained with, or retrain)",
+                    encoder.weight_hash()
+                ),
+            ));
+        }
+    }
+    Ok(encoder)
+}
+
 /// One demonstration in memory.
 struct Demo {
-    /// Resized frames, `image_size² · 3` bytes each.
-    frames: Vec<Vec<u8>>,
+    frames: Frames,
     /// `[len · S]` raw state.
     state: Vec<f32>,
     /// `[len · A]` raw actions.
@@ -154,7 +284,7 @@ fn read_demos(
     datasets: &[&Path],
     task: TaskId,
     limit: Option<usize>,
-    image_size: usize,
+    maker: &FrameMaker,
     dims: (usize, usize),
 ) -> Result<(Vec<Demo>, usize)> {
     let instructions = task.task().instructions();
@@ -206,11 +336,8 @@ fn read_demos(
             };
             let state = col("observation.state", dims.0)?;
             let action = col("action", dims.1)?;
-            let frames = ds
-                .frames(k, CAMERA)?
-                .iter()
-                .map(|f| resize_area(f, w, h, image_size))
-                .collect::<Result<Vec<_>>>()
+            let frames = maker
+                .make(&ds.frames(k, CAMERA)?, w, h)
                 .map_err(|e| file_err(path, format!("episode {k}: {e}")))?;
             if frames.len() != rows.len() {
                 return Err(file_err(
@@ -301,7 +428,7 @@ fn make_batch(
         let (ox, oy) = crop_at();
         for i in 0..to {
             let k = w.step(i);
-            image_input(&mut img, &d.frames[k], c, (ox, oy));
+            d.frames.append_input(&mut img, k, c, (ox, oy));
             st.extend_from_slice(&d.state[k * s..(k + 1) * s]);
         }
         let first = act.len();
@@ -362,6 +489,9 @@ pub struct DpTrainSettings {
     pub config: DiffusionPolicyConfig,
     /// Training device.
     pub device: DeviceSpec,
+    /// The frozen encoder's weights, required when `config.vision` reads encoder features
+    /// (its channels and grid then replace the config's).
+    pub encoder: Option<PathBuf>,
     /// Write an intermediate checkpoint every this many steps (the last step always gets one).
     pub checkpoint_every: Option<u64>,
 }
@@ -386,6 +516,7 @@ impl Default for DpTrainSettings {
             objective: Objective::Ddpm,
             config: DiffusionPolicyConfig::cpu(),
             device: DeviceSpec::Cpu,
+            encoder: None,
             checkpoint_every: None,
         }
     }
@@ -436,6 +567,9 @@ struct PolicyState {
     state_norm: MinMax,
     action_norm: MinMax,
     episodes: usize,
+    /// The frozen encoder of a feature-reading policy (absent for pixels).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    encoder: Option<EncoderRef>,
 }
 
 /// Mean squared error of the executed action slice of chunks sampled for `ws` (batched).
@@ -509,14 +643,43 @@ pub fn train_dp(
     } else {
         0
     };
+    // A feature-reading policy takes its input sizes from the encoder it is given.
+    let encoder = match (config.vision, &settings.encoder) {
+        (Vision::Pixels, _) => None,
+        (Vision::EncoderFeatures { .. }, None) => {
+            return Err(config_err(
+                "this config reads encoder features: name the encoder's weights",
+            ))
+        }
+        (Vision::EncoderFeatures { .. }, Some(path)) => {
+            let dev = settings
+                .device
+                .device()
+                .map_err(|e| config_err(e.to_string()))?;
+            let encoder = load_encoder(path, None, &dev)?;
+            let [g, _] = encoder
+                .grid(encoder.config().image_size, encoder.config().image_size)
+                .map_err(|e| file_err(path, e.to_string()))?;
+            config.vision = Vision::EncoderFeatures {
+                channels: encoder.channels(),
+                grid: g,
+            };
+            Some((path.clone(), encoder))
+        }
+    };
     config.validate().map_err(|e| config_err(e.to_string()))?;
     let process = config.process().map_err(|e| config_err(e.to_string()))?;
 
+    let [ci, hi, wi] = config.image_input_shape();
+    let maker = match &encoder {
+        Some((_, e)) => FrameMaker::Encode(e, ci * hi * wi),
+        None => FrameMaker::Resize(config.image_size),
+    };
     let (mut demos, skipped) = read_demos(
         datasets,
         task,
         settings.max_demos,
-        config.image_size,
+        &maker,
         (config.state_dim, config.action_dim),
     )?;
     let primary = demos.iter().filter(|d| d.source == 0).count();
@@ -596,10 +759,18 @@ pub fn train_dp(
         state_norm: state_norm.clone(),
         action_norm: action_norm.clone(),
         episodes: demos.len(),
+        encoder: encoder.as_ref().map(|(path, e)| EncoderRef {
+            path: path.clone(),
+            weight_hash: e.weight_hash().to_string(),
+        }),
     };
     let state_json = serde_json::to_value(&pstate).map_err(|e| config_err(e.to_string()))?;
     let checkpointer = Checkpointer::new(out_dir);
-    let margin = config.image_size - config.crop_size;
+    let margin = if config.reads_features() {
+        0
+    } else {
+        config.image_size - config.crop_size
+    };
     let len = config.pred_horizon * config.action_dim;
     let mut losses = Vec::with_capacity(settings.steps as usize);
     let mut last_ckpt = None;
@@ -748,6 +919,8 @@ pub struct DiffusionPolicyRunner {
     action_norm: MinMax,
     /// The task it was trained for (`None`: any, e.g. an untrained benchmark model).
     task: Option<String>,
+    /// The frozen encoder of a feature-reading policy.
+    encoder: Option<SimCnnEncoder>,
     device: Device,
     /// Newest last: (network image input, see `image_input`; normalised state).
     history: VecDeque<(Vec<f32>, Vec<f32>)>,
@@ -790,6 +963,17 @@ impl DiffusionPolicyRunner {
     /// names the checkpoint, or a `ckpt-N` directory) onto `device`. Fails naming the file for
     /// a missing, corrupt or mismatched checkpoint.
     pub fn load(checkpoint: &Path, device: &Device) -> Result<Self> {
+        Self::load_with_encoder(checkpoint, None, device)
+    }
+
+    /// [`DiffusionPolicyRunner::load`], taking a feature-reading policy's encoder from
+    /// `encoder` (checked against the weight hash it was trained with) instead of the path
+    /// recorded at training; a pixel policy ignores it.
+    pub fn load_with_encoder(
+        checkpoint: &Path,
+        encoder: Option<&Path>,
+        device: &Device,
+    ) -> Result<Self> {
         let dir = resolve_checkpoint(checkpoint)?;
         let info = Checkpointer::read_state(&dir)?;
         let state_path = dir.join("state.json");
@@ -842,14 +1026,30 @@ impl DiffusionPolicyRunner {
         let process = config
             .process()
             .map_err(|e| file_err(&state_path, e.to_string()))?;
-        Ok(Self::from_parts(
+        let frozen = match (config.reads_features(), &pstate.encoder) {
+            (false, _) => None,
+            (true, None) => {
+                return Err(file_err(
+                    &state_path,
+                    "the config reads encoder features but `state.encoder` names no encoder",
+                ))
+            }
+            (true, Some(r)) => Some(load_encoder(
+                encoder.unwrap_or(&r.path),
+                Some(&r.weight_hash),
+                device,
+            )?),
+        };
+        let mut runner = Self::from_parts(
             model,
             process,
             config,
             (pstate.state_norm, pstate.action_norm),
             Some(pstate.task),
             device,
-        ))
+        );
+        runner.encoder = frozen;
+        Ok(runner)
     }
 
     /// An untrained runner (identity normalisation) of `config`, for timing.
@@ -887,6 +1087,7 @@ impl DiffusionPolicyRunner {
             state_norm,
             action_norm,
             task,
+            encoder: None,
             device: device.clone(),
             history: VecDeque::new(),
             last_state: Vec::new(),
@@ -897,6 +1098,12 @@ impl DiffusionPolicyRunner {
             episodes: 0,
             episode_seed: None,
         }
+    }
+
+    /// Give a feature-reading runner (e.g. an untrained one, for timing) its frozen encoder.
+    pub fn with_encoder(mut self, encoder: SimCnnEncoder) -> Self {
+        self.encoder = Some(encoder);
+        self
     }
 
     /// Seed of the sampling noise (episode `k` after this call uses `seed + k`).
@@ -916,15 +1123,32 @@ impl DiffusionPolicyRunner {
         self.task.as_deref()
     }
 
-    /// Preprocess an observation: resize, centre crop, normalise the state.
+    /// Preprocess an observation: resize and centre crop (or encode), normalise the state.
     fn observe(&self, obs: &Observation) -> Result<(Vec<f32>, Vec<f32>)> {
         let (w, h) = (obs.width as usize, obs.height as usize);
         let c = &self.config;
-        let small = resize_area(&obs.rgb, w, h, c.image_size)?;
-        let m = (c.image_size - c.crop_size) / 2;
         let [ci, hi, wi] = c.image_input_shape();
-        let mut img = Vec::with_capacity(ci * hi * wi);
-        image_input(&mut img, &small, c, (m, m));
+        let img = match (&self.encoder, c.reads_features()) {
+            (Some(encoder), _) => FrameMaker::Encode(encoder, ci * hi * wi)
+                .make(std::slice::from_ref(&obs.rgb), w, h)
+                .map_err(|e| config_err(format!("observation: {e}")))
+                .map(|f| match f {
+                    Frames::Features(mut v) => v.pop().unwrap_or_default(),
+                    Frames::Pixels(_) => Vec::new(),
+                })?,
+            (None, true) => {
+                return Err(config_err(
+                    "this policy reads encoder features and has no encoder",
+                ))
+            }
+            (None, false) => {
+                let small = resize_area(&obs.rgb, w, h, c.image_size)?;
+                let m = (c.image_size - c.crop_size) / 2;
+                let mut img = Vec::with_capacity(ci * hi * wi);
+                image_input(&mut img, &small, c, (m, m));
+                img
+            }
+        };
         if obs.state.len() != c.state_dim {
             return Err(config_err(format!(
                 "observation state has {} values, the policy was trained on {}",
@@ -1120,6 +1344,48 @@ pub fn bench_chunk(runner: &mut DiffusionPolicyRunner, repeats: usize) -> Result
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn encoder_grids_are_kept_channels_first() {
+        use reset_encoders::cnn::{SimCnn, SimCnnConfig};
+        let dev = Device::flex();
+        let config = SimCnnConfig {
+            widths: [4, 4, 4],
+            channels: 5,
+            grid: 6,
+            ..SimCnnConfig::default()
+        };
+        let encoder =
+            SimCnnEncoder::new(SimCnn::new(&config, 7, &dev), config, &dev).expect("encoder");
+        let (w, h) = (64, 48);
+        let frames: Vec<Vec<u8>> = (0..2)
+            .map(|f| {
+                (0..w * h * 3)
+                    .map(|i| ((i * 7 + f * 13) % 251) as u8)
+                    .collect()
+            })
+            .collect();
+        let ours = encode_frames(&encoder, &frames, w, h).expect("encode");
+        // The encoder's own layout is [N, G_h, G_w, C].
+        let mut rgb = frames.concat();
+        let direct = encoder
+            .encode(frames_from_rgb8(&rgb, 2, h, w, &dev).expect("frames"))
+            .expect("direct");
+        let [_, gh, gw, c] = direct.dims();
+        let (_, values) = to_host(direct);
+        assert_eq!(ours.len(), 2);
+        for (n, grid) in ours.iter().enumerate() {
+            assert_eq!(grid.len(), c * gh * gw);
+            for p in 0..gh * gw {
+                for ch in 0..c {
+                    assert_eq!(grid[ch * gh * gw + p], values[(n * gh * gw + p) * c + ch]);
+                }
+            }
+        }
+        // A frame of the wrong size is a message, not a panic.
+        rgb.truncate(10);
+        assert!(encode_frames(&encoder, &[rgb], w, h).is_err());
+    }
 
     #[test]
     fn area_resize_averages_and_keeps_constants() {

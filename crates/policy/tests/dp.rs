@@ -228,3 +228,116 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
     assert!(e.to_string().contains("noise draws"), "{e}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// A tiny randomly initialised encoder saved at `path` (seed picks the weights).
+fn tiny_encoder(path: &Path, seed: u64, dev: &Device) {
+    use reset_encoders::cnn::{SimCnn, SimCnnConfig, SimCnnEncoder};
+    let config = SimCnnConfig {
+        widths: [4, 4, 4],
+        channels: 6,
+        grid: 8,
+        ..SimCnnConfig::default()
+    };
+    let encoder =
+        SimCnnEncoder::new(SimCnn::new(&config, seed, dev), config, dev).expect("encoder");
+    encoder.save(path, None).expect("save encoder");
+}
+
+#[test]
+fn reads_frozen_encoder_features_and_checks_the_encoder() {
+    use reset_models::diffusion_policy::Vision;
+    let root = tmp("features");
+    let data = demos(&root.join("data"));
+    let dev = Device::flex();
+    std::fs::create_dir_all(&root).expect("mkdir");
+    let (enc, other) = (root.join("enc.safetensors"), root.join("other.safetensors"));
+    tiny_encoder(&enc, 1, &dev);
+    tiny_encoder(&other, 2, &dev);
+    let features = DpTrainSettings {
+        config: DiffusionPolicyConfig {
+            cnn_kernel: 1,
+            cnn_strides: vec![1],
+            ..DiffusionPolicyConfig {
+                vision: Vision::EncoderFeatures {
+                    channels: 48,
+                    grid: 20,
+                },
+                ..tiny()
+            }
+        },
+        held_out: 0,
+        ..settings(Objective::Ddpm)
+    };
+
+    // A feature-reading config without an encoder is refused before any work.
+    let e = train_dp(
+        &[data.as_path()],
+        &features,
+        &root.join("no-enc"),
+        |_, _| {},
+    )
+    .expect_err("needs an encoder");
+    assert!(e.to_string().contains("encoder"), "{e}");
+
+    // Trained with one, the input sizes are the encoder's (6 channels on an 8×8 grid, not
+    // the 48 × 20×20 the config was written with).
+    let out = root.join("dp");
+    let report = train_dp(
+        &[data.as_path()],
+        &DpTrainSettings {
+            encoder: Some(enc.clone()),
+            ..features.clone()
+        },
+        &out,
+        |_, l| assert!(l.is_finite()),
+    )
+    .expect("train on features");
+    let channels_grid = Vision::EncoderFeatures {
+        channels: 6,
+        grid: 8,
+    };
+    assert_eq!(report.config.vision, channels_grid);
+    assert_eq!(report.config.image_input_shape(), [6, 8, 8]);
+
+    // It loads its encoder from the recorded path and acts.
+    let spec = scenarios(TaskId::CarrotBowl, ScenarioSet::Extended)
+        .into_iter()
+        .find(|s| !s.start.is_ood())
+        .expect("an ID scenario");
+    let opts = RolloutOptions {
+        max_steps: Some(5),
+        ..RolloutOptions::default()
+    };
+    let rollout = |runner: DiffusionPolicyRunner| {
+        let mut runner = runner.with_seed(3);
+        let mut ep = Episode::build(&spec, Embodiment::Robot).expect("episode");
+        run_policy(&mut ep, &mut runner, opts, |_, _| {}).expect("rollout");
+        let h = ep.scene.hand().pose;
+        (h.x, h.y, h.theta)
+    };
+    let a = rollout(DiffusionPolicyRunner::load(&out, &dev).expect("load"));
+    // The same encoder given explicitly acts the same.
+    let b = rollout(
+        DiffusionPolicyRunner::load_with_encoder(&out, Some(&enc), &dev).expect("load with"),
+    );
+    assert_eq!(a, b);
+
+    // Another encoder's weights are refused, naming its file and the mismatch.
+    let msg = expect_file_error(
+        DiffusionPolicyRunner::load_with_encoder(&out, Some(&other), &dev)
+            .err()
+            .expect("other encoder fails"),
+        "other.safetensors",
+    );
+    assert!(msg.contains("encoder weights"), "{msg}");
+
+    // A missing recorded encoder names the path.
+    std::fs::rename(&enc, root.join("moved.safetensors")).expect("move");
+    expect_file_error(
+        DiffusionPolicyRunner::load(&out, &dev)
+            .err()
+            .expect("missing encoder fails"),
+        "enc.safetensors",
+    );
+    let _ = std::fs::remove_dir_all(&root);
+}
