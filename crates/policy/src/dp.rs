@@ -910,6 +910,28 @@ fn infer_task(dataset: &Path) -> Result<TaskId> {
 // ---------------------------------------------------------------------------------------------
 // Acting
 
+/// One observation in the runner's history.
+#[derive(Clone)]
+struct Seen {
+    /// Normalised state.
+    state: Vec<f32>,
+    image: SeenImage,
+}
+
+/// An observation's image, made network input only when a chunk is sampled: with an action
+/// horizon of 8 and an observation horizon of 2, six of every eight observations are never
+/// read, and through the encoder each costs 3–9 ms.
+#[derive(Clone)]
+enum SeenImage {
+    Raw {
+        rgb: Vec<u8>,
+        width: usize,
+        height: usize,
+    },
+    /// Network input (see [`image_input`], or the encoder's grid).
+    Input(Vec<f32>),
+}
+
 /// A trained Diffusion Policy acting through the [`Policy`] interface (see the module docs).
 pub struct DiffusionPolicyRunner {
     model: DiffusionPolicy,
@@ -922,8 +944,8 @@ pub struct DiffusionPolicyRunner {
     /// The frozen encoder of a feature-reading policy.
     encoder: Option<SimCnnEncoder>,
     device: Device,
-    /// Newest last: (network image input, see `image_input`; normalised state).
-    history: VecDeque<(Vec<f32>, Vec<f32>)>,
+    /// The last `obs_horizon` observations, newest last.
+    history: VecDeque<Seen>,
     /// The newest raw state (the reference of relative actions).
     last_state: Vec<f32>,
     queue: VecDeque<[f32; 5]>,
@@ -1123,14 +1145,13 @@ impl DiffusionPolicyRunner {
         self.task.as_deref()
     }
 
-    /// Preprocess an observation: resize and centre crop (or encode), normalise the state.
-    fn observe(&self, obs: &Observation) -> Result<(Vec<f32>, Vec<f32>)> {
-        let (w, h) = (obs.width as usize, obs.height as usize);
+    /// An observed frame as network input: resized and centre-cropped, or encoded.
+    fn image_input_of(&self, rgb: &[u8], w: usize, h: usize) -> Result<Vec<f32>> {
         let c = &self.config;
         let [ci, hi, wi] = c.image_input_shape();
-        let img = match (&self.encoder, c.reads_features()) {
+        Ok(match (&self.encoder, c.reads_features()) {
             (Some(encoder), _) => FrameMaker::Encode(encoder, ci * hi * wi)
-                .make(std::slice::from_ref(&obs.rgb), w, h)
+                .make(&[rgb.to_vec()], w, h)
                 .map_err(|e| config_err(format!("observation: {e}")))
                 .map(|f| match f {
                     Frames::Features(mut v) => v.pop().unwrap_or_default(),
@@ -1142,13 +1163,26 @@ impl DiffusionPolicyRunner {
                 ))
             }
             (None, false) => {
-                let small = resize_area(&obs.rgb, w, h, c.image_size)?;
+                let small = resize_area(rgb, w, h, c.image_size)?;
                 let m = (c.image_size - c.crop_size) / 2;
                 let mut img = Vec::with_capacity(ci * hi * wi);
                 image_input(&mut img, &small, c, (m, m));
                 img
             }
-        };
+        })
+    }
+
+    /// Check an observation and keep it for the history (its image still raw, see
+    /// [`SeenImage`]), with the state normalised.
+    fn observe(&self, obs: &Observation) -> Result<Seen> {
+        let (w, h) = (obs.width as usize, obs.height as usize);
+        let c = &self.config;
+        if w == 0 || h == 0 || obs.rgb.len() != w * h * 3 {
+            return Err(config_err(format!(
+                "observation image of {} bytes is not {w}×{h} RGB",
+                obs.rgb.len()
+            )));
+        }
         if obs.state.len() != c.state_dim {
             return Err(config_err(format!(
                 "observation state has {} values, the policy was trained on {}",
@@ -1156,21 +1190,42 @@ impl DiffusionPolicyRunner {
                 c.state_dim
             )));
         }
-        let mut st = obs.state.to_vec();
-        self.state_norm.normalize(&mut st);
-        Ok((img, st))
+        let mut state = obs.state.to_vec();
+        self.state_norm.normalize(&mut state);
+        Ok(Seen {
+            state,
+            image: SeenImage::Raw {
+                rgb: obs.rgb.clone(),
+                width: w,
+                height: h,
+            },
+        })
     }
 
     /// Sample one chunk from the current history: `[Tp][A]` denormalised actions.
     fn sample_chunk(&mut self) -> Result<Vec<[f32; 5]>> {
+        // The images of the history that no chunk has read yet.
+        for k in 0..self.history.len() {
+            let input = match &self.history[k].image {
+                SeenImage::Raw { rgb, width, height } => {
+                    Some(self.image_input_of(rgb, *width, *height)?)
+                }
+                SeenImage::Input(_) => None,
+            };
+            if let Some(v) = input {
+                self.history[k].image = SeenImage::Input(v);
+            }
+        }
         let c = &self.config;
         let (to, tp, a) = (c.obs_horizon, c.pred_horizon, c.action_dim);
         let [ci, hi, wi] = c.image_input_shape();
         let mut img = Vec::with_capacity(to * ci * hi * wi);
         let mut st = Vec::with_capacity(to * c.state_dim);
-        for (i, s) in &self.history {
-            img.extend_from_slice(i);
-            st.extend_from_slice(s);
+        for seen in &self.history {
+            if let SeenImage::Input(i) = &seen.image {
+                img.extend_from_slice(i);
+            }
+            st.extend_from_slice(&seen.state);
         }
         let dev = &self.device;
         let images = Tensor::<5>::from_data(TensorData::new(img, [1, to, ci, hi, wi]), dev);
