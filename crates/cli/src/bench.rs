@@ -826,6 +826,11 @@ fn run_units(todo: Vec<TrainUnit>, jobs: usize) -> Result<()> {
     })
 }
 
+/// The Diffusion Policy variant the benchmark trains for `dp`, `flow-matching`, `dynamics-dp`
+/// and the sweep (1: pixels, Chi's end-to-end CNN; 2: the frozen encoder's patch grid,
+/// `DiffusionPolicyConfig::cpu_features`). Part of every DP-type run's key.
+const DP_RECIPE: u32 = 2;
+
 fn train_dp_run(
     plan: &Plan,
     task: TaskId,
@@ -844,8 +849,12 @@ fn train_dp_run(
         .iter()
         .map(|p| p.strip_prefix(&data).unwrap_or(p).display().to_string())
         .collect();
+    // The features it reads depend on the encoder's weights.
+    let encoder = reset_encoders::cnn::SimCnnEncoder::load(&plan.encoder, &Device::flex())
+        .with_context(|| format!("encoder {}", plan.encoder.display()))?;
     let mut key = json!({"what": name, "steps": s.dp_steps, "seed": plan.seed, "scale": s.name,
-                     "extra": {"task": task.name(), "datasets": sets, "max_demos": max_demos}});
+                     "extra": {"task": task.name(), "datasets": sets, "max_demos": max_demos,
+                               "dp_recipe": DP_RECIPE, "encoder": reset_encoders::Encoder::weight_hash(&encoder)}});
     // What a derived dataset was made with (Dynamics-DP: the dynamics model that planned its
     // recoveries); absent for the plain demo sets, whose keys stay as they were.
     if !made_with.is_null() {
@@ -859,6 +868,8 @@ fn train_dp_run(
             seed: plan.seed,
             max_demos,
             objective,
+            config: reset_models::diffusion_policy::DiffusionPolicyConfig::cpu_features(),
+            encoder: Some(plan.encoder.clone()),
             ..Default::default()
         };
         let refs: Vec<&Path> = datasets.iter().map(PathBuf::as_path).collect();
@@ -1079,8 +1090,11 @@ fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize), jobs: usize) -> Re
             if policy.as_ref().map(|(c, _)| *c) != Some(item.cell) {
                 let p = if let Some(n) = cell.method.strip_prefix("sweep-") {
                     let d = layout.task_run(cell.task, &format!("sweep-{n}"));
-                    Box::new(reset_policy::dp::DiffusionPolicyRunner::load(&d, &device)?)
-                        as Box<dyn reset_policy::Policy>
+                    Box::new(reset_policy::dp::DiffusionPolicyRunner::load_with_encoder(
+                        &d,
+                        Some(&layout.encoder),
+                        &device,
+                    )?) as Box<dyn reset_policy::Policy>
                 } else {
                     build(
                         &cell.method,
