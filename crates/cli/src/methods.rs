@@ -89,12 +89,11 @@ fn diffusion_runner(
     device: &Device,
 ) -> Result<Box<dyn Policy>> {
     let dir = layout.task_run(task, method);
-    let runner = reset_policy::dp::DiffusionPolicyRunner::load_with_encoder(
-        &dir,
-        Some(&layout.encoder),
-        device,
-    )
-    .with_context(|| format!("loading the {method} policy of {}", task.name()))?;
+    // A policy that reads encoder features takes the encoder given (checked against the one it
+    // was trained with); where that file does not exist, the one it was trained with.
+    let encoder = Some(layout.encoder.as_path()).filter(|p| p.exists());
+    let runner = reset_policy::dp::DiffusionPolicyRunner::load_with_encoder(&dir, encoder, device)
+        .with_context(|| format!("loading the {method} policy of {}", task.name()))?;
     Ok(Box::new(runner))
 }
 

@@ -489,3 +489,61 @@ fn missing_data_is_one_clear_error() {
     assert!(err.contains("--views 9") && err.contains("1 to 8"), "{err}");
     assert!(!root.join("run").exists(), "no partial output");
 }
+
+#[test]
+fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
+    let root = tmp("dp-features");
+    let (data, enc) = tiny_data_and_encoder(&root, "carrot_bowl", "0", "1");
+    let runs = root.join("runs");
+    let dir = runs.join("carrot_bowl").join("dp");
+    let r = ok_json(&run(&[
+        "train",
+        "dp",
+        "--task",
+        "carrot_bowl",
+        "--data",
+        s(&data),
+        "--out",
+        s(&dir),
+        "--preset",
+        "cpu-features",
+        "--encoder",
+        s(&enc),
+        "--steps",
+        "2",
+        "--batch",
+        "4",
+        "--json",
+    ]));
+    assert_eq!(r["config"]["vision"]["kind"], "encoder_features", "{r}");
+    assert_eq!(r["config"]["vision"]["grid"], 20, "{r}");
+    assert!(dir.join("metrics.json").is_file());
+    // Evaluated with the encoder named, and without (the default path does not exist here,
+    // so the one it was trained with): the same episode, the same outcome.
+    let eval = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--method",
+            "dp",
+            "--task",
+            "carrot_bowl",
+            "--runs",
+            s(&runs),
+            "--starts",
+            "id",
+            "--set",
+            "test",
+            "--limit",
+            "1",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        ok_json(&run(&args))
+    };
+    let named = eval(&["--encoder", s(&enc)]);
+    assert_eq!(named["n"], 1, "{named}");
+    let recorded = eval(&[]);
+    assert_eq!(named["success"], recorded["success"]);
+    assert_eq!(named["mean_steps"], recorded["mean_steps"]);
+    let _ = std::fs::remove_dir_all(&root);
+}
