@@ -35,7 +35,7 @@ use reset_sim::{Embodiment, Episode, EpisodeSpec, ScenarioSet, TaskId};
 use serde::Serialize;
 use serde_json::{json, Value};
 
-use crate::methods::{build, check_method, BuildOptions, Layout, METHODS};
+use crate::methods::{build, check_method, diffusion_runner, BuildOptions, Layout, METHODS};
 use crate::train::Job;
 
 #[derive(Args)]
@@ -1088,13 +1088,8 @@ fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize), jobs: usize) -> Re
             let item = &items[i];
             let cell = &all[item.cell];
             if policy.as_ref().map(|(c, _)| *c) != Some(item.cell) {
-                let p = if let Some(n) = cell.method.strip_prefix("sweep-") {
-                    let d = layout.task_run(cell.task, &format!("sweep-{n}"));
-                    Box::new(reset_policy::dp::DiffusionPolicyRunner::load_with_encoder(
-                        &d,
-                        Some(&layout.encoder),
-                        &device,
-                    )?) as Box<dyn reset_policy::Policy>
+                let p = if cell.method.starts_with("sweep-") {
+                    diffusion_runner(&layout, cell.task, &cell.method, &device)?
                 } else {
                     build(
                         &cell.method,

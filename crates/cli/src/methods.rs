@@ -81,8 +81,9 @@ impl Default for BuildOptions {
     }
 }
 
-/// A Diffusion-Policy-type runner (`dp`, `dynamics-dp`, `flow-matching`) from its run.
-fn diffusion_runner(
+/// A Diffusion-Policy-type runner (`dp`, `dynamics-dp`, `flow-matching`, the benchmark's
+/// `sweep-N`) from its run.
+pub fn diffusion_runner(
     layout: &Layout,
     task: TaskId,
     method: &str,

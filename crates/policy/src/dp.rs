@@ -190,28 +190,40 @@ impl FrameMaker<'_> {
                 .collect::<std::result::Result<Vec<_>, _>>()
                 .map(Frames::Pixels),
             FrameMaker::Encode(encoder, len) => {
-                // In slices, so that a long episode does not hold every activation at once.
-                let mut out = Vec::with_capacity(raw.len());
-                for part in raw.chunks(32) {
-                    out.extend(encode_frames(encoder, part, w, h)?);
-                }
-                match out.first() {
-                    Some(g) if g.len() != *len => Err(format!(
-                        "{w}×{h} frames give encoder grids of {} values, the policy reads {len} \
-                         (frames of another size than the encoder's)",
-                        g.len()
-                    )),
-                    _ => Ok(Frames::Features(out)),
-                }
+                let raw: Vec<&[u8]> = raw.iter().map(Vec::as_slice).collect();
+                encode_checked(encoder, *len, &raw, w, h).map(Frames::Features)
             }
         }
+    }
+}
+
+/// [`encode_frames`] in slices of 32 (so that a long episode does not hold every activation
+/// at once), checking that each grid holds the `len` values the policy reads.
+fn encode_checked(
+    encoder: &SimCnnEncoder,
+    len: usize,
+    raw: &[&[u8]],
+    w: usize,
+    h: usize,
+) -> std::result::Result<Vec<Vec<f32>>, String> {
+    let mut out = Vec::with_capacity(raw.len());
+    for part in raw.chunks(32) {
+        out.extend(encode_frames(encoder, part, w, h)?);
+    }
+    match out.first() {
+        Some(g) if g.len() != len => Err(format!(
+            "{w}×{h} frames give encoder grids of {} values, the policy reads {len} (frames of \
+             another size than the encoder's)",
+            g.len()
+        )),
+        _ => Ok(out),
     }
 }
 
 /// Encode `frames` (`w × h` RGB bytes each) into channels-first patch grids `[C · G²]`.
 fn encode_frames(
     encoder: &SimCnnEncoder,
-    frames: &[Vec<u8>],
+    frames: &[&[u8]],
     w: usize,
     h: usize,
 ) -> std::result::Result<Vec<Vec<f32>>, String> {
@@ -911,7 +923,6 @@ fn infer_task(dataset: &Path) -> Result<TaskId> {
 // Acting
 
 /// One observation in the runner's history.
-#[derive(Clone)]
 struct Seen {
     /// Normalised state.
     state: Vec<f32>,
@@ -921,7 +932,6 @@ struct Seen {
 /// An observation's image, made network input only when a chunk is sampled: with an action
 /// horizon of 8 and an observation horizon of 2, six of every eight observations are never
 /// read, and through the encoder each costs 3–9 ms.
-#[derive(Clone)]
 enum SeenImage {
     Raw {
         rgb: Vec<u8>,
@@ -944,7 +954,8 @@ pub struct DiffusionPolicyRunner {
     /// The frozen encoder of a feature-reading policy.
     encoder: Option<SimCnnEncoder>,
     device: Device,
-    /// The last `obs_horizon` observations, newest last.
+    /// The last `obs_horizon` observations, newest last (fewer at the start of an episode:
+    /// the oldest then stands in for the missing ones).
     history: VecDeque<Seen>,
     /// The newest raw state (the reference of relative actions).
     last_state: Vec<f32>,
@@ -1150,13 +1161,10 @@ impl DiffusionPolicyRunner {
         let c = &self.config;
         let [ci, hi, wi] = c.image_input_shape();
         Ok(match (&self.encoder, c.reads_features()) {
-            (Some(encoder), _) => FrameMaker::Encode(encoder, ci * hi * wi)
-                .make(&[rgb.to_vec()], w, h)
-                .map_err(|e| config_err(format!("observation: {e}")))
-                .map(|f| match f {
-                    Frames::Features(mut v) => v.pop().unwrap_or_default(),
-                    Frames::Pixels(_) => Vec::new(),
-                })?,
+            (Some(encoder), _) => encode_checked(encoder, ci * hi * wi, &[rgb], w, h)
+                .map_err(|e| config_err(format!("observation: {e}")))?
+                .pop()
+                .unwrap_or_default(),
             (None, true) => {
                 return Err(config_err(
                     "this policy reads encoder features and has no encoder",
@@ -1221,9 +1229,16 @@ impl DiffusionPolicyRunner {
         let [ci, hi, wi] = c.image_input_shape();
         let mut img = Vec::with_capacity(to * ci * hi * wi);
         let mut st = Vec::with_capacity(to * c.state_dim);
-        for seen in &self.history {
-            if let SeenImage::Input(i) = &seen.image {
-                img.extend_from_slice(i);
+        // Oldest first; at the start of an episode the first observation repeated (Chi's
+        // padding), encoded once.
+        let len = self.history.len();
+        if len == 0 {
+            return Err(config_err("no observation to act on"));
+        }
+        for i in 0..to {
+            let seen = &self.history[(i + len).saturating_sub(to)];
+            if let SeenImage::Input(input) = &seen.image {
+                img.extend_from_slice(input);
             }
             st.extend_from_slice(&seen.state);
         }
@@ -1262,16 +1277,11 @@ impl DiffusionPolicyRunner {
             .collect())
     }
 
-    /// Push an observation into the history (filling it on the first one of an episode).
+    /// Push an observation into the history.
     fn push(&mut self, obs: &Observation) -> Result<()> {
         let item = self.observe(obs)?;
         self.last_state = obs.state.to_vec();
         let to = self.config.obs_horizon;
-        if self.history.is_empty() {
-            for _ in 1..to {
-                self.history.push_back(item.clone());
-            }
-        }
         self.history.push_back(item);
         while self.history.len() > to {
             self.history.pop_front();
@@ -1420,7 +1430,8 @@ mod tests {
                     .collect()
             })
             .collect();
-        let ours = encode_frames(&encoder, &frames, w, h).expect("encode");
+        let views: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        let ours = encode_frames(&encoder, &views, w, h).expect("encode");
         // The encoder's own layout is [N, G_h, G_w, C].
         let mut rgb = frames.concat();
         let direct = encoder
@@ -1439,7 +1450,7 @@ mod tests {
         }
         // A frame of the wrong size is a message, not a panic.
         rgb.truncate(10);
-        assert!(encode_frames(&encoder, &[rgb], w, h).is_err());
+        assert!(encode_frames(&encoder, &[&rgb], w, h).is_err());
     }
 
     #[test]
