@@ -6,10 +6,14 @@
 //! cargo run --release -p reset-policy --example dp_eval -- \
 //!     --task carrot_bowl --data out/data --out out/runs/dp-carrot [--steps 5000] [--batch 32]
 //!     [--lr 1e-3] [--draws K] [--objective ddpm|flow-matching] [--demos N] [--crop 92] [--ch 16]
-//!     [--strides 2,2,1] [--kernel 3] [--relative 3] [--episodes 20] [--seed S] [--train-seed S] [--retrain]
-//!     [--val] [--train-starts] [--why] [--trace SEEDHEX] [--features ENCODER.safetensors]
+//!     [--strides 2,2,1] [--kernel 3] [--relative 3] [--down 32,64] [--episodes 20] [--seed S]
+//!     [--train-seed S] [--retrain] [--val] [--train-starts] [--why] [--trace SEEDHEX]
+//!     [--features ENCODER.safetensors] [--ddim N] [--exec K]
 //! ```
 //!
+//! `--down` sets the noise UNet's widths; `--ddim` samples with N denoising steps and
+//! `--exec` executes K actions of each chunk (both at evaluation only, overriding the trained
+//! config).
 //! `--features` trains the CPU preset that reads the frozen encoder's patch grid
 //! (`DiffusionPolicyConfig::cpu_features`) instead of pixels.
 //! `--seed` seeds the sampling noise (`--train-seed` the parameters, batches and crops); `--val` evaluates on fresh ID starts of another seed
@@ -75,6 +79,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(s) = get("--kernel") {
         settings.config.cnn_kernel = s.parse()?;
     }
+    if let Some(s) = get("--down") {
+        settings.config.down_dims = s.split(',').map(str::parse).collect::<Result<_, _>>()?;
+    }
     if let Some(s) = get("--ch") {
         settings.config.cnn_channels = s.parse()?;
     }
@@ -99,6 +106,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let device = burn::tensor::Device::flex();
     let mut runner = DiffusionPolicyRunner::load(&out, &device)?
         .with_seed(get("--seed").map_or(Ok(0), |s| s.parse())?);
+    if let Some(s) = get("--ddim") {
+        runner = runner.with_inference_steps(s.parse()?)?;
+    }
+    if let Some(s) = get("--exec") {
+        runner = runner.with_exec_horizon(s.parse()?)?;
+    }
     // `--train-starts`: the training demos' own starts (a fit check), else the protocol's.
     // `--val`: fresh ID starts from another seed stream (model selection without touching
     // the protocol's scenarios).

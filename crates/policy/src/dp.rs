@@ -966,6 +966,9 @@ pub struct DiffusionPolicyRunner {
     episodes: u64,
     /// The next episode's seed, from [`Policy::seed_episode`].
     episode_seed: Option<u64>,
+    /// Actions executed from each sampled chunk (the config's `act_horizon` unless overridden
+    /// with [`DiffusionPolicyRunner::with_exec_horizon`]).
+    exec_horizon: usize,
 }
 
 /// Resolve a run directory (with `latest`) or a checkpoint directory (with `state.json`).
@@ -1116,6 +1119,7 @@ impl DiffusionPolicyRunner {
         Self {
             model,
             process,
+            exec_horizon: config.act_horizon,
             config,
             state_norm,
             action_norm,
@@ -1137,6 +1141,34 @@ impl DiffusionPolicyRunner {
     pub fn with_encoder(mut self, encoder: SimCnnEncoder) -> Self {
         self.encoder = Some(encoder);
         self
+    }
+
+    /// Execute `k` actions of each sampled chunk before sampling the next (receding horizon;
+    /// the trained `act_horizon` by default). At most the `pred_horizon − obs_horizon + 1`
+    /// actions a chunk holds from the current step on. Measured on screwdriver_rack's
+    /// benchmark DP (60 fresh ID starts, `dp_eval --val --exec K`): 48% with the trained 8,
+    /// 3% with 4 and 0% with 2 — replanning mid-chunk from an observation the chunk was not
+    /// sampled for sends the hand back, so shorten it only when training with that horizon.
+    pub fn with_exec_horizon(mut self, k: usize) -> Result<Self> {
+        let most = self.config.pred_horizon + 1 - self.config.obs_horizon;
+        if k == 0 || k > most {
+            return Err(config_err(format!(
+                "execution horizon {k}: must be 1 to {most} (a chunk holds {most} actions from \
+                 the current step on)"
+            )));
+        }
+        self.exec_horizon = k;
+        Ok(self)
+    }
+
+    /// Sample with `n` denoising steps instead of the trained config's `inference_steps`
+    /// (screwdriver_rack's benchmark DP, 60 fresh ID starts: 48% with 10, 27% with 50).
+    pub fn with_inference_steps(mut self, n: usize) -> Result<Self> {
+        let mut c = self.config.clone();
+        c.inference_steps = n;
+        self.process = c.process().map_err(|e| config_err(e.to_string()))?;
+        self.config = c;
+        Ok(self)
     }
 
     /// Seed of the sampling noise (episode `k` after this call uses `seed + k`).
@@ -1334,11 +1366,8 @@ impl Policy for DiffusionPolicyRunner {
         if self.queue.is_empty() {
             let chunk = self.sample_chunk()?;
             let start = self.config.obs_horizon - 1;
-            self.queue.extend(
-                chunk[start..start + self.config.act_horizon]
-                    .iter()
-                    .copied(),
-            );
+            self.queue
+                .extend(chunk[start..start + self.exec_horizon].iter().copied());
         }
         let a = self
             .queue
@@ -1451,6 +1480,24 @@ mod tests {
         // A frame of the wrong size is a message, not a panic.
         rgb.truncate(10);
         assert!(encode_frames(&encoder, &[&rgb], w, h).is_err());
+    }
+
+    #[test]
+    fn execution_horizon_and_sampling_steps_can_be_overridden_within_bounds() {
+        let config = DiffusionPolicyConfig::cpu(); // To 2, Tp 16, Ta 8
+        let dev = Device::flex();
+        let runner = || DiffusionPolicyRunner::untrained(&config, &dev, 0).expect("runner");
+        assert_eq!(runner().exec_horizon, 8);
+        // A chunk holds Tp − To + 1 = 15 actions from the current step on.
+        assert_eq!(runner().with_exec_horizon(15).expect("15").exec_horizon, 15);
+        for bad in [0, 16] {
+            let e = runner().with_exec_horizon(bad).err().expect("out of range");
+            assert!(e.to_string().contains("1 to 15"), "{e}");
+        }
+        let r = runner().with_inference_steps(25).expect("25 steps");
+        assert_eq!(r.config.inference_steps, 25);
+        assert!(runner().with_inference_steps(0).is_err());
+        assert!(runner().with_inference_steps(101).is_err());
     }
 
     #[test]
