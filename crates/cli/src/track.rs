@@ -215,9 +215,12 @@ pub fn run(args: TrackArgs) -> Result<()> {
                     100.0 * labels.log_video_agreement
                 );
                 println!(
-                    "motion splitter: right number of actions in {:.1}% of {} human videos",
+                    "motion splitter: right number of actions in {:.1}% of {} human videos \
+                     ({} split into too many, {} into too few)",
                     100.0 * split.split_count_acc,
-                    split.human_videos
+                    split.human_videos,
+                    split.split_over,
+                    split.split_under
                 );
             }
         }

@@ -16,6 +16,11 @@ fn eval_scores_ground_truth_perfectly_and_klt_sensibly() {
     let gt = json(&["track", "eval", "--method", "gt", "--clips", "1", "--json"]);
     assert_eq!(gt["median_epe_px"], 0.0);
     assert_eq!(gt["visibility_f1"], 1.0);
+    // Every human video is split right, or into too many actions, or too few.
+    let n = gt["human_videos"].as_u64().unwrap();
+    let right = (gt["split_count_acc"].as_f64().unwrap() * n as f64).round() as u64;
+    let wrong = gt["split_over"].as_u64().unwrap() + gt["split_under"].as_u64().unwrap();
+    assert!(n > 0 && right + wrong == n, "{gt}");
     let klt = json(&["track", "eval", "--method", "klt", "--clips", "1", "--json"]);
     // A real tracker is imperfect but finite; the ground truth above is the upper bound.
     let epe = klt["median_epe_px"].as_f64().unwrap();

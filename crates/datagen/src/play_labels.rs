@@ -297,6 +297,11 @@ pub const SPLIT_GRID: usize = 40;
 pub struct SplitEval {
     /// Fraction of human videos split into the right number of actions.
     pub split_count_acc: f64,
+    /// Videos split into more actions than the human did (e.g. table points a tracker let
+    /// the passing hand drag, taken for an action).
+    pub split_over: usize,
+    /// Videos split into fewer (e.g. the tracker lost the moved object's points).
+    pub split_under: usize,
     /// Human videos scored.
     pub human_videos: usize,
 }
@@ -307,15 +312,21 @@ pub fn evaluate_split(
     human: &[HumanVideo],
     mut track_from: impl FnMut(&HumanVideo, usize) -> Result<Tracks, TrackError>,
 ) -> Result<SplitEval, TrackError> {
-    let mut ok = 0;
+    let (mut ok, mut over, mut under) = (0, 0, 0);
     for h in human {
         let parts = split_retracking(h.clip.frames.len(), &SplitConfig::default(), |s| {
             track_from(h, s)
         })?;
-        ok += usize::from(parts.len() == h.actions);
+        match parts.len().cmp(&h.actions) {
+            std::cmp::Ordering::Equal => ok += 1,
+            std::cmp::Ordering::Greater => over += 1,
+            std::cmp::Ordering::Less => under += 1,
+        }
     }
     Ok(SplitEval {
         split_count_acc: ok as f64 / human.len().max(1) as f64,
+        split_over: over,
+        split_under: under,
         human_videos: human.len(),
     })
 }
