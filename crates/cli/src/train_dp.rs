@@ -72,6 +72,12 @@ pub struct DpArgs {
     /// Network sizes.
     #[arg(long, value_enum, default_value = "cpu")]
     pub preset: Preset,
+    /// The noise UNet's widths, one per level (e.g. `64,128`; default: the preset's). On the
+    /// encoder-feature preset 64,128 beat the preset's 32,64 on fresh ID starts (carrot_bowl
+    /// 80% vs 75%, screwdriver_rack 67% vs 48%, serve 82% vs 78% at 1,500 steps) at about
+    /// twice the step time.
+    #[arg(long, value_delimiter = ',')]
+    pub unet_widths: Option<Vec<usize>>,
     /// The frozen encoder a feature-reading preset uses (ignored by the pixel presets).
     #[arg(long, default_value = reset_encoders::cnn::DEFAULT_ENCODER_PATH)]
     pub encoder: PathBuf,
@@ -89,6 +95,14 @@ pub struct DpArgs {
 /// Train as `args` says; returns the report (also written to `OUT/metrics.json`).
 pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
     let task: TaskId = args.task.parse()?;
+    // The network's sizes are checked before any file is read.
+    let mut config = args.preset.config();
+    if let Some(widths) = &args.unet_widths {
+        config.down_dims = widths.clone();
+    }
+    config
+        .validate()
+        .map_err(|e| anyhow::anyhow!("--preset / --unet-widths: {e}"))?;
     let demos = args.data.join(task.name()).join("demos_id");
     if !demos.is_dir() {
         bail!(
@@ -109,7 +123,7 @@ pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
         max_demos: args.demos,
         held_out: args.held_out,
         objective: args.objective,
-        config: args.preset.config(),
+        config,
         encoder: Some(args.encoder.clone()),
         device: args.device.parse()?,
         ..defaults

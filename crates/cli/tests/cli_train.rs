@@ -488,6 +488,26 @@ fn missing_data_is_one_clear_error() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("--views 9") && err.contains("1 to 8"), "{err}");
     assert!(!root.join("run").exists(), "no partial output");
+    // UNet widths that GroupNorm cannot split are refused before any data is read.
+    let o = run(&[
+        "train",
+        "dp",
+        "--task",
+        "carrot_bowl",
+        "--unet-widths",
+        "60,128",
+        "--data",
+        s(&root),
+        "--out",
+        s(&root.join("run")),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--unet-widths") && err.contains("[60, 128]") && err.contains("groups 8"),
+        "{err}"
+    );
+    assert!(!root.join("run").exists(), "no partial output");
 }
 
 #[test]

@@ -319,9 +319,14 @@ impl DiffusionPolicyConfig {
                 self.pred_horizon
             ));
         }
-        if self.groups == 0 || self.down_dims.iter().any(|d| d % self.groups != 0) {
+        if self.groups == 0
+            || self
+                .down_dims
+                .iter()
+                .any(|&d| d == 0 || d % self.groups != 0)
+        {
             return bad(format!(
-                "every UNet width {:?} must be divisible by groups {}",
+                "every UNet width {:?} must be a positive multiple of groups {}",
                 self.down_dims, self.groups
             ));
         }
@@ -959,6 +964,7 @@ mod tests {
             DiffusionPolicyConfig::cpu(),
             DiffusionPolicyConfig::chi(),
             DiffusionPolicyConfig::reset_paper(),
+            DiffusionPolicyConfig::cpu_features(),
         ] {
             c.validate().unwrap();
             c.process().unwrap();
@@ -969,6 +975,14 @@ mod tests {
             ..DiffusionPolicyConfig::cpu()
         };
         assert!(bad.validate().unwrap_err().0.contains("divisible"));
+        // A zero-width UNet level is refused (0 is a multiple of every group count).
+        for widths in [vec![0, 64], vec![60, 128]] {
+            let bad = DiffusionPolicyConfig {
+                down_dims: widths,
+                ..DiffusionPolicyConfig::cpu_features()
+            };
+            assert!(bad.validate().unwrap_err().0.contains("positive multiple"));
+        }
 
         let dev = Device::flex();
         for (c, n_instr) in [(tiny(), 0), (DiffusionPolicyConfig::reset_paper(), 3)] {
