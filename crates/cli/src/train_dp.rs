@@ -74,8 +74,8 @@ pub struct DpArgs {
     pub preset: Preset,
     /// The noise UNet's widths, one per level (e.g. `64,128`; default: the preset's). On the
     /// encoder-feature preset 64,128 beat the preset's 32,64 on fresh ID starts (carrot_bowl
-    /// 80% vs 75%, screwdriver_rack 67% vs 48%, serve 82% vs 78% at 1,500 steps) at about
-    /// twice the step time.
+    /// 80% vs 75%, screwdriver_rack 67% vs 48%, serve 82% vs 78% at 1,500 steps) at 1.4×
+    /// the step time (95.8 against 68.7 ms).
     #[arg(long, value_delimiter = ',')]
     pub unet_widths: Option<Vec<usize>>,
     /// The frozen encoder a feature-reading preset uses (ignored by the pixel presets).

@@ -471,43 +471,34 @@ fn missing_data_is_one_clear_error() {
     let o = run(&["train", "score", "--task", "nope", "--out", s(&root)]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));
-    // A view count a video does not have is refused before any work.
-    let o = run(&[
-        "train",
-        "flow",
-        "--task",
-        "carrot_bowl",
-        "--views",
-        "9",
-        "--data",
-        s(&root),
-        "--out",
-        s(&root.join("run")),
-    ]);
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    // A bad option of `train COMMAND` is refused before any work: one message, no output.
+    let refused = |command: &str, option: &str, value: &str| {
+        let run_dir = root.join("run");
+        let o = run(&[
+            "train",
+            command,
+            "--task",
+            "carrot_bowl",
+            option,
+            value,
+            "--data",
+            s(&root),
+            "--out",
+            s(&run_dir),
+        ]);
+        assert!(!o.status.success());
+        assert!(!run_dir.exists(), "no partial output");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    // A view count a video does not have.
+    let err = refused("flow", "--views", "9");
     assert!(err.contains("--views 9") && err.contains("1 to 8"), "{err}");
-    assert!(!root.join("run").exists(), "no partial output");
-    // UNet widths that GroupNorm cannot split are refused before any data is read.
-    let o = run(&[
-        "train",
-        "dp",
-        "--task",
-        "carrot_bowl",
-        "--unet-widths",
-        "60,128",
-        "--data",
-        s(&root),
-        "--out",
-        s(&root.join("run")),
-    ]);
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    // UNet widths that GroupNorm cannot split, refused before any data is read.
+    let err = refused("dp", "--unet-widths", "60,128");
     assert!(
         err.contains("--unet-widths") && err.contains("[60, 128]") && err.contains("groups 8"),
         "{err}"
     );
-    assert!(!root.join("run").exists(), "no partial output");
 }
 
 #[test]
