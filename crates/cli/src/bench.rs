@@ -658,24 +658,29 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
             ));
         }
         if needs(plan, "reset") && units.take() {
+            let (augment, steps) = flow_recipe(task, s.flow_steps);
             todo.push((
-                cost("flow", s.flow_steps),
+                cost("flow", steps),
                 Box::new(move || {
                     let dir = layout.task_run(task, "flow");
                     // The key names the learning rate (runs from before it was raised have
-                    // none, and are retrained).
+                    // none, and are retrained) and, where it is not the default, the
+                    // augmentation (so the other tasks' runs keep their keys).
                     let lr = crate::train::FLOW_LR;
-                    let extra = json!({"task": t, "lr": lr});
-                    reuse_or_train(&dir, &key("flow", s.flow_steps, extra), || {
+                    let mut extra = json!({"task": t, "lr": lr});
+                    if augment != crate::train::FlowAugment::NONE {
+                        extra["balance"] = json!(augment.balance);
+                        extra["shift"] = json!(augment.shift);
+                    }
+                    reuse_or_train(&dir, &key("flow", steps, extra), || {
                         crate::train::train_flow(
                             &Job {
                                 lr,
-                                ..job(plan, &dir, cache, data, s.flow_steps, 16)
+                                ..job(plan, &dir, cache, data, steps, 16)
                             },
                             task,
                             false,
-                            1,
-                            crate::train::MotionBalance::None,
+                            augment,
                             None,
                         )
                     })
@@ -794,6 +799,33 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
 /// A training unit's rough cost in seconds at one thread: steps × the seconds per step each
 /// kind took in the full benchmark on this 2-core VM (2026-12-19, two jobs at a time). Only
 /// the order matters.
+/// How the benchmark trains `task`'s flow generator, given the scale's step count: the
+/// augmentation and the steps.
+///
+/// screwdriver_rack's action is a turn in place of an object that covers five of the 400
+/// query points. Trained like the others (every point alike, 800 steps), its generator
+/// predicted almost no turn: on the validation set's 80 rotated starts the controller's first
+/// rotation was a median 2% of the needed one and went the wrong way on 23 of them. With the
+/// moving points weighted as much as the still ones, the videos also shifted by up to one
+/// grid cell (a turn in place is the same turn anywhere; the other tasks bring objects to
+/// fixed places, which a shift would move) and three times the steps, it turns 78 of 80 the
+/// right way, and ReSET's validation anchor rate rose from 19% to 55% and its success from 11%
+/// to 19% (README, flow generator).
+fn flow_recipe(task: TaskId, steps: u64) -> (crate::train::FlowAugment, u64) {
+    use crate::train::{FlowAugment, MotionBalance};
+    match task {
+        TaskId::ScrewdriverRack => (
+            FlowAugment {
+                views: 1,
+                balance: MotionBalance::Full,
+                shift: 1,
+            },
+            3 * steps,
+        ),
+        _ => (FlowAugment::NONE, steps),
+    }
+}
+
 fn cost(kind: &str, steps: u64) -> f64 {
     let per_step = match kind {
         "flow" => 0.32,
@@ -984,7 +1016,7 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 
 /// The version of how the benchmark evaluates (the controller, the harness): bumped when a
 /// change makes stored scenario results stale without any retraining.
-const EVAL_RECIPE: u32 = 7;
+const EVAL_RECIPE: u32 = 8;
 
 /// What a task's scenario results were computed with: the evaluation recipe and the
 /// `bench-key.json` of every trained run they can depend on (the task's runs and the shared

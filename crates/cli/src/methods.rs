@@ -15,7 +15,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use reset_encoders::burn::tensor::Device;
 use reset_policy::reset::{Grounding, ProposerPaths, ResetController, ResetNetworks};
 use reset_policy::Policy;
@@ -63,6 +63,8 @@ pub struct BuildOptions {
     pub score_every_step: bool,
     /// ReSET only: refine below Ĉ (see `ResetController::refine`).
     pub refine: bool,
+    /// ReSET only: this Ĉ instead of the one stored with the score network (for sweeps).
+    pub threshold: Option<f32>,
 }
 
 impl Default for BuildOptions {
@@ -77,6 +79,7 @@ impl Default for BuildOptions {
             max_primitives: 3,
             score_every_step: false,
             refine: true,
+            threshold: None,
         }
     }
 }
@@ -141,9 +144,19 @@ pub fn build(
     device: &Device,
 ) -> Result<Box<dyn Policy>> {
     let name = check_method(name)?;
+    if let (Some(t), false) = (opts.threshold, matches!(name, "reset" | "reset-naive")) {
+        bail!("--threshold {t}: only the ReSET controllers (reset, reset-naive) have a score threshold, not {name}");
+    }
     match name {
         "reset" | "reset-naive" => {
-            let nets = reset_networks(layout, task, name == "reset-naive", opts.grounding, device)?;
+            let mut nets =
+                reset_networks(layout, task, name == "reset-naive", opts.grounding, device)?;
+            if let Some(t) = opts.threshold {
+                if !t.is_finite() {
+                    bail!("--threshold {t}: not a finite score");
+                }
+                nets.threshold = t;
+            }
             let base = if opts.no_base {
                 None
             } else {

@@ -50,6 +50,10 @@ pub struct MethodArgs {
     /// the controller also refines while the predicted flow still moves the last-moved group).
     #[arg(long)]
     no_refine: bool,
+    /// ReSET only: rearrange while the score is above this Ĉ, instead of the threshold stored
+    /// with the score network (chosen on held-out data): for sweeping it.
+    #[arg(long)]
+    threshold: Option<f32>,
 }
 
 impl MethodArgs {
@@ -66,6 +70,7 @@ impl MethodArgs {
             max_primitives: self.max_primitives,
             score_every_step: false,
             refine: !self.no_refine,
+            threshold: self.threshold,
         };
         Ok((task, layout, opts))
     }

@@ -36,7 +36,7 @@ use reset_nn::train::{
 };
 use reset_nn::Init;
 use reset_sim::TaskId;
-use reset_tracks::augment::Dihedral;
+use reset_tracks::augment::{Dihedral, GridShift};
 use reset_tracks::{grid_queries, KltTracker, Sampling, TrackError, Tracker, Tracks};
 use serde_json::json;
 
@@ -112,6 +112,11 @@ enum TrainCommand {
         /// still ones, `sqrt` by the square root of that weight.
         #[arg(long, default_value = "none")]
         balance: MotionBalance,
+        /// Also train on each video moved by up to this many query-grid cells (11.2 px) on
+        /// each axis, `(2·N + 1)²` copies: for rearrangements relative to the object (a turn
+        /// in place), not for those that bring it to a fixed place (0: off, the default).
+        #[arg(long, default_value_t = 0)]
+        shift: usize,
         /// Also score the trained generator on every action of the human videos of this
         /// data root (e.g. `reset-il data gen --seed 1 --human 40 --out DIR`): keys `eval_*`.
         #[arg(long)]
@@ -331,6 +336,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             viz,
             views,
             balance,
+            shift,
             eval_data,
             run,
         } => {
@@ -339,8 +345,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 &Job::new(&run, 800, 16, FLOW_LR),
                 task,
                 viz,
-                views,
-                balance,
+                FlowAugment {
+                    views,
+                    balance,
+                    shift,
+                },
                 eval_data.as_deref(),
             )?;
             let line = format!(
@@ -786,20 +795,50 @@ fn motion_balanced_mask(flow: &reset_tracks::Flow, balance: MotionBalance) -> Ve
     mask
 }
 
+/// What a flow generator trains on besides each video as recorded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct FlowAugment {
+    /// Dihedral views of each video (1: as recorded).
+    pub views: usize,
+    /// How the loss weighs the moving points.
+    pub balance: MotionBalance,
+    /// Grid shifts of up to this many cells on each axis (0: none).
+    pub shift: usize,
+}
+
+impl FlowAugment {
+    /// The recorded videos alone, every point alike (the defaults and the benchmark's).
+    pub const NONE: FlowAugment = FlowAugment {
+        views: 1,
+        balance: MotionBalance::None,
+        shift: 0,
+    };
+}
+
+/// The largest `--shift`: a quarter of the 20-cell grid each way.
+const MAX_FLOW_SHIFT: usize = 5;
+
 pub(crate) fn train_flow(
     job: &Job,
     task: TaskId,
     viz: bool,
-    views: usize,
-    balance: MotionBalance,
+    augment: FlowAugment,
     eval_data: Option<&Path>,
 ) -> Result<serde_json::Value> {
+    let FlowAugment {
+        views,
+        balance,
+        shift,
+    } = augment;
     let all = Dihedral::all();
     if !(1..=all.len()).contains(&views) {
         bail!(
             "--views {views}: a video has 1 to {} dihedral views (1: as recorded)",
             all.len()
         );
+    }
+    if shift > MAX_FLOW_SHIFT {
+        bail!("--shift {shift}: at most {MAX_FLOW_SHIFT} cells (a quarter of the grid)");
     }
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
@@ -829,9 +868,8 @@ pub(crate) fn train_flow(
     // mirrored view it is somewhere else, told apart only by the other objects' layout. So
     // the default is the video as recorded (`--views 8` for tasks that are symmetric).
     let views = &all[..views];
-    let nv_views = views.len();
-    let images = encode_views(&human, &wanted, views, &encoder, &cache)?;
-    let view_flows: Vec<reset_tracks::Flow> = samples
+    let mut images = encode_views(&human, &wanted, views, &encoder, &cache)?;
+    let mut view_flows: Vec<reset_tracks::Flow> = samples
         .iter()
         .flat_map(|s| {
             views
@@ -839,6 +877,33 @@ pub(crate) fn train_flow(
                 .map(|v| v.apply_flow(&s.flow, 20).unwrap_or_else(|| s.flow.clone()))
         })
         .collect();
+    // Each view moved by every shift, the unshifted copy first: item (view item k, shift m)
+    // becomes k · shifts + m.
+    let shifts = GridShift::within(shift);
+    if shifts.len() > 1 {
+        let [side, _, channels] = images.shape;
+        let (mut grids, mut flows) = (Vec::new(), Vec::new());
+        for (grid, flow) in images.grids.iter().zip(&view_flows) {
+            for sh in &shifts {
+                let (Some(g), Some(f)) = (
+                    sh.apply_cells(grid, side, channels),
+                    sh.apply_flow(flow, side),
+                ) else {
+                    bail!(
+                        "{}: a {side}×{side} patch grid does not match a flow of {} points",
+                        human_dir.display(),
+                        flow.points
+                    );
+                };
+                grids.push(g);
+                flows.push(f);
+            }
+        }
+        images.grids = grids;
+        view_flows = flows;
+    }
+    // Copies of each action: its views times its shifts.
+    let nv_views = views.len() * shifts.len();
     let (train_idx, val_idx): (Vec<usize>, Vec<usize>) =
         (0..samples.len()).partition(|&i| !val_eps.contains(&samples[i].episode));
     if train_idx.is_empty() || val_idx.is_empty() {
@@ -944,7 +1009,7 @@ pub(crate) fn train_flow(
             if let Some(sheet) = reset_render::contact_sheet(&pair, 2) {
                 let dir = job.out.join("viz");
                 std::fs::create_dir_all(&dir)?;
-                reset_render::save_png(&dir.join(format!("action-{i}.png")), &sheet)?;
+                reset_render::save_png(&dir.join(format!("action-{}.png", i / nv_views)), &sheet)?;
             }
             Ok(())
         },
@@ -975,7 +1040,8 @@ pub(crate) fn train_flow(
         "median_end_err_cm": held_out.median_end_err_cm(),
         "right_object": held_out.right_object(),
         "train_actions": train_idx.len(),
-        "views": nv_views,
+        "views": views.len(),
+        "shift": shift,
         "balance": balance,
         "held_out_mse_px2": held_out.mse(),
         "held_out_zero_flow_mse_px2": held_out.zero_flow_mse(),
@@ -1697,6 +1763,9 @@ pub(crate) fn train_score(
         "task": task.name(),
         "auroc": auc,
         "spearman": spearman_mean,
+        // Each held-out video's own rank correlation (their mean is `spearman`): with a
+        // handful of videos one bad video is most of a miss.
+        "spearman_per_video": rhos,
         "threshold": threshold,
         "threshold_balanced_accuracy": balanced,
         "instructions": if conditioned { instructions.len() } else { 0 },

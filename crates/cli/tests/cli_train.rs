@@ -187,6 +187,45 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     ] {
         assert_eq!(e[key], r[key], "{key}: {e} vs {r}");
     }
+    // Trained on shifted copies too: the report says so, and the held-out drawings are
+    // named by action (not by shifted copy).
+    let shifted_dir = root.join("flow-shift");
+    let r = ok_json(&run(&[
+        "train",
+        "flow",
+        "--data",
+        s(&data),
+        "--task",
+        "carrot_bowl",
+        "--out",
+        s(&shifted_dir),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+        "--steps",
+        "2",
+        "--batch",
+        "4",
+        "--shift",
+        "1",
+        "--viz",
+        "--json",
+    ]));
+    assert_eq!(r["shift"], 1, "{r}");
+    let actions = r["train_actions"].as_u64().unwrap() + r["held_out_actions"].as_u64().unwrap();
+    let drawn: Vec<u64> = std::fs::read_dir(shifted_dir.join("viz"))
+        .expect("viz written")
+        .map(|e| {
+            let name = e.expect("entry").file_name().to_string_lossy().into_owned();
+            name.trim_start_matches("action-")
+                .trim_end_matches(".png")
+                .parse()
+                .expect("action-K.png")
+        })
+        .collect();
+    assert_eq!(drawn.len() as u64, r["held_out_actions"].as_u64().unwrap());
+    assert!(drawn.iter().all(|&k| k < actions), "{drawn:?} of {actions}");
     // A run of another task, or no run at all: one error naming the directory.
     for (task, dir) in [
         ("serve", flow_dir.clone()),
@@ -493,6 +532,12 @@ fn missing_data_is_one_clear_error() {
     // A view count a video does not have.
     let err = refused("flow", "--views", "9");
     assert!(err.contains("--views 9") && err.contains("1 to 8"), "{err}");
+    // A shift past a quarter of the grid.
+    let err = refused("flow", "--shift", "6");
+    assert!(
+        err.contains("--shift 6") && err.contains("at most 5"),
+        "{err}"
+    );
     // UNet widths that GroupNorm cannot split, refused before any data is read.
     let err = refused("dp", "--unet-widths", "60,128");
     assert!(

@@ -514,8 +514,17 @@ pub fn ground_in_flow_with_group(
 }
 
 /// The rotation (radians, on the table) that best carries the moved points' start positions
-/// to their ends, by a least-squares rigid fit of the centred point sets (2-D Procrustes);
-/// `None` when the points are too few or too close together to say.
+/// to their ends, by a least-squares rigid fit of the centred point sets (2-D Procrustes),
+/// each point weighted by its squared displacement; `None` when the points are too few or
+/// too close together to say.
+///
+/// Why the weights: for a true rigid motion any positive weights give the same, exact angle,
+/// but a predicted flow also moves points around the object a little and in no coherent
+/// direction (the group takes every point moving more than 1.5 px), and unweighted those
+/// stray points, far from the centre, pulled the fitted turn down. On the validation set's 80
+/// rotated screwdrivers, with a flow generator that turns them the right way, the unweighted
+/// fit gave a median 0.33 of the needed turn, weights |d| 0.66 and |d|² 0.85, where the four
+/// most-moved points alone give 0.86.
 fn flow_rotation(
     moved: &[usize],
     total: &[[f32; 2]],
@@ -525,34 +534,42 @@ fn flow_rotation(
     if moved.len() < 3 {
         return None;
     }
-    // (start, end) of each moved point on the table.
-    type Points = Vec<(f32, f32)>;
-    let (starts, ends): (Points, Points) = moved
+    // (start, end, weight) of each moved point on the table.
+    type Weighted = ((f32, f32), (f32, f32), f32);
+    let points: Vec<Weighted> = moved
         .iter()
         .map(|&p| {
             let q = query(p);
+            let [du, dv] = total[p];
             (
                 camera.pixel_to_world(q[0], q[1]),
-                camera.pixel_to_world(q[0] + total[p][0], q[1] + total[p][1]),
+                camera.pixel_to_world(q[0] + du, q[1] + dv),
+                du * du + dv * dv,
             )
         })
-        .unzip();
-    let k = starts.len() as f32;
-    let mean = |v: &[(f32, f32)]| {
-        let (sx, sy) = v.iter().fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-        (sx / k, sy / k)
+        .collect();
+    let weight: f32 = points.iter().map(|p| p.2).sum();
+    if weight <= 0.0 {
+        return None;
+    }
+    let centre = |end: bool| {
+        let (sx, sy) = points.iter().fold((0.0, 0.0), |a, (s, e, w)| {
+            let v = if end { e } else { s };
+            (a.0 + w * v.0, a.1 + w * v.1)
+        });
+        (sx / weight, sy / weight)
     };
-    let (ca, cb) = (mean(&starts), mean(&ends));
+    let (ca, cb) = (centre(false), centre(true));
     let (mut dot, mut cross, mut spread) = (0.0f32, 0.0f32, 0.0f32);
-    for (a, b) in starts.iter().zip(&ends) {
+    for (a, b, w) in &points {
         let (ax, ay) = (a.0 - ca.0, a.1 - ca.1);
         let (bx, by) = (b.0 - cb.0, b.1 - cb.1);
-        dot += ax * bx + ay * by;
-        cross += ax * by - ay * bx;
-        spread += ax * ax + ay * ay;
+        dot += w * (ax * bx + ay * by);
+        cross += w * (ax * by - ay * bx);
+        spread += w * (ax * ax + ay * ay);
     }
     // Points within a centimetre of their centre carry no usable direction.
-    (spread / k > 1e-4).then(|| cross.atan2(dot))
+    (spread / weight > 1e-4).then(|| cross.atan2(dot))
 }
 
 /// The query pixel of the member of `group` (grid points) on its boundary (a 4-neighbour
@@ -1039,7 +1056,7 @@ mod tests {
                 total[r * grid + c] = [end[0] - q[0], end[1] - q[1]];
             }
         }
-        let dxy = vec![total];
+        let dxy = vec![total.clone()];
         let p = Primitive::Rotate {
             at: [0.0, 0.0],
             delta: -2.0,
@@ -1050,6 +1067,29 @@ mod tests {
                 assert!((delta - a).abs() < 1e-3, "delta {delta}");
                 let (x, y) = camera.pixel_to_world(centre[0], centre[1]);
                 assert!((at[0] - x).abs() < 1e-4 && (at[1] - y).abs() < 1e-4);
+            }
+            other => panic!("class changed: {other:?}"),
+        }
+        // Stray points around the block, each nudged 2 px in one direction (more than the
+        // 1.5 px that makes a point part of the turning group, no part of any turn): weighted
+        // by their displacement they barely change the fitted turn (unweighted it fell to
+        // 0.26 rad of the 0.6).
+        let mut stray = total.clone();
+        for (r, c) in [
+            (8, 8),
+            (8, 12),
+            (12, 8),
+            (12, 12),
+            (8, 10),
+            (12, 10),
+            (10, 8),
+            (10, 12),
+        ] {
+            stray[r * grid + c] = [2.0, 0.0];
+        }
+        match ground_in_flow(p, &[stray], size, size) {
+            Primitive::Rotate { delta, .. } => {
+                assert!((delta - a).abs() < 0.1 * a, "delta {delta} against {a}");
             }
             other => panic!("class changed: {other:?}"),
         }
