@@ -318,6 +318,34 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         let sr = r["success"].as_f64().unwrap();
         assert!(lo <= sr && sr <= hi, "{r}");
     }
+    // `--threshold` replaces the stored Ĉ: above every score, nothing is rearranged.
+    let mut args = vec![
+        "eval",
+        "--method",
+        "reset",
+        "--set",
+        "test",
+        "--limit",
+        "2",
+        "--json",
+        "--threshold",
+        "1e9",
+    ];
+    args.extend(common);
+    let r = ok_json(&run(&args));
+    assert_eq!(r["mean_primitives"].as_f64(), Some(0.0), "{r}");
+    // Only the ReSET controllers have a threshold, and it must be a number.
+    for (method, value, why) in [
+        ("dp", "2", "only the ReSET controllers"),
+        ("reset", "NaN", "not a finite score"),
+    ] {
+        let mut args = vec!["eval", "--method", method, "--threshold", value];
+        args.extend(common);
+        let o = run(&args);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("--threshold") && err.contains(why), "{err}");
+    }
     let gif = root.join("roll.gif");
     let sheet = root.join("roll.png");
     let mut args = vec![
