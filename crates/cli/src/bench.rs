@@ -796,9 +796,6 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
     run_units(todo.into_iter().map(|(_, unit)| unit).collect(), jobs)
 }
 
-/// A training unit's rough cost in seconds at one thread: steps × the seconds per step each
-/// kind took in the full benchmark on this 2-core VM (2026-12-19, two jobs at a time). Only
-/// the order matters.
 /// How the benchmark trains `task`'s flow generator, given the scale's step count: the
 /// augmentation and the steps.
 ///
@@ -826,6 +823,9 @@ fn flow_recipe(task: TaskId, steps: u64) -> (crate::train::FlowAugment, u64) {
     }
 }
 
+/// A training unit's rough cost in seconds at one thread: steps × the seconds per step each
+/// kind took in the full benchmark on this 2-core VM (2026-12-19, two jobs at a time). Only
+/// the order matters.
 fn cost(kind: &str, steps: u64) -> f64 {
     let per_step = match kind {
         "flow" => 0.32,

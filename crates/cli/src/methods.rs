@@ -144,17 +144,19 @@ pub fn build(
     device: &Device,
 ) -> Result<Box<dyn Policy>> {
     let name = check_method(name)?;
-    if let (Some(t), false) = (opts.threshold, matches!(name, "reset" | "reset-naive")) {
-        bail!("--threshold {t}: only the ReSET controllers (reset, reset-naive) have a score threshold, not {name}");
+    if let Some(t) = opts.threshold {
+        if !matches!(name, "reset" | "reset-naive") {
+            bail!("--threshold {t}: only the ReSET controllers (reset, reset-naive) have a score threshold, not {name}");
+        }
+        if !t.is_finite() {
+            bail!("--threshold {t}: not a finite score");
+        }
     }
     match name {
         "reset" | "reset-naive" => {
             let mut nets =
                 reset_networks(layout, task, name == "reset-naive", opts.grounding, device)?;
             if let Some(t) = opts.threshold {
-                if !t.is_finite() {
-                    bail!("--threshold {t}: not a finite score");
-                }
                 nets.threshold = t;
             }
             let base = if opts.no_base {

@@ -903,7 +903,7 @@ pub(crate) fn train_flow(
         view_flows = flows;
     }
     // Copies of each action: its views times its shifts.
-    let nv_views = views.len() * shifts.len();
+    let copies = views.len() * shifts.len();
     let (train_idx, val_idx): (Vec<usize>, Vec<usize>) =
         (0..samples.len()).partition(|&i| !val_eps.contains(&samples[i].episode));
     if train_idx.is_empty() || val_idx.is_empty() {
@@ -917,12 +917,13 @@ pub(crate) fn train_flow(
         0
     });
     let net = config.init(&mut Init::new(&train_dev, job.seed));
-    // Items: view j of action i is item i · views + j; held-out actions are scored on view 0.
+    // Items: copy j of action i is item i · copies + j; held-out actions are scored on copy 0
+    // (the unshifted video as recorded).
     let train_items: Vec<usize> = train_idx
         .iter()
-        .flat_map(|&i| (0..nv_views).map(move |j| i * nv_views + j))
+        .flat_map(|&i| (0..copies).map(move |j| i * copies + j))
         .collect();
-    let val_items: Vec<usize> = val_idx.iter().map(|&i| i * nv_views).collect();
+    let val_items: Vec<usize> = val_idx.iter().map(|&i| i * copies).collect();
     let flows = |idx: &[usize], dev: &Device| {
         let f = &view_flows[idx[0]];
         let v: Vec<f32> = idx
@@ -950,7 +951,7 @@ pub(crate) fn train_flow(
         conditioned.then(|| {
             let v: Vec<i64> = idx
                 .iter()
-                .map(|&i| episode_instruction[samples[i / nv_views].episode])
+                .map(|&i| episode_instruction[samples[i / copies].episode])
                 .collect();
             Tensor::<1, Int>::from_data(TensorData::new(v, [idx.len()]), dev)
         })
@@ -984,7 +985,7 @@ pub(crate) fn train_flow(
             }
             let truth = &view_flows[i];
             let (t, n) = (truth.steps, truth.points);
-            let s = &samples[i / nv_views];
+            let s = &samples[i / copies];
             let frames = human.frames(s.episode, CAMERA)?;
             let frame = reset_render::Frame {
                 width: 224,
@@ -1009,7 +1010,7 @@ pub(crate) fn train_flow(
             if let Some(sheet) = reset_render::contact_sheet(&pair, 2) {
                 let dir = job.out.join("viz");
                 std::fs::create_dir_all(&dir)?;
-                reset_render::save_png(&dir.join(format!("action-{}.png", i / nv_views)), &sheet)?;
+                reset_render::save_png(&dir.join(format!("action-{}.png", i / copies)), &sheet)?;
             }
             Ok(())
         },

@@ -85,11 +85,11 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     let cache = root.join("cache");
     let runs = root.join("runs");
     let score_dir = runs.join("carrot_bowl").join("score");
-    // Four steps of the score network into `out`, with `extra` flags.
-    let train_score = |out: &Path, extra: &[&str]| {
+    // `train NETWORK` of carrot_bowl into `out`, with `extra` flags (the steps among them).
+    let train = |network: &str, out: &Path, extra: &[&str]| {
         let mut args = vec![
             "train",
-            "score",
+            network,
             "--data",
             s(&data),
             "--task",
@@ -100,14 +100,12 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
             s(&enc),
             "--cache",
             s(&cache),
-            "--steps",
-            "4",
             "--json",
         ];
         args.extend_from_slice(extra);
         ok_json(&run(&args))
     };
-    let r = train_score(&score_dir, &[]);
+    let r = train("score", &score_dir, &["--steps", "4"]);
     for key in ["auroc", "spearman", "threshold", "train_seconds"] {
         assert!(r[key].is_number(), "{key} missing in {r}");
     }
@@ -122,7 +120,11 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     assert_eq!(r["held_out_start_scores"].as_array().map(Vec::len), Some(1));
     // --learn-anchors: 2 of the 3 are learned; the held-out anchors are the third demo and the
     // held-out video's last frame.
-    let learned = train_score(&root.join("score-anchors"), &["--learn-anchors"]);
+    let learned = train(
+        "score",
+        &root.join("score-anchors"),
+        &["--steps", "4", "--learn-anchors"],
+    );
     assert_eq!(learned["anchors_learned"], 2, "{learned}");
     assert_eq!(learned["anchor_states"], 2, "{learned}");
     assert!(score_dir.join("metrics.json").exists());
@@ -131,27 +133,11 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         "a checkpoint was written"
     );
     let flow_dir = runs.join("carrot_bowl").join("flow");
-    let r = ok_json(&run(&[
-        "train",
+    let r = train(
         "flow",
-        "--data",
-        s(&data),
-        "--task",
-        "carrot_bowl",
-        "--out",
-        s(&flow_dir),
-        "--encoder",
-        s(&enc),
-        "--cache",
-        s(&cache),
-        "--steps",
-        "3",
-        "--batch",
-        "4",
-        "--eval-data",
-        s(&data),
-        "--json",
-    ]));
+        &flow_dir,
+        &["--steps", "3", "--batch", "4", "--eval-data", s(&data)],
+    );
     for key in [
         "end_within_2cm",
         "right_object",
@@ -190,28 +176,11 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     // Trained on shifted copies too: the report says so, and the held-out drawings are
     // named by action (not by shifted copy).
     let shifted_dir = root.join("flow-shift");
-    let r = ok_json(&run(&[
-        "train",
+    let r = train(
         "flow",
-        "--data",
-        s(&data),
-        "--task",
-        "carrot_bowl",
-        "--out",
-        s(&shifted_dir),
-        "--encoder",
-        s(&enc),
-        "--cache",
-        s(&cache),
-        "--steps",
-        "2",
-        "--batch",
-        "4",
-        "--shift",
-        "1",
-        "--viz",
-        "--json",
-    ]));
+        &shifted_dir,
+        &["--steps", "2", "--batch", "4", "--shift", "1", "--viz"],
+    );
     assert_eq!(r["shift"], 1, "{r}");
     let actions = r["train_actions"].as_u64().unwrap() + r["held_out_actions"].as_u64().unwrap();
     let drawn: Vec<u64> = std::fs::read_dir(shifted_dir.join("viz"))
@@ -274,25 +243,7 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     }
     assert!(red_dir.join("latest").exists());
     let naive_dir = runs.join("carrot_bowl").join("naive");
-    let r = ok_json(&run(&[
-        "train",
-        "naive",
-        "--data",
-        s(&data),
-        "--task",
-        "carrot_bowl",
-        "--out",
-        s(&naive_dir),
-        "--encoder",
-        s(&enc),
-        "--cache",
-        s(&cache),
-        "--steps",
-        "3",
-        "--batch",
-        "4",
-        "--json",
-    ]));
+    let r = train("naive", &naive_dir, &["--steps", "3", "--batch", "4"]);
     for key in ["class_acc", "pos_err_cm", "train_seconds"] {
         assert!(r[key].is_number(), "{key} missing in {r}");
     }
