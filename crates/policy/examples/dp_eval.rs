@@ -8,7 +8,7 @@
 //!     [--lr 1e-3] [--draws K] [--objective ddpm|flow-matching] [--demos N] [--crop 92] [--ch 16]
 //!     [--strides 2,2,1] [--kernel 3] [--relative 3] [--down 32,64] [--episodes 20] [--seed S]
 //!     [--train-seed S] [--retrain] [--val] [--train-starts] [--why] [--trace SEEDHEX]
-//!     [--features ENCODER.safetensors] [--ddim N] [--exec K]
+//!     [--features ENCODER.safetensors] [--ddim N] [--exec K] [--obs To] [--pred Tp]
 //! ```
 //!
 //! `--down` sets the noise UNet's widths; `--ddim` samples with N denoising steps and
@@ -81,6 +81,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(s) = get("--down") {
         settings.config.down_dims = s.split(',').map(str::parse).collect::<Result<_, _>>()?;
+    }
+    if let Some(s) = get("--obs") {
+        settings.config.obs_horizon = s.parse()?;
+    }
+    if let Some(s) = get("--pred") {
+        settings.config.pred_horizon = s.parse()?;
     }
     if let Some(s) = get("--ch") {
         settings.config.cnn_channels = s.parse()?;
