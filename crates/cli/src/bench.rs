@@ -704,10 +704,12 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
         }
         use reset_models::diffusion_policy::Objective;
         // The wider UNet costs 1.6× the step time.
-        let dp_scale = if dp_unet_widths(task).is_some() {
-            1.6
-        } else {
-            1.0
+        let dp_scale = |objective| {
+            if dp_unet_widths(task, objective).is_some() {
+                1.6
+            } else {
+                1.0
+            }
         };
         // A DP-like training on one dataset (the first `max_demos` episodes of it, if set).
         let dp_unit = |name: String, set: PathBuf, max_demos: Option<usize>, objective| {
@@ -722,7 +724,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     &Value::Null,
                 )
             });
-            (dp_scale * cost("dp", s.dp_steps), unit)
+            (dp_scale(objective) * cost("dp", s.dp_steps), unit)
         };
         let demos_id = Source::DemosId.dir(data, Some(task));
         if dp_needed && units.take() {
@@ -744,7 +746,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
         if needs(plan, "dynamics-dp") && units.take() {
             let demos_id = demos_id.clone();
             todo.push((
-                dp_scale * cost("dynamics-dp", s.dp_steps),
+                dp_scale(Objective::Ddpm) * cost("dynamics-dp", s.dp_steps),
                 Box::new(move || {
                     train_dynamics()?;
                     let rec_dir = reset_policy::dynamics_dp::recoveries_dir(data, task);
@@ -869,8 +871,9 @@ fn run_units(todo: Vec<TrainUnit>, jobs: usize) -> Result<()> {
 /// `DiffusionPolicyConfig::cpu_features`). Part of every DP-type run's key.
 const DP_RECIPE: u32 = 2;
 
-/// The noise UNet's widths the benchmark gives `task`'s Diffusion-Policy-type runs: the
-/// preset's 32/64, but 64/128 for screwdriver_rack.
+/// The noise UNet's widths the benchmark gives `task`'s runs of `objective` (`dp`,
+/// `dynamics-dp` and the sweep are DDPM, `flow-matching` is flow matching): the preset's 32/64,
+/// but 64/128 for screwdriver_rack's DDPM runs.
 ///
 /// screwdriver_rack's base policy must grasp a 2.4 cm shaft within about 2 cm and set it within
 /// 1.5 cm of the rack's slot line; with 32/64 most of its failures (21 of 31 on 60 fresh ID
@@ -878,10 +881,15 @@ const DP_RECIPE: u32 = 2;
 /// finishes 67% of 60 fresh ID starts against 48%, and 80% of the extended set's 20 ID
 /// starts against 55%, for 1.6× the training time (144 s against 91 s); the other tasks gain
 /// less (carrot_bowl 80% against 75%, serve 82% against 78%) than the time would cost the
-/// benchmark (README, Diffusion Policy).
-fn dp_unet_widths(task: TaskId) -> Option<Vec<usize>> {
-    match task {
-        TaskId::ScrewdriverRack => Some(vec![64, 128]),
+/// benchmark (README, Diffusion Policy). The flow-matching policy keeps 32/64: widened, it
+/// finished 25% of the extended set's 20 ID starts against 75%.
+fn dp_unet_widths(
+    task: TaskId,
+    objective: reset_models::diffusion_policy::Objective,
+) -> Option<Vec<usize>> {
+    use reset_models::diffusion_policy::Objective;
+    match (task, objective) {
+        (TaskId::ScrewdriverRack, Objective::Ddpm) => Some(vec![64, 128]),
         _ => None,
     }
 }
@@ -916,7 +924,7 @@ fn train_dp_run(
         key["extra"]["made_with"] = made_with.clone();
     }
     // Only where they differ from the preset's, so that the other tasks' runs stay reusable.
-    let widths = dp_unet_widths(task);
+    let widths = dp_unet_widths(task, objective);
     if let Some(w) = &widths {
         key["extra"]["unet_widths"] = json!(w);
     }
