@@ -1759,6 +1759,24 @@ fn markdown(plan: &Plan, results: &Value) -> String {
 mod tests {
     use super::*;
 
+    /// Per-task recipes must leave every other task's runs as they were (their keys, hence
+    /// their reuse): only screwdriver_rack's flow generator and DDPM runs differ.
+    #[test]
+    fn per_task_recipes_change_only_screwdriver_rack() {
+        use crate::train::FlowAugment;
+        use reset_models::diffusion_policy::Objective;
+        for task in TaskId::ALL {
+            let special = task == TaskId::ScrewdriverRack;
+            assert_eq!(flow_recipe(task, 800).0 == FlowAugment::NONE, !special);
+            assert_eq!(flow_recipe(task, 800).1, if special { 2400 } else { 800 });
+            assert_eq!(
+                dp_unet_widths(task, Objective::Ddpm),
+                special.then(|| vec![64, 128])
+            );
+            assert_eq!(dp_unet_widths(task, Objective::FlowMatching), None);
+        }
+    }
+
     #[test]
     fn stale_scenario_results_are_removed_and_current_ones_kept() {
         let dir = std::env::temp_dir().join(format!("reset-bench-cell-{}", std::process::id()));
