@@ -205,8 +205,11 @@ impl DiffusionPolicyConfig {
     /// much as the in-distribution starts vary, ±2.5 cm, and with absolute actions hide
     /// what the policy must see); pixel-unshuffled 2× into a 16-channel keypoint CNN with
     /// 12×12 maps and 32 keypoints (24×24 maps cost 1.7× per step and did not do better
-    /// in the same time); a two-level UNet 32/64 (the three-level 32/64/128 took 2 ms per
-    /// denoising step against 0.8 ms, which breaks the 20 ms chunk budget).
+    /// in the same time); a two-level UNet 64/128 (the three-level 32/64/128 took 2 ms per
+    /// denoising step against 0.8 ms, which breaks the 20 ms chunk budget; 64/128 against
+    /// 32/64 at 5000 steps, 2026-12-21: screwdriver_rack 85% against 65% of the extended
+    /// set's 20 ID starts, carrot_bowl 95% against 87% of 60 fresh ones, at about 1.5× the
+    /// step time).
     pub fn cpu() -> Self {
         Self {
             vision: Vision::Pixels,
@@ -226,7 +229,7 @@ impl DiffusionPolicyConfig {
             n_instructions: 0,
             instruction_dim: 32,
             step_embed_dim: 64,
-            down_dims: vec![32, 64],
+            down_dims: vec![64, 128],
             kernel_size: 5,
             groups: 8,
             objective: Objective::Ddpm,
@@ -255,8 +258,11 @@ impl DiffusionPolicyConfig {
     /// `sim-cnn-v1`; training overrides the sizes with the encoder's own) through one 1×1
     /// layer of 32 channels: keypoint maps of 20×20 cells. Two 3×3 layers took 2.6× the step
     /// time and did no better (carrot_bowl, 1,500 steps, 60 fresh ID starts: 73% vs 75%).
+    /// Its UNet stays at 32/64, what the benchmark's runs were trained with (it widens
+    /// screwdriver_rack's DDPM runs itself, see `reset-il bench`).
     pub fn cpu_features() -> Self {
         Self {
+            down_dims: vec![32, 64],
             vision: Vision::EncoderFeatures {
                 channels: 48,
                 grid: 20,

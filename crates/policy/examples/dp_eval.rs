@@ -8,7 +8,8 @@
 //!     [--lr 1e-3] [--draws K] [--objective ddpm|flow-matching] [--demos N] [--crop 92] [--ch 16]
 //!     [--strides 2,2,1] [--kernel 3] [--relative 3] [--down 32,64] [--episodes 20] [--seed S]
 //!     [--train-seed S] [--retrain] [--val] [--train-starts] [--why] [--trace SEEDHEX]
-//!     [--features ENCODER.safetensors] [--ddim N] [--exec K] [--obs To] [--pred Tp]
+//!     [--features ENCODER.safetensors] [--ddim N] [--exec K] [--obs To] [--pred Tp] [--keypoints K]
+//!     [--image SIDE]
 //! ```
 //!
 //! `--down` sets the noise UNet's widths; `--ddim` samples with N denoising steps and
@@ -87,6 +88,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(s) = get("--pred") {
         settings.config.pred_horizon = s.parse()?;
+    }
+    if let Some(s) = get("--image") {
+        settings.config.image_size = s.parse()?;
+    }
+    if let Some(s) = get("--keypoints") {
+        settings.config.keypoints = s.parse()?;
     }
     if let Some(s) = get("--ch") {
         settings.config.cnn_channels = s.parse()?;

@@ -115,7 +115,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 if let Command::Action(a) = runner.act(&obs)? {
                     if closed_at.is_none() && a.grip != reset_sim::Grip::Open {
                         let h = ep.scene.hand().pose;
-                        closed_at = Some((t, a.grip, h.x, h.y));
+                        closed_at = Some((t, a.grip, h.x, h.y, h.theta));
                     }
                     ep.scene.step(&a)?;
                 }
