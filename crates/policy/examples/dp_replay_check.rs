@@ -90,6 +90,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ep.scene.step(&a)?;
     }
     eprintln!("success after replay: {}", ep.success());
+    // What the policy is shown at step `step` (a 224×224 frame and the robot's state).
+    let observe = |rgb: Vec<u8>, state, step| Observation {
+        rgb,
+        width: 224,
+        height: 224,
+        state,
+        instruction: 0,
+        task: task.name().to_string(),
+        step,
+    };
     if let (Some(run), Some(draws)) = (&run, get("--draws")) {
         // How often the first chunk, sampled with different noise, grasps the object.
         let device = burn::tensor::Device::flex();
@@ -103,15 +113,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             runner.reset(task.name(), 0);
             let mut closed_at = None;
             for t in 0..8 {
-                let obs = Observation {
-                    rgb: renderer.render(&ep.scene).rgb,
-                    width: 224,
-                    height: 224,
-                    state: robot_state(&ep.scene),
-                    instruction: 0,
-                    task: task.name().to_string(),
-                    step: t,
-                };
+                let obs = observe(renderer.render(&ep.scene).rgb, robot_state(&ep.scene), t);
                 if let Command::Action(a) = runner.act(&obs)? {
                     if closed_at.is_none() && a.grip != reset_sim::Grip::Open {
                         let h = ep.scene.hand().pose;
@@ -126,7 +128,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 ep.scene.held()
             );
         }
-        eprintln!("first chunk grasps on {held} of {draws} draws");
+        // The episode's own seed is drawn too.
+        eprintln!("first chunk grasps on {held} of {} draws", draws + 1);
         return Ok(());
     }
     if let Some(run) = run {
@@ -137,19 +140,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             runner.reset(task.name(), 0);
             let mut out = Vec::new();
             for t in 0..n.min(16) {
-                let obs = Observation {
-                    rgb: if use_ds {
-                        frames[t].clone()
-                    } else {
-                        rendered[t].clone()
-                    },
-                    width: 224,
-                    height: 224,
-                    state: states[t],
-                    instruction: 0,
-                    task: task.name().to_string(),
-                    step: t as u64,
-                };
+                let rgb = if use_ds { &frames[t] } else { &rendered[t] };
+                let obs = observe(rgb.clone(), states[t], t as u64);
                 if let Command::Action(a) = runner.act(&obs)? {
                     out.push(a);
                 }
