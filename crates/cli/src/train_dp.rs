@@ -81,6 +81,17 @@ pub struct DpArgs {
     /// The frozen encoder a feature-reading preset uses (ignored by the pixel presets).
     #[arg(long, default_value = reset_encoders::cnn::DEFAULT_ENCODER_PATH)]
     pub encoder: PathBuf,
+    /// Sampling-noise scales tried after training on validation ID starts, largest first; the
+    /// best is stored with the checkpoint (ties go to the larger).
+    #[arg(long, value_delimiter = ',', default_values_t = reset_policy::noise_scale::DEFAULT_SCALES)]
+    pub noise_scales: Vec<f32>,
+    /// Validation episodes per scale (0: no selection, sample at scale 1).
+    #[arg(long, default_value_t = reset_policy::noise_scale::DEFAULT_EPISODES)]
+    pub select_episodes: usize,
+    /// Do not train: choose the noise scale of the policy already trained in OUT (e.g. one
+    /// trained before the selection existed) and add it to OUT/metrics.json.
+    #[arg(long)]
+    pub select_only: bool,
     /// Hold out the last N episodes for the action-error report.
     #[arg(long, default_value_t = 0)]
     pub held_out: usize,
@@ -103,6 +114,19 @@ pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
     config
         .validate()
         .map_err(|e| anyhow::anyhow!("--preset / --unet-widths: {e}"))?;
+    if let Some(s) = args
+        .noise_scales
+        .iter()
+        .find(|s| !(s.is_finite() && **s >= 0.0))
+    {
+        bail!("--noise-scales: {s} is not a finite number ≥ 0");
+    }
+    if args.noise_scales.is_empty() && args.select_episodes > 0 {
+        bail!("--noise-scales: give at least one scale (or --select-episodes 0)");
+    }
+    if args.select_only {
+        return select_only(args, task);
+    }
     let demos = args.data.join(task.name()).join("demos_id");
     if !demos.is_dir() {
         bail!(
@@ -145,13 +169,68 @@ pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
     })
     .with_context(|| format!("training the Diffusion Policy of {}", task.name()))?;
     pb.finish_and_clear();
-    let report = serde_json::to_value(&report)?;
+    let mut report = serde_json::to_value(&report)?;
+    if args.select_episodes > 0 {
+        let selection = select_noise_scale(args, task)?;
+        report["noise_scale"] = selection.chosen.into();
+        report["noise_scale_selection"] = serde_json::to_value(&selection)?;
+    }
     reset_dataset::fsutil::atomic_bytes(
         &args.out.join("metrics.json"),
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
     plot_loss(&args.out)?;
     Ok(report)
+}
+
+/// `--select-only`: the selection for an existing run, merged into its `metrics.json`.
+fn select_only(args: &DpArgs, task: TaskId) -> Result<serde_json::Value> {
+    if args.select_episodes == 0 {
+        bail!("--select-only needs --select-episodes > 0");
+    }
+    let metrics = args.out.join("metrics.json");
+    let mut report: serde_json::Value = match std::fs::read(&metrics) {
+        Ok(bytes) => serde_json::from_slice(&bytes)
+            .with_context(|| format!("{}: not a JSON report", metrics.display()))?,
+        Err(_) => serde_json::json!({ "task": task.name() }),
+    };
+    let selection = select_noise_scale(args, task)?;
+    report["noise_scale"] = selection.chosen.into();
+    report["noise_scale_selection"] = serde_json::to_value(&selection)?;
+    reset_dataset::fsutil::atomic_bytes(
+        &metrics,
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    Ok(report)
+}
+
+/// Try `--noise-scales` on validation rollouts of the policy just trained in `OUT` and store
+/// the best with its checkpoint.
+fn select_noise_scale(
+    args: &DpArgs,
+    task: TaskId,
+) -> Result<reset_policy::noise_scale::NoiseScaleSelection> {
+    use reset_policy::noise_scale;
+    let device = reset_encoders::burn::tensor::Device::flex();
+    let runner = reset_policy::dp::DiffusionPolicyRunner::load_with_encoder(
+        &args.out,
+        Some(&args.encoder),
+        &device,
+    )?;
+    let total = (args.noise_scales.len() * args.select_episodes) as u64;
+    let pb = crate::progress_bar(total, "choosing the sampling noise scale".to_string());
+    let selection = noise_scale::select_noise_scale(
+        runner,
+        task,
+        &args.noise_scales,
+        args.select_episodes,
+        args.seed,
+        |done, _| pb.set_position(done as u64),
+    )
+    .with_context(|| format!("validation rollouts of {}", args.out.display()))?;
+    pb.finish_and_clear();
+    noise_scale::store_noise_scale(&args.out, &selection)?;
+    Ok(selection)
 }
 
 /// `OUT/loss.png` from `OUT/metrics.jsonl`.
@@ -177,8 +256,12 @@ pub fn summary_line(report: &serde_json::Value) -> String {
         Some(v) => format!(", held-out action MSE {v:.4}"),
         None => String::new(),
     };
+    let scale = match report["noise_scale"].as_f64() {
+        Some(s) => format!(", sampling noise scale {s}"),
+        None => String::new(),
+    };
     format!(
-        "{}: {} on {} episodes, final loss {:.4}, train action MSE {:.4}{held} ({:.0} s)",
+        "{}: {} on {} episodes, final loss {:.4}, train action MSE {:.4}{held}{scale} ({:.0} s)",
         report["task"].as_str().unwrap_or("?"),
         report["method"].as_str().unwrap_or("dp"),
         num("episodes"),

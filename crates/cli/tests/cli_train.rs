@@ -548,11 +548,34 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
         "2",
         "--batch",
         "4",
+        "--noise-scales",
+        "1,0.5",
+        "--select-episodes",
+        "2",
         "--json",
     ]));
     assert_eq!(r["config"]["vision"]["kind"], "encoder_features", "{r}");
     assert_eq!(r["config"]["vision"]["grid"], 20, "{r}");
     assert!(dir.join("metrics.json").is_file());
+    // The sampling noise scale was chosen from the two on two validation episodes each and
+    // stored with the checkpoint, where the runner reads it.
+    let trials = r["noise_scale_selection"]["trials"]
+        .as_array()
+        .expect("trials");
+    assert_eq!(trials.len(), 2, "{r}");
+    assert!(trials.iter().all(|t| t["episodes"] == 2), "{r}");
+    let chosen = r["noise_scale"].as_f64().expect("chosen");
+    assert!(chosen == 1.0 || chosen == 0.5, "{r}");
+    let latest = std::fs::read_to_string(dir.join("latest")).expect("latest");
+    let state: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join(latest.trim()).join("state.json")).expect("state"),
+    )
+    .expect("state is JSON");
+    assert_eq!(
+        state["state"]["noise_scale"].as_f64(),
+        Some(chosen),
+        "{state}"
+    );
     // Evaluated with the encoder named, and without (the default path does not exist here,
     // so the one it was trained with): the same episode, the same outcome.
     let eval = |extra: &[&str]| {

@@ -9,12 +9,13 @@
 //!     [--strides 2,2,1] [--kernel 3] [--relative 3] [--down 32,64] [--episodes 20] [--seed S]
 //!     [--train-seed S] [--retrain] [--val] [--train-starts] [--why] [--trace SEEDHEX]
 //!     [--features ENCODER.safetensors] [--ddim N] [--exec K] [--obs To] [--pred Tp] [--keypoints K]
-//!     [--image SIDE]
+//!     [--image SIDE] [--temp S]
 //! ```
 //!
 //! `--down` sets the noise UNet's widths; `--ddim` samples with N denoising steps and
 //! `--exec` executes K actions of each chunk (both at evaluation only, overriding the trained
 //! config).
+//! `--temp` scales the initial sampling noise (evaluation only).
 //! `--features` trains the CPU preset that reads the frozen encoder's patch grid
 //! (`DiffusionPolicyConfig::cpu_features`) instead of pixels.
 //! `--seed` seeds the sampling noise (`--train-seed` the parameters, batches and crops); `--val` evaluates on fresh ID starts of another seed
@@ -124,6 +125,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(s) = get("--exec") {
         runner = runner.with_exec_horizon(s.parse()?)?;
+    }
+    if let Some(s) = get("--temp") {
+        runner = runner.with_noise_scale(s.parse()?)?;
     }
     // `--train-starts`: the training demos' own starts (a fit check), else the protocol's.
     // `--val`: fresh ID starts from another seed stream (model selection without touching

@@ -582,6 +582,14 @@ struct PolicyState {
     /// The frozen encoder of a feature-reading policy (absent for pixels).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     encoder: Option<EncoderRef>,
+    /// Standard deviation of the initial sampling noise, chosen on validation rollouts after
+    /// training ([`crate::noise_scale`]; checkpoints without one sample at 1).
+    #[serde(default = "unit_scale")]
+    noise_scale: f32,
+}
+
+fn unit_scale() -> f32 {
+    1.0
 }
 
 /// Mean squared error of the executed action slice of chunks sampled for `ws` (batched).
@@ -775,6 +783,7 @@ pub fn train_dp(
             path: path.clone(),
             weight_hash: e.weight_hash().to_string(),
         }),
+        noise_scale: 1.0,
     };
     let state_json = serde_json::to_value(&pstate).map_err(|e| config_err(e.to_string()))?;
     let checkpointer = Checkpointer::new(out_dir);
@@ -969,10 +978,13 @@ pub struct DiffusionPolicyRunner {
     /// Actions executed from each sampled chunk (the config's `act_horizon` unless overridden
     /// with [`DiffusionPolicyRunner::with_exec_horizon`]).
     exec_horizon: usize,
+    /// Standard deviation of the initial sampling noise (1: the trained distribution; see
+    /// [`DiffusionPolicyRunner::with_noise_scale`]).
+    noise_scale: f32,
 }
 
 /// Resolve a run directory (with `latest`) or a checkpoint directory (with `state.json`).
-fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
+pub(crate) fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
     if path.join("state.json").is_file() {
         return Ok(path.to_path_buf());
     }
@@ -1085,7 +1097,9 @@ impl DiffusionPolicyRunner {
             device,
         );
         runner.encoder = frozen;
-        Ok(runner)
+        runner
+            .with_noise_scale(pstate.noise_scale)
+            .map_err(|e| file_err(&state_path, format!("`state.noise_scale`: {e}")))
     }
 
     /// An untrained runner (identity normalisation) of `config`, for timing.
@@ -1120,6 +1134,7 @@ impl DiffusionPolicyRunner {
             model,
             process,
             exec_horizon: config.act_horizon,
+            noise_scale: 1.0,
             config,
             state_norm,
             action_norm,
@@ -1171,11 +1186,29 @@ impl DiffusionPolicyRunner {
         Ok(self)
     }
 
+    /// Start sampling from noise of standard deviation `s` instead of 1 (a temperature:
+    /// below 1 the chunks gather towards the likeliest, above it they spread).
+    pub fn with_noise_scale(mut self, s: f32) -> Result<Self> {
+        if !(s.is_finite() && s >= 0.0) {
+            return Err(config_err(format!(
+                "noise scale {s}: must be a finite number ≥ 0"
+            )));
+        }
+        self.noise_scale = s;
+        Ok(self)
+    }
+
     /// Seed of the sampling noise (episode `k` after this call uses `seed + k`).
     pub fn with_seed(mut self, seed: u64) -> Self {
         self.seed = seed;
         self.rng = SplitMix64::new(seed);
         self
+    }
+
+    /// Standard deviation of the initial sampling noise (the checkpoint's chosen scale, 1 if
+    /// it has none, unless overridden).
+    pub fn noise_scale(&self) -> f32 {
+        self.noise_scale
     }
 
     /// The network's configuration.
@@ -1281,7 +1314,8 @@ impl DiffusionPolicyRunner {
             Tensor::<1, Int>::from_data(TensorData::new(vec![self.instruction as i64], [1]), dev)
         });
         let cond = self.model.encode(images, state, ids);
-        let noise: Vec<f32> = self.rng.gaussian_vec(tp * a);
+        let mut noise: Vec<f32> = self.rng.gaussian_vec(tp * a);
+        noise.iter_mut().for_each(|v| *v *= self.noise_scale);
         let noise = Tensor::<3>::from_data(TensorData::new(noise, [1, tp, a]), dev);
         let mut out = self
             .model
@@ -1498,6 +1532,42 @@ mod tests {
         assert_eq!(r.config.inference_steps, 25);
         assert!(runner().with_inference_steps(0).is_err());
         assert!(runner().with_inference_steps(101).is_err());
+    }
+
+    #[test]
+    fn noise_scale_zero_makes_the_chunk_independent_of_the_seed() {
+        let config = DiffusionPolicyConfig {
+            down_dims: vec![16, 32],
+            ..DiffusionPolicyConfig::cpu()
+        };
+        let dev = Device::flex();
+        let obs = Observation {
+            rgb: (0..224 * 224 * 3).map(|i| (i % 251) as u8).collect(),
+            width: 224,
+            height: 224,
+            state: [0.0, -0.1, 0.2, 0.0, 0.0],
+            instruction: 0,
+            task: String::new(),
+            step: 0,
+        };
+        let chunk = |scale: f32, seed: u64| {
+            let mut r = DiffusionPolicyRunner::untrained(&config, &dev, 0)
+                .expect("runner")
+                .with_noise_scale(scale)
+                .expect("scale")
+                .with_seed(seed);
+            r.reset("", 0);
+            r.push(&obs).expect("push");
+            r.sample_chunk().expect("chunk")
+        };
+        assert_eq!(chunk(0.0, 1), chunk(0.0, 2));
+        assert_ne!(chunk(1.0, 1), chunk(1.0, 2));
+        assert_ne!(chunk(0.5, 1), chunk(1.0, 1));
+        let runner = || DiffusionPolicyRunner::untrained(&config, &dev, 0).expect("runner");
+        for bad in [-0.5, f32::NAN, f32::INFINITY] {
+            let e = runner().with_noise_scale(bad).err().expect("refused");
+            assert!(e.to_string().contains("noise scale"), "{e}");
+        }
     }
 
     #[test]

@@ -10,7 +10,9 @@
 //! - [`harness`]: runs a policy on an episode (renders observations, executes commands,
 //!   records what happened), so the evaluation treats all methods alike;
 //! - [`reset`]: the rearrange-then-act controller (ReSET and ReSET-Naive);
-//! - [`dp`]: Diffusion Policy (and its flow-matching twin): training, the runner, timing.
+//! - [`dp`]: Diffusion Policy (and its flow-matching twin): training, the runner, timing;
+//! - [`noise_scale`]: a trained Diffusion Policy's sampling temperature, chosen on validation
+//!   rollouts and stored with its checkpoint.
 
 pub mod checkpoint;
 pub mod dp;
@@ -19,6 +21,7 @@ pub mod error;
 pub mod eval;
 pub mod grasp;
 pub mod harness;
+pub mod noise_scale;
 pub mod policy;
 pub mod reset;
 

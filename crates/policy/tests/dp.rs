@@ -1,6 +1,7 @@
 //! Diffusion Policy end to end on a tiny generated dataset: train a few steps (DDPM and flow
 //! matching), save, load, act through `run_policy`, time a chunk; and the errors a user meets
-//! with a missing, corrupt or mismatched checkpoint.
+//! with a missing, corrupt or mismatched checkpoint; the sampling noise scale chosen on
+//! validation rollouts and read back from the checkpoint.
 
 use std::path::{Path, PathBuf};
 
@@ -8,6 +9,7 @@ use burn::tensor::Device;
 use reset_datagen::{generate_task_source, Source};
 use reset_models::diffusion_policy::{DiffusionPolicyConfig, Objective};
 use reset_policy::dp::{bench_chunk, train_dp, DiffusionPolicyRunner, DpTrainSettings};
+use reset_policy::noise_scale::{best_scale, select_noise_scale, store_noise_scale};
 use reset_policy::{run_policy, Policy, PolicyError, RolloutOptions};
 use reset_sim::protocol::{scenarios, ScenarioSet};
 use reset_sim::{Embodiment, Episode, TaskId};
@@ -116,6 +118,32 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
         assert!(bench.median_ms > 0.0 && bench.inference_steps == 4);
     }
 
+    // The sampling noise scale: chosen on validation rollouts, stored in the checkpoint's
+    // state.json, read back by the runner.
+    let runner = DiffusionPolicyRunner::load(&root.join("dp"), &dev).expect("load");
+    assert_eq!(
+        runner.noise_scale(),
+        1.0,
+        "no selection yet: the trained distribution"
+    );
+    let mut calls = 0;
+    let sel = select_noise_scale(runner, TaskId::CarrotBowl, &[1.0, 0.0], 1, 3, |d, t| {
+        calls += 1;
+        assert!(d <= t && t == 2);
+    })
+    .expect("select");
+    assert_eq!(calls, 2);
+    assert_eq!(sel.trials.len(), 2);
+    assert!(sel
+        .trials
+        .iter()
+        .all(|t| t.episodes == 1 && t.successes <= 1));
+    assert_eq!(sel.chosen, best_scale(&sel.trials));
+    store_noise_scale(&root.join("dp"), &sel).expect("store");
+    let runner = DiffusionPolicyRunner::load(&root.join("dp"), &dev).expect("reload");
+    assert_eq!(runner.noise_scale(), sel.chosen);
+    assert!(select_noise_scale(runner, TaskId::CarrotBowl, &[], 1, 0, |_, _| {}).is_err());
+
     // A directory with no checkpoint.
     let e = DiffusionPolicyRunner::load(&root.join("nothing-here"), &dev).err();
     expect_file_error(e.expect("missing run dir fails"), "nothing-here");
@@ -183,6 +211,21 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
             .expect("foreign config fails"),
         "state.json",
     );
+
+    // A stored noise scale that is not a standard deviation.
+    copy(&bad);
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).expect("read"))
+            .expect("json");
+    v["state"]["noise_scale"] = serde_json::json!(-1.0);
+    std::fs::write(bad.join("state.json"), v.to_string()).expect("write");
+    let msg = expect_file_error(
+        DiffusionPolicyRunner::load(&bad, &dev)
+            .err()
+            .expect("negative scale fails"),
+        "state.json",
+    );
+    assert!(msg.contains("noise_scale"), "{msg}");
 
     // Missing weights.
     copy(&bad);

@@ -1,0 +1,187 @@
+//! Choosing a Diffusion Policy's sampling temperature on validation rollouts, and storing it
+//! with the checkpoint (as the score network stores its threshold Ĉ).
+//!
+//! A chunk is sampled from Gaussian noise; starting from noise of standard deviation `s < 1`
+//! gathers the chunks towards the likeliest ones. Whether that helps depends on the task:
+//! screwdriver_rack's grasp angle is drawn from the demos' spread rather than read from the
+//! frame, and narrowing the draw keeps it inside the rack's 12° (60 fresh ID starts, the
+//! same run: 80% at 1, 95% at 0.5, 97% at 0.25), while reveal_block needs the spread (98% at
+//! 1, 72% at 0.25). So each trained policy tries a few scales on its own validation starts —
+//! ID starts from a seed stream of their own, disjoint from the demos', from the protocol's
+//! and from `dp_eval --val`'s — and keeps the best, ties going to the larger scale (the
+//! distribution it was trained to sample).
+
+use std::path::Path;
+use std::time::Instant;
+
+use reset_sim::protocol::training_seed;
+use reset_sim::{Embodiment, Episode, EpisodeSpec, Start, TaskId};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::dp::{resolve_checkpoint, DiffusionPolicyRunner};
+use crate::harness::{run_policy, RolloutOptions};
+use crate::{PolicyError, Result};
+
+/// The scales tried by default, largest first.
+pub const DEFAULT_SCALES: [f32; 4] = [1.0, 0.75, 0.5, 0.25];
+
+/// Validation episodes per scale by default.
+pub const DEFAULT_EPISODES: usize = 60;
+
+/// How one scale did on the validation starts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScaleTrial {
+    /// Standard deviation of the initial noise.
+    pub scale: f32,
+    /// Episodes that succeeded.
+    pub successes: usize,
+    /// Episodes run.
+    pub episodes: usize,
+}
+
+impl ScaleTrial {
+    /// Fraction of the episodes that succeeded.
+    pub fn success_rate(&self) -> f64 {
+        self.successes as f64 / self.episodes.max(1) as f64
+    }
+}
+
+/// The outcome of [`select_noise_scale`], stored in the checkpoint's `state.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NoiseScaleSelection {
+    /// The scale the policy samples with from now on.
+    pub chosen: f32,
+    /// Every scale tried, in the order tried.
+    pub trials: Vec<ScaleTrial>,
+    /// Seed of the validation stream.
+    pub seed: u64,
+    /// Wall time of the selection.
+    pub seconds: f64,
+}
+
+/// The validation starts: `n` ID starts of `task` from the stream `dp-noise-scale`.
+pub fn validation_specs(task: TaskId, n: usize, seed: u64) -> Vec<EpisodeSpec> {
+    (0..n as u64)
+        .map(|i| EpisodeSpec {
+            task,
+            start: Start::Id,
+            seed: training_seed(seed, "dp-noise-scale", task, i),
+        })
+        .collect()
+}
+
+/// Run `runner` on `n` validation starts of `task` at each of `scales` and return the best
+/// (highest success; ties go to the scale listed first, so list the largest first).
+/// `progress(done, total)` is called after every episode.
+pub fn select_noise_scale(
+    runner: DiffusionPolicyRunner,
+    task: TaskId,
+    scales: &[f32],
+    episodes: usize,
+    seed: u64,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<NoiseScaleSelection> {
+    if scales.is_empty() || episodes == 0 {
+        return Err(PolicyError::Config(
+            "noise-scale selection needs at least one scale and one episode".into(),
+        ));
+    }
+    let t0 = Instant::now();
+    let specs = validation_specs(task, episodes, seed);
+    let total = scales.len() * episodes;
+    let mut runner = runner;
+    let mut trials = Vec::with_capacity(scales.len());
+    for (k, &scale) in scales.iter().enumerate() {
+        // The same sampling seed for every scale: the scales differ only in the noise's size.
+        runner = runner.with_noise_scale(scale)?.with_seed(seed);
+        let mut successes = 0;
+        for (i, spec) in specs.iter().enumerate() {
+            let mut ep = Episode::build(spec, Embodiment::Robot)?;
+            let r = run_policy(&mut ep, &mut runner, RolloutOptions::default(), |_, _| {})?;
+            successes += usize::from(r.success);
+            progress(k * episodes + i + 1, total);
+        }
+        trials.push(ScaleTrial {
+            scale,
+            successes,
+            episodes,
+        });
+    }
+    Ok(NoiseScaleSelection {
+        chosen: best_scale(&trials),
+        trials,
+        seed,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// The scale of the trial with the most successes, the earliest of equals (1 if none).
+pub fn best_scale(trials: &[ScaleTrial]) -> f32 {
+    trials
+        .iter()
+        .fold(None::<&ScaleTrial>, |best, t| match best {
+            Some(b) if b.successes >= t.successes => Some(b),
+            _ => Some(t),
+        })
+        .map_or(1.0, |t| t.scale)
+}
+
+/// Record `selection` in the `state.json` of the checkpoint at `run` (a run directory or a
+/// checkpoint directory), replacing the file atomically; the runner loads it from there.
+pub fn store_noise_scale(run: &Path, selection: &NoiseScaleSelection) -> Result<()> {
+    let dir = resolve_checkpoint(run)?;
+    let path = dir.join("state.json");
+    let err = |m: String| PolicyError::File {
+        path: path.clone(),
+        message: m,
+    };
+    let text = std::fs::read(&path).map_err(|e| err(e.to_string()))?;
+    let mut v: Value = serde_json::from_slice(&text).map_err(|e| err(e.to_string()))?;
+    let state = v
+        .get_mut("state")
+        .and_then(Value::as_object_mut)
+        .ok_or_else(|| err("no `state` object".into()))?;
+    state.insert("noise_scale".into(), Value::from(selection.chosen));
+    state.insert(
+        "noise_scale_selection".into(),
+        serde_json::to_value(selection).map_err(|e| err(e.to_string()))?,
+    );
+    let bytes = serde_json::to_vec_pretty(&v).map_err(|e| err(e.to_string()))?;
+    reset_dataset::fsutil::atomic_bytes(&path, &bytes).map_err(|e| err(e.to_string()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_best_scale_wins_and_ties_go_to_the_earlier() {
+        let t = |scale, successes| ScaleTrial {
+            scale,
+            successes,
+            episodes: 10,
+        };
+        assert_eq!(best_scale(&[t(1.0, 8), t(0.5, 9), t(0.25, 9)]), 0.5);
+        assert_eq!(best_scale(&[t(1.0, 9), t(0.5, 9)]), 1.0);
+        assert_eq!(best_scale(&[t(1.0, 3), t(0.5, 2), t(0.25, 7)]), 0.25);
+        assert_eq!(best_scale(&[]), 1.0);
+        assert_eq!(t(0.5, 3).success_rate(), 0.3);
+    }
+
+    #[test]
+    fn validation_starts_are_in_distribution_and_differ_from_the_demos() {
+        let v = validation_specs(TaskId::CarrotBowl, 5, 0);
+        assert_eq!(v.len(), 5);
+        assert!(v.iter().all(|s| !s.start.is_ood()));
+        let demos =
+            reset_datagen::episode_specs(reset_datagen::Source::DemosId, TaskId::CarrotBowl, 5, 0);
+        for s in &v {
+            assert!(demos.iter().all(|d| d.seed != s.seed));
+        }
+        // Deterministic in the seed.
+        assert_eq!(v, validation_specs(TaskId::CarrotBowl, 5, 0));
+        assert_ne!(v, validation_specs(TaskId::CarrotBowl, 5, 1));
+    }
+}
