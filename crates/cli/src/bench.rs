@@ -5,7 +5,10 @@
 //!
 //! Every stage is reused on a second run: datasets are reused by the generator, a trained run
 //! is reused when its directory holds `bench-key.json` equal to the settings it would be
-//! trained with, and every evaluated scenario is one JSON file.
+//! trained with, and every evaluated scenario is one JSON file. A DP-type run (`dp`,
+//! `flow-matching`, `dynamics-dp`, the sweep) then chooses its sampling-noise scale on
+//! validation ID starts (`bench-noise-scale.json` beside its key), as `reset-il train dp`
+//! does.
 //!
 //! On a cluster, `--stage data|train|eval` runs one stage and `--shard i/n` splits it: every
 //! stage is a fixed list of work units (datasets; trained runs; evaluated scenarios), and
@@ -167,6 +170,10 @@ struct Scale {
     sweep_limit: Option<usize>,
     /// Control-step limit per episode (None: the task's).
     max_steps: Option<u64>,
+    /// Sampling-noise scales every DP-type run tries after training, largest first, and the
+    /// validation ID starts per scale (`reset_policy::noise_scale`).
+    dp_noise_scales: Vec<f32>,
+    dp_select_episodes: usize,
 }
 
 impl Scale {
@@ -189,6 +196,8 @@ impl Scale {
             id_limit: Some(2),
             sweep_limit: Some(4),
             max_steps: Some(150),
+            dp_noise_scales: vec![1.0, 0.5],
+            dp_select_episodes: 2,
         }
     }
 
@@ -220,6 +229,8 @@ impl Scale {
             id_limit: Some(1),
             sweep_limit: Some(1),
             max_steps: Some(12),
+            dp_noise_scales: vec![1.0, 0.5],
+            dp_select_episodes: 1,
         }
     }
 
@@ -242,6 +253,8 @@ impl Scale {
             id_limit: None,
             sweep_limit: Some(40),
             max_steps: None,
+            dp_noise_scales: reset_policy::noise_scale::DEFAULT_SCALES.to_vec(),
+            dp_select_episodes: 40,
         }
     }
 }
@@ -954,7 +967,57 @@ fn train_dp_run(
         let v = serde_json::to_value(&r)?;
         write_json(&dir.join("metrics.json"), &v)?;
         Ok(v)
-    })
+    })?;
+    select_dp_noise_scale(plan, task, &dir)
+}
+
+/// Choose the sampling-noise scale of the DP-type run in `dir` on validation ID starts, as
+/// `reset-il train dp` does, unless its `bench-noise-scale.json` says it was chosen for this
+/// very run (its `bench-key.json`) with these settings. The choice goes into the checkpoint
+/// (where the runner reads it) and the run's `metrics.json` (so `results.json` shows it), and
+/// the stamp into every evaluation fingerprint of the task.
+fn select_dp_noise_scale(plan: &Plan, task: TaskId, dir: &Path) -> Result<()> {
+    use reset_policy::noise_scale::{select_noise_scale, store_noise_scale};
+    let s = &plan.scale;
+    let stamp = dir.join("bench-noise-scale.json");
+    let key = json!({"run": read_json(&dir.join("bench-key.json")), "scales": s.dp_noise_scales,
+                     "episodes": s.dp_select_episodes, "seed": plan.seed, "max_steps": s.max_steps});
+    if read_json(&stamp)["key"] == key {
+        return Ok(());
+    }
+    let runner = reset_policy::dp::DiffusionPolicyRunner::load_with_encoder(
+        dir,
+        Some(&plan.encoder),
+        &Device::flex(),
+    )?;
+    let total = (s.dp_noise_scales.len() * s.dp_select_episodes) as u64;
+    let name = dir.file_name().unwrap_or_default().to_string_lossy();
+    let pb = crate::progress_bar(total, format!("noise scale of {name} ({})", task.name()));
+    let sel = select_noise_scale(
+        runner,
+        task,
+        &s.dp_noise_scales,
+        s.dp_select_episodes,
+        plan.seed,
+        s.max_steps,
+        |done, _| pb.set_position(done as u64),
+    )
+    .with_context(|| format!("choosing the noise scale of {}", dir.display()))?;
+    pb.finish_and_clear();
+    store_noise_scale(dir, &sel)?;
+    let metrics = dir.join("metrics.json");
+    let mut m = read_json(&metrics);
+    m["noise_scale"] = json!(sel.chosen);
+    m["noise_scale_selection"] = serde_json::to_value(&sel)?;
+    write_json(&metrics, &m)?;
+    eprintln!(
+        "{}: sampling noise scale {} ({:.0} s)",
+        dir.display(),
+        sel.chosen,
+        sel.seconds
+    );
+    write_json(&stamp, &json!({"key": key, "chosen": sel.chosen}))?;
+    Ok(())
 }
 
 fn recoveries(plan: &Plan, task: TaskId, model_dir: &Path, out: &Path) -> Result<()> {
@@ -1076,6 +1139,11 @@ fn eval_fingerprint(plan: &Plan, task: TaskId) -> Value {
             // Relative to the runs root: a copied benchmark directory keeps its results.
             let name = dir.strip_prefix(&layout.runs).unwrap_or(&dir);
             runs.insert(name.display().to_string(), key);
+            // A DP-type run samples with the noise scale chosen after its training.
+            let scale = read_json(&dir.join("bench-noise-scale.json"));
+            if !scale.is_null() {
+                runs.insert(format!("{}#noise_scale", name.display()), scale);
+            }
         }
     }
     json!({"eval_recipe": EVAL_RECIPE, "runs": runs})
@@ -1643,6 +1711,36 @@ fn markdown(plan: &Plan, results: &Value) -> String {
         }
     }
     md.push_str("\n![success](success.png)\n\n");
+    let dp_runs: Vec<&str> = ["dp", "flow-matching", "dynamics-dp"]
+        .into_iter()
+        .filter(|m| needs(plan, m))
+        .collect();
+    if !dp_runs.is_empty() {
+        md.push_str(&format!(
+            "## Diffusion Policy sampling noise\n\nEvery DP-type run (the sweep's too) samples its chunks from initial noise of the standard deviation that succeeded most often on {} validation ID starts per scale, of {:?}, tried after its training (ties to the larger; `reset_policy::noise_scale`).\n\n| task |",
+            s.dp_select_episodes, s.dp_noise_scales
+        ));
+        for m in &dp_runs {
+            md.push_str(&format!(" {m} |"));
+        }
+        md.push_str("\n|---|");
+        for _ in &dp_runs {
+            md.push_str("---|");
+        }
+        md.push('\n');
+        for t in &plan.tasks {
+            md.push_str(&format!("| {} |", t.name()));
+            for m in &dp_runs {
+                let v = &results["tasks"][t.name()]["training"][*m]["noise_scale"];
+                md.push_str(&format!(
+                    " {} |",
+                    v.as_f64().map_or("–".to_string(), |x| format!("{x}"))
+                ));
+            }
+            md.push('\n');
+        }
+        md.push('\n');
+    }
     if needs(plan, "dp") {
         md.push_str("## Data efficiency: DP on demos from the test mix (OOD success)\n\n| task |");
         for n in &s.sweep {

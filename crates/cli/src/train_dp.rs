@@ -225,6 +225,7 @@ fn select_noise_scale(
         &args.noise_scales,
         args.select_episodes,
         args.seed,
+        None,
         |done, _| pb.set_position(done as u64),
     )
     .with_context(|| format!("validation rollouts of {}", args.out.display()))?;

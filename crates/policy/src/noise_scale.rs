@@ -71,15 +71,17 @@ pub fn validation_specs(task: TaskId, n: usize, seed: u64) -> Vec<EpisodeSpec> {
         .collect()
 }
 
-/// Run `runner` on `n` validation starts of `task` at each of `scales` and return the best
-/// (highest success; ties go to the scale listed first, so list the largest first).
-/// `progress(done, total)` is called after every episode.
+/// Run `runner` on `episodes` validation starts of `task` at each of `scales` and return the
+/// best (highest success; ties go to the scale listed first, so list the largest first).
+/// `max_steps` limits each episode (`None`: the task's time limit); `progress(done, total)` is
+/// called after every episode.
 pub fn select_noise_scale(
     runner: DiffusionPolicyRunner,
     task: TaskId,
     scales: &[f32],
     episodes: usize,
     seed: u64,
+    max_steps: Option<u64>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<NoiseScaleSelection> {
     if scales.is_empty() || episodes == 0 {
@@ -91,6 +93,10 @@ pub fn select_noise_scale(
     let specs = validation_specs(task, episodes, seed);
     let total = scales.len() * episodes;
     let mut runner = runner;
+    let opts = RolloutOptions {
+        max_steps,
+        ..RolloutOptions::default()
+    };
     let mut trials = Vec::with_capacity(scales.len());
     for (k, &scale) in scales.iter().enumerate() {
         // The same sampling seed for every scale: the scales differ only in the noise's size.
@@ -98,7 +104,7 @@ pub fn select_noise_scale(
         let mut successes = 0;
         for (i, spec) in specs.iter().enumerate() {
             let mut ep = Episode::build(spec, Embodiment::Robot)?;
-            let r = run_policy(&mut ep, &mut runner, RolloutOptions::default(), |_, _| {})?;
+            let r = run_policy(&mut ep, &mut runner, opts, |_, _| {})?;
             successes += usize::from(r.success);
             progress(k * episodes + i + 1, total);
         }

@@ -127,7 +127,7 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
         "no selection yet: the trained distribution"
     );
     let mut calls = 0;
-    let sel = select_noise_scale(runner, TaskId::CarrotBowl, &[1.0, 0.0], 1, 3, |d, t| {
+    let sel = select_noise_scale(runner, TaskId::CarrotBowl, &[1.0, 0.0], 1, 3, None, |d, t| {
         calls += 1;
         assert!(d <= t && t == 2);
     })
@@ -142,7 +142,7 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
     store_noise_scale(&root.join("dp"), &sel).expect("store");
     let runner = DiffusionPolicyRunner::load(&root.join("dp"), &dev).expect("reload");
     assert_eq!(runner.noise_scale(), sel.chosen);
-    assert!(select_noise_scale(runner, TaskId::CarrotBowl, &[], 1, 0, |_, _| {}).is_err());
+    assert!(select_noise_scale(runner, TaskId::CarrotBowl, &[], 1, 0, None, |_, _| {}).is_err());
 
     // A directory with no checkpoint.
     let e = DiffusionPolicyRunner::load(&root.join("nothing-here"), &dev).err();
