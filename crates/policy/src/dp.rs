@@ -27,7 +27,8 @@
 //! of an episode), samples a chunk when its queue is empty, and executes actions
 //! `obs_horizon − 1 .. obs_horizon − 1 + act_horizon` of it — the ones that start at the
 //! current step — one per call (receding horizon). Noise is drawn from a seeded generator, so
-//! a rollout is reproducible.
+//! a rollout is reproducible, and scaled by the checkpoint's `state.noise_scale` (chosen on
+//! validation rollouts after training, [`crate::noise_scale`]; 1 when absent).
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
