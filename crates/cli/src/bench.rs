@@ -170,10 +170,14 @@ struct Scale {
     sweep_limit: Option<usize>,
     /// Control-step limit per episode (None: the task's).
     max_steps: Option<u64>,
-    /// Sampling-noise scales every DP-type run tries after training, largest first, and the
-    /// validation ID starts per scale (`reset_policy::noise_scale`).
+    /// Sampling-noise scales every DP-type run tries after training, largest first, the
+    /// validation ID starts per scale and their step limit (`reset_policy::noise_scale`).
+    /// Capped: a failing start runs to the limit, and 28 runs × 3 scales × 20 starts at the
+    /// task's 300 steps would cost the full benchmark about 15 minutes; the DPs' ID successes
+    /// come within about 110 steps.
     dp_noise_scales: Vec<f32>,
     dp_select_episodes: usize,
+    dp_select_steps: Option<u64>,
 }
 
 impl Scale {
@@ -198,6 +202,7 @@ impl Scale {
             max_steps: Some(150),
             dp_noise_scales: vec![1.0, 0.5],
             dp_select_episodes: 2,
+            dp_select_steps: Some(150),
         }
     }
 
@@ -231,6 +236,7 @@ impl Scale {
             max_steps: Some(12),
             dp_noise_scales: vec![1.0, 0.5],
             dp_select_episodes: 1,
+            dp_select_steps: Some(12),
         }
     }
 
@@ -253,8 +259,9 @@ impl Scale {
             id_limit: None,
             sweep_limit: Some(40),
             max_steps: None,
-            dp_noise_scales: reset_policy::noise_scale::DEFAULT_SCALES.to_vec(),
-            dp_select_episodes: 40,
+            dp_noise_scales: vec![1.0, 0.5, 0.25],
+            dp_select_episodes: 20,
+            dp_select_steps: Some(150),
         }
     }
 }
@@ -981,7 +988,7 @@ fn select_dp_noise_scale(plan: &Plan, task: TaskId, dir: &Path) -> Result<()> {
     let s = &plan.scale;
     let stamp = dir.join("bench-noise-scale.json");
     let key = json!({"run": read_json(&dir.join("bench-key.json")), "scales": s.dp_noise_scales,
-                     "episodes": s.dp_select_episodes, "seed": plan.seed, "max_steps": s.max_steps});
+                     "episodes": s.dp_select_episodes, "seed": plan.seed, "max_steps": s.dp_select_steps});
     if read_json(&stamp)["key"] == key {
         return Ok(());
     }
@@ -999,7 +1006,7 @@ fn select_dp_noise_scale(plan: &Plan, task: TaskId, dir: &Path) -> Result<()> {
         &s.dp_noise_scales,
         s.dp_select_episodes,
         plan.seed,
-        s.max_steps,
+        s.dp_select_steps,
         |done, _| pb.set_position(done as u64),
     )
     .with_context(|| format!("choosing the noise scale of {}", dir.display()))?;
@@ -1717,8 +1724,10 @@ fn markdown(plan: &Plan, results: &Value) -> String {
         .collect();
     if !dp_runs.is_empty() {
         md.push_str(&format!(
-            "## Diffusion Policy sampling noise\n\nEvery DP-type run (the sweep's too) samples its chunks from initial noise of the standard deviation that succeeded most often on {} validation ID starts per scale, of {:?}, tried after its training (ties to the larger; `reset_policy::noise_scale`).\n\n| task |",
-            s.dp_select_episodes, s.dp_noise_scales
+            "## Diffusion Policy sampling noise\n\nEvery DP-type run (the sweep's too) samples its chunks from initial noise of the standard deviation that succeeded most often on {} validation ID starts per scale ({} steps at most), of {:?}, tried after its training (ties to the larger; `reset_policy::noise_scale`).\n\n| task |",
+            s.dp_select_episodes,
+            s.dp_select_steps.map_or("the task's".to_string(), |n| n.to_string()),
+            s.dp_noise_scales
         ));
         for m in &dp_runs {
             md.push_str(&format!(" {m} |"));
