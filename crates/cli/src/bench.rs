@@ -1014,8 +1014,7 @@ fn select_dp_noise_scale(plan: &Plan, task: TaskId, dir: &Path) -> Result<()> {
     store_noise_scale(dir, &sel)?;
     let metrics = dir.join("metrics.json");
     let mut m = read_json(&metrics);
-    m["noise_scale"] = json!(sel.chosen);
-    m["noise_scale_selection"] = serde_json::to_value(&sel)?;
+    sel.add_to_report(&mut m);
     write_json(&metrics, &m)?;
     eprintln!(
         "{}: sampling noise scale {} ({:.0} s)",

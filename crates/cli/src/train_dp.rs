@@ -171,9 +171,7 @@ pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
     pb.finish_and_clear();
     let mut report = serde_json::to_value(&report)?;
     if args.select_episodes > 0 {
-        let selection = select_noise_scale(args, task)?;
-        report["noise_scale"] = selection.chosen.into();
-        report["noise_scale_selection"] = serde_json::to_value(&selection)?;
+        select_noise_scale(args, task)?.add_to_report(&mut report);
     }
     reset_dataset::fsutil::atomic_bytes(
         &args.out.join("metrics.json"),
@@ -194,9 +192,7 @@ fn select_only(args: &DpArgs, task: TaskId) -> Result<serde_json::Value> {
             .with_context(|| format!("{}: not a JSON report", metrics.display()))?,
         Err(_) => serde_json::json!({ "task": task.name() }),
     };
-    let selection = select_noise_scale(args, task)?;
-    report["noise_scale"] = selection.chosen.into();
-    report["noise_scale_selection"] = serde_json::to_value(&selection)?;
+    select_noise_scale(args, task)?.add_to_report(&mut report);
     reset_dataset::fsutil::atomic_bytes(
         &metrics,
         serde_json::to_string_pretty(&report)?.as_bytes(),

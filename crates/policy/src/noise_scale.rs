@@ -133,6 +133,15 @@ pub fn best_scale(trials: &[ScaleTrial]) -> f32 {
         .map_or(1.0, |t| t.scale)
 }
 
+impl NoiseScaleSelection {
+    /// Add `noise_scale` (the choice) and `noise_scale_selection` (everything) to a training
+    /// report (a JSON object, or null, which becomes one).
+    pub fn add_to_report(&self, report: &mut Value) {
+        report["noise_scale"] = Value::from(self.chosen);
+        report["noise_scale_selection"] = serde_json::to_value(self).unwrap_or(Value::Null);
+    }
+}
+
 /// Record `selection` in the `state.json` of the checkpoint at `run` (a run directory or a
 /// checkpoint directory), replacing the file atomically; the runner loads it from there.
 pub fn store_noise_scale(run: &Path, selection: &NoiseScaleSelection) -> Result<()> {
@@ -148,11 +157,11 @@ pub fn store_noise_scale(run: &Path, selection: &NoiseScaleSelection) -> Result<
         .get_mut("state")
         .and_then(Value::as_object_mut)
         .ok_or_else(|| err("no `state` object".into()))?;
-    state.insert("noise_scale".into(), Value::from(selection.chosen));
-    state.insert(
-        "noise_scale_selection".into(),
-        serde_json::to_value(selection).map_err(|e| err(e.to_string()))?,
-    );
+    let mut added = Value::Null;
+    selection.add_to_report(&mut added);
+    if let Value::Object(fields) = added {
+        state.extend(fields);
+    }
     let bytes = serde_json::to_vec_pretty(&v).map_err(|e| err(e.to_string()))?;
     reset_dataset::fsutil::atomic_bytes(&path, &bytes).map_err(|e| err(e.to_string()))?;
     Ok(())
