@@ -127,10 +127,18 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
         "no selection yet: the trained distribution"
     );
     let mut calls = 0;
-    let sel = select_noise_scale(runner, TaskId::CarrotBowl, &[1.0, 0.0], 1, 3, None, |d, t| {
-        calls += 1;
-        assert!(d <= t && t == 2);
-    })
+    let sel = select_noise_scale(
+        runner,
+        TaskId::CarrotBowl,
+        &[1.0, 0.0],
+        1,
+        3,
+        None,
+        |d, t| {
+            calls += 1;
+            assert!(d <= t && t == 2);
+        },
+    )
     .expect("select");
     assert_eq!(calls, 2);
     assert_eq!(sel.trials.len(), 2);
