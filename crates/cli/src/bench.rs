@@ -984,7 +984,6 @@ fn train_dp_run(
 /// (where the runner reads it) and the run's `metrics.json` (so `results.json` shows it), and
 /// the stamp into every evaluation fingerprint of the task.
 fn select_dp_noise_scale(plan: &Plan, task: TaskId, dir: &Path) -> Result<()> {
-    use reset_policy::noise_scale::{select_noise_scale, store_noise_scale};
     let s = &plan.scale;
     let stamp = dir.join("bench-noise-scale.json");
     let key = json!({"run": read_json(&dir.join("bench-key.json")), "scales": s.dp_noise_scales,
@@ -992,26 +991,15 @@ fn select_dp_noise_scale(plan: &Plan, task: TaskId, dir: &Path) -> Result<()> {
     if read_json(&stamp)["key"] == key {
         return Ok(());
     }
-    let runner = reset_policy::dp::DiffusionPolicyRunner::load_with_encoder(
+    let sel = crate::train_dp::choose_noise_scale(
         dir,
-        Some(&plan.encoder),
-        &Device::flex(),
-    )?;
-    let total = (s.dp_noise_scales.len() * s.dp_select_episodes) as u64;
-    let name = dir.file_name().unwrap_or_default().to_string_lossy();
-    let pb = crate::progress_bar(total, format!("noise scale of {name} ({})", task.name()));
-    let sel = select_noise_scale(
-        runner,
+        &plan.encoder,
         task,
         &s.dp_noise_scales,
         s.dp_select_episodes,
         plan.seed,
         s.dp_select_steps,
-        |done, _| pb.set_position(done as u64),
-    )
-    .with_context(|| format!("choosing the noise scale of {}", dir.display()))?;
-    pb.finish_and_clear();
-    store_noise_scale(dir, &sel)?;
+    )?;
     let metrics = dir.join("metrics.json");
     let mut m = read_json(&metrics);
     sel.add_to_report(&mut m);

@@ -206,27 +206,51 @@ fn select_noise_scale(
     args: &DpArgs,
     task: TaskId,
 ) -> Result<reset_policy::noise_scale::NoiseScaleSelection> {
-    use reset_policy::noise_scale;
-    let device = reset_encoders::burn::tensor::Device::flex();
-    let runner = reset_policy::dp::DiffusionPolicyRunner::load_with_encoder(
+    choose_noise_scale(
         &args.out,
-        Some(&args.encoder),
-        &device,
-    )?;
-    let total = (args.noise_scales.len() * args.select_episodes) as u64;
-    let pb = crate::progress_bar(total, "choosing the sampling noise scale".to_string());
-    let selection = noise_scale::select_noise_scale(
-        runner,
+        &args.encoder,
         task,
         &args.noise_scales,
         args.select_episodes,
         args.seed,
         None,
+    )
+}
+
+/// Load the Diffusion-Policy-type run in `run` (a feature-reading one with `encoder`), try
+/// `scales` on `episodes` validation ID starts of `task` each (at most `max_steps` steps;
+/// `None`: the task's limit) with a progress bar, and store the best in its checkpoint. Shared
+/// by `reset-il train dp` and the benchmark.
+pub fn choose_noise_scale(
+    run: &std::path::Path,
+    encoder: &std::path::Path,
+    task: TaskId,
+    scales: &[f32],
+    episodes: usize,
+    seed: u64,
+    max_steps: Option<u64>,
+) -> Result<reset_policy::noise_scale::NoiseScaleSelection> {
+    use reset_policy::noise_scale;
+    let device = reset_encoders::burn::tensor::Device::flex();
+    let runner =
+        reset_policy::dp::DiffusionPolicyRunner::load_with_encoder(run, Some(encoder), &device)?;
+    let name = run.file_name().unwrap_or_default().to_string_lossy();
+    let pb = crate::progress_bar(
+        (scales.len() * episodes) as u64,
+        format!("noise scale of {name} ({})", task.name()),
+    );
+    let selection = noise_scale::select_noise_scale(
+        runner,
+        task,
+        scales,
+        episodes,
+        seed,
+        max_steps,
         |done, _| pb.set_position(done as u64),
     )
-    .with_context(|| format!("validation rollouts of {}", args.out.display()))?;
+    .with_context(|| format!("validation rollouts of {}", run.display()))?;
     pb.finish_and_clear();
-    noise_scale::store_noise_scale(&args.out, &selection)?;
+    noise_scale::store_noise_scale(run, &selection)?;
     Ok(selection)
 }
 
