@@ -523,6 +523,12 @@ fn missing_data_is_one_clear_error() {
         err.contains("--unet-widths") && err.contains("[60, 128]") && err.contains("groups 8"),
         "{err}"
     );
+    // A sampling-noise scale that is not a standard deviation, refused before training.
+    let err = refused("dp", "--noise-scales", "1,-0.5");
+    assert!(
+        err.contains("--noise-scales") && err.contains("-0.5"),
+        "{err}"
+    );
 }
 
 #[test]
