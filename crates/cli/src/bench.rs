@@ -723,13 +723,14 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
             ));
         }
         use reset_models::diffusion_policy::Objective;
-        // The wider UNet costs 1.6× the step time.
+        // The wider UNet costs 1.6× the step time; a longer training its factor more.
         let dp_scale = |objective| {
-            if dp_unet_widths(task, objective).is_some() {
+            let width = if dp_unet_widths(task, objective).is_some() {
                 1.6
             } else {
                 1.0
-            }
+            };
+            width * dp_steps(task, objective, s.dp_steps) as f64 / s.dp_steps.max(1) as f64
         };
         // A DP-like training on one dataset (the first `max_demos` episodes of it, if set).
         let dp_unit = |name: String, set: PathBuf, max_demos: Option<usize>, objective| {
@@ -914,6 +915,29 @@ fn dp_unet_widths(
     }
 }
 
+/// The training steps the benchmark gives `task`'s runs of `objective`: the scale's
+/// `dp_steps`, but twice as many for carrot_bowl's DDPM runs (`dp`, `dynamics-dp`, the sweep).
+///
+/// On the encoder a fresh checkout trains (weight hash `8be81a60…`), carrot_bowl's 1,500-step
+/// DDPM policy finished 67% of 60 fresh ID starts (`dp_eval --val`, a seed stream disjoint from
+/// the protocol's) and half of the extended set's 20 ID starts, which capped ReSET: 82% of its
+/// OOD rollouts reached an anchor state and only 48% finished. Trained 3,000 steps on the same
+/// demos it finished 85% of the 60 (2,500 steps: 82%; 2,000: 63%, so the gain is noisy; widths
+/// 64/128 at 1,500: 70%), for about 85 s more per run. The other tasks keep the scale's steps:
+/// for all 28 DP-type runs the doubling would add about half an hour to the full benchmark.
+/// The flow-matching policy keeps them too (90% of the 20 ID starts at 1,500).
+fn dp_steps(
+    task: TaskId,
+    objective: reset_models::diffusion_policy::Objective,
+    scale_steps: u64,
+) -> u64 {
+    use reset_models::diffusion_policy::Objective;
+    match (task, objective) {
+        (TaskId::CarrotBowl, Objective::Ddpm) => 2 * scale_steps,
+        _ => scale_steps,
+    }
+}
+
 fn train_dp_run(
     plan: &Plan,
     task: TaskId,
@@ -935,7 +959,8 @@ fn train_dp_run(
     // The features it reads depend on the encoder's weights.
     let encoder = reset_encoders::cnn::SimCnnEncoder::load(&plan.encoder, &Device::flex())
         .with_context(|| format!("encoder {}", plan.encoder.display()))?;
-    let mut key = json!({"what": name, "steps": s.dp_steps, "seed": plan.seed, "scale": s.name,
+    let steps = dp_steps(task, objective, s.dp_steps);
+    let mut key = json!({"what": name, "steps": steps, "seed": plan.seed, "scale": s.name,
                      "extra": {"task": task.name(), "datasets": sets, "max_demos": max_demos,
                                "dp_recipe": DP_RECIPE, "encoder": reset_encoders::Encoder::weight_hash(&encoder)}});
     // What a derived dataset was made with (Dynamics-DP: the dynamics model that planned its
@@ -955,7 +980,7 @@ fn train_dp_run(
     reuse_or_train(&dir, &key, || {
         let settings = reset_policy::dp::DpTrainSettings {
             task: Some(task),
-            steps: s.dp_steps,
+            steps,
             batch: 32,
             seed: plan.seed,
             max_demos,
@@ -965,7 +990,7 @@ fn train_dp_run(
             ..Default::default()
         };
         let refs: Vec<&Path> = datasets.iter().map(PathBuf::as_path).collect();
-        let pb = crate::progress_bar(s.dp_steps, format!("training {name} ({})", task.name()));
+        let pb = crate::progress_bar(steps, format!("training {name} ({})", task.name()));
         let r = reset_policy::dp::train_dp(&refs, &settings, &dir, |_, loss| {
             pb.set_message(format!("loss {loss:.4}"));
             pb.inc(1);
@@ -1854,9 +1879,10 @@ mod tests {
     use super::*;
 
     /// Per-task recipes must leave every other task's runs as they were (their keys, hence
-    /// their reuse): only screwdriver_rack's flow generator and DDPM runs differ.
+    /// their reuse): only screwdriver_rack's flow generator and DDPM widths, and carrot_bowl's
+    /// DDPM steps, differ.
     #[test]
-    fn per_task_recipes_change_only_screwdriver_rack() {
+    fn per_task_recipes_change_only_their_tasks() {
         use crate::train::FlowAugment;
         use reset_models::diffusion_policy::Objective;
         for task in TaskId::ALL {
@@ -1868,6 +1894,12 @@ mod tests {
                 special.then(|| vec![64, 128])
             );
             assert_eq!(dp_unet_widths(task, Objective::FlowMatching), None);
+            let longer = task == TaskId::CarrotBowl;
+            assert_eq!(
+                dp_steps(task, Objective::Ddpm, 1500),
+                if longer { 3000 } else { 1500 }
+            );
+            assert_eq!(dp_steps(task, Objective::FlowMatching, 1500), 1500);
         }
     }
 
