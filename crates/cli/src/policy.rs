@@ -142,6 +142,9 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     value["set"] = json!(args.set);
     value["starts"] = json!(args.starts);
     value["seconds"] = json!(t0.elapsed().as_secs_f64());
+    // What the DP (or ReSET's base DP) sampled with; null for policies that sample nothing.
+    let noise_scale = policy.sampling_noise_scale();
+    value["noise_scale"] = json!(noise_scale);
     if args.json {
         println!("{value}");
     } else {
@@ -158,6 +161,9 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
             summary.anchor_rate,
             summary.mean_primitives
         );
+        if let Some(s) = noise_scale {
+            println!("sampled with initial noise scale {s}");
+        }
     }
     Ok(())
 }

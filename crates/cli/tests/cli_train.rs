@@ -264,6 +264,8 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         args.extend(common);
         let r = ok_json(&run(&args));
         assert_eq!(r["n"], 2, "{r}");
+        // No base policy, so nothing was sampled.
+        assert!(r["noise_scale"].is_null(), "{r}");
         let ci = r["ci95"].as_array().expect("ci95 is [lo, hi]");
         let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
         let sr = r["success"].as_f64().unwrap();
@@ -606,6 +608,8 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
     };
     let named = eval(&["--encoder", s(&enc)]);
     assert_eq!(named["n"], 1, "{named}");
+    // The evaluation reports the scale the checkpoint sampled with.
+    assert_eq!(named["noise_scale"].as_f64(), Some(chosen), "{named}");
     let recorded = eval(&[]);
     assert_eq!(named["success"], recorded["success"]);
     assert_eq!(named["mean_steps"], recorded["mean_steps"]);

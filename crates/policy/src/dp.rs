@@ -1362,6 +1362,10 @@ impl Policy for DiffusionPolicyRunner {
         self.config.objective.method_name()
     }
 
+    fn sampling_noise_scale(&self) -> Option<f32> {
+        Some(self.noise_scale)
+    }
+
     fn seed_episode(&mut self, episode_seed: u64) {
         self.episode_seed = Some(episode_seed);
     }

@@ -47,4 +47,11 @@ pub trait Policy {
     fn drain_events(&mut self) -> Vec<crate::harness::RolloutEvent> {
         Vec::new()
     }
+    /// The standard deviation of the initial noise a diffusion-type policy samples its
+    /// chunks from (chosen after training, stored with the checkpoint); a policy that hands
+    /// over to one reports its base's. `None` for policies that sample nothing. Evaluation
+    /// reports it beside the success rate, since it changes what a checkpoint does.
+    fn sampling_noise_scale(&self) -> Option<f32> {
+        None
+    }
 }

@@ -736,6 +736,10 @@ impl Policy for ResetController {
         &self.name
     }
 
+    fn sampling_noise_scale(&self) -> Option<f32> {
+        self.base.as_ref().and_then(|b| b.sampling_noise_scale())
+    }
+
     fn seed_episode(&mut self, episode_seed: u64) {
         if let Some(base) = self.base.as_mut() {
             base.seed_episode(episode_seed);
