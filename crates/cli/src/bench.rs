@@ -723,14 +723,14 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
             ));
         }
         use reset_models::diffusion_policy::Objective;
-        // The wider UNet costs 1.6× the step time; a longer training its factor more.
-        let dp_scale = |objective| {
+        // A DP-type unit's cost at the task's own steps; the wider UNet costs 1.6× the step time.
+        let dp_cost = |kind: &str, objective| {
             let width = if dp_unet_widths(task, objective).is_some() {
                 1.6
             } else {
                 1.0
             };
-            width * dp_steps(task, objective, s.dp_steps) as f64 / s.dp_steps.max(1) as f64
+            width * cost(kind, dp_steps(task, objective, s.dp_steps))
         };
         // A DP-like training on one dataset (the first `max_demos` episodes of it, if set).
         let dp_unit = |name: String, set: PathBuf, max_demos: Option<usize>, objective| {
@@ -745,7 +745,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     &Value::Null,
                 )
             });
-            (dp_scale(objective) * cost("dp", s.dp_steps), unit)
+            (dp_cost("dp", objective), unit)
         };
         let demos_id = Source::DemosId.dir(data, Some(task));
         if dp_needed && units.take() {
@@ -767,7 +767,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
         if needs(plan, "dynamics-dp") && units.take() {
             let demos_id = demos_id.clone();
             todo.push((
-                dp_scale(Objective::Ddpm) * cost("dynamics-dp", s.dp_steps),
+                dp_cost("dynamics-dp", Objective::Ddpm),
                 Box::new(move || {
                     train_dynamics()?;
                     let rec_dir = reset_policy::dynamics_dp::recoveries_dir(data, task);
