@@ -678,7 +678,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
             ));
         }
         if needs(plan, "reset") && units.take() {
-            let (augment, steps) = flow_recipe(task, s.flow_steps);
+            let (augment, group_head, steps) = flow_recipe(task, s.flow_steps);
             todo.push((
                 cost("flow", steps),
                 Box::new(move || {
@@ -692,6 +692,9 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                         extra["balance"] = json!(augment.balance);
                         extra["shift"] = json!(augment.shift);
                     }
+                    if group_head {
+                        extra["group_head"] = json!(true);
+                    }
                     reuse_or_train(&dir, &key("flow", steps, extra), || {
                         crate::train::train_flow(
                             &Job {
@@ -701,6 +704,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                             task,
                             false,
                             augment,
+                            group_head,
                             None,
                         )
                     })
@@ -837,7 +841,14 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
 /// fixed places, which a shift would move) and three times the steps, it turns 78 of 80 the
 /// right way, and ReSET's validation anchor rate rose from 19% to 55% and its success from 11%
 /// to 19% (README, flow generator).
-fn flow_recipe(task: TaskId, steps: u64) -> (crate::train::FlowAugment, u64) {
+///
+/// carrot_bowl's and serve's generators have the group head (`train flow --group-head`):
+/// people bring the bowl, or the plate, to one place, which the head learns as one constant
+/// (per instruction). On 40 videos of another seed carrot_bowl's end point came within 2 cm
+/// on 65% of actions against 5% (median 1.6 cm against 3.4 cm), serve's on 20% against 0%
+/// (5.6 cm against 6.4 cm); reveal_block's on 11% against 4%, but with a larger median
+/// error and flow MSE, so it keeps the plain head (README, flow generator).
+fn flow_recipe(task: TaskId, steps: u64) -> (crate::train::FlowAugment, bool, u64) {
     use crate::train::{FlowAugment, MotionBalance};
     match task {
         TaskId::ScrewdriverRack => (
@@ -846,9 +857,11 @@ fn flow_recipe(task: TaskId, steps: u64) -> (crate::train::FlowAugment, u64) {
                 balance: MotionBalance::Full,
                 shift: 1,
             },
+            false,
             3 * steps,
         ),
-        _ => (FlowAugment::NONE, steps),
+        TaskId::CarrotBowl | TaskId::Serve => (FlowAugment::NONE, true, steps),
+        _ => (FlowAugment::NONE, false, steps),
     }
 }
 
@@ -1879,8 +1892,8 @@ mod tests {
     use super::*;
 
     /// Per-task recipes must leave every other task's runs as they were (their keys, hence
-    /// their reuse): only screwdriver_rack's flow generator and DDPM widths, and carrot_bowl's
-    /// DDPM steps, differ.
+    /// their reuse): only screwdriver_rack's flow generator and DDPM widths, carrot_bowl's and
+    /// serve's group heads and carrot_bowl's DDPM steps differ.
     #[test]
     fn per_task_recipes_change_only_their_tasks() {
         use crate::train::FlowAugment;
@@ -1888,7 +1901,11 @@ mod tests {
         for task in TaskId::ALL {
             let special = task == TaskId::ScrewdriverRack;
             assert_eq!(flow_recipe(task, 800).0 == FlowAugment::NONE, !special);
-            assert_eq!(flow_recipe(task, 800).1, if special { 2400 } else { 800 });
+            assert_eq!(
+                flow_recipe(task, 800).1,
+                matches!(task, TaskId::CarrotBowl | TaskId::Serve)
+            );
+            assert_eq!(flow_recipe(task, 800).2, if special { 2400 } else { 800 });
             assert_eq!(
                 dp_unet_widths(task, Objective::Ddpm),
                 special.then(|| vec![64, 128])

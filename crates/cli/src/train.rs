@@ -117,6 +117,11 @@ enum TrainCommand {
         /// in place), not for those that bring it to a fixed place (0: off, the default).
         #[arg(long, default_value_t = 0)]
         shift: usize,
+        /// Move the object that moves as one, to a place learned per instruction (the
+        /// generator's group head): for rearrangements that bring an object to a fixed place
+        /// (the bowl home), not for turns in place.
+        #[arg(long)]
+        group_head: bool,
         /// Also score the trained generator on every action of the human videos of this
         /// data root (e.g. `reset-il data gen --seed 1 --human 40 --out DIR`): keys `eval_*`.
         #[arg(long)]
@@ -337,6 +342,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             views,
             balance,
             shift,
+            group_head,
             eval_data,
             run,
         } => {
@@ -350,6 +356,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
                     balance,
                     shift,
                 },
+                group_head,
                 eval_data.as_deref(),
             )?;
             let line = format!(
@@ -539,6 +546,8 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
     let model = net.valid();
     // Held-out evaluation with the image token kept.
     let (mut correct, mut pos, mut rot) = (0usize, Vec::new(), Vec::new());
+    // confusion[truth][predicted], classes in `PrimitiveClass::ALL` order.
+    let mut confusion = [[0usize; 3]; 3];
     for chunk in val_items.chunks(64) {
         let keep = Tensor::<1>::ones([chunk.len()], &device);
         let out = model.forward(
@@ -549,7 +558,9 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
         let (logits, params) = out.into_vecs();
         for (j, &i) in chunk.iter().enumerate() {
             let truth = view_labels[i];
-            correct += usize::from(class_of(&logits[j * 3..j * 3 + 3]) == truth.class.index());
+            let predicted = class_of(&logits[j * 3..j * 3 + 3]);
+            confusion[truth.class.index()][predicted] += 1;
+            correct += usize::from(predicted == truth.class.index());
             primitive_errors(&params[j * 5..j * 5 + 5], truth, &mut pos, &mut rot);
         }
     }
@@ -563,6 +574,7 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
         "pos_err_cm": pos_err_cm,
         "rot_err_deg": rot_err_deg,
         "anchor_rate_ood": serde_json::Value::Null,
+        "class_confusion": class_confusion_json(&confusion),
         "train_clips": train_idx.len(),
         "views": nv_views,
         "held_out_clips": val_idx.len(),
@@ -572,6 +584,27 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
     });
     finish_run(job, &model, &optim, (&config_json, &state), &report)?;
     Ok(report)
+}
+
+/// The held-out confusion matrix as `{truth class: {predicted class: count}}`, so that a
+/// class accuracy can be read as which primitives are taken for which.
+fn class_confusion_json(confusion: &[[usize; 3]; 3]) -> serde_json::Value {
+    let names = reset_sim::PrimitiveClass::ALL.map(|c| c.name());
+    let rows: serde_json::Map<String, serde_json::Value> = names
+        .iter()
+        .zip(confusion)
+        .map(|(truth, row)| {
+            let cells = names
+                .iter()
+                .zip(row)
+                .map(|(p, &n)| (p.to_string(), json!(n)));
+            (
+                truth.to_string(),
+                serde_json::Value::Object(cells.collect()),
+            )
+        })
+        .collect();
+    serde_json::Value::Object(rows)
 }
 
 /// A primitive label seen through a dihedral view of the 224×224 frame: positions are mapped
@@ -815,6 +848,9 @@ impl FlowAugment {
     };
 }
 
+/// Weight of the group head's membership cross-entropy against the flow loss (`--group-head`).
+const GROUP_MEMBERSHIP_WEIGHT: f32 = 0.1;
+
 /// The largest `--shift`: a quarter of the 20-cell grid each way.
 const MAX_FLOW_SHIFT: usize = 5;
 
@@ -823,6 +859,7 @@ pub(crate) fn train_flow(
     task: TaskId,
     viz: bool,
     augment: FlowAugment,
+    group_head: bool,
     eval_data: Option<&Path>,
 ) -> Result<serde_json::Value> {
     let FlowAugment {
@@ -911,11 +948,9 @@ pub(crate) fn train_flow(
     }
     let train_dev = device.clone().autodiff();
     let conditioned = instructions.len() > 1;
-    let config = FlowGeneratorConfig::cpu(images.shape[2]).with_n_instructions(if conditioned {
-        instructions.len()
-    } else {
-        0
-    });
+    let config = FlowGeneratorConfig::cpu(images.shape[2])
+        .with_n_instructions(if conditioned { instructions.len() } else { 0 })
+        .with_group_head(group_head.then_some(GROUP_MEMBERSHIP_WEIGHT));
     let net = config.init(&mut Init::new(&train_dev, job.seed));
     // Items: copy j of action i is item i · copies + j; held-out actions are scored on copy 0
     // (the unshifted video as recorded).
@@ -1044,6 +1079,7 @@ pub(crate) fn train_flow(
         "views": views.len(),
         "shift": shift,
         "balance": balance,
+        "group_head": group_head,
         "held_out_mse_px2": held_out.mse(),
         "held_out_zero_flow_mse_px2": held_out.zero_flow_mse(),
         "held_out_actions": held_out.actions,

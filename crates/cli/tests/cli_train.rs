@@ -136,8 +136,18 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     let r = train(
         "flow",
         &flow_dir,
-        &["--steps", "3", "--batch", "4", "--eval-data", s(&data)],
+        &[
+            "--steps",
+            "3",
+            "--batch",
+            "4",
+            "--eval-data",
+            s(&data),
+            "--group-head",
+        ],
     );
+    // With the group head, which the controllers below load like any other generator.
+    assert_eq!(r["group_head"], true, "{r}");
     for key in [
         "end_within_2cm",
         "right_object",
@@ -182,6 +192,7 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         &["--steps", "2", "--batch", "4", "--shift", "1", "--viz"],
     );
     assert_eq!(r["shift"], 1, "{r}");
+    assert_eq!(r["group_head"], false, "{r}");
     let actions = r["train_actions"].as_u64().unwrap() + r["held_out_actions"].as_u64().unwrap();
     let drawn: Vec<u64> = std::fs::read_dir(shifted_dir.join("viz"))
         .expect("viz written")
@@ -241,6 +252,20 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     for key in ["class_acc", "pos_err_cm", "train_seconds"] {
         assert!(r[key].is_number(), "{key} missing in {r}");
     }
+    // The confusion matrix counts every held-out clip once, and its diagonal is the accuracy.
+    let confusion = r["class_confusion"].as_object().expect("class_confusion");
+    let classes = ["push_pull", "pick_place", "rotate"];
+    let (mut total, mut diagonal) = (0u64, 0u64);
+    for truth in classes {
+        for predicted in classes {
+            let n = confusion[truth][predicted].as_u64().expect("a count");
+            total += n;
+            diagonal += if truth == predicted { n } else { 0 };
+        }
+    }
+    assert_eq!(total, r["held_out_clips"].as_u64().unwrap(), "{r}");
+    let acc = r["class_acc"].as_f64().unwrap();
+    assert!((acc - diagonal as f64 / total as f64).abs() < 1e-12, "{r}");
     assert!(red_dir.join("latest").exists());
     let naive_dir = runs.join("carrot_bowl").join("naive");
     let r = train("naive", &naive_dir, &["--steps", "3", "--batch", "4"]);

@@ -32,6 +32,17 @@
 //! spot): for such an object `A_t` is the same in every video while the displacement `G − p`
 //! depends on where it started, which 20 videos cannot teach a regression to extrapolate;
 //! a turn in place is a displacement. The network learns per point which it is.
+//!
+//! With `group_head` (needs `goal_head`) the object that moves is also moved as one. Each
+//! point says how much it belongs to it (`m`, a logit averaged over the steps, trained with a
+//! cross-entropy against "this point moves" besides the flow loss), and the members move by
+//! `α·s_t·(P − c) + (1 − α)·D̄_t`: a learned place `P` per instruction (where people put the
+//! bowl), reached along a learned progress `s_t ∈ (0, 1)` from the members' centroid `c`,
+//! blended by a learned `α` with the members' mean displacement `D̄_t`. Trained on 20 videos,
+//! a per-point goal must say where *that point* of the bowl ends, from features that barely
+//! tell the bowl's rim from its centre; one place for the whole object is a constant to learn,
+//! and the bowl's centre comes from which points belong to it. A turn has no common
+//! displacement, so its points keep `m` near 0, or `α` goes to 0.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -88,6 +99,10 @@ pub struct FlowGeneratorConfig {
     /// Blend an absolute goal and a relative displacement per point (see the module docs).
     #[config(default = false)]
     pub goal_head: bool,
+    /// Move the object that moves as one, to a learned place (see the module docs; needs
+    /// `goal_head`), with this weight on the membership cross-entropy in the loss (`None`:
+    /// off; an `Option` so that configs saved before the field existed still load).
+    pub group_head: Option<f32>,
 }
 
 impl FlowGeneratorConfig {
@@ -124,6 +139,12 @@ impl FlowGeneratorConfig {
         let (d, g2c) = (self.d_model, self.group * self.group * self.channels);
         // The goal head needs displacements from the start and the per-point head.
         let goal_head = self.goal_head && self.cumulative && self.cell_head > 0;
+        let group_head = goal_head && self.group_head.is_some();
+        let head_channels = match (goal_head, group_head) {
+            (_, true) => 6,
+            (true, false) => 5,
+            _ => 2,
+        };
         FlowGenerator {
             in_norm: init.layer_norm(g2c),
             proj: init.linear(g2c, d, true),
@@ -139,7 +160,7 @@ impl FlowGeneratorConfig {
                 norm: init.layer_norm(self.channels),
                 cell: init.linear(self.channels, self.cell_head, true),
                 token: init.linear(d, self.cell_head, true),
-                out: init.linear(self.cell_head, if goal_head { 5 } else { 2 }, true),
+                out: init.linear(self.cell_head, head_channels, true),
             }),
             grid: self.grid,
             group: self.group,
@@ -148,6 +169,9 @@ impl FlowGeneratorConfig {
             cumulative: self.cumulative,
             cumulative_weight: self.cumulative_weight,
             goal_head,
+            place: group_head
+                .then(|| init.constant([self.n_instructions.max(1), 3 + self.steps], 0.0)),
+            membership_weight: self.group_head.unwrap_or(0.0),
         }
     }
 }
@@ -191,6 +215,10 @@ pub struct FlowGenerator {
     cumulative: bool,
     cumulative_weight: f32,
     goal_head: bool,
+    /// The group head's per-instruction place `P` (2, about the image centre, in units of
+    /// `flow_scale`), gate logit `α` (1) and progress logits `s_t` (T).
+    pub place: Option<Param<Tensor<2>>>,
+    membership_weight: f32,
 }
 
 /// Running sums over dim 1 of `[B, T, N, 2]`: the displacement from the start after each step.
@@ -221,6 +249,24 @@ fn steps_of(displacement: Tensor<4>) -> Tensor<4> {
 /// gate logit) → displacement `a·(A − p) + (1 − a)·D` `[B, T, G², 2]`, all in units of
 /// `flow_scale` pixels, `p` each point's query position on the 224-px image.
 fn blend_goal(y: Tensor<4>, grid: usize, flow_scale: f32) -> Tensor<4> {
+    let query = query_positions(grid, flow_scale, &y.device());
+    let relative = y.clone().narrow(3, 0, 2);
+    let goal = y.clone().narrow(3, 2, 2);
+    let gate = burn::tensor::activation::sigmoid(y.narrow(3, 4, 1));
+    (goal - query) * gate.clone() + relative * gate.neg().add_scalar(1.0)
+}
+
+/// A point that ends more than this many pixels from its start belongs to the moving object
+/// (the group head's membership target).
+const MEMBER_PX: f32 = 2.0;
+
+/// Units of the group head's place parameter, in units of `flow_scale`.
+const PLACE_SCALE: f32 = 10.0;
+/// Scale of the group head's gate and progress logits.
+const LOGIT_SCALE: f32 = 5.0;
+
+/// Query positions `[1, 1, G², 2]` in units of `flow_scale` about the image centre.
+fn query_positions(grid: usize, flow_scale: f32, device: &burn::tensor::Device) -> Tensor<4> {
     let g = grid;
     let cell = 224.0 / g as f32;
     let centre = 112.0 / flow_scale;
@@ -232,15 +278,51 @@ fn blend_goal(y: Tensor<4>, grid: usize, flow_scale: f32) -> Tensor<4> {
             ]
         })
         .collect();
-    let query = Tensor::<2>::from_data(
-        burn::tensor::TensorData::new(query, [g * g, 2]),
-        &y.device(),
-    )
-    .reshape([1, 1, g * g, 2]);
-    let relative = y.clone().narrow(3, 0, 2);
-    let goal = y.clone().narrow(3, 2, 2);
-    let gate = burn::tensor::activation::sigmoid(y.narrow(3, 4, 1));
-    (goal - query) * gate.clone() + relative * gate.neg().add_scalar(1.0)
+    Tensor::<2>::from_data(burn::tensor::TensorData::new(query, [g * g, 2]), device).reshape([
+        1,
+        1,
+        g * g,
+        2,
+    ])
+}
+
+/// The group head (see the module docs): per-point displacements `disp [B, T, N, 2]`,
+/// membership logits `[B, T, N, 1]` and each item's place row `[B, 3 + T]` (`P`, `α`, `s_t`)
+/// → `m·(α·s_t·(P − c) + (1 − α)·D̄_t) + (1 − m)·disp`, with `m` the sigmoid of the logits'
+/// mean over the steps, `c` the members' centroid and `D̄_t` their mean displacement.
+fn group_move(
+    disp: Tensor<4>,
+    membership: Tensor<4>,
+    place: Tensor<2>,
+    query: Tensor<4>,
+) -> Tensor<4> {
+    let [b, t, _, _] = disp.dims();
+    let m = burn::tensor::activation::sigmoid(membership.mean_dim(1)); // [B, 1, N, 1]
+    let weight = m.clone().sum_dim(2).add_scalar(1e-3); // [B, 1, 1, 1]
+    let centroid = (query * m.clone()).sum_dim(2) / weight.clone(); // [B, 1, 1, 2]
+    let mean = (disp.clone() * m.clone()).sum_dim(2) / weight; // [B, T, 1, 2]
+                                                               // The parameters are scaled so that Adam, which moves each by about the learning rate per
+                                                               // step, can bring them where they belong within a training: the place lies up to 11
+                                                               // units from the centre, and a sure gate or progress needs logits of ±4.
+    let goal = place
+        .clone()
+        .narrow(1, 0, 2)
+        .mul_scalar(PLACE_SCALE)
+        .reshape([b, 1, 1, 2]);
+    let alpha =
+        burn::tensor::activation::sigmoid(place.clone().narrow(1, 2, 1).mul_scalar(LOGIT_SCALE))
+            .reshape([b, 1, 1, 1]);
+    // Progress starts as a ramp from sigmoid(−4) to sigmoid(4) over the steps.
+    let ramp: Vec<f32> = (0..t)
+        .map(|k| -4.0 + 8.0 * k as f32 / (t.max(2) - 1) as f32)
+        .collect();
+    let ramp = Tensor::<2>::from_data(burn::tensor::TensorData::new(ramp, [1, t]), &place.device());
+    let progress =
+        burn::tensor::activation::sigmoid(place.narrow(1, 3, t).mul_scalar(LOGIT_SCALE) + ramp)
+            .reshape([b, t, 1, 1]);
+    let placed = (goal - centroid) * progress; // [B, T, 1, 2]
+    let group = placed * alpha.clone() + mean * alpha.neg().add_scalar(1.0);
+    group * m.clone() + disp * m.neg().add_scalar(1.0)
 }
 
 impl FlowGenerator {
@@ -248,14 +330,20 @@ impl FlowGenerator {
     /// flow `[B, T, G·G, 2]` in pixels (T = 17; points in row-major grid order, as
     /// `reset_tracks::grid_queries` lays them out).
     pub fn forward(&self, grid: Tensor<4>, instruction: Option<Tensor<1, Int>>) -> Tensor<4> {
-        let raw = self.head_output(grid, instruction);
+        let (raw, _) = self.head_output(grid, instruction);
         let flow = if self.cumulative { steps_of(raw) } else { raw };
         flow.mul_scalar(self.flow_scale)
     }
 
     /// The head's output `[B, T, G², 2]` in units of `flow_scale`: displacements from the
-    /// start when `cumulative`, else the per-step flow.
-    fn head_output(&self, grid: Tensor<4>, instruction: Option<Tensor<1, Int>>) -> Tensor<4> {
+    /// start when `cumulative`, else the per-step flow; with the group head also each point's
+    /// membership logit `[B, G²]`.
+    fn head_output(
+        &self,
+        grid: Tensor<4>,
+        instruction: Option<Tensor<1, Int>>,
+    ) -> (Tensor<4>, Option<Tensor<2>>) {
+        let instruction_ids = instruction.clone();
         let [b, gh, gw, c] = grid.dims();
         assert_eq!(
             (gh, gw),
@@ -303,9 +391,27 @@ impl FlowGenerator {
             .permute([0, 1, 2, 4, 3, 5, 6])
             .reshape([b, t, n * n * k * k, channels]);
         if !self.goal_head {
-            return y;
+            return (y, None);
         }
-        blend_goal(y, self.grid, self.flow_scale)
+        let Some(place) = &self.place else {
+            return (blend_goal(y, self.grid, self.flow_scale), None);
+        };
+        let membership = y.clone().narrow(3, 5, 1);
+        let rows = match instruction_ids {
+            Some(ids) => place.val().select(0, ids),
+            None => place.val().narrow(0, 0, 1).repeat_dim(0, b),
+        };
+        let query = query_positions(self.grid, self.flow_scale, &rows.device());
+        let moved = group_move(
+            blend_goal(y.narrow(3, 0, 5), self.grid, self.flow_scale),
+            membership.clone(),
+            rows,
+            query,
+        );
+        (
+            moved,
+            Some(membership.mean_dim(1).reshape([b, n * n * k * k])),
+        )
     }
 
     /// Masked squared error (in units of `flow_scale`) against target flows `[B, T, G², 2]`
@@ -320,8 +426,25 @@ impl FlowGenerator {
         mask: Tensor<3>,
     ) -> Tensor<1> {
         let s = 1.0 / self.flow_scale;
-        let raw = self.head_output(grid, instruction);
+        let (raw, membership) = self.head_output(grid, instruction);
         let target = target.mul_scalar(s);
+        // The group head's membership: does the point move (> 2 px from its start by the
+        // end), as a cross-entropy over the points tracked to the end.
+        let membership_loss = membership.map(|logits| {
+            let [b, t, n, _] = target.dims();
+            let end = cumsum_steps(target.clone())
+                .narrow(1, t - 1, 1)
+                .reshape([b, n, 2]);
+            let moves = end
+                .powf_scalar(2.0)
+                .sum_dim(2)
+                .reshape([b, n])
+                .greater_elem((MEMBER_PX * s).powi(2))
+                .float();
+            let tracked = mask.clone().narrow(1, t - 1, 1).reshape([b, n]);
+            let bce = burn::tensor::activation::softplus(logits.clone(), 1.0) - moves * logits;
+            (bce * tracked.clone()).sum() / tracked.sum().add_scalar(1e-6)
+        });
         let (steps, displacement) = if self.cumulative {
             (steps_of(raw.clone()), raw)
         } else {
@@ -332,11 +455,15 @@ impl FlowGenerator {
         let masked_mse = |pred: Tensor<4>, truth: Tensor<4>| {
             ((pred - truth).powf_scalar(2.0) * mask.clone()).sum() / count.clone()
         };
-        let per_step = masked_mse(steps, target.clone());
-        if self.cumulative_weight == 0.0 {
-            return per_step;
+        let mut loss = masked_mse(steps, target.clone());
+        if self.cumulative_weight != 0.0 {
+            loss = loss
+                + masked_mse(displacement, cumsum_steps(target)).mul_scalar(self.cumulative_weight);
         }
-        per_step + masked_mse(displacement, cumsum_steps(target)).mul_scalar(self.cumulative_weight)
+        match membership_loss {
+            Some(m) => loss + m.mul_scalar(self.membership_weight),
+            None => loss,
+        }
     }
 }
 
@@ -368,6 +495,55 @@ mod tests {
             out[8..].chunks(2).all(|d| d == [3.0, 4.0]),
             "{:?}",
             &out[8..]
+        );
+    }
+
+    #[test]
+    fn group_head_moves_its_members_to_the_learned_place() {
+        let dev = Device::flex();
+        // Two points, two steps. Point 0 (at (1, 1)) is a member (logit 30), point 1 (at
+        // (5, 5)) is not (−30). Point 0's own displacements (1, 0), (2, 0) are overruled;
+        // point 1 keeps its own (0, 0), (7, 7).
+        let disp = Tensor::<4>::from_data(
+            TensorData::new(
+                vec![1.0f32, 0.0, 0.0, 0.0, 2.0, 0.0, 7.0, 7.0],
+                [1, 2, 2, 2],
+            ),
+            &dev,
+        );
+        let membership = Tensor::<4>::from_data(
+            TensorData::new(vec![30.0f32, -30.0, 30.0, -30.0], [1, 2, 2, 1]),
+            &dev,
+        );
+        let query = Tensor::<4>::from_data(
+            TensorData::new(vec![1.0f32, 1.0, 5.0, 5.0], [1, 1, 2, 2]),
+            &dev,
+        );
+        // Place (0.3, 0.1) × PLACE_SCALE = (3, 1); gate logit 10 × LOGIT_SCALE: α = 1;
+        // progress logits 0: the ramp's sigmoid(−4), sigmoid(4).
+        let place = Tensor::<2>::from_data(
+            TensorData::new(vec![0.3f32, 0.1, 10.0, 0.0, 0.0], [1, 5]),
+            &dev,
+        );
+        let out = group_move(disp, membership, place, query)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let sig = |x: f64| 1.0 / (1.0 + (-x).exp());
+        // The members' centroid: (1, 1) weighted 1 over a weight of 1 + 1e-3.
+        let c = 1.0 / (1.0 + 1e-3);
+        for (t, s) in [sig(-4.0), sig(4.0)].into_iter().enumerate() {
+            let want = [(3.0 - c) * s, (1.0 - c) * s];
+            let got = [out[t * 4] as f64, out[t * 4 + 1] as f64];
+            assert!(
+                (got[0] - want[0]).abs() < 1e-4 && (got[1] - want[1]).abs() < 1e-4,
+                "step {t}: {got:?} vs {want:?}"
+            );
+        }
+        assert!(out[2].abs() < 1e-4 && out[3].abs() < 1e-4, "{out:?}");
+        assert!(
+            (out[6] - 7.0).abs() < 1e-4 && (out[7] - 7.0).abs() < 1e-4,
+            "{out:?}"
         );
     }
 

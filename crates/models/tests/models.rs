@@ -145,13 +145,20 @@ fn score_net_conditioned_on_the_instruction_tells_the_same_scene_apart() {
 
 #[test]
 fn flow_generator_shapes_instruction_and_fit() {
-    let dev = Device::flex().autodiff();
     let cfg = FlowGeneratorConfig::cpu(4)
         .with_d_model(16)
         .with_n_heads(2)
         .with_n_blocks(1)
         .with_steps(3)
         .with_n_instructions(2);
+    fit_flow_generator(cfg.clone());
+    // The group head (the members of the moving object move as one) fits the same data.
+    let grouped = cfg.with_group_head(Some(0.1));
+    fit_flow_generator(grouped);
+}
+
+fn fit_flow_generator(cfg: FlowGeneratorConfig) {
+    let dev = Device::flex().autodiff();
     let mut net = cfg.init(&mut Init::new(&dev, 3));
     let grid = random([2, 20, 20, 4], 4, &dev);
     let ids = Tensor::<1, Int>::from_data(TensorData::new(vec![0i64, 1], [2]), &dev);
@@ -207,7 +214,11 @@ fn flow_generator_shapes_instruction_and_fit() {
     let last: f32 = net
         .loss(grid.clone(), Some(ids.clone()), target, mask)
         .into_scalar();
-    assert!(last < 0.1 * first, "flow loss {first} → {last}");
+    assert!(
+        last < 0.1 * first,
+        "flow loss {first} → {last} (group head {:?})",
+        cfg.group_head
+    );
     // And the fitted flow is where the target put it: point (0, 0) moves, point (19, 19) not.
     let f = values(net.forward(grid, Some(ids)));
     assert!(
