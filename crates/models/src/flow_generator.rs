@@ -301,9 +301,10 @@ fn group_move(
     let weight = m.clone().sum_dim(2).add_scalar(1e-3); // [B, 1, 1, 1]
     let centroid = (query * m.clone()).sum_dim(2) / weight.clone(); // [B, 1, 1, 2]
     let mean = (disp.clone() * m.clone()).sum_dim(2) / weight; // [B, T, 1, 2]
-                                                               // The parameters are scaled so that Adam, which moves each by about the learning rate per
-                                                               // step, can bring them where they belong within a training: the place lies up to 11
-                                                               // units from the centre, and a sure gate or progress needs logits of ±4.
+
+    // The parameters are scaled so that Adam, which moves each by about the learning rate per
+    // step, can bring them where they belong within a training: the place lies up to 11
+    // units from the centre, and a sure gate or progress needs logits of ±4.
     let goal = place
         .clone()
         .narrow(1, 0, 2)
@@ -429,7 +430,8 @@ impl FlowGenerator {
         let (raw, membership) = self.head_output(grid, instruction);
         let target = target.mul_scalar(s);
         // The group head's membership: does the point move (> 2 px from its start by the
-        // end), as a cross-entropy over the points tracked to the end.
+        // end), as a cross-entropy over the points tracked to the end, each weighted as the
+        // flow loss weighs it at the last step.
         let membership_loss = membership.map(|logits| {
             let [b, t, n, _] = target.dims();
             let end = cumsum_steps(target.clone())
@@ -545,6 +547,15 @@ mod tests {
             (out[6] - 7.0).abs() < 1e-4 && (out[7] - 7.0).abs() < 1e-4,
             "{out:?}"
         );
+    }
+
+    #[test]
+    fn configs_saved_before_the_group_head_still_load() {
+        let mut saved = serde_json::to_value(FlowGeneratorConfig::cpu(48)).unwrap();
+        saved.as_object_mut().unwrap().remove("group_head");
+        let loaded: FlowGeneratorConfig = serde_json::from_value(saved).unwrap();
+        assert_eq!(loaded.group_head, None);
+        assert_eq!(loaded, FlowGeneratorConfig::cpu(48));
     }
 
     #[test]
