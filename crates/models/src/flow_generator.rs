@@ -246,10 +246,9 @@ fn steps_of(displacement: Tensor<4>) -> Tensor<4> {
 }
 
 /// The goal head's output `[B, T, G², 5]` (relative `D`, absolute `A` about the image centre,
-/// gate logit) → displacement `a·(A − p) + (1 − a)·D` `[B, T, G², 2]`, all in units of
-/// `flow_scale` pixels, `p` each point's query position on the 224-px image.
-fn blend_goal(y: Tensor<4>, grid: usize, flow_scale: f32) -> Tensor<4> {
-    let query = query_positions(grid, flow_scale, &y.device());
+/// gate logit) and the query positions `p` `[1, 1, G², 2]` ([`query_positions`]) →
+/// displacement `a·(A − p) + (1 − a)·D` `[B, T, G², 2]`, all in units of `flow_scale` pixels.
+fn blend_goal(y: Tensor<4>, query: Tensor<4>) -> Tensor<4> {
     let relative = y.clone().narrow(3, 0, 2);
     let goal = y.clone().narrow(3, 2, 2);
     let gate = burn::tensor::activation::sigmoid(y.narrow(3, 4, 1));
@@ -278,18 +277,15 @@ fn query_positions(grid: usize, flow_scale: f32, device: &burn::tensor::Device) 
             ]
         })
         .collect();
-    Tensor::<2>::from_data(burn::tensor::TensorData::new(query, [g * g, 2]), device).reshape([
-        1,
-        1,
-        g * g,
-        2,
-    ])
+    let points = g * g;
+    Tensor::<2>::from_data(burn::tensor::TensorData::new(query, [points, 2]), device)
+        .reshape([1, 1, points, 2])
 }
 
 /// The group head (see the module docs): per-point displacements `disp [B, T, N, 2]`,
-/// membership logits `[B, T, N, 1]` and each item's place row `[B, 3 + T]` (`P`, `α`, `s_t`)
-/// → `m·(α·s_t·(P − c) + (1 − α)·D̄_t) + (1 − m)·disp`, with `m` the sigmoid of the logits'
-/// mean over the steps, `c` the members' centroid and `D̄_t` their mean displacement.
+/// membership logits averaged over the steps `[B, 1, N, 1]` and each item's place row
+/// `[B, 3 + T]` (`P`, `α`, `s_t`) → `m·(α·s_t·(P − c) + (1 − α)·D̄_t) + (1 − m)·disp`, with `m`
+/// the sigmoid of the logits, `c` the members' centroid and `D̄_t` their mean displacement.
 fn group_move(
     disp: Tensor<4>,
     membership: Tensor<4>,
@@ -297,7 +293,7 @@ fn group_move(
     query: Tensor<4>,
 ) -> Tensor<4> {
     let [b, t, _, _] = disp.dims();
-    let m = burn::tensor::activation::sigmoid(membership.mean_dim(1)); // [B, 1, N, 1]
+    let m = burn::tensor::activation::sigmoid(membership); // [B, 1, N, 1]
     let weight = m.clone().sum_dim(2).add_scalar(1e-3); // [B, 1, 1, 1]
     let centroid = (query * m.clone()).sum_dim(2) / weight.clone(); // [B, 1, 1, 2]
     let mean = (disp.clone() * m.clone()).sum_dim(2) / weight; // [B, T, 1, 2]
@@ -394,25 +390,23 @@ impl FlowGenerator {
         if !self.goal_head {
             return (y, None);
         }
+        let query = query_positions(self.grid, self.flow_scale, &y.device());
         let Some(place) = &self.place else {
-            return (blend_goal(y, self.grid, self.flow_scale), None);
+            return (blend_goal(y, query), None);
         };
-        let membership = y.clone().narrow(3, 5, 1);
+        // One membership logit per point: its mean over the steps, [B, 1, G², 1].
+        let membership = y.clone().narrow(3, 5, 1).mean_dim(1);
         let rows = match instruction_ids {
             Some(ids) => place.val().select(0, ids),
             None => place.val().narrow(0, 0, 1).repeat_dim(0, b),
         };
-        let query = query_positions(self.grid, self.flow_scale, &rows.device());
         let moved = group_move(
-            blend_goal(y.narrow(3, 0, 5), self.grid, self.flow_scale),
+            blend_goal(y.narrow(3, 0, 5), query.clone()),
             membership.clone(),
             rows,
             query,
         );
-        (
-            moved,
-            Some(membership.mean_dim(1).reshape([b, n * n * k * k])),
-        )
+        (moved, Some(membership.reshape([b, n * n * k * k])))
     }
 
     /// Masked squared error (in units of `flow_scale`) against target flows `[B, T, G², 2]`
@@ -485,7 +479,7 @@ mod tests {
             .chain((0..4).flat_map(|_| row(-50.0)))
             .collect();
         let y = Tensor::<4>::from_data(TensorData::new(y, [2, 1, 4, 5]), &dev);
-        let out = blend_goal(y, 2, 56.0)
+        let out = blend_goal(y, query_positions(2, 56.0, &dev))
             .into_data()
             .try_to_vec::<f32>()
             .unwrap();
@@ -503,8 +497,8 @@ mod tests {
     #[test]
     fn group_head_moves_its_members_to_the_learned_place() {
         let dev = Device::flex();
-        // Two points, two steps. Point 0 (at (1, 1)) is a member (logit 30), point 1 (at
-        // (5, 5)) is not (−30). Point 0's own displacements (1, 0), (2, 0) are overruled;
+        // Two points, two steps. Point 0 (at (1, 1)) is a member (mean logit 30), point 1
+        // (at (5, 5)) is not (−30). Point 0's own displacements (1, 0), (2, 0) are overruled;
         // point 1 keeps its own (0, 0), (7, 7).
         let disp = Tensor::<4>::from_data(
             TensorData::new(
@@ -513,10 +507,8 @@ mod tests {
             ),
             &dev,
         );
-        let membership = Tensor::<4>::from_data(
-            TensorData::new(vec![30.0f32, -30.0, 30.0, -30.0], [1, 2, 2, 1]),
-            &dev,
-        );
+        let membership =
+            Tensor::<4>::from_data(TensorData::new(vec![30.0f32, -30.0], [1, 1, 2, 1]), &dev);
         let query = Tensor::<4>::from_data(
             TensorData::new(vec![1.0f32, 1.0, 5.0, 5.0], [1, 1, 2, 2]),
             &dev,
