@@ -39,7 +39,7 @@ use serde::Serialize;
 use serde_json::{json, Value};
 
 use crate::methods::{build, check_method, diffusion_runner, BuildOptions, Layout, METHODS};
-use crate::train::Job;
+use crate::train::{GroupHead, Job};
 
 #[derive(Args)]
 pub struct BenchArgs {
@@ -678,7 +678,11 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
             ));
         }
         if needs(plan, "reset") && units.take() {
-            let (augment, group_head, steps) = flow_recipe(task, s.flow_steps);
+            let FlowRecipe {
+                augment,
+                group,
+                steps,
+            } = flow_recipe(task, s.flow_steps);
             todo.push((
                 cost("flow", steps),
                 Box::new(move || {
@@ -692,8 +696,15 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                         extra["balance"] = json!(augment.balance);
                         extra["shift"] = json!(augment.shift);
                     }
-                    if group_head {
-                        extra["group_head"] = json!(true);
+                    // The group head's runs name it and its sharpness (runs from before the
+                    // sharpness have none, and are retrained).
+                    match group {
+                        GroupHead::Off => {}
+                        GroupHead::PerInstruction => extra["group_head"] = json!(true),
+                        GroupHead::Chosen(k) => extra["group_places"] = json!(k),
+                    }
+                    if group != GroupHead::Off {
+                        extra["group_sharpness"] = json!(crate::train::GROUP_SHARPNESS);
                     }
                     reuse_or_train(&dir, &key("flow", steps, extra), || {
                         crate::train::train_flow(
@@ -704,7 +715,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                             task,
                             false,
                             augment,
-                            group_head,
+                            group,
                             None,
                         )
                     })
@@ -830,7 +841,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
 }
 
 /// How the benchmark trains `task`'s flow generator, given the scale's step count: the
-/// augmentation and the steps.
+/// augmentation, the group head and the steps.
 ///
 /// screwdriver_rack's action is a turn in place of an object that covers five of the 400
 /// query points. Trained like the others (every point alike, 800 steps), its generator
@@ -843,26 +854,50 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
 /// to 19% (README, flow generator).
 ///
 /// carrot_bowl's and serve's generators have the group head (`train flow --group-head`):
-/// people bring the bowl, or the plate, to one place, which the head learns as one constant
-/// (per instruction). On 40 videos of another seed carrot_bowl's end point came within 2 cm
-/// on 65% of actions against 5% (median 1.6 cm against 3.4 cm), serve's on 20% against 0%
-/// (5.6 cm against 6.4 cm); reveal_block's on 11% against 4%, but with a larger median
-/// error and flow MSE, so it keeps the plain head (README, flow generator).
-fn flow_recipe(task: TaskId, steps: u64) -> (crate::train::FlowAugment, bool, u64) {
+/// people bring the bowl, or the plate, to one place, which the head learns as one constant.
+/// On 40 videos of another seed carrot_bowl's end point came within 2 cm on 65% of actions
+/// against 5% (median 1.6 cm against 3.4 cm); reveal_block's on 11% against 4%, but with a
+/// larger median error and flow MSE, so it keeps the plain head (README, flow generator).
+/// serve's head chooses between two places by the plate that moves (`--group-places 2`):
+/// asked for the burger, people bring its plate home when it is far but the banana's plate
+/// to *its* spot when it is stacked on the burger's, which one place per instruction cannot
+/// say. On the 40 videos its median end error went 5.6 → 4.4 cm and its flow MSE 0.67 →
+/// 0.45 px² (end within 2 cm 0.20 → 0.125: the people's own scatter bounds it at 0.66).
+fn flow_recipe(task: TaskId, steps: u64) -> FlowRecipe {
     use crate::train::{FlowAugment, MotionBalance};
+    let plain = FlowRecipe {
+        augment: FlowAugment::NONE,
+        group: GroupHead::Off,
+        steps,
+    };
     match task {
-        TaskId::ScrewdriverRack => (
-            FlowAugment {
+        TaskId::ScrewdriverRack => FlowRecipe {
+            augment: FlowAugment {
                 views: 1,
                 balance: MotionBalance::Full,
                 shift: 1,
             },
-            false,
-            3 * steps,
-        ),
-        TaskId::CarrotBowl | TaskId::Serve => (FlowAugment::NONE, true, steps),
-        _ => (FlowAugment::NONE, false, steps),
+            steps: 3 * steps,
+            ..plain
+        },
+        TaskId::CarrotBowl => FlowRecipe {
+            group: GroupHead::PerInstruction,
+            ..plain
+        },
+        TaskId::Serve => FlowRecipe {
+            group: GroupHead::Chosen(2),
+            ..plain
+        },
+        _ => plain,
     }
+}
+
+/// How the benchmark trains one task's flow generator ([`flow_recipe`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct FlowRecipe {
+    augment: crate::train::FlowAugment,
+    group: GroupHead,
+    steps: u64,
 }
 
 /// A training unit's rough cost in seconds at one thread: steps × the seconds per step each
@@ -1900,12 +1935,17 @@ mod tests {
         use reset_models::diffusion_policy::Objective;
         for task in TaskId::ALL {
             let special = task == TaskId::ScrewdriverRack;
-            assert_eq!(flow_recipe(task, 800).0 == FlowAugment::NONE, !special);
+            let recipe = flow_recipe(task, 800);
+            assert_eq!(recipe.augment == FlowAugment::NONE, !special);
             assert_eq!(
-                flow_recipe(task, 800).1,
-                matches!(task, TaskId::CarrotBowl | TaskId::Serve)
+                recipe.group,
+                match task {
+                    TaskId::CarrotBowl => GroupHead::PerInstruction,
+                    TaskId::Serve => GroupHead::Chosen(2),
+                    _ => GroupHead::Off,
+                }
             );
-            assert_eq!(flow_recipe(task, 800).2, if special { 2400 } else { 800 });
+            assert_eq!(recipe.steps, if special { 2400 } else { 800 });
             assert_eq!(
                 dp_unet_widths(task, Objective::Ddpm),
                 special.then(|| vec![64, 128])

@@ -122,6 +122,12 @@ enum TrainCommand {
         /// (the bowl home), not for turns in place.
         #[arg(long)]
         group_head: bool,
+        /// With the group head (implies `--group-head`), choose among this many learned
+        /// places, shared by the instructions, by what the moving object looks like: for
+        /// tasks where which object moves decides where it goes (serve: either plate goes to
+        /// its own spot), not only the instruction.
+        #[arg(long, value_parser = clap::value_parser!(u16).range(1..=16))]
+        group_places: Option<u16>,
         /// Also score the trained generator on every action of the human videos of this
         /// data root (e.g. `reset-il data gen --seed 1 --human 40 --out DIR`): keys `eval_*`.
         #[arg(long)]
@@ -343,10 +349,16 @@ pub fn run(args: TrainArgs) -> Result<()> {
             balance,
             shift,
             group_head,
+            group_places,
             eval_data,
             run,
         } => {
             let task: TaskId = task.parse()?;
+            let group = match (group_places, group_head) {
+                (Some(k), _) => GroupHead::Chosen(k as usize),
+                (None, true) => GroupHead::PerInstruction,
+                (None, false) => GroupHead::Off,
+            };
             let r = train_flow(
                 &Job::new(&run, 800, 16, FLOW_LR),
                 task,
@@ -356,7 +368,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
                     balance,
                     shift,
                 },
-                group_head,
+                group,
                 eval_data.as_deref(),
             )?;
             let line = format!(
@@ -851,6 +863,26 @@ impl FlowAugment {
 /// Weight of the group head's membership cross-entropy against the flow loss (`--group-head`).
 const GROUP_MEMBERSHIP_WEIGHT: f32 = 0.1;
 
+/// The power of the membership in the group head's centroid, mean and place choice
+/// (`FlowGeneratorConfig::group_sharpness`). At 1 the ~380 still points of a scene, each
+/// at a membership of a few per cent, outweighed the 16 points of a plate and pulled the
+/// centroid toward the image centre: serve's learned places lay 25 px beyond the plates'
+/// spots to make up for it. At 4, carrot_bowl on 40 videos of another seed: end within
+/// 2 cm 0.65 → 0.675, median 1.60 → 1.31 cm, flow MSE 0.76 → 0.60 px² (README).
+pub(crate) const GROUP_SHARPNESS: f32 = 4.0;
+
+/// The flow generator's group head (`train flow --group-head`, `--group-places`; see
+/// `reset_models::flow_generator`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum GroupHead {
+    /// No group head.
+    Off,
+    /// One learned place per instruction.
+    PerInstruction,
+    /// This many learned places, chosen by the moving object.
+    Chosen(usize),
+}
+
 /// The largest `--shift`: a quarter of the 20-cell grid each way.
 const MAX_FLOW_SHIFT: usize = 5;
 
@@ -859,7 +891,7 @@ pub(crate) fn train_flow(
     task: TaskId,
     viz: bool,
     augment: FlowAugment,
-    group_head: bool,
+    group: GroupHead,
     eval_data: Option<&Path>,
 ) -> Result<serde_json::Value> {
     let FlowAugment {
@@ -950,7 +982,12 @@ pub(crate) fn train_flow(
     let conditioned = instructions.len() > 1;
     let config = FlowGeneratorConfig::cpu(images.shape[2])
         .with_n_instructions(if conditioned { instructions.len() } else { 0 })
-        .with_group_head(group_head.then_some(GROUP_MEMBERSHIP_WEIGHT));
+        .with_group_head((group != GroupHead::Off).then_some(GROUP_MEMBERSHIP_WEIGHT))
+        .with_group_places(match group {
+            GroupHead::Chosen(k) => Some(k),
+            _ => None,
+        })
+        .with_group_sharpness((group != GroupHead::Off).then_some(GROUP_SHARPNESS));
     let net = config.init(&mut Init::new(&train_dev, job.seed));
     // Items: copy j of action i is item i · copies + j; held-out actions are scored on copy 0
     // (the unshifted video as recorded).
@@ -1007,7 +1044,7 @@ pub(crate) fn train_flow(
         },
     )?;
     let model = net.valid();
-    let held_out = score_flow_items(
+    let mut held_out = score_flow_items(
         &model,
         &images,
         &view_flows,
@@ -1050,6 +1087,12 @@ pub(crate) fn train_flow(
             Ok(())
         },
     )?;
+    held_out.name_actions(|i| {
+        (
+            samples[i / copies].episode,
+            samples[i / copies].frames.start,
+        )
+    });
     // Optionally, every action of another dataset's human videos (generated with another
     // seed), so that the figures rest on more than the few held-out actions of 20 videos.
     let external = match eval_data {
@@ -1079,10 +1122,16 @@ pub(crate) fn train_flow(
         "views": views.len(),
         "shift": shift,
         "balance": balance,
-        "group_head": group_head,
+        "group_head": group != GroupHead::Off,
+        "group_places": match group {
+            GroupHead::Chosen(k) => json!(k),
+            _ => json!(null),
+        },
+        "group_sharpness": config.group_sharpness,
         "held_out_mse_px2": held_out.mse(),
         "held_out_zero_flow_mse_px2": held_out.zero_flow_mse(),
         "held_out_actions": held_out.actions,
+        "held_out_per_action": held_out.per_action,
         "instructions": instructions.len(),
         "steps": job.steps,
         "lr": job.lr,
@@ -1097,6 +1146,7 @@ pub(crate) fn train_flow(
         report["eval_mse_px2"] = json!(e.mse());
         report["eval_zero_flow_mse_px2"] = json!(e.zero_flow_mse());
         report["eval_actions"] = json!(e.actions);
+        report["eval_per_action"] = json!(e.per_action);
     }
     finish_run(job, &model, &optim, (&config_json, &state), &report)?;
     Ok(report)
@@ -1116,6 +1166,9 @@ struct FlowScores {
     sq_zero: f64,
     count: usize,
     actions: usize,
+    /// One entry per scored action: `item`, `moved_points`, the moved points' mean
+    /// `start_px`, `true_end_px` and `pred_end_px`, and `end_err_cm`.
+    per_action: Vec<serde_json::Value>,
 }
 
 impl FlowScores {
@@ -1138,6 +1191,16 @@ impl FlowScores {
     }
     fn zero_flow_mse(&self) -> f64 {
         self.sq_zero / self.count.max(1) as f64
+    }
+    /// Name each per-action entry's item by its (episode, first frame) in the videos.
+    fn name_actions(&mut self, source: impl Fn(usize) -> (usize, usize)) {
+        for entry in &mut self.per_action {
+            if let Some(item) = entry["item"].as_u64() {
+                let (episode, frame) = source(item as usize);
+                entry["episode"] = json!(episode);
+                entry["first_frame"] = json!(frame);
+            }
+        }
     }
 }
 
@@ -1200,6 +1263,43 @@ fn score_flow_items(
                     (a[0] - b[0] as f64).hypot(a[1] - b[1] as f64)
                 })
                 .collect();
+            // The points lie on a square grid over the 224-px frame (`grid_queries`).
+            let side = (n as f64).sqrt().round() as usize;
+            if !err.is_empty() && side * side == n {
+                let queries = reset_tracks::grid_queries(224, 224, side);
+                // Where the moved points start and end, on average (pixels): what a reader
+                // checks first when an action misses.
+                let mean = |f: &dyn Fn(usize) -> [f64; 2]| {
+                    let sum = moved.iter().fold([0.0f64; 2], |a, &p| {
+                        let v = f(p);
+                        [a[0] + v[0], a[1] + v[1]]
+                    });
+                    let k = moved.len() as f64;
+                    [sum[0] / k, sum[1] / k]
+                };
+                let start = |p: usize| [queries[p][0] as f64, queries[p][1] as f64];
+                let (s0, te, pe) = (
+                    mean(&start),
+                    mean(&|p| {
+                        let d = truth.total(p);
+                        [start(p)[0] + d[0] as f64, start(p)[1] + d[1] as f64]
+                    }),
+                    mean(&|p| {
+                        let d = total(p);
+                        [start(p)[0] + d[0], start(p)[1] + d[1]]
+                    }),
+                );
+                let round =
+                    |v: [f64; 2]| [(v[0] * 10.0).round() / 10.0, (v[1] * 10.0).round() / 10.0];
+                sc.per_action.push(json!({
+                    "item": i,
+                    "moved_points": moved.len(),
+                    "start_px": round(s0),
+                    "true_end_px": round(te),
+                    "pred_end_px": round(pe),
+                    "end_err_cm": median(err.clone()) / PX_PER_CM,
+                }));
+            }
             if !err.is_empty() {
                 let m = median(err);
                 sc.end_err_cm.push(m / PX_PER_CM);
@@ -1271,6 +1371,7 @@ fn eval_flow_run(
         "eval_mse_px2": sc.mse(),
         "eval_zero_flow_mse_px2": sc.zero_flow_mse(),
         "eval_actions": sc.actions,
+        "eval_per_action": sc.per_action,
     }))
 }
 
@@ -1317,7 +1418,9 @@ fn score_flow_dataset(
             Tensor::<1, Int>::from_data(TensorData::new(v, [idx.len()]), dev)
         })
     };
-    score_flow_items(model, &enc, &flows, &items, &ids, device, |_, _, _| Ok(()))
+    let mut sc = score_flow_items(model, &enc, &flows, &items, &ids, device, |_, _, _| Ok(()))?;
+    sc.name_actions(|i| (samples[i].episode, samples[i].frames.start));
+    Ok(sc)
 }
 
 /// Which tracker makes the flows the networks learn from.

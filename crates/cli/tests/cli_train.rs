@@ -143,11 +143,23 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
             "4",
             "--eval-data",
             s(&data),
-            "--group-head",
+            "--group-places",
+            "2",
         ],
     );
-    // With the group head, which the controllers below load like any other generator.
+    // With the group head choosing between two places (which implies the head), which the
+    // controllers below load like any other generator.
     assert_eq!(r["group_head"], true, "{r}");
+    assert_eq!(r["group_places"], 2, "{r}");
+    assert_eq!(r["group_sharpness"], 4.0, "{r}");
+    // Each scored action names its video and where its moved points start and end.
+    let per_action = r["eval_per_action"].as_array().expect("eval_per_action");
+    assert!(!per_action.is_empty(), "{r}");
+    assert!(per_action.len() as u64 <= r["eval_actions"].as_u64().unwrap());
+    for a in per_action {
+        assert!(a["episode"].is_u64() && a["end_err_cm"].is_number(), "{a}");
+        assert_eq!(a["pred_end_px"].as_array().map(Vec::len), Some(2), "{a}");
+    }
     for key in [
         "end_within_2cm",
         "right_object",
@@ -180,6 +192,7 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         "eval_right_object",
         "eval_mse_px2",
         "eval_actions",
+        "eval_per_action",
     ] {
         assert_eq!(e[key], r[key], "{key}: {e} vs {r}");
     }

@@ -43,6 +43,14 @@
 //! tell the bowl's rim from its centre; one place for the whole object is a constant to learn,
 //! and the bowl's centre comes from which points belong to it. A turn has no common
 //! displacement, so its points keep `m` near 0, or `α` goes to 0.
+//!
+//! One place per instruction is wrong where *which* object moves decides where it goes:
+//! asked to serve the burger, people bring its plate home when it is far, but move the
+//! banana's plate to *its* spot when it is stacked on the burger's. With `group_places` = k
+//! the head learns k places shared by the instructions, and each point also gives k choice
+//! logits; the members' mean (weighted by `m`) picks the place by a softmax, so the points
+//! that move, which see what the object is, say where it goes. The places start apart on a
+//! circle, or equal places would get equal gradients and never part.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -103,6 +111,14 @@ pub struct FlowGeneratorConfig {
     /// `goal_head`), with this weight on the membership cross-entropy in the loss (`None`:
     /// off; an `Option` so that configs saved before the field existed still load).
     pub group_head: Option<f32>,
+    /// With the group head, choose among this many learned places, shared by the
+    /// instructions, by what the members look like (see the module docs; `None`: one place
+    /// per instruction, chosen by it).
+    pub group_places: Option<usize>,
+    /// With the group head, the members' centroid, mean displacement and place choice weigh
+    /// each point by its membership raised to this power (see the module docs; `None`: 1,
+    /// as the runs saved before the field were trained).
+    pub group_sharpness: Option<f32>,
 }
 
 impl FlowGeneratorConfig {
@@ -140,8 +156,9 @@ impl FlowGeneratorConfig {
         // The goal head needs displacements from the start and the per-point head.
         let goal_head = self.goal_head && self.cumulative && self.cell_head > 0;
         let group_head = goal_head && self.group_head.is_some();
+        let places = self.group_places.filter(|&k| k > 0);
         let head_channels = match (goal_head, group_head) {
-            (_, true) => 6,
+            (_, true) => 6 + places.unwrap_or(0),
             (true, false) => 5,
             _ => 2,
         };
@@ -169,8 +186,15 @@ impl FlowGeneratorConfig {
             cumulative: self.cumulative,
             cumulative_weight: self.cumulative_weight,
             goal_head,
-            place: group_head
-                .then(|| init.constant([self.n_instructions.max(1), 3 + self.steps], 0.0)),
+            place: group_head.then(|| match places {
+                Some(k) => init.param_from(
+                    spread_places(k, self.steps, self.flow_scale),
+                    [k, 3 + self.steps],
+                ),
+                None => init.constant([self.n_instructions.max(1), 3 + self.steps], 0.0),
+            }),
+            chosen_places: group_head && places.is_some(),
+            group_sharpness: self.group_sharpness.unwrap_or(1.0),
             membership_weight: self.group_head.unwrap_or(0.0),
         }
     }
@@ -218,6 +242,10 @@ pub struct FlowGenerator {
     /// The group head's per-instruction place `P` (2, about the image centre, in units of
     /// `flow_scale`), gate logit `α` (1) and progress logits `s_t` (T).
     pub place: Option<Param<Tensor<2>>>,
+    /// The place rows are chosen by the members (`group_places`), not by the instruction.
+    chosen_places: bool,
+    /// The power of the membership in the group's weights (`group_sharpness`).
+    group_sharpness: f32,
     membership_weight: f32,
 }
 
@@ -264,6 +292,22 @@ const PLACE_SCALE: f32 = 10.0;
 /// Scale of the group head's gate and progress logits.
 const LOGIT_SCALE: f32 = 5.0;
 
+/// Where the `k` chosen places start (rows `[P, α, s_t]` flattened, `[k, 3 + steps]`): on a
+/// circle of 50 px about the image centre, so that the places differ from the first step and
+/// each is pulled toward the clips that choose it (equal places would get equal gradients
+/// and stay one); gate and progress logits 0.
+fn spread_places(k: usize, steps: usize, flow_scale: f32) -> Vec<f32> {
+    let radius = 50.0 / (PLACE_SCALE * flow_scale);
+    (0..k)
+        .flat_map(|i| {
+            let angle = std::f32::consts::TAU * i as f32 / k as f32;
+            [radius * angle.cos(), radius * angle.sin()]
+                .into_iter()
+                .chain(std::iter::repeat_n(0.0, 1 + steps))
+        })
+        .collect()
+}
+
 /// Query positions `[1, 1, G², 2]` in units of `flow_scale` about the image centre.
 fn query_positions(grid: usize, flow_scale: f32, device: &burn::tensor::Device) -> Tensor<4> {
     let g = grid;
@@ -291,12 +335,14 @@ fn group_move(
     membership: Tensor<4>,
     place: Tensor<2>,
     query: Tensor<4>,
+    sharpness: f32,
 ) -> Tensor<4> {
     let [b, t, _, _] = disp.dims();
     let m = burn::tensor::activation::sigmoid(membership); // [B, 1, N, 1]
-    let weight = m.clone().sum_dim(2).add_scalar(1e-3); // [B, 1, 1, 1]
-    let centroid = (query * m.clone()).sum_dim(2) / weight.clone(); // [B, 1, 1, 2]
-    let mean = (disp.clone() * m.clone()).sum_dim(2) / weight; // [B, T, 1, 2]
+    let w = sharpened(m.clone(), sharpness);
+    let weight = w.clone().sum_dim(2).add_scalar(1e-3); // [B, 1, 1, 1]
+    let centroid = (query * w.clone()).sum_dim(2) / weight.clone(); // [B, 1, 1, 2]
+    let mean = (disp.clone() * w).sum_dim(2) / weight; // [B, T, 1, 2]
 
     // The parameters are scaled so that Adam, which moves each by about the learning rate per
     // step, can bring them where they belong within a training: the place lies up to 11
@@ -320,6 +366,33 @@ fn group_move(
     let placed = (goal - centroid) * progress; // [B, T, 1, 2]
     let group = placed * alpha.clone() + mean * alpha.neg().add_scalar(1.0);
     group * m.clone() + disp * m.neg().add_scalar(1.0)
+}
+
+/// Membership `m ∈ (0, 1)` raised to `sharpness` (exactly `m` at 1: how runs saved before
+/// `group_sharpness` were trained).
+fn sharpened(m: Tensor<4>, sharpness: f32) -> Tensor<4> {
+    if sharpness == 1.0 {
+        m
+    } else {
+        m.powf_scalar(sharpness)
+    }
+}
+
+/// The chosen-places group head's row `[B, 3 + T]`: the places `[k, 3 + T]` blended by the
+/// softmax of the choice logits `[B, 1, N, k]` averaged over the members (weighted by the
+/// sigmoid of the membership logits `[B, 1, N, 1]`): which place the moving object goes to
+/// is decided by the points that move, which see what the object is.
+fn choose_place(
+    choice: Tensor<4>,
+    membership: Tensor<4>,
+    places: Tensor<2>,
+    sharpness: f32,
+) -> Tensor<2> {
+    let [b, _, _, k] = choice.dims();
+    let m = sharpened(burn::tensor::activation::sigmoid(membership), sharpness);
+    let weight = m.clone().sum_dim(2).add_scalar(1e-3); // [B, 1, 1, 1]
+    let logits = ((choice * m).sum_dim(2) / weight).reshape([b, k]);
+    burn::tensor::activation::softmax(logits, 1).matmul(places)
 }
 
 impl FlowGenerator {
@@ -396,15 +469,27 @@ impl FlowGenerator {
         };
         // One membership logit per point: its mean over the steps, [B, 1, G², 1].
         let membership = y.clone().narrow(3, 5, 1).mean_dim(1);
-        let rows = match instruction_ids {
-            Some(ids) => place.val().select(0, ids),
-            None => place.val().narrow(0, 0, 1).repeat_dim(0, b),
+        let rows = if self.chosen_places {
+            let k = channels - 6;
+            let choice = y.clone().narrow(3, 6, k).mean_dim(1); // [B, 1, G², k]
+            choose_place(
+                choice,
+                membership.clone(),
+                place.val(),
+                self.group_sharpness,
+            )
+        } else {
+            match instruction_ids {
+                Some(ids) => place.val().select(0, ids),
+                None => place.val().narrow(0, 0, 1).repeat_dim(0, b),
+            }
         };
         let moved = group_move(
             blend_goal(y.narrow(3, 0, 5), query.clone()),
             membership.clone(),
             rows,
             query,
+            self.group_sharpness,
         );
         (moved, Some(membership.reshape([b, n * n * k * k])))
     }
@@ -519,7 +604,7 @@ mod tests {
             TensorData::new(vec![0.3f32, 0.1, 10.0, 0.0, 0.0], [1, 5]),
             &dev,
         );
-        let out = group_move(disp, membership, place, query)
+        let out = group_move(disp, membership, place, query, 1.0)
             .into_data()
             .try_to_vec::<f32>()
             .unwrap();
@@ -542,11 +627,96 @@ mod tests {
     }
 
     #[test]
+    fn sharpness_keeps_half_members_out_of_the_centroid() {
+        let dev = Device::flex();
+        // Point 0 at (0, 0) is a member (logit 30, m = 1); point 1 at (4, 0) is half one
+        // (logit 0, m = 0.5). Place (10, 0), α = 1, one step with progress sigmoid(6·5 − 4):
+        // point 0's displacement is P − c, c the centroid weighted by m^sharpness.
+        let q = Tensor::<4>::from_data(
+            TensorData::new(vec![0.0f32, 0.0, 4.0, 0.0], [1, 1, 2, 2]),
+            &dev,
+        );
+        let membership =
+            Tensor::<4>::from_data(TensorData::new(vec![30.0f32, 0.0], [1, 1, 2, 1]), &dev);
+        let place =
+            Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 0.0, 10.0, 6.0], [1, 4]), &dev);
+        for (sharpness, weight) in [(1.0f32, 0.5f64), (4.0, 0.0625)] {
+            let out = group_move(
+                Tensor::zeros([1, 1, 2, 2], &dev),
+                membership.clone(),
+                place.clone(),
+                q.clone(),
+                sharpness,
+            )
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+            // c = (1·0 + w·4) / (1 + w + 1e-3); the progress is 1 − 5e-12.
+            let c = weight * 4.0 / (1.0 + weight + 1e-3);
+            assert!(
+                (out[0] as f64 - (10.0 - c)).abs() < 1e-4 && out[1].abs() < 1e-5,
+                "sharpness {sharpness}: {out:?}, centroid {c}"
+            );
+        }
+    }
+
+    #[test]
+    fn chosen_places_follow_the_members_choice() {
+        let dev = Device::flex();
+        // Two points, two places. Point 0 is a member (logit 30) and favours place 0 by
+        // ln 3; point 1 is not (−30) and its strong vote for place 1 must not count.
+        let choice = Tensor::<4>::from_data(
+            TensorData::new(vec![3.0f32.ln(), 0.0, 0.0, 100.0], [1, 1, 2, 2]),
+            &dev,
+        );
+        let membership =
+            Tensor::<4>::from_data(TensorData::new(vec![30.0f32, -30.0], [1, 1, 2, 1]), &dev);
+        let places = Tensor::<2>::from_data(
+            TensorData::new(vec![1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0], [2, 4]),
+            &dev,
+        );
+        let row = choose_place(choice, membership, places, 1.0)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        // The members' mean logits: (ln 3, 0) over a weight of 1 + 1e-3 (point 1's share,
+        // 100·sigmoid(−30) ≈ 1e-11, is nothing): softmax weight of place 0 = 3^(1/1.001) /
+        // (3^(1/1.001) + 1).
+        let a = 3.0f64.powf(1.0 / 1.001);
+        let w0 = a / (a + 1.0);
+        for (j, got) in row.iter().enumerate() {
+            let want = w0 * (1.0 + j as f64) + (1.0 - w0) * (5.0 + j as f64);
+            assert!((*got as f64 - want).abs() < 1e-4, "{j}: {got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn chosen_places_start_apart() {
+        // Two places, one step, flow_scale 10: ±50 px on the x axis = ±0.5 in units of
+        // PLACE_SCALE × flow_scale; gate and progress logits 0.
+        let v = spread_places(2, 1, 10.0);
+        let want = [0.5f32, 0.0, 0.0, 0.0, -0.5, 0.0, 0.0, 0.0];
+        assert_eq!(v.len(), 8);
+        for (g, w) in v.iter().zip(want) {
+            assert!((g - w).abs() < 1e-6, "{v:?}");
+        }
+    }
+
+    #[test]
     fn configs_saved_before_the_group_head_still_load() {
         let mut saved = serde_json::to_value(FlowGeneratorConfig::cpu(48)).unwrap();
-        saved.as_object_mut().unwrap().remove("group_head");
+        for field in ["group_head", "group_places", "group_sharpness"] {
+            saved.as_object_mut().unwrap().remove(field);
+        }
         let loaded: FlowGeneratorConfig = serde_json::from_value(saved).unwrap();
-        assert_eq!(loaded.group_head, None);
+        assert_eq!(
+            (
+                loaded.group_head,
+                loaded.group_places,
+                loaded.group_sharpness
+            ),
+            (None, None, None)
+        );
         assert_eq!(loaded, FlowGeneratorConfig::cpu(48));
     }
 

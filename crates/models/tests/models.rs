@@ -154,7 +154,9 @@ fn flow_generator_shapes_instruction_and_fit() {
     fit_flow_generator(cfg.clone());
     // The group head (the members of the moving object move as one) fits the same data.
     let grouped = cfg.with_group_head(Some(0.1));
-    fit_flow_generator(grouped);
+    fit_flow_generator(grouped.clone());
+    // And so does the group head that chooses among places by the members.
+    fit_flow_generator(grouped.with_group_places(Some(2)));
 }
 
 fn fit_flow_generator(cfg: FlowGeneratorConfig) {
@@ -216,8 +218,9 @@ fn fit_flow_generator(cfg: FlowGeneratorConfig) {
         .into_scalar();
     assert!(
         last < 0.1 * first,
-        "flow loss {first} → {last} (group head {:?})",
-        cfg.group_head
+        "flow loss {first} → {last} (group head {:?}, places {:?})",
+        cfg.group_head,
+        cfg.group_places
     );
     // And the fitted flow is where the target put it: point (0, 0) moves, point (19, 19) not.
     let f = values(net.forward(grid, Some(ids)));
