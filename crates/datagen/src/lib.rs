@@ -109,12 +109,15 @@ impl Source {
     /// the simulator, renderer or agents makes data generated before it stale (human videos
     /// 2: the robot is drawn parked in the person's scene; play 2: primitive classes follow
     /// each object's habits, [`reset_sim::play::class_weights`]; play 3: half the
-    /// pick-and-places keep the object's heading, [`reset_sim::play::PLACE_KEEPS_HEADING`]).
+    /// pick-and-places keep the object's heading, [`reset_sim::play::PLACE_KEEPS_HEADING`];
+    /// all sources bumped once more (play 4, human 3, demos 2) when an object slid off or
+    /// put down from above began to be drawn over the objects of its layer it came down
+    /// among, not under those added after it).
     pub fn generator_version(self) -> u32 {
         match self {
-            Source::Play => 3,
-            Source::Human => 2,
-            Source::DemosId | Source::DemosMix => 1,
+            Source::Play => 4,
+            Source::Human => 3,
+            Source::DemosId | Source::DemosMix => 2,
         }
     }
 }

@@ -68,6 +68,11 @@ pub struct Object {
     body: Option<(RigidBodyHandle, ColliderHandle)>,
     /// Collides with walls only, until it no longer overlaps anything.
     pub ghost: bool,
+    /// When it last came down onto the table from on or in another object, or out of the
+    /// hand (the scene's count of such moves; 0: never). Among free objects of one layer the
+    /// later is drawn on top: a plate slid off the plate it was stacked on stays above it
+    /// while it slides, instead of slipping under it because it was added first.
+    raised: u64,
 }
 
 /// Who is acting: drawn differently, moves the same way.
@@ -244,6 +249,8 @@ pub struct Scene {
     physics: Physics,
     steps: u64,
     safety: SafetyStats,
+    /// How many times an object came down onto the table from above ([`Object`]'s `raised`).
+    raises: u64,
 }
 
 impl Scene {
@@ -255,6 +262,7 @@ impl Scene {
             physics: Physics::new(TABLE, 1.0 / PHYSICS_HZ as f32),
             steps: 0,
             safety: SafetyStats::default(),
+            raises: 0,
         }
     }
 
@@ -275,6 +283,7 @@ impl Scene {
             local: Pose::default(),
             body,
             ghost: false,
+            raised: 0,
         });
         id
     }
@@ -397,7 +406,7 @@ impl Scene {
             .iter()
             .filter(|o| o.parent.is_none() && Some(o.id) != held)
             .collect();
-        roots.sort_by_key(|o| (o.spec.layer, o.id));
+        roots.sort_by_key(|o| (o.spec.layer, o.raised, o.id));
         for r in roots {
             self.push_subtree(r.id, &mut out);
         }
@@ -575,6 +584,7 @@ impl Scene {
                     Some(id) if self.objects[id].spec.pressable && !self.objects[id].spec.fixed => {
                         if self.objects[id].parent.is_some() {
                             self.make_root(id);
+                            self.raise(id);
                         }
                         Hold::Dragging {
                             obj: id,
@@ -654,7 +664,10 @@ impl Scene {
             if let Some((c, c_parent)) = covered {
                 match c_parent {
                     Some((pp, _)) => self.attach(id, pp, Relation::Inside).expect("valid ids"),
-                    None => self.make_root(id),
+                    None => {
+                        self.make_root(id);
+                        self.raise(id);
+                    }
                 }
                 self.attach(c, id, Relation::Under).expect("valid ids");
                 return;
@@ -670,6 +683,14 @@ impl Scene {
             return;
         }
         self.make_root(id);
+        self.raise(id);
+    }
+
+    /// `id` has come down onto the table from above: draw it over the free objects of its
+    /// layer that came down before it.
+    fn raise(&mut self, id: ObjectId) {
+        self.raises += 1;
+        self.objects[id].raised = self.raises;
     }
 
     /// Whether `id`'s whole footprint lies within `container`'s (2 mm slack): only then does it

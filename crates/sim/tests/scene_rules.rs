@@ -394,6 +394,36 @@ fn pressing_on_a_bowl_drags_it_and_its_contents() {
 }
 
 #[test]
+fn a_plate_dragged_off_a_stack_stays_above_the_plate_below() {
+    // The burger plate is added first (a lower id) and stacked on the banana plate, as in
+    // serve's blocked start. Slid off, it must still be drawn (and found) above the plate
+    // it rested on while they overlap, not slip under it by id.
+    let (mut scene, ids) = scene_with(&[
+        (ObjectKind::BurgerPlate, Pose::new(0.0, 0.0, 0.0)),
+        (ObjectKind::BananaPlate, Pose::new(0.0, 0.0, 0.0)),
+    ]);
+    let (top, bottom) = (ids[0], ids[1]);
+    scene.attach(top, bottom, Relation::On).unwrap();
+    let above = |scene: &Scene| {
+        let order = scene.draw_order();
+        let at = |id| order.iter().position(|&o| o == id).unwrap();
+        at(top) > at(bottom)
+    };
+    assert!(above(&scene));
+    grip_at(&mut scene, 0.0, 0.0, 0.0, Grip::Press);
+    assert!(matches!(scene.hand().hold, Hold::Dragging { obj, .. } if obj == top));
+    move_to(&mut scene, 0.04, 0.0, 0.0, Grip::Press, 2);
+    assert_eq!(scene.object(top).parent, None);
+    assert!(dist(centre(&scene, top), (0.04, 0.0)) < 0.01);
+    assert!(above(&scene), "{:?}", scene.draw_order());
+    // Where the two overlap, the slid plate is the one on top.
+    assert_eq!(scene.topmost_at(0.02, 0.0, 0.0), Some(top));
+    // Let go: it stays above.
+    repeat(&mut scene, 0.04, 0.0, 0.0, Grip::Open, 2);
+    assert!(above(&scene));
+}
+
+#[test]
 fn pressing_on_bare_table_pushes_a_block() {
     let (mut scene, ids) = scene_with(&[(ObjectKind::Block, Pose::new(0.0, 0.0, 0.0))]);
     let block = ids[0];
