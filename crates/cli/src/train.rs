@@ -865,10 +865,10 @@ const GROUP_MEMBERSHIP_WEIGHT: f32 = 0.1;
 
 /// The power of the membership in the group head's centroid, mean and place choice
 /// (`FlowGeneratorConfig::group_sharpness`). At 1 the ~380 still points of a scene, each
-/// at a membership of a few per cent, outweighed the 16 points of a plate and pulled the
-/// centroid toward the image centre: serve's learned places lay 25 px beyond the plates'
-/// spots to make up for it. At 4, carrot_bowl on 40 videos of another seed: end within
-/// 2 cm 0.65 → 0.675, median 1.60 → 1.31 cm, flow MSE 0.76 → 0.60 px² (README).
+/// at a membership of a few per cent, can outweigh the 16 points of a plate (380 × 0.05 =
+/// 19) and pull the centroid toward the image centre; at 4 such a point weighs 6e-6. At 4,
+/// carrot_bowl on 40 videos of another seed: end within 2 cm 0.65 → 0.675, median 1.60 →
+/// 1.31 cm, flow MSE 0.76 → 0.60 px² (README).
 pub(crate) const GROUP_SHARPNESS: f32 = 4.0;
 
 /// The flow generator's group head (`train flow --group-head`, `--group-places`; see
@@ -1445,7 +1445,11 @@ impl FlowTracks {
 /// What one episode's tracking needs, loaded once.
 enum EpisodeSource {
     Frames(Vec<Vec<u8>>),
-    States(Vec<reset_datagen::dynamics_data::ObjectState>),
+    /// Every frame's object states and, where the dataset records it, drawing order.
+    States(
+        Vec<reset_datagen::dynamics_data::ObjectState>,
+        Option<Vec<Vec<f32>>>,
+    ),
 }
 
 /// Tracks clips of one dataset's episodes, loading each episode once (clips come in episode
@@ -1493,6 +1497,8 @@ impl<'a> ClipTracker<'a> {
                 FlowTracks::State => EpisodeSource::States(
                     reset_datagen::state_tracks::episode_states(self.ds, k)
                         .map_err(|e| bad(e.to_string()))?,
+                    reset_datagen::state_tracks::episode_draw_ranks(self.ds, k)
+                        .map_err(|e| bad(e.to_string()))?,
                 ),
             };
             self.loaded = Some((k, source));
@@ -1509,13 +1515,20 @@ impl<'a> ClipTracker<'a> {
                 let refs: Vec<&[u8]> = clip.iter().map(Vec::as_slice).collect();
                 self.klt.track(&refs, 224, 224, &queries)
             }
-            EpisodeSource::States(states) => {
+            EpisodeSource::States(states, ranks) => {
                 if self.parked_robot && self.still.as_ref().map(|s| s.0) != Some(grid) {
                     let mask = reset_datagen::state_tracks::on_parked_robot(224, &queries);
                     self.still = Some((grid, mask));
                 }
                 let still = self.still.as_ref().map_or(&[][..], |s| &s.1[..]);
-                reset_datagen::state_tracks::clip_tracks(states, range, 224, &queries, still)
+                reset_datagen::state_tracks::clip_tracks(
+                    states,
+                    ranks.as_deref(),
+                    range,
+                    224,
+                    &queries,
+                    still,
+                )
             }
         }
     }

@@ -505,6 +505,23 @@ fn unknown_methods_and_bad_shards_list_what_is_valid() {
     let o = run(&["bench", "--shard", "3/2", "--out", "/nonexistent/x"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("3/2"));
+    // A group head with no place to choose is refused before anything is read.
+    let o = run(&[
+        "train",
+        "flow",
+        "--task",
+        "serve",
+        "--group-places",
+        "0",
+        "--out",
+        "/nonexistent/x",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--group-places") && err.contains("1..=16"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -112,7 +112,8 @@ impl Source {
     /// pick-and-places keep the object's heading, [`reset_sim::play::PLACE_KEEPS_HEADING`];
     /// all sources bumped once more (play 4, human 3, demos 2) when an object slid off or
     /// put down from above began to be drawn over the objects of its layer it came down
-    /// among, not under those added after it).
+    /// among, not under those added after it, and each frame's drawing order was recorded,
+    /// `sim.draw_rank`).
     pub fn generator_version(self) -> u32 {
         match self {
             Source::Play => 4,
@@ -162,6 +163,19 @@ fn object_slots(scene: &Scene) -> Vec<f32> {
         ]);
     }
     v
+}
+
+/// Each object slot's place in the renderer's drawing order (0: drawn first, at the bottom;
+/// −1: an empty slot), as stored in `sim.draw_rank`: which of two overlapping objects is on
+/// top, which the poses alone do not say (a plate stacked on the plate added after it).
+pub fn draw_rank_row(scene: &Scene) -> Vec<f32> {
+    let mut ranks = vec![-1.0; OBJECT_SLOTS];
+    for (rank, id) in scene.draw_order().into_iter().enumerate() {
+        if let Some(r) = ranks.get_mut(id) {
+            *r = rank as f32;
+        }
+    }
+    ranks
 }
 
 fn robot_state(scene: &Scene) -> [f32; 5] {
@@ -217,6 +231,10 @@ fn spec_for(source: Source) -> DatasetSpec {
         "sim.hand".into(),
         FeatureInfo::vector(Dtype::Float32, 5, Some(&STATE_NAMES)),
     ));
+    f.push((
+        "sim.draw_rank".into(),
+        FeatureInfo::vector(Dtype::Float32, OBJECT_SLOTS, None),
+    ));
     f.push(("sim.start_ood".into(), scalar(Dtype::Int64)));
     DatasetSpec {
         fps: 10.0,
@@ -232,6 +250,7 @@ struct Recorder {
     state: Vec<f32>,
     action: Vec<f32>,
     objects: Vec<f32>,
+    draw_ranks: Vec<f32>,
     hand: Vec<f32>,
     prim_index: Vec<i64>,
     prim_class: Vec<i64>,
@@ -246,6 +265,7 @@ impl Recorder {
             state: Vec::new(),
             action: Vec::new(),
             objects: Vec::new(),
+            draw_ranks: Vec::new(),
             hand: Vec::new(),
             prim_index: Vec::new(),
             prim_class: Vec::new(),
@@ -261,6 +281,7 @@ impl Recorder {
         self.hand.extend(s);
         self.action.extend(action.to_vec());
         self.objects.extend(object_slots(scene));
+        self.draw_ranks.extend(draw_rank_row(scene));
     }
 
     fn record(self, source: Source, task: String, ood: bool) -> EpisodeRecord {
@@ -317,6 +338,13 @@ impl Recorder {
             Column::F32 {
                 width: 5,
                 data: self.hand,
+            },
+        ));
+        columns.push((
+            "sim.draw_rank".into(),
+            Column::F32 {
+                width: OBJECT_SLOTS,
+                data: self.draw_ranks,
             },
         ));
         columns.push((

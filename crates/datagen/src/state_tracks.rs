@@ -40,10 +40,17 @@ fn pose_of(state: &ObjectState, slot: usize) -> Pose {
     Pose::new(s[X], s[X + 1], s[X + 2])
 }
 
-/// The topmost visible object of `state` under world point `(x, y)`, if any: in the
-/// renderer's order, a held object above all, then by drawing layer (a lid above its taller
-/// box, a cup above what it covers), then by slot.
-fn object_under(state: &ObjectState, x: f32, y: f32) -> Option<(usize, f32, f32)> {
+/// The topmost visible object of `state` under world point `(x, y)`, if any. With the
+/// frame's drawing order (`ranks`, `sim.draw_rank`), the renderer's own; without (datasets
+/// recorded before it), a held object above all, then by drawing layer (a lid above its
+/// taller box, a cup above what it covers), then by slot, which is wrong where a plate is
+/// stacked on a plate added after it.
+fn object_under(
+    state: &ObjectState,
+    ranks: Option<&[f32]>,
+    x: f32,
+    y: f32,
+) -> Option<(usize, f32, f32)> {
     (0..state.slots.len())
         .filter_map(|slot| {
             let kind = state.kind(slot)?;
@@ -53,9 +60,14 @@ fn object_under(state: &ObjectState, x: f32, y: f32) -> Option<(usize, f32, f32)
             let spec = kind.spec();
             let (lx, ly) = pose_of(state, slot).inverse_transform_point(x, y);
             let held = state.slots[slot][HELD] > 0.5;
+            // Sorted by (held, rank or layer, slot): the drawing order puts held objects last.
+            let order = match ranks.and_then(|r| r.get(slot)) {
+                Some(&rank) => (false, rank as i64, slot),
+                None => (held, spec.layer as i64, slot),
+            };
             spec.shape
                 .contains_local(lx, ly, 0.0)
-                .then_some(((held, spec.layer, slot), lx, ly))
+                .then_some((order, lx, ly))
         })
         .max_by_key(|c| c.0)
         .map(|((_, _, slot), lx, ly)| (slot, lx, ly))
@@ -68,14 +80,17 @@ pub fn state_tracks(
     size: u32,
     queries: &[[f32; 2]],
 ) -> Result<Tracks, TrackError> {
-    state_tracks_with_still(states, size, queries, &[])
+    state_tracks_with_still(states, None, size, queries, &[])
 }
 
-/// [`state_tracks`], with the queries marked in `still` held where they are, as a tracker
-/// sees a point on something that does not move in front of the objects (the robot parked
-/// over the bowl in a human video: a point there shows the gripper, not the bowl).
+/// [`state_tracks`], with the first frame's drawing order `ranks` (`sim.draw_rank`, which
+/// object is on top where two overlap; `None`: by layer and slot) and the queries marked in
+/// `still` held where they are, as a tracker sees a point on something that does not move in
+/// front of the objects (the robot parked over the bowl in a human video: a point there shows
+/// the gripper, not the bowl).
 pub fn state_tracks_with_still(
     states: &[ObjectState],
+    ranks: Option<&[f32]>,
     size: u32,
     queries: &[[f32; 2]],
     still: &[bool],
@@ -94,7 +109,7 @@ pub fn state_tracks_with_still(
                 return Attachment::Table;
             }
             let (x, y) = camera.pixel_to_world(q[0], q[1]);
-            match object_under(first, x, y) {
+            match object_under(first, ranks, x, y) {
                 Some((slot, lx, ly)) => Attachment::Object { slot, lx, ly },
                 None => Attachment::Table,
             }
@@ -173,10 +188,12 @@ pub fn on_parked_robot(size: u32, queries: &[[f32; 2]]) -> Vec<bool> {
 }
 
 /// Object-state tracks of `frames` of an episode whose states are `states` (see
-/// [`episode_states`]), queried on the first of them; queries marked in `still` stay put
-/// ([`state_tracks_with_still`]).
+/// [`episode_states`]), queried on the first of them, whose drawing order is taken from
+/// `ranks` (every frame's, [`episode_draw_ranks`]) when the dataset records it; queries
+/// marked in `still` stay put ([`state_tracks_with_still`]).
 pub fn clip_tracks(
     states: &[ObjectState],
+    ranks: Option<&[Vec<f32>]>,
     frames: Range<usize>,
     size: u32,
     queries: &[[f32; 2]],
@@ -188,7 +205,53 @@ pub fn clip_tracks(
             states.len()
         ))
     })?;
-    state_tracks_with_still(clip, size, queries, still)
+    let first_ranks = match ranks {
+        Some(r) => Some(r.get(frames.start).map(Vec::as_slice).ok_or_else(|| {
+            TrackError::Shape(format!(
+                "frame {} has no drawing order (the episode records {} frames of it)",
+                frames.start,
+                r.len()
+            ))
+        })?),
+        None => None,
+    };
+    state_tracks_with_still(clip, first_ranks, size, queries, still)
+}
+
+/// The recorded drawing order of every frame of one episode (`sim.draw_rank`, one rank per
+/// object slot), or `None` for a dataset recorded before the column existed.
+pub fn episode_draw_ranks(
+    ds: &LeRobotDataset,
+    episode: usize,
+) -> Result<Option<Vec<Vec<f32>>>, GenError> {
+    let rows = ds.episode(episode)?;
+    let Some(column) = rows.get("sim.draw_rank") else {
+        return Ok(None);
+    };
+    let Column::F32 { width, data } = column else {
+        return Err(GenError::Invalid(format!(
+            "{}: episode {episode}: `sim.draw_rank` is not float32",
+            ds.root().display()
+        )));
+    };
+    if *width != OBJECT_SLOTS {
+        return Err(GenError::Invalid(format!(
+            "{}: episode {episode}: `sim.draw_rank` has width {width}, expected {OBJECT_SLOTS}",
+            ds.root().display()
+        )));
+    }
+    if let Some(f) = data
+        .chunks_exact(*width)
+        .position(|r| r.iter().any(|v| !v.is_finite()))
+    {
+        return Err(GenError::Invalid(format!(
+            "{}: episode {episode} frame {f}: `sim.draw_rank` has a non-finite value",
+            ds.root().display()
+        )));
+    }
+    Ok(Some(
+        data.chunks_exact(*width).map(<[f32]>::to_vec).collect(),
+    ))
 }
 
 #[cfg(test)]
@@ -225,6 +288,34 @@ mod tests {
     }
 
     #[test]
+    fn the_drawing_order_says_which_stacked_plate_a_point_is_on() {
+        // serve's blocked start: the burger plate (slot 0) stacked on the banana plate added
+        // after it (slot 1); the person slides the burger plate 0.1 m away.
+        let mut scene = Scene::new(Embodiment::Human);
+        let top = scene.add(ObjectKind::BurgerPlate, Pose::new(0.0, 0.0, 0.0));
+        let bottom = scene.add(ObjectKind::BananaPlate, Pose::new(0.0, 0.0, 0.0));
+        scene
+            .attach(top, bottom, reset_sim::scene::Relation::On)
+            .unwrap();
+        let before = ObjectState::of_scene(&scene);
+        let ranks = crate::draw_rank_row(&scene);
+        assert!(ranks[top] > ranks[bottom], "{ranks:?}");
+        let mut after = before.clone();
+        after.slots[top][X] = 0.1;
+        let cam = Camera::new(224, 224);
+        let (cu, cv) = cam.world_to_pixel(0.0, 0.0);
+        let states = [before, after];
+        let all = [ranks.clone(), ranks];
+        // With the drawing order the centre point is on the top plate and goes with it.
+        let t = clip_tracks(&states, Some(&all), 0..2, 224, &[[cu, cv]], &[]).unwrap();
+        let (mu, _) = cam.world_to_pixel(0.1, 0.0);
+        assert!((t.at(1, 0).0[0] - mu).abs() < 1e-3, "{:?}", t.at(1, 0));
+        // Without it (datasets recorded before the column) the higher slot wins: it stays.
+        let t = clip_tracks(&states, None, 0..2, 224, &[[cu, cv]], &[]).unwrap();
+        assert!((t.at(1, 0).0[0] - cu).abs() < 1e-3, "{:?}", t.at(1, 0));
+    }
+
+    #[test]
     fn a_dataset_without_object_states_is_one_clear_error() {
         // A dataset written by the `lerobot` package itself: video and state, no `sim.objects`.
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -237,7 +328,27 @@ mod tests {
         );
         // Frames outside the episode are refused, not clipped.
         let state = ObjectState::of_scene(&Scene::new(Embodiment::Human));
-        assert!(clip_tracks(&[state], 0..3, 224, &[[1.0, 1.0]], &[]).is_err());
+        assert!(clip_tracks(
+            std::slice::from_ref(&state),
+            None,
+            0..3,
+            224,
+            &[[1.0, 1.0]],
+            &[]
+        )
+        .is_err());
+        // And so is a drawing order shorter than the clip's start.
+        let err = clip_tracks(
+            &[state.clone(), state],
+            Some(&[]),
+            1..2,
+            224,
+            &[[1.0, 1.0]],
+            &[],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("drawing order"), "{err}");
     }
 
     #[test]
@@ -251,13 +362,13 @@ mod tests {
         let cam = Camera::new(224, 224);
         let (u, v) = cam.world_to_pixel(0.0, 0.0);
         let x = cam.pixel_to_world(u, v);
-        assert_eq!(object_under(&s, x.0, x.1).map(|o| o.0), Some(cup));
+        assert_eq!(object_under(&s, None, x.0, x.1).map(|o| o.0), Some(cup));
         // A lid on a box (the box is taller, the lid is drawn over it): the lid.
         let mut boxed = Scene::new(Embodiment::Human);
         boxed.add(ObjectKind::Box, Pose::new(0.0, 0.0, 0.0));
         let lid = boxed.add(ObjectKind::Lid, Pose::new(0.0, 0.0, 0.0));
         let b = ObjectState::of_scene(&boxed);
-        assert_eq!(object_under(&b, x.0, x.1).map(|o| o.0), Some(lid));
+        assert_eq!(object_under(&b, None, x.0, x.1).map(|o| o.0), Some(lid));
         // When the cup is hidden too (say, in a box), its points are not visible.
         let mut hidden = s.clone();
         hidden.slots[cup][HIDDEN] = 1.0;
@@ -288,7 +399,7 @@ mod tests {
         let end = ObjectState::of_scene(&scene);
         let states = [start, end];
         let moved = state_tracks(&states, 224, &q[..1]).unwrap();
-        let held = state_tracks_with_still(&states, 224, &q[..1], &[true]).unwrap();
+        let held = state_tracks_with_still(&states, None, 224, &q[..1], &[true]).unwrap();
         assert!((moved.at(1, 0).0[0] - q[0][0]).abs() > 10.0);
         assert_eq!(held.at(1, 0).0, q[0]);
     }

@@ -48,9 +48,13 @@
 //! asked to serve the burger, people bring its plate home when it is far, but move the
 //! banana's plate to *its* spot when it is stacked on the burger's. With `group_places` = k
 //! the head learns k places shared by the instructions, and each point also gives k choice
-//! logits; the members' mean (weighted by `m`) picks the place by a softmax, so the points
+//! logits; the members' mean of them picks the place by a softmax, so the points
 //! that move, which see what the object is, say where it goes. The places start apart on a
 //! circle, or equal places would get equal gradients and never part.
+//!
+//! The members' centroid, mean displacement and place choice weigh each point by `m` raised to
+//! `group_sharpness`: weighed by `m` itself, the hundreds of still points of a scene, each at a
+//! membership of a few per cent, could outweigh the object's few dozen.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -239,8 +243,9 @@ pub struct FlowGenerator {
     cumulative: bool,
     cumulative_weight: f32,
     goal_head: bool,
-    /// The group head's per-instruction place `P` (2, about the image centre, in units of
-    /// `flow_scale`), gate logit `α` (1) and progress logits `s_t` (T).
+    /// The group head's places, one row per instruction (or the `group_places` rows the
+    /// members choose among): `P` (2, about the image centre, in units of `flow_scale`), gate
+    /// logit `α` (1) and progress logits `s_t` (T).
     pub place: Option<Param<Tensor<2>>>,
     /// The place rows are chosen by the members (`group_places`), not by the instruction.
     chosen_places: bool,
@@ -380,8 +385,8 @@ fn sharpened(m: Tensor<4>, sharpness: f32) -> Tensor<4> {
 
 /// The chosen-places group head's row `[B, 3 + T]`: the places `[k, 3 + T]` blended by the
 /// softmax of the choice logits `[B, 1, N, k]` averaged over the members (weighted by the
-/// sigmoid of the membership logits `[B, 1, N, 1]`): which place the moving object goes to
-/// is decided by the points that move, which see what the object is.
+/// sigmoid of the membership logits `[B, 1, N, 1]` raised to `sharpness`): which place the
+/// moving object goes to is decided by the points that move, which see what the object is.
 fn choose_place(
     choice: Tensor<4>,
     membership: Tensor<4>,
