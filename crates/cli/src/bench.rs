@@ -858,12 +858,13 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
 /// On 40 videos of another seed carrot_bowl's end point came within 2 cm on 65% of actions
 /// against 5% (median 1.6 cm against 3.4 cm); reveal_block's on 11% against 4%, but with a
 /// larger median error and flow MSE, so it keeps the plain head (README, flow generator).
-/// serve keeps one place per instruction: its head choosing between two places by the plate
-/// that moves (`--group-places 2`; asked for the burger, people bring its plate home when it
-/// is far but the banana's plate to *its* spot when it is stacked on the burger's) improved
-/// its flow figures on 40 videos of another seed (median end error 5.6 → 4.4 cm, MSE 0.67 →
-/// 0.45 px²) but not the closed loop: ReSET's OOD success 41% → 20%, the blocked starts 26 →
-/// 10 of 40 with 4.6 primitives each against 3.4 (README, flow generator).
+/// serve's head chooses between two places by the plate that moves (`--group-places 2`):
+/// asked for the burger, people bring its plate home when it is far but the banana's plate
+/// to *its* spot when it is stacked on the burger's, which one place per instruction cannot
+/// say. With the object-state tracks following the drawing order (twenty-fourth session),
+/// ReSET's serve OOD success rose 36.25% → 41.25% on the validation set's 80 starts and
+/// 37.5% → 42.5% on the extended test set's (README, the benchmark). On the earlier, broken
+/// serve flows the two places had cost 21 points.
 fn flow_recipe(task: TaskId, steps: u64) -> FlowRecipe {
     use crate::train::{FlowAugment, MotionBalance};
     let plain = FlowRecipe {
@@ -881,8 +882,12 @@ fn flow_recipe(task: TaskId, steps: u64) -> FlowRecipe {
             steps: 3 * steps,
             ..plain
         },
-        TaskId::CarrotBowl | TaskId::Serve => FlowRecipe {
+        TaskId::CarrotBowl => FlowRecipe {
             group: GroupHead::PerInstruction,
+            ..plain
+        },
+        TaskId::Serve => FlowRecipe {
+            group: GroupHead::Chosen(2),
             ..plain
         },
         _ => plain,
@@ -1937,7 +1942,8 @@ mod tests {
             assert_eq!(
                 recipe.group,
                 match task {
-                    TaskId::CarrotBowl | TaskId::Serve => GroupHead::PerInstruction,
+                    TaskId::CarrotBowl => GroupHead::PerInstruction,
+                    TaskId::Serve => GroupHead::Chosen(2),
                     _ => GroupHead::Off,
                 }
             );
