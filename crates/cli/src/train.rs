@@ -1263,47 +1263,42 @@ fn score_flow_items(
                     (a[0] - b[0] as f64).hypot(a[1] - b[1] as f64)
                 })
                 .collect();
-            // The points lie on a square grid over the 224-px frame (`grid_queries`).
-            let side = (n as f64).sqrt().round() as usize;
-            if !err.is_empty() && side * side == n {
-                let queries = reset_tracks::grid_queries(224, 224, side);
-                // Where the moved points start and end, on average (pixels): what a reader
-                // checks first when an action misses.
-                let mean = |f: &dyn Fn(usize) -> [f64; 2]| {
-                    let sum = moved.iter().fold([0.0f64; 2], |a, &p| {
-                        let v = f(p);
-                        [a[0] + v[0], a[1] + v[1]]
-                    });
-                    let k = moved.len() as f64;
-                    [sum[0] / k, sum[1] / k]
-                };
-                let start = |p: usize| [queries[p][0] as f64, queries[p][1] as f64];
-                let (s0, te, pe) = (
-                    mean(&start),
-                    mean(&|p| {
-                        let d = truth.total(p);
-                        [start(p)[0] + d[0] as f64, start(p)[1] + d[1] as f64]
-                    }),
-                    mean(&|p| {
-                        let d = total(p);
-                        [start(p)[0] + d[0], start(p)[1] + d[1]]
-                    }),
-                );
-                let round =
-                    |v: [f64; 2]| [(v[0] * 10.0).round() / 10.0, (v[1] * 10.0).round() / 10.0];
-                sc.per_action.push(json!({
-                    "item": i,
-                    "moved_points": moved.len(),
-                    "start_px": round(s0),
-                    "true_end_px": round(te),
-                    "pred_end_px": round(pe),
-                    "end_err_cm": median(err.clone()) / PX_PER_CM,
-                }));
-            }
             if !err.is_empty() {
                 let m = median(err);
                 sc.end_err_cm.push(m / PX_PER_CM);
                 sc.within += usize::from(m <= 2.0 * PX_PER_CM);
+                // The points lie on a square grid over the 224-px frame (`grid_queries`).
+                let side = (n as f64).sqrt().round() as usize;
+                if side * side == n {
+                    let queries = reset_tracks::grid_queries(224, 224, side);
+                    // Where the moved points start and end, on average (pixels): what a
+                    // reader checks first when an action misses.
+                    let mean = |f: &dyn Fn(usize) -> [f64; 2]| {
+                        let sum = moved.iter().fold([0.0f64; 2], |a, &p| {
+                            let v = f(p);
+                            [a[0] + v[0], a[1] + v[1]]
+                        });
+                        let k = moved.len() as f64;
+                        [sum[0] / k, sum[1] / k]
+                    };
+                    let start = mean(&|p| [queries[p][0] as f64, queries[p][1] as f64]);
+                    let moved_by = |d: [f64; 2]| [start[0] + d[0], start[1] + d[1]];
+                    let true_end = moved_by(mean(&|p| {
+                        let d = truth.total(p);
+                        [d[0] as f64, d[1] as f64]
+                    }));
+                    let pred_end = moved_by(mean(&total));
+                    let round =
+                        |v: [f64; 2]| [(v[0] * 10.0).round() / 10.0, (v[1] * 10.0).round() / 10.0];
+                    sc.per_action.push(json!({
+                        "item": i,
+                        "moved_points": moved.len(),
+                        "start_px": round(start),
+                        "true_end_px": round(true_end),
+                        "pred_end_px": round(pred_end),
+                        "end_err_cm": m / PX_PER_CM,
+                    }));
+                }
             }
             let most = (0..n)
                 .max_by(|&a, &b| {
@@ -1448,7 +1443,7 @@ enum EpisodeSource {
     /// Every frame's object states and, where the dataset records it, drawing order.
     States(
         Vec<reset_datagen::dynamics_data::ObjectState>,
-        Option<Vec<Vec<f32>>>,
+        Option<reset_datagen::state_tracks::DrawRanks>,
     ),
 }
 
@@ -1494,12 +1489,12 @@ impl<'a> ClipTracker<'a> {
                 FlowTracks::Klt => EpisodeSource::Frames(
                     self.ds.frames(k, CAMERA).map_err(|e| bad(e.to_string()))?,
                 ),
-                FlowTracks::State => EpisodeSource::States(
-                    reset_datagen::state_tracks::episode_states(self.ds, k)
-                        .map_err(|e| bad(e.to_string()))?,
-                    reset_datagen::state_tracks::episode_draw_ranks(self.ds, k)
-                        .map_err(|e| bad(e.to_string()))?,
-                ),
+                FlowTracks::State => {
+                    let (states, ranks) =
+                        reset_datagen::state_tracks::episode_states_and_draw_ranks(self.ds, k)
+                            .map_err(|e| bad(e.to_string()))?;
+                    EpisodeSource::States(states, ranks)
+                }
             };
             self.loaded = Some((k, source));
             self.pb.set_position(k as u64);

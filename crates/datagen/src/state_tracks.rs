@@ -12,7 +12,7 @@
 
 use std::ops::Range;
 
-use reset_dataset::{Column, LeRobotDataset};
+use reset_dataset::{Column, EpisodeRows, LeRobotDataset};
 use reset_render::Camera;
 use reset_sim::geometry::Pose;
 use reset_sim::{Embodiment, Scene};
@@ -138,7 +138,32 @@ pub fn state_tracks_with_still(
 
 /// The recorded object states of every frame of one episode (`sim.objects`).
 pub fn episode_states(ds: &LeRobotDataset, episode: usize) -> Result<Vec<ObjectState>, GenError> {
+    states_in(ds, episode, &ds.episode(episode)?)
+}
+
+/// Every frame's drawing order (`sim.draw_rank`: one rank per object slot, −1 empty).
+pub type DrawRanks = Vec<Vec<f32>>;
+
+/// [`episode_states`] and the recorded drawing order of every frame (`sim.draw_rank`, one
+/// rank per object slot; `None` for a dataset recorded before the column existed), from one
+/// read of the episode's rows.
+pub fn episode_states_and_draw_ranks(
+    ds: &LeRobotDataset,
+    episode: usize,
+) -> Result<(Vec<ObjectState>, Option<DrawRanks>), GenError> {
     let rows = ds.episode(episode)?;
+    Ok((
+        states_in(ds, episode, &rows)?,
+        draw_ranks_in(ds, episode, &rows)?,
+    ))
+}
+
+/// The `sim.objects` states of `rows`, episode `episode` of `ds` (named in errors).
+fn states_in(
+    ds: &LeRobotDataset,
+    episode: usize,
+    rows: &EpisodeRows,
+) -> Result<Vec<ObjectState>, GenError> {
     let width = OBJECT_SLOTS * OBJECT_VALUES;
     let Some(Column::F32 { width: w, data }) = rows.get("sim.objects") else {
         return Err(GenError::Invalid(format!(
@@ -189,7 +214,7 @@ pub fn on_parked_robot(size: u32, queries: &[[f32; 2]]) -> Vec<bool> {
 
 /// Object-state tracks of `frames` of an episode whose states are `states` (see
 /// [`episode_states`]), queried on the first of them, whose drawing order is taken from
-/// `ranks` (every frame's, [`episode_draw_ranks`]) when the dataset records it; queries
+/// `ranks` (every frame's, [`episode_states_and_draw_ranks`]) when the dataset records it; queries
 /// marked in `still` stay put ([`state_tracks_with_still`]).
 pub fn clip_tracks(
     states: &[ObjectState],
@@ -218,13 +243,13 @@ pub fn clip_tracks(
     state_tracks_with_still(clip, first_ranks, size, queries, still)
 }
 
-/// The recorded drawing order of every frame of one episode (`sim.draw_rank`, one rank per
-/// object slot), or `None` for a dataset recorded before the column existed.
-pub fn episode_draw_ranks(
+/// The `sim.draw_rank` drawing orders of `rows`, episode `episode` of `ds` (named in
+/// errors), or `None` where the column is absent.
+fn draw_ranks_in(
     ds: &LeRobotDataset,
     episode: usize,
-) -> Result<Option<Vec<Vec<f32>>>, GenError> {
-    let rows = ds.episode(episode)?;
+    rows: &EpisodeRows,
+) -> Result<Option<DrawRanks>, GenError> {
     let Some(column) = rows.get("sim.draw_rank") else {
         return Ok(None);
     };

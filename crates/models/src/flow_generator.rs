@@ -345,9 +345,8 @@ fn group_move(
     let [b, t, _, _] = disp.dims();
     let m = burn::tensor::activation::sigmoid(membership); // [B, 1, N, 1]
     let w = sharpened(m.clone(), sharpness);
-    let weight = w.clone().sum_dim(2).add_scalar(1e-3); // [B, 1, 1, 1]
-    let centroid = (query * w.clone()).sum_dim(2) / weight.clone(); // [B, 1, 1, 2]
-    let mean = (disp.clone() * w).sum_dim(2) / weight; // [B, T, 1, 2]
+    let centroid = members_mean(query, &w); // [B, 1, 1, 2]
+    let mean = members_mean(disp.clone(), &w); // [B, T, 1, 2]
 
     // The parameters are scaled so that Adam, which moves each by about the learning rate per
     // step, can bring them where they belong within a training: the place lies up to 11
@@ -383,6 +382,13 @@ fn sharpened(m: Tensor<4>, sharpness: f32) -> Tensor<4> {
     }
 }
 
+/// The mean over the points (dim 2) of `x [B, T, N, C]` weighted by `w [B, 1, N, 1]` →
+/// `[B, T, 1, C]` (the 1e-3 keeps a scene where no point belongs finite).
+fn members_mean(x: Tensor<4>, w: &Tensor<4>) -> Tensor<4> {
+    let weight = w.clone().sum_dim(2).add_scalar(1e-3); // [B, 1, 1, 1]
+    (x * w.clone()).sum_dim(2) / weight
+}
+
 /// The chosen-places group head's row `[B, 3 + T]`: the places `[k, 3 + T]` blended by the
 /// softmax of the choice logits `[B, 1, N, k]` averaged over the members (weighted by the
 /// sigmoid of the membership logits `[B, 1, N, 1]` raised to `sharpness`): which place the
@@ -394,9 +400,8 @@ fn choose_place(
     sharpness: f32,
 ) -> Tensor<2> {
     let [b, _, _, k] = choice.dims();
-    let m = sharpened(burn::tensor::activation::sigmoid(membership), sharpness);
-    let weight = m.clone().sum_dim(2).add_scalar(1e-3); // [B, 1, 1, 1]
-    let logits = ((choice * m).sum_dim(2) / weight).reshape([b, k]);
+    let w = sharpened(burn::tensor::activation::sigmoid(membership), sharpness);
+    let logits = members_mean(choice, &w).reshape([b, k]);
     burn::tensor::activation::softmax(logits, 1).matmul(places)
 }
 

@@ -583,8 +583,7 @@ impl Scene {
                 self.hand.hold = match self.topmost_at(at.x, at.y, 0.0) {
                     Some(id) if self.objects[id].spec.pressable && !self.objects[id].spec.fixed => {
                         if self.objects[id].parent.is_some() {
-                            self.make_root(id);
-                            self.raise(id);
+                            self.set_down(id);
                         }
                         Hold::Dragging {
                             obj: id,
@@ -664,10 +663,7 @@ impl Scene {
             if let Some((c, c_parent)) = covered {
                 match c_parent {
                     Some((pp, _)) => self.attach(id, pp, Relation::Inside).expect("valid ids"),
-                    None => {
-                        self.make_root(id);
-                        self.raise(id);
-                    }
+                    None => self.set_down(id),
                 }
                 self.attach(c, id, Relation::Under).expect("valid ids");
                 return;
@@ -682,13 +678,14 @@ impl Scene {
             self.attach(id, c, Relation::Inside).expect("valid ids");
             return;
         }
-        self.make_root(id);
-        self.raise(id);
+        self.set_down(id);
     }
 
-    /// `id` has come down onto the table from above: draw it over the free objects of its
-    /// layer that came down before it.
-    fn raise(&mut self, id: ObjectId) {
+    /// `id` comes down onto the table from on or in another object, or out of the hand: a
+    /// free object ([`Scene::make_root`]) drawn over the free objects of its layer that came
+    /// down before it.
+    fn set_down(&mut self, id: ObjectId) {
+        self.make_root(id);
         self.raises += 1;
         self.objects[id].raised = self.raises;
     }
