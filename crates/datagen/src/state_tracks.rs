@@ -341,6 +341,80 @@ mod tests {
     }
 
     #[test]
+    fn a_bad_draw_rank_column_is_one_clear_error() {
+        use reset_dataset::{DatasetSpec, Dtype, EpisodeRecord, FeatureInfo, LeRobotWriter};
+        // A one-frame dataset whose `sim.draw_rank` is `rank` (declared as `dtype`). Our
+        // writer refuses non-finite values, so that check is for data written elsewhere.
+        let write = |name: &str, dtype: Dtype, rank: Column| {
+            let dir =
+                std::env::temp_dir().join(format!("reset-draw-rank-{}-{name}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            let state = ObjectState::of_scene(&Scene::new(Embodiment::Human)).to_row();
+            let spec = DatasetSpec {
+                fps: 10.0,
+                robot_type: None,
+                features: vec![
+                    (
+                        "sim.objects".into(),
+                        FeatureInfo::vector(Dtype::Float32, state.len(), None),
+                    ),
+                    (
+                        "sim.draw_rank".into(),
+                        FeatureInfo::vector(dtype, rank.width(), None),
+                    ),
+                ],
+            };
+            let mut w = LeRobotWriter::create(&dir, spec).unwrap();
+            w.add_episode(&EpisodeRecord {
+                task: "t".into(),
+                length: 1,
+                columns: vec![
+                    (
+                        "sim.objects".into(),
+                        Column::F32 {
+                            width: state.len(),
+                            data: state,
+                        },
+                    ),
+                    ("sim.draw_rank".into(), rank),
+                ],
+                videos: vec![],
+            })
+            .unwrap();
+            w.finish().unwrap();
+            (LeRobotDataset::open(&dir).unwrap(), dir)
+        };
+        let narrow = Column::F32 {
+            width: 3,
+            data: vec![0.0; 3],
+        };
+        let (ds, dir) = write("narrow", Dtype::Float32, narrow);
+        let err = episode_states_and_draw_ranks(&ds, 0)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("sim.draw_rank")
+                && err.contains("width 3")
+                && err.contains("reset-draw-rank"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+        let ints = Column::I64 {
+            width: OBJECT_SLOTS,
+            data: vec![0; OBJECT_SLOTS],
+        };
+        let (ds, dir) = write("int", Dtype::Int64, ints);
+        let err = episode_states_and_draw_ranks(&ds, 0)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("sim.draw_rank") && err.contains("float32"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
     fn a_dataset_without_object_states_is_one_clear_error() {
         // A dataset written by the `lerobot` package itself: video and state, no `sim.objects`.
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
