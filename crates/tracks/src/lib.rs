@@ -3,7 +3,8 @@
 //! ([`klt::KltTracker`], Bouguet / OpenCV `calcOpticalFlowPyrLK` with forward–backward
 //! checking), import of CoTracker3 output saved from Python ([`cotracker`]), and synthetic
 //! sequences with known motion ([`synth`]); and what ReSET does with tracks: resampling to
-//! 18-frame relative flow ([`flow`]), splitting a video into actions by motion ([`split`]),
+//! 18-frame relative flow ([`flow`]), splitting a video into actions by motion ([`split`] from tracks, [`frame_split`] from the
+//! frames alone),
 //! video-only labelling of robot-play clips ([`label`]) and nearest-flow pairing ([`pairing`]).
 //!
 //! ```
@@ -24,6 +25,7 @@ pub mod augment;
 pub mod cotracker;
 mod error;
 pub mod flow;
+pub mod frame_split;
 pub mod klt;
 pub mod label;
 pub mod npy_write;
