@@ -215,12 +215,17 @@ pub fn run(args: TrackArgs) -> Result<()> {
                     100.0 * labels.log_video_agreement
                 );
                 println!(
-                    "motion splitter: right number of actions in {:.1}% of {} human videos \
-                     ({} split into too many, {} into too few)",
+                    "frame splitter: right number of actions in {:.1}% of {} human videos \
+                     ({} split into too many, {} into too few); track splitter on {} tracks: \
+                     {:.1}% ({} too many, {} too few)",
                     100.0 * split.split_count_acc,
                     split.human_videos,
                     split.split_over,
-                    split.split_under
+                    split.split_under,
+                    name,
+                    100.0 * split.track_split_count_acc,
+                    split.track_split_over,
+                    split.track_split_under
                 );
             }
         }

@@ -19,7 +19,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use reset_datagen::play_labels::WorldLabel;
 use reset_datagen::samples::{
-    human_flow_samples, play_samples, score_samples, FlowSample, PlaySample,
+    human_flow_samples_split, play_samples, score_samples, FlowSample, PlaySample,
 };
 use reset_datagen::CAMERA;
 use reset_dataset::LeRobotDataset;
@@ -1478,27 +1478,34 @@ impl<'a> ClipTracker<'a> {
         }
     }
 
+    /// The actions of episode `k` read from its frames
+    /// ([`reset_tracks::frame_split::split_by_frames`]) when this tracker works on video: a
+    /// Lucas–Kanade track loses the objects the hand covers, the frames keep their before and
+    /// after. `None` for object-state tracks, which are exact and split by re-tracking.
+    fn actions(&mut self, k: usize) -> Result<Option<Vec<Range<usize>>>, TrackError> {
+        self.load(k)?;
+        match &self.loaded.as_ref().expect("loaded above").1 {
+            EpisodeSource::Frames(frames) => {
+                let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+                reset_tracks::frame_split::split_by_frames(
+                    &refs,
+                    224,
+                    224,
+                    &reset_tracks::frame_split::FrameSplitConfig::default(),
+                )
+                .map(Some)
+            }
+            EpisodeSource::States(..) => Ok(None),
+        }
+    }
+
     /// Tracks of `range` of episode `k`, a `grid`×`grid` query grid on its first frame.
     fn track(&mut self, k: usize, range: Range<usize>, grid: usize) -> Result<Tracks, TrackError> {
         let bad = |message: String| TrackError::Format {
             path: self.ds.root().to_path_buf(),
             message,
         };
-        if self.loaded.as_ref().map(|l| l.0) != Some(k) {
-            let source = match self.tracks {
-                FlowTracks::Klt => EpisodeSource::Frames(
-                    self.ds.frames(k, CAMERA).map_err(|e| bad(e.to_string()))?,
-                ),
-                FlowTracks::State => {
-                    let (states, ranks) =
-                        reset_datagen::state_tracks::episode_states_and_draw_ranks(self.ds, k)
-                            .map_err(|e| bad(e.to_string()))?;
-                    EpisodeSource::States(states, ranks)
-                }
-            };
-            self.loaded = Some((k, source));
-            self.pb.set_position(k as u64);
-        }
+        self.load(k)?;
         let queries = grid_queries(224, 224, grid);
         match &self.loaded.as_ref().expect("loaded above").1 {
             EpisodeSource::Frames(frames) => {
@@ -1527,6 +1534,31 @@ impl<'a> ClipTracker<'a> {
             }
         }
     }
+
+    /// Load episode `k` (once: clips come in episode order).
+    fn load(&mut self, k: usize) -> Result<(), TrackError> {
+        if self.loaded.as_ref().map(|l| l.0) == Some(k) {
+            return Ok(());
+        }
+        let bad = |message: String| TrackError::Format {
+            path: self.ds.root().to_path_buf(),
+            message,
+        };
+        let source = match self.tracks {
+            FlowTracks::Klt => {
+                EpisodeSource::Frames(self.ds.frames(k, CAMERA).map_err(|e| bad(e.to_string()))?)
+            }
+            FlowTracks::State => {
+                let (states, ranks) =
+                    reset_datagen::state_tracks::episode_states_and_draw_ranks(self.ds, k)
+                        .map_err(|e| bad(e.to_string()))?;
+                EpisodeSource::States(states, ranks)
+            }
+        };
+        self.loaded = Some((k, source));
+        self.pb.set_position(k as u64);
+        Ok(())
+    }
 }
 
 impl Drop for ClipTracker<'_> {
@@ -1544,17 +1576,19 @@ fn track_play(play: &LeRobotDataset, tracks: FlowTracks) -> Result<Vec<PlaySampl
 }
 
 /// Per-action flows of a human-video dataset (`lens`: frames per episode): the videos are
-/// split into actions by their motion, each action re-tracked from where the scene was left.
+/// split into actions by their motion (from the frames for Lucas–Kanade, by re-tracking for
+/// object-state tracks), each action re-tracked from where the scene was left.
 fn track_human(
     human: &LeRobotDataset,
     lens: &[usize],
     tracks: FlowTracks,
 ) -> Result<Vec<FlowSample>> {
-    let mut tracker = ClipTracker::new(human, tracks, "human videos", true);
-    Ok(human_flow_samples(
+    let tracker = std::cell::RefCell::new(ClipTracker::new(human, tracks, "human videos", true));
+    Ok(human_flow_samples_split(
         lens,
         Sampling::Even,
-        |k, range, grid| tracker.track(k, range, grid),
+        |k| tracker.borrow_mut().actions(k),
+        |k, range, grid| tracker.borrow_mut().track(k, range, grid),
     )?)
 }
 

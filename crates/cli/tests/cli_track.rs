@@ -21,7 +21,15 @@ fn eval_scores_ground_truth_perfectly_and_klt_sensibly() {
     let right = (gt["split_count_acc"].as_f64().unwrap() * n as f64).round() as u64;
     let wrong = gt["split_over"].as_u64().unwrap() + gt["split_under"].as_u64().unwrap();
     assert!(n > 0 && right + wrong == n, "{gt}");
+    let right = (gt["track_split_count_acc"].as_f64().unwrap() * n as f64).round() as u64;
+    let wrong =
+        gt["track_split_over"].as_u64().unwrap() + gt["track_split_under"].as_u64().unwrap();
+    assert!(right + wrong == n, "{gt}");
     let klt = json(&["track", "eval", "--method", "klt", "--clips", "1", "--json"]);
+    // The frame splitter reads the frames, not the tracks: the same figure either way.
+    for key in ["split_count_acc", "split_over", "split_under"] {
+        assert_eq!(klt[key], gt[key], "{key}");
+    }
     // A real tracker is imperfect but finite; the ground truth above is the upper bound.
     let epe = klt["median_epe_px"].as_f64().unwrap();
     let f1 = klt["visibility_f1"].as_f64().unwrap();

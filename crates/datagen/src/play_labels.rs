@@ -18,6 +18,7 @@ use reset_sim::rng::derive_seed;
 use reset_sim::{
     play, Embodiment, Episode, EpisodeSpec, Primitive, PrimitiveClass, Scene, SimRng, Start, TaskId,
 };
+use reset_tracks::frame_split::{split_by_frames, FrameSplitConfig};
 use reset_tracks::label::{label_play_clip, LabelConfig, MotionClass, PlayLabel};
 use reset_tracks::split::{split_retracking, SplitConfig};
 use reset_tracks::{grid_queries, TrackError, Tracks};
@@ -292,41 +293,70 @@ pub fn evaluate_labels(play: &[PlayClip], play_tracks: &[Tracks]) -> Result<Labe
 /// (a screwdriver, a banana) that fall between the grid's points still show their motion.
 pub const SPLIT_GRID: usize = 40;
 
-/// How the motion splitter did on human videos.
+/// How the motion splitters did on human videos: the frame splitter
+/// ([`reset_tracks::frame_split`], the one the pipeline uses on video) and the track splitter
+/// ([`split_retracking`]) on the tracker's tracks.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct SplitEval {
-    /// Fraction of human videos split into the right number of actions.
+    /// Fraction of human videos the frame splitter split into the right number of actions.
     pub split_count_acc: f64,
-    /// Videos split into more actions than the human did (e.g. table points a tracker let
-    /// the passing hand drag, taken for an action).
+    /// Videos it split into more actions than the human did.
     pub split_over: usize,
-    /// Videos split into fewer (e.g. the tracker lost the moved object's points).
+    /// Videos it split into fewer.
     pub split_under: usize,
+    /// The same fraction for the track splitter on the tracker's tracks.
+    pub track_split_count_acc: f64,
+    /// Videos the track splitter split into too many (e.g. table points a tracker let the
+    /// passing hand drag, taken for an action).
+    pub track_split_over: usize,
+    /// Videos it split into too few (e.g. the tracker lost the moved object's points).
+    pub track_split_under: usize,
     /// Human videos scored.
     pub human_videos: usize,
 }
 
-/// Split every human video by re-tracking ([`split_retracking`]) with `track_from(video,
-/// start)` (queried on a [`SPLIT_GRID`]² grid) and compare the number of actions with what the human did.
+/// Over / right / under counts of found action counts against the true ones.
+fn count_agreement(found_and_true: impl Iterator<Item = (usize, usize)>) -> [usize; 3] {
+    let mut out = [0; 3];
+    for (found, truth) in found_and_true {
+        out[match found.cmp(&truth) {
+            std::cmp::Ordering::Greater => 0,
+            std::cmp::Ordering::Equal => 1,
+            std::cmp::Ordering::Less => 2,
+        }] += 1;
+    }
+    out
+}
+
+/// Split every human video from its frames ([`split_by_frames`]) and by re-tracking
+/// ([`split_retracking`]) with `track_from(video, start)` (queried on a [`SPLIT_GRID`]² grid),
+/// and compare the numbers of actions with what the human did.
 pub fn evaluate_split(
     human: &[HumanVideo],
     mut track_from: impl FnMut(&HumanVideo, usize) -> Result<Tracks, TrackError>,
 ) -> Result<SplitEval, TrackError> {
-    let (mut ok, mut over, mut under) = (0, 0, 0);
+    let mut by_tracks = Vec::with_capacity(human.len());
+    let mut by_frames = Vec::with_capacity(human.len());
     for h in human {
         let parts = split_retracking(h.clip.frames.len(), &SplitConfig::default(), |s| {
             track_from(h, s)
         })?;
-        match parts.len().cmp(&h.actions) {
-            std::cmp::Ordering::Equal => ok += 1,
-            std::cmp::Ordering::Greater => over += 1,
-            std::cmp::Ordering::Less => under += 1,
-        }
+        by_tracks.push((parts.len(), h.actions));
+        let frames: Vec<&[u8]> = h.clip.frames.iter().map(Vec::as_slice).collect();
+        let size = IMAGE_SIZE as usize;
+        let parts = split_by_frames(&frames, size, size, &FrameSplitConfig::default())?;
+        by_frames.push((parts.len(), h.actions));
     }
+    let n = human.len().max(1) as f64;
+    let [over, ok, under] = count_agreement(by_frames.into_iter());
+    let [t_over, t_ok, t_under] = count_agreement(by_tracks.into_iter());
     Ok(SplitEval {
-        split_count_acc: ok as f64 / human.len().max(1) as f64,
+        split_count_acc: ok as f64 / n,
         split_over: over,
         split_under: under,
+        track_split_count_acc: t_ok as f64 / n,
+        track_split_over: t_over,
+        track_split_under: t_under,
         human_videos: human.len(),
     })
 }

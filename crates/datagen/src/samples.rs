@@ -91,13 +91,35 @@ pub struct FlowSample {
 pub fn human_flow_samples(
     lens: &[usize],
     sampling: Sampling,
+    track: impl FnMut(usize, Range<usize>, usize) -> Result<Tracks, TrackError>,
+) -> Result<Vec<FlowSample>, TrackError> {
+    human_flow_samples_split(lens, sampling, |_| Ok(None), track)
+}
+
+/// [`human_flow_samples`] with the actions of episode `k` given by `split(k)` where it returns
+/// `Some` (e.g. [`reset_tracks::frame_split::split_by_frames`] on the decoded video, for a
+/// tracker that loses what the hand covers), and split by re-tracking where it returns `None`.
+pub fn human_flow_samples_split(
+    lens: &[usize],
+    sampling: Sampling,
+    mut split: impl FnMut(usize) -> Result<Option<Vec<Range<usize>>>, TrackError>,
     mut track: impl FnMut(usize, Range<usize>, usize) -> Result<Tracks, TrackError>,
 ) -> Result<Vec<FlowSample>, TrackError> {
     let mut out = Vec::new();
     for (episode, &len) in lens.iter().enumerate() {
-        let actions = split_retracking(len, &SplitConfig::default(), |s| {
-            track(episode, s..len, SPLIT_GRID)
-        })?;
+        let actions = match split(episode)? {
+            Some(actions) => {
+                if let Some(r) = actions.iter().find(|r| r.is_empty() || r.end > len) {
+                    return Err(TrackError::Shape(format!(
+                        "episode {episode}: action frames {r:?} do not fit its {len} frames"
+                    )));
+                }
+                actions
+            }
+            None => split_retracking(len, &SplitConfig::default(), |s| {
+                track(episode, s..len, SPLIT_GRID)
+            })?,
+        };
         // Each sample runs from where the scene was left (the video's first frame, or the
         // previous action's last) to the end of its action: the network's input is then a
         // scene as the robot will see it, before any hand reaches for the object, and the
@@ -324,5 +346,53 @@ mod tests {
             s[1].flow.total(1)
         );
         assert_eq!((s[0].flow.steps, s[0].flow.points), (17, 2));
+    }
+
+    #[test]
+    #[allow(clippy::single_range_in_vec_init)] // a list of one action, not a range's items
+    fn given_actions_replace_the_retracking_split() {
+        // Point 0 moves 3 px/frame during frames 4..10; the caller says the video holds one
+        // action, frames 3..11, so no re-tracking search runs: every track call is a flow.
+        let len = 16;
+        let make = |frames: Range<usize>| {
+            let mut xy = Vec::new();
+            let mut x = 50.0f32;
+            for f in 0..len {
+                if (4..10).contains(&f) {
+                    x += 3.0;
+                }
+                if frames.contains(&f) {
+                    xy.extend_from_slice(&[[x, 50.0], [150.0, 150.0]]);
+                }
+            }
+            Tracks::new(frames.len(), 2, xy, vec![true; frames.len() * 2])
+        };
+        let mut calls = Vec::new();
+        let s = human_flow_samples_split(
+            &[len],
+            Sampling::Even,
+            |_| Ok(Some(vec![3..11])),
+            |_, frames, grid| {
+                calls.push((frames.clone(), grid));
+                make(frames)
+            },
+        )
+        .unwrap();
+        assert_eq!(s.len(), 1);
+        assert_eq!(
+            s[0].frames,
+            0..11,
+            "from the video's start to the action's end"
+        );
+        assert_eq!(calls, vec![(0..11, GRID)]);
+        // Actions outside the video are one clear error.
+        let e = human_flow_samples_split(
+            &[len],
+            Sampling::Even,
+            |_| Ok(Some(vec![3..40])),
+            |_, frames, _| make(frames),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("3..40"), "{e}");
     }
 }
