@@ -189,3 +189,39 @@ fn play_and_human_datasets_become_training_samples() {
         .all(|f| (0..f.flow.points).any(|p| f.flow.total(p)[0].hypot(f.flow.total(p)[1]) > 1.0)));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn the_frame_splitter_counts_the_actions_of_encoded_human_videos() {
+    // Human videos as the dataset stores them (H.264, decoded): the frame splitter must find
+    // as many actions as the exact object-state split, codec noise and all. reveal_block's
+    // third variant ("both") takes two actions.
+    use reset_datagen::play_labels::SPLIT_GRID;
+    use reset_datagen::state_tracks::{clip_tracks, episode_states_and_draw_ranks};
+    use reset_tracks::frame_split::{split_by_frames, FrameSplitConfig};
+    use reset_tracks::grid_queries;
+    use reset_tracks::split::{split_retracking, SplitConfig};
+    let out = tmp("frame-split");
+    generate_task_source(&out, Source::Human, TaskId::RevealBlock, 3, 7, || {}).unwrap();
+    let human = LeRobotDataset::open(&Source::Human.dir(&out, Some(TaskId::RevealBlock))).unwrap();
+    let q = grid_queries(224, 224, SPLIT_GRID);
+    let mut counts = Vec::new();
+    for k in 0..human.num_episodes() {
+        let frames = human.frames(k, "observation.images.top").unwrap();
+        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        let by_frames = split_by_frames(&refs, 224, 224, &FrameSplitConfig::default()).unwrap();
+        let (states, ranks) = episode_states_and_draw_ranks(&human, k).unwrap();
+        let len = states.len();
+        let by_states = split_retracking(len, &SplitConfig::default(), |s| {
+            clip_tracks(&states, ranks.as_deref(), s..len, 224, &q, &[])
+        })
+        .unwrap();
+        assert_eq!(
+            by_frames.len(),
+            by_states.len(),
+            "episode {k}: {by_frames:?} against {by_states:?}"
+        );
+        counts.push(by_frames.len());
+    }
+    assert_eq!(counts, vec![1, 1, 2]);
+    let _ = std::fs::remove_dir_all(&out);
+}

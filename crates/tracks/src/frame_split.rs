@@ -9,7 +9,12 @@
 //! turned the object. A pixel the hand merely passes over, or rests on, returns to what it was,
 //! or changes across several strokes (covered by the palm from the approach until the hand
 //! leaves), and pins nothing. Strokes that changed at least a few dozen pixels this way are
-//! action strokes; adjacent ones (the slices of one twist) are one action.
+//! action strokes; adjacent ones (the slices of one twist) are one action. A last stroke after
+//! which the scene looks more like its start than before is the hand going away.
+//!
+//! What it assumes: the camera is still, the hand pauses (for a frame) between reaching,
+//! carrying and letting go, and the video ends with the hand gone or at rest. A person who
+//! stops with the arm over the scene leaves its footprint as a change made by the approach.
 //!
 //! Why not tracks: a tracker must keep hold of the moved object's points while the hand
 //! covers them, and Lucas–Kanade on our videos often does not (it loses them or lets the
@@ -40,6 +45,12 @@ pub struct FrameSplitConfig {
     /// Strokes of at most this many moving frame pairs are brief (the fingers closing or
     /// opening): a change that spans a main stroke and brief ones beside it is the main one's.
     pub brief_pairs: usize,
+    /// A last stroke that leaves the scene nearer its first frame than it found it is the
+    /// hand going away, not an action: a hand that comes to rest a centimetre from where it
+    /// started leaves its forearm's outline as a change "made for good" by the withdrawal.
+    /// (The first stroke is not ruled out the same way: where the hand does not pause before
+    /// it takes hold, the approach and the carry are one stroke.)
+    pub hand_goes_away: bool,
     /// Frames added before and after each action (clipped to the video).
     pub pad: usize,
 }
@@ -52,6 +63,7 @@ impl Default for FrameSplitConfig {
             min_changed_pixels: 20,
             erode_px: 1,
             brief_pairs: 2,
+            hand_goes_away: true,
             pad: 1,
         }
     }
@@ -66,6 +78,9 @@ pub struct Stroke {
     pub frames: Range<usize>,
     /// Pixels that changed for good during this stroke and no other.
     pub changed_pixels: usize,
+    /// Fewer pixels differ from the video's first frame after the stroke than before it: the
+    /// scene went back towards its start (a hand going away), nothing was set up.
+    pub leaves_the_scene: bool,
 }
 
 /// The strokes of a video (`frames`: `width`×`height` RGB, row-major) and, per stroke, the
@@ -155,12 +170,21 @@ pub fn strokes(
             *o = a;
         }
     }
+    let unlike_first: Vec<usize> = states
+        .iter()
+        .map(|s| {
+            (0..width * height)
+                .filter(|&p| differs(s, first, p))
+                .count()
+        })
+        .collect();
     Ok(spans
         .into_iter()
         .enumerate()
         .map(|(i, frames)| Stroke {
             frames,
             changed_pixels: eroded_count(&owner, width, height, i, cfg.erode_px),
+            leaves_the_scene: unlike_first[i + 1] < unlike_first[i],
         })
         .collect())
 }
@@ -210,8 +234,11 @@ pub fn split_by_frames(
     let last_frame = frames.len().saturating_sub(1);
     let mut out: Vec<Range<usize>> = Vec::new();
     let mut previous_was_action = false;
-    for s in &strokes {
-        let action = s.changed_pixels >= cfg.min_changed_pixels.max(1);
+    let n = strokes.len();
+    let going = cfg.hand_goes_away && n >= 2 && strokes[n - 1].leaves_the_scene;
+    for (i, s) in strokes.iter().enumerate() {
+        let hand_only = i + 1 == n && going;
+        let action = s.changed_pixels >= cfg.min_changed_pixels.max(1) && !hand_only;
         if action {
             let r = s.frames.start.saturating_sub(cfg.pad)
                 ..(s.frames.end - 1 + cfg.pad).min(last_frame) + 1;
@@ -426,6 +453,53 @@ mod tests {
         };
         let s = strokes(&refs(&frames), W, H, &strict).unwrap();
         assert_eq!(s[2].changed_pixels, 0, "{s:?}");
+    }
+
+    #[test]
+    fn a_hand_that_rests_off_its_start_is_going_away_not_acting() {
+        // The hand carries the blue square, then goes back, but comes to rest 8 px right of
+        // where it started: its outline there differs from the first frame for good.
+        let (home, rest) = ([44, 2], [52, 2]);
+        let mut frames = vec![frame(&[(BLUE, [8, 40])], Some(home))];
+        let mut push = |h: [usize; 2], b: [usize; 2], n: usize| {
+            for _ in 0..n {
+                frames.push(frame(&[(BLUE, b)], Some(h)));
+            }
+        };
+        for p in path(home, [12, 45], 4) {
+            push(p, [8, 40], 1);
+        }
+        push([12, 45], [8, 40], 2);
+        for p in path([12, 45], [40, 45], 5) {
+            push(p, [p[0] - 4, p[1] - 5], 1);
+        }
+        push([40, 45], [36, 40], 2);
+        // A look elsewhere, then away.
+        for p in path([40, 45], [76, 40], 4) {
+            push(p, [36, 40], 1);
+        }
+        push([76, 40], [36, 40], 2);
+        for p in path([76, 40], rest, 5) {
+            push(p, [36, 40], 1);
+        }
+        let cfg = FrameSplitConfig::default();
+        let s = strokes(&refs(&frames), W, H, &cfg).unwrap();
+        assert_eq!(s.len(), 4);
+        let last = &s[3];
+        assert!(last.changed_pixels >= cfg.min_changed_pixels, "{s:?}");
+        assert!(last.leaves_the_scene && !s[1].leaves_the_scene, "{s:?}");
+        assert_eq!(
+            split_by_frames(&refs(&frames), W, H, &cfg).unwrap().len(),
+            1
+        );
+        let naive = FrameSplitConfig {
+            hand_goes_away: false,
+            ..cfg
+        };
+        assert_eq!(
+            split_by_frames(&refs(&frames), W, H, &naive).unwrap().len(),
+            2
+        );
     }
 
     #[test]
