@@ -86,9 +86,23 @@ fn main() {
         Err(_) => run(cli.command),
     };
     if let Err(e) = result {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", one_message(&e));
         std::process::exit(1);
     }
+}
+
+/// The error and its causes as one line, each cause once: the library errors name their cause
+/// in their own message (`{path}: {source}`), which a plain `{:#}` would print a second time.
+fn one_message(e: &anyhow::Error) -> String {
+    let mut msg = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !msg.contains(&c) {
+            msg.push_str(": ");
+            msg.push_str(&c);
+        }
+    }
+    msg
 }
 
 fn run(command: Command) -> Result<()> {
@@ -144,4 +158,22 @@ pub fn save_animation_or_sheet(
         ),
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::one_message;
+
+    #[test]
+    fn a_cause_already_in_the_message_is_not_repeated() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "dataset directory not found");
+        let e = anyhow::Error::new(reset_dataset::DatasetError::Io {
+            path: "/x".into(),
+            source: io,
+        });
+        assert_eq!(one_message(&e), "/x: dataset directory not found");
+        // A context whose cause it does not name gets the cause appended.
+        let e = anyhow::anyhow!("disk full").context("writing /y");
+        assert_eq!(one_message(&e), "writing /y: disk full");
+    }
 }

@@ -8,6 +8,7 @@ use reset_datagen::play_labels::{
 use reset_datagen::track_eval::{eval_clips, score, track_clips, Clip};
 use reset_dataset::fsutil::atomic_bytes;
 use reset_dataset::LeRobotDataset;
+use reset_tracks::frame_split::{self, FrameSplitConfig};
 use reset_tracks::npy_write::cotracker_npy;
 use reset_tracks::{grid_queries, load_cotracker_npy, Tracker, Tracks};
 use reset_tracks::{KltConfig, KltTracker};
@@ -102,6 +103,23 @@ enum TrackCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Split every video of a dataset into its actions from the frames alone (the splitter
+    /// `train … --tracks klt` uses on human videos): per episode, the action frame ranges and
+    /// every stroke between the hand's still moments with the pixels it changed for good.
+    Split {
+        dir: PathBuf,
+        /// A pixel differs between frames when a channel differs by more than this (0–255).
+        #[arg(long, default_value_t = FrameSplitConfig::default().change_levels)]
+        change_levels: u8,
+        /// A frame pair is still when at most this many pixels differ (raise for noisy cameras).
+        #[arg(long, default_value_t = FrameSplitConfig::default().still_pixels)]
+        still_pixels: usize,
+        /// A stroke is an action when it alone changed at least this many pixels for good.
+        #[arg(long, default_value_t = FrameSplitConfig::default().min_changed_pixels)]
+        min_changed: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Lucas–Kanade speed: 400 points, 224×224, 3 levels, 15×15 window, one thread.
     Bench {
         #[arg(long, default_value_t = 300)]
@@ -114,7 +132,7 @@ enum TrackCommand {
 pub fn run(args: TrackArgs) -> Result<()> {
     let Some(command) = args.command else {
         let Some(dir) = args.dir else {
-            bail!("give a dataset directory (`reset-il track DIR --method klt`) or a subcommand (eval, bench)");
+            bail!("give a dataset directory (`reset-il track DIR --method klt`) or a subcommand (eval, split, viz, bench)");
         };
         return track_dataset(&dir, args.method, args.out, args.import, args.grid);
     };
@@ -236,6 +254,22 @@ pub fn run(args: TrackArgs) -> Result<()> {
             trail,
             out,
         } => viz(&dir, episode, &tracks, trail, &out)?,
+        TrackCommand::Split {
+            dir,
+            change_levels,
+            still_pixels,
+            min_changed,
+            json,
+        } => split_dataset(
+            &dir,
+            &FrameSplitConfig {
+                change_levels,
+                still_pixels,
+                min_changed_pixels: min_changed,
+                ..FrameSplitConfig::default()
+            },
+            json,
+        )?,
         TrackCommand::Bench { pairs, json } => {
             let r = reset_tracks::bench(pairs.max(1));
             if json {
@@ -247,6 +281,72 @@ pub fn run(args: TrackArgs) -> Result<()> {
                 );
             }
         }
+    }
+    Ok(())
+}
+
+/// `reset-il track split DIR`: the actions of every episode of a dataset, from its frames.
+fn split_dataset(dir: &Path, cfg: &FrameSplitConfig, json_out: bool) -> Result<()> {
+    let ds = LeRobotDataset::open(dir)?;
+    let Some(key) = ds.info.video_keys().into_iter().next() else {
+        bail!(
+            "{}: the dataset has no video feature to split",
+            dir.display()
+        )
+    };
+    let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
+    let (h, w) = (f.shape[0], f.shape[1]);
+    let pb = crate::progress_bar(ds.num_episodes() as u64, "splitting videos");
+    let mut episodes = Vec::with_capacity(ds.num_episodes());
+    for k in 0..ds.num_episodes() {
+        let frames = ds.frames(k, &key)?;
+        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        let strokes = frame_split::strokes(&refs, w, h, cfg)
+            .map_err(|e| anyhow::anyhow!("{}: episode {k}: {e}", dir.display()))?;
+        let actions = frame_split::split_by_frames(&refs, w, h, cfg)
+            .map_err(|e| anyhow::anyhow!("{}: episode {k}: {e}", dir.display()))?;
+        let range = |r: &std::ops::Range<usize>| json!([r.start, r.end]);
+        episodes.push(json!({
+            "episode": k,
+            "frames": frames.len(),
+            "actions": actions.iter().map(range).collect::<Vec<_>>(),
+            "strokes": strokes
+                .iter()
+                .map(|s| json!({
+                    "frames": range(&s.frames),
+                    "changed_pixels": s.changed_pixels,
+                    "leaves_the_scene": s.leaves_the_scene,
+                }))
+                .collect::<Vec<_>>(),
+        }));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let counts: Vec<usize> = episodes
+        .iter()
+        .map(|e| e["actions"].as_array().map_or(0, Vec::len))
+        .collect();
+    if json_out {
+        println!(
+            "{}",
+            json!({
+                "dataset": dir.display().to_string(),
+                "episodes": episodes,
+                "actions_total": counts.iter().sum::<usize>(),
+            })
+        );
+    } else {
+        for e in &episodes {
+            println!(
+                "episode {}: {} frames, actions {}",
+                e["episode"], e["frames"], e["actions"]
+            );
+        }
+        println!(
+            "{} episodes, {} actions (frame ranges: first..end, end exclusive)",
+            episodes.len(),
+            counts.iter().sum::<usize>()
+        );
     }
     Ok(())
 }

@@ -137,6 +137,28 @@ fn tracks_a_dataset_and_reimports_them_as_cotracker_output() {
         "/tmp/x.png",
     ]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("pred_tracks.npy"));
+    // The frame splitter finds carrot_bowl's one action in each video, inside the video.
+    let o = run(&["track", "split", h, "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    let episodes = v["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 2);
+    for e in episodes {
+        let actions = e["actions"].as_array().unwrap();
+        assert_eq!(actions.len(), 1, "{e}");
+        let (a, b) = (
+            actions[0][0].as_u64().unwrap(),
+            actions[0][1].as_u64().unwrap(),
+        );
+        assert!(a < b && b <= e["frames"].as_u64().unwrap(), "{e}");
+        assert!(e["strokes"].as_array().unwrap().len() >= 2, "{e}");
+    }
+    assert_eq!(v["actions_total"], 2);
+    // A directory that is not a dataset: one message naming it, said once.
+    let o = run(&["track", "split", dir.join("nope").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("nope"), "{err}");
+    assert_eq!(err.matches("not found").count(), 1, "{err}");
     let o = run(&["track", h, "--method", "gt"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("simulator"));
 }
