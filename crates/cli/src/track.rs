@@ -223,11 +223,15 @@ pub fn run(args: TrackArgs) -> Result<()> {
                     report.clips
                 );
                 println!(
-                    "play labels ({} clips): video-only class {:.1}%, positions {:.2} cm, turn {:.1}°; log class {:.1}%, positions {:.2} cm; agreement {:.1}%",
+                    "play labels ({} clips): video-only (gripper) class {:.1}%, positions {:.2} cm, turn {:.1}°; from {} tracks {:.1}%, {:.2} cm, {:.1}°; log class {:.1}%, positions {:.2} cm; log/video agreement {:.1}%",
                     labels.play_clips,
                     100.0 * labels.play_class_acc,
                     labels.play_pos_err_cm,
                     labels.play_rot_err_deg,
+                    name,
+                    100.0 * labels.track_play_class_acc,
+                    labels.track_play_pos_err_cm,
+                    labels.track_play_rot_err_deg,
                     100.0 * labels.log_class_acc,
                     labels.log_pos_err_cm,
                     100.0 * labels.log_video_agreement

@@ -26,8 +26,15 @@ fn eval_scores_ground_truth_perfectly_and_klt_sensibly() {
         gt["track_split_over"].as_u64().unwrap() + gt["track_split_under"].as_u64().unwrap();
     assert!(right + wrong == n, "{gt}");
     let klt = json(&["track", "eval", "--method", "klt", "--clips", "1", "--json"]);
-    // The frame splitter reads the frames, not the tracks: the same figure either way.
-    for key in ["split_count_acc", "split_over", "split_under"] {
+    // The frame splitter and the gripper reader read the frames, not the tracks: the same
+    // figures either way.
+    for key in [
+        "split_count_acc",
+        "split_over",
+        "split_under",
+        "play_class_acc",
+        "play_pos_err_cm",
+    ] {
         assert_eq!(klt[key], gt[key], "{key}");
     }
     // A real tracker is imperfect but finite; the ground truth above is the upper bound.

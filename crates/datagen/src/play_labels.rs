@@ -16,9 +16,11 @@ use reset_render::Camera;
 use reset_sim::protocol::training_seed;
 use reset_sim::rng::derive_seed;
 use reset_sim::{
-    play, Embodiment, Episode, EpisodeSpec, Primitive, PrimitiveClass, Scene, SimRng, Start, TaskId,
+    play, Embodiment, Episode, EpisodeSpec, ObjectKind, Primitive, PrimitiveClass, Scene, SimRng,
+    Start, TaskId,
 };
 use reset_tracks::frame_split::{split_by_frames, FrameSplitConfig};
+use reset_tracks::gripper::{read_gripper, GripState, GripperLook};
 use reset_tracks::label::{label_play_clip, LabelConfig, MotionClass, PlayLabel};
 use reset_tracks::split::{split_retracking, SplitConfig};
 use reset_tracks::{grid_queries, TrackError, Tracks};
@@ -204,6 +206,97 @@ pub fn label_from_log(state: &[[f32; 5]]) -> Option<WorldLabel> {
     })
 }
 
+/// How the simulated robot's gripper looks through `camera`, from the renderer's drawing
+/// constants: where its fingers stand open, pressing, and holding the narrowest and the widest
+/// graspable object (the thresholds sit half-way between).
+pub fn sim_gripper_look(camera: &Camera) -> GripperLook {
+    use reset_render::{
+        GRIPPER_FINGER_HALF, GRIPPER_FINGER_RGB, GRIPPER_GRASP_CLEARANCE,
+        GRIPPER_MAX_HOLD_HALF_WIDTH, GRIPPER_OPEN_OFFSET, GRIPPER_PRESS_OFFSET,
+    };
+    let (held_min, held_max) = ObjectKind::ALL
+        .iter()
+        .map(|k| k.spec())
+        .filter(|s| s.graspable)
+        .map(|s| {
+            s.shape.half_extents().1.min(GRIPPER_MAX_HOLD_HALF_WIDTH) + GRIPPER_GRASP_CLEARANCE
+        })
+        .fold((f32::INFINITY, 0.0f32), |(lo, hi), o| {
+            (lo.min(o), hi.max(o))
+        });
+    let px = camera.scale().0;
+    // Centre-to-centre separation of the two fingers at finger offset `o`.
+    let sep = |o: f32| 2.0 * o * px;
+    GripperLook {
+        finger_rgb: GRIPPER_FINGER_RGB,
+        // Loose: H.264 keeps chroma at half resolution, which smears the colour of fingers
+        // three pixels wide by 30–40 levels; rendered frames pass at 12, decoded ones need
+        // 40 (measured on the benchmark's play video; at 60 the carrot's orange joins in).
+        tolerance: 40,
+        finger_area_px: 4.0 * GRIPPER_FINGER_HALF[0] * GRIPPER_FINGER_HALF[1] * px * px,
+        open_min_separation_px: (sep(GRIPPER_OPEN_OFFSET) + sep(held_max)) / 2.0,
+        press_max_separation_px: (sep(GRIPPER_PRESS_OFFSET) + sep(held_min)) / 2.0,
+        max_separation_px: sep(GRIPPER_OPEN_OFFSET) + 6.0,
+    }
+}
+
+/// Label a play clip from its frames alone by reading the gripper in each
+/// ([`reset_tracks::gripper`]) and labelling the readings as an end-effector log
+/// ([`label_from_log`]): the gripper's centre through the camera model, its heading from the
+/// fingers' axis (unwrapped from frame to frame: the fingers look the same after a half turn),
+/// holding or pressing from how close the fingers are. Frames where no gripper shows are left
+/// out, and a grip that shows in one reading only is taken for its neighbours'. `frames` are
+/// `camera`-sized RGB.
+pub fn label_from_frames(
+    frames: &[&[u8]],
+    camera: &Camera,
+    look: &GripperLook,
+) -> Result<Option<WorldLabel>, TrackError> {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let readings: Vec<_> = frames
+        .iter()
+        .map(|f| read_gripper(f, w, h, look))
+        .collect::<Result<Vec<_>, _>>()?
+        .into_iter()
+        .flatten()
+        .collect();
+    // A grip lasts several frames (the gripper settles after closing): a one-frame change
+    // between readings that agree is a misreading (lossy video blurs the thin fingers).
+    let grips: Vec<GripState> = (0..readings.len())
+        .map(|i| match (i.checked_sub(1), readings.get(i + 1)) {
+            (Some(p), Some(n)) if readings[p].grip == n.grip => n.grip,
+            _ => readings[i].grip,
+        })
+        .collect();
+    let mut log = Vec::with_capacity(readings.len());
+    let mut last_heading: Option<f32> = None;
+    for (r, grip) in readings.iter().zip(grips) {
+        let (x, y) = camera.pixel_to_world(r.centre[0], r.centre[1]);
+        // The fingers' axis is the gripper's y axis; image v runs against world y.
+        let mut heading = -r.axis - std::f32::consts::FRAC_PI_2;
+        if let Some(prev) = last_heading {
+            heading = prev + reset_sim::geometry::wrap_angle(heading - prev);
+            // Within a half turn of the previous reading: the nearer of the two headings.
+            let pi = std::f32::consts::PI;
+            while heading - prev > pi / 2.0 {
+                heading -= pi;
+            }
+            while heading - prev < -pi / 2.0 {
+                heading += pi;
+            }
+        }
+        last_heading = Some(heading);
+        log.push([
+            x,
+            y,
+            heading,
+            f32::from(grip == GripState::Holding),
+            f32::from(grip == GripState::Pressing),
+        ]);
+    }
+    Ok(label_from_log(&log))
+}
+
 /// A video-only label converted to world units through the camera model.
 pub fn video_label_to_world(label: &PlayLabel, camera: &Camera) -> WorldLabel {
     let (sx, sy) = camera.pixel_to_world(label.params[0], label.params[1]);
@@ -228,20 +321,29 @@ fn position_error_cm(label: &WorldLabel, truth: &Primitive) -> f64 {
     50.0 * (d(0) + d(2))
 }
 
-/// How the two play labellers and the motion splitter did.
+/// How the play labellers did: the video-only one that reads the gripper in the frames
+/// ([`label_from_frames`]), the video-only one that reads tracks ([`label_play_clip`]), and
+/// the one that reads the end-effector log ([`label_from_log`]).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct LabelEval {
-    /// Video-only labeller: fraction of clips whose class is the executed primitive's.
+    /// Video-only (gripper) labeller: fraction of clips whose class is the executed one's.
     pub play_class_acc: f64,
-    /// Video-only labeller: median position error (cm) on correctly classified clips.
+    /// Video-only (gripper) labeller: median position error (cm) on correctly classified clips.
     pub play_pos_err_cm: f64,
-    /// Video-only labeller: median turn error (degrees) on correctly classified rotations.
+    /// Video-only (gripper) labeller: median turn error (degrees) on correct rotations.
     pub play_rot_err_deg: f64,
+    /// The same three for the labeller that reads the tracker's tracks.
+    pub track_play_class_acc: f64,
+    /// See `track_play_class_acc`.
+    pub track_play_pos_err_cm: f64,
+    /// See `track_play_class_acc`.
+    pub track_play_rot_err_deg: f64,
     /// Log labeller: class accuracy.
     pub log_class_acc: f64,
     /// Log labeller: median position error (cm).
     pub log_pos_err_cm: f64,
-    /// Fraction of clips where the two labellers give the same class.
+    /// Fraction of clips where the log and the video-only (gripper) labeller give the same
+    /// class.
     pub log_video_agreement: f64,
     /// Play clips scored.
     pub play_clips: usize,
@@ -252,39 +354,72 @@ fn median(mut v: Vec<f64>) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
-/// Score both labellers on `play`, with the tracks some tracker produced for each clip.
-pub fn evaluate_labels(play: &[PlayClip], play_tracks: &[Tracks]) -> Result<LabelEval, TrackError> {
-    let camera = Camera::new(IMAGE_SIZE, IMAGE_SIZE);
-    let cfg = LabelConfig::default();
-    let (mut video_ok, mut log_ok, mut agree) = (0usize, 0usize, 0usize);
-    let (mut video_pos, mut log_pos, mut rot) = (Vec::new(), Vec::new(), Vec::new());
-    for (c, tracks) in play.iter().zip(play_tracks) {
-        let truth = c.primitive.class();
-        let video = label_play_clip(tracks, &cfg)?.map(|l| video_label_to_world(&l, &camera));
-        let log = label_from_log(&c.state);
-        if let Some(v) = video.filter(|v| v.class == truth) {
-            video_ok += 1;
-            video_pos.push(position_error_cm(&v, &c.primitive));
+/// Class accuracy, median position error and median turn error of some labels.
+struct Scored {
+    class_acc: f64,
+    pos_err_cm: f64,
+    rot_err_deg: f64,
+}
+
+fn score_labels(play: &[PlayClip], labels: &[Option<WorldLabel>]) -> Scored {
+    let (mut ok, mut pos, mut rot) = (0usize, Vec::new(), Vec::new());
+    for (c, l) in play.iter().zip(labels) {
+        if let Some(l) = l.filter(|l| l.class == c.primitive.class()) {
+            ok += 1;
+            pos.push(position_error_cm(&l, &c.primitive));
             if let Primitive::Rotate { delta, .. } = c.primitive {
-                rot.push(((v.params[4] - delta) as f64).abs().to_degrees());
+                rot.push(((l.params[4] - delta) as f64).abs().to_degrees());
             }
         }
-        if let Some(l) = log.filter(|l| l.class == truth) {
-            log_ok += 1;
-            log_pos.push(position_error_cm(&l, &c.primitive));
-        }
-        if let (Some(v), Some(l)) = (video, log) {
-            agree += usize::from(v.class == l.class);
-        }
     }
-    let np = play.len().max(1) as f64;
+    Scored {
+        class_acc: ok as f64 / play.len().max(1) as f64,
+        pos_err_cm: median(pos),
+        rot_err_deg: median(rot),
+    }
+}
+
+/// Score the labellers on `play`, with the tracks some tracker produced for each clip.
+pub fn evaluate_labels(play: &[PlayClip], play_tracks: &[Tracks]) -> Result<LabelEval, TrackError> {
+    if play.len() != play_tracks.len() {
+        return Err(TrackError::Shape(format!(
+            "{} tracks for {} play clips",
+            play_tracks.len(),
+            play.len()
+        )));
+    }
+    let camera = Camera::new(IMAGE_SIZE, IMAGE_SIZE);
+    let cfg = LabelConfig::default();
+    let look = sim_gripper_look(&camera);
+    let mut by_frames = Vec::with_capacity(play.len());
+    let mut by_tracks = Vec::with_capacity(play.len());
+    let mut by_log = Vec::with_capacity(play.len());
+    for (c, tracks) in play.iter().zip(play_tracks) {
+        let frames: Vec<&[u8]> = c.clip.frames.iter().map(Vec::as_slice).collect();
+        by_frames.push(label_from_frames(&frames, &camera, &look)?);
+        by_tracks.push(label_play_clip(tracks, &cfg)?.map(|l| video_label_to_world(&l, &camera)));
+        by_log.push(label_from_log(&c.state));
+    }
+    let agree = by_frames
+        .iter()
+        .zip(&by_log)
+        .filter(|(v, l)| matches!((v, l), (Some(v), Some(l)) if v.class == l.class))
+        .count();
+    let (frames, tracks, log) = (
+        score_labels(play, &by_frames),
+        score_labels(play, &by_tracks),
+        score_labels(play, &by_log),
+    );
     Ok(LabelEval {
-        play_class_acc: video_ok as f64 / np,
-        play_pos_err_cm: median(video_pos),
-        play_rot_err_deg: median(rot),
-        log_class_acc: log_ok as f64 / np,
-        log_pos_err_cm: median(log_pos),
-        log_video_agreement: agree as f64 / np,
+        play_class_acc: frames.class_acc,
+        play_pos_err_cm: frames.pos_err_cm,
+        play_rot_err_deg: frames.rot_err_deg,
+        track_play_class_acc: tracks.class_acc,
+        track_play_pos_err_cm: tracks.pos_err_cm,
+        track_play_rot_err_deg: tracks.rot_err_deg,
+        log_class_acc: log.class_acc,
+        log_pos_err_cm: log.pos_err_cm,
+        log_video_agreement: agree as f64 / play.len().max(1) as f64,
         play_clips: play.len(),
     })
 }
@@ -378,6 +513,47 @@ mod tests {
         // The log labeller sees the gripper exactly: it must be right on these clips.
         assert_eq!(e.log_class_acc, 1.0, "{e:?}");
         assert!(e.log_pos_err_cm < 1.0, "{e:?}");
+    }
+
+    #[test]
+    fn the_gripper_labeller_reads_what_the_log_says() {
+        let camera = Camera::new(IMAGE_SIZE, IMAGE_SIZE);
+        let look = sim_gripper_look(&camera);
+        let clips = play_clips(3, 11).unwrap();
+        assert!(clips.len() >= 6);
+        let mut labelled = 0;
+        for c in &clips {
+            let frames: Vec<&[u8]> = c.clip.frames.iter().map(Vec::as_slice).collect();
+            let video = label_from_frames(&frames, &camera, &look).unwrap();
+            let log = label_from_log(&c.state);
+            assert_eq!(
+                video.map(|v| v.class),
+                log.map(|l| l.class),
+                "{:?}",
+                c.primitive
+            );
+            if let (Some(v), Some(l)) = (video, log) {
+                labelled += 1;
+                for i in 0..4 {
+                    assert!(
+                        (v.params[i] - l.params[i]).abs() < 0.005,
+                        "{v:?} against {l:?}"
+                    );
+                }
+            }
+        }
+        assert!(labelled >= 5, "{labelled} clips labelled");
+        // Frames without the gripper give no label.
+        let blank = vec![128u8; (IMAGE_SIZE * IMAGE_SIZE * 3) as usize];
+        assert_eq!(
+            label_from_frames(&[&blank, &blank, &blank], &camera, &look).unwrap(),
+            None
+        );
+        // The thresholds sit between open, holding and pressing.
+        assert!(look.press_max_separation_px < look.open_min_separation_px);
+        let px = camera.scale().0;
+        assert!(look.open_min_separation_px < 2.0 * reset_render::GRIPPER_OPEN_OFFSET * px);
+        assert!(look.press_max_separation_px > 2.0 * reset_render::GRIPPER_PRESS_OFFSET * px);
     }
 
     #[test]

@@ -94,6 +94,22 @@ pub enum PixelOwner {
 
 const MANIPULATOR_CODE: u32 = 0xFFFF;
 
+/// The robot gripper as drawn, for readers of the video (`reset_tracks::gripper`): its two
+/// fingers' colour, and their centres' distance from the gripper's centre (metres) open, and
+/// pressing down (pushing, dragging, turning). Holding an object they stand at its half-width
+/// plus [`GRIPPER_GRASP_CLEARANCE`], at most [`GRIPPER_MAX_HOLD_HALF_WIDTH`] of it.
+pub const GRIPPER_FINGER_RGB: [u8; 3] = [230, 120, 20];
+/// Finger offset of the open gripper (m).
+pub const GRIPPER_OPEN_OFFSET: f32 = 0.036;
+/// Finger offset of the gripper pressing down (m).
+pub const GRIPPER_PRESS_OFFSET: f32 = 0.012;
+/// Finger gap left on each side of a held object (m).
+pub const GRIPPER_GRASP_CLEARANCE: f32 = 0.004;
+/// The widest half-width the fingers close on (m).
+pub const GRIPPER_MAX_HOLD_HALF_WIDTH: f32 = 0.03;
+/// Half-extents (m) of one finger: along the gripper's x axis and across it.
+pub const GRIPPER_FINGER_HALF: [f32; 2] = [0.02, 0.0045];
+
 fn encode_id(code: u32) -> [u8; 3] {
     [(code & 0xFF) as u8, ((code >> 8) & 0xFF) as u8, 0]
 }
@@ -769,12 +785,12 @@ impl Renderer {
         );
         let ts = cam.pre_concat(pose_ts(&p));
         let opening = match hold {
-            Hold::Free => 0.036,
+            Hold::Free => GRIPPER_OPEN_OFFSET,
             Hold::Holding { obj, .. } => {
                 let (_, hy) = scene.object(obj).spec.shape.half_extents();
-                hy.min(0.03) + 0.004
+                hy.min(GRIPPER_MAX_HOLD_HALF_WIDTH) + GRIPPER_GRASP_CLEARANCE
             }
-            _ => 0.012,
+            _ => GRIPPER_PRESS_OFFSET,
         };
         let lowered = matches!(
             hold,
@@ -790,8 +806,14 @@ impl Renderer {
         );
         for s in [-1.0f32, 1.0] {
             self.fill(
-                &rounded_rect(0.0, s * opening, 0.02, 0.0045, 0.002),
-                &solid([230, 120, 20], 255),
+                &rounded_rect(
+                    0.0,
+                    s * opening,
+                    GRIPPER_FINGER_HALF[0],
+                    GRIPPER_FINGER_HALF[1],
+                    0.002,
+                ),
+                &solid(GRIPPER_FINGER_RGB, 255),
                 ts,
             );
         }

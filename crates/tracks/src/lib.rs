@@ -5,7 +5,8 @@
 //! sequences with known motion ([`synth`]); and what ReSET does with tracks: resampling to
 //! 18-frame relative flow ([`flow`]), splitting a video into actions by motion ([`split`] from tracks, [`frame_split`] from the
 //! frames alone),
-//! video-only labelling of robot-play clips ([`label`]) and nearest-flow pairing ([`pairing`]).
+//! video-only labelling of robot-play clips ([`label`] from tracks, [`gripper`] from the
+//! gripper seen in the frames) and nearest-flow pairing ([`pairing`]).
 //!
 //! ```
 //! use reset_tracks::{grid_queries, klt::KltTracker, synth, Tracker};
@@ -26,6 +27,7 @@ pub mod cotracker;
 mod error;
 pub mod flow;
 pub mod frame_split;
+pub mod gripper;
 pub mod klt;
 pub mod label;
 pub mod npy_write;
