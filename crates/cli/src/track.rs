@@ -120,6 +120,15 @@ enum TrackCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Label robot play from its video alone by reading the gripper in every frame: each
+    /// episode cut into its primitives (where the gripper holds or presses), each with its
+    /// class and positions; where the dataset also has the end-effector log, how often the two
+    /// labellers agree.
+    Label {
+        dir: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// Lucas–Kanade speed: 400 points, 224×224, 3 levels, 15×15 window, one thread.
     Bench {
         #[arg(long, default_value_t = 300)]
@@ -274,6 +283,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
             },
             json,
         )?,
+        TrackCommand::Label { dir, json } => label_dataset(&dir, json)?,
         TrackCommand::Bench { pairs, json } => {
             let r = reset_tracks::bench(pairs.max(1));
             if json {
@@ -284,6 +294,116 @@ pub fn run(args: TrackArgs) -> Result<()> {
                     r.pairs_per_s, r.ms_per_pair
                 );
             }
+        }
+    }
+    Ok(())
+}
+
+/// `reset-il track label DIR`: every episode's primitives read from the gripper in its video,
+/// compared with the end-effector log where the dataset has one.
+fn label_dataset(dir: &Path, json_out: bool) -> Result<()> {
+    use reset_datagen::play_labels::{label_from_log, label_play_video, sim_gripper_look};
+    use reset_dataset::Column;
+    let ds = LeRobotDataset::open(dir)?;
+    let Some(key) = ds.info.video_keys().into_iter().next() else {
+        bail!(
+            "{}: the dataset has no video feature to label",
+            dir.display()
+        )
+    };
+    let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
+    let camera = reset_render::Camera::new(f.shape[1] as u32, f.shape[0] as u32);
+    let look = sim_gripper_look(&camera);
+    let pb = crate::progress_bar(ds.num_episodes() as u64, "reading the gripper");
+    let (mut episodes, mut compared, mut agree, mut diffs) = (Vec::new(), 0usize, 0usize, vec![]);
+    for k in 0..ds.num_episodes() {
+        let frames = ds.frames(k, &key)?;
+        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        let found = label_play_video(&refs, &camera, &look)
+            .map_err(|e| anyhow::anyhow!("{}: episode {k}: {e}", dir.display()))?;
+        // The log's primitives, where the dataset records them (robot play from `data gen`).
+        let rows = ds.episode(k)?;
+        if let (
+            Some(Column::F32 {
+                width: 5,
+                data: state,
+            }),
+            Some(Column::I64 { data: index, .. }),
+        ) = (
+            rows.get("observation.state"),
+            rows.get("play.primitive_index"),
+        ) {
+            let state: Vec<[f32; 5]> = state
+                .chunks_exact(5)
+                .map(|c| [c[0], c[1], c[2], c[3], c[4]])
+                .collect();
+            for r in reset_datagen::samples::primitive_ranges(index) {
+                let Some(log) = state.get(r.clone()).and_then(label_from_log) else {
+                    continue;
+                };
+                compared += 1;
+                let overlap = |v: &std::ops::Range<usize>| {
+                    v.end.min(r.end).saturating_sub(v.start.max(r.start))
+                };
+                let best = found.iter().max_by_key(|v| overlap(&v.frames));
+                if let Some(v) = best.filter(|v| overlap(&v.frames) > 0) {
+                    if v.label.class == log.class {
+                        agree += 1;
+                        let d = |i: usize| {
+                            f64::from(v.label.params[i] - log.params[i])
+                                .hypot(f64::from(v.label.params[i + 1] - log.params[i + 1]))
+                        };
+                        diffs.push(50.0 * (d(0) + d(2)));
+                    }
+                }
+            }
+        }
+        episodes.push(json!({
+            "episode": k,
+            "primitives": found
+                .iter()
+                .map(|v| json!({
+                    "frames": [v.frames.start, v.frames.end],
+                    "class": v.label.class.name(),
+                    "params": v.label.params,
+                }))
+                .collect::<Vec<_>>(),
+        }));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    diffs.sort_by(f64::total_cmp);
+    let total: usize = episodes
+        .iter()
+        .map(|e| e["primitives"].as_array().map_or(0, Vec::len))
+        .sum();
+    let agreement = (compared > 0).then(|| agree as f64 / compared as f64);
+    let median_diff = diffs.get(diffs.len() / 2).copied();
+    if json_out {
+        println!(
+            "{}",
+            json!({
+                "dataset": dir.display().to_string(),
+                "episodes": episodes,
+                "primitives_total": total,
+                "log_primitives": compared,
+                "log_class_agreement": agreement,
+                "log_median_pos_diff_cm": median_diff,
+            })
+        );
+    } else {
+        println!(
+            "{}: {} primitives read from the gripper in {} episodes",
+            dir.display(),
+            total,
+            episodes.len()
+        );
+        if let Some(a) = agreement {
+            println!(
+                "against the end-effector log's {compared} primitives: class agrees on {:.1}%, positions a median {:.2} cm apart",
+                100.0 * a,
+                median_diff.unwrap_or(f64::NAN)
+            );
         }
     }
     Ok(())

@@ -169,3 +169,49 @@ fn tracks_a_dataset_and_reimports_them_as_cotracker_output() {
     let o = run(&["track", h, "--method", "gt"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("simulator"));
 }
+
+#[test]
+fn labels_play_video_from_the_gripper_and_agrees_with_the_log() {
+    let dir = std::env::temp_dir().join(format!("reset-il-track-label-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let g = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args([
+            "data",
+            "gen",
+            "--out",
+            d,
+            "--tasks",
+            "carrot_bowl",
+            "--demos",
+            "0",
+            "--mix-demos",
+            "0",
+            "--human",
+            "0",
+            "--play-minutes",
+            "0.3",
+        ])
+        .output()
+        .unwrap();
+    assert!(g.status.success(), "{}", String::from_utf8_lossy(&g.stderr));
+    let v = json(&[
+        "track",
+        "label",
+        dir.join("play").to_str().unwrap(),
+        "--json",
+    ]);
+    let logged = v["log_primitives"].as_u64().unwrap();
+    assert!(logged >= 3, "{v}");
+    assert!(v["primitives_total"].as_u64().unwrap() >= logged - 1, "{v}");
+    // H.264 blurs the fingers; the reader still agrees with the log on almost every clip.
+    assert!(v["log_class_agreement"].as_f64().unwrap() >= 0.8, "{v}");
+    assert!(v["log_median_pos_diff_cm"].as_f64().unwrap() < 1.0, "{v}");
+    let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args(["track", "label", dir.join("nope").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("nope"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -8,6 +8,8 @@
 //! motion ([`reset_tracks::split`]) and the count compared with the primitives the scripted
 //! human executed.
 
+use std::ops::Range;
+
 use crate::gt_tracks::GroundTruthTracker;
 use crate::track_eval::{clip_from, Clip, GRID};
 use crate::{GenError, IMAGE_SIZE};
@@ -240,44 +242,42 @@ pub fn sim_gripper_look(camera: &Camera) -> GripperLook {
     }
 }
 
-/// Label a play clip from its frames alone by reading the gripper in each
-/// ([`reset_tracks::gripper`]) and labelling the readings as an end-effector log
-/// ([`label_from_log`]): the gripper's centre through the camera model, its heading from the
-/// fingers' axis (unwrapped from frame to frame: the fingers look the same after a half turn),
-/// holding or pressing from how close the fingers are. Frames where no gripper shows are left
-/// out, and a grip that shows in one reading only is taken for its neighbours'. `frames` are
-/// `camera`-sized RGB.
-pub fn label_from_frames(
+/// The end-effector log a video shows: per frame in which the gripper is seen (its index
+/// and a row `[x, y, θ, closed, pressed]` as the recorded log has them), read by
+/// [`reset_tracks::gripper`]: the gripper's centre through the camera model, its heading from
+/// the fingers' axis (unwrapped from frame to frame: the fingers look the same after a half
+/// turn), holding or pressing from how close the fingers are. A grip that shows in one reading
+/// only is taken for its neighbours'. `frames` are `camera`-sized RGB.
+pub fn gripper_log(
     frames: &[&[u8]],
     camera: &Camera,
     look: &GripperLook,
-) -> Result<Option<WorldLabel>, TrackError> {
+) -> Result<Vec<(usize, [f32; 5])>, TrackError> {
     let (w, h) = (camera.width as usize, camera.height as usize);
-    let readings: Vec<_> = frames
-        .iter()
-        .map(|f| read_gripper(f, w, h, look))
-        .collect::<Result<Vec<_>, _>>()?
-        .into_iter()
-        .flatten()
-        .collect();
+    let mut readings = Vec::with_capacity(frames.len());
+    for (i, f) in frames.iter().enumerate() {
+        if let Some(r) = read_gripper(f, w, h, look)? {
+            readings.push((i, r));
+        }
+    }
     // A grip lasts several frames (the gripper settles after closing): a one-frame change
     // between readings that agree is a misreading (lossy video blurs the thin fingers).
     let grips: Vec<GripState> = (0..readings.len())
         .map(|i| match (i.checked_sub(1), readings.get(i + 1)) {
-            (Some(p), Some(n)) if readings[p].grip == n.grip => n.grip,
-            _ => readings[i].grip,
+            (Some(p), Some(n)) if readings[p].1.grip == n.1.grip => n.1.grip,
+            _ => readings[i].1.grip,
         })
         .collect();
     let mut log = Vec::with_capacity(readings.len());
     let mut last_heading: Option<f32> = None;
-    for (r, grip) in readings.iter().zip(grips) {
+    for ((i, r), grip) in readings.iter().zip(grips) {
         let (x, y) = camera.pixel_to_world(r.centre[0], r.centre[1]);
         // The fingers' axis is the gripper's y axis; image v runs against world y.
         let mut heading = -r.axis - std::f32::consts::FRAC_PI_2;
         if let Some(prev) = last_heading {
-            heading = prev + reset_sim::geometry::wrap_angle(heading - prev);
-            // Within a half turn of the previous reading: the nearer of the two headings.
+            // Within a quarter turn of the previous reading: the nearer of the two headings.
             let pi = std::f32::consts::PI;
+            heading = prev + reset_sim::geometry::wrap_angle(heading - prev);
             while heading - prev > pi / 2.0 {
                 heading -= pi;
             }
@@ -286,15 +286,83 @@ pub fn label_from_frames(
             }
         }
         last_heading = Some(heading);
-        log.push([
-            x,
-            y,
-            heading,
-            f32::from(grip == GripState::Holding),
-            f32::from(grip == GripState::Pressing),
-        ]);
+        log.push((
+            *i,
+            [
+                x,
+                y,
+                heading,
+                f32::from(grip == GripState::Holding),
+                f32::from(grip == GripState::Pressing),
+            ],
+        ));
     }
+    Ok(log)
+}
+
+/// Label a play clip from its frames alone: its [`gripper_log`] labelled as an end-effector
+/// log ([`label_from_log`]). Frames where no gripper shows are left out.
+pub fn label_from_frames(
+    frames: &[&[u8]],
+    camera: &Camera,
+    look: &GripperLook,
+) -> Result<Option<WorldLabel>, TrackError> {
+    let log: Vec<[f32; 5]> = gripper_log(frames, camera, look)?
+        .into_iter()
+        .map(|(_, row)| row)
+        .collect();
     Ok(label_from_log(&log))
+}
+
+/// One primitive found in play video.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct VideoPrimitive {
+    /// Its frames: from where the previous one let go (or the video's start) to the frame after
+    /// this one lets go.
+    pub frames: Range<usize>,
+    /// Its label.
+    pub label: WorldLabel,
+}
+
+/// Cut play video (no log) into its primitives and label each: a primitive is a run of frames
+/// in which the [`gripper_log`] holds or presses (gaps of up to two unread frames bridged).
+pub fn label_play_video(
+    frames: &[&[u8]],
+    camera: &Camera,
+    look: &GripperLook,
+) -> Result<Vec<VideoPrimitive>, TrackError> {
+    let log = gripper_log(frames, camera, look)?;
+    let engaged = |row: &[f32; 5]| row[3] > 0.5 || row[4] > 0.5;
+    // Engaged runs as ranges of log entries.
+    let mut runs: Vec<Range<usize>> = Vec::new();
+    for (j, (f, row)) in log.iter().enumerate() {
+        if !engaged(row) {
+            continue;
+        }
+        match runs.last_mut() {
+            Some(r) if f - log[r.end - 1].0 <= 3 && r.end == j => r.end = j + 1,
+            _ => runs.push(j..j + 1),
+        }
+    }
+    let mut out = Vec::with_capacity(runs.len());
+    let mut from = 0;
+    for r in runs {
+        let last = log[r.end - 1].0;
+        let to = (last + 2).min(frames.len());
+        let rows: Vec<[f32; 5]> = log
+            .iter()
+            .filter(|(f, _)| (from..to).contains(f))
+            .map(|(_, row)| *row)
+            .collect();
+        if let Some(label) = label_from_log(&rows) {
+            out.push(VideoPrimitive {
+                frames: from..to,
+                label,
+            });
+        }
+        from = last + 1;
+    }
+    Ok(out)
 }
 
 /// A video-only label converted to world units through the camera model.
@@ -554,6 +622,30 @@ mod tests {
         let px = camera.scale().0;
         assert!(look.open_min_separation_px < 2.0 * reset_render::GRIPPER_OPEN_OFFSET * px);
         assert!(look.press_max_separation_px > 2.0 * reset_render::GRIPPER_PRESS_OFFSET * px);
+    }
+
+    #[test]
+    fn play_video_is_cut_into_the_primitives_the_robot_ran() {
+        // One scene's clips, back to back, are the video of its primitives in turn.
+        let camera = Camera::new(IMAGE_SIZE, IMAGE_SIZE);
+        let look = sim_gripper_look(&camera);
+        let clips = play_clips(1, 4).unwrap();
+        let frames: Vec<&[u8]> = clips
+            .iter()
+            .flat_map(|c| c.clip.frames.iter().map(Vec::as_slice))
+            .collect();
+        let found = label_play_video(&frames, &camera, &look).unwrap();
+        let expected: Vec<PrimitiveClass> = clips
+            .iter()
+            .filter_map(|c| label_from_log(&c.state))
+            .map(|l| l.class)
+            .collect();
+        assert!(!expected.is_empty());
+        let classes: Vec<PrimitiveClass> = found.iter().map(|v| v.label.class).collect();
+        assert_eq!(classes, expected, "{found:?}");
+        // The cuts follow each other through the video.
+        assert!(found.windows(2).all(|w| w[0].frames.end <= w[1].frames.end));
+        assert!(found.iter().all(|v| v.frames.end <= frames.len()));
     }
 
     #[test]
