@@ -642,14 +642,10 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     &dir,
                     &key("reduction", s.reduction_steps, json!({"play": play})),
                     || {
-                        crate::train::train_reduction(&job(
-                            plan,
-                            &dir,
-                            cache,
-                            data,
-                            s.reduction_steps,
-                            64,
-                        ))
+                        crate::train::train_reduction(
+                            &job(plan, &dir, cache, data, s.reduction_steps, 64),
+                            crate::train::PlayLabels::Log,
+                        )
                     },
                 )
             }),

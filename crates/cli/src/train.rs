@@ -160,10 +160,16 @@ enum TrainCommand {
         json: bool,
     },
     /// The reduction policy (shared by all tasks), from the robot-play data labelled by its
-    /// end-effector log; flows of each primitive's clip from `--tracks` (object states by default).
+    /// end-effector log (or, `--play-labels video`, by the gripper read in its video); flows of
+    /// each primitive's clip from `--tracks` (object states by default).
     Reduction {
         #[command(flatten)]
         run: RunArgs,
+        /// Where the primitives and their labels come from: `log` (the recorded end-effector
+        /// state and primitive index) or `video` (the gripper read in every frame, for play
+        /// recorded without a log).
+        #[arg(long, value_enum, default_value = "log")]
+        play_labels: PlayLabels,
     },
     /// Diffusion Policy (or its flow-matching twin) of one task, from its ID demos (+ extras).
     Dp(crate::train_dp::DpArgs),
@@ -423,8 +429,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
             let line = crate::train_dp::summary_line(&r);
             (r, args.json, line)
         }
-        TrainCommand::Reduction { run } => {
-            let r = train_reduction(&Job::new(&run, 1500, 64, DEFAULT_LR))?;
+        TrainCommand::Reduction { run, play_labels } => {
+            let r = train_reduction(&Job::new(&run, 1500, 64, DEFAULT_LR), play_labels)?;
             let line = format!(
                 "reduction policy: held-out class accuracy {:.3}, positions {:.2} cm, rotation {:.1}° ({:.0} s)",
                 num(&r, "class_acc"),
@@ -448,11 +454,39 @@ fn median(mut v: Vec<f64>) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
-pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
+/// Where the reduction policy's primitives and labels come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum PlayLabels {
+    /// The recorded end-effector log (`observation.state`, `play.primitive_index`).
+    Log,
+    /// The gripper read in every frame (`reset_datagen::play_labels::label_play_video`).
+    Video,
+}
+
+impl PlayLabels {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Log => "log",
+            Self::Video => "video",
+        }
+    }
+}
+
+pub(crate) fn train_reduction(job: &Job, labels: PlayLabels) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let play = open_play(job)?;
     let play_dir = play.root().to_path_buf();
-    let samples = track_play(&play, job.tracks)?;
+    let samples = match labels {
+        PlayLabels::Log => track_play(&play, job.tracks)?,
+        PlayLabels::Video => track_play_video(&play, job.tracks)?,
+    };
+    // How often the labels name the class the play agent ran (where the dataset says).
+    let known: Vec<bool> = samples
+        .iter()
+        .filter_map(|s| s.executed.map(|e| e == s.label.class))
+        .collect();
+    let labels_agree = (!known.is_empty())
+        .then(|| known.iter().filter(|&&k| k).count() as f64 / known.len() as f64);
     if samples.len() < 10 {
         bail!(
             "{}: only {} labelled primitive clips; the reduction policy needs more play",
@@ -592,6 +626,9 @@ pub(crate) fn train_reduction(job: &Job) -> Result<serde_json::Value> {
         "held_out_clips": val_idx.len(),
         "steps": job.steps,
         "tracks": job.tracks.name(),
+        "play_labels": labels.name(),
+        "labelled_clips": samples.len(),
+        "labels_agree_with_executed": labels_agree,
         "train_seconds": train_seconds,
     });
     finish_run(job, &model, &optim, (&config_json, &state), &report)?;
@@ -1573,6 +1610,18 @@ fn track_play(play: &LeRobotDataset, tracks: FlowTracks) -> Result<Vec<PlaySampl
     Ok(play_samples(play, Sampling::Even, |k, range| {
         tracker.track(k, range, 20)
     })?)
+}
+
+/// Flows of every primitive of a robot-play dataset, cut and labelled by reading the gripper
+/// in its video.
+fn track_play_video(play: &LeRobotDataset, tracks: FlowTracks) -> Result<Vec<PlaySample>> {
+    let tracker = std::cell::RefCell::new(ClipTracker::new(play, tracks, "play clips", false));
+    Ok(reset_datagen::samples::play_samples_from_video(
+        play,
+        Sampling::Even,
+        |k| Ok(play.frames(k, CAMERA)?),
+        |k, range| tracker.borrow_mut().track(k, range, 20),
+    )?)
 }
 
 /// Per-action flows of a human-video dataset (`lens`: frames per episode): the videos are

@@ -280,6 +280,42 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     let acc = r["class_acc"].as_f64().unwrap();
     assert!((acc - diagonal as f64 / total as f64).abs() < 1e-12, "{r}");
     assert!(red_dir.join("latest").exists());
+    assert_eq!(r["play_labels"], "log");
+    // Labels read from the gripper in the video instead of the log: about as many clips,
+    // and they name the primitives the play agent ran.
+    let video_dir = runs.join("reduction-video");
+    let v = ok_json(&run(&[
+        "train",
+        "reduction",
+        "--data",
+        s(&data),
+        "--out",
+        s(&video_dir),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+        "--steps",
+        "4",
+        "--batch",
+        "8",
+        "--play-labels",
+        "video",
+        "--json",
+    ]));
+    assert_eq!(v["play_labels"], "video");
+    let (logged, read) = (
+        r["labelled_clips"].as_u64().unwrap(),
+        v["labelled_clips"].as_u64().unwrap(),
+    );
+    assert!(
+        read + 2 >= logged && read <= logged + 2,
+        "{logged} vs {read}"
+    );
+    assert!(
+        v["labels_agree_with_executed"].as_f64().unwrap() >= 0.8,
+        "{v}"
+    );
     let naive_dir = runs.join("carrot_bowl").join("naive");
     let r = train("naive", &naive_dir, &["--steps", "3", "--batch", "4"]);
     for key in ["class_acc", "pos_err_cm", "train_seconds"] {

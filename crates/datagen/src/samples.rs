@@ -259,6 +259,50 @@ pub fn play_samples(
     Ok(out)
 }
 
+/// [`play_samples`] for play recorded without an end-effector log: each episode's video
+/// (`frames(k)`, RGB at the camera's size) is cut into primitives and labelled by reading the
+/// gripper ([`crate::play_labels::label_play_video`]); `track(k, frames)` gives the flows as
+/// before. `executed` comes from `play.primitive_class` where the dataset has it.
+pub fn play_samples_from_video(
+    ds: &LeRobotDataset,
+    sampling: Sampling,
+    mut frames_of: impl FnMut(usize) -> Result<Vec<Vec<u8>>, GenError>,
+    mut track: impl FnMut(usize, Range<usize>) -> Result<Tracks, TrackError>,
+) -> Result<Vec<PlaySample>, GenError> {
+    let camera = reset_render::Camera::new(crate::IMAGE_SIZE, crate::IMAGE_SIZE);
+    let look = crate::play_labels::sim_gripper_look(&camera);
+    let mut out = Vec::new();
+    for episode in 0..ds.num_episodes() {
+        let frames = frames_of(episode)?;
+        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        let classes = match ds.episode(episode)?.get("play.primitive_class") {
+            Some(Column::I64 { data, .. }) => Some(data.clone()),
+            _ => None,
+        };
+        for p in crate::play_labels::label_play_video(&refs, &camera, &look)? {
+            if p.frames.len() < 3 {
+                continue;
+            }
+            let tracks = track(episode, p.frames.clone())?;
+            let clip = truncate(&tracks, p.frames.len())?;
+            // The class the agent ran when it let go (the clip's second-to-last frame: its
+            // last is the one after).
+            let executed = classes
+                .as_ref()
+                .and_then(|c| c.get(p.frames.end.saturating_sub(2)))
+                .and_then(|&c| PrimitiveClass::ALL.get(c as usize).copied());
+            out.push(PlaySample {
+                episode,
+                flow: object_flow(&clip, sampling)?,
+                frames: p.frames,
+                label: p.label,
+                executed,
+            });
+        }
+    }
+    Ok(out)
+}
+
 /// The first `frames` frames of `tracks`.
 fn truncate(tracks: &Tracks, frames: usize) -> Result<Tracks, TrackError> {
     if tracks.frames() < frames {
