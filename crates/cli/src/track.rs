@@ -126,6 +126,11 @@ enum TrackCommand {
     /// labellers agree.
     Label {
         dir: PathBuf,
+        /// How your gripper looks: a JSON object with the fields of `GripperLook` (finger
+        /// colour and tolerance, finger area and separations in pixels); the simulated
+        /// gripper's by default (`--json` prints the one used).
+        #[arg(long)]
+        gripper: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -283,7 +288,9 @@ pub fn run(args: TrackArgs) -> Result<()> {
             },
             json,
         )?,
-        TrackCommand::Label { dir, json } => label_dataset(&dir, json)?,
+        TrackCommand::Label { dir, gripper, json } => {
+            label_dataset(&dir, gripper.as_deref(), json)?
+        }
         TrackCommand::Bench { pairs, json } => {
             let r = reset_tracks::bench(pairs.max(1));
             if json {
@@ -301,7 +308,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
 
 /// `reset-il track label DIR`: every episode's primitives read from the gripper in its video,
 /// compared with the end-effector log where the dataset has one.
-fn label_dataset(dir: &Path, json_out: bool) -> Result<()> {
+fn label_dataset(dir: &Path, gripper: Option<&Path>, json_out: bool) -> Result<()> {
     use reset_datagen::play_labels::{label_from_log, label_play_video, sim_gripper_look};
     use reset_dataset::Column;
     let ds = LeRobotDataset::open(dir)?;
@@ -313,7 +320,18 @@ fn label_dataset(dir: &Path, json_out: bool) -> Result<()> {
     };
     let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
     let camera = reset_render::Camera::new(f.shape[1] as u32, f.shape[0] as u32);
-    let look = sim_gripper_look(&camera);
+    let look = match gripper {
+        None => sim_gripper_look(&camera),
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            let look: reset_tracks::gripper::GripperLook = serde_json::from_str(&text)
+                .map_err(|e| anyhow::anyhow!("{}: not a gripper look: {e}", path.display()))?;
+            look.validate()
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            look
+        }
+    };
     let pb = crate::progress_bar(ds.num_episodes() as u64, "reading the gripper");
     let (mut episodes, mut compared, mut agree, mut diffs) = (Vec::new(), 0usize, 0usize, vec![]);
     for k in 0..ds.num_episodes() {
@@ -389,6 +407,7 @@ fn label_dataset(dir: &Path, json_out: bool) -> Result<()> {
                 "log_primitives": compared,
                 "log_class_agreement": agreement,
                 "log_median_pos_diff_cm": median_diff,
+                "gripper_look": look,
             })
         );
     } else {

@@ -207,6 +207,29 @@ fn labels_play_video_from_the_gripper_and_agrees_with_the_log() {
     // H.264 blurs the fingers; the reader still agrees with the log on almost every clip.
     assert!(v["log_class_agreement"].as_f64().unwrap() >= 0.8, "{v}");
     assert!(v["log_median_pos_diff_cm"].as_f64().unwrap() < 1.0, "{v}");
+    // The look it printed, given back as a file, reads the same; a bad one is refused.
+    let look = dir.join("look.json");
+    std::fs::write(&look, v["gripper_look"].to_string()).unwrap();
+    let play = dir.join("play");
+    let again = json(&[
+        "track",
+        "label",
+        play.to_str().unwrap(),
+        "--gripper",
+        look.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(again["log_class_agreement"], v["log_class_agreement"]);
+    let mut bad = v["gripper_look"].clone();
+    bad["press_max_separation_px"] = serde_json::json!(99.0);
+    std::fs::write(&look, bad.to_string()).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args(["track", "label", play.to_str().unwrap(), "--gripper"])
+        .arg(&look)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("look.json"), "{err}");
     let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
         .args(["track", "label", dir.join("nope").to_str().unwrap()])
         .output()

@@ -14,8 +14,9 @@
 
 use crate::TrackError;
 
-/// How the gripper looks in the frames.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// How the gripper looks in the frames (a JSON object with these fields, for a lab's own).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GripperLook {
     /// The fingers' colour.
     pub finger_rgb: [u8; 3],
@@ -30,6 +31,26 @@ pub struct GripperLook {
     pub press_max_separation_px: f32,
     /// Blobs farther apart than this are not one gripper's fingers.
     pub max_separation_px: f32,
+}
+
+impl GripperLook {
+    /// Sizes must be positive and finite, and pressing fingers closer than open ones.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        let sizes = [
+            self.finger_area_px,
+            self.open_min_separation_px,
+            self.press_max_separation_px,
+            self.max_separation_px,
+        ];
+        if sizes.iter().any(|v| !(v.is_finite() && *v > 0.0))
+            || self.press_max_separation_px >= self.open_min_separation_px
+        {
+            return Err(TrackError::InvalidConfig(format!(
+                "gripper look needs positive sizes and press < open separations: {self:?}"
+            )));
+        }
+        Ok(())
+    }
 }
 
 /// The gripper's grip as the fingers show it.
@@ -82,19 +103,7 @@ pub fn read_gripper(
             width * height * 3
         )));
     }
-    let finite = [
-        look.finger_area_px,
-        look.open_min_separation_px,
-        look.press_max_separation_px,
-        look.max_separation_px,
-    ];
-    if finite.iter().any(|v| !(v.is_finite() && *v > 0.0))
-        || look.press_max_separation_px >= look.open_min_separation_px
-    {
-        return Err(TrackError::InvalidConfig(format!(
-            "gripper look needs positive sizes and press < open separations: {look:?}"
-        )));
-    }
+    look.validate()?;
     let is_finger =
         |p: usize| (0..3).all(|c| frame[3 * p + c].abs_diff(look.finger_rgb[c]) <= look.tolerance);
     let blobs: Vec<Blob> = blobs(width, height, is_finger)
