@@ -12,9 +12,11 @@
 //! action strokes; adjacent ones (the slices of one twist) are one action. A last stroke after
 //! which the scene looks more like its start than before is the hand going away.
 //!
-//! What it assumes: the camera is still, the hand pauses (for a frame) between reaching,
-//! carrying and letting go, and the video ends with the hand gone or at rest. A person who
-//! stops with the arm over the scene leaves its footprint as a change made by the approach.
+//! A video whose last stroke does not go away ends with the arm over the scene, whose
+//! footprint then looks changed for good by the approach: its first stroke is not counted.
+//!
+//! What it assumes: the camera is still and the hand pauses (for a frame) between reaching,
+//! carrying and letting go.
 //!
 //! Why not tracks: a tracker must keep hold of the moved object's points while the hand
 //! covers them, and Lucas–Kanade on our videos often does not (it loses them or lets the
@@ -48,8 +50,10 @@ pub struct FrameSplitConfig {
     /// A last stroke that leaves the scene nearer its first frame than it found it is the
     /// hand going away, not an action: a hand that comes to rest a centimetre from where it
     /// started leaves its forearm's outline as a change "made for good" by the withdrawal.
-    /// (The first stroke is not ruled out the same way: where the hand does not pause before
-    /// it takes hold, the approach and the carry are one stroke.)
+    /// And where the last stroke does not leave the scene so (the person stops with the arm
+    /// over the table), the first stroke, which brought the arm there, is not an action
+    /// either. (The first stroke is not ruled out otherwise: where the hand does not pause
+    /// before it takes hold, the approach and the carry are one stroke.)
     pub hand_goes_away: bool,
     /// Frames added before and after each action (clipped to the video).
     pub pad: usize,
@@ -236,8 +240,12 @@ pub fn split_by_frames(
     let mut previous_was_action = false;
     let n = strokes.len();
     let going = cfg.hand_goes_away && n >= 2 && strokes[n - 1].leaves_the_scene;
+    // A hand that never goes away is still over the scene in the last frame: its arm's
+    // footprint there differs from the first frame, as if the approach had changed it for
+    // good.
+    let stays = cfg.hand_goes_away && n >= 2 && !strokes[n - 1].leaves_the_scene;
     for (i, s) in strokes.iter().enumerate() {
-        let hand_only = i + 1 == n && going;
+        let hand_only = (i + 1 == n && going) || (i == 0 && stays);
         let action = s.changed_pixels >= cfg.min_changed_pixels.max(1) && !hand_only;
         if action {
             let r = s.frames.start.saturating_sub(cfg.pad)
@@ -500,6 +508,36 @@ mod tests {
             split_by_frames(&refs(&frames), W, H, &naive).unwrap().len(),
             2
         );
+    }
+
+    #[test]
+    fn an_arm_left_over_the_scene_is_not_an_action() {
+        // The hand reaches the blue square, turns it green in place, and stays: its forearm
+        // lies over the table in the last frame, where the first frame had none.
+        let home = [44, 2];
+        let mut frames = vec![frame(&[(BLUE, [60, 40])], Some(home))];
+        for p in path(home, [64, 45], 5) {
+            frames.push(frame(&[(BLUE, [60, 40])], Some(p)));
+        }
+        frames.push(frames[frames.len() - 1].clone());
+        for c in [[35u8, 110, 130], GREEN, GREEN] {
+            frames.push(frame(&[(c, [60, 40])], Some([64, 45])));
+        }
+        let cfg = FrameSplitConfig::default();
+        let s = strokes(&refs(&frames), W, H, &cfg).unwrap();
+        assert_eq!(s.len(), 2, "{s:?}");
+        assert!(s[0].changed_pixels >= cfg.min_changed_pixels, "the arm: {s:?}");
+        assert!(!s[1].leaves_the_scene);
+        let found = split_by_frames(&refs(&frames), W, H, &cfg).unwrap();
+        assert_eq!(found.len(), 1, "{found:?}");
+        assert!(found[0].start >= 5, "the turn, not the approach: {found:?}");
+        let naive = FrameSplitConfig {
+            hand_goes_away: false,
+            ..cfg
+        };
+        // Without the rule the arm's arrival is an action stroke too, here merged with the
+        // adjacent turn into one action that starts with the approach.
+        assert_eq!(split_by_frames(&refs(&frames), W, H, &naive).unwrap(), vec![0..10]);
     }
 
     #[test]
