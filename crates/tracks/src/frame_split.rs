@@ -526,7 +526,10 @@ mod tests {
         let cfg = FrameSplitConfig::default();
         let s = strokes(&refs(&frames), W, H, &cfg).unwrap();
         assert_eq!(s.len(), 2, "{s:?}");
-        assert!(s[0].changed_pixels >= cfg.min_changed_pixels, "the arm: {s:?}");
+        assert!(
+            s[0].changed_pixels >= cfg.min_changed_pixels,
+            "the arm: {s:?}"
+        );
         assert!(!s[1].leaves_the_scene);
         let found = split_by_frames(&refs(&frames), W, H, &cfg).unwrap();
         assert_eq!(found.len(), 1, "{found:?}");
@@ -537,7 +540,10 @@ mod tests {
         };
         // Without the rule the arm's arrival is an action stroke too, here merged with the
         // adjacent turn into one action that starts with the approach.
-        assert_eq!(split_by_frames(&refs(&frames), W, H, &naive).unwrap(), vec![0..10]);
+        assert_eq!(
+            split_by_frames(&refs(&frames), W, H, &naive).unwrap(),
+            vec![0..10]
+        );
     }
 
     #[test]
