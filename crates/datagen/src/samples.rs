@@ -279,7 +279,10 @@ pub fn play_samples_from_video(
             Some(Column::I64 { data, .. }) => Some(data.clone()),
             _ => None,
         };
-        for p in crate::play_labels::label_play_video(&refs, &camera, &look)? {
+        let found = crate::play_labels::label_play_video(&refs, &camera, &look).map_err(|e| {
+            GenError::Invalid(format!("{}: episode {episode}: {e}", ds.root().display()))
+        })?;
+        for p in found {
             if p.frames.len() < 3 {
                 continue;
             }
