@@ -644,7 +644,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     || {
                         crate::train::train_reduction(
                             &job(plan, &dir, cache, data, s.reduction_steps, 64),
-                            crate::train::PlayLabels::Log,
+                            &crate::train::Labels::Log,
                         )
                     },
                 )

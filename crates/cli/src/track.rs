@@ -306,10 +306,28 @@ pub fn run(args: TrackArgs) -> Result<()> {
     Ok(())
 }
 
+/// The gripper look in `path` (a JSON `GripperLook`), or the simulated gripper's through
+/// `camera`.
+pub(crate) fn gripper_look(
+    path: Option<&Path>,
+    camera: &reset_render::Camera,
+) -> Result<reset_tracks::gripper::GripperLook> {
+    let Some(path) = path else {
+        return Ok(reset_datagen::play_labels::sim_gripper_look(camera));
+    };
+    let text =
+        std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let look: reset_tracks::gripper::GripperLook = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}: not a gripper look: {e}", path.display()))?;
+    look.validate()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(look)
+}
+
 /// `reset-il track label DIR`: every episode's primitives read from the gripper in its video,
 /// compared with the end-effector log where the dataset has one.
 fn label_dataset(dir: &Path, gripper: Option<&Path>, json_out: bool) -> Result<()> {
-    use reset_datagen::play_labels::{label_from_log, label_play_video, sim_gripper_look};
+    use reset_datagen::play_labels::{label_from_log, label_play_video};
     use reset_dataset::Column;
     let ds = LeRobotDataset::open(dir)?;
     let Some(key) = ds.info.video_keys().into_iter().next() else {
@@ -320,18 +338,7 @@ fn label_dataset(dir: &Path, gripper: Option<&Path>, json_out: bool) -> Result<(
     };
     let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
     let camera = reset_render::Camera::new(f.shape[1] as u32, f.shape[0] as u32);
-    let look = match gripper {
-        None => sim_gripper_look(&camera),
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-            let look: reset_tracks::gripper::GripperLook = serde_json::from_str(&text)
-                .map_err(|e| anyhow::anyhow!("{}: not a gripper look: {e}", path.display()))?;
-            look.validate()
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-            look
-        }
-    };
+    let look = gripper_look(gripper, &camera)?;
     let pb = crate::progress_bar(ds.num_episodes() as u64, "reading the gripper");
     let (mut episodes, mut compared, mut agree, mut diffs) = (Vec::new(), 0usize, 0usize, vec![]);
     for k in 0..ds.num_episodes() {

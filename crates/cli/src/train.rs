@@ -170,6 +170,10 @@ enum TrainCommand {
         /// recorded without a log).
         #[arg(long, value_enum, default_value = "log")]
         play_labels: PlayLabels,
+        /// With `--play-labels video`: how your gripper looks (a JSON `GripperLook`, as
+        /// `reset-il track label --json` prints it); the simulated gripper's by default.
+        #[arg(long)]
+        gripper: Option<PathBuf>,
     },
     /// Diffusion Policy (or its flow-matching twin) of one task, from its ID demos (+ extras).
     Dp(crate::train_dp::DpArgs),
@@ -429,8 +433,22 @@ pub fn run(args: TrainArgs) -> Result<()> {
             let line = crate::train_dp::summary_line(&r);
             (r, args.json, line)
         }
-        TrainCommand::Reduction { run, play_labels } => {
-            let r = train_reduction(&Job::new(&run, 1500, 64, DEFAULT_LR), play_labels)?;
+        TrainCommand::Reduction {
+            run,
+            play_labels,
+            gripper,
+        } => {
+            let labels = match (play_labels, gripper) {
+                (PlayLabels::Log, Some(_)) => {
+                    bail!("--gripper describes the gripper read in the video: it needs --play-labels video")
+                }
+                (PlayLabels::Log, None) => Labels::Log,
+                (PlayLabels::Video, path) => Labels::Video(crate::track::gripper_look(
+                    path.as_deref(),
+                    &reset_render::Camera::new(224, 224),
+                )?),
+            };
+            let r = train_reduction(&Job::new(&run, 1500, 64, DEFAULT_LR), &labels)?;
             let line = format!(
                 "reduction policy: held-out class accuracy {:.3}, positions {:.2} cm, rotation {:.1}° ({:.0} s)",
                 num(&r, "class_acc"),
@@ -463,22 +481,30 @@ pub(crate) enum PlayLabels {
     Video,
 }
 
-impl PlayLabels {
-    fn name(self) -> &'static str {
+/// The reduction policy's label source, with the gripper's look for video.
+pub(crate) enum Labels {
+    /// The recorded end-effector log.
+    Log,
+    /// The gripper, as it looks, read in every frame.
+    Video(reset_tracks::gripper::GripperLook),
+}
+
+impl Labels {
+    fn name(&self) -> &'static str {
         match self {
             Self::Log => "log",
-            Self::Video => "video",
+            Self::Video(_) => "video",
         }
     }
 }
 
-pub(crate) fn train_reduction(job: &Job, labels: PlayLabels) -> Result<serde_json::Value> {
+pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let play = open_play(job)?;
     let play_dir = play.root().to_path_buf();
     let samples = match labels {
-        PlayLabels::Log => track_play(&play, job.tracks)?,
-        PlayLabels::Video => track_play_video(&play, job.tracks)?,
+        Labels::Log => track_play(&play, job.tracks)?,
+        Labels::Video(look) => track_play_video(&play, job.tracks, look)?,
     };
     // How often the labels name the class the play agent ran (where the dataset says).
     let known: Vec<bool> = samples
@@ -1614,11 +1640,16 @@ fn track_play(play: &LeRobotDataset, tracks: FlowTracks) -> Result<Vec<PlaySampl
 
 /// Flows of every primitive of a robot-play dataset, cut and labelled by reading the gripper
 /// in its video.
-fn track_play_video(play: &LeRobotDataset, tracks: FlowTracks) -> Result<Vec<PlaySample>> {
+fn track_play_video(
+    play: &LeRobotDataset,
+    tracks: FlowTracks,
+    look: &reset_tracks::gripper::GripperLook,
+) -> Result<Vec<PlaySample>> {
     let tracker = std::cell::RefCell::new(ClipTracker::new(play, tracks, "play clips", false));
     Ok(reset_datagen::samples::play_samples_from_video(
         play,
         Sampling::Even,
+        look,
         |k| Ok(play.frames(k, CAMERA)?),
         |k, range| tracker.borrow_mut().track(k, range, 20),
     )?)

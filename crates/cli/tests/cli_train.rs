@@ -316,6 +316,40 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         v["labels_agree_with_executed"].as_f64().unwrap() >= 0.8,
         "{v}"
     );
+    // A gripper look describes video: with the log's labels it is refused, and a missing
+    // look file is named.
+    let o = run(&[
+        "train",
+        "reduction",
+        "--data",
+        s(&data),
+        "--out",
+        s(&video_dir),
+        "--gripper",
+        "look.json",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("--play-labels video"),
+        "{err}"
+    );
+    let o = run(&[
+        "train",
+        "reduction",
+        "--data",
+        s(&data),
+        "--out",
+        s(&video_dir),
+        "--play-labels",
+        "video",
+        "--gripper",
+        "/nonexistent/look.json",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("/nonexistent/look.json"),
+        "{err}"
+    );
     let naive_dir = runs.join("carrot_bowl").join("naive");
     let r = train("naive", &naive_dir, &["--steps", "3", "--batch", "4"]);
     for key in ["class_acc", "pos_err_cm", "train_seconds"] {

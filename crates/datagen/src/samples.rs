@@ -261,16 +261,17 @@ pub fn play_samples(
 
 /// [`play_samples`] for play recorded without an end-effector log: each episode's video
 /// (`frames(k)`, RGB at the camera's size) is cut into primitives and labelled by reading the
-/// gripper ([`crate::play_labels::label_play_video`]); `track(k, frames)` gives the flows as
+/// gripper as `look` describes it ([`crate::play_labels::label_play_video`]; the simulated
+/// one: [`crate::play_labels::sim_gripper_look`]); `track(k, frames)` gives the flows as
 /// before. `executed` comes from `play.primitive_class` where the dataset has it.
 pub fn play_samples_from_video(
     ds: &LeRobotDataset,
     sampling: Sampling,
+    look: &reset_tracks::gripper::GripperLook,
     mut frames_of: impl FnMut(usize) -> Result<Vec<Vec<u8>>, GenError>,
     mut track: impl FnMut(usize, Range<usize>) -> Result<Tracks, TrackError>,
 ) -> Result<Vec<PlaySample>, GenError> {
     let camera = reset_render::Camera::new(crate::IMAGE_SIZE, crate::IMAGE_SIZE);
-    let look = crate::play_labels::sim_gripper_look(&camera);
     let mut out = Vec::new();
     for episode in 0..ds.num_episodes() {
         let frames = frames_of(episode)?;
@@ -279,7 +280,7 @@ pub fn play_samples_from_video(
             Some(Column::I64 { data, .. }) => Some(data.clone()),
             _ => None,
         };
-        let found = crate::play_labels::label_play_video(&refs, &camera, &look).map_err(|e| {
+        let found = crate::play_labels::label_play_video(&refs, &camera, look).map_err(|e| {
             GenError::Invalid(format!("{}: episode {episode}: {e}", ds.root().display()))
         })?;
         for p in found {
