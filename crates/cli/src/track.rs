@@ -306,6 +306,21 @@ pub fn run(args: TrackArgs) -> Result<()> {
     Ok(())
 }
 
+/// A dataset, its (first) video feature and that video's width and height; `what` says in
+/// the error what the video was wanted for.
+fn open_video_dataset(dir: &Path, what: &str) -> Result<(LeRobotDataset, String, usize, usize)> {
+    let ds = LeRobotDataset::open(dir)?;
+    let Some(key) = ds.info.video_keys().into_iter().next() else {
+        bail!(
+            "{}: the dataset has no video feature to {what}",
+            dir.display()
+        )
+    };
+    let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
+    let (h, w) = (f.shape[0], f.shape[1]);
+    Ok((ds, key, w, h))
+}
+
 /// The gripper look in `path` (a JSON `GripperLook`), or the simulated gripper's through
 /// `camera`.
 pub(crate) fn gripper_look(
@@ -328,16 +343,9 @@ pub(crate) fn gripper_look(
 /// compared with the end-effector log where the dataset has one.
 fn label_dataset(dir: &Path, gripper: Option<&Path>, json_out: bool) -> Result<()> {
     use reset_datagen::play_labels::{label_from_log, label_play_video};
-    use reset_dataset::Column;
-    let ds = LeRobotDataset::open(dir)?;
-    let Some(key) = ds.info.video_keys().into_iter().next() else {
-        bail!(
-            "{}: the dataset has no video feature to label",
-            dir.display()
-        )
-    };
-    let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
-    let camera = reset_render::Camera::new(f.shape[1] as u32, f.shape[0] as u32);
+    use reset_datagen::samples::{play_log, PlayLog};
+    let (ds, key, w, h) = open_video_dataset(dir, "label")?;
+    let camera = reset_render::Camera::new(w as u32, h as u32);
     let look = gripper_look(gripper, &camera)?;
     let pb = crate::progress_bar(ds.num_episodes() as u64, "reading the gripper");
     let (mut episodes, mut compared, mut agree, mut diffs) = (Vec::new(), 0usize, 0usize, vec![]);
@@ -347,22 +355,13 @@ fn label_dataset(dir: &Path, gripper: Option<&Path>, json_out: bool) -> Result<(
         let found = label_play_video(&refs, &camera, &look)
             .map_err(|e| anyhow::anyhow!("{}: episode {k}: {e}", dir.display()))?;
         // The log's primitives, where the dataset records them (robot play from `data gen`).
-        let rows = ds.episode(k)?;
-        if let (
-            Some(Column::F32 {
-                width: 5,
-                data: state,
-            }),
-            Some(Column::I64 { data: index, .. }),
-        ) = (
-            rows.get("observation.state"),
-            rows.get("play.primitive_index"),
-        ) {
-            let state: Vec<[f32; 5]> = state
-                .chunks_exact(5)
-                .map(|c| [c[0], c[1], c[2], c[3], c[4]])
-                .collect();
-            for r in reset_datagen::samples::primitive_ranges(index) {
+        if let Some(PlayLog {
+            state,
+            primitive_index,
+            ..
+        }) = play_log(&ds, k)?
+        {
+            for r in reset_datagen::samples::primitive_ranges(&primitive_index) {
                 let Some(log) = state.get(r.clone()).and_then(label_from_log) else {
                     continue;
                 };
@@ -437,15 +436,7 @@ fn label_dataset(dir: &Path, gripper: Option<&Path>, json_out: bool) -> Result<(
 
 /// `reset-il track split DIR`: the actions of every episode of a dataset, from its frames.
 fn split_dataset(dir: &Path, cfg: &FrameSplitConfig, json_out: bool) -> Result<()> {
-    let ds = LeRobotDataset::open(dir)?;
-    let Some(key) = ds.info.video_keys().into_iter().next() else {
-        bail!(
-            "{}: the dataset has no video feature to split",
-            dir.display()
-        )
-    };
-    let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
-    let (h, w) = (f.shape[0], f.shape[1]);
+    let (ds, key, w, h) = open_video_dataset(dir, "split")?;
     let pb = crate::progress_bar(ds.num_episodes() as u64, "splitting videos");
     let mut episodes = Vec::with_capacity(ds.num_episodes());
     for k in 0..ds.num_episodes() {
@@ -453,8 +444,7 @@ fn split_dataset(dir: &Path, cfg: &FrameSplitConfig, json_out: bool) -> Result<(
         let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
         let strokes = frame_split::strokes(&refs, w, h, cfg)
             .map_err(|e| anyhow::anyhow!("{}: episode {k}: {e}", dir.display()))?;
-        let actions = frame_split::split_by_frames(&refs, w, h, cfg)
-            .map_err(|e| anyhow::anyhow!("{}: episode {k}: {e}", dir.display()))?;
+        let actions = frame_split::actions_of(&strokes, frames.len(), cfg);
         let range = |r: &std::ops::Range<usize>| json!([r.start, r.end]);
         episodes.push(json!({
             "episode": k,
@@ -514,16 +504,7 @@ fn track_dataset(
     if grid == 0 {
         bail!("--grid must be at least 1");
     }
-    let ds = LeRobotDataset::open(dir)?;
-    let key = ds.info.video_keys().into_iter().next();
-    let Some(key) = key else {
-        bail!(
-            "{}: the dataset has no video feature to track",
-            dir.display()
-        )
-    };
-    let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
-    let (h, w) = (f.shape[0], f.shape[1]);
+    let (ds, key, w, h) = open_video_dataset(dir, "track")?;
     let name = match method {
         DatasetMethod::Klt => "klt",
         DatasetMethod::Cotracker => "cotracker",
@@ -588,12 +569,8 @@ fn track_dataset(
 
 fn viz(dir: &Path, episode: usize, tracks: &str, trail: usize, out: &Path) -> Result<()> {
     use reset_render::{draw_tracks, Frame};
-    let ds = LeRobotDataset::open(dir)?;
-    let Some(key) = ds.info.video_keys().into_iter().next() else {
-        bail!("{}: the dataset has no video feature", dir.display())
-    };
-    let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
-    let (h, w) = (f.shape[0] as u32, f.shape[1] as u32);
+    let (ds, key, w, h) = open_video_dataset(dir, "draw")?;
+    let (w, h) = (w as u32, h as u32);
     let frames = ds.frames(episode, &key)?;
     let src = if Path::new(tracks).is_dir() {
         PathBuf::from(tracks)

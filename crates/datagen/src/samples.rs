@@ -201,40 +201,15 @@ pub fn play_samples(
 ) -> Result<Vec<PlaySample>, GenError> {
     let mut out = Vec::new();
     for episode in 0..ds.num_episodes() {
-        let rows = ds.episode(episode)?;
-        let column = |key: &str| {
-            rows.get(key).ok_or_else(|| {
-                GenError::Invalid(format!(
-                    "{}: episode {episode} has no `{key}` column (is this a robot-play dataset?)",
-                    ds.root().display()
-                ))
-            })
-        };
-        let (
-            Column::F32 {
-                width: 5,
-                data: state,
-            },
-            Column::I64 { data: index, .. },
-        ) = (
-            column("observation.state")?,
-            column("play.primitive_index")?,
-        )
+        let Some(PlayLog {
+            state,
+            primitive_index,
+            classes,
+        }) = play_log(ds, episode)?
         else {
-            return Err(GenError::Invalid(format!(
-                "{}: `observation.state` must be float32 × 5 and `play.primitive_index` int64",
-                ds.root().display()
-            )));
+            return Err(missing_column(ds, episode, "observation.state"));
         };
-        let classes = match rows.get("play.primitive_class") {
-            Some(Column::I64 { data, .. }) => Some(data.clone()),
-            _ => None,
-        };
-        let state: Vec<[f32; 5]> = state
-            .chunks_exact(5)
-            .map(|c| [c[0], c[1], c[2], c[3], c[4]])
-            .collect();
-        for frames in primitive_ranges(index) {
+        for frames in primitive_ranges(&primitive_index) {
             if frames.len() < 3 {
                 continue;
             }
@@ -243,10 +218,7 @@ pub fn play_samples(
             };
             let tracks = track(episode, frames.clone())?;
             let clip = truncate(&tracks, frames.len())?;
-            let executed = classes
-                .as_ref()
-                .and_then(|c| c.get(frames.end - 1))
-                .and_then(|&c| PrimitiveClass::ALL.get(c as usize).copied());
+            let executed = executed_at(classes.as_deref(), frames.end - 1);
             out.push(PlaySample {
                 episode,
                 flow: object_flow(&clip, sampling)?,
@@ -257,6 +229,76 @@ pub fn play_samples(
         }
     }
     Ok(out)
+}
+
+/// One robot-play episode's end-effector log as the dataset records it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlayLog {
+    /// Per frame `[x, y, θ, closed, pressed]` (`observation.state`).
+    pub state: Vec<[f32; 5]>,
+    /// Per frame the running primitive, −1 between primitives (`play.primitive_index`).
+    pub primitive_index: Vec<i64>,
+    /// Per frame the class the play agent ran (`play.primitive_class`), where recorded.
+    pub classes: Option<Vec<i64>>,
+}
+
+fn missing_column(ds: &LeRobotDataset, episode: usize, key: &str) -> GenError {
+    GenError::Invalid(format!(
+        "{}: episode {episode} has no `{key}` column (is this a robot-play dataset?)",
+        ds.root().display()
+    ))
+}
+
+/// The end-effector log of `episode`: `None` when the dataset records none (neither
+/// `observation.state` nor `play.primitive_index`, as in human videos); an error when only one
+/// of them is there or their types are wrong.
+pub fn play_log(ds: &LeRobotDataset, episode: usize) -> Result<Option<PlayLog>, GenError> {
+    let rows = ds.episode(episode)?;
+    let (state, index) = match (
+        rows.get("observation.state"),
+        rows.get("play.primitive_index"),
+    ) {
+        (None, None) => return Ok(None),
+        (None, Some(_)) => return Err(missing_column(ds, episode, "observation.state")),
+        (Some(_), None) => return Err(missing_column(ds, episode, "play.primitive_index")),
+        (Some(s), Some(i)) => (s, i),
+    };
+    let (
+        Column::F32 {
+            width: 5,
+            data: state,
+        },
+        Column::I64 { data: index, .. },
+    ) = (state, index)
+    else {
+        return Err(GenError::Invalid(format!(
+            "{}: `observation.state` must be float32 × 5 and `play.primitive_index` int64",
+            ds.root().display()
+        )));
+    };
+    Ok(Some(PlayLog {
+        state: state
+            .chunks_exact(5)
+            .map(|c| [c[0], c[1], c[2], c[3], c[4]])
+            .collect(),
+        primitive_index: index.clone(),
+        classes: classes_column(&rows),
+    }))
+}
+
+/// `play.primitive_class`, where the episode records it.
+fn classes_column(rows: &reset_dataset::EpisodeRows) -> Option<Vec<i64>> {
+    match rows.get("play.primitive_class") {
+        Some(Column::I64 { data, .. }) => Some(data.clone()),
+        _ => None,
+    }
+}
+
+/// The executed class at `frame` of a `play.primitive_class` column.
+fn executed_at(classes: Option<&[i64]>, frame: usize) -> Option<PrimitiveClass> {
+    classes
+        .and_then(|c| c.get(frame))
+        .and_then(|&c| PrimitiveClass::ALL.get(c as usize).copied())
 }
 
 /// [`play_samples`] for play recorded without an end-effector log: each episode's video
@@ -276,10 +318,7 @@ pub fn play_samples_from_video(
     for episode in 0..ds.num_episodes() {
         let frames = frames_of(episode)?;
         let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-        let classes = match ds.episode(episode)?.get("play.primitive_class") {
-            Some(Column::I64 { data, .. }) => Some(data.clone()),
-            _ => None,
-        };
+        let classes = classes_column(&ds.episode(episode)?);
         let found = crate::play_labels::label_play_video(&refs, &camera, look).map_err(|e| {
             GenError::Invalid(format!("{}: episode {episode}: {e}", ds.root().display()))
         })?;
@@ -291,10 +330,7 @@ pub fn play_samples_from_video(
             let clip = truncate(&tracks, p.frames.len())?;
             // The class the agent ran when it let go (the clip's second-to-last frame: its
             // last is the one after).
-            let executed = classes
-                .as_ref()
-                .and_then(|c| c.get(p.frames.end.saturating_sub(2)))
-                .and_then(|&c| PrimitiveClass::ALL.get(c as usize).copied());
+            let executed = executed_at(classes.as_deref(), p.frames.end.saturating_sub(2));
             out.push(PlaySample {
                 episode,
                 flow: object_flow(&clip, sampling)?,

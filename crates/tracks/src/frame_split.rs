@@ -235,17 +235,23 @@ pub fn split_by_frames(
     cfg: &FrameSplitConfig,
 ) -> Result<Vec<Range<usize>>, TrackError> {
     let strokes = strokes(frames, width, height, cfg)?;
-    let last_frame = frames.len().saturating_sub(1);
+    Ok(actions_of(&strokes, frames.len(), cfg))
+}
+
+/// The actions that the [`strokes`] of a `frames`-long video make (what [`split_by_frames`]
+/// returns, for a caller that also wants the strokes).
+pub fn actions_of(strokes: &[Stroke], frames: usize, cfg: &FrameSplitConfig) -> Vec<Range<usize>> {
+    let last_frame = frames.saturating_sub(1);
+    let n = strokes.len();
+    // The hand going away, or, where the last stroke does not leave the scene, still over it
+    // at the end: then its arm's footprint there differs from the first frame, as if the
+    // approach (the first stroke) had changed it for good.
+    let hand_ends = cfg.hand_goes_away && n >= 2;
+    let goes_away = n > 0 && strokes[n - 1].leaves_the_scene;
     let mut out: Vec<Range<usize>> = Vec::new();
     let mut previous_was_action = false;
-    let n = strokes.len();
-    let going = cfg.hand_goes_away && n >= 2 && strokes[n - 1].leaves_the_scene;
-    // A hand that never goes away is still over the scene in the last frame: its arm's
-    // footprint there differs from the first frame, as if the approach had changed it for
-    // good.
-    let stays = cfg.hand_goes_away && n >= 2 && !strokes[n - 1].leaves_the_scene;
     for (i, s) in strokes.iter().enumerate() {
-        let hand_only = (i + 1 == n && going) || (i == 0 && stays);
+        let hand_only = hand_ends && ((i + 1 == n && goes_away) || (i == 0 && !goes_away));
         let action = s.changed_pixels >= cfg.min_changed_pixels.max(1) && !hand_only;
         if action {
             let r = s.frames.start.saturating_sub(cfg.pad)
@@ -263,7 +269,7 @@ pub fn split_by_frames(
         }
         previous_was_action = action;
     }
-    Ok(out)
+    out
 }
 
 #[cfg(test)]
