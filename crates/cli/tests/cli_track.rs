@@ -11,6 +11,28 @@ fn json(args: &[&str]) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).expect("one JSON object")
 }
 
+/// `reset-il data gen` of carrot_bowl's human videos and robot play into `dir`, no demos.
+fn gen_carrot_bowl(dir: &std::path::Path, human: &str, play_minutes: &str) {
+    let g = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args(["data", "gen", "--out"])
+        .arg(dir)
+        .args([
+            "--tasks",
+            "carrot_bowl",
+            "--demos",
+            "0",
+            "--mix-demos",
+            "0",
+            "--human",
+            human,
+            "--play-minutes",
+            play_minutes,
+        ])
+        .output()
+        .unwrap();
+    assert!(g.status.success(), "{}", String::from_utf8_lossy(&g.stderr));
+}
+
 #[test]
 fn eval_scores_ground_truth_perfectly_and_klt_sensibly() {
     let gt = json(&["track", "eval", "--method", "gt", "--clips", "1", "--json"]);
@@ -76,24 +98,7 @@ fn tracks_a_dataset_and_reimports_them_as_cotracker_output() {
             .output()
             .unwrap()
     };
-    let d = dir.to_str().unwrap();
-    let g = run(&[
-        "data",
-        "gen",
-        "--out",
-        d,
-        "--tasks",
-        "carrot_bowl",
-        "--demos",
-        "0",
-        "--mix-demos",
-        "0",
-        "--human",
-        "2",
-        "--play-minutes",
-        "0",
-    ]);
-    assert!(g.status.success(), "{}", String::from_utf8_lossy(&g.stderr));
+    gen_carrot_bowl(&dir, "2", "0");
     let human = dir.join("carrot_bowl/human");
     let h = human.to_str().unwrap();
     let o = run(&["track", h, "--method", "klt"]);
@@ -174,27 +179,7 @@ fn tracks_a_dataset_and_reimports_them_as_cotracker_output() {
 fn labels_play_video_from_the_gripper_and_agrees_with_the_log() {
     let dir = std::env::temp_dir().join(format!("reset-il-track-label-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let d = dir.to_str().unwrap();
-    let g = Command::new(env!("CARGO_BIN_EXE_reset-il"))
-        .args([
-            "data",
-            "gen",
-            "--out",
-            d,
-            "--tasks",
-            "carrot_bowl",
-            "--demos",
-            "0",
-            "--mix-demos",
-            "0",
-            "--human",
-            "0",
-            "--play-minutes",
-            "0.3",
-        ])
-        .output()
-        .unwrap();
-    assert!(g.status.success(), "{}", String::from_utf8_lossy(&g.stderr));
+    gen_carrot_bowl(&dir, "0", "0.3");
     let v = json(&[
         "track",
         "label",

@@ -85,25 +85,28 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     let cache = root.join("cache");
     let runs = root.join("runs");
     let score_dir = runs.join("carrot_bowl").join("score");
-    // `train NETWORK` of carrot_bowl into `out`, with `extra` flags (the steps among them).
-    let train = |network: &str, out: &Path, extra: &[&str]| {
+    // `train NETWORK` on the tiny data into `out`, with `extra` flags.
+    let run_train = |network: &str, out: &Path, extra: &[&str]| {
         let mut args = vec![
             "train",
             network,
             "--data",
             s(&data),
-            "--task",
-            "carrot_bowl",
             "--out",
             s(out),
             "--encoder",
             s(&enc),
             "--cache",
             s(&cache),
-            "--json",
         ];
         args.extend_from_slice(extra);
-        ok_json(&run(&args))
+        run(&args)
+    };
+    // The same for carrot_bowl, its JSON report (the steps among `extra`).
+    let train = |network: &str, out: &Path, extra: &[&str]| {
+        let mut args = vec!["--task", "carrot_bowl", "--json"];
+        args.extend_from_slice(extra);
+        ok_json(&run_train(network, out, &args))
     };
     let r = train("score", &score_dir, &["--steps", "4"]);
     for key in ["auroc", "spearman", "threshold", "train_seconds"] {
@@ -244,24 +247,12 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         score_dir.join("loss.png").exists(),
         "a loss curve was drawn"
     );
+    let reduction = |out: &Path, extra: &[&str]| run_train("reduction", out, extra);
     let red_dir = runs.join("reduction");
-    let r = ok_json(&run(&[
-        "train",
-        "reduction",
-        "--data",
-        s(&data),
-        "--out",
-        s(&red_dir),
-        "--encoder",
-        s(&enc),
-        "--cache",
-        s(&cache),
-        "--steps",
-        "4",
-        "--batch",
-        "8",
-        "--json",
-    ]));
+    let r = ok_json(&reduction(
+        &red_dir,
+        &["--steps", "4", "--batch", "8", "--json"],
+    ));
     for key in ["class_acc", "pos_err_cm", "train_seconds"] {
         assert!(r[key].is_number(), "{key} missing in {r}");
     }
@@ -284,25 +275,18 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     // Labels read from the gripper in the video instead of the log: about as many clips,
     // and they name the primitives the play agent ran.
     let video_dir = runs.join("reduction-video");
-    let v = ok_json(&run(&[
-        "train",
-        "reduction",
-        "--data",
-        s(&data),
-        "--out",
-        s(&video_dir),
-        "--encoder",
-        s(&enc),
-        "--cache",
-        s(&cache),
-        "--steps",
-        "4",
-        "--batch",
-        "8",
-        "--play-labels",
-        "video",
-        "--json",
-    ]));
+    let v = ok_json(&reduction(
+        &video_dir,
+        &[
+            "--steps",
+            "4",
+            "--batch",
+            "8",
+            "--play-labels",
+            "video",
+            "--json",
+        ],
+    ));
     assert_eq!(v["play_labels"], "video");
     let (logged, read) = (
         r["labelled_clips"].as_u64().unwrap(),
@@ -318,33 +302,21 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     );
     // A gripper look describes video: with the log's labels it is refused, and a missing
     // look file is named.
-    let o = run(&[
-        "train",
-        "reduction",
-        "--data",
-        s(&data),
-        "--out",
-        s(&video_dir),
-        "--gripper",
-        "look.json",
-    ]);
+    let o = reduction(&video_dir, &["--gripper", "look.json"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("--play-labels video"),
         "{err}"
     );
-    let o = run(&[
-        "train",
-        "reduction",
-        "--data",
-        s(&data),
-        "--out",
-        s(&video_dir),
-        "--play-labels",
-        "video",
-        "--gripper",
-        "/nonexistent/look.json",
-    ]);
+    let o = reduction(
+        &video_dir,
+        &[
+            "--play-labels",
+            "video",
+            "--gripper",
+            "/nonexistent/look.json",
+        ],
+    );
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("/nonexistent/look.json"),
