@@ -433,6 +433,91 @@ mod tests {
     }
 
     #[test]
+    fn the_play_log_is_read_whole_or_refused_clearly() {
+        use reset_dataset::{DatasetSpec, Dtype, EpisodeRecord, FeatureInfo, LeRobotWriter};
+        // A two-frame dataset with the given columns.
+        let write = |name: &str, columns: Vec<(&str, Column)>| {
+            let dir =
+                std::env::temp_dir().join(format!("reset-play-log-{}-{name}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            let features = columns
+                .iter()
+                .map(|(k, c)| {
+                    let dtype = match c {
+                        Column::I64 { .. } => Dtype::Int64,
+                        _ => Dtype::Float32,
+                    };
+                    (k.to_string(), FeatureInfo::vector(dtype, c.width(), None))
+                })
+                .collect();
+            let spec = DatasetSpec {
+                fps: 10.0,
+                robot_type: None,
+                features,
+            };
+            let mut w = LeRobotWriter::create(&dir, spec).unwrap();
+            w.add_episode(&EpisodeRecord {
+                task: "t".into(),
+                length: 2,
+                columns: columns.into_iter().map(|(k, c)| (k.into(), c)).collect(),
+                videos: vec![],
+            })
+            .unwrap();
+            w.finish().unwrap();
+            (LeRobotDataset::open(&dir).unwrap(), dir)
+        };
+        let state = || Column::F32 {
+            width: 5,
+            data: (0..10).map(|v| v as f32).collect(),
+        };
+        let index = || Column::I64 {
+            width: 1,
+            data: vec![-1, 0],
+        };
+        let (ds, dir) = write(
+            "whole",
+            vec![
+                ("observation.state", state()),
+                ("play.primitive_index", index()),
+            ],
+        );
+        let log = play_log(&ds, 0).unwrap().expect("a log");
+        assert_eq!(log.state[1], [5.0, 6.0, 7.0, 8.0, 9.0]);
+        assert_eq!((log.primitive_index, log.classes), (vec![-1, 0], None));
+        std::fs::remove_dir_all(dir).unwrap();
+        // No log columns at all (human videos): no log.
+        let other = Column::F32 {
+            width: 1,
+            data: vec![0.0; 2],
+        };
+        let (ds, dir) = write("none", vec![("x", other)]);
+        assert_eq!(play_log(&ds, 0).unwrap(), None);
+        std::fs::remove_dir_all(dir).unwrap();
+        // Half a log names the missing column; a wrong type says what is expected.
+        let (ds, dir) = write("half", vec![("observation.state", state())]);
+        let err = play_log(&ds, 0).unwrap_err().to_string();
+        assert!(
+            err.contains("play.primitive_index") && err.contains("reset-play-log"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+        let narrow = Column::F32 {
+            width: 4,
+            data: vec![0.0; 8],
+        };
+        let (ds, dir) = write(
+            "narrow",
+            vec![
+                ("observation.state", narrow),
+                ("play.primitive_index", index()),
+            ],
+        );
+        let err = play_log(&ds, 0).unwrap_err().to_string();
+        assert!(err.contains("float32 × 5"), "{err}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
     #[allow(clippy::single_range_in_vec_init)] // a list of one action, not a range's items
     fn given_actions_replace_the_retracking_split() {
         // Point 0 moves 3 px/frame during frames 4..10; the caller says the video holds one
