@@ -37,6 +37,9 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use crate::rigid::Rigid;
+
+mod relocate;
 use crate::tracks::{check_input, grid_queries, Tracker, Tracks};
 use crate::{synth, TrackError};
 
@@ -93,6 +96,18 @@ pub struct KltConfig {
     /// How many frames a lost point's last sighting is kept for revival (default 60: six
     /// seconds at 10 Hz; each kept frame holds one pyramid, about 1 MB at 224×224).
     pub revive_frames: usize,
+    /// Carry lost points rigidly (default on). When a point is lost, the live points within
+    /// [`COMPANION_RADIUS`] px that kept their distance to it throughout (so lie on the same
+    /// rigid thing) become its companions, weighted by how alike their colour is. Each frame
+    /// the rotation and translation most of its live companions agree on
+    /// ([`Rigid::consensus`]) carries it, replacing the median shift of `recover`; and where
+    /// the Lucas–Kanade revival fails, the point is also looked for with its last-seen patch
+    /// turned by that rotation (a turned object defeats a translation-only window). Every
+    /// third frame, groups of points lost together are also searched for over the whole
+    /// frame (see `klt::relocate`), for objects carried off too fast for any point on them
+    /// to stay tracked. The patch references, companions and searches need `revive`; the
+    /// rigid carry also needs `recover`.
+    pub rigid: bool,
 }
 
 impl Default for KltConfig {
@@ -111,6 +126,7 @@ impl Default for KltConfig {
             recover_ncc: 0.8,
             revive_radius: 8.0,
             revive_frames: 60,
+            rigid: true,
         }
     }
 }
@@ -830,8 +846,20 @@ impl KltTracker {
         let mut losses = vec![None; n];
         self.prev.build(frames[0], width, height, levels, pad);
         let mut sightings: Vec<Option<Sighting>> = (0..n).map(|_| None).collect();
+        let mut references: Vec<Reference> = pts
+            .iter()
+            .map(|&p| Reference {
+                frame: 0,
+                at: p,
+                patch: Patch::at(&self.prev.levels[0], p),
+                pyramid: None,
+            })
+            .collect();
         let mut before = pts.clone();
         let mut was_alive = alive.clone();
+        let mut after_pair = alive.clone();
+        let first = self.config.rigid.then(|| Rc::new(self.prev.clone()));
+        let q0: Vec<[f32; 2]> = pts.clone();
         for (t, frame) in frames.iter().enumerate().skip(1) {
             self.next.build(frame, width, height, levels, pad);
             before.copy_from_slice(&pts);
@@ -846,18 +874,62 @@ impl KltTracker {
             };
             track_pair(self.simd, &prm, job, &mut self.window);
             if self.config.revive {
-                // Points lost in this pair were last seen in the previous frame: keep its
-                // pyramid (one copy, shared) to look for them again.
+                // The previous frame's pyramid, copied once and shared, for the points whose
+                // reference or sighting it becomes.
                 let mut shared: Option<Rc<Pyramid>> = None;
+                let mut prev_pyramid =
+                    |prev: &Pyramid| shared.get_or_insert_with(|| Rc::new(prev.clone())).clone();
+                if self.config.rigid {
+                    for i in (0..n).filter(|&i| alive[i]) {
+                        let r = &mut references[i];
+                        let now = Patch::at(&self.next.levels[0], pts[i]);
+                        if r.patch.ncc(&now) >= REFERENCE_NCC {
+                            *r = Reference {
+                                frame: t,
+                                at: pts[i],
+                                patch: now,
+                                pyramid: None,
+                            };
+                        } else if r.pyramid.is_none() {
+                            // Frozen at the previous frame: keep its pyramid.
+                            r.pyramid = Some(prev_pyramid(&self.prev));
+                        }
+                    }
+                }
+                // Points lost in this pair were last seen as they should look at their
+                // reference (the previous frame unless something covered them first).
                 for i in (0..n).filter(|&i| was_alive[i] && !alive[i]) {
-                    let pyramid = shared
-                        .get_or_insert_with(|| Rc::new(self.prev.clone()))
-                        .clone();
+                    let r = &references[i];
+                    let (pyramid, at, seen) = if self.config.rigid {
+                        let pyramid = match &r.pyramid {
+                            Some(p) => p.clone(),
+                            None => prev_pyramid(&self.prev),
+                        };
+                        (pyramid, r.at, r.frame)
+                    } else {
+                        (prev_pyramid(&self.prev), before[i], t - 1)
+                    };
+                    let companions = if self.config.rigid {
+                        let row = &xy[seen * n..(seen + 1) * n];
+                        let at_seen: Vec<[f32; 2]> =
+                            row.iter().map(|p| [p[0] - 0.5, p[1] - 0.5]).collect();
+                        let history = History {
+                            xy: &xy[..(seen + 1) * n],
+                            visible: &visible[..(seen + 1) * n],
+                            points: n,
+                        };
+                        let alive_seen = &visible[seen * n..(seen + 1) * n];
+                        companions_of(i, &at_seen, alive_seen, &history, frames[seen], width)
+                    } else {
+                        Vec::new()
+                    };
                     sightings[i] = Some(Sighting {
-                        patch: Patch::at(&pyramid.levels[0], before[i]),
+                        patch: Patch::at(&pyramid.levels[0], at),
                         pyramid,
-                        at: before[i],
-                        frame: t - 1,
+                        at,
+                        frame: seen,
+                        companions,
+                        motion: None,
                     });
                 }
             }
@@ -870,7 +942,11 @@ impl KltTracker {
                     &alive,
                 );
             }
+            if self.config.rigid && self.config.recover {
+                carry_rigid(&self.next.levels[0], &mut pts, &alive, &mut sightings);
+            }
             if self.config.revive {
+                after_pair.copy_from_slice(&alive);
                 let job = Revival {
                     b: &self.next,
                     pts: &mut pts,
@@ -879,6 +955,42 @@ impl KltTracker {
                     frame: t,
                 };
                 revive_lost(&self.config, &prm, job, &mut self.window);
+                if let Some(first) = first.as_ref().filter(|_| t % RELOCATE_EVERY == 0) {
+                    let lost: Vec<usize> = (0..n)
+                        .filter(|&i| {
+                            !alive[i]
+                                && sightings[i]
+                                    .as_ref()
+                                    .is_some_and(|s| t - s.frame > RELOCATE_AFTER)
+                        })
+                        .collect();
+                    let history = History {
+                        xy: &xy,
+                        visible: &visible,
+                        points: n,
+                    };
+                    for group in relocate::lost_groups(&lost, &q0, &history) {
+                        for (i, p) in relocate::relocate(
+                            first,
+                            &self.next,
+                            &q0,
+                            &group,
+                            self.config.recover_ncc,
+                        ) {
+                            pts[i] = p;
+                            alive[i] = true;
+                            sightings[i] = None;
+                        }
+                    }
+                }
+                for i in (0..n).filter(|&i| alive[i] && !after_pair[i]) {
+                    references[i] = Reference {
+                        frame: t,
+                        at: pts[i],
+                        patch: Patch::at(&self.next.levels[0], pts[i]),
+                        pyramid: None,
+                    };
+                }
             }
             xy.extend(pts.iter().map(|p| [p[0] + 0.5, p[1] + 0.5]));
             visible.extend_from_slice(&alive);
@@ -998,6 +1110,270 @@ struct Sighting {
     frame: usize,
     /// Its 7×7 patch there, which a match must correlate with.
     patch: Patch,
+    /// The points that moved rigidly with it (see [`KltConfig::rigid`]).
+    companions: Vec<Companion>,
+    /// The companions' motion since the sighting, as last estimated.
+    motion: Option<Rigid>,
+}
+
+/// A point that moved rigidly with a lost one: its index, its position at the sighting
+/// (level-0 index coordinates) and the weight of its vote.
+#[derive(Debug, Clone, Copy)]
+struct Companion {
+    point: usize,
+    at: [f32; 2],
+    weight: f32,
+}
+
+/// How a point looked when last it looked like itself: the frame, its position there
+/// (level-0 index coordinates) and 7×7 patch, and that frame's pyramid once it is older than
+/// the previous frame (`None` while it is the previous frame, whose pyramid the tracker
+/// still holds). It follows the point while each new patch correlates with it at
+/// [`REFERENCE_NCC`] or better, and stays put while something covers the point, so that a
+/// point the hand drags along before it is lost is looked for as it was, not as the hand.
+struct Reference {
+    frame: usize,
+    at: [f32; 2],
+    patch: Patch,
+    pyramid: Option<Rc<Pyramid>>,
+}
+
+/// How often (frames) lost groups are searched for ([`relocate`]).
+const RELOCATE_EVERY: usize = 3;
+/// Frames a point must have been lost before its group is searched for (the revival from its
+/// sighting gets the first chance).
+const RELOCATE_AFTER: usize = 2;
+
+/// Patch correlation at which a tracked point still looks like its reference.
+const REFERENCE_NCC: f32 = 0.6;
+
+/// Live points within this distance (px) of a point when it is lost may become its
+/// companions.
+pub const COMPANION_RADIUS: f32 = 40.0;
+/// How much (px) a companion's distance to the point may have varied while both were seen.
+const RIGID_TOLERANCE: f32 = 1.0;
+/// How far (px) a companion may lie from where a motion maps it and still vote for it.
+const CONSENSUS_TOLERANCE: f32 = 1.0;
+/// Most companions kept (the nearest), which bounds the quadratic consensus search.
+const MAX_COMPANIONS: usize = 16;
+/// Colour difference (RGB, 0–255 each) at which a companion's vote weighs half.
+const COLOUR_HALF_WEIGHT: f32 = 20.0;
+
+/// The positions (public coordinates, `+0.5`) and visibility recorded so far, frame-major.
+struct History<'a> {
+    xy: &'a [[f32; 2]],
+    visible: &'a [bool],
+    points: usize,
+}
+
+/// Mean colour of the 3×3 pixels around index coordinates `p` of an RGB frame.
+fn colour_at(rgb: &[u8], width: usize, p: [f32; 2]) -> [f32; 3] {
+    let height = rgb.len() / (3 * width).max(1);
+    let (cx, cy) = (p[0].round() as isize, p[1].round() as isize);
+    let mut sum = [0.0f32; 3];
+    for dy in -1..=1 {
+        for dx in -1..=1 {
+            let x = (cx + dx).clamp(0, width as isize - 1) as usize;
+            let y = (cy + dy).clamp(0, height as isize - 1) as usize;
+            let o = (y * width + x) * 3;
+            for c in 0..3 {
+                sum[c] += rgb[o + c] as f32 / 9.0;
+            }
+        }
+    }
+    sum
+}
+
+/// The companions of point `i`, lost in the pair after the last recorded frame: live points
+/// (`alive`, positions `at`) within [`COMPANION_RADIUS`] whose distance to `i` varied by at
+/// most [`RIGID_TOLERANCE`] over every recorded frame in which both were seen, the nearest
+/// [`MAX_COMPANIONS`], each weighted `1 / (1 + (Δcolour / COLOUR_HALF_WEIGHT)²)` by its
+/// colour difference to `i` in `rgb` (the last frame), so that a point on the same object
+/// outvotes the table around it when the object starts to move while the point is hidden.
+fn companions_of(
+    i: usize,
+    at: &[[f32; 2]],
+    alive: &[bool],
+    history: &History<'_>,
+    rgb: &[u8],
+    width: usize,
+) -> Vec<Companion> {
+    let n = history.points;
+    let frames = history.xy.len() / n.max(1);
+    let r2 = COMPANION_RADIUS * COMPANION_RADIUS;
+    let dist = |f: usize, j: usize| {
+        let (a, b) = (history.xy[f * n + i], history.xy[f * n + j]);
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    };
+    let mut near: Vec<(f32, usize)> = (0..n)
+        .filter(|&j| j != i && alive[j])
+        .filter_map(|j| {
+            let (dx, dy) = (at[j][0] - at[i][0], at[j][1] - at[i][1]);
+            let d2 = dx * dx + dy * dy;
+            (d2 <= r2).then_some((d2, j))
+        })
+        .filter(|&(_, j)| {
+            let last = dist(frames - 1, j);
+            (0..frames)
+                .filter(|&f| history.visible[f * n + i] && history.visible[f * n + j])
+                .all(|f| (dist(f, j) - last).abs() <= RIGID_TOLERANCE)
+        })
+        .collect();
+    near.sort_by(|a, b| a.0.total_cmp(&b.0));
+    near.truncate(MAX_COMPANIONS);
+    let own = colour_at(rgb, width, at[i]);
+    near.into_iter()
+        .map(|(_, j)| {
+            let c = colour_at(rgb, width, at[j]);
+            let dc = ((c[0] - own[0]).powi(2) + (c[1] - own[1]).powi(2) + (c[2] - own[2]).powi(2))
+                .sqrt();
+            Companion {
+                point: j,
+                at: at[j],
+                weight: 1.0 / (1.0 + (dc / COLOUR_HALF_WEIGHT).powi(2)),
+            }
+        })
+        .collect()
+}
+
+/// Carry each lost point that has live companions by the rigid motion they agree on (see
+/// [`KltConfig::rigid`]), overriding the median shift; the motion is kept with the sighting
+/// for the turned revival. Points without live companions keep their median-shift carry.
+fn carry_rigid(
+    lv: &Level,
+    pts: &mut [[f32; 2]],
+    alive: &[bool],
+    sightings: &mut [Option<Sighting>],
+) {
+    let (mut src, mut dst, mut weight) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..pts.len() {
+        if alive[i] {
+            continue;
+        }
+        let Some(s) = sightings[i].as_mut() else {
+            continue;
+        };
+        src.clear();
+        dst.clear();
+        weight.clear();
+        for c in s.companions.iter().filter(|c| alive[c.point]) {
+            src.push(c.at);
+            dst.push(pts[c.point]);
+            weight.push(c.weight);
+        }
+        s.motion = Rigid::consensus(&src, &dst, &weight, CONSENSUS_TOLERANCE).map(|(m, _)| m);
+        if let Some(m) = s.motion {
+            let p = m.apply(s.at);
+            pts[i] = [
+                p[0].clamp(-0.5, lv.w as f32 - 0.5),
+                p[1].clamp(-0.5, lv.h as f32 - 0.5),
+            ];
+        }
+    }
+}
+
+/// Bilinear sample of a level's image at index coordinates (clamped into the padded image).
+fn sample(lv: &Level, x: f32, y: f32) -> f32 {
+    let p = lv.pad as f32;
+    let x = x.clamp(-p, (lv.w + lv.pad) as f32 - 2.0);
+    let y = y.clamp(-p, (lv.h + lv.pad) as f32 - 2.0);
+    let (ix, iy) = (floor_i(x), floor_i(y));
+    let (a, b) = (x - ix as f32, y - iy as f32);
+    let o = lv.idx(ix, iy);
+    let s = lv.stride;
+    (1.0 - b) * ((1.0 - a) * lv.img[o] + a * lv.img[o + 1])
+        + b * ((1.0 - a) * lv.img[o + s] + a * lv.img[o + s + 1])
+}
+
+/// Half side of the patch compared by the turned revival (9×9).
+const TURNED_HALF: isize = 4;
+/// How far (px, each way) the turned revival looks around the carried position.
+const TURNED_SEARCH: isize = 2;
+
+/// Normalised cross-correlation of two equally long sample sets; a flat patch (rms under 2
+/// grey levels) matches nothing, not even another flat one: these matches are made without
+/// Lucas–Kanade, whose eigenvalue test would refuse a flat window, and a flat sighting is
+/// as often the occluder (the gripper's plain fingers) as the object.
+fn ncc_of(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len() as f32;
+    let (ma, mb) = (a.iter().sum::<f32>() / n, b.iter().sum::<f32>() / n);
+    let (mut dot, mut na, mut nb) = (0.0f32, 0.0f32, 0.0f32);
+    for (x, y) in a.iter().zip(b) {
+        let (x, y) = (x - ma, y - mb);
+        dot += x * y;
+        na += x * x;
+        nb += y * y;
+    }
+    let flat = 2.0 * n.sqrt();
+    let (na, nb) = (na.sqrt(), nb.sqrt());
+    match (na < flat, nb < flat) {
+        (false, false) => dot / (na * nb),
+        _ => 0.0,
+    }
+}
+
+/// Looks for a lost point whose companions turned: the sighting's 9×9 patch, turned by the
+/// companions' rotation, against the current frame at and around the carried position `p`
+/// (whole-pixel offsets up to [`TURNED_SEARCH`]). Returns the best-correlating position if it
+/// reaches `min_ncc`.
+fn turned_match(s: &Sighting, lv: &Level, p: [f32; 2], min_ncc: f32) -> Option<[f32; 2]> {
+    let m = s.motion?;
+    let seen = &s.pyramid.levels[0];
+    turned_match_at(seen, s.at, &m, lv, p, TURNED_SEARCH, min_ncc).map(|(c, _)| c)
+}
+
+/// The 9×9 patch of `seen` around `at`, turned by `m`'s rotation, against `lv` at whole-pixel
+/// offsets up to `search` around `p`: the best-correlating position and its correlation, if
+/// it reaches `min_ncc`.
+pub(crate) fn turned_match_at(
+    seen: &Level,
+    at: [f32; 2],
+    m: &Rigid,
+    lv: &Level,
+    p: [f32; 2],
+    search: isize,
+    min_ncc: f32,
+) -> Option<([f32; 2], f32)> {
+    let k = (2 * TURNED_HALF + 1) as usize;
+    let mut template = Vec::with_capacity(k * k);
+    // A pixel at offset (u, v) from the point now was at R(-θ)(u, v) from it then.
+    for v in -TURNED_HALF..=TURNED_HALF {
+        for u in -TURNED_HALF..=TURNED_HALF {
+            let (u, v) = (u as f32, v as f32);
+            let (bu, bv) = (m.c * u + m.s * v, -m.s * u + m.c * v);
+            template.push(sample(seen, at[0] + bu, at[1] + bv));
+        }
+    }
+    let mut now = Vec::with_capacity(k * k);
+    let mut best: Option<(f32, [f32; 2])> = None;
+    for oy in -search..=search {
+        for ox in -search..=search {
+            let c = [p[0] + ox as f32, p[1] + oy as f32];
+            if !(in_frame(c[0], lv.w) && in_frame(c[1], lv.h)) {
+                continue;
+            }
+            now.clear();
+            for v in -TURNED_HALF..=TURNED_HALF {
+                for u in -TURNED_HALF..=TURNED_HALF {
+                    now.push(sample(lv, c[0] + u as f32, c[1] + v as f32));
+                }
+            }
+            let score = ncc_of(&template, &now);
+            // Ties go to the smaller offset (visited first from the centre outward would
+            // need a spiral; the squared offset breaks ties instead).
+            let better = best.is_none_or(|(b, bp)| {
+                score > b
+                    || (score == b
+                        && (c[0] - p[0]).powi(2) + (c[1] - p[1]).powi(2)
+                            < (bp[0] - p[0]).powi(2) + (bp[1] - p[1]).powi(2))
+            });
+            if better {
+                best = Some((score, c));
+            }
+        }
+    }
+    best.filter(|&(score, _)| score >= min_ncc)
+        .map(|(score, c)| (c, score))
 }
 
 /// What one revival pass works on: the current frame's pyramid and the per-point state.
@@ -1062,6 +1438,13 @@ fn revive_lost_n<const N: usize>(cfg: &KltConfig, prm: &Params, job: Revival<'_>
             (ex * ex + ey * ey < prm.fb2
                 && Patch::at(&b.levels[0], p1).ncc(&s.patch) >= cfg.recover_ncc)
                 .then_some(p1)
+        });
+        let found = found.or_else(|| {
+            if cfg.rigid {
+                turned_match(s, &b.levels[0], pts[i], cfg.recover_ncc)
+            } else {
+                None
+            }
         });
         if let Some(p1) = found {
             pts[i] = p1;

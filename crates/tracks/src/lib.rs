@@ -32,6 +32,7 @@ pub mod klt;
 pub mod label;
 pub mod npy_write;
 pub mod pairing;
+pub mod rigid;
 pub mod split;
 pub mod synth;
 mod tracks;

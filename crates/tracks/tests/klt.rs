@@ -415,11 +415,27 @@ fn points_sliding_under_a_static_occluder() {
             .filter(|&(f, i)| t.at(f, i).1 && dist(t.at(f, i).0, truth[f][i]) > 1.0)
             .count()
     };
-    let strict = KltConfig {
-        max_residual: 2.0,
+    // The comparison is of the two tests alone, without the rigid carry's own revivals.
+    let plain = KltConfig {
+        rigid: false,
         ..KltConfig::default()
     };
-    let (wrong_fb, wrong_strict) = (wrong(&tracks), wrong(&run(strict, &frames, &q)));
+    let strict = KltConfig {
+        max_residual: 2.0,
+        ..plain.clone()
+    };
+    let wrong_default = wrong(&tracks);
+    let (wrong_fb, wrong_strict) = (
+        wrong(&run(plain, &frames, &q)),
+        wrong(&run(strict, &frames, &q)),
+    );
+    println!("wrong with the default config: {wrong_default}");
+    // The rigid carry's turned-patch revivals add some of their own near the square's static
+    // edge (458 vs 350 when this was written): the price of finding turned objects again.
+    assert!(
+        wrong_default < 2 * wrong_fb,
+        "{wrong_default} vs {wrong_fb}"
+    );
     println!(
         "sliding occluder: {clear_visible} of {clear} clear entries visible; visible but > 1 px off: \
          {wrong_fb} (forward-backward only), {wrong_strict} (with max_residual 2)"
@@ -718,4 +734,75 @@ fn lost_points_are_carried_by_their_live_neighbours() {
             }
         }
     }
+}
+
+#[test]
+fn an_object_carried_off_too_fast_is_found_again_where_it_rests() {
+    // A textured 56 px square on a textured table jumps 100 px and turns 50° between two
+    // frames, then rests: Lucas–Kanade loses every point on it, and nothing live moves with
+    // them. The group search finds the square again; without it its points stay lost.
+    let (table, object) = (synth::Texture::new(3, 32), synth::Texture::new(9, 32));
+    let half = 28.0f32;
+    let pose = |t: usize| -> ([f32; 2], f32) {
+        if t < 3 {
+            ([70.0, 70.0], 0.0)
+        } else {
+            ([150.0, 140.0], 50f32.to_radians())
+        }
+    };
+    let frames: Vec<Vec<u8>> = (0..10)
+        .map(|t| {
+            let (c, th) = pose(t);
+            let (cs, sn) = (th.cos(), th.sin());
+            let on_object = synth::Texture::render(&object, W, H, |x, y| {
+                let (dx, dy) = (x - c[0], y - c[1]);
+                [cs * dx + sn * dy, -sn * dx + cs * dy]
+            });
+            let background = table.render(W, H, |x, y| [x, y]);
+            let mut f = background;
+            for y in 0..H {
+                for x in 0..W {
+                    let (dx, dy) = (x as f32 + 0.5 - c[0], y as f32 + 0.5 - c[1]);
+                    let (u, v) = (cs * dx + sn * dy, -sn * dx + cs * dy);
+                    if u.abs() < half && v.abs() < half {
+                        let o = (y * W + x) * 3;
+                        f[o..o + 3].copy_from_slice(&on_object[o..o + 3]);
+                    }
+                }
+            }
+            f
+        })
+        .collect();
+    let q = grid_queries(W, H, 20);
+    // Object points well inside the square (their windows see only the object).
+    let (c0, _) = pose(0);
+    let on: Vec<usize> = (0..q.len())
+        .filter(|&i| (q[i][0] - c0[0]).abs() < half - 8.0 && (q[i][1] - c0[1]).abs() < half - 8.0)
+        .collect();
+    assert!(on.len() >= 9, "{}", on.len());
+    let truth = |t: usize, i: usize| {
+        let (c, th) = pose(t);
+        let (lx, ly) = (q[i][0] - c0[0], q[i][1] - c0[1]);
+        [
+            c[0] + th.cos() * lx - th.sin() * ly,
+            c[1] + th.sin() * lx + th.cos() * ly,
+        ]
+    };
+    let last = frames.len() - 1;
+    let found = |config: KltConfig| {
+        let tracks = run(config, &frames, &q);
+        on.iter()
+            .filter(|&&i| {
+                let (p, visible) = tracks.at(last, i);
+                visible && dist(p, truth(last, i)) < 1.0
+            })
+            .count()
+    };
+    let with = found(KltConfig::default());
+    let without = found(KltConfig {
+        rigid: false,
+        ..KltConfig::default()
+    });
+    assert!(2 * with >= on.len(), "found {with} of {} points", on.len());
+    assert_eq!(without, 0, "without the search");
 }

@@ -1,0 +1,249 @@
+//! Finding a lost rigid group of points again, wherever it went.
+//!
+//! Lucas–Kanade follows motion of a few pixels per frame. A box that the gripper picks up,
+//! turns by 15° a frame and carries off at 15–30 px a frame loses every point on it, and
+//! once all of them are lost nothing carries them (no live neighbour moves with them), so
+//! when the box comes to rest 150 px away they stay lost for the rest of the clip. Here the
+//! points lost together that kept their mutual distances while they were seen are taken as
+//! one rigid object, its query-frame points and patches as its model, and the model is
+//! searched for over every rotation (10° steps) and position of the current frame, coarse
+//! (pyramid level 2, 5×5 patches) then fine (full resolution, 9×9 patches turned by the
+//! found rotation, refitted by least squares). A member is found again only where its own
+//! turned patch correlates at the tracker's revival threshold, and the group only when at
+//! least a third of it (and three points) is, so an object still covered, or a pose that
+//! only a few patches happen to fit, revives nothing.
+
+use super::{turned_match_at, History, Level, Pyramid};
+use crate::rigid::Rigid;
+
+/// Lost points further apart than this (px, in the query frame) are not linked directly.
+const GROUP_RADIUS: f32 = 30.0;
+/// How much (px) two points' distance may have varied while both were seen, to be linked.
+const GROUP_TOLERANCE: f32 = 1.0;
+/// Smallest group worth a search.
+pub(super) const MIN_GROUP: usize = 4;
+/// Most members scored in the coarse search (spread over the group).
+const COARSE_MEMBERS: usize = 12;
+/// Rotation steps of the coarse search (10° each).
+const ANGLES: usize = 36;
+/// Half side of the coarse patches (5×5).
+const COARSE_HALF: isize = 2;
+/// Mean correlation the best coarse pose needs before it is refined.
+const COARSE_NCC: f32 = 0.5;
+
+/// The groups among `lost` (point indices): linked when within [`GROUP_RADIUS`] of each other
+/// at the query frame (`q0`, index coordinates) and rigid over every recorded frame in which
+/// both were seen; groups of at least [`MIN_GROUP`], members in ascending order.
+pub(super) fn lost_groups(
+    lost: &[usize],
+    q0: &[[f32; 2]],
+    history: &History<'_>,
+) -> Vec<Vec<usize>> {
+    let n = history.points;
+    let frames = history.xy.len() / n.max(1);
+    let mut parent: Vec<usize> = (0..lost.len()).collect();
+    fn root(parent: &mut [usize], mut a: usize) -> usize {
+        while parent[a] != a {
+            parent[a] = parent[parent[a]];
+            a = parent[a];
+        }
+        a
+    }
+    let r2 = GROUP_RADIUS * GROUP_RADIUS;
+    for a in 0..lost.len() {
+        for b in a + 1..lost.len() {
+            let (i, j) = (lost[a], lost[b]);
+            let (dx, dy) = (q0[i][0] - q0[j][0], q0[i][1] - q0[j][1]);
+            if dx * dx + dy * dy > r2 {
+                continue;
+            }
+            let d0 = dx.hypot(dy);
+            let rigid = (0..frames)
+                .filter(|&f| history.visible[f * n + i] && history.visible[f * n + j])
+                .all(|f| {
+                    let (p, q) = (history.xy[f * n + i], history.xy[f * n + j]);
+                    ((p[0] - q[0]).hypot(p[1] - q[1]) - d0).abs() <= GROUP_TOLERANCE
+                });
+            if rigid {
+                let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+                parent[ra.max(rb)] = ra.min(rb);
+            }
+        }
+    }
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    let mut slot = vec![usize::MAX; lost.len()];
+    for a in 0..lost.len() {
+        let r = root(&mut parent, a);
+        if slot[r] == usize::MAX {
+            slot[r] = groups.len();
+            groups.push(Vec::new());
+        }
+        groups[slot[r]].push(lost[a]);
+    }
+    groups.retain(|g| g.len() >= MIN_GROUP);
+    groups
+}
+
+/// A mean-free, unit-norm 5×5 patch, or `None` when flat (rms under 2 grey levels).
+fn unit_patch(values: [f32; 25]) -> Option<[f32; 25]> {
+    let mean = values.iter().sum::<f32>() / 25.0;
+    let mut v = values.map(|x| x - mean);
+    let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    if norm < 2.0 * 5.0 {
+        return None;
+    }
+    v.iter_mut().for_each(|x| *x /= norm);
+    Some(v)
+}
+
+/// Per pixel of `lv`'s interior, the norm of its mean-free 5×5 neighbourhood (`0` where flat).
+fn local_norms(lv: &Level) -> Vec<f32> {
+    let mut out = vec![0.0; lv.w * lv.h];
+    for y in 0..lv.h as isize {
+        for x in 0..lv.w as isize {
+            let (mut s, mut s2) = (0.0f32, 0.0f32);
+            for v in -COARSE_HALF..=COARSE_HALF {
+                let o = lv.idx(x - COARSE_HALF, y + v);
+                for &p in &lv.img[o..o + 5] {
+                    s += p;
+                    s2 += p * p;
+                }
+            }
+            let var = (s2 - s * s / 25.0).max(0.0);
+            let norm = var.sqrt();
+            out[y as usize * lv.w + x as usize] = if norm < 2.0 * 5.0 { 0.0 } else { norm };
+        }
+    }
+    out
+}
+
+/// Searches the current frame `now` for the rigid group `members` (query positions `q0`,
+/// level-0 index coordinates; appearance from the query frame's pyramid `first`). Returns
+/// the members found again and where, or nothing (see the module header).
+pub(super) fn relocate(
+    first: &Pyramid,
+    now: &Pyramid,
+    q0: &[[f32; 2]],
+    members: &[usize],
+    min_ncc: f32,
+) -> Vec<(usize, [f32; 2])> {
+    let level = 2.min(first.levels.len() - 1).min(now.levels.len() - 1);
+    let scale = (1u32 << level) as f32;
+    let (model, cur) = (&first.levels[level], &now.levels[level]);
+    let at: Vec<[f32; 2]> = members
+        .iter()
+        .map(|&i| [q0[i][0] / scale, q0[i][1] / scale])
+        .collect();
+    let m = at.len() as f32;
+    let centre = [
+        at.iter().map(|p| p[0]).sum::<f32>() / m,
+        at.iter().map(|p| p[1]).sum::<f32>() / m,
+    ];
+    let step = members.len().div_ceil(COARSE_MEMBERS);
+    let scored: Vec<usize> = (0..members.len()).step_by(step).collect();
+    let norms = local_norms(cur);
+    let mut best: Option<(f32, f32, [isize; 2])> = None;
+    for k in 0..ANGLES {
+        let theta = k as f32 * std::f32::consts::TAU / ANGLES as f32;
+        let (c, s) = (theta.cos(), theta.sin());
+        // Each scored member's offset from the centre after the turn, and its model patch
+        // turned with it (a pixel at offset u now was at R(-θ) u then).
+        let mut parts: Vec<([isize; 2], [f32; 25])> = Vec::new();
+        for &a in &scored {
+            let (dx, dy) = (at[a][0] - centre[0], at[a][1] - centre[1]);
+            let off = [
+                (c * dx - s * dy).round() as isize,
+                (s * dx + c * dy).round() as isize,
+            ];
+            let mut v = [0.0f32; 25];
+            for (n, (yy, xx)) in (-COARSE_HALF..=COARSE_HALF)
+                .flat_map(|y| (-COARSE_HALF..=COARSE_HALF).map(move |x| (y, x)))
+                .enumerate()
+            {
+                let (u, w) = (xx as f32, yy as f32);
+                v[n] = super::sample(model, at[a][0] + c * u + s * w, at[a][1] - s * u + c * w);
+            }
+            if let Some(p) = unit_patch(v) {
+                parts.push((off, p));
+            }
+        }
+        if parts.len() < 3 {
+            continue;
+        }
+        for cy in 0..cur.h as isize {
+            for cx in 0..cur.w as isize {
+                let mut score = 0.0f32;
+                for (off, patch) in &parts {
+                    let (x, y) = (cx + off[0], cy + off[1]);
+                    if x < 0 || y < 0 || x >= cur.w as isize || y >= cur.h as isize {
+                        continue;
+                    }
+                    let norm = norms[y as usize * cur.w + x as usize];
+                    if norm == 0.0 {
+                        continue;
+                    }
+                    let mut dot = 0.0f32;
+                    for v in -COARSE_HALF..=COARSE_HALF {
+                        let o = cur.idx(x - COARSE_HALF, y + v);
+                        let row = &patch[((v + COARSE_HALF) * 5) as usize..][..5];
+                        for (a, b) in row.iter().zip(&cur.img[o..o + 5]) {
+                            dot += a * b;
+                        }
+                    }
+                    score += dot / norm;
+                }
+                let score = score / parts.len() as f32;
+                if best.is_none_or(|(b, _, _)| score > b) {
+                    best = Some((score, theta, [cx, cy]));
+                }
+            }
+        }
+    }
+    let Some((score, theta, found)) = best else {
+        return Vec::new();
+    };
+    if score < COARSE_NCC {
+        return Vec::new();
+    }
+    // Fine: each member's turned 9×9 patch near where the coarse pose puts it, a least-squares
+    // fit to those that match, then each member again at the fitted pose.
+    let coarse = {
+        let (c, s) = (theta.cos(), theta.sin());
+        let (cx, cy) = (centre[0] * scale, centre[1] * scale);
+        let (fx, fy) = (found[0] as f32 * scale, found[1] as f32 * scale);
+        Rigid {
+            c,
+            s,
+            tx: fx - (c * cx - s * cy),
+            ty: fy - (s * cx + c * cy),
+        }
+    };
+    let (l0, n0) = (&first.levels[0], &now.levels[0]);
+    let search = scale as isize;
+    let (mut src, mut dst) = (Vec::new(), Vec::new());
+    for &i in members {
+        if let Some((p, _)) =
+            turned_match_at(l0, q0[i], &coarse, n0, coarse.apply(q0[i]), search, min_ncc)
+        {
+            src.push(q0[i]);
+            dst.push(p);
+        }
+    }
+    if src.len() < 3 {
+        return Vec::new();
+    }
+    let Some((fine, _)) = Rigid::consensus(&src, &dst, &vec![1.0; src.len()], 1.5) else {
+        return Vec::new();
+    };
+    let found: Vec<(usize, [f32; 2])> = members
+        .iter()
+        .filter_map(|&i| {
+            turned_match_at(l0, q0[i], &fine, n0, fine.apply(q0[i]), 1, min_ncc)
+                .map(|(p, _)| (i, p))
+        })
+        .collect();
+    if found.len() < 3 || 3 * found.len() < members.len() {
+        return Vec::new();
+    }
+    found
+}
