@@ -103,7 +103,7 @@ pub struct KltConfig {
     /// ([`Rigid::consensus`]) carries it, replacing the median shift of `recover`; and where
     /// the Lucas–Kanade revival fails, the point is also looked for with its last-seen patch
     /// turned by that rotation (a turned object defeats a translation-only window). Every
-    /// third frame, groups of points lost together are also searched for over the whole
+    /// frame, groups of points lost together are also searched for over the whole
     /// frame (see `klt::relocate`), for objects carried off too fast for any point on them
     /// to stay tracked. The patch references, companions and searches need `revive`; the
     /// rigid carry also needs `recover`.
@@ -955,7 +955,7 @@ impl KltTracker {
                     frame: t,
                 };
                 revive_lost(&self.config, &prm, job, &mut self.window);
-                if let Some(first) = first.as_ref().filter(|_| t % RELOCATE_EVERY == 0) {
+                if let Some(first) = &first {
                     let lost: Vec<usize> = (0..n)
                         .filter(|&i| {
                             !alive[i]
@@ -1016,12 +1016,11 @@ impl Patch {
         let cx = (p[0].round() as isize).clamp(0, lv.w as isize - 1);
         let cy = (p[1].round() as isize).clamp(0, lv.h as isize - 1);
         let mut v = [0.0f32; 49];
-        for dy in -3..=3isize {
-            for dx in -3..=3isize {
-                let x = (cx + dx).clamp(-(lv.pad as isize), (lv.w + lv.pad) as isize - 1);
-                let y = (cy + dy).clamp(-(lv.pad as isize), (lv.h + lv.pad) as isize - 1);
-                v[((dy + 3) * 7 + dx + 3) as usize] = lv.img[lv.idx(x, y)];
-            }
+        // The centre is clamped into the frame and the border is at least 3 px (the padding
+        // exceeds half the window), so every row of the patch lies in the padded image.
+        for (dy, out) in (-3..=3isize).zip(v.chunks_exact_mut(7)) {
+            let o = lv.idx(cx - 3, cy + dy);
+            out.copy_from_slice(&lv.img[o..o + 7]);
         }
         let mean = v.iter().sum::<f32>() / 49.0;
         v.iter_mut().for_each(|x| *x -= mean);
@@ -1138,10 +1137,8 @@ struct Reference {
     pyramid: Option<Rc<Pyramid>>,
 }
 
-/// How often (frames) lost groups are searched for ([`relocate`]).
-const RELOCATE_EVERY: usize = 3;
-/// Frames a point must have been lost before its group is searched for (the revival from its
-/// sighting gets the first chance).
+/// Frames a point must have been lost before its group is searched for, every frame from
+/// then on (the revival from its sighting gets the first chance).
 const RELOCATE_AFTER: usize = 2;
 
 /// Patch correlation at which a tracked point still looks like its reference.
@@ -1325,7 +1322,7 @@ fn turned_match(s: &Sighting, lv: &Level, p: [f32; 2], min_ncc: f32) -> Option<[
 /// The 9×9 patch of `seen` around `at`, turned by `m`'s rotation, against `lv` at whole-pixel
 /// offsets up to `search` around `p`: the best-correlating position and its correlation, if
 /// it reaches `min_ncc`.
-pub(crate) fn turned_match_at(
+fn turned_match_at(
     seen: &Level,
     at: [f32; 2],
     m: &Rigid,

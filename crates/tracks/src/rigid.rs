@@ -14,7 +14,9 @@ pub struct Rigid {
     pub c: f32,
     /// `sin θ`.
     pub s: f32,
+    /// Translation along x (px).
     pub tx: f32,
+    /// Translation along y (px).
     pub ty: f32,
 }
 

@@ -29,7 +29,7 @@ const ANGLES: usize = 36;
 /// Half side of the coarse patches (5×5).
 const COARSE_HALF: isize = 2;
 /// Mean correlation the best coarse pose needs before it is refined.
-const COARSE_NCC: f32 = 0.5;
+const COARSE_NCC: f32 = 0.4;
 
 /// The groups among `lost` (point indices): linked when within [`GROUP_RADIUS`] of each other
 /// at the query frame (`q0`, index coordinates) and rigid over every recorded frame in which
@@ -96,8 +96,9 @@ fn unit_patch(values: [f32; 25]) -> Option<[f32; 25]> {
     Some(v)
 }
 
-/// Per pixel of `lv`'s interior, the norm of its mean-free 5×5 neighbourhood (`0` where flat).
-fn local_norms(lv: &Level) -> Vec<f32> {
+/// Per pixel of `lv`'s interior, one over the norm of its mean-free 5×5 neighbourhood (`0`
+/// where flat: a flat place correlates with nothing).
+fn local_inverse_norms(lv: &Level) -> Vec<f32> {
     let mut out = vec![0.0; lv.w * lv.h];
     for y in 0..lv.h as isize {
         for x in 0..lv.w as isize {
@@ -111,7 +112,7 @@ fn local_norms(lv: &Level) -> Vec<f32> {
             }
             let var = (s2 - s * s / 25.0).max(0.0);
             let norm = var.sqrt();
-            out[y as usize * lv.w + x as usize] = if norm < 2.0 * 5.0 { 0.0 } else { norm };
+            out[y as usize * lv.w + x as usize] = if norm < 2.0 * 5.0 { 0.0 } else { 1.0 / norm };
         }
     }
     out
@@ -141,7 +142,9 @@ pub(super) fn relocate(
     ];
     let step = members.len().div_ceil(COARSE_MEMBERS);
     let scored: Vec<usize> = (0..members.len()).step_by(step).collect();
-    let norms = local_norms(cur);
+    let inv_norms = local_inverse_norms(cur);
+    let mut acc = vec![0.0f32; cur.w * cur.h];
+    let mut dots = vec![0.0f32; cur.w];
     let mut best: Option<(f32, f32, [isize; 2])> = None;
     for k in 0..ANGLES {
         let theta = k as f32 * std::f32::consts::TAU / ANGLES as f32;
@@ -170,32 +173,44 @@ pub(super) fn relocate(
         if parts.len() < 3 {
             continue;
         }
-        for cy in 0..cur.h as isize {
-            for cx in 0..cur.w as isize {
-                let mut score = 0.0f32;
-                for (off, patch) in &parts {
-                    let (x, y) = (cx + off[0], cy + off[1]);
-                    if x < 0 || y < 0 || x >= cur.w as isize || y >= cur.h as isize {
-                        continue;
-                    }
-                    let norm = norms[y as usize * cur.w + x as usize];
-                    if norm == 0.0 {
-                        continue;
-                    }
-                    let mut dot = 0.0f32;
-                    for v in -COARSE_HALF..=COARSE_HALF {
-                        let o = cur.idx(x - COARSE_HALF, y + v);
-                        let row = &patch[((v + COARSE_HALF) * 5) as usize..][..5];
-                        for (a, b) in row.iter().zip(&cur.img[o..o + 5]) {
-                            dot += a * b;
+        // The score map, one member at a time: its patch correlated with the frame along
+        // whole rows (contiguous, so the loops vectorise), divided by the frame's local norm
+        // where it lands, and added in at the centres that put it there.
+        acc.fill(0.0);
+        let (w, h) = (cur.w as isize, cur.h as isize);
+        for (off, patch) in &parts {
+            let (x0, x1) = ((-off[0]).max(0), (w - off[0]).min(w));
+            let (y0, y1) = ((-off[1]).max(0), (h - off[1]).min(h));
+            if x0 >= x1 || y0 >= y1 {
+                continue;
+            }
+            let len = (x1 - x0) as usize;
+            for cy in y0..y1 {
+                let y = cy + off[1];
+                let dots = &mut dots[..len];
+                dots.fill(0.0);
+                for v in -COARSE_HALF..=COARSE_HALF {
+                    let o = cur.idx(x0 + off[0] - COARSE_HALF, y + v);
+                    let src = &cur.img[o..o + len + 4];
+                    for u in 0..5usize {
+                        let k = patch[(v + COARSE_HALF) as usize * 5 + u];
+                        for (d, s) in dots.iter_mut().zip(&src[u..u + len]) {
+                            *d += k * s;
                         }
                     }
-                    score += dot / norm;
                 }
-                let score = score / parts.len() as f32;
-                if best.is_none_or(|(b, _, _)| score > b) {
-                    best = Some((score, theta, [cx, cy]));
+                let inv = &inv_norms[y as usize * cur.w + (x0 + off[0]) as usize..][..len];
+                let row = &mut acc[cy as usize * cur.w + x0 as usize..][..len];
+                for ((a, d), i) in row.iter_mut().zip(dots.iter()).zip(inv) {
+                    *a += d * i;
                 }
+            }
+        }
+        let parts_n = parts.len() as f32;
+        for (at, &sum) in acc.iter().enumerate() {
+            let score = sum / parts_n;
+            if best.is_none_or(|(b, _, _)| score > b) {
+                best = Some((score, theta, [(at % cur.w) as isize, (at / cur.w) as isize]));
             }
         }
     }
