@@ -13,8 +13,11 @@
 //! `λ_min(G) / window²` is below `min_eig` at the finest level, or whose window leaves the
 //! padded frame, is lost. The result is tracked back `t+1 → t`; a point is kept only if the
 //! round trip comes back within `fb_threshold` px and it lies inside the frame (and, if
-//! `max_residual` is set, its match is close enough in appearance). A lost point stays lost:
-//! invisible, at its last good position.
+//! `max_residual` is set, its match is close enough in appearance). Lucas–Kanade alone keeps
+//! a lost point invisible at its last good position; by default this tracker also carries it
+//! with the points that moved rigidly with it and looks for it again (see `recover`,
+//! `revive` and `rigid` on [`KltConfig`], and `klt/relocate.rs` for objects that leave too fast
+//! for any of their points to stay tracked).
 //!
 //! Unlike OpenCV, window samples that fall outside the frame (in either image) are left out of
 //! every sum instead of reading a replicated/reflected border, so points near the edge are

@@ -53,7 +53,7 @@ impl Rigid {
             return None;
         }
         let total: f32 = weight.iter().sum();
-        if !(total > 0.0) {
+        if total.is_nan() || total <= 0.0 {
             return None;
         }
         let centroid = |p: &[[f32; 2]]| {

@@ -72,13 +72,13 @@ pub(super) fn lost_groups(
     }
     let mut groups: Vec<Vec<usize>> = Vec::new();
     let mut slot = vec![usize::MAX; lost.len()];
-    for a in 0..lost.len() {
+    for (a, &point) in lost.iter().enumerate() {
         let r = root(&mut parent, a);
         if slot[r] == usize::MAX {
             slot[r] = groups.len();
             groups.push(Vec::new());
         }
-        groups[slot[r]].push(lost[a]);
+        groups[slot[r]].push(point);
     }
     groups.retain(|g| g.len() >= MIN_GROUP);
     groups
@@ -261,4 +261,51 @@ pub(super) fn relocate(
         return Vec::new();
     }
     found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn groups_are_the_lost_points_that_stayed_rigid_together() {
+        // Three frames of eight points: 0–3 a square that moves off in frame 2, 4–7 a square
+        // beside it that stays. The squares are close enough to link, but their distance
+        // changed while both were seen, so all eight lost make two groups of four; with
+        // point 3 still tracked, the moving group (three) is too small to search for.
+        let square = |x: f32, y: f32| [[x, y], [x + 8.0, y], [x, y + 8.0], [x + 8.0, y + 8.0]];
+        let mut xy = Vec::new();
+        for f in 0..3 {
+            let shift = if f == 2 { 5.0 } else { 0.0 };
+            xy.extend(square(20.0 + shift, 20.0 + shift));
+            xy.extend(square(30.0, 20.0));
+        }
+        let visible = vec![true; xy.len()];
+        let q0: Vec<[f32; 2]> = xy[..8].to_vec();
+        let history = History {
+            xy: &xy,
+            visible: &visible,
+            points: 8,
+        };
+        let all: Vec<usize> = (0..8).collect();
+        assert_eq!(
+            lost_groups(&all, &q0, &history),
+            vec![vec![0, 1, 2, 3], vec![4, 5, 6, 7]]
+        );
+        assert_eq!(
+            lost_groups(&[0, 1, 2, 4, 5, 6, 7], &q0, &history),
+            vec![vec![4, 5, 6, 7]]
+        );
+        // Seen apart only when one of them was hidden: the change does not count.
+        let mut hidden = visible.clone();
+        for p in 0..4 {
+            hidden[2 * 8 + p] = false;
+        }
+        let history = History {
+            xy: &xy,
+            visible: &hidden,
+            points: 8,
+        };
+        assert_eq!(lost_groups(&all, &q0, &history), vec![all.clone()]);
+    }
 }
