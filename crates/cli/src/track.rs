@@ -85,6 +85,10 @@ enum TrackCommand {
         /// Do not look for lost points again (see `KltConfig::revive`; on by default).
         #[arg(long)]
         no_revive: bool,
+        /// Plain Lucas–Kanade carrying: no rigid carry, turned revival, drag rule or group
+        /// search (see `KltConfig::rigid`; on by default).
+        #[arg(long)]
+        no_rigid: bool,
         #[arg(long)]
         json: bool,
     },
@@ -161,6 +165,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
             window,
             fb_threshold,
             no_revive,
+            no_rigid,
             json,
         } => {
             if clips == 0 {
@@ -182,6 +187,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
                     window,
                     fb_threshold,
                     revive: !no_revive,
+                    rigid: !no_rigid,
                     ..KltConfig::default()
                 })?),
             };
