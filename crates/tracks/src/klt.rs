@@ -41,10 +41,10 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::rigid::Rigid;
-
-mod relocate;
 use crate::tracks::{check_input, grid_queries, Tracker, Tracks};
 use crate::{synth, TrackError};
+
+mod relocate;
 
 /// Settings of the KLT tracker; [`KltConfig::default`] is the paper-scale setting.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -1193,6 +1193,29 @@ struct History<'a> {
     points: usize,
 }
 
+impl History<'_> {
+    /// Frames recorded.
+    fn frames(&self) -> usize {
+        self.xy.len() / self.points.max(1)
+    }
+
+    /// Distance between points `i` and `j` in frame `f`.
+    fn distance(&self, f: usize, i: usize, j: usize) -> f32 {
+        let n = self.points;
+        let (a, b) = (self.xy[f * n + i], self.xy[f * n + j]);
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    }
+
+    /// Did `i` and `j` stay `reference` px apart, within `tolerance`, in every recorded frame
+    /// in which both were seen (so lie on one rigid thing as far as the video shows)?
+    fn kept_distance(&self, i: usize, j: usize, reference: f32, tolerance: f32) -> bool {
+        let n = self.points;
+        (0..self.frames())
+            .filter(|&f| self.visible[f * n + i] && self.visible[f * n + j])
+            .all(|f| (self.distance(f, i, j) - reference).abs() <= tolerance)
+    }
+}
+
 /// Mean colour of the 3×3 pixels around index coordinates `p` of an RGB frame.
 fn colour_at(rgb: &[u8], width: usize, p: [f32; 2]) -> [f32; 3] {
     let height = rgb.len() / (3 * width).max(1);
@@ -1226,12 +1249,8 @@ fn companions_of(
     width: usize,
 ) -> Vec<Companion> {
     let n = history.points;
-    let frames = history.xy.len() / n.max(1);
+    let last = history.frames() - 1;
     let r2 = COMPANION_RADIUS * COMPANION_RADIUS;
-    let dist = |f: usize, j: usize| {
-        let (a, b) = (history.xy[f * n + i], history.xy[f * n + j]);
-        (a[0] - b[0]).hypot(a[1] - b[1])
-    };
     let mut near: Vec<(f32, usize)> = (0..n)
         .filter(|&j| j != i && alive[j])
         .filter_map(|j| {
@@ -1240,10 +1259,7 @@ fn companions_of(
             (d2 <= r2).then_some((d2, j))
         })
         .filter(|&(_, j)| {
-            let last = dist(frames - 1, j);
-            (0..frames)
-                .filter(|&f| history.visible[f * n + i] && history.visible[f * n + j])
-                .all(|f| (dist(f, j) - last).abs() <= RIGID_TOLERANCE)
+            history.kept_distance(i, j, history.distance(last, i, j), RIGID_TOLERANCE)
         })
         .collect();
     near.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -1346,12 +1362,12 @@ fn ncc_of(a: &[f32], b: &[f32]) -> f32 {
 fn turned_match(s: &Sighting, lv: &Level, p: [f32; 2], min_ncc: f32) -> Option<[f32; 2]> {
     let m = s.motion?;
     let seen = &s.pyramid.levels[0];
-    turned_match_at(seen, s.at, &m, lv, p, TURNED_SEARCH, min_ncc).map(|(c, _)| c)
+    turned_match_at(seen, s.at, &m, lv, p, TURNED_SEARCH, min_ncc)
 }
 
 /// The 9×9 patch of `seen` around `at`, turned by `m`'s rotation, against `lv` at whole-pixel
-/// offsets up to `search` around `p`: the best-correlating position and its correlation, if
-/// it reaches `min_ncc`.
+/// offsets up to `search` around `p`: the best-correlating position, if its correlation
+/// reaches `min_ncc`.
 fn turned_match_at(
     seen: &Level,
     at: [f32; 2],
@@ -1360,7 +1376,7 @@ fn turned_match_at(
     p: [f32; 2],
     search: isize,
     min_ncc: f32,
-) -> Option<([f32; 2], f32)> {
+) -> Option<[f32; 2]> {
     let k = (2 * TURNED_HALF + 1) as usize;
     let mut template = Vec::with_capacity(k * k);
     // A pixel at offset (u, v) from the point now was at R(-θ)(u, v) from it then.
@@ -1399,8 +1415,7 @@ fn turned_match_at(
             }
         }
     }
-    best.filter(|&(score, _)| score >= min_ncc)
-        .map(|(score, c)| (c, score))
+    best.filter(|&(score, _)| score >= min_ncc).map(|(_, c)| c)
 }
 
 /// What one revival pass works on: the current frame's pyramid and the per-point state.

@@ -21,7 +21,7 @@ const GROUP_RADIUS: f32 = 30.0;
 /// How much (px) two points' distance may have varied while both were seen, to be linked.
 const GROUP_TOLERANCE: f32 = 1.0;
 /// Smallest group worth a search.
-pub(super) const MIN_GROUP: usize = 4;
+const MIN_GROUP: usize = 4;
 /// Most members scored in the coarse search (spread over the group).
 const COARSE_MEMBERS: usize = 12;
 /// Rotation steps of the coarse search (10° each).
@@ -30,6 +30,8 @@ const ANGLES: usize = 36;
 const COARSE_HALF: isize = 2;
 /// Mean correlation the best coarse pose needs before it is refined.
 const COARSE_NCC: f32 = 0.4;
+/// How far (px) a matched member may lie from the refined pose and still shape it.
+const FIT_TOLERANCE: f32 = 1.5;
 
 /// The groups among `lost` (point indices): linked when within [`GROUP_RADIUS`] of each other
 /// at the query frame (`q0`, index coordinates) and rigid over every recorded frame in which
@@ -39,8 +41,6 @@ pub(super) fn lost_groups(
     q0: &[[f32; 2]],
     history: &History<'_>,
 ) -> Vec<Vec<usize>> {
-    let n = history.points;
-    let frames = history.xy.len() / n.max(1);
     let mut parent: Vec<usize> = (0..lost.len()).collect();
     fn root(parent: &mut [usize], mut a: usize) -> usize {
         while parent[a] != a {
@@ -57,14 +57,7 @@ pub(super) fn lost_groups(
             if dx * dx + dy * dy > r2 {
                 continue;
             }
-            let d0 = dx.hypot(dy);
-            let rigid = (0..frames)
-                .filter(|&f| history.visible[f * n + i] && history.visible[f * n + j])
-                .all(|f| {
-                    let (p, q) = (history.xy[f * n + i], history.xy[f * n + j]);
-                    ((p[0] - q[0]).hypot(p[1] - q[1]) - d0).abs() <= GROUP_TOLERANCE
-                });
-            if rigid {
+            if history.kept_distance(i, j, dx.hypot(dy), GROUP_TOLERANCE) {
                 let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
                 parent[ra.max(rb)] = ra.min(rb);
             }
@@ -237,7 +230,7 @@ pub(super) fn relocate(
     let search = scale as isize;
     let (mut src, mut dst) = (Vec::new(), Vec::new());
     for &i in members {
-        if let Some((p, _)) =
+        if let Some(p) =
             turned_match_at(l0, q0[i], &coarse, n0, coarse.apply(q0[i]), search, min_ncc)
         {
             src.push(q0[i]);
@@ -247,14 +240,13 @@ pub(super) fn relocate(
     if src.len() < 3 {
         return Vec::new();
     }
-    let Some((fine, _)) = Rigid::consensus(&src, &dst, &vec![1.0; src.len()], 1.5) else {
+    let Some((fine, _)) = Rigid::consensus(&src, &dst, &vec![1.0; src.len()], FIT_TOLERANCE) else {
         return Vec::new();
     };
     let found: Vec<(usize, [f32; 2])> = members
         .iter()
         .filter_map(|&i| {
-            turned_match_at(l0, q0[i], &fine, n0, fine.apply(q0[i]), 1, min_ncc)
-                .map(|(p, _)| (i, p))
+            turned_match_at(l0, q0[i], &fine, n0, fine.apply(q0[i]), 1, min_ncc).map(|p| (i, p))
         })
         .collect();
     if found.len() < 3 || 3 * found.len() < members.len() {
