@@ -16,8 +16,9 @@
 //! `max_residual` is set, its match is close enough in appearance). Lucas–Kanade alone keeps
 //! a lost point invisible at its last good position; by default this tracker also carries it
 //! with the points that moved rigidly with it and looks for it again (see `recover`,
-//! `revive` and `rigid` on [`KltConfig`], and `klt/relocate.rs` for objects that leave too fast
-//! for any of their points to stay tracked).
+//! `revive` and `rigid` on [`KltConfig`], `klt/relocate.rs` for objects that leave too fast
+//! for any of their points to stay tracked, and `klt/anchor.rs` for points found again from
+//! the live points they moved with since the query frame).
 //!
 //! Unlike OpenCV, window samples that fall outside the frame (in either image) are left out of
 //! every sum instead of reading a replicated/reflected border, so points near the edge are
@@ -44,6 +45,7 @@ use crate::rigid::Rigid;
 use crate::tracks::{check_input, grid_queries, Tracker, Tracks};
 use crate::{synth, TrackError};
 
+mod anchor;
 mod relocate;
 
 /// Settings of the KLT tracker; [`KltConfig::default`] is the paper-scale setting.
@@ -108,7 +110,11 @@ pub struct KltConfig {
     /// turned by that rotation (a turned object defeats a translation-only window). Every
     /// frame, groups of points lost together are also searched for over the whole
     /// frame (see `klt::relocate`), for objects carried off too fast for any point on them
-    /// to stay tracked. A tracked point that stops looking like its last good patch and then
+    /// to stay tracked; and every lost point is anchored on the live points that kept their
+    /// query-frame distance to it (see `klt::anchor`): the motion they agree on since the
+    /// query frame carries it, and its query-frame patch, turned by that motion, finds it
+    /// again where it shows (the points of a crate turned under the gripper, of a plate
+    /// the arm swept over). A tracked point that stops looking like its last good patch and then
     /// moves more than `DRAG_LIMIT` (3 px) from it is lost: it is being dragged by what covers
     /// it. The patch references, companions and searches need `revive`; the
     /// rigid carry also needs `recover`.
@@ -868,6 +874,11 @@ impl KltTracker {
         let mut after_pair = alive.clone();
         let first = self.config.rigid.then(|| Rc::new(self.prev.clone()));
         let q0: Vec<[f32; 2]> = pts.clone();
+        let neighbours = if self.config.rigid {
+            anchor::query_neighbours(&q0)
+        } else {
+            Vec::new()
+        };
         let mut dragged: Vec<usize> = Vec::new();
         for (t, frame) in frames.iter().enumerate().skip(1) {
             self.next.build(frame, width, height, levels, pad);
@@ -1007,6 +1018,27 @@ impl KltTracker {
                             sightings[i] = None;
                         }
                     }
+                }
+                if let Some(first) = &first {
+                    let job = anchor::Anchoring {
+                        first,
+                        now: &self.next,
+                        q0: &q0,
+                        neighbours: &neighbours,
+                        history: History {
+                            xy: &xy,
+                            visible: &visible,
+                            points: n,
+                        },
+                        carry: self.config.recover,
+                    };
+                    anchor::anchor_lost(
+                        &job,
+                        &mut pts,
+                        &mut alive,
+                        &mut sightings,
+                        self.config.recover_ncc,
+                    );
                 }
                 for i in (0..n).filter(|&i| alive[i] && !after_pair[i]) {
                     references[i] = Reference {
