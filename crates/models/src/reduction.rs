@@ -15,6 +15,15 @@
 //! where it ends (grid units): pooled with the motion weights these are where the moved
 //! object starts and ends, which the primitive's positions follow; from unit directions and
 //! log speeds alone the network must integrate 17 steps through a nonlinearity to find them.
+//!
+//! With `motion_token` (the `cpu` default) a seventh token carries the rigid motion that the
+//! moved points fit ([`ReductionPolicy::motion_summary`]): its angle, translation and fixed
+//! point. A rotate primitive turns the object about the pressed point, so the fixed point
+//! lies on the object and is the primitive's position; a push-pull or pick-place carries it,
+//! so the fixed point lies far off. Averaged into four quadrant tokens the points could not
+//! show that: on the default 20 minutes of play (three splits, ~105 held-out clips each) class
+//! accuracy 0.838 / 0.843 / 0.874 → 0.867 / 0.951 / 0.922, median position error 5.0–5.6 →
+//! 3.7–4.5 cm, rotation error 28–31° → 9–15°.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -31,6 +40,11 @@ pub const CLASSES: usize = 3;
 pub const PARAMS: usize = 5;
 /// Metres per normalised position unit (half the table).
 pub const POSITION_SCALE: f32 = 0.3;
+/// Features of the motion token (see [`ReductionPolicy::motion_summary`]).
+pub const MOTION_FEATURES: usize = 18;
+/// Total path (px) above which a point counts as moved (DESIGN: moved-object points move
+/// more than 1.2 px).
+const MOVED_PX: f32 = 1.2;
 
 /// Configuration of [`ReductionPolicy`].
 #[derive(Config, Debug, PartialEq)]
@@ -68,6 +82,13 @@ pub struct ReductionConfig {
     /// not picked). The authors' token is the image alone.
     #[config(default = false)]
     pub moving_image: bool,
+    /// Add a motion token: the rigid motion that the moved points' flow fits (rotation,
+    /// translation, the fixed point it turns about and how far that lies from the object,
+    /// how rigid and how straight the motion is; see [`ReductionPolicy::motion_summary`]).
+    /// A rotate primitive turns the object about the pressed point, a push-pull or a
+    /// pick-place carries it, which 4 pooled quadrant tokens cannot tell apart when a push
+    /// turns the object too. `None` (off) for runs saved before the field existed.
+    pub motion_token: Option<bool>,
 }
 
 impl ReductionConfig {
@@ -79,6 +100,7 @@ impl ReductionConfig {
             .with_displacement(true)
             .with_moving_image(true)
             .with_image_dropout(0.1)
+            .with_motion_token(Some(true))
     }
 
     /// The authors' size (2 layers, d 128, 4 heads).
@@ -99,7 +121,15 @@ impl ReductionConfig {
                 d,
                 true,
             ),
-            position: LearnedPositionConfig::new(6, d).init(init),
+            motion_proj: self
+                .motion_token
+                .unwrap_or(false)
+                .then(|| init.linear(MOTION_FEATURES, d, true)),
+            position: LearnedPositionConfig::new(
+                6 + usize::from(self.motion_token.unwrap_or(false)),
+                d,
+            )
+            .init(init),
             layers: TransformerConfig::new(d, self.n_heads, 4 * d)
                 .with_n_layers(self.n_layers)
                 .init_stack(init),
@@ -122,7 +152,9 @@ pub struct ReductionPolicy {
     pub flow_proj: Linear,
     /// Mean patch feature → d.
     pub image_proj: Linear,
-    /// Positions of the 6 tokens.
+    /// Motion summary → d (with `motion_token`).
+    pub motion_proj: Option<Linear>,
+    /// Positions of the 6 tokens (7 with the motion token).
     pub position: LearnedPositionEncoding,
     /// Pre-LN transformer.
     pub layers: TransformerStack,
@@ -211,7 +243,7 @@ impl ReductionPolicy {
     ) -> ReductionOutput {
         let [b, _, n, _] = flow.dims();
         let device = flow.device();
-        let (feats, path) = Self::point_features(flow, self.grid, self.displacement);
+        let (feats, path) = Self::point_features(flow.clone(), self.grid, self.displacement);
         // Quadrant membership [N, 4] of the row-major grid.
         let g = self.grid;
         let mut member = vec![0.0f32; n * 4];
@@ -251,13 +283,114 @@ impl ReductionPolicy {
         let image_token = self.image_proj.forward(pooled) * keep_image.reshape([b, 1, 1]);
         let d = flow_tokens.dims()[2];
         let action = self.action_token.val().repeat_dim(0, b);
-        let x = Tensor::cat(vec![action, flow_tokens, image_token], 1); // [B, 6, d]
+        let mut tokens = vec![action, flow_tokens, image_token];
+        if let Some(proj) = &self.motion_proj {
+            tokens.push(proj.forward(Self::motion_summary(flow, self.grid)));
+        }
+        let x = Tensor::cat(tokens, 1); // [B, 6 or 7, d]
         let x = self.layers.forward(self.position.forward(x));
         let a = x.narrow(1, 0, 1).reshape([b, d]);
         ReductionOutput {
             logits: self.class_head.forward(a.clone()),
             params: self.param_head.forward(a),
         }
+    }
+
+    /// The rigid motion that the moved points' flow fits, as `MOTION_FEATURES` numbers
+    /// (`[B, T, N, 2]` px → `[B, 1, 18]`). Points whose path exceeds [`MOVED_PX`] are the
+    /// moved ones; from their grid positions `q` (start) and `q + Σ flow` (end), weighted
+    /// Procrustes in closed form (`cos θ, sin θ ∝ Σ (q−a)·(e−b), Σ (q−a)×(e−b)` about the
+    /// centroids `a`, `b`) gives the rotation and the translation `t = b − a`, and the fixed
+    /// point of the motion lies at `a + (I − R)⁻¹ t` (the pressed point, for a rotate; far
+    /// off for a push that barely turns). The features: `θ / π`, `sin θ`, `1 − cos θ`, `t` and `|t|`
+    /// (grid units, the image spans 2), `a` and `b` (grid coordinates in [-1, 1]), the fixed
+    /// point's offset from `a`, squashed (`v / (|v| + 20 px)`) and its log distance, the
+    /// fixed point in grid coordinates (clamped to ±2), the fit's rms residual (/10 px), the
+    /// moved points' share (log) and the straightness `Σ|Σ flow| / Σ path` of their paths.
+    /// With nothing moved: no turn, no translation.
+    pub fn motion_summary(flow: Tensor<4>, grid: usize) -> Tensor<3> {
+        let [b, _, n, _] = flow.dims();
+        let device = flow.device();
+        let g = grid.max(1);
+        let cell = 224.0 / g as f32;
+        let coords: Vec<f32> = (0..n)
+            .flat_map(|p| {
+                let (row, col) = ((p / g) as f32, (p % g) as f32);
+                [(col + 0.5) * cell, (row + 0.5) * cell]
+            })
+            .collect();
+        let q = Tensor::<2>::from_data(TensorData::new(coords, [n, 2]), &device)
+            .unsqueeze_dim::<3>(0)
+            .repeat_dim(0, b); // [B, N, 2] px
+        let total = flow.clone().sum_dim(1).reshape([b, n, 2]); // [B, N, 2] px
+        let path = flow
+            .powf_scalar(2.0)
+            .sum_dim(3)
+            .sqrt()
+            .sum_dim(1)
+            .reshape([b, n, 1]); // [B, N, 1] px
+        let w = path.clone().greater_elem(MOVED_PX).float(); // [B, N, 1]
+        let wsum = w.clone().sum_dim(1).add_scalar(1e-6); // [B, 1, 1]
+        let centroid = |x: Tensor<3>| (x * w.clone()).sum_dim(1) / wsum.clone(); // [B, 1, 2]
+        let end = q.clone() + total.clone();
+        let (a, bc) = (centroid(q.clone()), centroid(end.clone()));
+        let qa = q - a.clone();
+        let eb = end - bc.clone();
+        let x = |t: &Tensor<3>| t.clone().narrow(2, 0, 1);
+        let y = |t: &Tensor<3>| t.clone().narrow(2, 1, 1);
+        let wsum_of = |t: Tensor<3>| (t * w.clone()).sum_dim(1); // [B, 1, 1]
+        let dot = wsum_of(x(&qa) * x(&eb) + y(&qa) * y(&eb)).add_scalar(1e-3);
+        let cross = wsum_of(x(&qa) * y(&eb) - y(&qa) * x(&eb));
+        let r = (dot.clone().powf_scalar(2.0) + cross.clone().powf_scalar(2.0)).sqrt();
+        let (cos, sin) = (dot / r.clone(), cross / r);
+        let t = bc.clone() - a.clone();
+        let one_c = cos.clone().neg().add_scalar(1.0);
+        // (I − R)⁻¹ t = t / 2 + cot(θ/2) / 2 · (−t_y, t_x), with cot(θ/2) = (1 + cos θ) / sin θ
+        // and sin θ kept 1e-4 from zero (its sign kept), so that a slide's fixed point lies
+        // far off rather than at 0 / 0.
+        let sign = sin
+            .clone()
+            .greater_equal_elem(0.0)
+            .float()
+            .mul_scalar(2.0)
+            .sub_scalar(1.0);
+        let cot = cos.clone().add_scalar(1.0) / (sin.clone() + sign.mul_scalar(1e-4));
+        let vx = (x(&t) - cot.clone() * y(&t)).mul_scalar(0.5);
+        let vy = (y(&t) + cot * x(&t)).mul_scalar(0.5);
+        let vlen = (vx.clone().powf_scalar(2.0) + vy.clone().powf_scalar(2.0)).sqrt();
+        let squash = vlen.clone().add_scalar(20.0);
+        let rx = cos.clone() * x(&qa) - sin.clone() * y(&qa);
+        let ry = sin.clone() * x(&qa) + cos.clone() * y(&qa);
+        let res = (rx - x(&eb)).powf_scalar(2.0) + (ry - y(&eb)).powf_scalar(2.0);
+        let rms = (wsum_of(res) / wsum.clone()).sqrt();
+        let straight =
+            wsum_of(total.powf_scalar(2.0).sum_dim(2).sqrt()) / wsum_of(path).add_scalar(1e-6);
+        let tlen = t.clone().powf_scalar(2.0).sum_dim(2).sqrt();
+        let grid_xy = |p: Tensor<3>| p.div_scalar(112.0).sub_scalar(1.0);
+        let fixed = Tensor::cat(vec![x(&a) + vx.clone(), y(&a) + vy.clone()], 2);
+        let theta = sin
+            .clone()
+            .atan2(cos.clone())
+            .div_scalar(std::f32::consts::PI);
+        Tensor::cat(
+            vec![
+                theta,
+                sin,
+                one_c,
+                t.div_scalar(112.0),
+                tlen.div_scalar(112.0),
+                grid_xy(a),
+                grid_xy(bc),
+                vx / squash.clone(),
+                vy / squash,
+                vlen.div_scalar(20.0).add_scalar(1.0).log(),
+                grid_xy(fixed).clamp(-2.0, 2.0),
+                rms.div_scalar(10.0),
+                wsum.div_scalar(n.max(1) as f32).add_scalar(1e-3).log(),
+                straight,
+            ],
+            2,
+        )
     }
 
     /// Cross-entropy on `classes [B]` + λ·MSE on normalised `params [B, 5]`.

@@ -289,3 +289,121 @@ fn reduction_policy_shapes_and_fit() {
     ]));
     assert!((back[1] + 0.2).abs() < 1e-6 && (back[4] - 1.0).abs() < 1e-6);
 }
+
+/// A `steps`-step flow `[1, steps, 400, 2]` that moves the 20×20 grid's points (11.2 px
+/// cells, centres at `(c + 0.5) · 11.2`) selected by `moves` along `at(s, p)`, the position
+/// of point `p` after `s` of `steps` steps.
+fn grid_flow(
+    steps: usize,
+    moves: impl Fn(usize) -> bool,
+    at: impl Fn(f32, [f32; 2]) -> [f32; 2],
+) -> Tensor<4> {
+    let mut flow = vec![0.0f32; steps * 400 * 2];
+    for p in (0..400).filter(|&p| moves(p)) {
+        let q = [(p % 20) as f32 * 11.2 + 5.6, (p / 20) as f32 * 11.2 + 5.6];
+        for s in 0..steps {
+            let (a, b) = (
+                at(s as f32 / steps as f32, q),
+                at((s + 1) as f32 / steps as f32, q),
+            );
+            flow[(s * 400 + p) * 2] = b[0] - a[0];
+            flow[(s * 400 + p) * 2 + 1] = b[1] - a[1];
+        }
+    }
+    Tensor::from_data(TensorData::new(flow, [1, steps, 400, 2]), &Device::flex())
+}
+
+#[test]
+fn motion_summary_recovers_a_turn_about_a_point_and_a_slide() {
+    // A 4×4 block of points (columns and rows 8–11, x and y 95.2–128.8 px) turned by 30°
+    // about (100, 100) px, on the block but off its points (each moves by more than the
+    // 1.2 px that counts as moved): the fixed point is that point, the translation of the
+    // centroid R(a − c) + c − a, the fit exact and the turn not straight.
+    let block = |p: usize| (8..12).contains(&(p % 20)) && (8..12).contains(&(p / 20));
+    let (c, th) = ([100.0f32, 100.0], 30f32.to_radians());
+    let turn = |f: f32, q: [f32; 2]| {
+        let (dx, dy) = (q[0] - c[0], q[1] - c[1]);
+        let (cs, sn) = ((f * th).cos(), (f * th).sin());
+        [c[0] + cs * dx - sn * dy, c[1] + sn * dx + cs * dy]
+    };
+    let m = values(ReductionPolicy::motion_summary(
+        grid_flow(3, block, turn),
+        20,
+    ));
+    assert_eq!(m.len(), reset_models::reduction::MOTION_FEATURES);
+    let near = |a: f32, b: f32, tol: f32| (a - b).abs() < tol;
+    assert!(near(m[0], 1.0 / 6.0, 1e-4), "θ/π {}", m[0]);
+    assert!(near(m[1], 0.5, 1e-4) && near(m[2], 1.0 - th.cos(), 1e-4));
+    // Centroid a = 95.2 + 1.5 · 11.2 = 112 px (grid coordinate 0); its image under the turn.
+    let b = turn(1.0, [112.0, 112.0]);
+    assert!(
+        near(m[6], 0.0, 1e-5) && near(m[7], 0.0, 1e-5),
+        "a {:?}",
+        &m[6..8]
+    );
+    assert!(near(m[8], b[0] / 112.0 - 1.0, 1e-4) && near(m[9], b[1] / 112.0 - 1.0, 1e-4));
+    assert!(near(m[3], (b[0] - 112.0) / 112.0, 1e-4) && near(m[4], (b[1] - 112.0) / 112.0, 1e-4));
+    // The fixed point, in grid coordinates: 100 / 112 − 1.
+    let fixed = 100.0 / 112.0 - 1.0;
+    assert!(
+        near(m[13], fixed, 1e-3) && near(m[14], fixed, 1e-3),
+        "fixed {:?}",
+        &m[13..15]
+    );
+    let v = (2.0f32 * 12.0 * 12.0).sqrt(); // |a − c|
+    assert!(
+        near(m[12], (1.0 + v / 20.0).ln(), 1e-3),
+        "log distance {}",
+        m[12]
+    );
+    assert!(m[15] < 1e-3, "rms {}", m[15]);
+    assert!(near(m[16], (16.0f32 / 400.0 + 1e-3).ln(), 1e-4));
+    assert!(
+        m[17] < 0.999,
+        "a turn's points move along arcs, not straight: {}",
+        m[17]
+    );
+
+    // The same block slid 30 px right: no turn, translation 30 px, the fixed point far off
+    // (clamped), perfectly straight.
+    let m = values(ReductionPolicy::motion_summary(
+        grid_flow(3, block, |f, q| [q[0] + 30.0 * f, q[1]]),
+        20,
+    ));
+    assert!(near(m[0], 0.0, 1e-5) && near(m[1], 0.0, 1e-5) && near(m[2], 0.0, 1e-5));
+    assert!(near(m[3], 30.0 / 112.0, 1e-4) && near(m[4], 0.0, 1e-5));
+    assert!(near(m[5], 30.0 / 112.0, 1e-4));
+    assert!(
+        m[12] > 5.0,
+        "fixed point of a slide is far: log distance {}",
+        m[12]
+    );
+    assert!(near(m[17], 1.0, 1e-4), "straight {}", m[17]);
+
+    // Nothing moved: no turn, no translation, every number finite.
+    let m = values(ReductionPolicy::motion_summary(
+        grid_flow(3, |_| false, |_, q| q),
+        20,
+    ));
+    assert!(m.iter().all(|v| v.is_finite()), "{m:?}");
+    assert!(near(m[0], 0.0, 1e-6) && near(m[3], 0.0, 1e-6) && near(m[5], 0.0, 1e-6));
+}
+
+#[test]
+fn a_reduction_config_saved_before_the_motion_token_loads_without_it() {
+    let mut saved = serde_json::to_value(ReductionConfig::cpu(8)).unwrap();
+    saved.as_object_mut().unwrap().remove("motion_token");
+    let old: ReductionConfig = serde_json::from_value(saved).unwrap();
+    assert_eq!(old.motion_token, None);
+    let net = old
+        .with_d_model(16)
+        .with_n_heads(2)
+        .init(&mut Init::new(&Device::flex(), 1));
+    assert!(net.motion_proj.is_none());
+    let out = net.forward(
+        Tensor::zeros([1, 17, 400, 2], &Device::flex()),
+        Tensor::zeros([1, 4, 4, 8], &Device::flex()),
+        Tensor::ones([1], &Device::flex()),
+    );
+    assert_eq!(out.logits.dims(), [1, 3]);
+}
