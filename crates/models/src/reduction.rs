@@ -22,8 +22,8 @@
 //! lies on the object and is the primitive's position; a push-pull or pick-place carries it,
 //! so the fixed point lies far off. Averaged into four quadrant tokens the points could not
 //! show that: on the default 20 minutes of play (three splits, ~105 held-out clips each) class
-//! accuracy 0.838 / 0.843 / 0.874 → 0.867 / 0.951 / 0.922, median position error 5.0–5.6 →
-//! 3.7–4.5 cm, rotation error 28–31° → 9–15°.
+//! accuracy 0.838 / 0.843 / 0.874 → 0.886 / 0.951 / 0.913, median position error 5.0–5.6 →
+//! 3.9–4.7 cm, rotation error 28–31° → 9–18°.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -42,9 +42,15 @@ pub const PARAMS: usize = 5;
 pub const POSITION_SCALE: f32 = 0.3;
 /// Features of the motion token (see [`ReductionPolicy::motion_summary`]).
 pub const MOTION_FEATURES: usize = 18;
-/// Total path (px) above which a point counts as moved (DESIGN: moved-object points move
-/// more than 1.2 px).
+/// Total path (px) above which a point counts as moved for the motion token (DESIGN:
+/// moved-object points move more than 1.2 px)...
 const MOVED_PX: f32 = 1.2;
+/// ...and the share of the longest path it must also exceed. A generator's flow moves every
+/// point a little (a pixel or two over 17 steps), which the absolute threshold alone counts
+/// as moved: the fit then sees the whole table barely moving, and on screwdriver_rack's
+/// predicted turns the policy chose push-pull 76 times of 80 (anchors at hand-over 40% →
+/// 11%). With 0.3 the object alone is fitted (51%); 0.5 drops too much of a turn (37.5%).
+const MOVED_SHARE: f32 = 0.3;
 
 /// Configuration of [`ReductionPolicy`].
 #[derive(Config, Debug, PartialEq)]
@@ -297,8 +303,8 @@ impl ReductionPolicy {
     }
 
     /// The rigid motion that the moved points' flow fits, as `MOTION_FEATURES` numbers
-    /// (`[B, T, N, 2]` px → `[B, 1, 18]`). Points whose path exceeds [`MOVED_PX`] are the
-    /// moved ones; from their grid positions `q` (start) and `q + Σ flow` (end), weighted
+    /// (`[B, T, N, 2]` px → `[B, 1, 18]`). Points whose path exceeds [`MOVED_PX`] and
+    /// [`MOVED_SHARE`] of the longest path are the moved ones; from their grid positions `q` (start) and `q + Σ flow` (end), weighted
     /// Procrustes in closed form (`cos θ, sin θ ∝ Σ (q−a)·(e−b), Σ (q−a)×(e−b)` about the
     /// centroids `a`, `b`) gives the rotation and the translation `t = b − a`, and the fixed
     /// point of the motion lies at `a + (I − R)⁻¹ t` (the pressed point, for a rotate; far
@@ -329,7 +335,12 @@ impl ReductionPolicy {
             .sqrt()
             .sum_dim(1)
             .reshape([b, n, 1]); // [B, N, 1] px
-        let w = path.clone().greater_elem(MOVED_PX).float(); // [B, N, 1]
+        let cut = path
+            .clone()
+            .max_dim(1)
+            .mul_scalar(MOVED_SHARE)
+            .clamp_min(MOVED_PX); // [B, 1, 1]
+        let w = path.clone().greater(cut.repeat_dim(1, n)).float(); // [B, N, 1]
         let wsum = w.clone().sum_dim(1).add_scalar(1e-6); // [B, 1, 1]
         let centroid = |x: Tensor<3>| (x * w.clone()).sum_dim(1) / wsum.clone(); // [B, 1, 2]
         let end = q.clone() + total.clone();

@@ -334,15 +334,24 @@ fn motion_summary_recovers_a_turn_about_a_point_and_a_slide() {
     let near = |a: f32, b: f32, tol: f32| (a - b).abs() < tol;
     assert!(near(m[0], 1.0 / 6.0, 1e-4), "θ/π {}", m[0]);
     assert!(near(m[1], 0.5, 1e-4) && near(m[2], 1.0 - th.cos(), 1e-4));
-    // Centroid a = 95.2 + 1.5 · 11.2 = 112 px (grid coordinate 0); its image under the turn.
-    let b = turn(1.0, [112.0, 112.0]);
-    assert!(
-        near(m[6], 0.0, 1e-5) && near(m[7], 0.0, 1e-5),
-        "a {:?}",
-        &m[6..8]
-    );
+    // The moved points are those whose path (∝ distance to the pivot) exceeds 0.3 of the
+    // longest: their centroid a, and its image b under the turn.
+    let pts: Vec<[f32; 2]> = (0..400)
+        .filter(|&p| block(p))
+        .map(|p| [(p % 20) as f32 * 11.2 + 5.6, (p / 20) as f32 * 11.2 + 5.6])
+        .collect();
+    let r = |q: &[f32; 2]| (q[0] - c[0]).hypot(q[1] - c[1]);
+    let far = pts.iter().map(r).fold(0.0, f32::max);
+    let moved: Vec<[f32; 2]> = pts.into_iter().filter(|q| r(q) > 0.3 * far).collect();
+    let k = moved.len() as f32;
+    let a = [
+        moved.iter().map(|q| q[0]).sum::<f32>() / k,
+        moved.iter().map(|q| q[1]).sum::<f32>() / k,
+    ];
+    let b = turn(1.0, a);
+    assert!(near(m[6], a[0] / 112.0 - 1.0, 1e-4) && near(m[7], a[1] / 112.0 - 1.0, 1e-4));
     assert!(near(m[8], b[0] / 112.0 - 1.0, 1e-4) && near(m[9], b[1] / 112.0 - 1.0, 1e-4));
-    assert!(near(m[3], (b[0] - 112.0) / 112.0, 1e-4) && near(m[4], (b[1] - 112.0) / 112.0, 1e-4));
+    assert!(near(m[3], (b[0] - a[0]) / 112.0, 1e-4) && near(m[4], (b[1] - a[1]) / 112.0, 1e-4));
     // The fixed point, in grid coordinates: 100 / 112 − 1.
     let fixed = 100.0 / 112.0 - 1.0;
     assert!(
@@ -350,14 +359,18 @@ fn motion_summary_recovers_a_turn_about_a_point_and_a_slide() {
         "fixed {:?}",
         &m[13..15]
     );
-    let v = (2.0f32 * 12.0 * 12.0).sqrt(); // |a − c|
+    let v = r(&a); // |a − c|
     assert!(
         near(m[12], (1.0 + v / 20.0).ln(), 1e-3),
         "log distance {}",
         m[12]
     );
     assert!(m[15] < 1e-3, "rms {}", m[15]);
-    assert!(near(m[16], (16.0f32 / 400.0 + 1e-3).ln(), 1e-4));
+    assert!(
+        k < 16.0,
+        "the points nearest the pivot barely move: {k} of 16 counted"
+    );
+    assert!(near(m[16], (k / 400.0 + 1e-3).ln(), 1e-4));
     assert!(
         m[17] < 0.999,
         "a turn's points move along arcs, not straight: {}",
@@ -379,6 +392,28 @@ fn motion_summary_recovers_a_turn_about_a_point_and_a_slide() {
         m[12]
     );
     assert!(near(m[17], 1.0, 1e-4), "straight {}", m[17]);
+
+    // The same turn with every other point drifting 2 px over the three steps, as a
+    // generator's flow does: the drift passes the absolute 1.2 px threshold but not 0.3 of
+    // the longest path, so the fit still sees the turn.
+    let on_block = |q: [f32; 2]| (95.0..129.0).contains(&q[0]) && (95.0..129.0).contains(&q[1]);
+    let drifting = |f: f32, q: [f32; 2]| {
+        if on_block(q) {
+            turn(f, q)
+        } else {
+            [q[0] + 2.0 * f, q[1]]
+        }
+    };
+    let noisy = values(ReductionPolicy::motion_summary(
+        grid_flow(3, |_| true, drifting),
+        20,
+    ));
+    assert!(
+        near(noisy[0], 1.0 / 6.0, 1e-4),
+        "θ/π with drift {}",
+        noisy[0]
+    );
+    assert!(near(noisy[13], fixed, 1e-3) && near(noisy[14], fixed, 1e-3));
 
     // Nothing moved: no turn, no translation, every number finite.
     let m = values(ReductionPolicy::motion_summary(
