@@ -16,14 +16,15 @@
 //! object starts and ends, which the primitive's positions follow; from unit directions and
 //! log speeds alone the network must integrate 17 steps through a nonlinearity to find them.
 //!
-//! With `motion_token` (the `cpu` default) a seventh token carries the rigid motion that the
-//! moved points fit ([`ReductionPolicy::motion_summary`]): its angle, translation and fixed
-//! point. A rotate primitive turns the object about the pressed point, so the fixed point
+//! With `motion_token` (the `cpu` default) a seventh token carries how the moved points turn
+//! ([`ReductionPolicy::motion_summary`]): the angle of the rigid motion they fit and its
+//! fixed point. A rotate primitive turns the object about the pressed point, so the fixed point
 //! lies on the object and is the primitive's position; a push-pull or pick-place carries it,
 //! so the fixed point lies far off. Averaged into four quadrant tokens the points could not
 //! show that: on the default 20 minutes of play (three splits, ~105 held-out clips each) class
-//! accuracy 0.838 / 0.843 / 0.874 → 0.886 / 0.951 / 0.913, median position error 5.0–5.6 →
-//! 3.9–4.7 cm, rotation error 28–31° → 9–18°.
+//! accuracy 0.838 / 0.843 / 0.874 → 0.895 / 0.961 / 0.883, median rotation error 28–31° →
+//! 7–24°, position error 5.0–5.6 → 4.4–5.0 cm; fed with the generators' flows, the
+//! controller's anchor rates on screwdriver_rack and reveal_block are unchanged.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -41,7 +42,7 @@ pub const PARAMS: usize = 5;
 /// Metres per normalised position unit (half the table).
 pub const POSITION_SCALE: f32 = 0.3;
 /// Features of the motion token (see [`ReductionPolicy::motion_summary`]).
-pub const MOTION_FEATURES: usize = 18;
+pub const MOTION_FEATURES: usize = 6;
 /// Total path (px) above which a point counts as moved for the motion token (DESIGN:
 /// moved-object points move more than 1.2 px)...
 const MOVED_PX: f32 = 1.2;
@@ -49,7 +50,8 @@ const MOVED_PX: f32 = 1.2;
 /// point a little (a pixel or two over 17 steps), which the absolute threshold alone counts
 /// as moved: the fit then sees the whole table barely moving, and on screwdriver_rack's
 /// predicted turns the policy chose push-pull 76 times of 80 (anchors at hand-over 40% →
-/// 11%). With 0.3 the object alone is fitted (51%); 0.5 drops too much of a turn (37.5%).
+/// 11%, with the first, 18-feature token). With 0.3 the object alone is fitted (51%); 0.5
+/// drops too much of a turn (37.5%).
 const MOVED_SHARE: f32 = 0.3;
 
 /// Configuration of [`ReductionPolicy`].
@@ -88,12 +90,11 @@ pub struct ReductionConfig {
     /// not picked). The authors' token is the image alone.
     #[config(default = false)]
     pub moving_image: bool,
-    /// Add a motion token: the rigid motion that the moved points' flow fits (rotation,
-    /// translation, the fixed point it turns about and how far that lies from the object,
-    /// how rigid and how straight the motion is; see [`ReductionPolicy::motion_summary`]).
-    /// A rotate primitive turns the object about the pressed point, a push-pull or a
-    /// pick-place carries it, which 4 pooled quadrant tokens cannot tell apart when a push
-    /// turns the object too. `None` (off) for runs saved before the field existed.
+    /// Add a motion token: how the moved points turn (the angle of the rigid motion they fit,
+    /// and where its fixed point lies; see [`ReductionPolicy::motion_summary`]). A rotate
+    /// primitive turns the object about the pressed point, a push-pull or a pick-place
+    /// carries it, which 4 pooled quadrant tokens cannot tell apart when a push turns the
+    /// object too. `None` (off) for runs saved before the field existed.
     pub motion_token: Option<bool>,
 }
 
@@ -302,18 +303,23 @@ impl ReductionPolicy {
         }
     }
 
-    /// The rigid motion that the moved points' flow fits, as `MOTION_FEATURES` numbers
-    /// (`[B, T, N, 2]` px → `[B, 1, 18]`). Points whose path exceeds [`MOVED_PX`] and
-    /// [`MOVED_SHARE`] of the longest path are the moved ones; from their grid positions `q` (start) and `q + Σ flow` (end), weighted
-    /// Procrustes in closed form (`cos θ, sin θ ∝ Σ (q−a)·(e−b), Σ (q−a)×(e−b)` about the
-    /// centroids `a`, `b`) gives the rotation and the translation `t = b − a`, and the fixed
-    /// point of the motion lies at `a + (I − R)⁻¹ t` (the pressed point, for a rotate; far
-    /// off for a push that barely turns). The features: `θ / π`, `sin θ`, `1 − cos θ`, `t` and `|t|`
-    /// (grid units, the image spans 2), `a` and `b` (grid coordinates in [-1, 1]), the fixed
-    /// point's offset from `a`, squashed (`v / (|v| + 20 px)`) and its log distance, the
-    /// fixed point in grid coordinates (clamped to ±2), the fit's rms residual (/10 px), the
-    /// moved points' share (log) and the straightness `Σ|Σ flow| / Σ path` of their paths.
-    /// With nothing moved: no turn, no translation.
+    /// How the moved points turn, as [`MOTION_FEATURES`] numbers (`[B, T, N, 2]` px →
+    /// `[B, 1, 6]`). Points whose path exceeds [`MOVED_PX`] and [`MOVED_SHARE`] of the
+    /// longest path are the moved ones; from their grid positions `q` (start) and
+    /// `e = q + Σ flow` (end), Procrustes in closed form (`cos θ, sin θ ∝ Σ (q−a)·(e−b),
+    /// Σ (q−a)×(e−b)` about the centroids `a`, `b`) gives the rotation, and the motion's fixed
+    /// point lies at `a + v`, `v = (I − R)⁻¹ (b − a)`: on the object for a rotate (the pressed
+    /// point), far off for a push or a carry, even one that turns the object a little. The
+    /// features: `θ / π`, `sin θ`, `1 − cos θ`, `v / (|v| + 20 px)` and `ln(1 + |v| / 20 px)`.
+    /// Nothing moved: no turn, `v = 0`.
+    ///
+    /// Only how the object turns, not where it goes: with the translation, centroids, fixed
+    /// point, the fit's residual, the moved share and the straightness also in the token
+    /// (18 features), held-out play came out a little better (class accuracy 0.917 against
+    /// 0.913 on three splits), but fed with reveal_block's predicted flows the policy slid the
+    /// cup instead of lifting it on half the OOD starts (anchors at hand-over 97.5% → 67.5%):
+    /// in play a slide and a lift of the same object translate alike, and the motion's finer
+    /// cues there (how straight, how rigid) are not what a generator's flow shows.
     pub fn motion_summary(flow: Tensor<4>, grid: usize) -> Tensor<3> {
         let [b, _, n, _] = flow.dims();
         let device = flow.device();
@@ -340,10 +346,10 @@ impl ReductionPolicy {
             .max_dim(1)
             .mul_scalar(MOVED_SHARE)
             .clamp_min(MOVED_PX); // [B, 1, 1]
-        let w = path.clone().greater(cut.repeat_dim(1, n)).float(); // [B, N, 1]
+        let w = path.greater(cut.repeat_dim(1, n)).float(); // [B, N, 1]
         let wsum = w.clone().sum_dim(1).add_scalar(1e-6); // [B, 1, 1]
         let centroid = |x: Tensor<3>| (x * w.clone()).sum_dim(1) / wsum.clone(); // [B, 1, 2]
-        let end = q.clone() + total.clone();
+        let end = q.clone() + total;
         let (a, bc) = (centroid(q.clone()), centroid(end.clone()));
         let qa = q - a.clone();
         let eb = end - bc.clone();
@@ -354,11 +360,10 @@ impl ReductionPolicy {
         let cross = wsum_of(x(&qa) * y(&eb) - y(&qa) * x(&eb));
         let r = (dot.clone().powf_scalar(2.0) + cross.clone().powf_scalar(2.0)).sqrt();
         let (cos, sin) = (dot / r.clone(), cross / r);
-        let t = bc.clone() - a.clone();
-        let one_c = cos.clone().neg().add_scalar(1.0);
-        // (I − R)⁻¹ t = t / 2 + cot(θ/2) / 2 · (−t_y, t_x), with cot(θ/2) = (1 + cos θ) / sin θ
-        // and sin θ kept 1e-4 from zero (its sign kept), so that a slide's fixed point lies
-        // far off rather than at 0 / 0.
+        let t = bc - a;
+        // v = (I − R)⁻¹ t = t / 2 + cot(θ/2) / 2 · (−t_y, t_x), with cot(θ/2) = (1 + cos θ) /
+        // sin θ and sin θ kept 1e-4 from zero (its sign kept), so that a slide's fixed point
+        // lies far off rather than at 0 / 0.
         let sign = sin
             .clone()
             .greater_equal_elem(0.0)
@@ -370,15 +375,6 @@ impl ReductionPolicy {
         let vy = (y(&t) + cot * x(&t)).mul_scalar(0.5);
         let vlen = (vx.clone().powf_scalar(2.0) + vy.clone().powf_scalar(2.0)).sqrt();
         let squash = vlen.clone().add_scalar(20.0);
-        let rx = cos.clone() * x(&qa) - sin.clone() * y(&qa);
-        let ry = sin.clone() * x(&qa) + cos.clone() * y(&qa);
-        let res = (rx - x(&eb)).powf_scalar(2.0) + (ry - y(&eb)).powf_scalar(2.0);
-        let rms = (wsum_of(res) / wsum.clone()).sqrt();
-        let straight =
-            wsum_of(total.powf_scalar(2.0).sum_dim(2).sqrt()) / wsum_of(path).add_scalar(1e-6);
-        let tlen = t.clone().powf_scalar(2.0).sum_dim(2).sqrt();
-        let grid_xy = |p: Tensor<3>| p.div_scalar(112.0).sub_scalar(1.0);
-        let fixed = Tensor::cat(vec![x(&a) + vx.clone(), y(&a) + vy.clone()], 2);
         let theta = sin
             .clone()
             .atan2(cos.clone())
@@ -387,18 +383,10 @@ impl ReductionPolicy {
             vec![
                 theta,
                 sin,
-                one_c,
-                t.div_scalar(112.0),
-                tlen.div_scalar(112.0),
-                grid_xy(a),
-                grid_xy(bc),
+                cos.neg().add_scalar(1.0),
                 vx / squash.clone(),
                 vy / squash,
                 vlen.div_scalar(20.0).add_scalar(1.0).log(),
-                grid_xy(fixed).clamp(-2.0, 2.0),
-                rms.div_scalar(10.0),
-                wsum.div_scalar(n.max(1) as f32).add_scalar(1e-3).log(),
-                straight,
             ],
             2,
         )

@@ -316,9 +316,9 @@ fn grid_flow(
 #[test]
 fn motion_summary_recovers_a_turn_about_a_point_and_a_slide() {
     // A 4×4 block of points (columns and rows 8–11, x and y 95.2–128.8 px) turned by 30°
-    // about (100, 100) px, on the block but off its points (each moves by more than the
-    // 1.2 px that counts as moved): the fixed point is that point, the translation of the
-    // centroid R(a − c) + c − a, the fit exact and the turn not straight.
+    // about c = (100, 100) px, on the block but off its points: the fixed point is c, so
+    // its offset from the moved points' centroid a is c − a. The moved points are those
+    // whose path (∝ distance to c) exceeds 0.3 of the longest.
     let block = |p: usize| (8..12).contains(&(p % 20)) && (8..12).contains(&(p / 20));
     let (c, th) = ([100.0f32, 100.0], 30f32.to_radians());
     let turn = |f: f32, q: [f32; 2]| {
@@ -326,16 +326,6 @@ fn motion_summary_recovers_a_turn_about_a_point_and_a_slide() {
         let (cs, sn) = ((f * th).cos(), (f * th).sin());
         [c[0] + cs * dx - sn * dy, c[1] + sn * dx + cs * dy]
     };
-    let m = values(ReductionPolicy::motion_summary(
-        grid_flow(3, block, turn),
-        20,
-    ));
-    assert_eq!(m.len(), reset_models::reduction::MOTION_FEATURES);
-    let near = |a: f32, b: f32, tol: f32| (a - b).abs() < tol;
-    assert!(near(m[0], 1.0 / 6.0, 1e-4), "θ/π {}", m[0]);
-    assert!(near(m[1], 0.5, 1e-4) && near(m[2], 1.0 - th.cos(), 1e-4));
-    // The moved points are those whose path (∝ distance to the pivot) exceeds 0.3 of the
-    // longest: their centroid a, and its image b under the turn.
     let pts: Vec<[f32; 2]> = (0..400)
         .filter(|&p| block(p))
         .map(|p| [(p % 20) as f32 * 11.2 + 5.6, (p / 20) as f32 * 11.2 + 5.6])
@@ -343,55 +333,38 @@ fn motion_summary_recovers_a_turn_about_a_point_and_a_slide() {
     let r = |q: &[f32; 2]| (q[0] - c[0]).hypot(q[1] - c[1]);
     let far = pts.iter().map(r).fold(0.0, f32::max);
     let moved: Vec<[f32; 2]> = pts.into_iter().filter(|q| r(q) > 0.3 * far).collect();
+    assert!(moved.len() < 16, "the points nearest the pivot barely move");
     let k = moved.len() as f32;
     let a = [
         moved.iter().map(|q| q[0]).sum::<f32>() / k,
         moved.iter().map(|q| q[1]).sum::<f32>() / k,
     ];
-    let b = turn(1.0, a);
-    assert!(near(m[6], a[0] / 112.0 - 1.0, 1e-4) && near(m[7], a[1] / 112.0 - 1.0, 1e-4));
-    assert!(near(m[8], b[0] / 112.0 - 1.0, 1e-4) && near(m[9], b[1] / 112.0 - 1.0, 1e-4));
-    assert!(near(m[3], (b[0] - a[0]) / 112.0, 1e-4) && near(m[4], (b[1] - a[1]) / 112.0, 1e-4));
-    // The fixed point, in grid coordinates: 100 / 112 − 1.
-    let fixed = 100.0 / 112.0 - 1.0;
-    assert!(
-        near(m[13], fixed, 1e-3) && near(m[14], fixed, 1e-3),
-        "fixed {:?}",
-        &m[13..15]
-    );
-    let v = r(&a); // |a − c|
-    assert!(
-        near(m[12], (1.0 + v / 20.0).ln(), 1e-3),
-        "log distance {}",
-        m[12]
-    );
-    assert!(m[15] < 1e-3, "rms {}", m[15]);
-    assert!(
-        k < 16.0,
-        "the points nearest the pivot barely move: {k} of 16 counted"
-    );
-    assert!(near(m[16], (k / 400.0 + 1e-3).ln(), 1e-4));
-    assert!(
-        m[17] < 0.999,
-        "a turn's points move along arcs, not straight: {}",
-        m[17]
-    );
-
-    // The same block slid 30 px right: no turn, translation 30 px, the fixed point far off
-    // (clamped), perfectly straight.
+    let v = [c[0] - a[0], c[1] - a[1]];
+    let vlen = v[0].hypot(v[1]);
+    let near = |a: f32, b: f32, tol: f32| (a - b).abs() < tol;
+    let check = |m: &[f32], what: &str| {
+        assert_eq!(m.len(), reset_models::reduction::MOTION_FEATURES);
+        assert!(near(m[0], 1.0 / 6.0, 1e-4), "{what}: θ/π {}", m[0]);
+        assert!(
+            near(m[1], 0.5, 1e-4) && near(m[2], 1.0 - th.cos(), 1e-4),
+            "{what}"
+        );
+        assert!(
+            near(m[3], v[0] / (vlen + 20.0), 1e-3) && near(m[4], v[1] / (vlen + 20.0), 1e-3),
+            "{what}: fixed-point offset {:?}, want {v:?}",
+            &m[3..5]
+        );
+        assert!(
+            near(m[5], (1.0 + vlen / 20.0).ln(), 1e-3),
+            "{what}: {}",
+            m[5]
+        );
+    };
     let m = values(ReductionPolicy::motion_summary(
-        grid_flow(3, block, |f, q| [q[0] + 30.0 * f, q[1]]),
+        grid_flow(3, block, turn),
         20,
     ));
-    assert!(near(m[0], 0.0, 1e-5) && near(m[1], 0.0, 1e-5) && near(m[2], 0.0, 1e-5));
-    assert!(near(m[3], 30.0 / 112.0, 1e-4) && near(m[4], 0.0, 1e-5));
-    assert!(near(m[5], 30.0 / 112.0, 1e-4));
-    assert!(
-        m[12] > 5.0,
-        "fixed point of a slide is far: log distance {}",
-        m[12]
-    );
-    assert!(near(m[17], 1.0, 1e-4), "straight {}", m[17]);
+    check(&m, "turn");
 
     // The same turn with every other point drifting 2 px over the three steps, as a
     // generator's flow does: the drift passes the absolute 1.2 px threshold but not 0.3 of
@@ -404,24 +377,31 @@ fn motion_summary_recovers_a_turn_about_a_point_and_a_slide() {
             [q[0] + 2.0 * f, q[1]]
         }
     };
-    let noisy = values(ReductionPolicy::motion_summary(
+    let m = values(ReductionPolicy::motion_summary(
         grid_flow(3, |_| true, drifting),
         20,
     ));
-    assert!(
-        near(noisy[0], 1.0 / 6.0, 1e-4),
-        "θ/π with drift {}",
-        noisy[0]
-    );
-    assert!(near(noisy[13], fixed, 1e-3) && near(noisy[14], fixed, 1e-3));
+    check(&m, "turn with a drifting table");
 
-    // Nothing moved: no turn, no translation, every number finite.
+    // The block slid 30 px right: no turn, the fixed point far off.
+    let m = values(ReductionPolicy::motion_summary(
+        grid_flow(3, block, |f, q| [q[0] + 30.0 * f, q[1]]),
+        20,
+    ));
+    assert!(near(m[0], 0.0, 1e-5) && near(m[1], 0.0, 1e-5) && near(m[2], 0.0, 1e-5));
+    assert!(
+        m[5] > 5.0,
+        "a slide's fixed point is far: log distance {}",
+        m[5]
+    );
+
+    // Nothing moved: no turn, no offset, every number finite.
     let m = values(ReductionPolicy::motion_summary(
         grid_flow(3, |_| false, |_, q| q),
         20,
     ));
     assert!(m.iter().all(|v| v.is_finite()), "{m:?}");
-    assert!(near(m[0], 0.0, 1e-6) && near(m[3], 0.0, 1e-6) && near(m[5], 0.0, 1e-6));
+    assert!(m.iter().all(|v| v.abs() < 1e-5), "{m:?}");
 }
 
 #[test]
