@@ -22,9 +22,9 @@
 //! lies on the object and is the primitive's position; a push-pull or pick-place carries it,
 //! so the fixed point lies far off. Averaged into four quadrant tokens the points could not
 //! show that: on the default 20 minutes of play (three splits, ~105 held-out clips each) class
-//! accuracy 0.838 / 0.843 / 0.874 → 0.895 / 0.961 / 0.883, median rotation error 28–31° →
-//! 7–24°, position error 5.0–5.6 → 4.4–5.0 cm; fed with the generators' flows, the
-//! controller's anchor rates on screwdriver_rack and reveal_block are unchanged.
+//! accuracy 0.838 / 0.843 / 0.874 → 0.867 / 0.931 / 0.913, median rotation error 28–31° →
+//! 11–17°, position error 5.0–5.6 → 4.5–4.7 cm; fed with the generators' flows, the
+//! controller's anchor rates over the four tasks are unchanged on average (67.5% → 67.1%).
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -316,7 +316,7 @@ impl ReductionPolicy {
     /// Only how the object turns, not where it goes: with the translation, centroids, fixed
     /// point, the fit's residual, the moved share and the straightness also in the token
     /// (18 features), held-out play came out a little better (class accuracy 0.917 against
-    /// 0.913 on three splits), but fed with reveal_block's predicted flows the policy slid the
+    /// 0.904 on three splits), but fed with reveal_block's predicted flows the policy slid the
     /// cup instead of lifting it on half the OOD starts (anchors at hand-over 97.5% → 67.5%):
     /// in play a slide and a lift of the same object translate alike, and the motion's finer
     /// cues there (how straight, how rigid) are not what a generator's flow shows.
