@@ -620,6 +620,14 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
     let (mut correct, mut pos, mut rot) = (0usize, Vec::new(), Vec::new());
     // confusion[truth][predicted], classes in `PrimitiveClass::ALL` order.
     let mut confusion = [[0usize; 3]; 3];
+    // Position errors per true class: a rotate's pivot is where the flow turns about, while
+    // where a slide or a lift took hold of the object shows in the flow only as far as play
+    // acted on a consistent point of it.
+    let mut pos_by_class: [Vec<f64>; 3] = Default::default();
+    // The same primitives with their positions (and a rotation's angle) taken from the flow
+    // as the controller does by default (`ground_in_flow`, without the snap onto the image).
+    let (mut g_pos, mut g_rot) = (Vec::new(), Vec::new());
+    let mut g_pos_by_class: [Vec<f64>; 3] = Default::default();
     for chunk in val_items.chunks(64) {
         let keep = Tensor::<1>::ones([chunk.len()], &device);
         let out = model.forward(
@@ -634,8 +642,19 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
             confusion[truth.class.index()][predicted] += 1;
             correct += usize::from(predicted == truth.class.index());
             primitive_errors(&params[j * 5..j * 5 + 5], truth, &mut pos, &mut rot);
+            pos_by_class[truth.class.index()].extend(pos.last());
+            let grounded = grounded_primitive(predicted, &params[j * 5..j * 5 + 5], &view_flows[i]);
+            world_errors(grounded.params(), truth, &mut g_pos, &mut g_rot);
+            g_pos_by_class[truth.class.index()].extend(g_pos.last());
         }
     }
+    let by_class = |v: [Vec<f64>; 3]| -> serde_json::Map<String, serde_json::Value> {
+        reset_sim::PrimitiveClass::ALL
+            .iter()
+            .zip(v)
+            .map(|(c, v)| (c.name().to_string(), json!(median(v))))
+            .collect()
+    };
     let class_acc = correct as f64 / val_idx.len() as f64;
     let (pos_err_cm, rot_err_deg) = (median(pos), median(rot));
     let train_seconds = t0.elapsed().as_secs_f64();
@@ -645,6 +664,10 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
         "class_acc": class_acc,
         "pos_err_cm": pos_err_cm,
         "rot_err_deg": rot_err_deg,
+        "pos_err_cm_by_class": by_class(pos_by_class),
+        "grounded_pos_err_cm": median(g_pos),
+        "grounded_rot_err_deg": median(g_rot),
+        "grounded_pos_err_cm_by_class": by_class(g_pos_by_class),
         "anchor_rate_ood": serde_json::Value::Null,
         "class_confusion": class_confusion_json(&confusion),
         "train_clips": train_idx.len(),
@@ -738,7 +761,29 @@ fn open_play(job: &Job) -> Result<LeRobotDataset> {
 fn primitive_errors(pred: &[f32], truth: WorldLabel, pos: &mut Vec<f64>, rot: &mut Vec<f64>) {
     let mut p = [0.0f32; 5];
     p.copy_from_slice(&pred[..5]);
-    let p = ReductionPolicy::denormalize_params(p);
+    world_errors(ReductionPolicy::denormalize_params(p), truth, pos, rot);
+}
+
+/// The network's primitive of class `class` (normalised parameters `pred`) with its positions
+/// and a rotation's angle taken from `flow` (224-px frame), as the controller grounds it.
+fn grounded_primitive(
+    class: usize,
+    pred: &[f32],
+    flow: &reset_tracks::Flow,
+) -> reset_sim::Primitive {
+    let mut p = [0.0f32; 5];
+    p.copy_from_slice(&pred[..5]);
+    let decoded = reset_sim::Primitive::from_params(
+        reset_sim::PrimitiveClass::ALL[class],
+        ReductionPolicy::denormalize_params(p),
+    );
+    let dxy: Vec<Vec<[f32; 2]>> = flow.dxy.chunks(flow.points).map(<[_]>::to_vec).collect();
+    reset_policy::reset::ground_in_flow(decoded, &dxy, 224, 224)
+}
+
+/// Position error (cm, the mean of start and end) and, for a true rotate, angle error (°) of
+/// a primitive `p` in table units against `truth`.
+fn world_errors(p: [f32; 5], truth: WorldLabel, pos: &mut Vec<f64>, rot: &mut Vec<f64>) {
     let t = truth.params;
     let d = |k: usize| ((p[k] - t[k]) as f64).hypot((p[k + 1] - t[k + 1]) as f64);
     pos.push(50.0 * (d(0) + d(2)));

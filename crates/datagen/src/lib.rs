@@ -113,10 +113,11 @@ impl Source {
     /// all sources bumped once more (play 4, human 3, demos 2) when an object slid off or
     /// put down from above began to be drawn over the objects of its layer it came down
     /// among, not under those added after it, and each frame's drawing order was recorded,
-    /// `sim.draw_rank`).
+    /// `sim.draw_rank`); play 5: pick-and-places and push-pulls take hold near the object's
+    /// middle, [`reset_sim::play::GRASP_SPREAD`]).
     pub fn generator_version(self) -> u32 {
         match self {
-            Source::Play => 4,
+            Source::Play => 5,
             Source::Human => 3,
             Source::DemosId | Source::DemosMix => 2,
         }

@@ -115,6 +115,17 @@ pub fn class_weights(spec: &ObjectSpec) -> [f32; 3] {
 /// (reveal_block: 0 of 20 such drags succeeded; see the README).
 pub const PLACE_KEEPS_HEADING: f32 = 0.5;
 
+/// How far (metres, each axis) from an object's middle play takes hold of it or presses on
+/// it. An object carried or slid moves the same wherever it is held, so its flow cannot say
+/// where the gripper was; when play acted anywhere on the object (up to 0.8 of its half
+/// extents), positions on held-out play were off by a median 4.5 cm. The controller takes a
+/// lift's and a turn's point from the flow's moved group's centre (a drag's from its rim),
+/// which is where play now acts. (A turn's point could be read from the flow instead — the
+/// fixed point of the motion — had play turned objects about any point; pressing there cost
+/// screwdriver_rack's controller 5 points of anchors, 43.75% → 38.75%, so play presses the
+/// middle for turns too.)
+pub const GRASP_SPREAD: f32 = 0.01;
+
 fn play_class(spec: &ObjectSpec, rng: &mut SimRng) -> PrimitiveClass {
     let w = class_weights(spec);
     let mut u = rng.uniform() * w.iter().sum::<f32>();
@@ -144,9 +155,12 @@ pub fn random_primitive(scene: &Scene, rng: &mut SimRng) -> Option<Primitive> {
         let id = *rng.pick(&movable);
         let o = scene.object(id);
         let class = play_class(&o.spec, rng);
-        // Act on a random point of the object, found by rejection in its bounding box.
+        // Where the gripper acts: near the object's middle, as a teleoperator takes hold.
         let (hx, hy) = o.spec.shape.half_extents();
-        let (lx, ly) = (rng.sym(hx * 0.8), rng.sym(hy * 0.8));
+        let (lx, ly) = (
+            rng.sym((hx * 0.8).min(GRASP_SPREAD)),
+            rng.sym((hy * 0.8).min(GRASP_SPREAD)),
+        );
         let (px, py) = o.pose.transform_point(lx, ly);
         if scene.topmost_at(px, py, 0.0).is_none() {
             continue;
@@ -223,6 +237,28 @@ mod tests {
             (share - PLACE_KEEPS_HEADING).abs() < 0.12,
             "{kept} of {n} kept their heading"
         );
+    }
+
+    #[test]
+    fn play_acts_near_the_objects_middle() {
+        let mut rng = SimRng::new(3);
+        let mut per_class = [0usize; 3];
+        for _ in 0..300 {
+            let scene = play_scene(&mut rng);
+            let Some(p) = random_primitive(&scene, &mut rng) else {
+                continue;
+            };
+            let at = [p.params()[0], p.params()[1]];
+            // The nearest object's middle: the acted-on object's, whatever lies on top.
+            let off = scene
+                .objects()
+                .iter()
+                .map(|o| o.pose.distance_to(at[0], at[1]))
+                .fold(f32::INFINITY, f32::min);
+            per_class[p.class().index()] += 1;
+            assert!(off <= GRASP_SPREAD * 1.5, "{p:?} is {off} m off a middle");
+        }
+        assert!(per_class.iter().all(|&n| n > 30), "{per_class:?}");
     }
 
     #[test]
