@@ -553,6 +553,11 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
         let (train, val) = train_val_split(samples.len(), 0.2, job.seed);
         (train, val)
     };
+    // A clip whose flow moves nothing (the primitive slipped, or pressed on nothing that could
+    // move) cannot say which primitive ran: every class fits it equally. The held-out figures
+    // count such clips apart too. (They stay in training: leaving them out took seed 0's
+    // held-out class accuracy from 0.906 to 0.860.)
+    let moved: Vec<bool> = samples.iter().map(|s| flow_moves(&s.flow)).collect();
     if train_idx.is_empty() || val_idx.is_empty() {
         bail!(
             "{}: {} play episode(s) cannot be split into training and held-out parts",
@@ -624,6 +629,7 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
     // where a slide or a lift took hold of the object shows in the flow only as far as play
     // acted on a consistent point of it.
     let mut pos_by_class: [Vec<f64>; 3] = Default::default();
+    let mut correct_moved = 0usize;
     // The same primitives with their positions (and a rotation's angle) taken from the flow
     // as the controller does by default (`ground_in_flow`, without the snap onto the image).
     let (mut g_pos, mut g_rot) = (Vec::new(), Vec::new());
@@ -641,6 +647,9 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
             let predicted = class_of(&logits[j * 3..j * 3 + 3]);
             confusion[truth.class.index()][predicted] += 1;
             correct += usize::from(predicted == truth.class.index());
+            if moved[i / nv_views] {
+                correct_moved += usize::from(predicted == truth.class.index());
+            }
             primitive_errors(&params[j * 5..j * 5 + 5], truth, &mut pos, &mut rot);
             pos_by_class[truth.class.index()].extend(pos.last());
             let grounded = grounded_primitive(predicted, &params[j * 5..j * 5 + 5], &view_flows[i]);
@@ -656,6 +665,8 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
             .collect()
     };
     let class_acc = correct as f64 / val_idx.len() as f64;
+    let val_moved = val_idx.iter().filter(|&&i| moved[i]).count();
+    let class_acc_moved = correct_moved as f64 / val_moved.max(1) as f64;
     let (pos_err_cm, rot_err_deg) = (median(pos), median(rot));
     let train_seconds = t0.elapsed().as_secs_f64();
     let config_json = serde_json::to_value(&config)?;
@@ -664,6 +675,8 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
         "class_acc": class_acc,
         "pos_err_cm": pos_err_cm,
         "rot_err_deg": rot_err_deg,
+        "class_acc_moved": class_acc_moved,
+        "held_out_moved_nothing": val_idx.len() - val_moved,
         "pos_err_cm_by_class": by_class(pos_by_class),
         "grounded_pos_err_cm": median(g_pos),
         "grounded_rot_err_deg": median(g_rot),
@@ -758,6 +771,21 @@ fn open_play(job: &Job) -> Result<LeRobotDataset> {
 /// Median position error (cm, start and end points summed as the reduction policy reports
 /// it) and rotation error (degrees, rotate primitives only) of predicted normalised `params`
 /// against world-unit `truth`.
+/// Does `flow` move some point more than [`MOVED_PX`] in all (its end from its start)?
+fn flow_moves(flow: &reset_tracks::Flow) -> bool {
+    (0..flow.points).any(|p| {
+        let (dx, dy) = flow.dxy[p..]
+            .iter()
+            .step_by(flow.points)
+            .fold((0.0f32, 0.0f32), |(x, y), d| (x + d[0], y + d[1]));
+        dx.hypot(dy) > MOVED_PX
+    })
+}
+
+/// Pixels (224-px frame) a point must move to count as moved (DESIGN: the moved object's
+/// points move more than 1.2 px).
+const MOVED_PX: f32 = 1.2;
+
 fn primitive_errors(pred: &[f32], truth: WorldLabel, pos: &mut Vec<f64>, rot: &mut Vec<f64>) {
     let mut p = [0.0f32; 5];
     p.copy_from_slice(&pred[..5]);

@@ -113,11 +113,12 @@ impl Source {
     /// all sources bumped once more (play 4, human 3, demos 2) when an object slid off or
     /// put down from above began to be drawn over the objects of its layer it came down
     /// among, not under those added after it, and each frame's drawing order was recorded,
-    /// `sim.draw_rank`); play 5: pick-and-places and push-pulls take hold near the object's
-    /// middle, [`reset_sim::play::GRASP_SPREAD`]).
+    /// `sim.draw_rank`); play 5: the gripper acts near the object's middle
+    /// ([`reset_sim::play::GRASP_SPREAD`]); play 6: on the object itself, not on what rests
+    /// on its middle, and a primitive cut off by the episode's end is not recorded as one).
     pub fn generator_version(self) -> u32 {
         match self {
-            Source::Play => 5,
+            Source::Play => 6,
             Source::Human => 3,
             Source::DemosId | Source::DemosMix => 2,
         }
@@ -259,6 +260,18 @@ struct Recorder {
 }
 
 impl Recorder {
+    /// Record the trailing frames of primitive `index` as between primitives.
+    fn unmark_last_primitive(&mut self, index: i64) {
+        for (k, i) in self.prim_index.iter_mut().enumerate().rev() {
+            if *i != index {
+                break;
+            }
+            *i = -1;
+            self.prim_class[k] = -1;
+            self.prim_params[5 * k..5 * k + 5].fill(0.0);
+        }
+    }
+
     fn new() -> Self {
         Self {
             renderer: Renderer::new(IMAGE_SIZE, IMAGE_SIZE),
@@ -698,6 +711,12 @@ pub fn generate_play(
                 }
             }
             scene.step(&action)?;
+        }
+        if current.is_some() {
+            // The episode ended in the middle of a primitive: its log would name a primitive
+            // that the frames never finish (9 of 536 clips on the default play, most of them
+            // moving nothing yet), so its frames are recorded as between primitives.
+            rec.unmark_last_primitive(primitive);
         }
         writer.add_episode(&rec.record(Source::Play, "play".into(), false))?;
         tick();

@@ -116,7 +116,7 @@ pub fn class_weights(spec: &ObjectSpec) -> [f32; 3] {
 pub const PLACE_KEEPS_HEADING: f32 = 0.5;
 
 /// How far (metres, each axis) from an object's middle play takes hold of it or presses on
-/// it. An object carried or slid moves the same wherever it is held, so its flow cannot say
+/// it, where nothing rests there ([`act_point`]). An object carried or slid moves the same wherever it is held, so its flow cannot say
 /// where the gripper was; when play acted anywhere on the object (up to 0.8 of its half
 /// extents), positions on held-out play were off by a median 4.5 cm. The controller takes a
 /// lift's and a turn's point from the flow's moved group's centre (a drag's from its rim),
@@ -138,6 +138,31 @@ fn play_class(spec: &ObjectSpec, rng: &mut SimRng) -> PrimitiveClass {
     PrimitiveClass::Rotate
 }
 
+/// Where play's gripper acts on object `id`: on the object itself, near its middle
+/// ([`GRASP_SPREAD`]) as a teleoperator takes hold of a thing; where something rests on the
+/// middle (food on a plate, a lid on a box), at a free point of it (up to 0.8 of its half
+/// extents, by rejection). `None` where no free point was found.
+///
+/// Why the object itself: the gripper takes whatever is on top, and pressing on a banana in its
+/// plate to drag or turn the plate moves nothing (the food stays in its container). Pressing
+/// the middle of a plate with food on it made 5 of one play episode's 6 primitives on that
+/// plate change nothing; such clips teach the reduction policy that a still flow is a push.
+fn act_point(scene: &Scene, id: ObjectId, rng: &mut SimRng) -> Option<(f32, f32)> {
+    let o = scene.object(id);
+    let (hx, hy) = o.spec.shape.half_extents();
+    let middle = o.pose.transform_point(
+        rng.sym((hx * 0.8).min(GRASP_SPREAD)),
+        rng.sym((hy * 0.8).min(GRASP_SPREAD)),
+    );
+    let on_it = |(x, y): (f32, f32)| scene.topmost_at(x, y, 0.0) == Some(id);
+    if on_it(middle) {
+        return Some(middle);
+    }
+    (0..20)
+        .map(|_| o.pose.transform_point(rng.sym(hx * 0.8), rng.sym(hy * 0.8)))
+        .find(|&p| on_it(p))
+}
+
 /// A random primitive that is feasible in `scene` (up to 50 draws; `None` if none was).
 pub fn random_primitive(scene: &Scene, rng: &mut SimRng) -> Option<Primitive> {
     let style = MotionStyle::robot();
@@ -155,16 +180,9 @@ pub fn random_primitive(scene: &Scene, rng: &mut SimRng) -> Option<Primitive> {
         let id = *rng.pick(&movable);
         let o = scene.object(id);
         let class = play_class(&o.spec, rng);
-        // Where the gripper acts: near the object's middle, as a teleoperator takes hold.
-        let (hx, hy) = o.spec.shape.half_extents();
-        let (lx, ly) = (
-            rng.sym((hx * 0.8).min(GRASP_SPREAD)),
-            rng.sym((hy * 0.8).min(GRASP_SPREAD)),
-        );
-        let (px, py) = o.pose.transform_point(lx, ly);
-        if scene.topmost_at(px, py, 0.0).is_none() {
+        let Some((px, py)) = act_point(scene, id, rng) else {
             continue;
-        }
+        };
         let p = match class {
             PrimitiveClass::PickPlace => {
                 let to = (
@@ -240,25 +258,32 @@ mod tests {
     }
 
     #[test]
-    fn play_acts_near_the_objects_middle() {
+    fn play_acts_on_the_object_near_its_middle_where_that_is_free() {
         let mut rng = SimRng::new(3);
-        let mut per_class = [0usize; 3];
+        let (mut per_class, mut off_middle, mut strays) = ([0usize; 3], 0usize, 0usize);
         for _ in 0..300 {
             let scene = play_scene(&mut rng);
             let Some(p) = random_primitive(&scene, &mut rng) else {
                 continue;
             };
-            let at = [p.params()[0], p.params()[1]];
-            // The nearest object's middle: the acted-on object's, whatever lies on top.
-            let off = scene
-                .objects()
-                .iter()
-                .map(|o| o.pose.distance_to(at[0], at[1]))
-                .fold(f32::INFINITY, f32::min);
             per_class[p.class().index()] += 1;
-            assert!(off <= GRASP_SPREAD * 1.5, "{p:?} is {off} m off a middle");
+            let at = [p.params()[0], p.params()[1]];
+            let top = scene
+                .topmost_at(at[0], at[1], 0.0)
+                .expect("play acts on an object");
+            let o = scene.object(top);
+            let off = o.pose.distance_to(at[0], at[1]);
+            if scene.topmost_at(o.pose.x, o.pose.y, 0.0) == Some(top) {
+                // The middle is free: play takes hold there (a point a centimetre off it
+                // may be covered, and then another free point is taken).
+                strays += usize::from(off > GRASP_SPREAD * 1.5);
+            } else {
+                off_middle += 1;
+            }
         }
         assert!(per_class.iter().all(|&n| n > 30), "{per_class:?}");
+        assert!(strays <= 3, "{strays} acted off a free middle");
+        assert!(off_middle > 0, "no covered middle was met");
     }
 
     #[test]
