@@ -65,11 +65,17 @@ fn demos_human_and_play_have_the_right_contents() {
     let classes = e.get("play.primitive_class").unwrap().i64().unwrap();
     assert!(classes.iter().any(|&c| c >= 0), "play executes primitives");
     let idx = e.get("play.primitive_index").unwrap().i64().unwrap();
+    let recorded: Vec<i64> = idx.iter().copied().filter(|&i| i >= 0).collect();
     assert!(
-        idx.windows(2).all(|w| w[1] >= w[0]),
+        recorded.windows(2).all(|w| w[1] >= w[0]),
         "primitive index never decreases"
     );
-    assert!(idx.last().unwrap() > &3, "several primitives per minute");
+    assert!(
+        recorded.last().is_some_and(|&i| i > 3),
+        "several primitives per minute"
+    );
+    // The primitive the episode's end cuts off is recorded as between primitives.
+    assert_eq!(idx.last(), Some(&-1), "the last frame is in no primitive");
 }
 
 #[test]
