@@ -630,6 +630,7 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
     // acted on a consistent point of it.
     let mut pos_by_class: [Vec<f64>; 3] = Default::default();
     let mut correct_moved = 0usize;
+    let (mut place_heading, mut g_place_heading) = (Vec::new(), Vec::new());
     // The same primitives with their positions (and a rotation's angle) taken from the flow
     // as the controller does by default (`ground_in_flow`, without the snap onto the image).
     let (mut g_pos, mut g_rot) = (Vec::new(), Vec::new());
@@ -652,8 +653,21 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
             }
             primitive_errors(&params[j * 5..j * 5 + 5], truth, &mut pos, &mut rot);
             pos_by_class[truth.class.index()].extend(pos.last());
+            if truth.class == reset_sim::PrimitiveClass::PickPlace {
+                // How far a pick-and-place's turn (the label's angle: the gripper's turn from
+                // grasp to release) is off.
+                let mut p = [0.0f32; 5];
+                p.copy_from_slice(&params[j * 5..j * 5 + 5]);
+                let theta = ReductionPolicy::denormalize_params(p)[4];
+                let gap = reset_sim::geometry::wrap_angle(theta - truth.params[4]);
+                place_heading.push(f64::from(gap.abs()).to_degrees());
+            }
             let grounded = grounded_primitive(predicted, &params[j * 5..j * 5 + 5], &view_flows[i]);
             world_errors(grounded.params(), truth, &mut g_pos, &mut g_rot);
+            if truth.class == reset_sim::PrimitiveClass::PickPlace {
+                let gap = reset_sim::geometry::wrap_angle(grounded.params()[4] - truth.params[4]);
+                g_place_heading.push(f64::from(gap.abs()).to_degrees());
+            }
             g_pos_by_class[truth.class.index()].extend(g_pos.last());
         }
     }
@@ -681,6 +695,8 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
         "grounded_pos_err_cm": median(g_pos),
         "grounded_rot_err_deg": median(g_rot),
         "grounded_pos_err_cm_by_class": by_class(g_pos_by_class),
+        "place_turn_err_deg": median(place_heading),
+        "grounded_place_turn_err_deg": median(g_place_heading),
         "anchor_rate_ood": serde_json::Value::Null,
         "class_confusion": class_confusion_json(&confusion),
         "train_clips": train_idx.len(),

@@ -166,7 +166,10 @@ pub fn run_policy(
                 steps += 1;
                 on_frame(ep, &fresh);
             }
-            Command::Primitive(primitive) => {
+            Command::Primitive(_) | Command::PickPlaceTurn { .. } => {
+                let Some(primitive) = skill_primitive(&command, &ep.scene) else {
+                    continue;
+                };
                 on_frame(ep, &fresh);
                 match PrimitiveExecutor::new(&ep.scene, primitive, &style) {
                     Err(why) => primitives.push(PrimitiveOutcome {
@@ -213,11 +216,79 @@ pub fn run_policy(
     })
 }
 
+/// The primitive the skill library runs for a primitive command: a [`Command::PickPlaceTurn`]
+/// becomes the [`Primitive::PickPlace`] that sets the object it grasps down turned by `turn`
+/// (the gripper's yaw then turns by exactly `turn`), read off the scene as a robot reads its
+/// own wrist. Where nothing lies at the pick point the executor refuses it as usual. `None`
+/// for commands that are not primitives.
+pub fn skill_primitive(command: &Command, scene: &Scene) -> Option<Primitive> {
+    Some(match *command {
+        Command::PickPlaceTurn { pick, place, turn } => {
+            let heading = scene
+                .topmost_at(pick[0], pick[1], reset_sim::scene::GRASP_MARGIN)
+                .map_or(0.0, |id| scene.object(id).pose.theta);
+            Primitive::PickPlace {
+                pick,
+                place,
+                theta: reset_sim::geometry::wrap_angle(heading + turn),
+            }
+        }
+        Command::Primitive(p) => p,
+        Command::Action(_) | Command::Done => return None,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use reset_sim::protocol::{scenarios, ScenarioSet};
     use reset_sim::{Embodiment, TaskId};
+
+    #[test]
+    fn a_pick_place_turn_sets_the_object_down_turned_by_it() {
+        let mut scene = Scene::new(Embodiment::Robot);
+        let block = scene.add(
+            reset_sim::ObjectKind::Block,
+            reset_sim::Pose::new(0.05, 0.0, 0.7),
+        );
+        let turn = Command::PickPlaceTurn {
+            pick: [0.05, 0.0],
+            place: [-0.1, 0.1],
+            turn: 0.4,
+        };
+        let Some(Primitive::PickPlace { pick, place, theta }) = skill_primitive(&turn, &scene)
+        else {
+            panic!("not a pick-and-place")
+        };
+        assert_eq!((pick, place), ([0.05, 0.0], [-0.1, 0.1]));
+        assert!((theta - 1.1).abs() < 1e-6, "theta {theta}");
+        // Run, the block ends at its heading plus the turn (0.7 + 0.4), where it was placed.
+        let mut ex = PrimitiveExecutor::new(
+            &scene,
+            skill_primitive(&turn, &scene).unwrap(),
+            &MotionStyle::robot(),
+        )
+        .expect("feasible");
+        while let Some(a) = ex.next_action(&scene) {
+            scene.step(&a).unwrap();
+        }
+        let pose = scene.object(block).pose;
+        assert!(
+            reset_sim::geometry::wrap_angle(pose.theta - 1.1).abs() < 0.05,
+            "{pose:?}"
+        );
+        assert!(pose.distance_to(-0.1, 0.1) < 0.01, "{pose:?}");
+        // Other commands pass through or are not primitives.
+        let rotate = Primitive::Rotate {
+            at: [0.05, 0.0],
+            delta: 0.3,
+        };
+        assert_eq!(
+            skill_primitive(&Command::Primitive(rotate), &scene),
+            Some(rotate)
+        );
+        assert_eq!(skill_primitive(&Command::Done, &scene), None);
+    }
 
     /// Moves the arm for `own` steps, then announces a hand-over, then keeps acting.
     struct Scripted {

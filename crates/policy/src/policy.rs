@@ -27,6 +27,15 @@ pub enum Command {
     Action(Action),
     /// A whole action primitive, executed by the skill library before the next observation.
     Primitive(Primitive),
+    /// A pick-and-place whose wrist turns by `turn` radians between the grasp and the release,
+    /// as a robot's skill library runs one: the reduction policy learned the turn (play's
+    /// log records the gripper's heading, so a label's angle is the object's turn), and the
+    /// object's heading, which [`Primitive::PickPlace`] asks for, is not in an observation.
+    PickPlaceTurn {
+        pick: [f32; 2],
+        place: [f32; 2],
+        turn: f32,
+    },
     /// The policy is finished with this episode.
     Done,
 }

@@ -386,6 +386,22 @@ fn decode(out: ReductionOutput, skip: &[usize]) -> Result<Primitive> {
     ))
 }
 
+/// The command for a proposed primitive. The reduction policy's pick-and-place angle is the
+/// object's turn (what play's log shows: the gripper's heading from grasp to release), not the
+/// heading [`Primitive::PickPlace`] sets, so it goes to the skill library as a turn of the
+/// wrist ([`Command::PickPlaceTurn`]). Until 2026-12-23 it went as the final heading: every
+/// pick-and-place set the object down at a heading equal to the predicted turn.
+pub fn skill_command(primitive: Primitive) -> Command {
+    match primitive {
+        Primitive::PickPlace { pick, place, theta } => Command::PickPlaceTurn {
+            pick,
+            place,
+            turn: theta,
+        },
+        other => Command::Primitive(other),
+    }
+}
+
 /// Replace a primitive's positions by the predicted flow's: the start is the centroid of the
 /// moved points (the connected group of them that moves most), the end that centroid carried by their mean total displacement (mapped to the
 /// table through the camera model). The class and the rotation stay the network's. When the
@@ -451,10 +467,12 @@ pub fn ground_in_flow_with_group(
     let (x1, y1) = camera.pixel_to_world(u0 + du / k, v0 + dv / k);
     let group = Some(([x0, y0], [x1, y1]));
     let grounded = match primitive {
+        // The turn too is the flow's: the same weighted rigid fit as a rotation's, over the
+        // moved group (a predicted lift that turns nothing fits a turn near zero).
         Primitive::PickPlace { theta, .. } => Primitive::PickPlace {
             pick: [x0, y0],
             place: [x1, y1],
-            theta,
+            theta: flow_rotation(&moved, &total, query, &camera).unwrap_or(theta),
         },
         Primitive::PushPull { .. } => {
             // Drag by the group's rim: at its centre the gripper would press on whatever
@@ -826,7 +844,7 @@ impl Policy for ResetController {
                     });
                     self.done += 1;
                     self.homing = 0;
-                    return Ok(Command::Primitive(proposal.primitive));
+                    return Ok(skill_command(proposal.primitive));
                 }
             }
             // A primitive leaves the arm where it ended; the base policy was only ever shown
@@ -992,6 +1010,47 @@ mod tests {
             end: [0.0, 0.0],
         };
         (vec![step.clone(), step], drag)
+    }
+
+    #[test]
+    fn a_pick_place_goes_to_the_skill_library_as_a_turn_taken_from_the_flow() {
+        // A 3×3 block of a 20×20 grid carried 20 px right and turned by +0.5 rad on the table
+        // about its centre (−0.5 on the image, whose v runs against y).
+        let (grid, size, a) = (20usize, 224u32, 0.5f32);
+        let cell = size as f32 / grid as f32;
+        let centre = [10.5 * cell, 10.5 * cell];
+        let mut total = vec![[0.0f32; 2]; grid * grid];
+        for r in 9..12 {
+            for c in 9..12 {
+                let q = [(c as f32 + 0.5) * cell, (r as f32 + 0.5) * cell];
+                let (du, dv) = (q[0] - centre[0], q[1] - centre[1]);
+                let (s, co) = (-a).sin_cos();
+                let end = [
+                    centre[0] + 20.0 + du * co - dv * s,
+                    centre[1] + du * s + dv * co,
+                ];
+                total[r * grid + c] = [end[0] - q[0], end[1] - q[1]];
+            }
+        }
+        let lift = Primitive::PickPlace {
+            pick: [0.0, 0.0],
+            place: [0.0, 0.0],
+            theta: -2.0,
+        };
+        let grounded = ground_in_flow(lift, &[total], size, size);
+        let Primitive::PickPlace { theta, .. } = grounded else {
+            panic!("class changed: {grounded:?}")
+        };
+        assert!((theta - a).abs() < 1e-3, "turn {theta}");
+        match skill_command(grounded) {
+            Command::PickPlaceTurn { turn, .. } => assert_eq!(turn, theta),
+            other => panic!("{other:?}"),
+        }
+        let rotate = Primitive::Rotate {
+            at: [0.0, 0.0],
+            delta: 0.2,
+        };
+        assert_eq!(skill_command(rotate), Command::Primitive(rotate));
     }
 
     #[test]
