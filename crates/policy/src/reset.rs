@@ -11,9 +11,12 @@
 //! Positions: the networks predict primitive positions on the table (metres). With
 //! [`Grounding::Flow`] the ReSET proposer instead grounds them in the predicted flow: the
 //! points the flow moves are mapped from pixels to the table through the camera model, the
-//! start is where they are, the end where the flow carries them; the reduction policy still
-//! chooses the class and the rotation. Which is better is measured, not assumed (see the
-//! README).
+//! start is where they are, the end where the flow carries them, and a rotation's or a
+//! pick-and-place's turn is a rigid fit of the moved points; the reduction policy still
+//! chooses the class. Which is better is measured, not assumed (see the README).
+//!
+//! A pick-and-place leaves as [`Command::PickPlaceTurn`]: its angle is a turn of the wrist
+//! (what play's labels hold), which the skill library turns into the final heading it needs.
 
 use std::path::Path;
 use std::str::FromStr;
