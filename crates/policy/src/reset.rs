@@ -1015,12 +1015,11 @@ mod tests {
         (vec![step.clone(), step], drag)
     }
 
-    #[test]
-    fn a_pick_place_goes_to_the_skill_library_as_a_turn_taken_from_the_flow() {
-        // A 3×3 block of a 20×20 grid carried 20 px right and turned by +0.5 rad on the table
-        // about its centre (−0.5 on the image, whose v runs against y).
-        let (grid, size, a) = (20usize, 224u32, 0.5f32);
-        let cell = size as f32 / grid as f32;
+    /// Total flow of a 20×20 grid on 224 px in which the 3×3 block centred on grid point
+    /// (10, 10) turns by `a` rad on the table about its centre (−a on the image, whose v runs
+    /// against the table's y) and moves `right` px to the right.
+    fn turned_block(a: f32, right: f32) -> Vec<[f32; 2]> {
+        let (grid, cell) = (20usize, 224.0 / 20.0);
         let centre = [10.5 * cell, 10.5 * cell];
         let mut total = vec![[0.0f32; 2]; grid * grid];
         for r in 9..12 {
@@ -1029,12 +1028,21 @@ mod tests {
                 let (du, dv) = (q[0] - centre[0], q[1] - centre[1]);
                 let (s, co) = (-a).sin_cos();
                 let end = [
-                    centre[0] + 20.0 + du * co - dv * s,
+                    centre[0] + right + du * co - dv * s,
                     centre[1] + du * s + dv * co,
                 ];
                 total[r * grid + c] = [end[0] - q[0], end[1] - q[1]];
             }
         }
+        total
+    }
+
+    #[test]
+    fn a_pick_place_goes_to_the_skill_library_as_a_turn_taken_from_the_flow() {
+        // A 3×3 block of a 20×20 grid carried 20 px right and turned by +0.5 rad on the table
+        // about its centre.
+        let (size, a) = (224u32, 0.5f32);
+        let total = turned_block(a, 20.0);
         let lift = Primitive::PickPlace {
             pick: [0.0, 0.0],
             place: [0.0, 0.0],
@@ -1112,16 +1120,7 @@ mod tests {
         let (grid, size, a) = (20usize, 224u32, 0.6f32);
         let cell = size as f32 / grid as f32;
         let centre = [10.5 * cell, 10.5 * cell];
-        let mut total = vec![[0.0f32; 2]; grid * grid];
-        for r in 9..12 {
-            for c in 9..12 {
-                let q = [(c as f32 + 0.5) * cell, (r as f32 + 0.5) * cell];
-                let (du, dv) = (q[0] - centre[0], q[1] - centre[1]);
-                let (s, co) = (-a).sin_cos();
-                let end = [centre[0] + du * co - dv * s, centre[1] + du * s + dv * co];
-                total[r * grid + c] = [end[0] - q[0], end[1] - q[1]];
-            }
-        }
+        let total = turned_block(a, 0.0);
         let dxy = vec![total.clone()];
         let p = Primitive::Rotate {
             at: [0.0, 0.0],
