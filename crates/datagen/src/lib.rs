@@ -714,8 +714,8 @@ pub fn generate_play(
         }
         if current.is_some() {
             // The episode ended in the middle of a primitive: its log would name a primitive
-            // that the frames never finish (on the default play before, 9 of the 19 clips that moved
-            // nothing were such), so its frames are recorded as between primitives.
+            // that the frames never finish (on the default play before, 9 of the 19 clips
+            // that moved nothing were such), so its frames are recorded as between primitives.
             rec.unmark_last_primitive(primitive);
         }
         writer.add_episode(&rec.record(Source::Play, "play".into(), false))?;
