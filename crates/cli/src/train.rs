@@ -651,23 +651,13 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
             if moved[i / nv_views] {
                 correct_moved += usize::from(predicted == truth.class.index());
             }
-            primitive_errors(&params[j * 5..j * 5 + 5], truth, &mut pos, &mut rot);
+            let network = network_params(&params[j * 5..j * 5 + 5]);
+            world_errors(network, truth, &mut pos, &mut rot);
             pos_by_class[truth.class.index()].extend(pos.last());
-            if truth.class == reset_sim::PrimitiveClass::PickPlace {
-                // How far a pick-and-place's turn (the label's angle: the gripper's turn from
-                // grasp to release) is off.
-                let mut p = [0.0f32; 5];
-                p.copy_from_slice(&params[j * 5..j * 5 + 5]);
-                let theta = ReductionPolicy::denormalize_params(p)[4];
-                let gap = reset_sim::geometry::wrap_angle(theta - truth.params[4]);
-                place_heading.push(f64::from(gap.abs()).to_degrees());
-            }
-            let grounded = grounded_primitive(predicted, &params[j * 5..j * 5 + 5], &view_flows[i]);
-            world_errors(grounded.params(), truth, &mut g_pos, &mut g_rot);
-            if truth.class == reset_sim::PrimitiveClass::PickPlace {
-                let gap = reset_sim::geometry::wrap_angle(grounded.params()[4] - truth.params[4]);
-                g_place_heading.push(f64::from(gap.abs()).to_degrees());
-            }
+            place_heading.extend(place_turn_err_deg(network, truth));
+            let grounded = grounded_primitive(predicted, network, &view_flows[i]).params();
+            world_errors(grounded, truth, &mut g_pos, &mut g_rot);
+            g_place_heading.extend(place_turn_err_deg(grounded, truth));
             g_pos_by_class[truth.class.index()].extend(g_pos.last());
         }
     }
@@ -787,40 +777,46 @@ fn open_play(job: &Job) -> Result<LeRobotDataset> {
 /// Median position error (cm, start and end points summed as the reduction policy reports
 /// it) and rotation error (degrees, rotate primitives only) of predicted normalised `params`
 /// against world-unit `truth`.
-/// Does `flow` move some point more than [`MOVED_PX`] in all (its end from its start)?
+/// Does `flow` move some point more than the reduction policy's moved threshold
+/// ([`reset_models::reduction::MOVED_PX`]) in all, its end from its start?
 fn flow_moves(flow: &reset_tracks::Flow) -> bool {
     (0..flow.points).any(|p| {
         let (dx, dy) = flow.dxy[p..]
             .iter()
             .step_by(flow.points)
             .fold((0.0f32, 0.0f32), |(x, y), d| (x + d[0], y + d[1]));
-        dx.hypot(dy) > MOVED_PX
+        dx.hypot(dy) > reset_models::reduction::MOVED_PX
     })
 }
 
-/// Pixels (224-px frame) a point must move to count as moved (DESIGN: the moved object's
-/// points move more than 1.2 px).
-const MOVED_PX: f32 = 1.2;
-
 fn primitive_errors(pred: &[f32], truth: WorldLabel, pos: &mut Vec<f64>, rot: &mut Vec<f64>) {
-    let mut p = [0.0f32; 5];
-    p.copy_from_slice(&pred[..5]);
-    world_errors(ReductionPolicy::denormalize_params(p), truth, pos, rot);
+    world_errors(network_params(pred), truth, pos, rot);
 }
 
-/// The network's primitive of class `class` (normalised parameters `pred`) with its positions
-/// and a rotation's angle taken from `flow` (224-px frame), as the controller grounds it.
-fn grounded_primitive(
-    class: usize,
-    pred: &[f32],
-    flow: &reset_tracks::Flow,
-) -> reset_sim::Primitive {
+/// A network's normalised parameters (the first 5 of `pred`) in table units.
+fn network_params(pred: &[f32]) -> [f32; 5] {
     let mut p = [0.0f32; 5];
     p.copy_from_slice(&pred[..5]);
-    let decoded = reset_sim::Primitive::from_params(
-        reset_sim::PrimitiveClass::ALL[class],
-        ReductionPolicy::denormalize_params(p),
-    );
+    ReductionPolicy::denormalize_params(p)
+}
+
+/// For a true pick-and-place, how far (°) the turn of `p` (table units) is from the label's
+/// (the gripper's turn from grasp to release); `None` for other classes.
+fn place_turn_err_deg(p: [f32; 5], truth: WorldLabel) -> Option<f64> {
+    (truth.class == reset_sim::PrimitiveClass::PickPlace).then(|| {
+        let gap = reset_sim::geometry::wrap_angle(p[4] - truth.params[4]);
+        f64::from(gap.abs()).to_degrees()
+    })
+}
+
+/// The network's primitive of class `class` (parameters `params` in table units) with its
+/// positions and turn taken from `flow` (224-px frame), as the controller grounds it.
+fn grounded_primitive(
+    class: usize,
+    params: [f32; 5],
+    flow: &reset_tracks::Flow,
+) -> reset_sim::Primitive {
+    let decoded = reset_sim::Primitive::from_params(reset_sim::PrimitiveClass::ALL[class], params);
     let dxy: Vec<Vec<[f32; 2]>> = flow.dxy.chunks(flow.points).map(<[_]>::to_vec).collect();
     reset_policy::reset::ground_in_flow(decoded, &dxy, 224, 224)
 }

@@ -45,7 +45,7 @@ pub const POSITION_SCALE: f32 = 0.3;
 pub const MOTION_FEATURES: usize = 6;
 /// Total path (px) above which a point counts as moved for the motion token (DESIGN:
 /// moved-object points move more than 1.2 px)...
-const MOVED_PX: f32 = 1.2;
+pub const MOVED_PX: f32 = 1.2;
 /// ...and the share of the longest path it must also exceed. A generator's flow moves every
 /// point a little (a pixel or two over 17 steps), which the absolute threshold alone counts
 /// as moved: the fit then sees the whole table barely moving, and on screwdriver_rack's

@@ -144,7 +144,7 @@ pub fn run_policy(
     on_frame(ep, &[]);
     while steps < limit && !(opts.stop_on_success && success) {
         let obs = observe(&mut renderer, ep, opts.image_size);
-        let command = policy.act(&obs)?;
+        let command = resolve_wrist_turn(policy.act(&obs)?, &ep.scene);
         let fresh = policy.drain_events();
         if handover.is_none()
             && fresh
@@ -166,10 +166,10 @@ pub fn run_policy(
                 steps += 1;
                 on_frame(ep, &fresh);
             }
-            Command::Primitive(_) | Command::PickPlaceTurn { .. } => {
-                let Some(primitive) = skill_primitive(&command, &ep.scene) else {
-                    continue;
-                };
+            Command::PickPlaceTurn { .. } => {
+                unreachable!("`resolve_wrist_turn` made every wrist turn a primitive")
+            }
+            Command::Primitive(primitive) => {
                 on_frame(ep, &fresh);
                 match PrimitiveExecutor::new(&ep.scene, primitive, &style) {
                     Err(why) => primitives.push(PrimitiveOutcome {
@@ -216,26 +216,25 @@ pub fn run_policy(
     })
 }
 
-/// The primitive the skill library runs for a primitive command: a [`Command::PickPlaceTurn`]
-/// becomes the [`Primitive::PickPlace`] that sets the object it grasps down turned by `turn`
-/// (the gripper's yaw then turns by exactly `turn`), read off the scene as a robot reads its
-/// own wrist. Where nothing lies at the pick point the executor refuses it as usual. `None`
-/// for commands that are not primitives.
-pub fn skill_primitive(command: &Command, scene: &Scene) -> Option<Primitive> {
-    Some(match *command {
+/// The skill library's reading of a command: a [`Command::PickPlaceTurn`] becomes the
+/// [`Primitive::PickPlace`] that sets the object it grasps down turned by `turn` (the
+/// gripper's yaw then turns by exactly `turn`), read off the scene as a robot reads its own
+/// wrist; other commands are returned as they are. Where nothing lies at the pick point the
+/// executor refuses the pick-and-place as usual.
+pub fn resolve_wrist_turn(command: Command, scene: &Scene) -> Command {
+    match command {
         Command::PickPlaceTurn { pick, place, turn } => {
             let heading = scene
                 .topmost_at(pick[0], pick[1], reset_sim::scene::GRASP_MARGIN)
                 .map_or(0.0, |id| scene.object(id).pose.theta);
-            Primitive::PickPlace {
+            Command::Primitive(Primitive::PickPlace {
                 pick,
                 place,
                 theta: reset_sim::geometry::wrap_angle(heading + turn),
-            }
+            })
         }
-        Command::Primitive(p) => p,
-        Command::Action(_) | Command::Done => return None,
-    })
+        other => other,
+    }
 }
 
 #[cfg(test)]
@@ -256,19 +255,16 @@ mod tests {
             place: [-0.1, 0.1],
             turn: 0.4,
         };
-        let Some(Primitive::PickPlace { pick, place, theta }) = skill_primitive(&turn, &scene)
+        let resolved = resolve_wrist_turn(turn, &scene);
+        let Command::Primitive(primitive @ Primitive::PickPlace { pick, place, theta }) = resolved
         else {
-            panic!("not a pick-and-place")
+            panic!("not a pick-and-place: {resolved:?}")
         };
         assert_eq!((pick, place), ([0.05, 0.0], [-0.1, 0.1]));
         assert!((theta - 1.1).abs() < 1e-6, "theta {theta}");
         // Run, the block ends at its heading plus the turn (0.7 + 0.4), where it was placed.
-        let mut ex = PrimitiveExecutor::new(
-            &scene,
-            skill_primitive(&turn, &scene).unwrap(),
-            &MotionStyle::robot(),
-        )
-        .expect("feasible");
+        let mut ex =
+            PrimitiveExecutor::new(&scene, primitive, &MotionStyle::robot()).expect("feasible");
         while let Some(a) = ex.next_action(&scene) {
             scene.step(&a).unwrap();
         }
@@ -284,10 +280,10 @@ mod tests {
             delta: 0.3,
         };
         assert_eq!(
-            skill_primitive(&Command::Primitive(rotate), &scene),
-            Some(rotate)
+            resolve_wrist_turn(Command::Primitive(rotate), &scene),
+            Command::Primitive(rotate)
         );
-        assert_eq!(skill_primitive(&Command::Done, &scene), None);
+        assert_eq!(resolve_wrist_turn(Command::Done, &scene), Command::Done);
     }
 
     /// Moves the arm for `own` steps, then announces a hand-over, then keeps acting.
