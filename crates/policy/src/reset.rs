@@ -527,11 +527,7 @@ pub fn ground_in_flow_with_group(
             let (x, y) = camera.pixel_to_world(press[0], press[1]);
             Primitive::Rotate {
                 at: [x, y],
-                delta: flow_rotation(&turning, &total, query, &camera).unwrap_or(delta)
-                    * std::env::var("TG")
-                        .ok()
-                        .and_then(|v| v.parse::<f32>().ok())
-                        .unwrap_or(1.0),
+                delta: flow_rotation(&turning, &total, query, &camera).unwrap_or(delta),
             }
         }
     };
