@@ -115,10 +115,13 @@ impl Source {
     /// among, not under those added after it, and each frame's drawing order was recorded,
     /// `sim.draw_rank`); play 5: the gripper acts near the object's middle
     /// ([`reset_sim::play::GRASP_SPREAD`]); play 6: on the object itself, not on what rests
-    /// on its middle, and a primitive cut off by the episode's end is not recorded as one).
+    /// on its middle, and a primitive cut off by the episode's end is not recorded as one;
+    /// play 7: an object pressed out of a container that had moved since it was put there is
+    /// dragged, where before it stayed put, [`reset_sim::physics::Physics::drive_toward`];
+    /// the human videos and demos were checked to be byte-identical across that change).
     pub fn generator_version(self) -> u32 {
         match self {
-            Source::Play => 6,
+            Source::Play => 7,
             Source::Human => 3,
             Source::DemosId | Source::DemosMix => 2,
         }

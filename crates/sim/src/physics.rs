@@ -216,6 +216,15 @@ impl Physics {
     pub fn drive_toward(&mut self, body: RigidBodyHandle, target: &Pose, gain: f32, vmax: f32) {
         let dt = self.params.dt;
         let rb = &mut self.bodies[body];
+        // A body enabled again after the physics stepped while it was disabled (an object in
+        // a container that was moved, then set down by a press) has no mass until the next
+        // step re-enables its collider, and the impulse divided by that mass made its
+        // velocity NaN, after which the engine left the body out for good: pressed out of
+        // a plate the robot had just dragged, a burger never moved again. It waits one
+        // substep for its mass instead.
+        if rb.mass() <= 0.0 {
+            return;
+        }
         let t = rb.translation();
         let mut v = Vector::new(target.x - t.x, target.y - t.y) * (gain / dt);
         let n = v.length();

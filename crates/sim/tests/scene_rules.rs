@@ -394,6 +394,42 @@ fn pressing_on_a_bowl_drags_it_and_its_contents() {
 }
 
 #[test]
+fn food_pressed_after_its_plate_was_dragged_is_dragged_too() {
+    // Regression: an object put in a container has its body disabled; once the physics had
+    // stepped with it disabled (the plate dragged), its collider stayed disabled until the
+    // next step, so when it was pressed out of the plate its mass was 0 for one substep, the
+    // drive's velocity NaN, and the food never moved again (a robot pressing on a burger in a
+    // plate it had just dragged home moved nothing).
+    let (mut scene, ids) = scene_with(&[
+        (ObjectKind::BurgerPlate, Pose::new(0.0, 0.0, 0.0)),
+        (ObjectKind::Burger, Pose::new(0.0, 0.0, 0.0)),
+    ]);
+    let (plate, burger) = (ids[0], ids[1]);
+    scene.attach(burger, plate, Relation::Inside).unwrap();
+    // Drag the plate by its rim 6 cm to the left.
+    grip_at(&mut scene, 0.055, 0.0, 0.0, Grip::Press);
+    assert!(matches!(scene.hand().hold, Hold::Dragging { obj, .. } if obj == plate));
+    move_to(&mut scene, -0.005, 0.0, 0.0, Grip::Press, 3);
+    repeat(&mut scene, -0.005, 0.0, 0.0, Grip::Open, 3);
+    let (bx, by) = centre(&scene, burger);
+    assert!(
+        dist((bx, by), (-0.06, 0.0)) < 0.005,
+        "burger at ({bx}, {by})"
+    );
+    // Press on the burger and drag it 4 cm up.
+    grip_at(&mut scene, bx + 0.02, by, 0.0, Grip::Press);
+    assert!(matches!(scene.hand().hold, Hold::Dragging { obj, .. } if obj == burger));
+    move_to(&mut scene, bx + 0.02, by + 0.04, 0.0, Grip::Press, 3);
+    let got = centre(&scene, burger);
+    assert!(
+        dist(got, (bx, by + 0.04)) < 0.005,
+        "burger at {got:?}, expected ({bx}, {})",
+        by + 0.04
+    );
+    assert_eq!(scene.safety().non_finite, 0, "a pose went non-finite");
+}
+
+#[test]
 fn a_plate_dragged_off_a_stack_stays_above_the_plate_below() {
     // The burger plate is added first (a lower id) and stacked on the banana plate, as in
     // serve's blocked start. Slid off, it must still be drawn (and found) above the plate
