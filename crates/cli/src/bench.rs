@@ -1740,7 +1740,8 @@ fn markdown(plan: &Plan, results: &Value) -> String {
          positions and rotations are grounded in the predicted flow through the camera model; \
          the arm is homed after every primitive, before the next observation and before \
          hand-over to the Diffusion Policy; below Ĉ the controller refines (another primitive, \
-         within K, while the predicted flow still moves the group the last one moved).\n\n",
+         within K, while the predicted flow still moves the group the last one moved, by the \
+         same kind of move).\n\n",
     );
     md.push_str(
         "## Data budget per method\n\n| method | episodes | simulated minutes |\n|---|---|---|\n",
