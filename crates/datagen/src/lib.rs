@@ -118,10 +118,11 @@ impl Source {
     /// on its middle, and a primitive cut off by the episode's end is not recorded as one;
     /// play 7: an object pressed out of a container that had moved since it was put there is
     /// dragged, where before it stayed put, [`reset_sim::physics::Physics::drive_toward`];
-    /// the human videos and demos were checked to be byte-identical across that change).
+    /// the human videos and demos were checked to be byte-identical across that change; play
+    /// 8: covers are lifted 80% of the time, slid 10%, [`reset_sim::play::class_weights`]).
     pub fn generator_version(self) -> u32 {
         match self {
-            Source::Play => 7,
+            Source::Play => 8,
             Source::Human => 3,
             Source::DemosId | Source::DemosMix => 2,
         }

@@ -100,9 +100,18 @@ fn move_to(scene: &mut Scene, id: ObjectId, pose: Pose) {
 /// slid or turned; what cannot be grasped (plates, bowls, boxes) is slid or turned. Play is
 /// still task-agnostic (no task's goal is in it), but not uniform over classes: from a
 /// top-down flow a lift and a slide look alike, and these habits are what tells them apart.
+///
+/// Covers were lifted 70% of the time (slid 20%) until the simulator's press fix (play
+/// generator 7): before it, a lid pressed on a box that had moved did not slide, so few of
+/// play's cover slides moved anything. With the slides real, the reduction policy trained on
+/// play read people lifting the cup off the block as drags (which take the block along):
+/// reveal_block's anchors at hand-over fell from 97.5% to 85 / 91 / 61% over three reduction
+/// splits (validation set). A teleoperator who knows that a slid cover drags what is under it
+/// slides one rarely: at 80% lifts and 10% slides (play generator 8) the same splits anchored
+/// 97.5 / 96 / 96%.
 pub fn class_weights(spec: &ObjectSpec) -> [f32; 3] {
     match (spec.graspable, spec.cover || spec.lid) {
-        (true, true) => [0.2, 0.7, 0.1],
+        (true, true) => [0.1, 0.8, 0.1],
         (true, false) => [0.3, 0.45, 0.25],
         (false, _) => [0.7, 0.0, 0.3],
     }
