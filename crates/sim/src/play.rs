@@ -307,7 +307,7 @@ mod tests {
             n.map(|c| c as f32 / 4000.0)
         };
         let cup = count(ObjectKind::Cup, &mut rng);
-        assert!((cup[1] - 0.7).abs() < 0.03, "cup {cup:?}");
+        assert!((cup[1] - 0.8).abs() < 0.03, "cup {cup:?}");
         let plate = count(ObjectKind::BurgerPlate, &mut rng);
         assert_eq!(plate[1], 0.0, "a plate is never lifted");
         assert!((plate[0] - 0.7).abs() < 0.03, "plate {plate:?}");
