@@ -31,6 +31,13 @@ fn scene_with(objects: &[(ObjectKind, Pose)]) -> (Scene, Vec<ObjectId>) {
     (scene, ids)
 }
 
+/// A robot scene with two objects at the table's centre, `first` added first.
+fn both_at_origin(first: ObjectKind, second: ObjectKind) -> (Scene, ObjectId, ObjectId) {
+    let origin = Pose::new(0.0, 0.0, 0.0);
+    let (scene, ids) = scene_with(&[(first, origin), (second, origin)]);
+    (scene, ids[0], ids[1])
+}
+
 /// Step the same action `n` times.
 fn repeat(scene: &mut Scene, x: f32, y: f32, theta: f32, grip: Grip, n: usize) {
     let a = Action::new(x, y, theta, grip);
@@ -400,11 +407,7 @@ fn food_pressed_after_its_plate_was_dragged_is_dragged_too() {
     // next step, so when it was pressed out of the plate its mass was 0 for one substep, the
     // drive's velocity NaN, and the food never moved again (a robot pressing on a burger in a
     // plate it had just dragged home moved nothing).
-    let (mut scene, ids) = scene_with(&[
-        (ObjectKind::BurgerPlate, Pose::new(0.0, 0.0, 0.0)),
-        (ObjectKind::Burger, Pose::new(0.0, 0.0, 0.0)),
-    ]);
-    let (plate, burger) = (ids[0], ids[1]);
+    let (mut scene, plate, burger) = both_at_origin(ObjectKind::BurgerPlate, ObjectKind::Burger);
     scene.attach(burger, plate, Relation::Inside).unwrap();
     // Drag the plate by its rim 6 cm to the left.
     grip_at(&mut scene, 0.055, 0.0, 0.0, Grip::Press);
@@ -434,11 +437,7 @@ fn a_plate_dragged_off_a_stack_stays_above_the_plate_below() {
     // The burger plate is added first (a lower id) and stacked on the banana plate, as in
     // serve's blocked start. Slid off, it must still be drawn (and found) above the plate
     // it rested on while they overlap, not slip under it by id.
-    let (mut scene, ids) = scene_with(&[
-        (ObjectKind::BurgerPlate, Pose::new(0.0, 0.0, 0.0)),
-        (ObjectKind::BananaPlate, Pose::new(0.0, 0.0, 0.0)),
-    ]);
-    let (top, bottom) = (ids[0], ids[1]);
+    let (mut scene, top, bottom) = both_at_origin(ObjectKind::BurgerPlate, ObjectKind::BananaPlate);
     scene.attach(top, bottom, Relation::On).unwrap();
     let above = |scene: &Scene| {
         let order = scene.draw_order();
