@@ -774,21 +774,18 @@ fn open_play(job: &Job) -> Result<LeRobotDataset> {
     })
 }
 
-/// Median position error (cm, start and end points summed as the reduction policy reports
-/// it) and rotation error (degrees, rotate primitives only) of predicted normalised `params`
-/// against world-unit `truth`.
 /// Does `flow` move some point more than the reduction policy's moved threshold
 /// ([`reset_models::reduction::MOVED_PX`]) in all, its end from its start?
 fn flow_moves(flow: &reset_tracks::Flow) -> bool {
     (0..flow.points).any(|p| {
-        let (dx, dy) = flow.dxy[p..]
-            .iter()
-            .step_by(flow.points)
-            .fold((0.0f32, 0.0f32), |(x, y), d| (x + d[0], y + d[1]));
+        let [dx, dy] = flow.total(p);
         dx.hypot(dy) > reset_models::reduction::MOVED_PX
     })
 }
 
+/// Append the position error (cm, start and end points summed as the reduction policy
+/// reports it) and rotation error (degrees, rotate primitives only) of predicted normalised
+/// `pred` against world-unit `truth` to `pos` and `rot`.
 fn primitive_errors(pred: &[f32], truth: WorldLabel, pos: &mut Vec<f64>, rot: &mut Vec<f64>) {
     world_errors(network_params(pred), truth, pos, rot);
 }

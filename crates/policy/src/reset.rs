@@ -711,10 +711,9 @@ pub struct ResetController {
     skip: Vec<usize>,
     /// Steps spent taking the arm home since the last primitive.
     homing: usize,
-    /// Where the last primitive's predicted group ended (table, m).
-    last_end: Option<[f32; 2]>,
-    /// The class index of the last primitive made.
-    last_class: Option<usize>,
+    /// Where the last primitive's predicted group ended (table, m) and the primitive's class
+    /// index (`None` before the first primitive, or when its flow moved nothing).
+    last_move: Option<([f32; 2], usize)>,
     events: Vec<RolloutEvent>,
 }
 
@@ -734,8 +733,7 @@ impl ResetController {
             last: None,
             skip: Vec::new(),
             homing: 0,
-            last_end: None,
-            last_class: None,
+            last_move: None,
             events: Vec::new(),
         }
     }
@@ -777,8 +775,7 @@ impl Policy for ResetController {
         self.last = None;
         self.skip.clear();
         self.homing = 0;
-        self.last_end = None;
-        self.last_class = None;
+        self.last_move = None;
         self.events.clear();
         if let Some(base) = self.base.as_mut() {
             base.reset(task, instruction);
@@ -827,10 +824,10 @@ impl Policy for ResetController {
             let budget_left = self.done - self.skip.len() < self.max_primitives;
             if (score > self.nets.threshold || refining) && budget_left {
                 let proposal = self.nets.propose(grid, obs, &self.skip)?;
-                if !refining || finishes_last(self.last_end, self.last_class, &proposal) {
-                    self.last_end = proposal.group.map(|(_, end)| end);
-                    self.last_class = Some(proposal.primitive.class().index());
-                    self.last = Some((obs.rgb.clone(), proposal.primitive.class().index()));
+                if !refining || finishes_last(self.last_move, &proposal) {
+                    let class = proposal.primitive.class().index();
+                    self.last_move = proposal.group.map(|(_, end)| (end, class));
+                    self.last = Some((obs.rgb.clone(), class));
                     if let Some(dxy) = proposal.flow {
                         self.events.push(RolloutEvent::Flow {
                             step: obs.step,
@@ -890,7 +887,7 @@ impl Policy for ResetController {
 const REFINE_RADIUS: f32 = 0.05;
 
 /// Whether `proposal`, made below Ĉ, finishes the last primitive (which left its moved
-/// group at `last_end`, of class index `last_class`): the flow must still move something,
+/// group at `last_move`'s point, with its class index): the flow must still move something,
 /// begin where the last primitive left off (not take up another object, which on a scene
 /// already made ready is the generator's invention), and be the same kind of move (a drag
 /// finished by a drag, a turn by a turn). Why the class: on a screwdriver turned to within
@@ -899,18 +896,14 @@ const REFINE_RADIUS: f32 = 0.05;
 /// screwdriver away again; requiring the class raised screwdriver_rack's anchors at hand-over
 /// from 41 / 25 / 30% to 50 / 38 / 41% (three reduction splits, `eval --no-base`), the other
 /// tasks within two episodes.
-fn finishes_last(
-    last_end: Option<[f32; 2]>,
-    last_class: Option<usize>,
-    proposal: &Proposal,
-) -> bool {
-    let begins_there = match (last_end, proposal.group) {
-        (Some(end), Some((start, _))) => {
+fn finishes_last(last_move: Option<([f32; 2], usize)>, proposal: &Proposal) -> bool {
+    match (last_move, proposal.group) {
+        (Some((end, class)), Some((start, _))) => {
             (start[0] - end[0]).hypot(start[1] - end[1]) <= REFINE_RADIUS
+                && class == proposal.primitive.class().index()
         }
         _ => false,
-    };
-    begins_there && last_class == Some(proposal.primitive.class().index())
+    }
 }
 
 /// The index of the largest logit not in `skip` (of all, when every class is skipped).
@@ -971,19 +964,18 @@ mod tests {
             at: [0.0, 0.0],
             delta: 0.3,
         };
-        let pushed = Some(PrimitiveClass::PushPull.index());
-        let end = Some([0.10, 0.02]);
+        let pushed = Some(([0.10, 0.02], PrimitiveClass::PushPull.index()));
         // A drag that goes on from where the last drag left the object finishes it.
-        assert!(finishes_last(end, pushed, &proposal(drag, [0.12, 0.03])));
+        assert!(finishes_last(pushed, &proposal(drag, [0.12, 0.03])));
         // Another object (beyond 5 cm), another kind of move, or no moved group: it does not.
-        assert!(!finishes_last(end, pushed, &proposal(drag, [0.17, 0.02])));
-        assert!(!finishes_last(end, pushed, &proposal(turn, [0.12, 0.03])));
+        assert!(!finishes_last(pushed, &proposal(drag, [0.17, 0.02])));
+        assert!(!finishes_last(pushed, &proposal(turn, [0.12, 0.03])));
         let still = Proposal {
             group: None,
             ..proposal(drag, [0.1, 0.02])
         };
-        assert!(!finishes_last(end, pushed, &still));
-        assert!(!finishes_last(None, None, &proposal(drag, [0.1, 0.02])));
+        assert!(!finishes_last(pushed, &still));
+        assert!(!finishes_last(None, &proposal(drag, [0.1, 0.02])));
     }
 
     #[test]
