@@ -1132,7 +1132,11 @@ pub(crate) fn train_flow(
             GroupHead::Chosen(k) => Some(k),
             _ => None,
         })
-        .with_group_sharpness((group != GroupHead::Off).then_some(GROUP_SHARPNESS));
+        .with_group_sharpness((group != GroupHead::Off).then_some(GROUP_SHARPNESS))
+        // Chosen places: chosen by what the moving object looks like, and one of them (the
+        // flow generator's module docs say why).
+        .with_choice_by_appearance(matches!(group, GroupHead::Chosen(_)).then_some(true))
+        .with_hard_choice(matches!(group, GroupHead::Chosen(_)).then_some(true));
     let net = config.init(&mut Init::new(&train_dev, job.seed));
     // Items: copy j of action i is item i · copies + j; held-out actions are scored on copy 0
     // (the unshifted video as recorded).

@@ -123,7 +123,7 @@ impl Source {
     pub fn generator_version(self) -> u32 {
         match self {
             Source::Play => 8,
-            Source::Human => 3,
+            Source::Human => 4,
             Source::DemosId | Source::DemosMix => 2,
         }
     }
@@ -477,11 +477,21 @@ pub fn object_state_row(scene: &Scene) -> Vec<f32> {
 
 /// The episode specs of a source for a task: ID starts, or the test mix (OOD variants and ID
 /// in the protocol's proportions), all from training seeds.
+///
+/// Human videos cycle through the OOD variants and, within each variant, through the task's
+/// instructions, as a person filming a data set would: a multi-task score and flow generator
+/// learn an instruction's variant from the videos of that pair, and left to the seeds serve's
+/// 20 videos held only 2 of "serve banana" with its plate far.
 pub fn episode_specs(source: Source, task: TaskId, n: usize, seed: u64) -> Vec<EpisodeSpec> {
     let variants = task.task().variants();
+    let instructions = task.task().instructions().len();
     (0..n)
         .map(|i| {
-            let s = training_seed(seed, source_name(source), task, i as u64);
+            let mut s = training_seed(seed, source_name(source), task, i as u64);
+            if source == Source::Human {
+                let wanted = (i / variants.len()) % instructions;
+                s = seed_with_instruction(task, s, wanted);
+            }
             let start = match source {
                 Source::DemosId | Source::Play => Start::Id,
                 Source::Human => Start::Ood(variants[i % variants.len()].to_string()),
@@ -496,6 +506,15 @@ pub fn episode_specs(source: Source, task: TaskId, n: usize, seed: u64) -> Vec<E
             }
         })
         .collect()
+}
+
+/// `seed` if its episode is given instruction `wanted`, else the first seed derived from it
+/// that is (each draw has probability 1/instructions, so a few tries suffice).
+fn seed_with_instruction(task: TaskId, seed: u64, wanted: usize) -> u64 {
+    std::iter::once(seed)
+        .chain((0..64).map(|k| derive_seed(seed, "instruction", k)))
+        .find(|&s| Episode::instruction_of(task, s) == wanted)
+        .unwrap_or(seed)
 }
 
 fn source_name(s: Source) -> &'static str {

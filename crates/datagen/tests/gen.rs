@@ -231,3 +231,30 @@ fn the_frame_splitter_counts_the_actions_of_encoded_human_videos() {
     assert_eq!(counts, vec![1, 1, 2]);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn human_videos_cycle_through_the_variants_and_the_instructions() {
+    use reset_sim::{Embodiment, Episode};
+    // Serve: two variants × two instructions; every pair equally often in 20 videos.
+    let specs = episode_specs(Source::Human, TaskId::Serve, 20, 0);
+    let mut pairs = std::collections::BTreeMap::new();
+    for (i, spec) in specs.iter().enumerate() {
+        let ep = Episode::build(spec, Embodiment::Human).unwrap();
+        assert_eq!(
+            ep.instruction,
+            Episode::instruction_of(spec.task, spec.seed)
+        );
+        assert_eq!(ep.instruction, (i / 2) % 2, "video {i}");
+        *pairs
+            .entry((spec.start.label().to_string(), ep.instruction))
+            .or_insert(0) += 1;
+    }
+    assert_eq!(pairs.len(), 4, "{pairs:?}");
+    assert!(pairs.values().all(|&n| n == 5), "{pairs:?}");
+    // A task with one instruction keeps its training seeds as they were.
+    let one = episode_specs(Source::Human, TaskId::CarrotBowl, 6, 0);
+    for (i, spec) in one.iter().enumerate() {
+        let seed = reset_sim::protocol::training_seed(0, "human", TaskId::CarrotBowl, i as u64);
+        assert_eq!(spec.seed, seed);
+    }
+}

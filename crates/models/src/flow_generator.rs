@@ -52,6 +52,15 @@
 //! that move, which see what the object is, say where it goes. The places start apart on a
 //! circle, or equal places would get equal gradients and never part.
 //!
+//! With `choice_by_appearance` those logits come from each point's own patch feature through
+//! one linear map, not from the tokens: the tokens also carry where a point is, and on 16
+//! training clips serve's generator learnt partly "a plate on the left goes left" (in the
+//! blocked starts the moving plate always stands on the other's spot), so a far plate was
+//! sent by where it stood, not by its colour. With `hard_choice` the members go to the one
+//! place chosen (see [`choose_place`]). The trainer turns both on for chosen places; serve's
+//! far plates then ended within 4 cm of their spot on 26 and 24 of 40 validation starts
+//! (two seeds), against 7 and 14 with the blended, token-chosen places.
+//!
 //! The members' centroid, mean displacement and place choice weigh each point by `m` raised to
 //! `group_sharpness`: weighed by `m` itself, the hundreds of still points of a scene, each at a
 //! membership of a few per cent, could outweigh the object's few dozen.
@@ -123,6 +132,14 @@ pub struct FlowGeneratorConfig {
     /// each point by its membership raised to this power (see the module docs; `None`: 1,
     /// as the runs saved before the field were trained).
     pub group_sharpness: Option<f32>,
+    /// With chosen places, each point's choice logits come from its own patch feature alone
+    /// (what the object there looks like), not from the tokens, which also carry where the
+    /// point is (see the module docs; `None`: from the tokens, as runs saved before it).
+    pub choice_by_appearance: Option<bool>,
+    /// With chosen places, move the members to the one place they choose most (the softmax's
+    /// gradient passed straight through), not to a softmax blend of the places (see the
+    /// module docs; `None`: the blend, as runs saved before it).
+    pub hard_choice: Option<bool>,
 }
 
 impl FlowGeneratorConfig {
@@ -161,7 +178,10 @@ impl FlowGeneratorConfig {
         let goal_head = self.goal_head && self.cumulative && self.cell_head > 0;
         let group_head = goal_head && self.group_head.is_some();
         let places = self.group_places.filter(|&k| k > 0);
+        let by_appearance =
+            group_head && places.is_some() && self.choice_by_appearance.unwrap_or(false);
         let head_channels = match (goal_head, group_head) {
+            (_, true) if by_appearance => 6,
             (_, true) => 6 + places.unwrap_or(0),
             (true, false) => 5,
             _ => 2,
@@ -190,14 +210,26 @@ impl FlowGeneratorConfig {
             cumulative: self.cumulative,
             cumulative_weight: self.cumulative_weight,
             goal_head,
-            place: group_head.then(|| match places {
-                Some(k) => init.param_from(
-                    spread_places(k, self.steps, self.flow_scale),
-                    [k, 3 + self.steps],
-                ),
-                None => init.constant([self.n_instructions.max(1), 3 + self.steps], 0.0),
+            place: group_head.then(|| {
+                let radius = 50.0 / (PLACE_SCALE * self.flow_scale);
+                let starts: Vec<[f32; 2]> = match places {
+                    Some(k) => spread_places(k)
+                        .into_iter()
+                        .map(|[x, y]| [radius * x, radius * y])
+                        .collect(),
+                    // One place per instruction, each starting at the image centre.
+                    None => vec![[0.0, 0.0]; self.n_instructions.max(1)],
+                };
+                init.param_from(
+                    place_rows(&starts, self.steps),
+                    [starts.len(), 3 + self.steps],
+                )
             }),
             chosen_places: group_head && places.is_some(),
+            choice: places
+                .filter(|_| by_appearance)
+                .map(|k| init.linear(self.channels, k, true)),
+            hard_choice: self.hard_choice.unwrap_or(false),
             group_sharpness: self.group_sharpness.unwrap_or(1.0),
             membership_weight: self.group_head.unwrap_or(0.0),
         }
@@ -249,6 +281,11 @@ pub struct FlowGenerator {
     pub place: Option<Param<Tensor<2>>>,
     /// The place rows are chosen by the members (`group_places`), not by the instruction.
     chosen_places: bool,
+    /// C → k: each point's place-choice logits from its own patch feature
+    /// (`choice_by_appearance`); `None`: they are channels of the per-point head.
+    pub choice: Option<Linear>,
+    /// The members go to the argmax place (`hard_choice`).
+    hard_choice: bool,
     /// The power of the membership in the group's weights (`group_sharpness`).
     group_sharpness: f32,
     membership_weight: f32,
@@ -297,18 +334,37 @@ const PLACE_SCALE: f32 = 10.0;
 /// Scale of the group head's gate and progress logits.
 const LOGIT_SCALE: f32 = 5.0;
 
-/// Where the `k` chosen places start (rows `[P, α, s_t]` flattened, `[k, 3 + steps]`): on a
-/// circle of 50 px about the image centre, so that the places differ from the first step and
-/// each is pulled toward the clips that choose it (equal places would get equal gradients
-/// and stay one); gate and progress logits 0.
-fn spread_places(k: usize, steps: usize, flow_scale: f32) -> Vec<f32> {
-    let radius = 50.0 / (PLACE_SCALE * flow_scale);
-    (0..k)
-        .flat_map(|i| {
-            let angle = std::f32::consts::TAU * i as f32 / k as f32;
-            [radius * angle.cos(), radius * angle.sin()]
+/// Where the gate `α` of a place starts: 0.95, "the object goes to the place". With 20 videos
+/// both of the head's explanations fit the training clips (the place, or the members' mean
+/// per-point displacement, which can memorise them), so the start decides which one is
+/// learned. From α = 0.5 serve's generator ended at α ≈ 0.75, and a quarter of every plate's
+/// move came from the memorised displacement: a plate far from any seen start moved about
+/// 60% of the way home. People put things in places; the per-point displacement is left for
+/// the clips the place cannot explain.
+const PLACED_GATE: f32 = 0.95;
+
+/// Place rows `[P, α, s_t]` flattened, `[places.len(), 3 + steps]`: each place at `P` (units
+/// of `flow_scale` × [`PLACE_SCALE`]), its gate at [`PLACED_GATE`], progress logits 0 (the ramp).
+fn place_rows(places: &[[f32; 2]], steps: usize) -> Vec<f32> {
+    let gate = (PLACED_GATE / (1.0 - PLACED_GATE)).ln() / LOGIT_SCALE;
+    places
+        .iter()
+        .flat_map(|p| {
+            [p[0], p[1], gate]
                 .into_iter()
-                .chain(std::iter::repeat_n(0.0, 1 + steps))
+                .chain(std::iter::repeat_n(0.0, steps))
+        })
+        .collect()
+}
+
+/// Where the `k` chosen places start: on a circle of 50 px about the image centre, so that
+/// the places differ from the first step and each is pulled toward the clips that choose it
+/// (equal places would get equal gradients and stay one).
+fn spread_places(k: usize) -> Vec<[f32; 2]> {
+    (0..k)
+        .map(|i| {
+            let angle = std::f32::consts::TAU * i as f32 / k as f32;
+            [angle.cos(), angle.sin()]
         })
         .collect()
 }
@@ -389,20 +445,34 @@ fn members_mean(x: Tensor<4>, w: &Tensor<4>) -> Tensor<4> {
     (x * w.clone()).sum_dim(2) / weight
 }
 
-/// The chosen-places group head's row `[B, 3 + T]`: the places `[k, 3 + T]` blended by the
+/// The chosen-places group head's row `[B, 3 + T]`: the places `[k, 3 + T]` weighed by the
 /// softmax of the choice logits `[B, 1, N, k]` averaged over the members (weighted by the
 /// sigmoid of the membership logits `[B, 1, N, 1]` raised to `sharpness`): which place the
 /// moving object goes to is decided by the points that move, which see what the object is.
+///
+/// With `hard`, the row is the place of largest weight, with the softmax's gradient (a
+/// straight-through estimate). A blend of two places is no place: trained with it, serve's
+/// generator set its two places 3.5 cm beyond the plates' spots, so that the training clips'
+/// blends landed on them, and a plate whose choice was less sure on a new start was sent
+/// toward the middle of the table. Hard, the places are the spots (within 1 cm).
 fn choose_place(
     choice: Tensor<4>,
     membership: Tensor<4>,
     places: Tensor<2>,
     sharpness: f32,
+    hard: bool,
 ) -> Tensor<2> {
     let [b, _, _, k] = choice.dims();
     let w = sharpened(burn::tensor::activation::sigmoid(membership), sharpness);
     let logits = members_mean(choice, &w).reshape([b, k]);
-    burn::tensor::activation::softmax(logits, 1).matmul(places)
+    let soft = burn::tensor::activation::softmax(logits, 1);
+    if !hard {
+        return soft.matmul(places);
+    }
+    // One-hot of the largest weight (ties, of measure zero, would share it).
+    let best = soft.clone().max_dim(1).repeat_dim(1, k);
+    let one_hot = soft.clone().greater_equal(best).float();
+    (one_hot + soft.clone() - soft.detach()).matmul(places)
 }
 
 impl FlowGenerator {
@@ -459,7 +529,8 @@ impl FlowGenerator {
             (Some(head), _) => {
                 // [B, T, S, 1, h] + [B, 1, S, k², h] → [B, T, S, k², 2].
                 let tok = linear(x, &head.token).unsqueeze_dim::<5>(3);
-                let cell = linear(layer_norm(cells, &head.norm), &head.cell).unsqueeze_dim::<5>(1);
+                let cell =
+                    linear(layer_norm(cells.clone(), &head.norm), &head.cell).unsqueeze_dim::<5>(1);
                 linear(gelu(tok + cell), &head.out)
             }
             (None, Some(lin)) => linear(x, lin).reshape([b, t, n * n, k * k, 2]),
@@ -480,13 +551,24 @@ impl FlowGenerator {
         // One membership logit per point: its mean over the steps, [B, 1, G², 1].
         let membership = y.clone().narrow(3, 5, 1).mean_dim(1);
         let rows = if self.chosen_places {
-            let k = channels - 6;
-            let choice = y.clone().narrow(3, 6, k).mean_dim(1); // [B, 1, G², k]
+            let choice = match (&self.choice, &self.cell) {
+                (Some(choice), Some(head)) => {
+                    // [B, S, k², C] → [B, S, k², P] → [B, n, n, k, k, P] → [B, 1, G², P].
+                    let logits = linear(layer_norm(cells, &head.norm), choice);
+                    let p = logits.dims()[3];
+                    logits
+                        .reshape([b, n, n, k, k, p])
+                        .permute([0, 1, 3, 2, 4, 5])
+                        .reshape([b, 1, n * n * k * k, p])
+                }
+                _ => y.clone().narrow(3, 6, channels - 6).mean_dim(1), // [B, 1, G², k]
+            };
             choose_place(
                 choice,
                 membership.clone(),
                 place.val(),
                 self.group_sharpness,
+                self.hard_choice,
             )
         } else {
             match instruction_ids {
@@ -685,10 +767,16 @@ mod tests {
             TensorData::new(vec![1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0], [2, 4]),
             &dev,
         );
-        let row = choose_place(choice, membership, places, 1.0)
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
+        let row = choose_place(
+            choice.clone(),
+            membership.clone(),
+            places.clone(),
+            1.0,
+            false,
+        )
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
         // The members' mean logits: (ln 3, 0) over a weight of 1 + 1e-3 (point 1's share,
         // 100·sigmoid(−30) ≈ 1e-11, is nothing): softmax weight of place 0 = 3^(1/1.001) /
         // (3^(1/1.001) + 1).
@@ -698,24 +786,81 @@ mod tests {
             let want = w0 * (1.0 + j as f64) + (1.0 - w0) * (5.0 + j as f64);
             assert!((*got as f64 - want).abs() < 1e-4, "{j}: {got} vs {want}");
         }
+        // Hard: place 0 itself, not a blend.
+        let row = choose_place(choice, membership, places, 1.0, true)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert_eq!(row, vec![1.0, 2.0, 3.0, 4.0]);
     }
 
     #[test]
-    fn chosen_places_start_apart() {
+    fn a_hard_choice_passes_the_softmax_gradient_to_the_logits() {
+        let dev = Device::flex().autodiff();
+        // One member point choosing between places 0 and 1 (scalars 0 and 1) with logits
+        // (0.1, 0): the row is place 0, and its gradient with respect to the logits is the
+        // softmax's, (−w0·w1, w0·w1)·(p1 − p0) over the members' weight.
+        let logits = Tensor::<4>::from_data(TensorData::new(vec![0.1f32, 0.0], [1, 1, 1, 2]), &dev)
+            .require_grad();
+        let membership = Tensor::<4>::from_data(TensorData::new(vec![30.0f32], [1, 1, 1, 1]), &dev);
+        let places = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 1.0], [2, 1]), &dev);
+        let row = choose_place(logits.clone(), membership, places, 1.0, true);
+        assert_eq!(
+            row.clone().into_data().try_to_vec::<f32>().unwrap(),
+            vec![0.0]
+        );
+        let grads = row.sum().backward();
+        let g = logits
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        // The members' mean logit is the point's over 1 + 1e-3.
+        let z = 0.1f64 / 1.001;
+        let w0 = z.exp() / (z.exp() + 1.0);
+        let want = w0 * (1.0 - w0) / 1.001;
+        assert!(
+            (g[0] as f64 + want).abs() < 1e-5 && (g[1] as f64 - want).abs() < 1e-5,
+            "{g:?} vs ±{want}"
+        );
+    }
+
+    #[test]
+    fn chosen_places_start_apart_with_the_gate_at_placed() {
         // Two places, one step, flow_scale 10: ±50 px on the x axis = ±0.5 in units of
-        // PLACE_SCALE × flow_scale; gate and progress logits 0.
-        let v = spread_places(2, 1, 10.0);
-        let want = [0.5f32, 0.0, 0.0, 0.0, -0.5, 0.0, 0.0, 0.0];
+        // PLACE_SCALE × flow_scale; the gate at α = 0.95, progress logits 0.
+        let config = FlowGeneratorConfig::cpu(4)
+            .with_steps(1)
+            .with_group_head(Some(1.0))
+            .with_group_places(Some(2));
+        let net = config.init(&mut Init::new(&Device::flex(), 0));
+        let v = net
+            .place
+            .unwrap()
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         assert_eq!(v.len(), 8);
-        for (g, w) in v.iter().zip(want) {
-            assert!((g - w).abs() < 1e-6, "{v:?}");
+        let alpha = |logit: f32| 1.0 / (1.0 + (-logit * LOGIT_SCALE).exp());
+        for (row, x) in v.chunks(4).zip([0.5f32, -0.5]) {
+            assert!((row[0] - x).abs() < 1e-6 && row[1].abs() < 1e-6, "{v:?}");
+            assert!((alpha(row[2]) - 0.95).abs() < 1e-5, "{v:?}");
+            assert_eq!(row[3], 0.0);
         }
     }
 
     #[test]
     fn configs_saved_before_the_group_head_still_load() {
         let mut saved = serde_json::to_value(FlowGeneratorConfig::cpu(48)).unwrap();
-        for field in ["group_head", "group_places", "group_sharpness"] {
+        for field in [
+            "group_head",
+            "group_places",
+            "group_sharpness",
+            "choice_by_appearance",
+            "hard_choice",
+        ] {
             saved.as_object_mut().unwrap().remove(field);
         }
         let loaded: FlowGeneratorConfig = serde_json::from_value(saved).unwrap();

@@ -148,7 +148,7 @@ impl Episode {
     pub fn build(spec: &EpisodeSpec, embodiment: Embodiment) -> Result<Self> {
         let task = spec.task.task();
         let mut rng = SimRng::new(spec.seed);
-        let instruction = rng.below(task.instructions().len());
+        let instruction = draw_instruction(task, &mut rng);
         let mut scene = Scene::new(embodiment);
         task.populate(&mut scene, &spec.start, instruction, &mut rng)?;
         Ok(Self {
@@ -156,6 +156,12 @@ impl Episode {
             instruction,
             scene,
         })
+    }
+
+    /// The instruction an episode built from `seed` is given (its start's first random draw),
+    /// without building the scene: for data sets that want each instruction equally often.
+    pub fn instruction_of(task: TaskId, seed: u64) -> usize {
+        draw_instruction(task.task(), &mut SimRng::new(seed))
     }
 
     pub fn task(&self) -> &'static dyn Task {
@@ -174,6 +180,11 @@ impl Episode {
     pub fn step_limit(&self) -> u64 {
         (self.task().time_limit() * crate::scene::CONTROL_HZ as f32).round() as u64
     }
+}
+
+/// The instruction is the first thing a start draws, so that it alone decides it.
+fn draw_instruction(task: &dyn Task, rng: &mut SimRng) -> usize {
+    rng.below(task.instructions().len())
 }
 
 /// A benchmark task.
