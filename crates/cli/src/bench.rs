@@ -571,6 +571,8 @@ fn job<'a>(
         lr: crate::train::DEFAULT_LR,
         seed: plan.seed,
         tracks: crate::train::FlowTracks::State,
+        // The benchmark trains the cpu presets.
+        net: crate::net_config::NetChoice::default(),
     }
 }
 

@@ -6,6 +6,7 @@ mod data;
 mod dynamics;
 mod encoder;
 mod methods;
+mod net_config;
 mod nn;
 mod policy;
 mod sim;

@@ -40,6 +40,8 @@ use reset_tracks::augment::{Dihedral, GridShift};
 use reset_tracks::{grid_queries, KltTracker, Sampling, TrackError, Tracker, Tracks};
 use serde_json::json;
 
+use crate::net_config::{NetChoice, NetPreset};
+
 #[derive(Args)]
 pub struct TrainArgs {
     #[command(subcommand)]
@@ -79,6 +81,14 @@ struct RunArgs {
     /// Print the held-out report as one JSON object.
     #[arg(long)]
     json: bool,
+    /// The network's size to start from: `cpu` (trains in minutes on two cores) or `paper`
+    /// (the authors' sizes, for GPU users).
+    #[arg(long, value_enum, default_value = "cpu")]
+    preset: NetPreset,
+    /// A TOML file of the network's config fields over the preset's (e.g. `d_model = 128`;
+    /// the names are those of the `config` in a run's `state.json`).
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -201,6 +211,8 @@ pub(crate) struct Job<'a> {
     pub seed: u64,
     /// The tracker whose flows the flow generator, reduction policy and ReSET-Naive learn.
     pub tracks: FlowTracks,
+    /// The network's preset and config file (`--preset`, `--config`).
+    pub net: NetChoice<'a>,
 }
 
 /// The flow generator's peak learning rate. Why not the others' 1e-3: at 800 steps the
@@ -226,8 +238,87 @@ impl<'a> Job<'a> {
             lr: run.lr.unwrap_or(lr),
             seed: run.seed,
             tracks: run.tracks,
+            net: NetChoice {
+                preset: run.preset,
+                config: run.config.as_deref(),
+            },
         }
     }
+}
+
+/// The config fields a trainer sets from the data, which `--config` may not.
+const SET_BY_DATA: &[&str] = &["channels", "n_instructions"];
+
+/// The score network's config: the job's preset and `--config` file, the encoder's
+/// `channels` and the number of instructions it is conditioned on (0: single-task).
+fn score_config(job: &Job, channels: usize, instructions: usize) -> Result<ScoreConfig> {
+    let c = job.net.build(
+        || ScoreConfig::cpu(channels),
+        || ScoreConfig::paper(channels),
+        "score network",
+        SET_BY_DATA,
+    )?;
+    Ok(c.with_n_instructions(instructions))
+}
+
+/// The flow generator's config: the preset with the group head asked for, then the job's
+/// `--config` file, then the data's channels and instructions.
+fn flow_config(
+    job: &Job,
+    channels: usize,
+    instructions: usize,
+    group: GroupHead,
+) -> Result<FlowGeneratorConfig> {
+    let chosen = matches!(group, GroupHead::Chosen(_));
+    let with_group = |c: FlowGeneratorConfig| {
+        c.with_group_head((group != GroupHead::Off).then_some(GROUP_MEMBERSHIP_WEIGHT))
+            .with_group_places(match group {
+                GroupHead::Chosen(k) => Some(k),
+                _ => None,
+            })
+            .with_group_sharpness((group != GroupHead::Off).then_some(GROUP_SHARPNESS))
+            // Chosen places: chosen by what the moving object looks like, and one of them
+            // (the flow generator's module docs say why).
+            .with_choice_by_appearance(chosen.then_some(true))
+            .with_hard_choice(chosen.then_some(true))
+    };
+    let c = job.net.build(
+        || with_group(FlowGeneratorConfig::cpu(channels)),
+        || with_group(FlowGeneratorConfig::paper(channels)),
+        "flow generator",
+        SET_BY_DATA,
+    )?;
+    // The group head is built on the goal head, which needs cumulative displacements and the
+    // per-point head (the cpu preset's; the authors' linear head has neither).
+    let heads = c.goal_head && c.cumulative && c.cell_head > 0;
+    if c.group_head.is_some() && !heads {
+        bail!(
+            "the group head (--group-head, --group-places) needs goal_head = true, cumulative = true \
+             and cell_head > 0 in the flow generator's config (the cpu preset has them; the \
+             paper preset is the authors' linear head)"
+        );
+    }
+    Ok(c.with_n_instructions(instructions))
+}
+
+/// The reduction policy's config: the job's preset and `--config` file, the encoder's channels.
+fn reduction_config(job: &Job, channels: usize) -> Result<ReductionConfig> {
+    job.net.build(
+        || ReductionConfig::cpu(channels),
+        || ReductionConfig::paper(channels),
+        "reduction policy",
+        SET_BY_DATA,
+    )
+}
+
+/// ReSET-Naive's config: the job's preset and `--config` file, the encoder's channels.
+fn naive_config(job: &Job, channels: usize) -> Result<NaiveConfig> {
+    job.net.build(
+        || NaiveConfig::cpu(channels),
+        || NaiveConfig::paper(channels),
+        "ReSET-Naive",
+        SET_BY_DATA,
+    )
 }
 
 /// A task's human videos (at least two, so that one can be held out).
@@ -341,7 +432,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
             } else {
                 ScoreAnchors::HeldOutOnly
             };
-            let r = train_score(&Job::new(&run, 600, 32, DEFAULT_LR), task, anchors)?;
+            let job = Job::new(&run, 600, 32, DEFAULT_LR);
+            // A bad --config fails before any data is read.
+            score_config(&job, 1, 0)?;
+            let r = train_score(&job, task, anchors)?;
             let line = format!(
                 "{}: held-out AUROC {:.3}, Spearman {:.3}, threshold {:.2} ({:.0} s)",
                 task.name(),
@@ -369,8 +463,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 (None, true) => GroupHead::PerInstruction,
                 (None, false) => GroupHead::Off,
             };
+            let job = Job::new(&run, 800, 16, FLOW_LR);
+            flow_config(&job, 1, 0, group)?;
             let r = train_flow(
-                &Job::new(&run, 800, 16, FLOW_LR),
+                &job,
                 task,
                 viz,
                 FlowAugment {
@@ -413,7 +509,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
         }
         TrainCommand::Naive { task, run } => {
             let task: TaskId = task.parse()?;
-            let r = train_naive(&Job::new(&run, 800, 32, DEFAULT_LR), task)?;
+            let job = Job::new(&run, 800, 32, DEFAULT_LR);
+            naive_config(&job, 1)?;
+            let r = train_naive(&job, task)?;
             let line = format!(
                 "{}: ReSET-Naive held-out class agreement with the nearest play primitive {:.3}, positions {:.2} cm ({:.0} s)",
                 task.name(),
@@ -448,7 +546,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
                     &reset_render::Camera::new(224, 224),
                 )?),
             };
-            let r = train_reduction(&Job::new(&run, 1500, 64, DEFAULT_LR), &labels)?;
+            let job = Job::new(&run, 1500, 64, DEFAULT_LR);
+            reduction_config(&job, 1)?;
+            let r = train_reduction(&job, &labels)?;
             let line = format!(
                 "reduction policy: held-out class accuracy {:.3}, positions {:.2} cm, rotation {:.1}° ({:.0} s)",
                 num(&r, "class_acc"),
@@ -566,7 +666,7 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
         );
     }
     let train_dev = device.clone().autodiff();
-    let config = ReductionConfig::cpu(images.shape[2]);
+    let config = reduction_config(job, images.shape[2])?;
     let net = config.init(&mut Init::new(&train_dev, job.seed));
     let mut drop_rng = reset_nn::NnRng::derive(job.seed, 0xD0);
     let train_items: Vec<usize> = train_idx
@@ -866,7 +966,7 @@ pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> 
         bail!("{}: too few actions to hold some out", human_dir.display());
     }
     let train_dev = device.clone().autodiff();
-    let config = NaiveConfig::cpu(images.shape[2]);
+    let config = naive_config(job, images.shape[2])?;
     let net = config.init(&mut Init::new(&train_dev, job.seed));
     let targets = |idx: &[usize], dev: &Device| {
         let c: Vec<i64> = idx
@@ -1125,18 +1225,8 @@ pub(crate) fn train_flow(
     }
     let train_dev = device.clone().autodiff();
     let conditioned = instructions.len() > 1;
-    let config = FlowGeneratorConfig::cpu(images.shape[2])
-        .with_n_instructions(if conditioned { instructions.len() } else { 0 })
-        .with_group_head((group != GroupHead::Off).then_some(GROUP_MEMBERSHIP_WEIGHT))
-        .with_group_places(match group {
-            GroupHead::Chosen(k) => Some(k),
-            _ => None,
-        })
-        .with_group_sharpness((group != GroupHead::Off).then_some(GROUP_SHARPNESS))
-        // Chosen places: chosen by what the moving object looks like, and one of them (the
-        // flow generator's module docs say why).
-        .with_choice_by_appearance(matches!(group, GroupHead::Chosen(_)).then_some(true))
-        .with_hard_choice(matches!(group, GroupHead::Chosen(_)).then_some(true));
+    let n_instructions = if conditioned { instructions.len() } else { 0 };
+    let config = flow_config(job, images.shape[2], n_instructions, group)?;
     let net = config.init(&mut Init::new(&train_dev, job.seed));
     // Items: copy j of action i is item i · copies + j; held-out actions are scored on copy 0
     // (the unshifted video as recorded).
@@ -2057,11 +2147,8 @@ pub(crate) fn train_score(
         }
     }
     let train_dev = device.clone().autodiff();
-    let config = ScoreConfig::cpu(frames.shape[2]).with_n_instructions(if conditioned {
-        instructions.len()
-    } else {
-        0
-    });
+    let n_instructions = if conditioned { instructions.len() } else { 0 };
+    let config = score_config(job, frames.shape[2], n_instructions)?;
     let net = config.init(&mut Init::new(&train_dev, job.seed));
     let (net, optim) = fit(
         job,

@@ -128,6 +128,24 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         &root.join("score-anchors"),
         &["--steps", "4", "--learn-anchors"],
     );
+    // A config file's fields over the preset's, kept in the run's config.
+    let narrow = root.join("narrow.toml");
+    std::fs::write(&narrow, "d_model = 16\nn_heads = 2\n").unwrap();
+    let narrow_dir = root.join("score-narrow");
+    train(
+        "score",
+        &narrow_dir,
+        &["--steps", "2", "--config", s(&narrow)],
+    );
+    let state: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(narrow_dir.join("ckpt-00000002").join("state.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        (&state["config"]["d_model"], &state["config"]["n_heads"]),
+        (&serde_json::json!(16), &serde_json::json!(2)),
+        "{state}"
+    );
     assert_eq!(learned["anchors_learned"], 2, "{learned}");
     assert_eq!(learned["anchor_states"], 2, "{learned}");
     assert!(score_dir.join("metrics.json").exists());
@@ -628,6 +646,49 @@ fn missing_data_is_one_clear_error() {
         err.contains("--noise-scales") && err.contains("-0.5"),
         "{err}"
     );
+    // A network config file that names no field of the network, one that sets what the data
+    // decides, one that is missing: each refused before any data is read, naming the file.
+    let toml = |name: &str, text: &str| {
+        std::fs::create_dir_all(&root).unwrap();
+        let p = root.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let typo = toml("typo.toml", "d_modle = 64\n");
+    for command in ["score", "flow", "naive"] {
+        let err = refused(command, "--config", s(&typo));
+        assert!(
+            err.contains("typo.toml")
+                && err.contains("`d_modle` is not a")
+                && err.contains("d_model"),
+            "{command}: {err}"
+        );
+    }
+    let channels = toml("channels.toml", "channels = 3\n");
+    let err = refused("score", "--config", s(&channels));
+    assert!(
+        err.contains("channels.toml") && err.contains("set from the data"),
+        "{err}"
+    );
+    let err = refused("score", "--config", s(&root.join("absent.toml")));
+    assert!(err.contains("absent.toml"), "{err}");
+    // The authors' flow generator has no group head to move an object as one.
+    let o = run(&[
+        "train",
+        "flow",
+        "--task",
+        "serve",
+        "--group-places",
+        "2",
+        "--preset",
+        "paper",
+        "--data",
+        s(&root),
+        "--out",
+        s(&root.join("run")),
+    ]);
+    assert!(!o.status.success() && !root.join("run").exists());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("group head"));
 }
 
 #[test]

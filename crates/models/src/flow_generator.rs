@@ -57,7 +57,7 @@
 //! training clips serve's generator learnt partly "a plate on the left goes left" (in the
 //! blocked starts the moving plate always stands on the other's spot), so a far plate was
 //! sent by where it stood, not by its colour. With `hard_choice` the members go to the one
-//! place chosen (see [`choose_place`]). The trainer turns both on for chosen places; serve's
+//! place chosen (see `choose_place`). The trainer turns both on for chosen places; serve's
 //! far plates then ended within 4 cm of their spot on 26 and 24 of 40 validation starts
 //! (two seeds), against 7 and 14 with the blended, token-chosen places.
 //!
