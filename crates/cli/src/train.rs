@@ -248,6 +248,9 @@ impl<'a> Job<'a> {
 
 /// The config fields a trainer sets from the data, which `--config` may not.
 const SET_BY_DATA: &[&str] = &["channels", "n_instructions"];
+/// Those of the networks that read flows: also the encoder's patch grid (20×20, the query
+/// grid) and the 17 steps of the tracked clips.
+const SET_BY_FLOWS: &[&str] = &["channels", "n_instructions", "grid", "steps"];
 
 /// The score network's config: the job's preset and `--config` file, the encoder's
 /// `channels` and the number of instructions it is conditioned on (0: single-task).
@@ -286,8 +289,19 @@ fn flow_config(
         || with_group(FlowGeneratorConfig::cpu(channels)),
         || with_group(FlowGeneratorConfig::paper(channels)),
         "flow generator",
-        SET_BY_DATA,
+        SET_BY_FLOWS,
     )?;
+    if c.group == 0 || c.grid % c.group != 0 {
+        bail!(
+            "{}: the flow generator's group {} does not divide its {}×{} grid into tokens",
+            job.net
+                .config
+                .map_or("the preset".into(), |p| p.display().to_string()),
+            c.group,
+            c.grid,
+            c.grid
+        );
+    }
     // The group head is built on the goal head, which needs cumulative displacements and the
     // per-point head (the cpu preset's; the authors' linear head has neither).
     let heads = c.goal_head && c.cumulative && c.cell_head > 0;
@@ -307,7 +321,7 @@ fn reduction_config(job: &Job, channels: usize) -> Result<ReductionConfig> {
         || ReductionConfig::cpu(channels),
         || ReductionConfig::paper(channels),
         "reduction policy",
-        SET_BY_DATA,
+        SET_BY_FLOWS,
     )
 }
 
@@ -317,7 +331,7 @@ fn naive_config(job: &Job, channels: usize) -> Result<NaiveConfig> {
         || NaiveConfig::cpu(channels),
         || NaiveConfig::paper(channels),
         "ReSET-Naive",
-        SET_BY_DATA,
+        SET_BY_FLOWS,
     )
 }
 

@@ -670,6 +670,16 @@ fn missing_data_is_one_clear_error() {
         err.contains("channels.toml") && err.contains("set from the data"),
         "{err}"
     );
+    // The flow generator's query grid is the encoder's; its tokens must tile it.
+    let grid = toml("grid.toml", "grid = 16\n");
+    let err = refused("flow", "--config", s(&grid));
+    assert!(err.contains("`grid` is set from the data"), "{err}");
+    let group = toml("group.toml", "group = 3\n");
+    let err = refused("flow", "--config", s(&group));
+    assert!(
+        err.contains("group.toml") && err.contains("group 3 does not divide"),
+        "{err}"
+    );
     let err = refused("score", "--config", s(&root.join("absent.toml")));
     assert!(err.contains("absent.toml"), "{err}");
     // The authors' flow generator has no group head to move an object as one.
