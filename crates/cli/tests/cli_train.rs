@@ -607,11 +607,12 @@ fn missing_data_is_one_clear_error() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));
     // A bad option of `train COMMAND` is refused before any work: one message, no output.
+    // (`command` may carry options of its own: "flow --preset paper".)
     let refused = |command: &str, option: &str, value: &str| {
         let run_dir = root.join("run");
-        let o = run(&[
-            "train",
-            command,
+        let mut args = vec!["train"];
+        args.extend(command.split(' '));
+        args.extend([
             "--task",
             "carrot_bowl",
             option,
@@ -621,6 +622,7 @@ fn missing_data_is_one_clear_error() {
             "--out",
             s(&run_dir),
         ]);
+        let o = run(&args);
         assert!(!o.status.success());
         assert!(!run_dir.exists(), "no partial output");
         String::from_utf8_lossy(&o.stderr).into_owned()
@@ -683,22 +685,8 @@ fn missing_data_is_one_clear_error() {
     let err = refused("score", "--config", s(&root.join("absent.toml")));
     assert!(err.contains("absent.toml"), "{err}");
     // The authors' flow generator has no group head to move an object as one.
-    let o = run(&[
-        "train",
-        "flow",
-        "--task",
-        "serve",
-        "--group-places",
-        "2",
-        "--preset",
-        "paper",
-        "--data",
-        s(&root),
-        "--out",
-        s(&root.join("run")),
-    ]);
-    assert!(!o.status.success() && !root.join("run").exists());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("group head"));
+    let err = refused("flow --preset paper", "--group-places", "2");
+    assert!(err.contains("group head"), "{err}");
 }
 
 #[test]
