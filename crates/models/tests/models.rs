@@ -156,7 +156,14 @@ fn flow_generator_shapes_instruction_and_fit() {
     let grouped = cfg.with_group_head(Some(0.1));
     fit_flow_generator(grouped.clone());
     // And so does the group head that chooses among places by the members.
-    fit_flow_generator(grouped.with_group_places(Some(2)));
+    let chosen = grouped.with_group_places(Some(2));
+    fit_flow_generator(chosen.clone());
+    // And the one the trainer builds for chosen places: by the members' look, one place.
+    fit_flow_generator(
+        chosen
+            .with_choice_by_appearance(Some(true))
+            .with_hard_choice(Some(true)),
+    );
 }
 
 fn fit_flow_generator(cfg: FlowGeneratorConfig) {
