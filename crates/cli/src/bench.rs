@@ -527,9 +527,11 @@ fn check_data(plan: &Plan) -> Result<()> {
 const TRAINING_RECIPE: u32 = 4;
 
 /// The version of the score network's training alone (2: conditioned on the instruction in
-/// the multi-task case; 3: patch tokens carry their 2-D grid position): bumping it retrains only the score networks, not every model as
-/// [`TRAINING_RECIPE`] does.
-const SCORE_RECIPE: u32 = 3;
+/// the multi-task case; 3: patch tokens carry their 2-D grid position; 4: the instruction
+/// embedding starts at unit scale): bumping it retrains only the score networks, not every
+/// model as [`TRAINING_RECIPE`] does. (The single-task networks draw no instruction
+/// embedding, so version 4 retrains them to the same weights.)
+const SCORE_RECIPE: u32 = 4;
 
 /// Train into `dir` unless it already holds a run made with `key` (and this
 /// [`TRAINING_RECIPE`]).

@@ -28,6 +28,17 @@ use reset_nn::blocks::transformer::{TransformerConfig, TransformerStack};
 use reset_nn::fused::{layer_norm, linear, linear_gelu};
 use reset_nn::Init;
 
+/// The standard deviation of the instruction embeddings at initialisation: the scale of the
+/// 2-D position code they are added beside (±1 per channel). At 0.02 (before 2026-12-24)
+/// serve's network learnt almost nothing from the instruction in 600 steps: its validation
+/// starts scored about the same when told the other instruction (far burger plate: median 5.5
+/// as asked, 7.6 told "serve banana"), because either plate off its spot reads as unready in
+/// the videos of either instruction. From 1.0, on three held-out splits: AUROC 0.91 / 0.78 /
+/// 0.90 → 0.96 / 1.00 / 0.94, and the controller's validation anchors (no base policy)
+/// 52.5 / 73.75 / 47.5% → 65 / 58.75 / 66.25% (the 73.75% from a split whose Ĉ fell to 3.7);
+/// told the other instruction, a far banana plate now scores a median 4.8 instead of 8.6.
+const INSTRUCTION_INIT_STD: f64 = 1.0;
+
 /// Configuration of [`ScoreNet`].
 #[derive(Config, Debug, PartialEq)]
 pub struct ScoreConfig {
@@ -78,7 +89,7 @@ impl ScoreConfig {
         ScoreNet {
             proj: init.linear(self.channels, d, true),
             instruction: (self.n_instructions > 0)
-                .then(|| init.normal([self.n_instructions, d], 0.02)),
+                .then(|| init.normal([self.n_instructions, d], INSTRUCTION_INIT_STD)),
             layers: TransformerConfig::new(d, self.n_heads, 4 * d)
                 .with_n_layers(self.n_layers)
                 .init_stack(init),
