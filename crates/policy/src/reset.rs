@@ -593,8 +593,8 @@ fn flow_rotation(
     (spread / weight > 1e-4).then(|| cross.atan2(dot))
 }
 
-/// The query pixel of the member of `group` (grid points) on its boundary (a 4-neighbour
-/// outside it or off the grid) nearest to `centre`.
+/// The query pixel of a member of `group` (grid points) on its boundary (a 4-neighbour
+/// outside it or off the grid): the one at the median distance from `centre`.
 fn rim_point(
     group: &[usize],
     grid: usize,
@@ -615,7 +615,16 @@ fn rim_point(
             !(inside(r - 1, c) && inside(r + 1, c) && inside(r, c - 1) && inside(r, c + 1))
         })
         .map(|&p| query(p));
-    nearest_to(rim, centre).unwrap_or(centre)
+    // The rim cell at the median distance from the centre: a typical point of the outline.
+    // The nearest one (before 2026-12-24) is where the outline is most indented, which on a
+    // plate is often beside the food it carries: on serve's extended set 10 of 28 first drags
+    // of a far plate pressed on its food, 3–5 cm from the centre of a 7 cm plate, and pulled
+    // it out. With the median, serve's anchors at hand-over (no base policy) rose from 65% to
+    // 75% (validation) and 52.5% to 60% (extended); the other tasks within one start.
+    let d = |q: &[f32; 2]| (q[0] - centre[0]).hypot(q[1] - centre[1]);
+    let mut rim: Vec<[f32; 2]> = rim.collect();
+    rim.sort_by(|a, b| d(a).total_cmp(&d(b)));
+    rim.get(rim.len() / 2).copied().unwrap_or(centre)
 }
 
 /// The point of `points` nearest to `centre` (pixels).
@@ -1003,14 +1012,28 @@ mod tests {
             .collect();
         let q = |p: usize| [(p % 5) as f32, (p / 5) as f32];
         let rim = rim_point(&group, 5, [2.0, 2.0], q);
-        // The centre (2, 2) is inside; the nearest rim points are one cell away.
+        // The centre (2, 2) is inside; of the 8 rim cells 4 are one cell away and 4 (the
+        // corners) √2: the median (the fifth nearest) is a corner.
         assert_ne!(rim, [2.0, 2.0]);
         assert!(
-            ((rim[0] - 2.0).hypot(rim[1] - 2.0) - 1.0).abs() < 1e-6,
+            ((rim[0] - 2.0).hypot(rim[1] - 2.0) - 2f32.sqrt()).abs() < 1e-6,
             "{rim:?}"
         );
         // A single point is its own rim.
         assert_eq!(rim_point(&[7], 5, [2.0, 1.0], q), [2.0, 1.0]);
+        // A 5×5 block (rows and columns 1..=5 of a 7×7 grid, centre (3, 3)) with a notch: the
+        // cell right of the centre is missing, so the centre itself is on the boundary. The
+        // press stays on the outline (√5 from the centre), not at the notch by the centre.
+        let q7 = |p: usize| [(p % 7) as f32, (p / 7) as f32];
+        let notched: Vec<usize> = (1..6)
+            .flat_map(|r| (1..6).map(move |c| r * 7 + c))
+            .filter(|&p| p != 3 * 7 + 4)
+            .collect();
+        let rim = rim_point(&notched, 7, [3.0, 3.0], q7);
+        assert!(
+            ((rim[0] - 3.0).hypot(rim[1] - 3.0) - 5f32.sqrt()).abs() < 1e-6,
+            "{rim:?}"
+        );
     }
 
     #[test]
