@@ -525,16 +525,18 @@ impl FlowGenerator {
         }
         // [B, T, S, 2k²] → [B, T, n, n, k, k, 2] → [B, T, n, k, n, k, 2] → [B, T, G², 2].
         let x = layer_norm(x, &self.out_norm);
-        let y = match (&self.cell, &self.head) {
-            (Some(head), _) => {
+        // Each point's own normalised patch feature, for the per-point head (and the
+        // appearance choice below).
+        let normed_cells = self.cell.as_ref().map(|head| layer_norm(cells, &head.norm));
+        let y = match (&self.cell, normed_cells.clone(), &self.head) {
+            (Some(head), Some(normed), _) => {
                 // [B, T, S, 1, h] + [B, 1, S, k², h] → [B, T, S, k², 2].
                 let tok = linear(x, &head.token).unsqueeze_dim::<5>(3);
-                let cell =
-                    linear(layer_norm(cells.clone(), &head.norm), &head.cell).unsqueeze_dim::<5>(1);
+                let cell = linear(normed, &head.cell).unsqueeze_dim::<5>(1);
                 linear(gelu(tok + cell), &head.out)
             }
-            (None, Some(lin)) => linear(x, lin).reshape([b, t, n * n, k * k, 2]),
-            (None, None) => unreachable!("init builds one of the heads"),
+            (None, _, Some(lin)) => linear(x, lin).reshape([b, t, n * n, k * k, 2]),
+            _ => unreachable!("init builds one of the heads"),
         };
         let channels = y.dims()[4];
         let y = y
@@ -551,10 +553,10 @@ impl FlowGenerator {
         // One membership logit per point: its mean over the steps, [B, 1, G², 1].
         let membership = y.clone().narrow(3, 5, 1).mean_dim(1);
         let rows = if self.chosen_places {
-            let choice = match (&self.choice, &self.cell) {
-                (Some(choice), Some(head)) => {
+            let choice = match (&self.choice, normed_cells) {
+                (Some(choice), Some(normed)) => {
                     // [B, S, k², C] → [B, S, k², P] → [B, n, n, k, k, P] → [B, 1, G², P].
-                    let logits = linear(layer_norm(cells, &head.norm), choice);
+                    let logits = linear(normed, choice);
                     let p = logits.dims()[3];
                     logits
                         .reshape([b, n, n, k, k, p])
