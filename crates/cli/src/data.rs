@@ -64,9 +64,30 @@ enum DataCommand {
         dir: PathBuf,
         #[arg(long, default_value_t = 0)]
         episode: usize,
+        /// Only frames FIRST..=LAST of the episode (e.g. `--frames 36:60`), to look closely at
+        /// part of it; the sheet spreads its 8 pictures over that range
+        #[arg(long, value_parser = parse_frame_range)]
+        frames: Option<(usize, usize)>,
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// `FIRST:LAST` (inclusive) for `data viz --frames`.
+fn parse_frame_range(s: &str) -> std::result::Result<(usize, usize), String> {
+    let (a, b) = s
+        .split_once(':')
+        .ok_or_else(|| format!("{s:?}: expected FIRST:LAST, e.g. 36:60"))?;
+    let parse = |x: &str| {
+        x.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("{s:?}: {x:?} is not a frame index"))
+    };
+    let (a, b) = (parse(a)?, parse(b)?);
+    if a > b {
+        return Err(format!("{s:?}: the first frame comes after the last"));
+    }
+    Ok((a, b))
 }
 
 pub fn run(args: DataArgs) -> Result<()> {
@@ -108,7 +129,12 @@ pub fn run(args: DataArgs) -> Result<()> {
             );
             Ok(())
         }
-        DataCommand::Viz { dir, episode, out } => viz(&dir, episode, &out),
+        DataCommand::Viz {
+            dir,
+            episode,
+            frames,
+            out,
+        } => viz(&dir, episode, frames, &out),
         DataCommand::Recoveries(args) => crate::dynamics::run_recoveries(args).map(|_| ()),
     }
 }
@@ -304,7 +330,7 @@ fn zarr_info(dir: &Path, json: bool) -> Result<()> {
     Ok(())
 }
 
-fn viz(dir: &Path, episode: usize, out: &Path) -> Result<()> {
+fn viz(dir: &Path, episode: usize, range: Option<(usize, usize)>, out: &Path) -> Result<()> {
     let ds = LeRobotDataset::open(dir)?;
     let key = ds
         .info
@@ -320,8 +346,23 @@ fn viz(dir: &Path, episode: usize, out: &Path) -> Result<()> {
     };
     let f = ds.info.feature(&dir.join("meta/info.json"), &key)?;
     let (h, w) = (f.shape[0] as u32, f.shape[1] as u32);
-    let frames: Vec<Frame> = ds
-        .frames(episode, &key)?
+    let mut all = ds.frames(episode, &key)?;
+    let first = if let Some((a, b)) = range {
+        if b >= all.len() {
+            bail!(
+                "{}: --frames {a}:{b}, but episode {episode} has {} frames (0..={})",
+                dir.display(),
+                all.len(),
+                all.len().saturating_sub(1)
+            );
+        }
+        all.truncate(b + 1);
+        all.drain(..a);
+        a
+    } else {
+        0
+    };
+    let frames: Vec<Frame> = all
         .into_iter()
         .map(|rgb| Frame {
             width: w,
@@ -331,7 +372,7 @@ fn viz(dir: &Path, episode: usize, out: &Path) -> Result<()> {
         .collect();
     crate::save_animation_or_sheet(out, &frames, ds.fps() as f32)?;
     eprintln!(
-        "wrote {} ({} frames of episode {episode}, task \"{}\")",
+        "wrote {} ({} frames of episode {episode} from frame {first}, task \"{}\")",
         out.display(),
         frames.len(),
         ds.episode(episode)?.task

@@ -147,6 +147,35 @@ fn viz_rejects_bad_episode_and_extension() {
         out.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Part of an episode: a range inside it draws; past its end, or backwards, is refused.
+    let part = d.join("part.gif");
+    let viz_frames = |range: &str, out: &std::path::Path| {
+        run(&[
+            "data",
+            "viz",
+            fixture,
+            "--episode",
+            "1",
+            "--frames",
+            range,
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let o = viz_frames("1:3", &part);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success() && err.contains("from frame 1"), "{err}");
+    assert!(std::fs::metadata(&part).unwrap().len() > 100);
+    let never = d.join("never.png");
+    let o = viz_frames("0:100000", &never);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("--frames 0:100000") && err.contains("frames"),
+        "{err}"
+    );
+    let o = viz_frames("5:2", &never);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("comes after"));
+    assert!(!never.exists());
 }
 
 #[test]
