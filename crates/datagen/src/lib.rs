@@ -119,11 +119,13 @@ impl Source {
     /// play 7: an object pressed out of a container that had moved since it was put there is
     /// dragged, where before it stayed put, [`reset_sim::physics::Physics::drive_toward`];
     /// the human videos and demos were checked to be byte-identical across that change; play
-    /// 8: covers are lifted 80% of the time, slid 10%, [`reset_sim::play::class_weights`]).
+    /// 8: covers are lifted 80% of the time, slid 10%, [`reset_sim::play::class_weights`];
+    /// human 5: screwdriver_rack's people slide a straightened screwdriver back to its spot
+    /// when the turn carried it off, where before they turned it again to no effect).
     pub fn generator_version(self) -> u32 {
         match self {
             Source::Play => 8,
-            Source::Human => 4,
+            Source::Human => 5,
             Source::DemosId | Source::DemosMix => 2,
         }
     }

@@ -841,3 +841,51 @@ fn unknown_start_variant_lists_the_valid_ones() {
         Start::Ood("in_box".into())
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// Human rearrangers
+// ---------------------------------------------------------------------------------------------
+
+/// Run a task's human rearranger on `scene` until it stops (at most `max` primitives); the
+/// primitives' classes in order.
+fn human_rearranges(task: TaskId, scene: &mut Scene, seed: u64, max: usize) -> Vec<&'static str> {
+    let mut rng = SimRng::new(seed);
+    let style = MotionStyle::human(&mut rng);
+    let mut classes = Vec::new();
+    while let Some(p) = task.task().human_primitive(scene, 0, &mut rng) {
+        assert!(
+            classes.len() < max,
+            "{task}: still rearranging after {classes:?}"
+        );
+        classes.push(p.class().name());
+        let mut ex = PrimitiveExecutor::new(scene, p, &style).expect("executable");
+        while let Some(a) = ex.next_action(scene) {
+            scene.step(&a).expect("finite");
+        }
+    }
+    classes
+}
+
+#[test]
+fn a_person_slides_a_straight_but_displaced_screwdriver_back_to_its_spot() {
+    // Straight, but 5.5 cm from where the demos start it (tolerance 5 cm): another turn
+    // would change nothing, so the person slides it back, once.
+    let mut scene = Scene::new(Embodiment::Human);
+    scene.add(ObjectKind::Rack, Pose::new(0.0, 0.19, 0.0));
+    scene.add(ObjectKind::Screwdriver, Pose::new(-0.019, -0.156, 0.07));
+    let task = TaskId::ScrewdriverRack;
+    assert!(!task.task().in_distribution(&scene, 0));
+    for seed in 0..5 {
+        let mut s = scene.clone();
+        let classes = human_rearranges(task, &mut s, seed, 3);
+        assert_eq!(classes, ["push_pull"], "seed {seed}");
+        assert!(task.task().in_distribution(&s, 0), "seed {seed}");
+    }
+    // Turned far off, the person turns it first.
+    let mut turned = Scene::new(Embodiment::Human);
+    turned.add(ObjectKind::Rack, Pose::new(0.0, 0.19, 0.0));
+    turned.add(ObjectKind::Screwdriver, Pose::new(0.0, -0.12, 1.8));
+    let classes = human_rearranges(task, &mut turned, 0, 3);
+    assert_eq!(classes.first(), Some(&"rotate"));
+    assert!(task.task().in_distribution(&turned, 0));
+}

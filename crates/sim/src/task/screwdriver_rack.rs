@@ -87,6 +87,14 @@ impl Task for ScrewdriverRack {
             return None;
         }
         let d = scene.object(must(scene, ObjectKind::Screwdriver));
+        if d.parent.is_none() && heading_error(d.pose.theta, 0.0, 1) <= ANGLE_TOL {
+            // Straight but off its spot: turning it about an off-centre grip carried it up to
+            // 3.6 cm. People slide it back; turning it again (what they did before) changes
+            // nothing, and such videos ended, after two or three futile nudges, out of
+            // distribution.
+            let to = (DRIVER_ID.0 + rng.sym(0.015), DRIVER_ID.1 + rng.sym(0.015));
+            return drag_to(scene, d.id, to);
+        }
         // People grab it a little off-centre and leave it roughly, not exactly, straight.
         let (x, y) = d.pose.transform_point(rng.sym(0.02), 0.0);
         Some(Primitive::Rotate {
