@@ -1201,7 +1201,9 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 /// The version of how the benchmark evaluates (the controller, the harness): bumped when a
 /// change makes stored scenario results stale without any retraining.
 // 10: a drag presses at the rim cell of median distance from the moved group's centre.
-const EVAL_RECIPE: u32 = 10;
+// 11: a turn's angle is read from the flow's directions (`chord_rotation`), and turns are
+// not refined below Ĉ.
+const EVAL_RECIPE: u32 = 11;
 
 /// What a task's scenario results were computed with: the evaluation recipe and the
 /// `bench-key.json` of every trained run they can depend on (the task's runs and the shared

@@ -527,7 +527,9 @@ pub fn ground_in_flow_with_group(
             let (x, y) = camera.pixel_to_world(press[0], press[1]);
             Primitive::Rotate {
                 at: [x, y],
-                delta: flow_rotation(&turning, &total, query, &camera).unwrap_or(delta),
+                delta: chord_rotation(&turning, &total, query, &camera)
+                    .or_else(|| flow_rotation(&turning, &total, query, &camera))
+                    .unwrap_or(delta),
             }
         }
     };
@@ -591,6 +593,75 @@ fn flow_rotation(
     }
     // Points within a centimetre of their centre carry no usable direction.
     (spread / weight > 1e-4).then(|| cross.atan2(dot))
+}
+
+/// The turn (radians, on the table) of a rotation about an unknown centre, read from the
+/// *directions* of the moved points' displacements, not their lengths; `None` when the points
+/// are too few or too close together, or barely move, to say.
+///
+/// A point at `r` from the centre of a turn by θ moves by `(R(θ) − I)·r`, and `R(θ) − I` is
+/// a rotation by `90° + θ/2` (for θ > 0; `θ/2 − 90°` for θ < 0) scaled by `2·|sin(θ/2)|`. So
+/// the least-squares scaled rotation `M` with `d ≈ M·(p − p̄) + d̄` over the moved points
+/// has angle φ with θ = 2φ − 180° (wrapped), whatever its scale. A Procrustes fit of start
+/// to end positions ([`flow_rotation`]) is not scale-free: a generator trained by squared
+/// error shrinks an uncertain displacement, and `p + s·(R − I)·p` with s < 1 is a smaller
+/// turn. On the validation set's 80 rotated screwdrivers (2026-12-24, the benchmark's flow
+/// generator) the weighted Procrustes turn was a median 0.78 of the needed one, 36 of the
+/// 80 within the 17° the demos start in; read from the directions, 0.99 and 64 of 80.
+/// Weighted by the squared displacement, as [`flow_rotation`] is, for the same stray points.
+/// A pure translation has no such angle (M ≈ 0): then `None`, and the caller falls back.
+fn chord_rotation(
+    moved: &[usize],
+    total: &[[f32; 2]],
+    query: impl Fn(usize) -> [f32; 2],
+    camera: &Camera,
+) -> Option<f32> {
+    if moved.len() < 3 {
+        return None;
+    }
+    // (start, displacement, weight) of each moved point on the table.
+    type Weighted = ((f32, f32), (f32, f32), f32);
+    let points: Vec<Weighted> = moved
+        .iter()
+        .map(|&p| {
+            let q = query(p);
+            let [du, dv] = total[p];
+            let a = camera.pixel_to_world(q[0], q[1]);
+            let b = camera.pixel_to_world(q[0] + du, q[1] + dv);
+            (a, (b.0 - a.0, b.1 - a.1), du * du + dv * dv)
+        })
+        .collect();
+    let weight: f32 = points.iter().map(|p| p.2).sum();
+    if weight <= 0.0 {
+        return None;
+    }
+    let mean = |pick: &dyn Fn(&Weighted) -> (f32, f32)| {
+        let (sx, sy) = points.iter().fold((0.0, 0.0), |a, w| {
+            let v = pick(w);
+            (a.0 + w.2 * v.0, a.1 + w.2 * v.1)
+        });
+        (sx / weight, sy / weight)
+    };
+    let (cp, cd) = (mean(&|w| w.0), mean(&|w| w.1));
+    let (mut dot, mut cross, mut spread, mut sway) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+    for (p, d, w) in &points {
+        let (px, py) = (p.0 - cp.0, p.1 - cp.1);
+        let (dx, dy) = (d.0 - cd.0, d.1 - cd.1);
+        dot += w * (px * dx + py * dy);
+        cross += w * (px * dy - py * dx);
+        spread += w * (px * px + py * py);
+        sway += w * (dx * dx + dy * dy);
+    }
+    // Points within a centimetre of their centre carry no usable direction, and a motion
+    // whose displacements hardly differ from point to point (under 2 mm about their mean) is
+    // a translation, whose angle φ is noise.
+    if spread / weight <= 1e-4 || sway / weight <= 4e-6 {
+        return None;
+    }
+    let phi = cross.atan2(dot);
+    Some(reset_sim::geometry::wrap_angle(
+        2.0 * phi - std::f32::consts::PI,
+    ))
 }
 
 /// The query pixel of a member of `group` (grid points) on its boundary (a 4-neighbour
@@ -905,11 +976,19 @@ const REFINE_RADIUS: f32 = 0.05;
 /// screwdriver away again; requiring the class raised screwdriver_rack's anchors at hand-over
 /// from 41 / 25 / 30% to 50 / 38 / 41% (three reduction splits, `eval --no-base`), the other
 /// tasks within two episodes.
+///
+/// A turn is not finished this way (since 2026-12-24): its angle is read from the flow's
+/// directions ([`chord_rotation`]), which gives the whole turn at once, and on a screwdriver
+/// already straight the generator's invented flow read that way is a turn of any size (62°
+/// to −3°, then a "finishing" 161°). Without refining turns screwdriver_rack's anchors at
+/// hand-over were 67.5 / 75% (extended / validation, `eval --no-base`, `out/bench/v7`'s
+/// runs) against 60 / 63.75% with them.
 fn finishes_last(last_move: Option<([f32; 2], usize)>, proposal: &Proposal) -> bool {
     match (last_move, proposal.group) {
         (Some((end, class)), Some((start, _))) => {
             (start[0] - end[0]).hypot(start[1] - end[1]) <= REFINE_RADIUS
                 && class == proposal.primitive.class().index()
+                && class != PrimitiveClass::Rotate.index()
         }
         _ => false,
     }
@@ -979,6 +1058,9 @@ mod tests {
         // Another object (beyond 5 cm), another kind of move, or no moved group: it does not.
         assert!(!finishes_last(pushed, &proposal(drag, [0.17, 0.02])));
         assert!(!finishes_last(pushed, &proposal(turn, [0.12, 0.03])));
+        // A turn is never finished by another: the chord fit reads the whole turn at once.
+        let turned = Some(([0.10, 0.02], PrimitiveClass::Rotate.index()));
+        assert!(!finishes_last(turned, &proposal(turn, [0.10, 0.02])));
         let still = Proposal {
             group: None,
             ..proposal(drag, [0.1, 0.02])
@@ -1230,6 +1312,77 @@ mod tests {
         two[1] = [5.0, 0.0];
         match ground_in_flow(p, &[two], size, size) {
             Primitive::Rotate { delta, .. } => assert_eq!(delta, -2.0),
+            other => panic!("class changed: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_turn_is_read_from_the_displacements_directions_whatever_their_length() {
+        // The 3×3 block turned by a about its centre, every displacement shrunk to 60% (a
+        // generator unsure of how far): the chord fit still reads a, the Procrustes fit a
+        // smaller turn. Both signs, and turns past a right angle.
+        let (grid, size) = (20usize, 224u32);
+        let cell = size as f32 / grid as f32;
+        let camera = Camera::new(size, size);
+        let query = |p: usize| {
+            [
+                ((p % grid) as f32 + 0.5) * cell,
+                ((p / grid) as f32 + 0.5) * cell,
+            ]
+        };
+        let block: Vec<usize> = (9..12)
+            .flat_map(|r| (9..12).map(move |c| r * grid + c))
+            .collect();
+        for a in [0.3f32, -0.9, 1.6, -2.4] {
+            let shrunk: Vec<[f32; 2]> = turned_block(a, 0.0)
+                .iter()
+                .map(|d| [0.6 * d[0], 0.6 * d[1]])
+                .collect();
+            let chord = chord_rotation(&block, &shrunk, query, &camera).expect("a turn");
+            assert!((chord - a).abs() < 1e-3, "chord {chord} against {a}");
+            let rigid = flow_rotation(&block, &shrunk, query, &camera).expect("a turn");
+            assert!(
+                rigid.abs() < 0.9 * a.abs() && rigid.signum() == a.signum(),
+                "Procrustes {rigid} against {a}"
+            );
+            // The same turn about a centre off the block (its displacements then also carry
+            // it along): exact again.
+            let about_corner: Vec<[f32; 2]> =
+                block
+                    .iter()
+                    .fold(vec![[0.0f32; 2]; grid * grid], |mut t, &p| {
+                        let q = query(p);
+                        let o = [9.0 * cell, 9.0 * cell];
+                        let (du, dv) = (q[0] - o[0], q[1] - o[1]);
+                        let (s, co) = (-a).sin_cos();
+                        let end = [o[0] + du * co - dv * s, o[1] + du * s + dv * co];
+                        t[p] = [0.5 * (end[0] - q[0]), 0.5 * (end[1] - q[1])];
+                        t
+                    });
+            let chord = chord_rotation(&block, &about_corner, query, &camera).expect("a turn");
+            assert!(
+                (chord - a).abs() < 1e-3,
+                "chord {chord} against {a} (off-centre)"
+            );
+        }
+        // A translation has no turn to read: None (the caller falls back to Procrustes).
+        let mut slid = vec![[0.0f32; 2]; grid * grid];
+        for &p in &block {
+            slid[p] = [6.0, -3.0];
+        }
+        assert_eq!(chord_rotation(&block, &slid, query, &camera), None);
+        // In the grounding, a rotate takes the chord turn: the shrunk block turns by a.
+        let a = 1.2f32;
+        let shrunk: Vec<[f32; 2]> = turned_block(a, 0.0)
+            .iter()
+            .map(|d| [0.6 * d[0], 0.6 * d[1]])
+            .collect();
+        let p = Primitive::Rotate {
+            at: [0.0, 0.0],
+            delta: 0.0,
+        };
+        match ground_in_flow(p, &[shrunk], size, size) {
+            Primitive::Rotate { delta, .. } => assert!((delta - a).abs() < 1e-3, "{delta}"),
             other => panic!("class changed: {other:?}"),
         }
     }
