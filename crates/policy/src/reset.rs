@@ -554,27 +554,7 @@ fn flow_rotation(
     query: impl Fn(usize) -> [f32; 2],
     camera: &Camera,
 ) -> Option<f32> {
-    if moved.len() < 3 {
-        return None;
-    }
-    // (start, end, weight) of each moved point on the table.
-    type Weighted = ((f32, f32), (f32, f32), f32);
-    let points: Vec<Weighted> = moved
-        .iter()
-        .map(|&p| {
-            let q = query(p);
-            let [du, dv] = total[p];
-            (
-                camera.pixel_to_world(q[0], q[1]),
-                camera.pixel_to_world(q[0] + du, q[1] + dv),
-                du * du + dv * dv,
-            )
-        })
-        .collect();
-    let weight: f32 = points.iter().map(|p| p.2).sum();
-    if weight <= 0.0 {
-        return None;
-    }
+    let (points, weight) = table_points(moved, total, query, camera)?;
     let centre = |end: bool| {
         let (sx, sy) = points.iter().fold((0.0, 0.0), |a, (s, e, w)| {
             let v = if end { e } else { s };
@@ -593,6 +573,37 @@ fn flow_rotation(
     }
     // Points within a centimetre of their centre carry no usable direction.
     (spread / weight > 1e-4).then(|| cross.atan2(dot))
+}
+
+/// A moved point on the table: (start, end or displacement, weight), in m.
+type Weighted = ((f32, f32), (f32, f32), f32);
+
+/// The moved points' (start, end, weight) on the table, each weighted by its squared
+/// displacement in pixels, and the weights' sum; `None` when there are under three or they
+/// do not move.
+fn table_points(
+    moved: &[usize],
+    total: &[[f32; 2]],
+    query: impl Fn(usize) -> [f32; 2],
+    camera: &Camera,
+) -> Option<(Vec<Weighted>, f32)> {
+    if moved.len() < 3 {
+        return None;
+    }
+    let points: Vec<Weighted> = moved
+        .iter()
+        .map(|&p| {
+            let q = query(p);
+            let [du, dv] = total[p];
+            (
+                camera.pixel_to_world(q[0], q[1]),
+                camera.pixel_to_world(q[0] + du, q[1] + dv),
+                du * du + dv * dv,
+            )
+        })
+        .collect();
+    let weight: f32 = points.iter().map(|p| p.2).sum();
+    (weight > 0.0).then_some((points, weight))
 }
 
 /// The turn (radians, on the table) of a rotation about an unknown centre, read from the
@@ -616,25 +627,12 @@ fn chord_rotation(
     query: impl Fn(usize) -> [f32; 2],
     camera: &Camera,
 ) -> Option<f32> {
-    if moved.len() < 3 {
-        return None;
-    }
+    let (ends, weight) = table_points(moved, total, query, camera)?;
     // (start, displacement, weight) of each moved point on the table.
-    type Weighted = ((f32, f32), (f32, f32), f32);
-    let points: Vec<Weighted> = moved
-        .iter()
-        .map(|&p| {
-            let q = query(p);
-            let [du, dv] = total[p];
-            let a = camera.pixel_to_world(q[0], q[1]);
-            let b = camera.pixel_to_world(q[0] + du, q[1] + dv);
-            (a, (b.0 - a.0, b.1 - a.1), du * du + dv * dv)
-        })
+    let points: Vec<Weighted> = ends
+        .into_iter()
+        .map(|(a, b, w)| (a, (b.0 - a.0, b.1 - a.1), w))
         .collect();
-    let weight: f32 = points.iter().map(|p| p.2).sum();
-    if weight <= 0.0 {
-        return None;
-    }
     let mean = |pick: &dyn Fn(&Weighted) -> (f32, f32)| {
         let (sx, sy) = points.iter().fold((0.0, 0.0), |a, w| {
             let v = pick(w);
