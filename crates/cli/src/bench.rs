@@ -1203,7 +1203,8 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 // 10: a drag presses at the rim cell of median distance from the moved group's centre.
 // 11: a turn's angle is read from the flow's directions (`chord_rotation`), and turns are
 // not refined below Ĉ.
-const EVAL_RECIPE: u32 = 11;
+// 12: a rotation's turn is the median of its readings over the 9 shifted patch grids.
+const EVAL_RECIPE: u32 = 12;
 
 /// What a task's scenario results were computed with: the evaluation recipe and the
 /// `bench-key.json` of every trained run they can depend on (the task's runs and the shared

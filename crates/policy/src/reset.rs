@@ -31,6 +31,7 @@ use reset_models::score::{ScoreConfig, ScoreNet};
 use reset_nn::Init;
 use reset_render::Camera;
 use reset_sim::{Action, Embodiment, Grip, Manipulator, Primitive, PrimitiveClass, TaskId};
+use reset_tracks::augment::GridShift;
 use reset_tracks::flow::ZERO_BELOW_PX;
 
 use crate::checkpoint::load_model;
@@ -263,44 +264,57 @@ impl ResetNetworks {
                 grounding,
             } => {
                 let ids = self.instruction_id(instructions, obs, "flow generator")?;
-                let flow = generator.forward(grid.clone(), ids); // [1, T, N, 2]
-                let [_, t, n, _] = flow.dims();
-                let mut values =
-                    flow.clone().into_data().try_to_vec::<f32>().map_err(|e| {
+                // The generator's flow `[T][N]` (px) for a patch grid `[1, G, G, C]`.
+                let predict = |grid: Tensor<4>| -> Result<Vec<Vec<[f32; 2]>>> {
+                    let flow = generator.forward(grid, ids.clone()); // [1, T, N, 2]
+                    let [_, t, n, _] = flow.dims();
+                    let mut values = flow.into_data().try_to_vec::<f32>().map_err(|e| {
                         PolicyError::NonFinite(format!("flow generator output: {e:?}"))
                     })?;
-                if values.iter().any(|v| !v.is_finite()) {
-                    return Err(PolicyError::NonFinite(
-                        "the flow generator produced a non-finite flow".into(),
-                    ));
-                }
-                // The same preprocessing as the flows the reduction policy learned from: steps
-                // under a pixel are zeroed. A regression leaves a little motion everywhere,
-                // and the policy's per-step unit directions would turn it into full-strength
-                // noise on every still point.
-                for d in values.chunks_exact_mut(2) {
-                    if d[0].hypot(d[1]) < ZERO_BELOW_PX {
-                        d.fill(0.0);
+                    if values.iter().any(|v| !v.is_finite()) {
+                        return Err(PolicyError::NonFinite(
+                            "the flow generator produced a non-finite flow".into(),
+                        ));
                     }
-                }
-                let flow = Tensor::<4>::from_data(
-                    TensorData::new(values.clone(), [1, t, n, 2]),
-                    &self.device,
-                );
-                let dxy: Vec<Vec<[f32; 2]>> = (0..t)
-                    .map(|s| {
-                        (0..n)
-                            .map(|p| {
-                                let o = (s * n + p) * 2;
-                                [values[o], values[o + 1]]
-                            })
-                            .collect()
-                    })
-                    .collect();
+                    // The same preprocessing as the flows the reduction policy learned from:
+                    // steps under a pixel are zeroed. A regression leaves a little motion
+                    // everywhere, and the policy's per-step unit directions would turn it
+                    // into full-strength noise on every still point.
+                    for d in values.chunks_exact_mut(2) {
+                        if d[0].hypot(d[1]) < ZERO_BELOW_PX {
+                            d.fill(0.0);
+                        }
+                    }
+                    Ok((0..t)
+                        .map(|s| {
+                            (0..n)
+                                .map(|p| {
+                                    let o = (s * n + p) * 2;
+                                    [values[o], values[o + 1]]
+                                })
+                                .collect()
+                        })
+                        .collect())
+                };
+                let dxy = predict(grid.clone())?;
+                let (t, n) = (dxy.len(), dxy.first().map_or(0, Vec::len));
+                let values: Vec<f32> = dxy.iter().flatten().flat_map(|d| *d).collect();
+                let flow =
+                    Tensor::<4>::from_data(TensorData::new(values, [1, t, n, 2]), &self.device);
                 let keep = Tensor::<1>::ones([1], &self.device);
-                let decoded = decode(reduction.forward(flow, grid, keep), skip)?;
+                let decoded = decode(reduction.forward(flow, grid.clone(), keep), skip)?;
                 let (grounded, group) =
                     ground_in_flow_with_group(decoded, &dxy, obs.width, obs.height);
+                let grounded = match grounded {
+                    Primitive::Rotate { at, delta } => Primitive::Rotate {
+                        at,
+                        delta: median_turn_over_shifts(delta, &grid, &|g| {
+                            let shifted = predict(g)?;
+                            Ok(ground_in_flow(decoded, &shifted, obs.width, obs.height))
+                        })?,
+                    },
+                    other => other,
+                };
                 let primitive = match grounding {
                     Grounding::Network => decoded,
                     Grounding::Flow => grounded,
@@ -573,6 +587,54 @@ fn flow_rotation(
     }
     // Points within a centimetre of their centre carry no usable direction.
     (spread / weight > 1e-4).then(|| cross.atan2(dot))
+}
+
+/// Cells the patch grid is shifted by, each way, for [`median_turn_over_shifts`].
+const TURN_SHIFT_REACH: usize = 1;
+
+/// A rotation's turn as the median of the turns read (through `ground`, the grounding of the
+/// same decoded primitive) from the generator's flows for the patch grid moved by up to
+/// [`TURN_SHIFT_REACH`] cells each way, with `turn` (the unshifted reading) among them: nine
+/// readings. A turn's angle does not depend on where the turning points lie, so each shifted
+/// flow is read as it is; the press point stays the unshifted reading's.
+///
+/// Why: a turn in place is the same turn anywhere, and the generator of a task whose humans
+/// turn things is trained on such shifted copies (`train flow --shift 1`), but each reading
+/// scatters by a median 8° (screwdriver_rack, validation), against a 17° tolerance. The
+/// median of the nine, without the base policy (2026-12-24, `eval --no-base`): anchors at
+/// hand-over 67.5 / 70% → 80 / 80% (extended / validation, `out/bench/v8`'s runs), 67.5 /
+/// 73.75% → 70 / 80% (`out/bench/v7`'s), the other tasks identical; their circular mean
+/// did less (71.25 / 63.75%): one reading of a flow that moved the wrong points is far off.
+/// The eight more generator passes take one decision from 12 to 37 ms.
+fn median_turn_over_shifts(
+    turn: f32,
+    grid: &Tensor<4>,
+    ground: &dyn Fn(Tensor<4>) -> Result<Primitive>,
+) -> Result<f32> {
+    let [_, side, _, channels] = grid.dims();
+    let cells = grid
+        .clone()
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| PolicyError::NonFinite(format!("patch grid: {e:?}")))?;
+    let mut turns = vec![turn];
+    for shift in GridShift::within(TURN_SHIFT_REACH).into_iter().skip(1) {
+        let Some(moved) = shift.apply_cells(&cells, side, channels) else {
+            return Err(PolicyError::Config(format!(
+                "a patch grid of {} values is not {side}×{side}×{channels}",
+                cells.len()
+            )));
+        };
+        let moved = Tensor::<4>::from_data(
+            TensorData::new(moved, [1, side, side, channels]),
+            &grid.device(),
+        );
+        if let Primitive::Rotate { delta, .. } = ground(moved)? {
+            turns.push(delta);
+        }
+    }
+    turns.sort_by(f32::total_cmp);
+    Ok(turns[turns.len() / 2])
 }
 
 /// A moved point on the table: (start, end or displacement, weight), in m.
@@ -1383,6 +1445,49 @@ mod tests {
             Primitive::Rotate { delta, .. } => assert!((delta - a).abs() < 1e-3, "{delta}"),
             other => panic!("class changed: {other:?}"),
         }
+    }
+
+    #[test]
+    fn a_turn_is_the_median_of_its_readings_over_the_shifted_grids() {
+        // A 4×4 grid of 2 channels with one hot cell at (row 1, column 2).
+        let device = Device::flex();
+        let (side, channels) = (4usize, 2usize);
+        let mut cells = vec![0.0f32; side * side * channels];
+        cells[(side + 2) * channels] = 1.0;
+        let grid =
+            Tensor::<4>::from_data(TensorData::new(cells, [1, side, side, channels]), &device);
+        // Each shifted grid is read as a turn of 0.1, 0.2, … 0.8 in turn; the unshifted
+        // reading, 5.0, is an outlier that the median ignores. Every shifted grid has its hot
+        // cell moved by a different whole cell (within one each way), never in place.
+        let calls = std::cell::RefCell::new(Vec::new());
+        let turn = median_turn_over_shifts(5.0, &grid, &|g| {
+            let v = g.into_data().try_to_vec::<f32>().expect("f32");
+            let hot = v.chunks(channels).position(|c| c[0] == 1.0);
+            calls.borrow_mut().push(hot);
+            let k = calls.borrow().len() as f32;
+            Ok(Primitive::Rotate {
+                at: [0.0, 0.0],
+                delta: 0.1 * k,
+            })
+        })
+        .expect("reads");
+        assert!((turn - 0.5).abs() < 1e-6, "median {turn}");
+        let calls = calls.into_inner();
+        assert_eq!(calls.len(), 8);
+        let mut places: Vec<usize> = calls.iter().map(|h| h.expect("hot cell kept")).collect();
+        places.sort();
+        places.dedup();
+        assert_eq!(places.len(), 8, "{calls:?}");
+        assert!(!places.contains(&(side + 2)));
+        // A shifted reading that is not a turn is left out: the median of the rest.
+        let turn = median_turn_over_shifts(0.3, &grid, &|_| {
+            Ok(Primitive::PushPull {
+                start: [0.0, 0.0],
+                end: [0.1, 0.0],
+            })
+        })
+        .expect("reads");
+        assert_eq!(turn, 0.3);
     }
 
     #[test]
