@@ -305,14 +305,17 @@ impl ResetNetworks {
                 let decoded = decode(reduction.forward(flow, grid.clone(), keep), skip)?;
                 let (grounded, group) =
                     ground_in_flow_with_group(decoded, &dxy, obs.width, obs.height);
+                // (Not with the network's own parameters, which do not read the flow.)
                 let grounded = match grounded {
-                    Primitive::Rotate { at, delta } => Primitive::Rotate {
-                        at,
-                        delta: median_turn_over_shifts(delta, &grid, &|g| {
-                            let shifted = predict(g)?;
-                            Ok(ground_in_flow(decoded, &shifted, obs.width, obs.height))
-                        })?,
-                    },
+                    Primitive::Rotate { at, delta } if !matches!(grounding, Grounding::Network) => {
+                        Primitive::Rotate {
+                            at,
+                            delta: median_turn_over_shifts(delta, &grid, &|g| {
+                                let shifted = predict(g)?;
+                                Ok(ground_in_flow(decoded, &shifted, obs.width, obs.height))
+                            })?,
+                        }
+                    }
                     other => other,
                 };
                 let primitive = match grounding {
