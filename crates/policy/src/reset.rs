@@ -572,14 +572,10 @@ fn flow_rotation(
     camera: &Camera,
 ) -> Option<f32> {
     let (points, weight) = table_points(moved, total, query, camera)?;
-    let centre = |end: bool| {
-        let (sx, sy) = points.iter().fold((0.0, 0.0), |a, (s, e, w)| {
-            let v = if end { e } else { s };
-            (a.0 + w * v.0, a.1 + w * v.1)
-        });
-        (sx / weight, sy / weight)
-    };
-    let (ca, cb) = (centre(false), centre(true));
+    let (ca, cb) = (
+        weighted_mean(&points, weight, |w| w.0),
+        weighted_mean(&points, weight, |w| w.1),
+    );
     let (mut dot, mut cross, mut spread) = (0.0f32, 0.0f32, 0.0f32);
     for (a, b, w) in &points {
         let (ax, ay) = (a.0 - ca.0, a.1 - ca.1);
@@ -608,7 +604,7 @@ const TURN_SHIFT_REACH: usize = 1;
 /// hand-over 67.5 / 70% → 80 / 80% (extended / validation, `out/bench/v8`'s runs), 67.5 /
 /// 73.75% → 70 / 80% (`out/bench/v7`'s), the other tasks identical; their circular mean
 /// did less (71.25 / 63.75%): one reading of a flow that moved the wrong points is far off.
-/// The eight more generator passes take one decision from 12 to 37 ms.
+/// The eight more generator passes take one decision from 12 to 34 ms (`policy bench`).
 fn median_turn_over_shifts(
     turn: f32,
     grid: &Tensor<4>,
@@ -671,6 +667,19 @@ fn table_points(
     (weight > 0.0).then_some((points, weight))
 }
 
+/// The weighted mean of one member (`pick`) of `points`, whose weights sum to `weight`.
+fn weighted_mean(
+    points: &[Weighted],
+    weight: f32,
+    pick: impl Fn(&Weighted) -> (f32, f32),
+) -> (f32, f32) {
+    let (sx, sy) = points.iter().fold((0.0, 0.0), |a, w| {
+        let v = pick(w);
+        (a.0 + w.2 * v.0, a.1 + w.2 * v.1)
+    });
+    (sx / weight, sy / weight)
+}
+
 /// The turn (radians, on the table) of a rotation about an unknown centre, read from the
 /// *directions* of the moved points' displacements, not their lengths; `None` when the points
 /// are too few or too close together, or barely move, to say.
@@ -698,14 +707,10 @@ fn chord_rotation(
         .into_iter()
         .map(|(a, b, w)| (a, (b.0 - a.0, b.1 - a.1), w))
         .collect();
-    let mean = |pick: &dyn Fn(&Weighted) -> (f32, f32)| {
-        let (sx, sy) = points.iter().fold((0.0, 0.0), |a, w| {
-            let v = pick(w);
-            (a.0 + w.2 * v.0, a.1 + w.2 * v.1)
-        });
-        (sx / weight, sy / weight)
-    };
-    let (cp, cd) = (mean(&|w| w.0), mean(&|w| w.1));
+    let (cp, cd) = (
+        weighted_mean(&points, weight, |w| w.0),
+        weighted_mean(&points, weight, |w| w.1),
+    );
     let (mut dot, mut cross, mut spread, mut sway) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
     for (p, d, w) in &points {
         let (px, py) = (p.0 - cp.0, p.1 - cp.1);
