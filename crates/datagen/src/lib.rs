@@ -121,11 +121,12 @@ impl Source {
     /// the human videos and demos were checked to be byte-identical across that change; play
     /// 8: covers are lifted 80% of the time, slid 10%, [`reset_sim::play::class_weights`];
     /// human 5: screwdriver_rack's people slide a straightened screwdriver back to its spot
-    /// when the turn carried it off, where before they turned it again to no effect).
+    /// when the turn carried it off, where before they turned it again to no effect; human
+    /// 6: the starts of each variant and instruction are spread over the table, [`spread_seed`]).
     pub fn generator_version(self) -> u32 {
         match self {
             Source::Play => 8,
-            Source::Human => 5,
+            Source::Human => 6,
             Source::DemosId | Source::DemosMix => 2,
         }
     }
@@ -483,17 +484,18 @@ pub fn object_state_row(scene: &Scene) -> Vec<f32> {
 /// Human videos cycle through the OOD variants and, within each variant, through the task's
 /// instructions, as a person filming a data set would: a multi-task score and flow generator
 /// learn an instruction's variant from the videos of that pair, and left to the seeds serve's
-/// 20 videos held only 2 of "serve banana" with its plate far.
+/// 20 videos held only 2 of "serve banana" with its plate far. Within each (variant,
+/// instruction) pair the person also spreads the starts over the table
+/// ([`spread_seed`]).
 pub fn episode_specs(source: Source, task: TaskId, n: usize, seed: u64) -> Vec<EpisodeSpec> {
     let variants = task.task().variants();
     let instructions = task.task().instructions().len();
+    // Per (variant, instruction) pair, the start layouts of the human videos chosen so far.
+    let mut chosen: std::collections::HashMap<(usize, usize), Vec<Vec<f32>>> =
+        std::collections::HashMap::new();
     (0..n)
         .map(|i| {
             let mut s = training_seed(seed, source_name(source), task, i as u64);
-            if source == Source::Human {
-                let wanted = (i / variants.len()) % instructions;
-                s = seed_with_instruction(task, s, wanted);
-            }
             let start = match source {
                 Source::DemosId | Source::Play => Start::Id,
                 Source::Human => Start::Ood(variants[i % variants.len()].to_string()),
@@ -501,6 +503,11 @@ pub fn episode_specs(source: Source, task: TaskId, n: usize, seed: u64) -> Vec<E
                 Source::DemosMix if i % 5 == 4 => Start::Id,
                 Source::DemosMix => Start::Ood(variants[(i - i / 5) % variants.len()].to_string()),
             };
+            if source == Source::Human {
+                let wanted = (i / variants.len()) % instructions;
+                let group = chosen.entry((i % variants.len(), wanted)).or_default();
+                s = spread_seed(task, &start, s, wanted, group);
+            }
             EpisodeSpec {
                 task,
                 start,
@@ -508,6 +515,94 @@ pub fn episode_specs(source: Source, task: TaskId, n: usize, seed: u64) -> Vec<E
             }
         })
         .collect()
+}
+
+/// How many start layouts a person filming human videos considers for each video.
+const SPREAD_CANDIDATES: u64 = 16;
+
+/// The seed, among `SPREAD_CANDIDATES` derived from `seed` (each with instruction `wanted`),
+/// whose start lies farthest from the starts already `chosen` for the same variant and
+/// instruction (greedy farthest-point sampling; the first video keeps `seed` itself), and
+/// its layout appended to `chosen`.
+///
+/// Why: a person filming twenty videos puts the far plate in different places on purpose,
+/// while five independent draws cluster. Left to the seeds, serve's five "serve burger"
+/// videos with the plate far all had it in the middle or on the right of the table; the
+/// score network had never seen the plate in the left corners and scored 11 of the
+/// validation set's 40 far-plate starts, all there, as ready (below Ĉ) without rearranging.
+fn spread_seed(
+    task: TaskId,
+    start: &Start,
+    seed: u64,
+    wanted: usize,
+    chosen: &mut Vec<Vec<f32>>,
+) -> u64 {
+    let layout_of = |s: u64| {
+        let spec = EpisodeSpec {
+            task,
+            start: start.clone(),
+            seed: s,
+        };
+        Episode::build(&spec, Embodiment::Human)
+            .ok()
+            .map(|ep| start_layout(&ep.scene))
+    };
+    let first = seed_with_instruction(task, seed, wanted);
+    let candidates = std::iter::once(first).chain(
+        (1..SPREAD_CANDIDATES)
+            .map(|k| seed_with_instruction(task, derive_seed(seed, "spread", k), wanted)),
+    );
+    let mut best: Option<(f32, u64, Vec<f32>)> = None;
+    for s in candidates {
+        if Episode::instruction_of(task, s) != wanted {
+            continue;
+        }
+        let Some(layout) = layout_of(s) else { continue };
+        if chosen.is_empty() {
+            best = Some((0.0, s, layout));
+            break;
+        }
+        let gap = chosen
+            .iter()
+            .map(|c| layout_distance(c, &layout))
+            .fold(f32::INFINITY, f32::min);
+        if best.as_ref().is_none_or(|b| gap > b.0) {
+            best = Some((gap, s, layout));
+        }
+    }
+    match best {
+        Some((_, s, layout)) => {
+            chosen.push(layout);
+            s
+        }
+        None => first,
+    }
+}
+
+/// A start's layout as a vector: every object's position (metres) and, for objects that
+/// are not round, its heading as `5 cm · (cos nθ, sin nθ)` (n its rotational symmetry, so
+/// that indistinguishable headings are one point).
+fn start_layout(scene: &Scene) -> Vec<f32> {
+    let mut v = Vec::new();
+    for o in scene.objects() {
+        v.extend([o.pose.x, o.pose.y]);
+        let n = o.kind.spec().symmetry;
+        if n > 0 {
+            let a = n as f32 * o.pose.theta;
+            v.extend([0.05 * a.cos(), 0.05 * a.sin()]);
+        }
+    }
+    v
+}
+
+/// Euclidean distance between two layouts (over their common prefix: a task's variant adds
+/// the same objects in the same order, so the lengths agree).
+fn layout_distance(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f32>()
+        .sqrt()
 }
 
 /// `seed` if its episode is given instruction `wanted`, else the first seed derived from it

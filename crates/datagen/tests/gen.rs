@@ -251,10 +251,48 @@ fn human_videos_cycle_through_the_variants_and_the_instructions() {
     }
     assert_eq!(pairs.len(), 4, "{pairs:?}");
     assert!(pairs.values().all(|&n| n == 5), "{pairs:?}");
-    // A task with one instruction keeps its training seeds as they were.
+    // A task with one instruction and one variant keeps its first training seed; the others
+    // are chosen to spread the starts (next test).
     let one = episode_specs(Source::Human, TaskId::CarrotBowl, 6, 0);
-    for (i, spec) in one.iter().enumerate() {
-        let seed = reset_sim::protocol::training_seed(0, "human", TaskId::CarrotBowl, i as u64);
-        assert_eq!(spec.seed, seed);
+    let seed = reset_sim::protocol::training_seed(0, "human", TaskId::CarrotBowl, 0);
+    assert_eq!(one[0].seed, seed);
+    let again = episode_specs(Source::Human, TaskId::CarrotBowl, 6, 0);
+    assert_eq!(one, again, "the choice is deterministic");
+}
+
+#[test]
+fn human_video_starts_spread_over_the_table() {
+    use reset_sim::{Embodiment, Episode};
+    // Serve's far plates, per instruction: five videos each in twenty. Left to the seeds,
+    // two of the five far burger plates lay 1.6 cm apart and none in the table's left
+    // corners; spread, no two are within 12 cm.
+    let specs = episode_specs(Source::Human, TaskId::Serve, 20, 0);
+    for instruction in 0..2 {
+        let plates: Vec<(f32, f32)> = specs
+            .iter()
+            .filter(|s| s.start.label() == "plate_far")
+            .filter_map(|s| {
+                let ep = Episode::build(s, Embodiment::Human).unwrap();
+                (ep.instruction == instruction).then(|| {
+                    let kind = if instruction == 0 {
+                        reset_sim::ObjectKind::BurgerPlate
+                    } else {
+                        reset_sim::ObjectKind::BananaPlate
+                    };
+                    let o = ep.scene.objects().iter().find(|o| o.kind == kind).unwrap();
+                    (o.pose.x, o.pose.y)
+                })
+            })
+            .collect();
+        assert_eq!(plates.len(), 5, "{plates:?}");
+        for (i, a) in plates.iter().enumerate() {
+            for b in &plates[i + 1..] {
+                let d = (a.0 - b.0).hypot(a.1 - b.1);
+                assert!(
+                    d > 0.12,
+                    "instruction {instruction}: {a:?} and {b:?} {d} m apart"
+                );
+            }
+        }
     }
 }
