@@ -1204,7 +1204,8 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 // 11: a turn's angle is read from the flow's directions (`chord_rotation`), and turns are
 // not refined below Ĉ.
 // 12: a rotation's turn is the median of its readings over the 9 shifted patch grids.
-const EVAL_RECIPE: u32 = 12;
+// 13: a refining drag presses where the last drag let go (`continue_drag`).
+const EVAL_RECIPE: u32 = 13;
 
 /// What a task's scenario results were computed with: the evaluation recipe and the
 /// `bench-key.json` of every trained run they can depend on (the task's runs and the shared

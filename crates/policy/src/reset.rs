@@ -862,6 +862,8 @@ pub struct ResetController {
     /// Where the last primitive's predicted group ended (table, m) and the primitive's class
     /// index (`None` before the first primitive, or when its flow moved nothing).
     last_move: Option<([f32; 2], usize)>,
+    /// Where the last primitive, if a drag, let go (table, m): see [`continue_drag`].
+    last_drag_end: Option<[f32; 2]>,
     events: Vec<RolloutEvent>,
 }
 
@@ -882,6 +884,7 @@ impl ResetController {
             skip: Vec::new(),
             homing: 0,
             last_move: None,
+            last_drag_end: None,
             events: Vec::new(),
         }
     }
@@ -924,6 +927,7 @@ impl Policy for ResetController {
         self.skip.clear();
         self.homing = 0;
         self.last_move = None;
+        self.last_drag_end = None;
         self.events.clear();
         if let Some(base) = self.base.as_mut() {
             base.reset(task, instruction);
@@ -973,7 +977,16 @@ impl Policy for ResetController {
             if (score > self.nets.threshold || refining) && budget_left {
                 let proposal = self.nets.propose(grid, obs, &self.skip)?;
                 if !refining || finishes_last(self.last_move, &proposal) {
-                    let class = proposal.primitive.class().index();
+                    let primitive = if refining {
+                        continue_drag(self.last_drag_end, proposal.primitive)
+                    } else {
+                        proposal.primitive
+                    };
+                    self.last_drag_end = match primitive {
+                        Primitive::PushPull { end, .. } => Some(end),
+                        _ => None,
+                    };
+                    let class = primitive.class().index();
                     self.last_move = proposal.group.map(|(_, end)| (end, class));
                     self.last = Some((obs.rgb.clone(), class));
                     if let Some(dxy) = proposal.flow {
@@ -985,11 +998,11 @@ impl Policy for ResetController {
                     }
                     self.events.push(RolloutEvent::Primitive {
                         step: obs.step,
-                        primitive: proposal.primitive,
+                        primitive,
                     });
                     self.done += 1;
                     self.homing = 0;
-                    return Ok(skill_command(proposal.primitive));
+                    return Ok(skill_command(primitive));
                 }
             }
             // A primitive leaves the arm where it ended; the base policy was only ever shown
@@ -1059,6 +1072,25 @@ fn finishes_last(last_move: Option<([f32; 2], usize)>, proposal: &Proposal) -> b
                 && class != PrimitiveClass::Rotate.index()
         }
         _ => false,
+    }
+}
+
+/// A refining drag, pressed where the last drag let go (`last_end`, table m) and carried by
+/// the new flow's displacement; any other primitive, or with no last drag, as it is.
+///
+/// Why: the gripper let go on the rim of what it dragged, and that object has not moved
+/// since, so the point is still on its rim. The refinement's own flow is short (1–3 cm), so
+/// few points pass the moved test and its group is the middle of the object, whose rim is
+/// near the centre: on serve's extended set (no base policy) the refining drags pressed 2–3
+/// cm from the plate's centre, on its food, and pulled the food out of the plate, where the
+/// first drags pressed 4–6 cm out, on the plate.
+fn continue_drag(last_end: Option<[f32; 2]>, primitive: Primitive) -> Primitive {
+    match (last_end, primitive) {
+        (Some(from), Primitive::PushPull { start, end }) => Primitive::PushPull {
+            start: from,
+            end: [from[0] + end[0] - start[0], from[1] + end[1] - start[1]],
+        },
+        (_, other) => other,
     }
 }
 
@@ -1135,6 +1167,30 @@ mod tests {
         };
         assert!(!finishes_last(pushed, &still));
         assert!(!finishes_last(None, &proposal(drag, [0.1, 0.02])));
+    }
+
+    #[test]
+    fn a_refining_drag_presses_where_the_last_drag_let_go() {
+        let short = Primitive::PushPull {
+            start: [0.02, 0.01],
+            end: [0.05, -0.01],
+        };
+        // Pressed at the last drag's end, carried by the new flow's 3 cm × −2 cm.
+        let Primitive::PushPull { start, end } = continue_drag(Some([0.10, 0.20]), short) else {
+            panic!("a drag stays a drag");
+        };
+        assert_eq!(start, [0.10, 0.20]);
+        assert!(
+            (end[0] - 0.13).abs() < 1e-6 && (end[1] - 0.18).abs() < 1e-6,
+            "{end:?}"
+        );
+        // With no last drag, or for another kind of primitive, nothing changes.
+        assert_eq!(continue_drag(None, short), short);
+        let turn = Primitive::Rotate {
+            at: [0.0, 0.0],
+            delta: 0.3,
+        };
+        assert_eq!(continue_drag(Some([0.1, 0.2]), turn), turn);
     }
 
     #[test]
