@@ -122,11 +122,12 @@ impl Source {
     /// 8: covers are lifted 80% of the time, slid 10%, [`reset_sim::play::class_weights`];
     /// human 5: screwdriver_rack's people slide a straightened screwdriver back to its spot
     /// when the turn carried it off, where before they turned it again to no effect; human
-    /// 6: the starts of each variant and instruction are spread over the table, [`spread_seed`]).
+    /// 6: the starts of each variant and instruction are spread over the table, [`spread_seed`];
+    /// 7: a rod's heading counts with its direction in that spread, [`start_layout`]).
     pub fn generator_version(self) -> u32 {
         match self {
             Source::Play => 8,
-            Source::Human => 6,
+            Source::Human => 7,
             Source::DemosId | Source::DemosMix => 2,
         }
     }
@@ -580,13 +581,19 @@ fn spread_seed(
 }
 
 /// A start's layout as a vector: every object's position (metres) and, for objects that
-/// are not round, its heading as `5 cm · (cos nθ, sin nθ)` (n its rotational symmetry, so
-/// that indistinguishable headings are one point).
+/// are not round, its heading as `5 cm · (cos nθ, sin nθ)`, with n the footprint's
+/// rotational symmetry for squares (headings a quarter turn apart look the same) and 1 for
+/// rods, whose two ends look different (a screwdriver's handle, a carrot's leaves) and
+/// need opposite turns: with n = 2 a screwdriver at −101° and one at 79° were one layout,
+/// and 13 of screwdriver_rack's 20 videos turned the same way.
 fn start_layout(scene: &Scene) -> Vec<f32> {
     let mut v = Vec::new();
     for o in scene.objects() {
         v.extend([o.pose.x, o.pose.y]);
-        let n = o.kind.spec().symmetry;
+        let n = match o.kind.spec().symmetry {
+            2 => 1,
+            n => n,
+        };
         if n > 0 {
             let a = n as f32 * o.pose.theta;
             v.extend([0.05 * a.cos(), 0.05 * a.sin()]);

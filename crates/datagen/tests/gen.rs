@@ -295,4 +295,21 @@ fn human_video_starts_spread_over_the_table() {
             }
         }
     }
+    // A rod's heading counts with its direction: screwdriver_rack's people turn the
+    // screwdriver each way about equally often (13 of 20 one way when a heading and its
+    // opposite counted as one layout).
+    let specs = episode_specs(Source::Human, TaskId::ScrewdriverRack, 20, 0);
+    let counter_clockwise = specs
+        .iter()
+        .filter(|s| {
+            let ep = Episode::build(s, Embodiment::Human).unwrap();
+            let o = ep.scene.objects().iter();
+            let mut o = o.filter(|o| o.kind == reset_sim::ObjectKind::Screwdriver);
+            o.next().unwrap().pose.theta < 0.0
+        })
+        .count();
+    assert!(
+        (8..=12).contains(&counter_clockwise),
+        "{counter_clockwise} of 20"
+    );
 }
