@@ -1205,7 +1205,9 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 // not refined below Ĉ.
 // 12: a rotation's turn is the median of its readings over the 9 shifted patch grids.
 // 13: a refining drag presses where the last drag let go (`continue_drag`).
-const EVAL_RECIPE: u32 = 13;
+// 14: the grasp snap masks out the robot's own arm and gripper, and a turn presses at the
+// object's middle (`TableModel::snap_to_middle`).
+const EVAL_RECIPE: u32 = 14;
 
 /// What a task's scenario results were computed with: the evaluation recipe and the
 /// `bench-key.json` of every trained run they can depend on (the task's runs and the shared

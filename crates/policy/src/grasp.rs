@@ -7,10 +7,11 @@
 //! 235 primitives on screwdriver_rack's OOD starts did, before this). A real robot's grasp
 //! pipeline snaps to what the camera sees; this does it with a colour model of the table
 //! alone, no object ids: the table is most of the image, so its colour is the image's median,
-//! and an object pixel is one far from it.
+//! and an object pixel is one far from it. The robot's own arm and gripper, which it knows
+//! from its state, are masked out; a turn presses at the object's middle.
 
-use reset_render::Camera;
-use reset_sim::Primitive;
+use reset_render::{robot_arm_links, Camera};
+use reset_sim::{Pose, Primitive};
 
 use crate::policy::Observation;
 
@@ -40,6 +41,49 @@ pub struct TableModel<'a> {
     width: usize,
     height: usize,
     median: [u8; 3],
+    /// The robot as drawn, in table coordinates, when it is known: its pixels are not objects.
+    robot: Option<RobotFootprint>,
+    camera: Camera,
+}
+
+/// Where the robot's arm and gripper lie on the table (m): the robot knows its own pose, so
+/// its perception masks itself out, as a real robot's does with its kinematics. Without the
+/// mask, a screwdriver whose tip touches the parked gripper in the image grew into one object
+/// with the arm.
+#[derive(Debug, Clone, Copy)]
+struct RobotFootprint {
+    links: [Link; 2],
+    wrist: (f32, f32),
+}
+
+/// One arm link as drawn: from, to (m) and half-width (m).
+type Link = ((f32, f32), (f32, f32), f32);
+
+/// Margin (m) around the robot's drawn outline that the mask also takes (its dark edge).
+const ROBOT_MARGIN: f32 = 0.006;
+/// The gripper's reach from the wrist (m): open fingers stand 3.6 cm out, 2 cm long.
+const GRIPPER_REACH: f32 = 0.046;
+
+impl RobotFootprint {
+    fn new(wrist: Pose) -> Self {
+        let [(a, b), (c, d)] = robot_arm_links(wrist);
+        // The renderer strokes the links 5 and 3.6 cm wide, plus a 4 mm outline.
+        Self {
+            links: [(a, b, 0.027), (c, d, 0.02)],
+            wrist: (wrist.x, wrist.y),
+        }
+    }
+
+    fn covers(&self, x: f32, y: f32) -> bool {
+        let near = |(ax, ay): (f32, f32), (bx, by): (f32, f32), r: f32| {
+            let (vx, vy) = (bx - ax, by - ay);
+            let len2 = (vx * vx + vy * vy).max(1e-12);
+            let t = (((x - ax) * vx + (y - ay) * vy) / len2).clamp(0.0, 1.0);
+            (x - ax - t * vx).hypot(y - ay - t * vy) <= r + ROBOT_MARGIN
+        };
+        (x - self.wrist.0).hypot(y - self.wrist.1) <= GRIPPER_REACH + ROBOT_MARGIN
+            || self.links.iter().any(|&(a, b, r)| near(a, b, r))
+    }
 }
 
 impl<'a> TableModel<'a> {
@@ -68,11 +112,26 @@ impl<'a> TableModel<'a> {
             width,
             height,
             median,
+            robot: None,
+            camera: Camera::new(width as u32, height as u32),
         })
+    }
+
+    /// The same model with the robot's pixels (arm and gripper, for the gripper at `wrist`)
+    /// counted as table.
+    pub fn without_robot(mut self, wrist: Pose) -> Self {
+        self.robot = Some(RobotFootprint::new(wrist));
+        self
     }
 
     /// Whether pixel (x, y) shows something other than the table.
     pub fn is_object(&self, x: usize, y: usize) -> bool {
+        if let Some(robot) = &self.robot {
+            let (wx, wy) = self.camera.pixel_to_world(x as f32 + 0.5, y as f32 + 0.5);
+            if robot.covers(wx, wy) {
+                return false;
+            }
+        }
         let o = (y * self.width + x) * 3;
         let d: u32 = (0..3)
             .map(|c| (self.rgb[o + c] as i32 - self.median[c] as i32).unsigned_abs())
@@ -170,7 +229,39 @@ impl<'a> TableModel<'a> {
             pixels: members.len(),
         })
     }
+
+    /// [`Self::snap`], then the object grown again from each result, at most `rounds` more
+    /// times or until the point moves less than a pixel. On an object up to `2 × extent` long,
+    /// of which the first growth from near one end sees only that end's half, the point walks
+    /// to its middle (each growth halves the remaining offset); on a longer one it stops an
+    /// extent in from the end it started at.
+    pub fn snap_to_middle(
+        &self,
+        at: [f32; 2],
+        seek: f32,
+        extent: f32,
+        rounds: usize,
+    ) -> Option<Snap> {
+        let mut snap = self.snap(at, seek, extent)?;
+        for _ in 0..rounds {
+            // Seek within a pixel: the point is on the object already.
+            let Some(next) = self.snap(snap.at, 1.0, extent) else {
+                break;
+            };
+            let moved = (next.at[0] - snap.at[0]).hypot(next.at[1] - snap.at[1]);
+            snap = next;
+            if moved < 1.0 {
+                break;
+            }
+        }
+        Some(snap)
+    }
 }
+
+/// How many times [`TableModel::snap_to_middle`] grows the object again from the last
+/// centroid: each growth halves a long object's remaining offset, so five bring a press at
+/// one end of a screwdriver (8 cm from its middle) to within half a centimetre of it.
+pub const MIDDLE_ROUNDS: usize = 5;
 
 /// Snap a grounded primitive's grasp (pick-and-place) or press point (rotate) onto the object
 /// the observation shows there: sought within two query-grid cells (`cell_px`; the flow's
@@ -184,6 +275,7 @@ pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> 
     let Some(table) = TableModel::new(&obs.rgb, obs.width, obs.height) else {
         return primitive;
     };
+    let table = table.without_robot(Pose::new(obs.state[0], obs.state[1], obs.state[2]));
     let camera = Camera::new(obs.width, obs.height);
     // A table point → the snapped table point, through the image.
     let through_image = |p: [f32; 2], on_image: &dyn Fn([f32; 2]) -> Option<[f32; 2]>| {
@@ -195,6 +287,20 @@ pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> 
     let to_centre = |p| {
         through_image(p, &|q| {
             Some(table.snap(q, 2.0 * cell_px, 3.0 * cell_px)?.at)
+        })
+    };
+    // A turn's press goes to the object's middle, found by growing the object from the
+    // snapped point again until the point stops moving: the first growth, from a point near
+    // one end of a long object, reaches only half of it (a screwdriver is 16.4 cm, the extent
+    // 8.4 cm), and a turn about a point 4 cm off the middle carries the object 6 cm across the
+    // table for a 100° turn (people turn it about a point within 2 cm of its middle).
+    let to_middle = |p| {
+        through_image(p, &|q| {
+            Some(
+                table
+                    .snap_to_middle(q, 2.0 * cell_px, 3.0 * cell_px, MIDDLE_ROUNDS)?
+                    .at,
+            )
         })
     };
     let to_nearest = |p| through_image(p, &|q| table.nearest_object_pixel(q, cell_px));
@@ -212,7 +318,7 @@ pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> 
             None => primitive,
         },
         Primitive::Rotate { at, delta } => Primitive::Rotate {
-            at: to_centre(at).unwrap_or(at),
+            at: to_middle(at).unwrap_or(at),
             delta,
         },
         // Only onto the object, not to its middle: a drag presses near the rim on purpose
@@ -307,7 +413,8 @@ mod tests {
             rgb,
             width: w as u32,
             height: h as u32,
-            state: [0.0; 5],
+            // The robot parked at its home, below the image's bottom edge.
+            state: [0.0, -0.25, 0.0, 0.0, 0.0],
             instruction: 0,
             task: "screwdriver_rack".into(),
             step: 0,
@@ -352,6 +459,84 @@ mod tests {
             delta: 0.5,
         };
         assert_eq!(snap_primitive(rotate, &obs, cell), rotate);
+    }
+
+    #[test]
+    fn a_press_near_one_end_of_a_long_bar_walks_to_its_middle() {
+        // A bar x 2..18 (middle 10), y 14..16, twice the extent (8 px) long: one growth from
+        // its end sees half of it.
+        let rgb = image(&[(2, 14, 18, 16)]);
+        let table = TableModel::new(&rgb, 40, 30).expect("sizes match");
+        let once = table.snap([3.0, 15.0], 2.0, 8.0).expect("on the bar");
+        // One growth from x 2.5 reaches x 10 at most: its centroid is near x 6.
+        assert!((once.at[0] - 6.5).abs() < 1.0, "{once:?}");
+        let middle = table
+            .snap_to_middle([3.0, 15.0], 2.0, 8.0, 10)
+            .expect("on the bar");
+        assert!((middle.at[0] - 10.0).abs() < 1.0, "{middle:?}");
+        assert!((middle.at[1] - 15.0).abs() < 0.6, "{middle:?}");
+        // Started at the middle, it stays there.
+        let still = table
+            .snap_to_middle([10.0, 15.0], 2.0, 8.0, 10)
+            .expect("on the bar");
+        assert!((still.at[0] - 10.0).abs() < 0.6, "{still:?}");
+        // A bar longer than twice the extent: the point stops where the growth reaches the
+        // near end, an extent in from it.
+        let rgb = image(&[(2, 14, 38, 16)]);
+        let table = TableModel::new(&rgb, 40, 30).expect("sizes match");
+        let long = table
+            .snap_to_middle([3.0, 15.0], 2.0, 8.0, 10)
+            .expect("on the bar");
+        assert!((long.at[0] - 10.0).abs() < 1.0, "{long:?}");
+    }
+
+    #[test]
+    fn a_turn_pressed_at_a_screwdrivers_tip_by_the_gripper_goes_to_its_middle() {
+        // Validation start 0 of screwdriver_rack: the screwdriver points at the parked
+        // gripper, and in the image its tip touches it.
+        let spec = &reset_sim::protocol::scenarios(
+            reset_sim::TaskId::ScrewdriverRack,
+            reset_sim::ScenarioSet::Validation,
+        )[0];
+        let ep = reset_sim::Episode::build(spec, reset_sim::Embodiment::Robot).expect("builds");
+        let obs = crate::harness::observe(&mut reset_render::Renderer::new(224, 224), &ep, 224);
+        let driver = ep
+            .scene
+            .objects()
+            .iter()
+            .find(|o| o.kind == reset_sim::ObjectKind::Screwdriver)
+            .expect("a screwdriver")
+            .pose;
+        // 6 cm from its middle, towards the gripper (7 cm is its end).
+        let tip = driver.transform_point(0.06, 0.0);
+        let (tu, tv) = Camera::new(224, 224).world_to_pixel(tip.0, tip.1);
+        let to_gripper = (tip.0 - obs.state[0]).hypot(tip.1 - obs.state[1]);
+        assert!(to_gripper < 0.08, "{to_gripper} m from the gripper");
+        let cell = 224.0 / 20.0;
+        let rotate = Primitive::Rotate {
+            at: [tip.0, tip.1],
+            delta: 1.0,
+        };
+        let Primitive::Rotate { at, .. } = snap_primitive(rotate, &obs, cell) else {
+            panic!("still a turn")
+        };
+        let off = (at[0] - driver.x).hypot(at[1] - driver.y);
+        assert!(off < 0.01, "{off} m from the middle");
+        assert!(ep.scene.topmost_at(at[0], at[1], 0.0).is_some());
+        // Without the mask, the screwdriver and the arm are one object, and its middle is
+        // off the screwdriver.
+        let table = TableModel::new(&obs.rgb, 224, 224).expect("sizes match");
+        let merged = table
+            .snap_to_middle([tu, tv], 2.0 * cell, 3.0 * cell, MIDDLE_ROUNDS)
+            .expect("an object");
+        let masked = table
+            .without_robot(Pose::new(obs.state[0], obs.state[1], obs.state[2]))
+            .snap_to_middle([tu, tv], 2.0 * cell, 3.0 * cell, MIDDLE_ROUNDS)
+            .expect("an object");
+        assert!(
+            merged.pixels > masked.pixels * 3 / 2,
+            "{merged:?} {masked:?}"
+        );
     }
 
     #[test]
