@@ -861,9 +861,15 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
 /// rotation was a median 2% of the needed one and went the wrong way on 23 of them. With the
 /// moving points weighted as much as the still ones, the videos also shifted by up to one
 /// grid cell (a turn in place is the same turn anywhere; the other tasks bring objects to
-/// fixed places, which a shift would move) and three times the steps, it turns 78 of 80 the
+/// fixed places, which a shift would move) and three times the steps, it turned 78 of 80 the
 /// right way, and ReSET's validation anchor rate rose from 19% to 55% and its success from 11%
 /// to 19% (README, flow generator).
+///
+/// Twice the steps, not three times (since 2026-12-24): the turns over-fit. Over three flow
+/// seeds on `out/bench/v11`'s data (`eval --no-base`, extended / validation), 1,600 steps
+/// left the screwdriver in an anchor state on a mean 82.9 / 79.2% of the OOD starts, 2,400
+/// on 74.2 / 75.0% (4,800 on seed 0: 65 / 58.75%), though its held-out flow MSE falls with
+/// the steps.
 ///
 /// carrot_bowl's and serve's generators have the group head (`train flow --group-head`):
 /// people bring the bowl, or the plate, to one place, which the head learns as one constant.
@@ -891,7 +897,7 @@ fn flow_recipe(task: TaskId, steps: u64) -> FlowRecipe {
                 balance: MotionBalance::Full,
                 shift: 1,
             },
-            steps: 3 * steps,
+            steps: 2 * steps,
             ..plain
         },
         TaskId::CarrotBowl => FlowRecipe {
@@ -1967,7 +1973,7 @@ mod tests {
                     _ => GroupHead::Off,
                 }
             );
-            assert_eq!(recipe.steps, if special { 2400 } else { 800 });
+            assert_eq!(recipe.steps, if special { 1600 } else { 800 });
             assert_eq!(
                 dp_unet_widths(task, Objective::Ddpm),
                 special.then(|| vec![64, 128])
