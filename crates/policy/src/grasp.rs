@@ -10,7 +10,7 @@
 //! and an object pixel is one far from it. The robot's own arm and gripper, which it knows
 //! from its state, are masked out; a turn presses at the object's middle.
 
-use reset_render::{robot_arm_links, Camera};
+use reset_render::{robot_arm_links, Camera, ROBOT_LINK_OUTLINE, ROBOT_LINK_WIDTHS};
 use reset_sim::{Pose, Primitive};
 
 use crate::policy::Observation;
@@ -67,9 +67,13 @@ const GRIPPER_REACH: f32 = 0.046;
 impl RobotFootprint {
     fn new(wrist: Pose) -> Self {
         let [(a, b), (c, d)] = robot_arm_links(wrist);
-        // The renderer strokes the links 5 and 3.6 cm wide, plus a 4 mm outline.
+        // Half of each link's drawn width with its outline.
+        let half = |w: f32| 0.5 * (w + ROBOT_LINK_OUTLINE);
         Self {
-            links: [(a, b, 0.027), (c, d, 0.02)],
+            links: [
+                (a, b, half(ROBOT_LINK_WIDTHS[0])),
+                (c, d, half(ROBOT_LINK_WIDTHS[1])),
+            ],
             wrist: (wrist.x, wrist.y),
         }
     }
@@ -276,7 +280,7 @@ pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> 
         return primitive;
     };
     let table = table.without_robot(Pose::new(obs.state[0], obs.state[1], obs.state[2]));
-    let camera = Camera::new(obs.width, obs.height);
+    let camera = table.camera;
     // A table point → the snapped table point, through the image.
     let through_image = |p: [f32; 2], on_image: &dyn Fn([f32; 2]) -> Option<[f32; 2]>| {
         let (u, v) = camera.world_to_pixel(p[0], p[1]);

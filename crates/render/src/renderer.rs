@@ -99,6 +99,11 @@ const MANIPULATOR_CODE: u32 = 0xFFFF;
 /// pressing down (pushing, dragging, turning). Holding an object they stand at its half-width
 /// plus [`GRIPPER_GRASP_CLEARANCE`], at most [`GRIPPER_MAX_HOLD_HALF_WIDTH`] of it.
 pub const GRIPPER_FINGER_RGB: [u8; 3] = [230, 120, 20];
+/// Widths (m) the robot's two arm links are drawn with (base → elbow, elbow → wrist), and the
+/// dark outline stroked around each, for readers that mask the robot out of an image.
+pub const ROBOT_LINK_WIDTHS: [f32; 2] = [0.05, 0.036];
+/// Extra width (m) of the dark outline stroked under each arm link.
+pub const ROBOT_LINK_OUTLINE: f32 = 0.004;
 /// Finger offset of the open gripper (m).
 pub const GRIPPER_OPEN_OFFSET: f32 = 0.036;
 /// Finger offset of the gripper pressing down (m).
@@ -774,8 +779,8 @@ impl Renderer {
         let [(base, elbow), _] = robot_arm_links(p);
         let arm = segment(base, elbow);
         let fore = segment(elbow, (p.x, p.y));
-        for (path, w) in [(&arm, 0.05), (&fore, 0.036)] {
-            self.stroke(path, [70, 72, 80], w + 0.004, cam);
+        for (path, w) in [(&arm, ROBOT_LINK_WIDTHS[0]), (&fore, ROBOT_LINK_WIDTHS[1])] {
+            self.stroke(path, [70, 72, 80], w + ROBOT_LINK_OUTLINE, cam);
             self.stroke(path, [150, 154, 165], w, cam);
         }
         self.fill(
