@@ -99,8 +99,8 @@ const MANIPULATOR_CODE: u32 = 0xFFFF;
 /// pressing down (pushing, dragging, turning). Holding an object they stand at its half-width
 /// plus [`GRIPPER_GRASP_CLEARANCE`], at most [`GRIPPER_MAX_HOLD_HALF_WIDTH`] of it.
 pub const GRIPPER_FINGER_RGB: [u8; 3] = [230, 120, 20];
-/// Widths (m) the robot's two arm links are drawn with (base → elbow, elbow → wrist), and the
-/// dark outline stroked around each, for readers that mask the robot out of an image.
+/// Widths (m) the robot's two arm links are drawn with (base → elbow, elbow → wrist), for
+/// readers that mask the robot out of an image.
 pub const ROBOT_LINK_WIDTHS: [f32; 2] = [0.05, 0.036];
 /// Extra width (m) of the dark outline stroked under each arm link.
 pub const ROBOT_LINK_OUTLINE: f32 = 0.004;
