@@ -668,12 +668,19 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                 cost("score", s.score_steps),
                 Box::new(move || {
                     let dir = layout.task_run(task, "score");
-                    let extra = json!({"task": t, "score_recipe": SCORE_RECIPE, "human": human});
+                    let anchors = score_anchors(task);
+                    let mut extra =
+                        json!({"task": t, "score_recipe": SCORE_RECIPE, "human": human});
+                    // Only a run that learns the anchors names them (the others keep their
+                    // keys).
+                    if anchors == crate::train::ScoreAnchors::Learned {
+                        extra["anchors"] = json!("learned");
+                    }
                     reuse_or_train(&dir, &key("score", s.score_steps, extra), || {
                         crate::train::train_score(
                             &job(plan, &dir, cache, data, s.score_steps, 32),
                             task,
-                            crate::train::ScoreAnchors::HeldOutOnly,
+                            anchors,
                         )
                     })
                 }),
@@ -713,6 +720,12 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     }
                     if matches!(group, GroupHead::Chosen(_)) {
                         extra["choice"] = json!("appearance, hard");
+                    }
+                    if group != GroupHead::Off {
+                        // Its held-out figures are computed with the members moving as one
+                        // (runs from before have the soft blend's in their metrics; the
+                        // weights are the same).
+                        extra["hard_members"] = json!(true);
                     }
                     reuse_or_train(&dir, &key("flow", steps, extra), || {
                         crate::train::train_flow(
@@ -909,6 +922,28 @@ fn flow_recipe(task: TaskId, steps: u64) -> FlowRecipe {
             ..plain
         },
         _ => plain,
+    }
+}
+
+/// What `task`'s score network does with the demos' first frames: serve's learns four fifths
+/// of them as anchor states (`train score --learn-anchors`), the others only judge against
+/// them, as the paper, which learns the score from human videos alone.
+///
+/// Why serve: it is the one task whose demos start in states its people never make. Half its
+/// demos start with the plate not asked for elsewhere on the table, while its people always
+/// leave that plate on its spot, so a network learnt from the videos alone reads "a plate
+/// away from its spot" as a scene to rearrange whichever plate it is; its anchors scored up to
+/// 4.6 and far plates at the minimum distance as low as 3.8. Over four splits (`train score
+/// --task serve --seed 0..3` on `out/bench/v11`'s data, each evaluated without the base policy
+/// with v13's flow generator and reduction policy, extended / validation), learning them
+/// raised the anchor rate from a mean 80.0 / 80.3% to 85.0 / 85.3%, held-out AUROC from
+/// 0.94 to 0.99 and Spearman from 0.81 to 0.85, and split 3 no longer collapses (68.75 /
+/// 65% against 87.5 / 86.25%). screwdriver_rack's, learnt the same way, did not gain (83.75 /
+/// 76.25% against 85 / 76.25%, split 0).
+fn score_anchors(task: TaskId) -> crate::train::ScoreAnchors {
+    match task {
+        TaskId::Serve => crate::train::ScoreAnchors::Learned,
+        _ => crate::train::ScoreAnchors::HeldOutOnly,
     }
 }
 
@@ -1213,7 +1248,9 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 // 13: a refining drag presses where the last drag let go (`continue_drag`).
 // 14: the grasp snap masks out the robot's own arm and gripper, and a turn presses at the
 // object's middle (`TableModel::snap_to_middle`).
-const EVAL_RECIPE: u32 = 14;
+// 15: the paper's loop (no refining below Ĉ), and the flow generator's group moves as one at
+// inference (a point is a member or not).
+const EVAL_RECIPE: u32 = 15;
 
 /// What a task's scenario results were computed with: the evaluation recipe and the
 /// `bench-key.json` of every trained run they can depend on (the task's runs and the shared
@@ -1768,9 +1805,8 @@ fn markdown(plan: &Plan, results: &Value) -> String {
          show the robot parked at home; primitive classes are the reduction policy's, \
          positions and rotations are grounded in the predicted flow through the camera model; \
          the arm is homed after every primitive, before the next observation and before \
-         hand-over to the Diffusion Policy; below Ĉ the controller refines (another primitive, \
-         within K, while the predicted flow still moves the group the last one moved, by the \
-         same kind of move).\n\n",
+         hand-over to the Diffusion Policy; as in the paper, the score alone decides whether \
+         another primitive is made (at most K).\n\n",
     );
     md.push_str(
         "## Data budget per method\n\n| method | episodes | simulated minutes |\n|---|---|---|\n",

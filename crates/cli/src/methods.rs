@@ -78,7 +78,10 @@ impl Default for BuildOptions {
             grounding: Grounding::FlowSnap,
             max_primitives: 3,
             score_every_step: false,
-            refine: true,
+            // The paper's loop (since 2026-12-24, thirty-fourth session): with the flow
+            // generator's group moving as one at inference, refining no longer gained anything
+            // on any task and cost serve (README, the networks).
+            refine: false,
             threshold: None,
         }
     }

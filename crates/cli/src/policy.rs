@@ -46,10 +46,10 @@ pub struct MethodArgs {
     /// At most this many primitives before hand-over (K).
     #[arg(long, default_value_t = 3)]
     max_primitives: usize,
-    /// ReSET only: the paper's loop, the score alone deciding (by default, once rearranging,
-    /// the controller also refines while the predicted flow still moves the last-moved group).
+    /// ReSET only: once rearranging, also refine below Ĉ while the predicted flow still moves
+    /// the last-moved group (by default the paper's loop: the score alone decides).
     #[arg(long)]
-    no_refine: bool,
+    refine: bool,
     /// ReSET only: rearrange while the score is above this Ĉ, instead of the threshold stored
     /// with the score network (chosen on held-out data): for sweeping it.
     #[arg(long)]
@@ -69,7 +69,7 @@ impl MethodArgs {
             grounding: self.grounding.parse::<Grounding>()?,
             max_primitives: self.max_primitives,
             score_every_step: false,
-            refine: !self.no_refine,
+            refine: self.refine,
             threshold: self.threshold,
         };
         Ok((task, layout, opts))

@@ -2094,9 +2094,11 @@ pub(crate) enum ScoreAnchors {
     /// demos' starts (serve's people always leave both plates on their spots, while half its
     /// demos start with the other plate elsewhere); the full benchmark's serve network, which
     /// never saw those starts, scored 11 of its 20 anchors above 4.6, which put its threshold
-    /// at 8.0, above some OOD starts. Learned, they score −1.1 to 3.6 and Ĉ is 5.0, but
-    /// ReSET's OOD success did not rise (serve 46% → 42.5%, carrot_bowl 34% → 34%), so it is
-    /// not the default.
+    /// at 8.0, above some OOD starts. Learned, they score −1.1 to 3.6 and Ĉ is 5.0. It is not
+    /// `train score`'s default (ReSET's OOD success did not rise then: serve 46% → 42.5%,
+    /// carrot_bowl 34% → 34%), but the benchmark's serve network has used it since
+    /// 2026-12-24, when over four splits it raised serve's anchor rate by 5 points
+    /// (`bench::score_anchors`).
     Learned,
 }
 

@@ -64,6 +64,14 @@
 //! The members' centroid, mean displacement and place choice weigh each point by `m` raised to
 //! `group_sharpness`: weighed by `m` itself, the hundreds of still points of a scene, each at a
 //! membership of a few per cent, could outweigh the object's few dozen.
+//!
+//! Trained, the blend `m·group + (1 − m)·own` is soft, so the membership can learn; at
+//! inference ([`FlowGenerator::forward`]) a point belongs or not (`m > 0.5`), and the members
+//! move exactly as one. Why: the members' memberships sit near 0.9, not 1, and their own
+//! displacements are shorter than the group's, so the soft blend carried a far plate 0.88–0.90
+//! of the way its person did on serve's held-out clips, and the controller's first drags
+//! covered a median 0.86 of the way home (0.95 rounded), leaving a plate 4–7 cm short, just
+//! outside its anchor region.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -391,16 +399,24 @@ fn query_positions(grid: usize, flow_scale: f32, device: &burn::tensor::Device) 
 /// membership logits averaged over the steps `[B, 1, N, 1]` and each item's place row
 /// `[B, 3 + T]` (`P`, `α`, `s_t`) → `m·(α·s_t·(P − c) + (1 − α)·D̄_t) + (1 − m)·disp`, with `m`
 /// the sigmoid of the logits, `c` the members' centroid and `D̄_t` their mean displacement.
+/// With `hard_members` (inference) the blend's `m` is rounded to 0 or 1; the centroid and the
+/// mean still weigh the points by the soft `m`.
 fn group_move(
     disp: Tensor<4>,
     membership: Tensor<4>,
     place: Tensor<2>,
     query: Tensor<4>,
     sharpness: f32,
+    hard_members: bool,
 ) -> Tensor<4> {
     let [b, t, _, _] = disp.dims();
     let m = burn::tensor::activation::sigmoid(membership); // [B, 1, N, 1]
     let w = sharpened(m.clone(), sharpness);
+    let m = if hard_members {
+        m.greater_elem(0.5).float()
+    } else {
+        m
+    };
     let centroid = members_mean(query, &w); // [B, 1, 1, 2]
     let mean = members_mean(disp.clone(), &w); // [B, T, 1, 2]
 
@@ -479,8 +495,10 @@ impl FlowGenerator {
     /// Shapes: `grid [B, G, G, C]` (G = 20), `instruction [B]` (ids, if conditioned) →
     /// flow `[B, T, G·G, 2]` in pixels (T = 17; points in row-major grid order, as
     /// `reset_tracks::grid_queries` lays them out).
+    /// With the group head, each point moves with the group or on its own, not a blend (see
+    /// the module docs); [`FlowGenerator::loss`] trains the soft blend.
     pub fn forward(&self, grid: Tensor<4>, instruction: Option<Tensor<1, Int>>) -> Tensor<4> {
-        let (raw, _) = self.head_output(grid, instruction);
+        let (raw, _) = self.head_output(grid, instruction, true);
         let flow = if self.cumulative { steps_of(raw) } else { raw };
         flow.mul_scalar(self.flow_scale)
     }
@@ -492,6 +510,7 @@ impl FlowGenerator {
         &self,
         grid: Tensor<4>,
         instruction: Option<Tensor<1, Int>>,
+        hard_members: bool,
     ) -> (Tensor<4>, Option<Tensor<2>>) {
         let instruction_ids = instruction.clone();
         let [b, gh, gw, c] = grid.dims();
@@ -584,6 +603,7 @@ impl FlowGenerator {
             rows,
             query,
             self.group_sharpness,
+            hard_members,
         );
         (moved, Some(membership.reshape([b, n * n * k * k])))
     }
@@ -600,7 +620,7 @@ impl FlowGenerator {
         mask: Tensor<3>,
     ) -> Tensor<1> {
         let s = 1.0 / self.flow_scale;
-        let (raw, membership) = self.head_output(grid, instruction);
+        let (raw, membership) = self.head_output(grid, instruction, false);
         let target = target.mul_scalar(s);
         // The group head's membership: does the point move (> 2 px from its start by the
         // end), as a cross-entropy over the points tracked to the end, each weighted as the
@@ -698,7 +718,7 @@ mod tests {
             TensorData::new(vec![0.3f32, 0.1, 10.0, 0.0, 0.0], [1, 5]),
             &dev,
         );
-        let out = group_move(disp, membership, place, query, 1.0)
+        let out = group_move(disp, membership, place, query, 1.0, false)
             .into_data()
             .try_to_vec::<f32>()
             .unwrap();
@@ -718,6 +738,54 @@ mod tests {
             (out[6] - 7.0).abs() < 1e-4 && (out[7] - 7.0).abs() < 1e-4,
             "{out:?}"
         );
+    }
+
+    #[test]
+    fn at_inference_a_point_moves_with_the_group_or_on_its_own() {
+        let dev = Device::flex();
+        // Point 0 at (0, 0) is a member at m = 0.8 (logit ln 4), point 1 at (4, 0) is not
+        // (m = 0.2, logit −ln 4); their own displacements are (1, 0) and (0, 2). Place (10, 0),
+        // α = 1, one step with progress sigmoid(6·5 − 4) ≈ 1.
+        let q = Tensor::<4>::from_data(
+            TensorData::new(vec![0.0f32, 0.0, 4.0, 0.0], [1, 1, 2, 2]),
+            &dev,
+        );
+        let disp = Tensor::<4>::from_data(
+            TensorData::new(vec![1.0f32, 0.0, 0.0, 2.0], [1, 1, 2, 2]),
+            &dev,
+        );
+        let l = 4f32.ln();
+        let membership = Tensor::<4>::from_data(TensorData::new(vec![l, -l], [1, 1, 2, 1]), &dev);
+        let place =
+            Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 0.0, 10.0, 6.0], [1, 4]), &dev);
+        let run = |hard| {
+            group_move(
+                disp.clone(),
+                membership.clone(),
+                place.clone(),
+                q.clone(),
+                1.0,
+                hard,
+            )
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+        };
+        // The group's move: P − c, c the centroid weighted by m (0.8 at 0, 0.2 at 4).
+        let c = 0.2 * 4.0 / (1.0 + 1e-3);
+        let group = 10.0 - c;
+        let (soft, hard) = (run(false), run(true));
+        // Soft: 0.8 of the group's move and 0.2 of its own for the member; the reverse for
+        // the other.
+        let near = |a: f32, b: f64| (a as f64 - b).abs() < 1e-4;
+        assert!(
+            near(soft[0], 0.8 * group + 0.2) && near(soft[1], 0.0),
+            "{soft:?}"
+        );
+        assert!(near(soft[2], 0.2 * group) && near(soft[3], 1.6), "{soft:?}");
+        // Hard: the member moves exactly with the group, the other exactly on its own.
+        assert!(near(hard[0], group) && near(hard[1], 0.0), "{hard:?}");
+        assert!(near(hard[2], 0.0) && near(hard[3], 2.0), "{hard:?}");
     }
 
     #[test]
@@ -741,6 +809,7 @@ mod tests {
                 place.clone(),
                 q.clone(),
                 sharpness,
+                false,
             )
             .into_data()
             .try_to_vec::<f32>()

@@ -846,8 +846,10 @@ pub struct ResetController {
     /// Keep scoring every observation after hand-over (for plots; costs one encode per step).
     pub score_every_step: bool,
     /// After a first primitive, go on below Ĉ while the predicted flow still moves the object
-    /// the last primitive moved, the same way (see `finishes_last`); off: the paper's loop,
-    /// the score alone decides.
+    /// the last primitive moved, the same way (see `finishes_last`); off (the default): the
+    /// paper's loop, the score alone decides. It was on by default while the flow
+    /// generator's soft group blend left dragged objects short of their place; since the
+    /// members move as one at inference it costs more than it gains (README, the networks).
     pub refine: bool,
     phase: Phase,
     /// Primitives made in this episode.
@@ -877,7 +879,7 @@ impl ResetController {
             base,
             max_primitives: 3,
             score_every_step: false,
-            refine: true,
+            refine: false,
             phase: Phase::Rearrange,
             done: 0,
             last: None,
@@ -959,10 +961,10 @@ impl Policy for ResetController {
                 score,
                 threshold: self.nets.threshold,
             });
-            // Once rearranging, the score says whether to go on and the flow when a move is
-            // finished: below Ĉ, another primitive is made only to finish the last one (a
-            // bowl dragged 3 cm short scores like an anchor state, but the generator still
-            // wants it moved).
+            // The score says whether to go on. With `refine`, once rearranging, the flow
+            // also says when a move is finished: below Ĉ, another primitive is made only to
+            // finish the last one (a bowl dragged 3 cm short scores like an anchor state, but
+            // the generator still wants it moved).
             // A class whose primitive changed nothing (the skill found nothing it could
             // grasp, say) is not proposed again in this episode: the next most likely is. The
             // wasted primitive does not count toward K (at most one per class is forgiven).
