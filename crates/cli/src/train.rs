@@ -1553,17 +1553,33 @@ fn score_flow_items(
                     }));
                 }
             }
-            let most = (0..n)
-                .max_by(|&a, &b| {
-                    let (x, y) = (total(a), total(b));
-                    x[0].hypot(x[1]).total_cmp(&y[0].hypot(y[1]))
+            let lengths: Vec<f64> = (0..n)
+                .map(|p| {
+                    let d = total(p);
+                    d[0].hypot(d[1])
                 })
-                .unwrap_or(0);
-            sc.right += usize::from(moved.contains(&most));
+                .collect();
+            sc.right += usize::from(moves_the_right_object(&lengths, &moved));
             each(i, j, &pred)?;
         }
     }
     Ok(sc)
+}
+
+/// Whether the points a flow moves most (`lengths`: each point's predicted displacement, px)
+/// lie mostly among `moved`, the points the person moved. "Most" is every point within
+/// 0.01 px of the largest displacement: a group head moves its members as one, and a single
+/// most-moved point would then be whichever member comes last, which need not be one the
+/// person moved by 2 cm (retrained with the members moving as one, the benchmark's
+/// carrot_bowl generator, the same weights, had fallen from 4 of 4 held-out actions to 1 of
+/// 4 that way, its end errors unchanged).
+fn moves_the_right_object(lengths: &[f64], moved: &[usize]) -> bool {
+    let most = lengths.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let top: Vec<usize> = (0..lengths.len())
+        .filter(|&p| lengths[p] >= most - 0.01)
+        .collect();
+    let right = top.iter().filter(|p| moved.contains(p)).count();
+    !top.is_empty() && 2 * right > top.len()
 }
 
 /// `reset-il train flow-eval`: load the flow generator of `run` and score it on `data`.
@@ -2238,6 +2254,20 @@ pub(crate) fn train_score(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_right_object_is_where_most_of_the_most_moved_points_are() {
+        // One point moved most: right when the person moved it.
+        assert!(moves_the_right_object(&[0.0, 9.0, 2.0], &[1]));
+        assert!(!moves_the_right_object(&[0.0, 9.0, 2.0], &[2]));
+        // A group of four moved as one, one of them (the last) off the person's object: the
+        // majority decides, not which tied point comes last.
+        let group = [9.0, 9.0, 0.5, 9.0, 9.0];
+        assert!(moves_the_right_object(&group, &[0, 1, 3]));
+        // Half is not a majority.
+        assert!(!moves_the_right_object(&group, &[0, 1]));
+        assert!(!moves_the_right_object(&[], &[]));
+    }
 
     #[test]
     fn moving_points_weigh_as_much_as_the_still_ones() {
