@@ -169,6 +169,29 @@ enum TrainCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Score a trained score network, without training, on another data root's human videos
+    /// and ID demos (e.g. `reset-il data gen --seed 1 --human 40 --demos 20 --out DIR`): each
+    /// video's Spearman with time, AUROC of its first frames against the demos' first frames
+    /// (anchor states), and how the stored threshold Ĉ splits them. Four held-out videos
+    /// make a noisy figure; forty fresh ones do not.
+    ScoreEval {
+        #[arg(long)]
+        task: String,
+        /// The score network's run directory (`reset-il train score --out`).
+        #[arg(long)]
+        run: PathBuf,
+        /// Data root whose TASK/human videos and TASK/demos_id are scored.
+        #[arg(long)]
+        data: PathBuf,
+        /// The default encoder's weights (the ones the network was trained on).
+        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
+        encoder: PathBuf,
+        /// Feature cache directory.
+        #[arg(long, default_value = "out/cache/features")]
+        cache: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// The reduction policy (shared by all tasks), from the robot-play data labelled by its
     /// end-effector log (or, `--play-labels video`, by the gripper read in its video); flows of
     /// each primitive's clip from `--tracks` (object states by default).
@@ -518,6 +541,27 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 data.display(),
                 num(&r, "eval_end_within_2cm"),
                 num(&r, "eval_right_object"),
+            );
+            (r, json, line)
+        }
+        TrainCommand::ScoreEval {
+            task,
+            run,
+            data,
+            encoder,
+            cache,
+            json,
+        } => {
+            let task: TaskId = task.parse()?;
+            let r = eval_score_run(task, &run, &data, &encoder, &cache)?;
+            let line = format!(
+                "{}: {} videos of {}: Spearman {:.3}, AUROC {:.3} against {} anchors",
+                task.name(),
+                num(&r, "eval_videos"),
+                data.display(),
+                num(&r, "eval_spearman"),
+                num(&r, "eval_auroc"),
+                num(&r, "eval_anchor_states"),
             );
             (r, json, line)
         }
@@ -1636,6 +1680,117 @@ fn eval_flow_run(
         "eval_zero_flow_mse_px2": sc.zero_flow_mse(),
         "eval_actions": sc.actions,
         "eval_per_action": sc.per_action,
+    }))
+}
+
+/// `reset-il train score-eval`: load the score network of `run` and score it on the human
+/// videos and ID demos under `data`.
+fn eval_score_run(
+    task: TaskId,
+    run: &Path,
+    data: &Path,
+    encoder_path: &Path,
+    cache: &Path,
+) -> Result<serde_json::Value> {
+    let device = Device::flex();
+    let (model, _, info) =
+        reset_policy::checkpoint::load_model(run, "score network", |c: &ScoreConfig| {
+            c.init(&mut Init::new(&device, 0))
+        })?;
+    if info.state["task"].as_str() != Some(task.name()) {
+        bail!(
+            "{}: a score network for `{}`, not `{}`",
+            run.display(),
+            info.state["task"].as_str().unwrap_or("?"),
+            task.name()
+        );
+    }
+    let encoder = crate::encoder::default_encoder(encoder_path, &device)?;
+    if info.state["encoder_weights"].as_str() != Some(encoder.weight_hash()) {
+        bail!(
+            "{}: trained on other encoder weights than {}",
+            run.display(),
+            encoder_path.display()
+        );
+    }
+    let threshold = info.state["threshold"]
+        .as_f64()
+        .ok_or_else(|| anyhow::anyhow!("{}: the checkpoint stores no threshold Ĉ", run.display()))?
+        as f32;
+    let instructions = reset_policy::checkpoint::stored_instructions(&info.state);
+    let conditioned = instructions.len() > 1;
+    let human_dir = data.join(task.name()).join("human");
+    let human = LeRobotDataset::open(&human_dir)
+        .with_context(|| format!("{}: no human videos", human_dir.display()))?;
+    let demos_dir = data.join(task.name()).join("demos_id");
+    let demos = LeRobotDataset::open(&demos_dir)
+        .with_context(|| format!("{}: no ID demos (anchor states)", demos_dir.display()))?;
+    if human.num_episodes() == 0 || demos.num_episodes() == 0 {
+        bail!(
+            "{}: needs at least one human video and one ID demo of {}",
+            data.display(),
+            task.name()
+        );
+    }
+    let why = format!("the score network {} was not trained on", run.display());
+    let (human_ids, demo_ids) = if conditioned {
+        let (h, _) = known_instruction_ids(&human, &human_dir, &instructions, &why)?;
+        let (d, _) = known_instruction_ids(&demos, &demos_dir, &instructions, &why)?;
+        (h, d)
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    let labels = score_samples(&human)?;
+    let item_ids: Vec<i64> = if conditioned {
+        labels.iter().map(|s| human_ids[s.episode]).collect()
+    } else {
+        Vec::new()
+    };
+    let feature_cache = FeatureCache::new(cache);
+    let wanted: Vec<(usize, usize)> = labels.iter().map(|s| (s.episode, s.frame)).collect();
+    let frames = encode_frames(&human, &wanted, &encoder, &feature_cache)?;
+    let anchors_wanted: Vec<(usize, usize)> = (0..demos.num_episodes()).map(|k| (k, 0)).collect();
+    let anchors = encode_frames(&demos, &anchors_wanted, &encoder, &feature_cache)?;
+    let pred = predict(&model, &frames, &item_ids, &device);
+    let anchor_pred = predict(&model, &anchors, &demo_ids, &device);
+    if pred.iter().chain(&anchor_pred).any(|v| !v.is_finite()) {
+        bail!(
+            "{}: the score network gave a non-finite score",
+            run.display()
+        );
+    }
+    let mut rhos = Vec::new();
+    let mut starts = Vec::new();
+    for k in 0..human.num_episodes() {
+        let idx: Vec<usize> = (0..labels.len())
+            .filter(|&i| labels[i].episode == k)
+            .collect();
+        let p: Vec<f32> = idx.iter().map(|&i| pred[i]).collect();
+        let l: Vec<f32> = idx.iter().map(|&i| labels[i].label).collect();
+        if let Some(&first) = idx.first() {
+            rhos.push(spearman(&p, &l));
+            starts.push(pred[first]);
+        }
+    }
+    let rate = |v: &[f32], above: bool| {
+        v.iter().filter(|&&s| (s > threshold) == above).count() as f64 / v.len().max(1) as f64
+    };
+    Ok(json!({
+        "task": task.name(),
+        "run": run.display().to_string(),
+        "eval_data": data.display().to_string(),
+        "eval_spearman": rhos.iter().sum::<f64>() / rhos.len().max(1) as f64,
+        "eval_spearman_median": median(rhos.clone()),
+        "eval_spearman_per_video": rhos,
+        "eval_auroc": auroc(&starts, &anchor_pred),
+        "threshold": threshold,
+        // The videos' first frames are scenes to rearrange, the demos' anchor states.
+        "eval_starts_above_threshold": rate(&starts, true),
+        "eval_anchors_at_or_below_threshold": rate(&anchor_pred, false),
+        "eval_videos": starts.len(),
+        "eval_anchor_states": anchor_pred.len(),
+        "eval_start_scores": starts,
+        "eval_anchor_scores": anchor_pred,
     }))
 }
 

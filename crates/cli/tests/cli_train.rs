@@ -121,6 +121,56 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     assert_eq!(r["anchor_scores"].as_array().map(Vec::len), Some(3), "{r}");
     assert_eq!(r["held_out_videos"], 1, "{r}");
     assert_eq!(r["held_out_start_scores"].as_array().map(Vec::len), Some(1));
+    // Scoring the saved network afterwards on the same data: every video (5) and every demo,
+    // whose first frames score as training scored them, against the stored threshold.
+    let score_eval = |task: &str, dir: &Path| {
+        run(&[
+            "train",
+            "score-eval",
+            "--task",
+            task,
+            "--run",
+            s(dir),
+            "--data",
+            s(&data),
+            "--encoder",
+            s(&enc),
+            "--cache",
+            s(&cache),
+            "--json",
+        ])
+    };
+    let e = ok_json(&score_eval("carrot_bowl", &score_dir));
+    assert_eq!(e["eval_videos"], 5, "{e}");
+    assert_eq!(
+        e["eval_spearman_per_video"].as_array().map(Vec::len),
+        Some(5)
+    );
+    assert_eq!(e["eval_anchor_states"], 3, "{e}");
+    assert_eq!(e["threshold"], r["threshold"], "{e} vs {r}");
+    let (trained, evaluated) = (
+        r["anchor_scores"].as_array().unwrap(),
+        e["eval_anchor_scores"].as_array().unwrap(),
+    );
+    for (a, b) in trained.iter().zip(evaluated) {
+        assert!(
+            (a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-5,
+            "{a} vs {b}"
+        );
+    }
+    for key in ["eval_spearman", "eval_auroc", "eval_starts_above_threshold"] {
+        assert!(e[key].is_number(), "{key} missing in {e}");
+    }
+    // Another task's network, or none: one error naming the directory.
+    for (task, dir) in [
+        ("serve", score_dir.clone()),
+        ("carrot_bowl", root.join("no-score")),
+    ] {
+        let o = score_eval(task, &dir);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(s(&dir)), "{err}");
+    }
     // --learn-anchors: 2 of the 3 are learned; the held-out anchors are the third demo and the
     // held-out video's last frame.
     let learned = train(
