@@ -888,7 +888,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
 /// people bring the bowl, or the plate, to one place, which the head learns as one constant.
 /// On 40 videos of another seed carrot_bowl's end point came within 2 cm on 65% of actions
 /// against 5% (median 1.6 cm against 3.4 cm); reveal_block's on 11% against 4%, but with a
-/// larger median error and flow MSE, so it keeps the plain head (README, flow generator).
+/// larger median error and flow MSE, so it kept the plain head (README, flow generator).
 /// serve's head chooses between two places by the plate that moves (`--group-places 2`):
 /// asked for the burger, people bring its plate home when it is far but the banana's plate
 /// to *its* spot when it is stacked on the burger's, which one place per instruction cannot
@@ -896,6 +896,14 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
 /// ReSET's serve OOD success rose 36.25% → 41.25% on the validation set's 80 starts and
 /// 37.5% → 42.5% on the extended test set's (README, the benchmark). On the earlier, broken
 /// serve flows the two places had cost 21 points.
+///
+/// reveal_block's chooses between two places too (since 2026-12-24, thirty-fourth session):
+/// people set the lid down at one spot and the cup at another. With the members moving as one
+/// at inference, over two flow seeds on `out/bench/v11`'s data, scored on 40 fresh videos
+/// (`data gen --human 40 --seed 1`, 53 actions): end within 2 cm 0.245 / 0.245 against 0.0 /
+/// 0.0 with the plain head, median 3.85 / 3.47 cm against 5.46 / 4.83, flow MSE 0.98 / 0.96
+/// px² against 1.52 / 1.26, right object 1.00 against 0.98 / 1.00; without the base policy
+/// (extended / validation) 98.75 / 100% on both seeds against 97.5 / 98.75% and 95 / 98.75%.
 fn flow_recipe(task: TaskId, steps: u64) -> FlowRecipe {
     use crate::train::{FlowAugment, MotionBalance};
     let plain = FlowRecipe {
@@ -917,7 +925,7 @@ fn flow_recipe(task: TaskId, steps: u64) -> FlowRecipe {
             group: GroupHead::PerInstruction,
             ..plain
         },
-        TaskId::Serve => FlowRecipe {
+        TaskId::Serve | TaskId::RevealBlock => FlowRecipe {
             group: GroupHead::Chosen(2),
             ..plain
         },
@@ -1991,8 +1999,8 @@ mod tests {
     use super::*;
 
     /// Per-task recipes must leave every other task's runs as they were (their keys, hence
-    /// their reuse): only screwdriver_rack's flow generator and DDPM widths, carrot_bowl's and
-    /// serve's group heads and carrot_bowl's DDPM steps differ.
+    /// their reuse): only screwdriver_rack's flow generator and DDPM widths, the other tasks'
+    /// group heads and carrot_bowl's DDPM steps differ.
     #[test]
     fn per_task_recipes_change_only_their_tasks() {
         use crate::train::FlowAugment;
@@ -2005,7 +2013,7 @@ mod tests {
                 recipe.group,
                 match task {
                     TaskId::CarrotBowl => GroupHead::PerInstruction,
-                    TaskId::Serve => GroupHead::Chosen(2),
+                    TaskId::Serve | TaskId::RevealBlock => GroupHead::Chosen(2),
                     _ => GroupHead::Off,
                 }
             );
