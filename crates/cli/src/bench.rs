@@ -929,7 +929,6 @@ fn flow_recipe(task: TaskId, steps: u64) -> FlowRecipe {
             group: GroupHead::Chosen(2),
             ..plain
         },
-        _ => plain,
     }
 }
 

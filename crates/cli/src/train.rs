@@ -48,6 +48,26 @@ pub struct TrainArgs {
     command: TrainCommand,
 }
 
+/// What the commands that score a saved run (`flow-eval`, `score-eval`) share.
+#[derive(Args)]
+struct SavedRunArgs {
+    #[arg(long)]
+    task: String,
+    /// The trained run's directory (`reset-il train flow|score --out`).
+    #[arg(long)]
+    run: PathBuf,
+    /// Data root whose TASK/human videos (and, for a score network, TASK/demos_id) are
+    /// scored.
+    #[arg(long)]
+    data: PathBuf,
+    /// The default encoder's weights (the ones the run was trained on).
+    #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
+    encoder: PathBuf,
+    /// Feature cache directory.
+    #[arg(long, default_value = "out/cache/features")]
+    cache: PathBuf,
+}
+
 /// What every training command shares.
 #[derive(Args)]
 struct RunArgs {
@@ -149,20 +169,8 @@ enum TrainCommand {
     /// root's human videos (e.g. `reset-il data gen --seed 1 --human 40 --out DIR`): the
     /// `eval_*` figures of `train flow --eval-data`, for runs trained without it.
     FlowEval {
-        #[arg(long)]
-        task: String,
-        /// The flow generator's run directory (`reset-il train flow --out`).
-        #[arg(long)]
-        run: PathBuf,
-        /// Data root whose TASK/human videos are scored.
-        #[arg(long)]
-        data: PathBuf,
-        /// The default encoder's weights (the ones the generator was trained on).
-        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
-        encoder: PathBuf,
-        /// Feature cache directory.
-        #[arg(long, default_value = "out/cache/features")]
-        cache: PathBuf,
+        #[command(flatten)]
+        saved: SavedRunArgs,
         /// Where the flows come from (as for training).
         #[arg(long, value_enum, default_value = "state")]
         tracks: FlowTracks,
@@ -175,20 +183,8 @@ enum TrainCommand {
     /// (anchor states), and how the stored threshold Ĉ splits them. Four held-out videos
     /// make a noisy figure; forty fresh ones do not.
     ScoreEval {
-        #[arg(long)]
-        task: String,
-        /// The score network's run directory (`reset-il train score --out`).
-        #[arg(long)]
-        run: PathBuf,
-        /// Data root whose TASK/human videos and TASK/demos_id are scored.
-        #[arg(long)]
-        data: PathBuf,
-        /// The default encoder's weights (the ones the network was trained on).
-        #[arg(long, default_value = "out/cache/encoders/sim-cnn-v1.safetensors")]
-        encoder: PathBuf,
-        /// Feature cache directory.
-        #[arg(long, default_value = "out/cache/features")]
-        cache: PathBuf,
+        #[command(flatten)]
+        saved: SavedRunArgs,
         #[arg(long)]
         json: bool,
     },
@@ -524,11 +520,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
             (r, run.json, line)
         }
         TrainCommand::FlowEval {
-            task,
-            run,
-            data,
-            encoder,
-            cache,
+            saved:
+                SavedRunArgs {
+                    task,
+                    run,
+                    data,
+                    encoder,
+                    cache,
+                },
             tracks,
             json,
         } => {
@@ -545,11 +544,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
             (r, json, line)
         }
         TrainCommand::ScoreEval {
-            task,
-            run,
-            data,
-            encoder,
-            cache,
+            saved:
+                SavedRunArgs {
+                    task,
+                    run,
+                    data,
+                    encoder,
+                    cache,
+                },
             json,
         } => {
             let task: TaskId = task.parse()?;
@@ -1626,6 +1628,36 @@ fn moves_the_right_object(lengths: &[f64], moved: &[usize]) -> bool {
     !top.is_empty() && 2 * right > top.len()
 }
 
+/// The encoder a loaded run (`what`, whose checkpoint state is `state`) is used with, after
+/// checking that the run is `task`'s and was trained on the weights at `encoder_path`: each a
+/// clear error naming the run otherwise.
+fn checked_run(
+    run: &Path,
+    what: &str,
+    state: &serde_json::Value,
+    task: TaskId,
+    encoder_path: &Path,
+    device: &Device,
+) -> Result<reset_encoders::SimCnnEncoder> {
+    if state["task"].as_str() != Some(task.name()) {
+        bail!(
+            "{}: a {what} for `{}`, not `{}`",
+            run.display(),
+            state["task"].as_str().unwrap_or("?"),
+            task.name()
+        );
+    }
+    let encoder = crate::encoder::default_encoder(encoder_path, device)?;
+    if state["encoder_weights"].as_str() != Some(encoder.weight_hash()) {
+        bail!(
+            "{}: trained on other encoder weights than {}",
+            run.display(),
+            encoder_path.display()
+        );
+    }
+    Ok(encoder)
+}
+
 /// `reset-il train flow-eval`: load the flow generator of `run` and score it on `data`.
 fn eval_flow_run(
     task: TaskId,
@@ -1640,22 +1672,14 @@ fn eval_flow_run(
         reset_policy::checkpoint::load_model(run, "flow generator", |c: &FlowGeneratorConfig| {
             c.init(&mut Init::new(&device, 0))
         })?;
-    if info.state["task"].as_str() != Some(task.name()) {
-        bail!(
-            "{}: a flow generator for `{}`, not `{}`",
-            run.display(),
-            info.state["task"].as_str().unwrap_or("?"),
-            task.name()
-        );
-    }
-    let encoder = crate::encoder::default_encoder(encoder_path, &device)?;
-    if info.state["encoder_weights"].as_str() != Some(encoder.weight_hash()) {
-        bail!(
-            "{}: trained on other encoder weights than {}",
-            run.display(),
-            encoder_path.display()
-        );
-    }
+    let encoder = checked_run(
+        run,
+        "flow generator",
+        &info.state,
+        task,
+        encoder_path,
+        &device,
+    )?;
     let instructions = reset_policy::checkpoint::stored_instructions(&info.state);
     let conditioned = instructions.len() > 1;
     let sc = score_flow_dataset(
@@ -1697,22 +1721,14 @@ fn eval_score_run(
         reset_policy::checkpoint::load_model(run, "score network", |c: &ScoreConfig| {
             c.init(&mut Init::new(&device, 0))
         })?;
-    if info.state["task"].as_str() != Some(task.name()) {
-        bail!(
-            "{}: a score network for `{}`, not `{}`",
-            run.display(),
-            info.state["task"].as_str().unwrap_or("?"),
-            task.name()
-        );
-    }
-    let encoder = crate::encoder::default_encoder(encoder_path, &device)?;
-    if info.state["encoder_weights"].as_str() != Some(encoder.weight_hash()) {
-        bail!(
-            "{}: trained on other encoder weights than {}",
-            run.display(),
-            encoder_path.display()
-        );
-    }
+    let encoder = checked_run(
+        run,
+        "score network",
+        &info.state,
+        task,
+        encoder_path,
+        &device,
+    )?;
     let threshold = info.state["threshold"]
         .as_f64()
         .ok_or_else(|| anyhow::anyhow!("{}: the checkpoint stores no threshold Ĉ", run.display()))?
