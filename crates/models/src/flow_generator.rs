@@ -67,11 +67,10 @@
 //!
 //! Trained, the blend `m·group + (1 − m)·own` is soft, so the membership can learn; at
 //! inference ([`FlowGenerator::forward`]) a point belongs or not (`m > 0.5`), and the members
-//! move exactly as one. Why: the members' memberships sit near 0.9, not 1, and their own
-//! displacements are shorter than the group's, so the soft blend carried a far plate 0.88–0.90
-//! of the way its person did on serve's held-out clips, and the controller's first drags
-//! covered a median 0.86 of the way home (0.95 rounded), leaving a plate 4–7 cm short, just
-//! outside its anchor region.
+//! move exactly as one. Why: many members' memberships sit well below 1, and their own
+//! displacements are shorter than the group's, so with the soft blend the controller's first
+//! drags of serve's far plates covered a median 0.86 of the way home (0.95 rounded), leaving
+//! plates 4–7 cm short, just outside their anchor region.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
