@@ -67,7 +67,7 @@
 //!
 //! Trained, the blend `m·group + (1 − m)·own` is soft, so the membership can learn; at
 //! inference ([`FlowGenerator::forward`]) a point belongs or not (`m > 0.5`), and the members
-//! move exactly as one. Why: many members' memberships sit well below 1, and their own
+//! move exactly as one. Why: members' memberships are below 1, and their own
 //! displacements are shorter than the group's, so with the soft blend the controller's first
 //! drags of serve's far plates covered a median 0.86 of the way home (0.95 rounded), leaving
 //! plates 4–7 cm short, just outside their anchor region.
