@@ -311,9 +311,50 @@ fn weights_bytes<M: Module>(
     module
         .save_into(&mut store)
         .map_err(|e| corrupt(path, format!("serialising the weights: {e}")))?;
-    store
+    let bytes = store
         .get_bytes()
-        .map_err(|e| corrupt(path, format!("serialising the weights: {e}")))
+        .map_err(|e| corrupt(path, format!("serialising the weights: {e}")))?;
+    canonical_header(path, &bytes)
+}
+
+/// The same safetensors bytes with the header's JSON keys in sorted order (every object's, the
+/// metadata's too), padded with spaces to a multiple of 8 bytes so that the data stays
+/// aligned; the data section is unchanged (its offsets are relative to it). Why: the store
+/// writes its metadata from a hash map, so the same weights saved twice came out in different
+/// bytes (the benchmark's carrot_bowl and serve flow generators, retrained to identical
+/// tensors, differed at byte 27), and a checksum could not tell a retrained run from the
+/// same one.
+fn canonical_header(path: &Path, bytes: &[u8]) -> Result<Vec<u8>, CheckpointError> {
+    parse_header(path, bytes)?;
+    let mut n8 = [0u8; 8];
+    n8.copy_from_slice(&bytes[..8]);
+    let n = u64::from_le_bytes(n8) as usize;
+    let head: Value = serde_json::from_slice(&bytes[8..8 + n])
+        .map_err(|e| corrupt(path, format!("header is not JSON: {e}")))?;
+    let mut text = serde_json::to_string(&sorted(head))
+        .map_err(|e| corrupt(path, format!("serialising the header: {e}")))?;
+    while text.len() % 8 != 0 {
+        text.push(' ');
+    }
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - n);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(text.as_bytes());
+    out.extend_from_slice(&bytes[8 + n..]);
+    Ok(out)
+}
+
+/// `v` with every object's keys in sorted order (the workspace's JSON maps keep insertion
+/// order).
+fn sorted(v: Value) -> Value {
+    match v {
+        Value::Object(map) => {
+            let mut entries: Vec<(String, Value)> = map.into_iter().collect();
+            entries.sort_by(|a, b| a.0.cmp(&b.0));
+            Value::Object(entries.into_iter().map(|(k, v)| (k, sorted(v))).collect())
+        }
+        Value::Array(items) => Value::Array(items.into_iter().map(sorted).collect()),
+        other => other,
+    }
 }
 
 /// Save `module`'s weights with `config` as a safetensors file, atomically.
@@ -638,6 +679,31 @@ mod tests {
         assert_eq!(
             t.keys().cloned().collect::<Vec<_>>(),
             ["a.bias", "a.weight", "b.bias", "b.weight"]
+        );
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_same_weights_save_to_the_same_bytes() {
+        let dir = tmp("same-bytes");
+        let cfg = json!({"d": 4, "name": "x"});
+        let src = two(4, 1);
+        let files: Vec<Vec<u8>> = (0..6)
+            .map(|k| {
+                let p = dir.join(format!("w{k}.safetensors"));
+                save_weights(&p, &src, &cfg).unwrap();
+                fs::read(&p).unwrap()
+            })
+            .collect();
+        assert!(files.iter().all(|f| f == &files[0]));
+        // The header stays 8-byte aligned and the file loads.
+        let n = u64::from_le_bytes(files[0][..8].try_into().unwrap());
+        assert_eq!(n % 8, 0);
+        let mut dst = two(4, 2);
+        load_weights(&dir.join("w0.safetensors"), &mut dst, Some(&cfg)).unwrap();
+        assert_eq!(
+            src.a.weight.val().into_data().try_to_vec::<f32>().unwrap(),
+            dst.a.weight.val().into_data().try_to_vec::<f32>().unwrap()
         );
         fs::remove_dir_all(&dir).unwrap();
     }
