@@ -1628,17 +1628,28 @@ fn moves_the_right_object(lengths: &[f64], moved: &[usize]) -> bool {
     !top.is_empty() && 2 * right > top.len()
 }
 
-/// The encoder a loaded run (`what`, whose checkpoint state is `state`) is used with, after
-/// checking that the run is `task`'s and was trained on the weights at `encoder_path`: each a
-/// clear error naming the run otherwise.
-fn checked_run(
+/// The network of the saved run `run` (a `what`, rebuilt from its stored config by `build`),
+/// its checkpoint, and the encoder it is used with, after checking that the run is `task`'s
+/// and was trained on the weights at `encoder_path`: each a clear error naming the run
+/// otherwise.
+fn load_checked_run<C, M>(
     run: &Path,
     what: &str,
-    state: &serde_json::Value,
     task: TaskId,
     encoder_path: &Path,
     device: &Device,
-) -> Result<reset_encoders::SimCnnEncoder> {
+    build: impl FnOnce(&C) -> M,
+) -> Result<(
+    M,
+    reset_nn::train::LoadedCheckpoint,
+    reset_encoders::SimCnnEncoder,
+)>
+where
+    C: serde::de::DeserializeOwned,
+    M: Module,
+{
+    let (model, _, info) = reset_policy::checkpoint::load_model(run, what, build)?;
+    let state = &info.state;
     if state["task"].as_str() != Some(task.name()) {
         bail!(
             "{}: a {what} for `{}`, not `{}`",
@@ -1655,7 +1666,7 @@ fn checked_run(
             encoder_path.display()
         );
     }
-    Ok(encoder)
+    Ok((model, info, encoder))
 }
 
 /// `reset-il train flow-eval`: load the flow generator of `run` and score it on `data`.
@@ -1668,17 +1679,13 @@ fn eval_flow_run(
     tracks: FlowTracks,
 ) -> Result<serde_json::Value> {
     let device = Device::flex();
-    let (model, _, info) =
-        reset_policy::checkpoint::load_model(run, "flow generator", |c: &FlowGeneratorConfig| {
-            c.init(&mut Init::new(&device, 0))
-        })?;
-    let encoder = checked_run(
+    let (model, info, encoder) = load_checked_run(
         run,
         "flow generator",
-        &info.state,
         task,
         encoder_path,
         &device,
+        |c: &FlowGeneratorConfig| c.init(&mut Init::new(&device, 0)),
     )?;
     let instructions = reset_policy::checkpoint::stored_instructions(&info.state);
     let conditioned = instructions.len() > 1;
@@ -1717,17 +1724,13 @@ fn eval_score_run(
     cache: &Path,
 ) -> Result<serde_json::Value> {
     let device = Device::flex();
-    let (model, _, info) =
-        reset_policy::checkpoint::load_model(run, "score network", |c: &ScoreConfig| {
-            c.init(&mut Init::new(&device, 0))
-        })?;
-    let encoder = checked_run(
+    let (model, info, encoder) = load_checked_run(
         run,
         "score network",
-        &info.state,
         task,
         encoder_path,
         &device,
+        |c: &ScoreConfig| c.init(&mut Init::new(&device, 0)),
     )?;
     let threshold = info.state["threshold"]
         .as_f64()
