@@ -717,15 +717,13 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                         // Places whose gate starts at "placed" (runs from before start at
                         // 0.5), and chosen places chosen by appearance, one of them.
                         extra["placed_gate"] = json!(true);
-                    }
-                    if matches!(group, GroupHead::Chosen(_)) {
-                        extra["choice"] = json!("appearance, hard");
-                    }
-                    if group != GroupHead::Off {
                         // Its held-out figures are computed with the members moving as one
                         // (runs from before have the soft blend's in their metrics; the
                         // weights are the same).
                         extra["hard_members"] = json!(true);
+                    }
+                    if matches!(group, GroupHead::Chosen(_)) {
+                        extra["choice"] = json!("appearance, hard");
                     }
                     reuse_or_train(&dir, &key("flow", steps, extra), || {
                         crate::train::train_flow(

@@ -19,7 +19,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use reset_datagen::play_labels::WorldLabel;
 use reset_datagen::samples::{
-    human_flow_samples_split, play_samples, score_samples, FlowSample, PlaySample,
+    human_flow_samples_split, play_samples, score_samples, FlowSample, PlaySample, ScoreSample,
 };
 use reset_datagen::CAMERA;
 use reset_dataset::LeRobotDataset;
@@ -1714,6 +1714,35 @@ fn eval_flow_run(
     }))
 }
 
+/// One human video's score figures: the rank correlation of its frames' predicted scores with
+/// their labels (time), and the scores of its first and last frames.
+struct VideoScores {
+    spearman: f64,
+    first: f32,
+    last: f32,
+}
+
+/// [`VideoScores`] of each of `episodes` that has frames among `labels`, whose predicted
+/// scores are `pred` (one per label): what `train score` reports on its held-out videos and
+/// `train score-eval` on another data root's.
+fn video_scores(labels: &[ScoreSample], pred: &[f32], episodes: &[usize]) -> Vec<VideoScores> {
+    episodes
+        .iter()
+        .filter_map(|&k| {
+            let idx: Vec<usize> = (0..labels.len())
+                .filter(|&i| labels[i].episode == k)
+                .collect();
+            let p: Vec<f32> = idx.iter().map(|&i| pred[i]).collect();
+            let l: Vec<f32> = idx.iter().map(|&i| labels[i].label).collect();
+            Some(VideoScores {
+                spearman: spearman(&p, &l),
+                first: *p.first()?,
+                last: *p.last()?,
+            })
+        })
+        .collect()
+}
+
 /// `reset-il train score-eval`: load the score network of `run` and score it on the human
 /// videos and ID demos under `data`.
 fn eval_score_run(
@@ -1778,19 +1807,10 @@ fn eval_score_run(
             run.display()
         );
     }
-    let mut rhos = Vec::new();
-    let mut starts = Vec::new();
-    for k in 0..human.num_episodes() {
-        let idx: Vec<usize> = (0..labels.len())
-            .filter(|&i| labels[i].episode == k)
-            .collect();
-        let p: Vec<f32> = idx.iter().map(|&i| pred[i]).collect();
-        let l: Vec<f32> = idx.iter().map(|&i| labels[i].label).collect();
-        if let Some(&first) = idx.first() {
-            rhos.push(spearman(&p, &l));
-            starts.push(pred[first]);
-        }
-    }
+    let episodes: Vec<usize> = (0..human.num_episodes()).collect();
+    let videos = video_scores(&labels, &pred, &episodes);
+    let rhos: Vec<f64> = videos.iter().map(|v| v.spearman).collect();
+    let starts: Vec<f32> = videos.iter().map(|v| v.first).collect();
     let rate = |v: &[f32], above: bool| {
         v.iter().filter(|&&s| (s > threshold) == above).count() as f64 / v.len().max(1) as f64
     };
@@ -2374,23 +2394,13 @@ pub(crate) fn train_score(
     let all_anchor_pred = predict(&model, &anchors, &anchor_ids, &device);
     let mut anchor_pred: Vec<f32> = val_anchors.iter().map(|&k| all_anchor_pred[k]).collect();
     // Held-out: Spearman per video, OOD first frames against the held-out anchors.
-    let mut rhos = Vec::new();
-    let mut starts = Vec::new();
-    for &k in &val_eps {
-        let idx: Vec<usize> = (0..labels.len())
-            .filter(|&i| labels[i].episode == k)
-            .collect();
-        let p: Vec<f32> = idx.iter().map(|&i| pred[i]).collect();
-        let l: Vec<f32> = idx.iter().map(|&i| labels[i].label).collect();
-        rhos.push(spearman(&p, &l));
-        if let Some(&first) = idx.first() {
-            starts.push(pred[first]);
-        }
-        // With only a fifth of the demos held out, the held-out videos' last frames (where
-        // people stopped: anchor states) are judged as anchors too.
-        if let (ScoreAnchors::Learned, Some(&last)) = (anchor_use, idx.last()) {
-            anchor_pred.push(pred[last]);
-        }
+    let videos = video_scores(&labels, &pred, &val_eps);
+    let rhos: Vec<f64> = videos.iter().map(|v| v.spearman).collect();
+    let starts: Vec<f32> = videos.iter().map(|v| v.first).collect();
+    // With only a fifth of the demos held out, the held-out videos' last frames (where
+    // people stopped: anchor states) are judged as anchors too.
+    if anchor_use == ScoreAnchors::Learned {
+        anchor_pred.extend(videos.iter().map(|v| v.last));
     }
     let spearman_mean = rhos.iter().sum::<f64>() / rhos.len().max(1) as f64;
     let auc = auroc(&starts, &anchor_pred);
