@@ -171,6 +171,26 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(s(&dir)), "{err}");
     }
+    // A data root without the task's videos: one error naming the directory it looked in.
+    let empty = root.join("no-data");
+    let o = run(&[
+        "train",
+        "score-eval",
+        "--task",
+        "carrot_bowl",
+        "--run",
+        s(&score_dir),
+        "--data",
+        s(&empty),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    let human = empty.join("carrot_bowl").join("human");
+    assert!(err.contains(s(&human)), "{err}");
     // --learn-anchors: 2 of the 3 are learned; the held-out anchors are the third demo and the
     // held-out video's last frame.
     let learned = train(
