@@ -14,8 +14,9 @@ use clap::{Args, Subcommand};
 use reset_agents::{Agent, PlayAgent, ScriptedAgent};
 use reset_encoders::burn::prelude::Device;
 use reset_encoders::{
-    ensure_default_encoder, frames_from_rgb8, Dinov2, Encoder, FeatureCache, PretextData, SimCnn,
-    SimCnnConfig, SimCnnEncoder, TrainOptions, TrainReport, DEFAULT_ENCODER_PATH,
+    ensure_default_encoder, frames_from_rgb8, pretext_fingerprint, Dinov2, Encoder, FeatureCache,
+    OnStale, PretextData, SimCnn, SimCnnConfig, SimCnnEncoder, TrainOptions, TrainReport,
+    DEFAULT_ENCODER_PATH,
 };
 use reset_render::{Jitter, PixelOwner, Renderer};
 use reset_sim::object::ObjectKind;
@@ -31,6 +32,9 @@ const CLASSES: usize = 2 + ObjectKind::ALL.len();
 /// two minutes on 2 cores.
 const DEFAULT_FRAMES: usize = 3200;
 const DEFAULT_STEPS: usize = 260;
+/// Training frames fingerprinted to tell whether a cached encoder's frames are still the ones
+/// the simulator makes (the first three episodes: play, an expert's and a person's).
+const FINGERPRINT_FRAMES: usize = 12;
 
 #[derive(Args)]
 pub struct EncoderArgs {
@@ -279,9 +283,27 @@ pub fn sim_pretext_data(
 
 /// The default encoder from `path`, trained (seed 0, default settings, ≈ 2 minutes) first if
 /// it is missing. Other commands call this.
+///
+/// A cache's encoder (named like the default, `sim-cnn-v1.safetensors`) trained on frames
+/// the current simulator no longer makes is kept beside under its weight hash and retrained;
+/// any other file is what a user named, and is used with a warning.
 pub fn default_encoder(path: &Path, device: &Device) -> Result<SimCnnEncoder> {
-    let (enc, report) =
-        train_or_load(path, 0, DEFAULT_FRAMES, DEFAULT_STEPS, false, device, false)?;
+    let cached = path.file_name() == Path::new(DEFAULT_ENCODER_PATH).file_name();
+    let on_stale = if cached {
+        OnStale::Retrain
+    } else {
+        OnStale::Use
+    };
+    let (enc, report) = train_or_load(
+        path,
+        0,
+        DEFAULT_FRAMES,
+        DEFAULT_STEPS,
+        false,
+        on_stale,
+        device,
+        false,
+    )?;
     if let Some(r) = report {
         eprintln!(
             "trained the default encoder {} (held-out cell accuracy {:.3}) in {:.0} s",
@@ -299,6 +321,7 @@ fn train_or_load(
     frames: usize,
     steps: usize,
     orientation: bool,
+    on_stale: OnStale,
     device: &Device,
     quiet: bool,
 ) -> Result<(SimCnnEncoder, Option<TrainReport>)> {
@@ -320,10 +343,30 @@ fn train_or_load(
         data_time.set(t.elapsed().as_secs_f64());
         d
     };
-    let result = ensure_default_encoder(path, device, &options, make, &mut |p| {
-        pb.set_position(p.step as u64);
-        pb.set_message(format!("training encoder, loss {:.3}", p.loss));
-    })
+    // The first frames of the training set (`sim_frames` makes them in order, so a shorter
+    // run gives the same first frames), fingerprinted; rendering them takes well under a second.
+    let fingerprint = |seed: u64| {
+        let sample = sim_frames(
+            FINGERPRINT_FRAMES,
+            reset_sim::rng::derive_seed(seed, "encoder-train", 0),
+        )
+        .map_err(|e| {
+            reset_encoders::EncoderError::TrainingData(format!("simulator frames: {e:#}"))
+        })?;
+        Ok(pretext_fingerprint(&sample))
+    };
+    let result = ensure_default_encoder(
+        path,
+        device,
+        &options,
+        on_stale,
+        &fingerprint,
+        make,
+        &mut |p| {
+            pb.set_position(p.step as u64);
+            pb.set_message(format!("training encoder, loss {:.3}", p.loss));
+        },
+    )
     .with_context(|| format!("default encoder {}", path.display()))?;
     pb.finish_and_clear();
     if result.1.is_some() {
@@ -346,12 +389,23 @@ fn train(
         std::fs::remove_file(out).with_context(|| format!("removing {}", out.display()))?;
     }
     let t0 = Instant::now();
-    let (enc, report) = train_or_load(out, seed, frames, steps, orientation, &device, json)?;
+    // Asked to train: a stale file there is kept beside and trained again.
+    let (enc, report) = train_or_load(
+        out,
+        seed,
+        frames,
+        steps,
+        orientation,
+        OnStale::Retrain,
+        &device,
+        json,
+    )?;
     let wall = t0.elapsed().as_secs_f64();
     let value = json!({
         "path": out,
         "encoder": enc.name(),
         "weight_hash": enc.weight_hash(),
+        "pretext_fingerprint": enc.pretext_fingerprint(),
         "channels": enc.channels(),
         "grid": enc.grid(SIZE, SIZE)?,
         "trained": report.is_some(),
@@ -480,6 +534,26 @@ fn bench(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fewer_sim_frames_are_the_first_frames_of_more() {
+        // The default encoder's fingerprint samples the first frames of its training set by
+        // asking for fewer; that is only sound if the stream does not depend on its length.
+        let few = sim_frames(FINGERPRINT_FRAMES, 11).unwrap();
+        let more = sim_frames(FINGERPRINT_FRAMES + 5, 11).unwrap();
+        let px = SIZE * SIZE * 3;
+        assert_eq!(few.rgb[..], more.rgb[..FINGERPRINT_FRAMES * px]);
+        let cells = GRID * GRID * CLASSES;
+        assert_eq!(few.targets[..], more.targets[..FINGERPRINT_FRAMES * cells]);
+        assert_eq!(
+            pretext_fingerprint(&few),
+            pretext_fingerprint(&sim_frames(FINGERPRINT_FRAMES, 11).unwrap())
+        );
+        assert_ne!(
+            pretext_fingerprint(&few),
+            pretext_fingerprint(&sim_frames(FINGERPRINT_FRAMES, 12).unwrap())
+        );
+    }
 
     #[test]
     fn sim_frames_are_deterministic_and_labelled() {

@@ -411,6 +411,8 @@ pub struct SimCnnEncoder {
     model: SimCnn,
     config: SimCnnConfig,
     hash: String,
+    /// [`pretext_fingerprint`] of the frames it was trained on, when known.
+    pretext: Option<String>,
     device: Device,
 }
 
@@ -421,6 +423,10 @@ struct Description {
     weight_hash: String,
     #[serde(default)]
     training: Option<TrainReport>,
+    /// [`pretext_fingerprint`] of the training frames (absent in files written before it
+    /// was recorded, 2026-12-24).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pretext: Option<String>,
 }
 
 fn sidecar(path: &Path) -> PathBuf {
@@ -477,8 +483,20 @@ impl SimCnnEncoder {
             model,
             config,
             hash,
+            pretext: None,
             device: device.clone(),
         })
+    }
+
+    /// The same encoder, recorded as trained on frames of this [`pretext_fingerprint`].
+    pub fn with_pretext_fingerprint(mut self, fingerprint: impl Into<String>) -> Self {
+        self.pretext = Some(fingerprint.into());
+        self
+    }
+
+    /// The [`pretext_fingerprint`] of the frames it was trained on, when recorded.
+    pub fn pretext_fingerprint(&self) -> Option<&str> {
+        self.pretext.as_deref()
     }
 
     /// Load weights (`path`, safetensors) and their description (`path` with `.json`).
@@ -525,6 +543,7 @@ impl SimCnnEncoder {
             model,
             config: desc.config,
             hash,
+            pretext: desc.pretext,
             device: device.clone(),
         })
     }
@@ -537,6 +556,7 @@ impl SimCnnEncoder {
             config: self.config.clone(),
             weight_hash: self.hash.clone(),
             training: training.cloned(),
+            pretext: self.pretext.clone(),
         };
         let json = serde_json::to_string_pretty(&desc).map_err(|source| EncoderError::Json {
             path: sidecar(path),
@@ -815,22 +835,95 @@ pub fn train_sim_cnn(
     Ok((encoder, report))
 }
 
-/// The default encoder at `path`: loaded when it is there and valid, otherwise trained
-/// (deterministically from `options.seed`) on the data `make_data` returns (train, held-out)
-/// and saved. Returns the training report when it trained.
+/// A short hash of pretext frames and their targets: what the simulator and renderer make
+/// for one seed. Recorded beside the default encoder, so that a cached encoder trained on
+/// frames the current code no longer makes is noticed and retrained instead of reused (the
+/// benchmark of 2026-12-24 ran on such a cache: the simulator had changed since).
+pub fn pretext_fingerprint(sample: &PretextData) -> String {
+    let dims = [sample.n, sample.image_size, sample.grid, sample.classes];
+    let targets: Vec<u8> = sample
+        .targets
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    let orientation: Vec<u8> = sample
+        .orientation
+        .iter()
+        .flatten()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    tensors_hash([
+        ("rgb", "U8".to_string(), &dims[..2], &sample.rgb[..]),
+        ("targets", "F32".to_string(), &dims[..], &targets[..]),
+        (
+            "orientation",
+            "F32".to_string(),
+            &dims[..3],
+            &orientation[..],
+        ),
+    ])
+}
+
+/// What [`ensure_default_encoder`] does with a stale encoder (trained on frames the current
+/// code no longer makes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnStale {
+    /// Keep it beside as `<stem>.<weight hash>.safetensors` (runs trained on it can still
+    /// name it) and train a new one in its place: for the cache's own default encoder.
+    Retrain,
+    /// Warn and use it: for an encoder a user named, which they may mean to reuse.
+    Use,
+}
+
+/// The default encoder at `path`: loaded when it is there, valid and trained on the frames
+/// the current code makes; otherwise trained (deterministically from `options.seed`) on the
+/// data `make_data` returns (train, held-out) and saved. Returns the training report when it
+/// trained.
+///
+/// `fingerprint(seed)` is the [`pretext_fingerprint`] of a sample of the training frames for
+/// `seed`; a loaded encoder whose recorded fingerprint (for its own recorded seed) differs, or
+/// that has none, is stale, and `on_stale` says what then happens.
 pub fn ensure_default_encoder(
     path: &Path,
     device: &Device,
     options: &TrainOptions,
+    on_stale: OnStale,
+    fingerprint: &dyn Fn(u64) -> Result<String>,
     make_data: impl FnOnce() -> Result<(PretextData, PretextData)>,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<(SimCnnEncoder, Option<TrainReport>)> {
     if path.exists() {
         match SimCnnEncoder::load(path, device) {
-            Ok(enc) => return Ok((enc, None)),
+            Ok(enc) => {
+                let recorded_seed = trained_seed(path).unwrap_or(options.seed);
+                let current = fingerprint(recorded_seed)?;
+                if enc.pretext_fingerprint() == Some(current.as_str()) {
+                    return Ok((enc, None));
+                }
+                if on_stale == OnStale::Use {
+                    eprintln!(
+                        "warning: {} was trained on pretext frames the current simulator and \
+                         renderer no longer make (fingerprint {} against {current}); using it \
+                         as named",
+                        path.display(),
+                        enc.pretext_fingerprint().unwrap_or("not recorded"),
+                    );
+                    return Ok((enc, None));
+                }
+                let aside = keep_aside(path, enc.weight_hash())?;
+                eprintln!(
+                    "warning: {} was trained on pretext frames the current simulator and \
+                     renderer no longer make (fingerprint {} against {current}); kept as {}, \
+                     retraining the default encoder",
+                    path.display(),
+                    enc.pretext_fingerprint().unwrap_or("not recorded"),
+                    aside.display()
+                );
+            }
             Err(e) => eprintln!("warning: {e}; retraining the default encoder"),
         }
     }
+    let current = fingerprint(options.seed)?;
     let (train, held_out) = make_data()?;
     let config = SimCnnConfig {
         orientation: train.orientation.is_some(),
@@ -840,6 +933,30 @@ pub fn ensure_default_encoder(
         ..SimCnnConfig::default()
     };
     let (enc, report) = train_sim_cnn(&config, &train, &held_out, options, device, progress)?;
+    let enc = enc.with_pretext_fingerprint(current);
     enc.save(path, Some(&report))?;
     Ok((enc, Some(report)))
+}
+
+/// The seed recorded in the training report beside `path`, if any.
+fn trained_seed(path: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(sidecar(path)).ok()?;
+    let desc: Description = serde_json::from_str(&text).ok()?;
+    desc.training.map(|t| t.options.seed)
+}
+
+/// Rename a stale encoder and its description to `<stem>.<hash>.<ext>`; returns the new path
+/// of the weights.
+fn keep_aside(path: &Path, hash: &str) -> Result<PathBuf> {
+    let stem = path.file_stem().map_or_else(
+        || "encoder".to_string(),
+        |s| s.to_string_lossy().into_owned(),
+    );
+    let aside = path.with_file_name(format!("{stem}.{hash}.safetensors"));
+    std::fs::rename(path, &aside).map_err(|e| EncoderError::io(path, e))?;
+    let json = sidecar(path);
+    if json.exists() {
+        std::fs::rename(&json, sidecar(&aside)).map_err(|e| EncoderError::io(&json, e))?;
+    }
+    Ok(aside)
 }

@@ -25,8 +25,9 @@ pub use cache::{
     file_frame_key, CacheKey, CacheOutcome, CacheStats, FeatureCache, Features, FrameKey,
 };
 pub use cnn::{
-    ensure_default_encoder, train_sim_cnn, PretextData, PretextScores, SimCnn, SimCnnConfig,
-    SimCnnEncoder, TrainOptions, TrainProgress, TrainReport, DEFAULT_ENCODER_PATH,
+    ensure_default_encoder, pretext_fingerprint, train_sim_cnn, OnStale, PretextData,
+    PretextScores, SimCnn, SimCnnConfig, SimCnnEncoder, TrainOptions, TrainProgress, TrainReport,
+    DEFAULT_ENCODER_PATH,
 };
 pub use dinov2::{Dinov2, Dinov2Config};
 pub use encoder::{frames_from_rgb8, resize_grid, to_host, Encoder};

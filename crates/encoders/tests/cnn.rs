@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use burn::prelude::*;
 use reset_encoders::cnn::SplitMix64;
 use reset_encoders::{
-    ensure_default_encoder, frames_from_rgb8, to_host, train_sim_cnn, Encoder, EncoderError,
-    PretextData, SimCnnConfig, SimCnnEncoder, TrainOptions,
+    ensure_default_encoder, frames_from_rgb8, pretext_fingerprint, to_host, train_sim_cnn, Encoder,
+    EncoderError, OnStale, PretextData, SimCnnConfig, SimCnnEncoder, TrainOptions,
 };
 
 const S: usize = 32;
@@ -132,12 +132,29 @@ fn save_load_roundtrip_and_ensure_default() {
         calls.set(calls.get() + 1);
         Ok((synthetic(8, 1), synthetic(4, 2)))
     };
-    let (enc, report) =
-        ensure_default_encoder(&path, &dev, &options(3, 3), make, &mut |_| {}).unwrap();
+    let same = |seed: u64| Ok(pretext_fingerprint(&synthetic(2, seed)));
+    let (enc, report) = ensure_default_encoder(
+        &path,
+        &dev,
+        &options(3, 3),
+        OnStale::Retrain,
+        &same,
+        make,
+        &mut |_| {},
+    )
+    .unwrap();
     assert!(report.is_some());
     assert!(path.exists() && path.with_extension("json").exists());
-    let (loaded, report) =
-        ensure_default_encoder(&path, &dev, &options(3, 3), make, &mut |_| {}).unwrap();
+    let (loaded, report) = ensure_default_encoder(
+        &path,
+        &dev,
+        &options(3, 3),
+        OnStale::Retrain,
+        &same,
+        make,
+        &mut |_| {},
+    )
+    .unwrap();
     assert!(report.is_none());
     assert_eq!(calls.get(), 1);
     assert_eq!(loaded.weight_hash(), enc.weight_hash());
@@ -157,8 +174,16 @@ fn save_load_roundtrip_and_ensure_default() {
     std::fs::write(&path, &bytes[..bytes.len() - 10]).unwrap();
     let err = SimCnnEncoder::load(&path, &dev).unwrap_err();
     assert!(err.to_string().contains("enc.safetensors"), "{err}");
-    let (_, report) =
-        ensure_default_encoder(&path, &dev, &options(3, 3), make, &mut |_| {}).unwrap();
+    let (_, report) = ensure_default_encoder(
+        &path,
+        &dev,
+        &options(3, 3),
+        OnStale::Retrain,
+        &same,
+        make,
+        &mut |_| {},
+    )
+    .unwrap();
     assert!(report.is_some());
     assert_eq!(calls.get(), 2);
     // Weights that differ from the recorded hash are refused.
@@ -306,4 +331,116 @@ fn orientation_head_learns_a_synthetic_angle() {
     let x = frames_from_rgb8(&held.rgb[..S * S * 3], 1, S, S, &dev).unwrap();
     assert_eq!(enc.class_probabilities(x).unwrap().dims(), [1, G, G, K]);
     assert!(synthetic(2, 1).with_orientation(vec![0.0; 5]).is_err());
+}
+
+#[test]
+fn a_cached_encoder_trained_on_other_frames_is_kept_aside_and_retrained() {
+    let dev = Device::flex();
+    let dir = tmp("stale");
+    let path = dir.join("enc.safetensors");
+    let calls = std::cell::Cell::new(0);
+    let make = || {
+        // Other data each time, so that each training gives other weights.
+        calls.set(calls.get() + 1);
+        Ok((synthetic(8, calls.get()), synthetic(4, 50)))
+    };
+    // The frames a seed gives, before and after a (pretend) simulator change.
+    let before = |seed: u64| Ok(pretext_fingerprint(&synthetic(2, seed)));
+    let after = |seed: u64| Ok(pretext_fingerprint(&synthetic(2, seed + 100)));
+    assert_ne!(before(3).unwrap(), after(3).unwrap());
+    let (old, _) = ensure_default_encoder(
+        &path,
+        &dev,
+        &options(3, 3),
+        OnStale::Retrain,
+        &before,
+        make,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(old.pretext_fingerprint(), Some(before(3).unwrap().as_str()));
+    // Recorded in the description, so a reload knows it.
+    let reloaded = SimCnnEncoder::load(&path, &dev).unwrap();
+    assert_eq!(reloaded.pretext_fingerprint(), old.pretext_fingerprint());
+    // The same frames: reused.
+    let (_, report) = ensure_default_encoder(
+        &path,
+        &dev,
+        &options(3, 3),
+        OnStale::Retrain,
+        &before,
+        make,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert!(report.is_none());
+    assert_eq!(calls.get(), 1);
+    // Other frames: retrained, and the old one kept under its weight hash.
+    let (new, report) = ensure_default_encoder(
+        &path,
+        &dev,
+        &options(3, 3),
+        OnStale::Retrain,
+        &after,
+        make,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert!(report.is_some());
+    assert_eq!(calls.get(), 2);
+    assert_eq!(new.pretext_fingerprint(), Some(after(3).unwrap().as_str()));
+    let aside = dir.join(format!("enc.{}.safetensors", old.weight_hash()));
+    let kept = SimCnnEncoder::load(&aside, &dev).unwrap();
+    assert_eq!(kept.weight_hash(), old.weight_hash());
+    assert!(aside.with_extension("json").exists());
+    // An encoder saved without a fingerprint (files from before it was recorded) is stale too.
+    let (again, _) = ensure_default_encoder(
+        &path,
+        &dev,
+        &options(3, 3),
+        OnStale::Retrain,
+        &after,
+        make,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(calls.get(), 2);
+    let json = path.with_extension("json");
+    let mut desc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    desc.as_object_mut().unwrap().remove("pretext");
+    std::fs::write(&json, serde_json::to_string(&desc).unwrap()).unwrap();
+    let (_, report) = ensure_default_encoder(
+        &path,
+        &dev,
+        &options(3, 3),
+        OnStale::Retrain,
+        &after,
+        make,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert!(report.is_some());
+    assert_eq!(calls.get(), 3);
+    assert_ne!(again.weight_hash(), old.weight_hash());
+    assert!(dir
+        .join(format!("enc.{}.safetensors", again.weight_hash()))
+        .exists());
+    assert!(aside.exists());
+    // A stale encoder a user named is used as it is, not moved.
+    let (used, report) = ensure_default_encoder(
+        &aside,
+        &dev,
+        &options(3, 3),
+        OnStale::Use,
+        &after,
+        make,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert!(report.is_none());
+    assert_eq!(calls.get(), 3);
+    assert_eq!(used.weight_hash(), old.weight_hash());
+    assert!(aside.exists());
+    let _ = std::fs::remove_dir_all(dir);
 }
