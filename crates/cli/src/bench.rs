@@ -366,7 +366,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 encoder,
                 seed,
             )?;
-            let results = report(&plan, 0.0)?;
+            let results = report(&plan, 0.0, json!({}))?;
             finish(&plan, &results, json)
         }
         None => {
@@ -399,17 +399,26 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     Units::all()
                 }
             };
+            // Each stage's wall time in this process (what a planner needs to see where a
+            // run's time goes; the data stage includes the default encoder).
+            let mut stage_seconds = serde_json::Map::new();
+            let mut timed = |name: &str, f: &mut dyn FnMut() -> Result<()>| -> Result<()> {
+                let t = Instant::now();
+                f()?;
+                stage_seconds.insert(name.into(), json!(t.elapsed().as_secs_f64()));
+                Ok(())
+            };
             if matches!(stage, Stage::All | Stage::Data) {
-                generate(&plan, units(Stage::Data), jobs)?;
+                timed("data", &mut || generate(&plan, units(Stage::Data), jobs))?;
             }
             if stage == Stage::Train {
                 check_data(&plan)?;
             }
             if matches!(stage, Stage::All | Stage::Train) {
-                train_all(&plan, units(Stage::Train), jobs)?;
+                timed("train", &mut || train_all(&plan, units(Stage::Train), jobs))?;
             }
             if matches!(stage, Stage::All | Stage::Eval) {
-                evaluate_all(&plan, shard, jobs)?;
+                timed("eval", &mut || evaluate_all(&plan, shard, jobs))?;
             }
             let next = match stage {
                 Stage::Data => Some("--stage train"),
@@ -424,7 +433,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 );
                 return Ok(());
             }
-            let results = report(&plan, t0.elapsed().as_secs_f64())?;
+            let results = report(&plan, t0.elapsed().as_secs_f64(), stage_seconds.into())?;
             finish(&plan, &results, args.json)
         }
     }
@@ -467,6 +476,15 @@ fn generate(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
     let data = &plan.data();
     // Every dataset is its own unit (its own directory); `jobs` workers take them in order.
     let mut todo: Vec<TrainUnit> = Vec::new();
+    // The default encoder first: it learns from frames of its own (not from these datasets),
+    // and every network of the next stage needs it, so one worker trains it while the others
+    // generate (the train stage loads it, or trains it there if this stage did not run).
+    if units.take() {
+        todo.push(Box::new(move || {
+            crate::encoder::default_encoder(&plan.encoder, &Device::flex())?;
+            Ok(())
+        }));
+    }
     for (task, source, n) in task_datasets(plan) {
         if !units.take() {
             continue;
@@ -589,7 +607,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
     let s = &plan.scale;
     let layout = plan.layout();
     let (data, cache) = (plan.data(), plan.cache());
-    // The encoder first (trained once per machine, cached).
+    // The encoder first (trained once per machine, cached; normally by the data stage).
     crate::encoder::default_encoder(&plan.encoder, &Device::flex())?;
     let key = |what: &str, steps: u64, extra: Value| json!({"what": what, "steps": steps, "seed": plan.seed, "scale": s.name, "extra": extra});
     // The runs that learn from robot play carry its generator version, so that play data
@@ -1527,7 +1545,8 @@ fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     Ok(())
 }
 
-fn report(plan: &Plan, wall_seconds: f64) -> Result<Value> {
+/// `stage_seconds`: `{data, train, eval}` wall seconds of the stages this process ran.
+fn report(plan: &Plan, wall_seconds: f64, stage_seconds: Value) -> Result<Value> {
     let layout = plan.layout();
     let mut tasks_json = serde_json::Map::new();
     let mut sweep_json = serde_json::Map::new();
@@ -1660,6 +1679,7 @@ fn report(plan: &Plan, wall_seconds: f64) -> Result<Value> {
         "seed": plan.seed,
         "version": env!("CARGO_PKG_VERSION"),
         "wall_seconds": wall_seconds,
+        "stage_seconds": stage_seconds,
     });
     std::fs::create_dir_all(&plan.out)?;
     write_json(&plan.out.join("results.json"), &results)?;
@@ -1779,6 +1799,23 @@ fn gifs(plan: &Plan) -> Result<()> {
     Ok(())
 }
 
+/// " (data 300 s, training 2,000 s, evaluation 700 s)" for the stages that ran, or "".
+fn stage_times(stages: &Value) -> String {
+    let parts: Vec<String> = [
+        ("data", "data"),
+        ("train", "training"),
+        ("eval", "evaluation"),
+    ]
+    .iter()
+    .filter_map(|(key, name)| stages[key].as_f64().map(|t| format!("{name} {t:.0} s")))
+    .collect();
+    if parts.is_empty() {
+        String::new()
+    } else {
+        format!(" ({})", parts.join(", "))
+    }
+}
+
 fn pct(v: &Value) -> String {
     match v.as_f64() {
         Some(x) => format!("{:.0}%", 100.0 * x),
@@ -1791,7 +1828,7 @@ fn markdown(plan: &Plan, results: &Value) -> String {
     let mut md = String::new();
     md.push_str("# ReSET benchmark report\n\n");
     md.push_str(&format!(
-        "Scale **{}** ({} set; {} OOD and {} ID scenarios per task and method), seed {}, reset-il {}, wall time {:.0} s.\n\n",
+        "Scale **{}** ({} set; {} OOD and {} ID scenarios per task and method), seed {}, reset-il {}, wall time {:.0} s{}.\n\n",
         s.name,
         s.set.name(),
         s.ood_limit.map_or("all".into(), |n| n.to_string()),
@@ -1799,6 +1836,7 @@ fn markdown(plan: &Plan, results: &Value) -> String {
         plan.seed,
         env!("CARGO_PKG_VERSION"),
         f(&results["wall_seconds"]),
+        stage_times(&results["stage_seconds"]),
     ));
     if s.name == "quick" {
         md.push_str("> **Quick scale**: a smoke run of the whole pipeline with tiny training budgets and a handful of scenarios. Its numbers say that every stage runs, not how well the methods work; use `--full` for the paper's experiments.\n\n");

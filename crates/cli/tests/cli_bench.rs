@@ -145,6 +145,11 @@ fn staged_shards_merge_into_the_unsharded_report() {
     let b: Value = serde_json::from_slice(&merged).expect("merge prints JSON");
     assert_eq!(figures(&a, "whole"), figures(&b, "staged"));
     assert!(staged.join("report.md").exists());
+    // The unsharded run times each stage; a merge ran none.
+    for stage in ["data", "train", "eval"] {
+        assert!(a["stage_seconds"][stage].as_f64().is_some_and(|t| t >= 0.0), "{a}");
+    }
+    assert_eq!(b["stage_seconds"], serde_json::json!({}), "{b}");
     // The reduction policy's anchor rate comes from ReSET's OOD rollouts.
     let reduction = &b["shared_training"]["reduction"];
     assert!(reduction["anchor_rate_ood"].is_number(), "{reduction}");
