@@ -147,7 +147,10 @@ fn staged_shards_merge_into_the_unsharded_report() {
     assert!(staged.join("report.md").exists());
     // The unsharded run times each stage; a merge ran none.
     for stage in ["data", "train", "eval"] {
-        assert!(a["stage_seconds"][stage].as_f64().is_some_and(|t| t >= 0.0), "{a}");
+        assert!(
+            a["stage_seconds"][stage].as_f64().is_some_and(|t| t >= 0.0),
+            "{a}"
+        );
     }
     assert_eq!(b["stage_seconds"], serde_json::json!({}), "{b}");
     // The reduction policy's anchor rate comes from ReSET's OOD rollouts.

@@ -797,7 +797,14 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
         .as_array()
         .expect("trials");
     assert_eq!(trials.len(), 2, "{r}");
-    assert!(trials.iter().all(|t| t["episodes"] == 2), "{r}");
+    // The first scale runs both; the second stops once it cannot beat the first.
+    assert_eq!(trials[0]["episodes"], 2, "{r}");
+    assert!(
+        trials
+            .iter()
+            .all(|t| t["episodes"] == 2 || t["stopped_early"] == true),
+        "{r}"
+    );
     let chosen = r["noise_scale"].as_f64().expect("chosen");
     assert!(chosen == 1.0 || chosen == 0.5, "{r}");
     let latest = std::fs::read_to_string(dir.join("latest")).expect("latest");

@@ -60,6 +60,17 @@ pub const CAMERA: &str = "observation.images.top";
 /// Format tag of the policy state stored in checkpoints.
 pub const STATE_FORMAT: &str = "reset-dp-1";
 
+/// A sampling-noise scale must be a finite number ≥ 0.
+fn check_noise_scale(s: f32) -> Result<()> {
+    if s.is_finite() && s >= 0.0 {
+        Ok(())
+    } else {
+        Err(config_err(format!(
+            "noise scale {s}: must be a finite number ≥ 0"
+        )))
+    }
+}
+
 fn config_err(m: impl Into<String>) -> PolicyError {
     PolicyError::Config(m.into())
 }
@@ -1190,11 +1201,7 @@ impl DiffusionPolicyRunner {
     /// Start sampling from noise of standard deviation `s` instead of 1 (a temperature:
     /// below 1 the chunks gather towards the likeliest, above it they spread).
     pub fn with_noise_scale(mut self, s: f32) -> Result<Self> {
-        if !(s.is_finite() && s >= 0.0) {
-            return Err(config_err(format!(
-                "noise scale {s}: must be a finite number ≥ 0"
-            )));
-        }
+        check_noise_scale(s)?;
         self.noise_scale = s;
         Ok(self)
     }
@@ -1204,6 +1211,15 @@ impl DiffusionPolicyRunner {
         self.seed = seed;
         self.rng = SplitMix64::new(seed);
         self
+    }
+
+    /// [`Self::with_noise_scale`] then [`Self::with_seed`], in place.
+    pub fn set_sampling(&mut self, noise_scale: f32, seed: u64) -> Result<()> {
+        check_noise_scale(noise_scale)?;
+        self.noise_scale = noise_scale;
+        self.seed = seed;
+        self.rng = SplitMix64::new(seed);
+        Ok(())
     }
 
     /// Standard deviation of the initial sampling noise (the checkpoint's chosen scale, 1 if

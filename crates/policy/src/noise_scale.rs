@@ -38,6 +38,10 @@ pub struct ScaleTrial {
     pub successes: usize,
     /// Episodes run.
     pub episodes: usize,
+    /// The trial stopped before its last start, once even winning every remaining one could
+    /// not beat the best scale so far (its `successes` then count the episodes run only).
+    #[serde(default)]
+    pub stopped_early: bool,
 }
 
 impl ScaleTrial {
@@ -97,29 +101,57 @@ pub fn select_noise_scale(
         max_steps,
         ..RolloutOptions::default()
     };
-    let mut trials = Vec::with_capacity(scales.len());
-    for (k, &scale) in scales.iter().enumerate() {
-        // The same sampling seed for every scale: the scales differ only in the noise's size.
-        runner = runner.with_noise_scale(scale)?.with_seed(seed);
-        let mut successes = 0;
-        for (i, spec) in specs.iter().enumerate() {
-            let mut ep = Episode::build(spec, Embodiment::Robot)?;
-            let r = run_policy(&mut ep, &mut runner, opts, |_, _| {})?;
-            successes += usize::from(r.success);
-            progress(k * episodes + i + 1, total);
+    let trials = run_trials(scales, episodes, |k, i| {
+        if i == 0 {
+            // The same sampling seed for every scale: the scales differ only in the noise's
+            // size.
+            runner.set_sampling(scales[k], seed)?;
         }
-        trials.push(ScaleTrial {
-            scale,
-            successes,
-            episodes,
-        });
-    }
+        let mut ep = Episode::build(&specs[i], Embodiment::Robot)?;
+        let r = run_policy(&mut ep, &mut runner, opts, |_, _| {})?;
+        progress(k * episodes + i + 1, total);
+        Ok(r.success)
+    })?;
     Ok(NoiseScaleSelection {
         chosen: best_scale(&trials),
         trials,
         seed,
         seconds: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// Run the trials: `episode(k, i)` runs validation start `i` at scale `k` and says whether
+/// it succeeded (starts run in order, `i = 0` first for each scale). A scale after the first
+/// stops as soon as it cannot beat the best so far even by winning every start left (ties go
+/// to the earlier scale): [`best_scale`] then chooses exactly what it would after every
+/// episode, and the validation costs less (a policy perfect at the first scale runs the
+/// others not at all).
+pub fn run_trials(
+    scales: &[f32],
+    episodes: usize,
+    mut episode: impl FnMut(usize, usize) -> Result<bool>,
+) -> Result<Vec<ScaleTrial>> {
+    let mut trials: Vec<ScaleTrial> = Vec::with_capacity(scales.len());
+    for (k, &scale) in scales.iter().enumerate() {
+        // Every earlier trial that could win ran to its end, so the best of them is exact.
+        let best = trials.iter().map(|t| t.successes).max();
+        let mut trial = ScaleTrial {
+            scale,
+            successes: 0,
+            episodes: 0,
+            stopped_early: false,
+        };
+        for i in 0..episodes {
+            if best.is_some_and(|b| trial.successes + (episodes - i) <= b) {
+                trial.stopped_early = true;
+                break;
+            }
+            trial.successes += usize::from(episode(k, i)?);
+            trial.episodes += 1;
+        }
+        trials.push(trial);
+    }
+    Ok(trials)
 }
 
 /// The scale of the trial with the most successes, the earliest of equals (1 if none).
@@ -177,12 +209,60 @@ mod tests {
             scale,
             successes,
             episodes: 10,
+            stopped_early: false,
         };
         assert_eq!(best_scale(&[t(1.0, 8), t(0.5, 9), t(0.25, 9)]), 0.5);
         assert_eq!(best_scale(&[t(1.0, 9), t(0.5, 9)]), 1.0);
         assert_eq!(best_scale(&[t(1.0, 3), t(0.5, 2), t(0.25, 7)]), 0.25);
         assert_eq!(best_scale(&[]), 1.0);
         assert_eq!(t(0.5, 3).success_rate(), 0.3);
+    }
+
+    #[test]
+    fn stopping_a_hopeless_scale_early_chooses_what_running_every_start_does() {
+        // Every pattern of outcomes over 3 scales × 4 starts (4,096 of them).
+        let (scales, episodes) = ([1.0, 0.5, 0.25], 4);
+        let mut saved = 0;
+        for pattern in 0u32..(1 << 12) {
+            let outcome = |k: usize, i: usize| pattern >> (k * episodes + i) & 1 == 1;
+            let full: Vec<ScaleTrial> = (0..scales.len())
+                .map(|k| ScaleTrial {
+                    scale: scales[k],
+                    successes: (0..episodes).filter(|&i| outcome(k, i)).count(),
+                    episodes,
+                    stopped_early: false,
+                })
+                .collect();
+            let mut ran = 0;
+            let trials = run_trials(&scales, episodes, |k, i| {
+                ran += 1;
+                Ok(outcome(k, i))
+            })
+            .unwrap();
+            assert_eq!(
+                best_scale(&trials),
+                best_scale(&full),
+                "pattern {pattern:b}"
+            );
+            // A trial runs its starts in order, and only a stopped one runs fewer.
+            for (t, f) in trials.iter().zip(&full) {
+                assert_eq!(t.stopped_early, t.episodes < episodes);
+                assert!(t.successes <= f.successes);
+            }
+            assert!(!trials[0].stopped_early);
+            saved += scales.len() * episodes - ran;
+        }
+        assert!(saved > 0);
+        // A perfect first scale runs no other start.
+        let mut ran = 0;
+        let trials = run_trials(&scales, episodes, |_, _| {
+            ran += 1;
+            Ok(true)
+        })
+        .unwrap();
+        assert_eq!(ran, episodes);
+        assert_eq!(best_scale(&trials), 1.0);
+        assert!(trials[1].stopped_early && trials[1].episodes == 0);
     }
 
     #[test]

@@ -140,12 +140,16 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
         },
     )
     .expect("select");
-    assert_eq!(calls, 2);
     assert_eq!(sel.trials.len(), 2);
+    // Progress after every episode run; the second scale runs unless the first won its one
+    // start (then it could not beat it and stops before starting).
+    assert_eq!(calls, sel.trials.iter().map(|t| t.episodes).sum::<usize>());
     assert!(sel
         .trials
         .iter()
-        .all(|t| t.episodes == 1 && t.successes <= 1));
+        .all(|t| t.successes <= t.episodes
+            && (t.episodes == 1 || (t.stopped_early && t.episodes == 0))));
+    assert_eq!(sel.trials[0].episodes, 1);
     assert_eq!(sel.chosen, best_scale(&sel.trials));
     store_noise_scale(&root.join("dp"), &sel).expect("store");
     let runner = DiffusionPolicyRunner::load(&root.join("dp"), &dev).expect("reload");
