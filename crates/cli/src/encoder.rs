@@ -294,16 +294,13 @@ pub fn default_encoder(path: &Path, device: &Device) -> Result<SimCnnEncoder> {
     } else {
         OnStale::Use
     };
-    let (enc, report) = train_or_load(
-        path,
-        0,
-        DEFAULT_FRAMES,
-        DEFAULT_STEPS,
-        false,
-        on_stale,
-        device,
-        false,
-    )?;
+    let recipe = Recipe {
+        seed: 0,
+        frames: DEFAULT_FRAMES,
+        steps: DEFAULT_STEPS,
+        orientation: false,
+    };
+    let (enc, report) = train_or_load(path, &recipe, on_stale, device, false)?;
     if let Some(r) = report {
         eprintln!(
             "trained the default encoder {} (held-out cell accuracy {:.3}) in {:.0} s",
@@ -315,16 +312,28 @@ pub fn default_encoder(path: &Path, device: &Device) -> Result<SimCnnEncoder> {
     Ok(enc)
 }
 
-fn train_or_load(
-    path: &Path,
+/// How an encoder is trained: the seed, the simulator frames, the steps and whether the
+/// frames carry orientation targets.
+struct Recipe {
     seed: u64,
     frames: usize,
     steps: usize,
     orientation: bool,
+}
+
+fn train_or_load(
+    path: &Path,
+    recipe: &Recipe,
     on_stale: OnStale,
     device: &Device,
     quiet: bool,
 ) -> Result<(SimCnnEncoder, Option<TrainReport>)> {
+    let &Recipe {
+        seed,
+        frames,
+        steps,
+        orientation,
+    } = recipe;
     let options = TrainOptions {
         seed,
         steps,
@@ -390,16 +399,13 @@ fn train(
     }
     let t0 = Instant::now();
     // Asked to train: a stale file there is kept beside and trained again.
-    let (enc, report) = train_or_load(
-        out,
+    let recipe = Recipe {
         seed,
         frames,
         steps,
         orientation,
-        OnStale::Retrain,
-        &device,
-        json,
-    )?;
+    };
+    let (enc, report) = train_or_load(out, &recipe, OnStale::Retrain, &device, json)?;
     let wall = t0.elapsed().as_secs_f64();
     let value = json!({
         "path": out,
