@@ -348,44 +348,30 @@ fn a_cached_encoder_trained_on_other_frames_is_kept_aside_and_retrained() {
     let before = |seed: u64| Ok(pretext_fingerprint(&synthetic(2, seed)));
     let after = |seed: u64| Ok(pretext_fingerprint(&synthetic(2, seed + 100)));
     assert_ne!(before(3).unwrap(), after(3).unwrap());
-    let (old, _) = ensure_default_encoder(
-        &path,
-        &dev,
-        &options(3, 3),
-        OnStale::Retrain,
-        &before,
-        make,
-        &mut |_| {},
-    )
-    .unwrap();
+    type Fingerprint<'a> = &'a dyn Fn(u64) -> reset_encoders::Result<String>;
+    let ensure = |path: &std::path::Path, on_stale, frames: Fingerprint| {
+        ensure_default_encoder(
+            path,
+            &dev,
+            &options(3, 3),
+            on_stale,
+            frames,
+            make,
+            &mut |_| {},
+        )
+        .unwrap()
+    };
+    let (old, _) = ensure(&path, OnStale::Retrain, &before);
     assert_eq!(old.pretext_fingerprint(), Some(before(3).unwrap().as_str()));
     // Recorded in the description, so a reload knows it.
     let reloaded = SimCnnEncoder::load(&path, &dev).unwrap();
     assert_eq!(reloaded.pretext_fingerprint(), old.pretext_fingerprint());
     // The same frames: reused.
-    let (_, report) = ensure_default_encoder(
-        &path,
-        &dev,
-        &options(3, 3),
-        OnStale::Retrain,
-        &before,
-        make,
-        &mut |_| {},
-    )
-    .unwrap();
+    let (_, report) = ensure(&path, OnStale::Retrain, &before);
     assert!(report.is_none());
     assert_eq!(calls.get(), 1);
     // Other frames: retrained, and the old one kept under its weight hash.
-    let (new, report) = ensure_default_encoder(
-        &path,
-        &dev,
-        &options(3, 3),
-        OnStale::Retrain,
-        &after,
-        make,
-        &mut |_| {},
-    )
-    .unwrap();
+    let (new, report) = ensure(&path, OnStale::Retrain, &after);
     assert!(report.is_some());
     assert_eq!(calls.get(), 2);
     assert_eq!(new.pretext_fingerprint(), Some(after(3).unwrap().as_str()));
@@ -394,32 +380,14 @@ fn a_cached_encoder_trained_on_other_frames_is_kept_aside_and_retrained() {
     assert_eq!(kept.weight_hash(), old.weight_hash());
     assert!(aside.with_extension("json").exists());
     // An encoder saved without a fingerprint (files from before it was recorded) is stale too.
-    let (again, _) = ensure_default_encoder(
-        &path,
-        &dev,
-        &options(3, 3),
-        OnStale::Retrain,
-        &after,
-        make,
-        &mut |_| {},
-    )
-    .unwrap();
+    let (again, _) = ensure(&path, OnStale::Retrain, &after);
     assert_eq!(calls.get(), 2);
     let json = path.with_extension("json");
     let mut desc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     desc.as_object_mut().unwrap().remove("pretext");
     std::fs::write(&json, serde_json::to_string(&desc).unwrap()).unwrap();
-    let (_, report) = ensure_default_encoder(
-        &path,
-        &dev,
-        &options(3, 3),
-        OnStale::Retrain,
-        &after,
-        make,
-        &mut |_| {},
-    )
-    .unwrap();
+    let (_, report) = ensure(&path, OnStale::Retrain, &after);
     assert!(report.is_some());
     assert_eq!(calls.get(), 3);
     assert_ne!(again.weight_hash(), old.weight_hash());
@@ -428,16 +396,7 @@ fn a_cached_encoder_trained_on_other_frames_is_kept_aside_and_retrained() {
         .exists());
     assert!(aside.exists());
     // A stale encoder a user named is used as it is, not moved.
-    let (used, report) = ensure_default_encoder(
-        &aside,
-        &dev,
-        &options(3, 3),
-        OnStale::Use,
-        &after,
-        make,
-        &mut |_| {},
-    )
-    .unwrap();
+    let (used, report) = ensure(&aside, OnStale::Use, &after);
     assert!(report.is_none());
     assert_eq!(calls.get(), 3);
     assert_eq!(used.weight_hash(), old.weight_hash());
