@@ -413,6 +413,8 @@ pub struct SimCnnEncoder {
     hash: String,
     /// [`pretext_fingerprint`] of the frames it was trained on, when known.
     pretext: Option<String>,
+    /// The pretext training's seed, when known (from its training report).
+    training_seed: Option<u64>,
     device: Device,
 }
 
@@ -484,6 +486,7 @@ impl SimCnnEncoder {
             config,
             hash,
             pretext: None,
+            training_seed: None,
             device: device.clone(),
         })
     }
@@ -497,6 +500,12 @@ impl SimCnnEncoder {
     /// The [`pretext_fingerprint`] of the frames it was trained on, when recorded.
     pub fn pretext_fingerprint(&self) -> Option<&str> {
         self.pretext.as_deref()
+    }
+
+    /// The seed its pretext training ran with, when known (trained here, or loaded with its
+    /// training report).
+    pub fn training_seed(&self) -> Option<u64> {
+        self.training_seed
     }
 
     /// Load weights (`path`, safetensors) and their description (`path` with `.json`).
@@ -544,6 +553,7 @@ impl SimCnnEncoder {
             config: desc.config,
             hash,
             pretext: desc.pretext,
+            training_seed: desc.training.map(|t| t.options.seed),
             device: device.clone(),
         })
     }
@@ -821,7 +831,8 @@ pub fn train_sim_cnn(
             loss: value,
         });
     }
-    let encoder = SimCnnEncoder::new(model, config.clone(), device)?;
+    let mut encoder = SimCnnEncoder::new(model, config.clone(), device)?;
+    encoder.training_seed = Some(options.seed);
     let scores = encoder.evaluate(held_out)?;
     let report = TrainReport {
         options: options.clone(),
@@ -895,8 +906,7 @@ pub fn ensure_default_encoder(
     if path.exists() {
         match SimCnnEncoder::load(path, device) {
             Ok(enc) => {
-                let recorded_seed = trained_seed(path).unwrap_or(options.seed);
-                let current = fingerprint(recorded_seed)?;
+                let current = fingerprint(enc.training_seed().unwrap_or(options.seed))?;
                 if enc.pretext_fingerprint() == Some(current.as_str()) {
                     return Ok((enc, None));
                 }
@@ -936,13 +946,6 @@ pub fn ensure_default_encoder(
     let enc = enc.with_pretext_fingerprint(current);
     enc.save(path, Some(&report))?;
     Ok((enc, Some(report)))
-}
-
-/// The seed recorded in the training report beside `path`, if any.
-fn trained_seed(path: &Path) -> Option<u64> {
-    let text = std::fs::read_to_string(sidecar(path)).ok()?;
-    let desc: Description = serde_json::from_str(&text).ok()?;
-    desc.training.map(|t| t.options.seed)
 }
 
 /// Rename a stale encoder and its description to `<stem>.<hash>.<ext>`; returns the new path

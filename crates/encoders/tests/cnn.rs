@@ -122,6 +122,29 @@ fn output_shape_grid_and_normalisation() {
     ));
 }
 
+/// The frames a seed gives, as [`ensure_default_encoder`] fingerprints them.
+type Fingerprint<'a> = &'a dyn Fn(u64) -> reset_encoders::Result<String>;
+
+/// [`ensure_default_encoder`] at `path` with the tests' tiny options (3 steps, seed 3).
+fn ensure(
+    path: &std::path::Path,
+    on_stale: OnStale,
+    frames: Fingerprint,
+    make: impl FnOnce() -> reset_encoders::Result<(PretextData, PretextData)>,
+) -> (SimCnnEncoder, Option<reset_encoders::TrainReport>) {
+    let dev = Device::flex();
+    ensure_default_encoder(
+        path,
+        &dev,
+        &options(3, 3),
+        on_stale,
+        frames,
+        make,
+        &mut |_| {},
+    )
+    .unwrap()
+}
+
 #[test]
 fn save_load_roundtrip_and_ensure_default() {
     let dev = Device::flex();
@@ -133,28 +156,10 @@ fn save_load_roundtrip_and_ensure_default() {
         Ok((synthetic(8, 1), synthetic(4, 2)))
     };
     let same = |seed: u64| Ok(pretext_fingerprint(&synthetic(2, seed)));
-    let (enc, report) = ensure_default_encoder(
-        &path,
-        &dev,
-        &options(3, 3),
-        OnStale::Retrain,
-        &same,
-        make,
-        &mut |_| {},
-    )
-    .unwrap();
+    let (enc, report) = ensure(&path, OnStale::Retrain, &same, make);
     assert!(report.is_some());
     assert!(path.exists() && path.with_extension("json").exists());
-    let (loaded, report) = ensure_default_encoder(
-        &path,
-        &dev,
-        &options(3, 3),
-        OnStale::Retrain,
-        &same,
-        make,
-        &mut |_| {},
-    )
-    .unwrap();
+    let (loaded, report) = ensure(&path, OnStale::Retrain, &same, make);
     assert!(report.is_none());
     assert_eq!(calls.get(), 1);
     assert_eq!(loaded.weight_hash(), enc.weight_hash());
@@ -174,16 +179,7 @@ fn save_load_roundtrip_and_ensure_default() {
     std::fs::write(&path, &bytes[..bytes.len() - 10]).unwrap();
     let err = SimCnnEncoder::load(&path, &dev).unwrap_err();
     assert!(err.to_string().contains("enc.safetensors"), "{err}");
-    let (_, report) = ensure_default_encoder(
-        &path,
-        &dev,
-        &options(3, 3),
-        OnStale::Retrain,
-        &same,
-        make,
-        &mut |_| {},
-    )
-    .unwrap();
+    let (_, report) = ensure(&path, OnStale::Retrain, &same, make);
     assert!(report.is_some());
     assert_eq!(calls.get(), 2);
     // Weights that differ from the recorded hash are refused.
@@ -348,30 +344,22 @@ fn a_cached_encoder_trained_on_other_frames_is_kept_aside_and_retrained() {
     let before = |seed: u64| Ok(pretext_fingerprint(&synthetic(2, seed)));
     let after = |seed: u64| Ok(pretext_fingerprint(&synthetic(2, seed + 100)));
     assert_ne!(before(3).unwrap(), after(3).unwrap());
-    type Fingerprint<'a> = &'a dyn Fn(u64) -> reset_encoders::Result<String>;
-    let ensure = |path: &std::path::Path, on_stale, frames: Fingerprint| {
-        ensure_default_encoder(
-            path,
-            &dev,
-            &options(3, 3),
-            on_stale,
-            frames,
-            make,
-            &mut |_| {},
-        )
-        .unwrap()
-    };
-    let (old, _) = ensure(&path, OnStale::Retrain, &before);
+    let (old, _) = ensure(&path, OnStale::Retrain, &before, make);
     assert_eq!(old.pretext_fingerprint(), Some(before(3).unwrap().as_str()));
     // Recorded in the description, so a reload knows it.
     let reloaded = SimCnnEncoder::load(&path, &dev).unwrap();
     assert_eq!(reloaded.pretext_fingerprint(), old.pretext_fingerprint());
+    // With the seed it was trained with, whose frames the check fingerprints.
+    assert_eq!(
+        (old.training_seed(), reloaded.training_seed()),
+        (Some(3), Some(3))
+    );
     // The same frames: reused.
-    let (_, report) = ensure(&path, OnStale::Retrain, &before);
+    let (_, report) = ensure(&path, OnStale::Retrain, &before, make);
     assert!(report.is_none());
     assert_eq!(calls.get(), 1);
     // Other frames: retrained, and the old one kept under its weight hash.
-    let (new, report) = ensure(&path, OnStale::Retrain, &after);
+    let (new, report) = ensure(&path, OnStale::Retrain, &after, make);
     assert!(report.is_some());
     assert_eq!(calls.get(), 2);
     assert_eq!(new.pretext_fingerprint(), Some(after(3).unwrap().as_str()));
@@ -380,14 +368,14 @@ fn a_cached_encoder_trained_on_other_frames_is_kept_aside_and_retrained() {
     assert_eq!(kept.weight_hash(), old.weight_hash());
     assert!(aside.with_extension("json").exists());
     // An encoder saved without a fingerprint (files from before it was recorded) is stale too.
-    let (again, _) = ensure(&path, OnStale::Retrain, &after);
+    let (again, _) = ensure(&path, OnStale::Retrain, &after, make);
     assert_eq!(calls.get(), 2);
     let json = path.with_extension("json");
     let mut desc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     desc.as_object_mut().unwrap().remove("pretext");
     std::fs::write(&json, serde_json::to_string(&desc).unwrap()).unwrap();
-    let (_, report) = ensure(&path, OnStale::Retrain, &after);
+    let (_, report) = ensure(&path, OnStale::Retrain, &after, make);
     assert!(report.is_some());
     assert_eq!(calls.get(), 3);
     assert_ne!(again.weight_hash(), old.weight_hash());
@@ -396,7 +384,7 @@ fn a_cached_encoder_trained_on_other_frames_is_kept_aside_and_retrained() {
         .exists());
     assert!(aside.exists());
     // A stale encoder a user named is used as it is, not moved.
-    let (used, report) = ensure(&aside, OnStale::Use, &after);
+    let (used, report) = ensure(&aside, OnStale::Use, &after, make);
     assert!(report.is_none());
     assert_eq!(calls.get(), 3);
     assert_eq!(used.weight_hash(), old.weight_hash());
