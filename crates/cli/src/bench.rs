@@ -551,6 +551,11 @@ const TRAINING_RECIPE: u32 = 4;
 /// embedding, so version 4 retrains them to the same weights.)
 const SCORE_RECIPE: u32 = 4;
 
+/// The version of the reduction policy's training alone (2: a pick-and-place's turn seen
+/// through a mirrored or turned view of the frame is mapped as a turn, not as a heading):
+/// bumping it retrains the reduction policy and what is evaluated with it.
+const REDUCTION_RECIPE: u32 = 2;
+
 /// Train into `dir` unless it already holds a run made with `key` (and this
 /// [`TRAINING_RECIPE`]).
 fn reuse_or_train(dir: &Path, key: &Value, train: impl FnOnce() -> Result<Value>) -> Result<()> {
@@ -664,7 +669,11 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                 let dir = layout.reduction();
                 reuse_or_train(
                     &dir,
-                    &key("reduction", s.reduction_steps, json!({"play": play})),
+                    &key(
+                        "reduction",
+                        s.reduction_steps,
+                        json!({"play": play, "reduction_recipe": REDUCTION_RECIPE}),
+                    ),
                     || {
                         crate::train::train_reduction(
                             &job(plan, &dir, cache, data, s.reduction_steps, 64),

@@ -35,6 +35,7 @@ use reset_nn::train::{
     adamw, train_step, train_val_split, BatchSampler, Checkpointer, WarmupCosine,
 };
 use reset_nn::Init;
+use reset_policy::reset::ParamFrame;
 use reset_sim::TaskId;
 use reset_tracks::augment::{Dihedral, GridShift};
 use reset_tracks::{grid_queries, KltTracker, Sampling, TrackError, Tracker, Tracks};
@@ -728,6 +729,8 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
     let train_dev = device.clone().autodiff();
     let config = reduction_config(job, images.shape[2])?;
     let net = config.init(&mut Init::new(&train_dev, job.seed));
+    // Play frames are the renderer's 224 × 224, the flows' frame.
+    let frame = ParamFrame::of(&net, 224, 224);
     let mut drop_rng = reset_nn::NnRng::derive(job.seed, 0xD0);
     let train_items: Vec<usize> = train_idx
         .iter()
@@ -768,7 +771,7 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
                 Tensor::<1, Int>::from_data(TensorData::new(classes, [idx.len()]), &train_dev);
             let params: Vec<f32> = idx
                 .iter()
-                .flat_map(|&i| ReductionPolicy::normalize_params(view_labels[i].params))
+                .flat_map(|&i| frame.from_table(view_labels[i].params))
                 .collect();
             let params =
                 Tensor::<2>::from_data(TensorData::new(params, [idx.len(), 5]), &train_dev);
@@ -790,6 +793,8 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
     // acted on a consistent point of it.
     let mut pos_by_class: [Vec<f64>; 3] = Default::default();
     let mut correct_moved = 0usize;
+    // Which held-out clips were taken for another class, to look at (`data viz`).
+    let mut mistaken = Vec::new();
     let (mut place_heading, mut g_place_heading) = (Vec::new(), Vec::new());
     // The same primitives with their positions (and a rotation's angle) taken from the flow
     // as the controller does by default (`ground_in_flow`, without the snap onto the image).
@@ -811,7 +816,17 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
             if moved[i / nv_views] {
                 correct_moved += usize::from(predicted == truth.class.index());
             }
-            let network = network_params(&params[j * 5..j * 5 + 5]);
+            if predicted != truth.class.index() {
+                let s = &samples[i / nv_views];
+                mistaken.push(json!({
+                    "episode": s.episode,
+                    "frames": [s.frames.start, s.frames.end],
+                    "truth": truth.class.name(),
+                    "predicted": reset_sim::PrimitiveClass::ALL[predicted].name(),
+                    "moved": moved[i / nv_views],
+                }));
+            }
+            let network = frame.to_table(first_five(&params[j * 5..j * 5 + 5]));
             world_errors(network, truth, &mut pos, &mut rot);
             pos_by_class[truth.class.index()].extend(pos.last());
             place_heading.extend(place_turn_err_deg(network, truth));
@@ -849,6 +864,7 @@ pub(crate) fn train_reduction(job: &Job, labels: &Labels) -> Result<serde_json::
         "grounded_place_turn_err_deg": median(g_place_heading),
         "anchor_rate_ood": serde_json::Value::Null,
         "class_confusion": class_confusion_json(&confusion),
+        "held_out_mistaken": mistaken,
         "train_clips": train_idx.len(),
         "views": nv_views,
         "held_out_clips": val_idx.len(),
@@ -885,8 +901,11 @@ fn class_confusion_json(confusion: &[[usize; 3]; 3]) -> serde_json::Value {
 }
 
 /// A primitive label seen through a dihedral view of the 224×224 frame: positions are mapped
-/// through the camera (world → pixel, the view, pixel → world), a heading as the direction it
-/// points, and a rotation changes sign under a mirror (an odd number of reflections).
+/// through the camera (world → pixel, the view, pixel → world), and the angle, which for every
+/// class is the gripper's turn over the primitive (`label_from_log`), changes sign under a
+/// mirror (an odd number of reflections). Until 2026-12-24 a pick-and-place's angle was mapped
+/// as a heading pointing somewhere, so seven of the eight views taught a wrong turn (a quarter
+/// turn of the frame added 90° to it).
 fn dihedral_label(label: WorldLabel, view: Dihedral) -> WorldLabel {
     if view == Dihedral::IDENTITY {
         return label;
@@ -908,18 +927,9 @@ fn dihedral_label(label: WorldLabel, view: Dihedral) -> WorldLabel {
     let (sx, sy) = map(p[0], p[1]);
     let (ex, ey) = map(p[2], p[3]);
     let mirrored = view.transpose ^ view.flip_x ^ view.flip_y;
-    let angle = match label.class {
-        reset_sim::PrimitiveClass::PickPlace => {
-            // The heading as a short arrow from the place point.
-            let (hx, hy) = map(p[2] + 0.01 * p[4].cos(), p[3] + 0.01 * p[4].sin());
-            (hy - ey).atan2(hx - ex)
-        }
-        reset_sim::PrimitiveClass::Rotate if mirrored => -p[4],
-        _ => p[4],
-    };
     WorldLabel {
         class: label.class,
-        params: [sx, sy, ex, ey, angle],
+        params: [sx, sy, ex, ey, if mirrored { -p[4] } else { p[4] }],
     }
 }
 
@@ -950,11 +960,16 @@ fn primitive_errors(pred: &[f32], truth: WorldLabel, pos: &mut Vec<f64>, rot: &m
     world_errors(network_params(pred), truth, pos, rot);
 }
 
-/// A network's normalised parameters (the first 5 of `pred`) in table units.
+/// A table-unit network's normalised parameters (the first 5 of `pred`) in table units.
 fn network_params(pred: &[f32]) -> [f32; 5] {
+    ParamFrame::Table.to_table(first_five(pred))
+}
+
+/// The first five values of `pred` (a network's normalised parameters).
+fn first_five(pred: &[f32]) -> [f32; 5] {
     let mut p = [0.0f32; 5];
     p.copy_from_slice(&pred[..5]);
-    ReductionPolicy::denormalize_params(p)
+    p
 }
 
 /// For a true pick-and-place, how far (°) the turn of `p` (table units) is from the label's
@@ -2499,23 +2514,27 @@ mod tests {
     fn dihedral_labels_follow_the_camera() {
         let label = WorldLabel {
             class: reset_sim::PrimitiveClass::PickPlace,
-            params: [0.1, 0.05, -0.1, 0.0, 0.0],
+            params: [0.1, 0.05, -0.1, 0.0, 0.3],
         };
         let fx = Dihedral {
             flip_x: true,
             ..Dihedral::IDENTITY
         };
         let m = dihedral_label(label, fx);
-        // The table is centred on the image: mirroring the columns negates x; a heading along
-        // +x turns to −x (π).
+        // The table is centred on the image: mirroring the columns negates x; the object's
+        // turn over the carry (0.3 rad counter-clockwise) is clockwise in the mirror.
         for (a, b) in [(m.params[0], -0.1), (m.params[1], 0.05), (m.params[2], 0.1)] {
             assert!((a - b).abs() < 1e-4, "{:?}", m.params);
         }
-        assert!(
-            (m.params[4].abs() - std::f32::consts::PI).abs() < 1e-3,
-            "{:?}",
-            m.params
-        );
+        assert_eq!(m.params[4], -0.3, "{:?}", m.params);
+        // A quarter turn of the frame (transpose, then mirror the columns) turns the carry's
+        // path but not how far the object turns on it.
+        let quarter = Dihedral {
+            transpose: true,
+            flip_x: true,
+            ..Dihedral::IDENTITY
+        };
+        assert_eq!(dihedral_label(label, quarter).params[4], 0.3);
         let rot = WorldLabel {
             class: reset_sim::PrimitiveClass::Rotate,
             params: [0.0, 0.0, 0.0, 0.0, 0.5],

@@ -96,6 +96,14 @@ pub struct ReductionConfig {
     /// carries it, which 4 pooled quadrant tokens cannot tell apart when a push turns the
     /// object too. `None` (off) for runs saved before the field existed.
     pub motion_token: Option<bool>,
+    /// Predict the primitive's positions in image units (`[-1, 1]` across the 224-px frame,
+    /// x right, y down) as offsets from where the moved points start (the start point) and
+    /// end (the end point), and its angle as an offset from their fitted image-plane turn
+    /// ([`ReductionPolicy::param_base`]); the caller maps them to the table through the camera
+    /// model. Without it (`None`, runs saved before the field existed) the head regresses
+    /// table coordinates from pooled tokens, which must learn the camera's inverse map and
+    /// find a small object's centroid through four quadrant means.
+    pub image_params: Option<bool>,
 }
 
 impl ReductionConfig {
@@ -146,6 +154,7 @@ impl ReductionConfig {
             lambda_reg: self.lambda_reg,
             displacement: self.displacement,
             moving_image: self.moving_image,
+            image_params: self.image_params.unwrap_or(false),
         }
     }
 }
@@ -173,6 +182,7 @@ pub struct ReductionPolicy {
     lambda_reg: f32,
     displacement: bool,
     moving_image: bool,
+    image_params: bool,
 }
 
 /// What the policy predicts for a batch.
@@ -180,7 +190,8 @@ pub struct ReductionPolicy {
 pub struct ReductionOutput {
     /// Class logits `[B, 3]`.
     pub logits: Tensor<2>,
-    /// Normalised parameters `[B, 5]` (metres / 0.3, radians / π).
+    /// Normalised parameters `[B, 5]`: metres / 0.3 and radians / π on the table, or, for a
+    /// policy with [`ReductionConfig::image_params`], image units and image-plane radians / π.
     pub params: Tensor<2>,
 }
 
@@ -291,16 +302,49 @@ impl ReductionPolicy {
         let d = flow_tokens.dims()[2];
         let action = self.action_token.val().repeat_dim(0, b);
         let mut tokens = vec![action, flow_tokens, image_token];
+        let flow_for_base = flow.clone();
         if let Some(proj) = &self.motion_proj {
             tokens.push(proj.forward(Self::motion_summary(flow, self.grid)));
         }
         let x = Tensor::cat(tokens, 1); // [B, 6 or 7, d]
         let x = self.layers.forward(self.position.forward(x));
         let a = x.narrow(1, 0, 1).reshape([b, d]);
+        let params = self.param_head.forward(a.clone());
+        let params = if self.image_params {
+            params + Self::param_base(flow_for_base, self.grid)
+        } else {
+            params
+        };
         ReductionOutput {
-            logits: self.class_head.forward(a.clone()),
-            params: self.param_head.forward(a),
+            logits: self.class_head.forward(a),
+            params,
         }
+    }
+
+    /// Whether [`ReductionOutput::params`] are in image units (see
+    /// [`ReductionConfig::image_params`]).
+    pub fn image_params(&self) -> bool {
+        self.image_params
+    }
+
+    /// Where the image-unit parameters are offsets from (`[B, T, N, 2]` px → `[B, 5]`): the
+    /// moved points' centroid where they start and where they end (image units, `px / 112 −
+    /// 1`), and their fitted turn in the image plane / π, as [`ReductionPolicy::motion_summary`]
+    /// fits it. A primitive acts on the object it moves, so its start lies near the moved
+    /// points' start and its end near their end; what is left to learn is where on the object
+    /// play takes hold. When nothing moves the centroids are the frame's centre.
+    pub fn param_base(flow: Tensor<4>, grid: usize) -> Tensor<2> {
+        let [b, _, _, _] = flow.dims();
+        let fit = RigidFit::of(flow, grid);
+        // A phantom point at the centre of weight 1e-3: the centroid of nothing moved.
+        let centroid = |x: Tensor<3>| {
+            ((x * fit.w.clone()).sum_dim(1).add_scalar(112.0 * 1e-3))
+                / fit.w.clone().sum_dim(1).add_scalar(1e-3)
+        };
+        let start = centroid(fit.q.clone()).div_scalar(112.0).sub_scalar(1.0);
+        let end = centroid(fit.end.clone()).div_scalar(112.0).sub_scalar(1.0);
+        let theta = fit.sin.atan2(fit.cos).div_scalar(std::f32::consts::PI);
+        Tensor::cat(vec![start, end, theta], 2).reshape([b, PARAMS])
     }
 
     /// How the moved points turn, as [`MOTION_FEATURES`] numbers (`[B, T, N, 2]` px →
@@ -321,45 +365,11 @@ impl ReductionPolicy {
     /// in play a slide and a lift of the same object translate alike, and the motion's finer
     /// cues there (how straight, how rigid) are not what a generator's flow shows.
     pub fn motion_summary(flow: Tensor<4>, grid: usize) -> Tensor<3> {
-        let [b, _, n, _] = flow.dims();
-        let device = flow.device();
-        let g = grid.max(1);
-        let cell = 224.0 / g as f32;
-        let coords: Vec<f32> = (0..n)
-            .flat_map(|p| {
-                let (row, col) = ((p / g) as f32, (p % g) as f32);
-                [(col + 0.5) * cell, (row + 0.5) * cell]
-            })
-            .collect();
-        let q = Tensor::<2>::from_data(TensorData::new(coords, [n, 2]), &device)
-            .unsqueeze_dim::<3>(0)
-            .repeat_dim(0, b); // [B, N, 2] px
-        let total = flow.clone().sum_dim(1).reshape([b, n, 2]); // [B, N, 2] px
-        let path = flow
-            .powf_scalar(2.0)
-            .sum_dim(3)
-            .sqrt()
-            .sum_dim(1)
-            .reshape([b, n, 1]); // [B, N, 1] px
-        let cut = path
-            .clone()
-            .max_dim(1)
-            .mul_scalar(MOVED_SHARE)
-            .clamp_min(MOVED_PX); // [B, 1, 1]
-        let w = path.greater(cut.repeat_dim(1, n)).float(); // [B, N, 1]
-        let wsum = w.clone().sum_dim(1).add_scalar(1e-6); // [B, 1, 1]
-        let centroid = |x: Tensor<3>| (x * w.clone()).sum_dim(1) / wsum.clone(); // [B, 1, 2]
-        let end = q.clone() + total;
-        let (a, bc) = (centroid(q.clone()), centroid(end.clone()));
-        let qa = q - a.clone();
-        let eb = end - bc.clone();
+        let RigidFit {
+            a, bc, cos, sin, ..
+        } = RigidFit::of(flow, grid);
         let x = |t: &Tensor<3>| t.clone().narrow(2, 0, 1);
         let y = |t: &Tensor<3>| t.clone().narrow(2, 1, 1);
-        let wsum_of = |t: Tensor<3>| (t * w.clone()).sum_dim(1); // [B, 1, 1]
-        let dot = wsum_of(x(&qa) * x(&eb) + y(&qa) * y(&eb)).add_scalar(1e-3);
-        let cross = wsum_of(x(&qa) * y(&eb) - y(&qa) * x(&eb));
-        let r = (dot.clone().powf_scalar(2.0) + cross.clone().powf_scalar(2.0)).sqrt();
-        let (cos, sin) = (dot / r.clone(), cross / r);
         let t = bc - a;
         // v = (I − R)⁻¹ t = t / 2 + cot(θ/2) / 2 · (−t_y, t_x), with cot(θ/2) = (1 + cos θ) /
         // sin θ and sin θ kept 1e-4 from zero (its sign kept), so that a slide's fixed point
@@ -424,6 +434,78 @@ impl ReductionPolicy {
             p[3] * s,
             p[4] * std::f32::consts::PI,
         ]
+    }
+}
+
+/// The rigid motion that a flow's moved points fit (all in px, image frame), shared by
+/// [`ReductionPolicy::motion_summary`] and [`ReductionPolicy::param_base`].
+struct RigidFit {
+    /// Moved-point weights `[B, N, 1]` (1 moved, 0 not).
+    w: Tensor<3>,
+    /// Grid query positions `[B, N, 2]`.
+    q: Tensor<3>,
+    /// Where each point ends, `q + Σ flow`, `[B, N, 2]`.
+    end: Tensor<3>,
+    /// Centroids of the moved points' starts and ends `[B, 1, 2]`.
+    a: Tensor<3>,
+    bc: Tensor<3>,
+    /// cos θ and sin θ of the fitted turn `[B, 1, 1]`.
+    cos: Tensor<3>,
+    sin: Tensor<3>,
+}
+
+impl RigidFit {
+    /// Points whose path exceeds [`MOVED_PX`] and [`MOVED_SHARE`] of the longest path are the
+    /// moved ones; Procrustes in closed form about their centroids (`[B, T, N, 2]` px).
+    fn of(flow: Tensor<4>, grid: usize) -> Self {
+        let [b, _, n, _] = flow.dims();
+        let device = flow.device();
+        let g = grid.max(1);
+        let cell = 224.0 / g as f32;
+        let coords: Vec<f32> = (0..n)
+            .flat_map(|p| {
+                let (row, col) = ((p / g) as f32, (p % g) as f32);
+                [(col + 0.5) * cell, (row + 0.5) * cell]
+            })
+            .collect();
+        let q = Tensor::<2>::from_data(TensorData::new(coords, [n, 2]), &device)
+            .unsqueeze_dim::<3>(0)
+            .repeat_dim(0, b); // [B, N, 2] px
+        let total = flow.clone().sum_dim(1).reshape([b, n, 2]); // [B, N, 2] px
+        let path = flow
+            .powf_scalar(2.0)
+            .sum_dim(3)
+            .sqrt()
+            .sum_dim(1)
+            .reshape([b, n, 1]); // [B, N, 1] px
+        let cut = path
+            .clone()
+            .max_dim(1)
+            .mul_scalar(MOVED_SHARE)
+            .clamp_min(MOVED_PX); // [B, 1, 1]
+        let w = path.greater(cut.repeat_dim(1, n)).float(); // [B, N, 1]
+        let wsum = w.clone().sum_dim(1).add_scalar(1e-6); // [B, 1, 1]
+        let centroid = |x: Tensor<3>| (x * w.clone()).sum_dim(1) / wsum.clone(); // [B, 1, 2]
+        let end = q.clone() + total;
+        let (a, bc) = (centroid(q.clone()), centroid(end.clone()));
+        let qa = q.clone() - a.clone();
+        let eb = end.clone() - bc.clone();
+        let x = |t: &Tensor<3>| t.clone().narrow(2, 0, 1);
+        let y = |t: &Tensor<3>| t.clone().narrow(2, 1, 1);
+        let wsum_of = |t: Tensor<3>| (t * w.clone()).sum_dim(1); // [B, 1, 1]
+        let dot = wsum_of(x(&qa) * x(&eb) + y(&qa) * y(&eb)).add_scalar(1e-3);
+        let cross = wsum_of(x(&qa) * y(&eb) - y(&qa) * x(&eb));
+        let r = (dot.clone().powf_scalar(2.0) + cross.clone().powf_scalar(2.0)).sqrt();
+        let (cos, sin) = (dot / r.clone(), cross / r);
+        Self {
+            w,
+            q,
+            end,
+            a,
+            bc,
+            cos,
+            sin,
+        }
     }
 }
 

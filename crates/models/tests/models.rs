@@ -429,3 +429,82 @@ fn a_reduction_config_saved_before_the_motion_token_loads_without_it() {
     );
     assert_eq!(out.logits.dims(), [1, 3]);
 }
+
+#[test]
+fn param_base_is_where_the_moved_points_start_and_end_and_their_turn() {
+    let near = |a: f32, b: f32| (a - b).abs() < 1e-4;
+    // The 4×4 block of columns 8–11, rows 4–7 (centroid x = 9.5 · 11.2 + 5.6 = 112 px,
+    // y = 5.5 · 11.2 + 5.6 = 67.2 px) slid 33.6 px right and 22.4 px down: in image units
+    // (px / 112 − 1) it starts at (0, −0.4) and ends at (0.3, −0.2), no turn.
+    let block = |p: usize| (8..12).contains(&(p % 20)) && (4..8).contains(&(p / 20));
+    let slide = values(ReductionPolicy::param_base(
+        grid_flow(4, block, |f, q| [q[0] + 33.6 * f, q[1] + 22.4 * f]),
+        20,
+    ));
+    let want = [0.0, -0.4, 0.3, -0.2, 0.0];
+    assert!(
+        slide.iter().zip(want).all(|(&a, b)| near(a, b)),
+        "{slide:?}"
+    );
+    // The same block turned 45° about its centroid: it starts and ends there, and the
+    // image-plane turn is 45° / 180° = 0.25.
+    let c = [112.0f32, 67.2];
+    let th = 45f32.to_radians();
+    let turn = |f: f32, q: [f32; 2]| {
+        let (dx, dy) = (q[0] - c[0], q[1] - c[1]);
+        let (cs, sn) = ((f * th).cos(), (f * th).sin());
+        [c[0] + cs * dx - sn * dy, c[1] + sn * dx + cs * dy]
+    };
+    let turned = values(ReductionPolicy::param_base(grid_flow(4, block, turn), 20));
+    let want = [0.0, -0.4, 0.0, -0.4, 0.25];
+    assert!(
+        turned.iter().zip(want).all(|(&a, b)| near(a, b)),
+        "{turned:?}"
+    );
+    // Nothing moved: the frame's centre, no turn.
+    let still = values(ReductionPolicy::param_base(
+        grid_flow(4, |_| false, |_, q| q),
+        20,
+    ));
+    assert!(still.iter().all(|v| near(*v, 0.0)), "{still:?}");
+}
+
+#[test]
+fn an_image_unit_reduction_policy_predicts_offsets_from_the_param_base() {
+    let dev = Device::flex();
+    let net = ReductionConfig::cpu(8)
+        .with_d_model(16)
+        .with_n_heads(2)
+        .with_image_params(Some(true))
+        .init(&mut Init::new(&dev, 3));
+    assert!(net.image_params());
+    let plain = ReductionConfig::cpu(8)
+        .with_d_model(16)
+        .with_n_heads(2)
+        .with_image_params(None)
+        .init(&mut Init::new(&dev, 3));
+    assert!(
+        !plain.image_params(),
+        "runs saved before the field: table units"
+    );
+    let block = |p: usize| (8..12).contains(&(p % 20)) && (4..8).contains(&(p / 20));
+    let flow = grid_flow(17, block, |f, q| [q[0] + 33.6 * f, q[1] + 22.4 * f]);
+    let image = random([1, 20, 20, 8], 4, &dev);
+    let keep = Tensor::<1>::ones([1], &dev);
+    let with = values(
+        net.forward(flow.clone(), image.clone(), keep.clone())
+            .params,
+    );
+    let without = values(plain.forward(flow.clone(), image, keep).params);
+    let base = values(ReductionPolicy::param_base(flow, 20));
+    // The same seed draws the same weights, so the two heads differ by the base alone.
+    for k in 0..5 {
+        assert!(
+            (with[k] - without[k] - base[k]).abs() < 1e-5,
+            "param {k}: {} − {} ≠ {}",
+            with[k],
+            without[k],
+            base[k]
+        );
+    }
+}

@@ -252,7 +252,7 @@ impl ResetNetworks {
             Proposer::Naive(net) => {
                 let out = net.forward(grid);
                 Ok(Proposal {
-                    primitive: decode(out, skip)?,
+                    primitive: decode(out, skip, ParamFrame::Table)?,
                     flow: None,
                     group: None,
                 })
@@ -302,10 +302,12 @@ impl ResetNetworks {
                 let flow =
                     Tensor::<4>::from_data(TensorData::new(values, [1, t, n, 2]), &self.device);
                 let keep = Tensor::<1>::ones([1], &self.device);
-                let decoded = decode(reduction.forward(flow, grid.clone(), keep), skip)?;
+                let frame = ParamFrame::of(reduction, obs.width, obs.height);
+                let decoded = decode(reduction.forward(flow, grid.clone(), keep), skip, frame)?;
                 let (grounded, group) =
                     ground_in_flow_with_group(decoded, &dxy, obs.width, obs.height);
-                // (Not with the network's own parameters, which do not read the flow.)
+                // (Not with the network's own parameters: a turn read over shifted grids is
+                // the flow's, whatever the network makes of it.)
                 let grounded = match grounded {
                     Primitive::Rotate { at, delta } if !matches!(grounding, Grounding::Network) => {
                         Primitive::Rotate {
@@ -386,8 +388,8 @@ fn finite(v: f32, what: &str) -> Result<f32> {
 }
 
 /// Class logits + normalised parameters of a batch of one → a primitive in table units, of
-/// the most likely class not in `skip`.
-fn decode(out: ReductionOutput, skip: &[usize]) -> Result<Primitive> {
+/// the most likely class not in `skip`; `frame` says what the parameters are in.
+fn decode(out: ReductionOutput, skip: &[usize], frame: ParamFrame) -> Result<Primitive> {
     let (logits, params) = out.into_vecs();
     if logits.len() != 3
         || params.len() != 5
@@ -402,8 +404,78 @@ fn decode(out: ReductionOutput, skip: &[usize]) -> Result<Primitive> {
     p.copy_from_slice(&params);
     Ok(Primitive::from_params(
         PrimitiveClass::ALL[class],
-        ReductionPolicy::denormalize_params(p),
+        frame.to_table(p),
     ))
+}
+
+/// What a primitive network's five normalised parameters are in: table units (metres / 0.3,
+/// radians / π: ReSET-Naive, and reduction policies saved before
+/// [`ReductionConfig::image_params`]) or image units of a `width × height` frame (`px /
+/// (side / 2) − 1`, x right, y down; a turn in the image plane / π), which map to the table
+/// through the camera model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamFrame {
+    /// Metres / 0.3 and radians / π on the table.
+    Table,
+    /// Image units of a frame of this many pixels.
+    Image { width: u32, height: u32 },
+}
+
+impl ParamFrame {
+    /// The frame a reduction policy's parameters are in, for observations `width × height`.
+    pub fn of(policy: &ReductionPolicy, width: u32, height: u32) -> Self {
+        if policy.image_params() {
+            Self::Image { width, height }
+        } else {
+            Self::Table
+        }
+    }
+
+    /// Normalised parameters in this frame → table units (metres, radians).
+    pub fn to_table(self, p: [f32; 5]) -> [f32; 5] {
+        match self {
+            Self::Table => ReductionPolicy::denormalize_params(p),
+            Self::Image { width, height } => {
+                let camera = Camera::new(width, height);
+                let (hw, hh) = (width as f32 / 2.0, height as f32 / 2.0);
+                let (sx, sy) = camera.pixel_to_world((p[0] + 1.0) * hw, (p[1] + 1.0) * hh);
+                let (ex, ey) = camera.pixel_to_world((p[2] + 1.0) * hw, (p[3] + 1.0) * hh);
+                let turn = p[4] * std::f32::consts::PI;
+                [sx, sy, ex, ey, if mirrors(&camera) { -turn } else { turn }]
+            }
+        }
+    }
+
+    /// Table-unit parameters → this frame's normalised ones (the inverse of
+    /// [`ParamFrame::to_table`]: training targets).
+    pub fn from_table(self, p: [f32; 5]) -> [f32; 5] {
+        match self {
+            Self::Table => ReductionPolicy::normalize_params(p),
+            Self::Image { width, height } => {
+                let camera = Camera::new(width, height);
+                let (hw, hh) = (width as f32 / 2.0, height as f32 / 2.0);
+                let (su, sv) = camera.world_to_pixel(p[0], p[1]);
+                let (eu, ev) = camera.world_to_pixel(p[2], p[3]);
+                let turn = if mirrors(&camera) { -p[4] } else { p[4] };
+                [
+                    su / hw - 1.0,
+                    sv / hh - 1.0,
+                    eu / hw - 1.0,
+                    ev / hh - 1.0,
+                    turn / std::f32::consts::PI,
+                ]
+            }
+        }
+    }
+}
+
+/// Does the camera's pixel → table map mirror (the image's rows run against the table's y),
+/// so that a turn counter-clockwise on the table is clockwise in the image?
+fn mirrors(camera: &Camera) -> bool {
+    let (x0, y0) = camera.pixel_to_world(0.0, 0.0);
+    let (x1, y1) = camera.pixel_to_world(1.0, 0.0);
+    let (x2, y2) = camera.pixel_to_world(0.0, 1.0);
+    (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0) < 0.0
 }
 
 /// The command for a proposed primitive. The reduction policy's pick-and-place angle is the
@@ -1138,6 +1210,35 @@ impl ResetController {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn image_unit_parameters_map_to_the_table_through_the_camera() {
+        let frame = ParamFrame::Image {
+            width: 224,
+            height: 224,
+        };
+        let camera = Camera::new(224, 224);
+        // The frame's centre, its top-left corner, and a quarter turn in the image plane.
+        let p = frame.to_table([0.0, 0.0, -1.0, -1.0, 0.5]);
+        let centre = camera.pixel_to_world(112.0, 112.0);
+        let corner = camera.pixel_to_world(0.0, 0.0);
+        let near = |a: f32, b: f32| (a - b).abs() < 1e-5;
+        assert!(near(p[0], centre.0) && near(p[1], centre.1), "{p:?}");
+        assert!(near(p[2], corner.0) && near(p[3], corner.1), "{p:?}");
+        // The image's rows run against the table's y: clockwise on screen (x right, y down,
+        // positive) is clockwise on the table, a negative turn there.
+        assert!(mirrors(&camera));
+        assert!(near(p[4], -std::f32::consts::FRAC_PI_2), "{}", p[4]);
+        // And back again.
+        let table = [0.12, -0.05, -0.2, 0.1, 0.7];
+        let back = frame.to_table(frame.from_table(table));
+        assert!(table.iter().zip(back).all(|(&a, b)| near(a, b)), "{back:?}");
+        let plain = ParamFrame::Table;
+        assert_eq!(
+            plain.from_table(table),
+            ReductionPolicy::normalize_params(table)
+        );
+    }
 
     #[test]
     fn a_refinement_finishes_the_last_move_of_the_same_kind_where_it_ended() {
