@@ -552,7 +552,8 @@ const TRAINING_RECIPE: u32 = 4;
 const SCORE_RECIPE: u32 = 4;
 
 /// The version of the reduction policy's training alone (2: a pick-and-place's turn seen
-/// through a mirrored or turned view of the frame is mapped as a turn, not as a heading):
+/// through a mirrored or turned view of the frame is mapped as a turn, not as a heading, and
+/// the `cpu` preset predicts image-unit parameters, `ReductionConfig::image_params`):
 /// bumping it retrains the reduction policy and what is evaluated with it.
 const REDUCTION_RECIPE: u32 = 2;
 

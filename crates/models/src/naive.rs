@@ -112,6 +112,7 @@ impl NaivePolicy {
         ReductionOutput {
             logits: self.class_head.forward(a.clone()),
             params: self.param_head.forward(a),
+            absolute: None,
         }
     }
 

@@ -25,6 +25,14 @@
 //! accuracy 0.838 / 0.843 / 0.874 → 0.867 / 0.931 / 0.913, median rotation error 28–31° →
 //! 11–17°, position error 5.0–5.6 → 4.5–4.7 cm; fed with the generators' flows, the
 //! controller's anchor rates over the four tasks are unchanged on average (67.5% → 67.1%).
+//!
+//! With `image_params` (the `cpu` default since 2026-12-24) the positions are predicted in the
+//! image as offsets from where the moved points start and end, and the angle as an offset from
+//! their fitted turn ([`ReductionPolicy::param_base`]); the caller maps them to the table
+//! through the camera model. On three play splits: positions 3.0–3.6 → 1.35–1.44 cm,
+//! rotation 4.9–10.5° → 2.0–3.2°, and fed with the generators' flows with the network's own
+//! positions (`--grounding network`) the anchors at hand-over rose from 35 / 37.5 / 16 / 25%
+//! to 100 / 99 / 29 / 70% (carrot_bowl, reveal_block, screwdriver_rack, serve).
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -102,20 +110,26 @@ pub struct ReductionConfig {
     /// ([`ReductionPolicy::param_base`]); the caller maps them to the table through the camera
     /// model. Without it (`None`, runs saved before the field existed) the head regresses
     /// table coordinates from pooled tokens, which must learn the camera's inverse map and
-    /// find a small object's centroid through four quadrant means.
+    /// find a small object's centroid through four quadrant means. With it a second head
+    /// regresses the positions as absolute image units, only as a training target: learning
+    /// where things are, not just the offset, keeps the class head from overfitting (on one
+    /// play split, class accuracy 0.879 with no position loss at all, 0.869 with offsets
+    /// alone, 0.925 with absolute table coordinates).
     pub image_params: Option<bool>,
 }
 
 impl ReductionConfig {
     /// The authors' size (it is already small), with displacement features and the
     /// moving-object image token, dropped less often (0.1): what moves is what tells a lift
-    /// from a slide, which a top-down flow does not.
+    /// from a slide, which a top-down flow does not; the motion token; and parameters in
+    /// image units, offsets from the flow's own geometry.
     pub fn cpu(channels: usize) -> Self {
         Self::new(channels)
             .with_displacement(true)
             .with_moving_image(true)
             .with_image_dropout(0.1)
             .with_motion_token(Some(true))
+            .with_image_params(Some(true))
     }
 
     /// The authors' size (2 layers, d 128, 4 heads).
@@ -150,6 +164,10 @@ impl ReductionConfig {
                 .init_stack(init),
             class_head: init.linear(d, CLASSES, true),
             param_head: init.linear(d, PARAMS, true),
+            absolute_head: self
+                .image_params
+                .unwrap_or(false)
+                .then(|| init.linear(d, 4, true)),
             grid: self.grid,
             lambda_reg: self.lambda_reg,
             displacement: self.displacement,
@@ -178,6 +196,9 @@ pub struct ReductionPolicy {
     pub class_head: Linear,
     /// d → normalised parameters.
     pub param_head: Linear,
+    /// d → the positions again, as absolute image units (with `image_params`; trained as an
+    /// auxiliary target and not used at inference, see [`ReductionConfig::image_params`]).
+    pub absolute_head: Option<Linear>,
     grid: usize,
     lambda_reg: f32,
     displacement: bool,
@@ -193,6 +214,9 @@ pub struct ReductionOutput {
     /// Normalised parameters `[B, 5]`: metres / 0.3 and radians / π on the table, or, for a
     /// policy with [`ReductionConfig::image_params`], image units and image-plane radians / π.
     pub params: Tensor<2>,
+    /// The auxiliary absolute positions `[B, 4]` (image units) of a policy with
+    /// [`ReductionConfig::image_params`]; `None` otherwise.
+    pub absolute: Option<Tensor<2>>,
 }
 
 impl ReductionOutput {
@@ -316,6 +340,7 @@ impl ReductionPolicy {
             params
         };
         ReductionOutput {
+            absolute: self.absolute_head.as_ref().map(|h| h.forward(a.clone())),
             logits: self.class_head.forward(a),
             params,
         }
@@ -402,14 +427,26 @@ impl ReductionPolicy {
         )
     }
 
-    /// Cross-entropy on `classes [B]` + λ·MSE on normalised `params [B, 5]`.
+    /// Cross-entropy on `classes [B]` + λ·MSE on normalised `params [B, 5]`, and with
+    /// [`ReductionConfig::image_params`] + λ·MSE of the auxiliary absolute positions on the
+    /// same targets' first four.
     pub fn loss(
         &self,
         out: &ReductionOutput,
         classes: Tensor<1, Int>,
         params: Tensor<2>,
     ) -> Tensor<1> {
-        primitive_loss(out, classes, params, self.lambda_reg)
+        let auxiliary = out.absolute.clone().map(|abs| {
+            (abs - params.clone().narrow(1, 0, 4))
+                .powf_scalar(2.0)
+                .mean()
+                .mul_scalar(self.lambda_reg)
+        });
+        let main = primitive_loss(out, classes, params, self.lambda_reg);
+        match auxiliary {
+            Some(aux) => main + aux,
+            None => main,
+        }
     }
 
     /// Parameters in world units (metres, radians) → the network's normalised targets.

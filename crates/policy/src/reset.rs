@@ -74,14 +74,14 @@ const TURNING_PX: f32 = 1.5;
 /// How primitives are proposed.
 pub enum Proposer {
     Flow {
-        // Boxed: the flow generator is much larger than the naive network.
+        // Boxed, as the naive network is: the variants' networks differ much in size.
         generator: Box<FlowGenerator>,
         /// The instruction texts the generator was trained with (empty: unconditioned).
         instructions: Vec<String>,
-        reduction: ReductionPolicy,
+        reduction: Box<ReductionPolicy>,
         grounding: Grounding,
     },
-    Naive(NaivePolicy),
+    Naive(Box<NaivePolicy>),
 }
 
 /// The trained networks of one task.
@@ -163,7 +163,7 @@ impl ResetNetworks {
                 Proposer::Flow {
                     generator: Box::new(generator),
                     instructions: conditioning(instructions),
-                    reduction,
+                    reduction: Box::new(reduction),
                     grounding,
                 }
             }
@@ -173,7 +173,7 @@ impl ResetNetworks {
                 })?;
                 check_task(naive_dir, &ninfo.state, task)?;
                 check_encoder(naive_dir, &ninfo.state, &encoder)?;
-                Proposer::Naive(net)
+                Proposer::Naive(Box::new(net))
             }
         };
         Ok(Self {
