@@ -359,7 +359,9 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     let acc = r["class_acc"].as_f64().unwrap();
     assert!((acc - diagonal as f64 / total as f64).abs() < 1e-12, "{r}");
     // Every clip off the diagonal is listed, with the class it was taken for.
-    let mistaken = r["held_out_mistaken"].as_array().expect("held_out_mistaken");
+    let mistaken = r["held_out_mistaken"]
+        .as_array()
+        .expect("held_out_mistaken");
     assert_eq!(mistaken.len() as u64, total - diagonal, "{r}");
     for m in mistaken {
         assert_ne!(m["truth"], m["predicted"], "{m}");

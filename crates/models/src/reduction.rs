@@ -326,18 +326,19 @@ impl ReductionPolicy {
         let d = flow_tokens.dims()[2];
         let action = self.action_token.val().repeat_dim(0, b);
         let mut tokens = vec![action, flow_tokens, image_token];
-        let flow_for_base = flow.clone();
-        if let Some(proj) = &self.motion_proj {
-            tokens.push(proj.forward(Self::motion_summary(flow, self.grid)));
+        // One rigid fit serves the motion token and the parameters' base.
+        let fit = (self.motion_proj.is_some() || self.image_params)
+            .then(|| RigidFit::of(flow, self.grid));
+        if let (Some(proj), Some(fit)) = (&self.motion_proj, &fit) {
+            tokens.push(proj.forward(Self::summary_of(fit)));
         }
         let x = Tensor::cat(tokens, 1); // [B, 6 or 7, d]
         let x = self.layers.forward(self.position.forward(x));
         let a = x.narrow(1, 0, 1).reshape([b, d]);
         let params = self.param_head.forward(a.clone());
-        let params = if self.image_params {
-            params + Self::param_base(flow_for_base, self.grid)
-        } else {
-            params
+        let params = match (&fit, self.image_params) {
+            (Some(fit), true) => params + Self::base_of(fit),
+            _ => params,
         };
         ReductionOutput {
             absolute: self.absolute_head.as_ref().map(|h| h.forward(a.clone())),
@@ -359,8 +360,12 @@ impl ReductionPolicy {
     /// points' start and its end near their end; what is left to learn is where on the object
     /// play takes hold. When nothing moves the centroids are the frame's centre.
     pub fn param_base(flow: Tensor<4>, grid: usize) -> Tensor<2> {
-        let [b, _, _, _] = flow.dims();
-        let fit = RigidFit::of(flow, grid);
+        Self::base_of(&RigidFit::of(flow, grid))
+    }
+
+    /// [`ReductionPolicy::param_base`] of a fitted motion.
+    fn base_of(fit: &RigidFit) -> Tensor<2> {
+        let [b, _, _] = fit.a.dims();
         // A phantom point at the centre of weight 1e-3: the centroid of nothing moved.
         let centroid = |x: Tensor<3>| {
             ((x * fit.w.clone()).sum_dim(1).add_scalar(112.0 * 1e-3))
@@ -368,7 +373,11 @@ impl ReductionPolicy {
         };
         let start = centroid(fit.q.clone()).div_scalar(112.0).sub_scalar(1.0);
         let end = centroid(fit.end.clone()).div_scalar(112.0).sub_scalar(1.0);
-        let theta = fit.sin.atan2(fit.cos).div_scalar(std::f32::consts::PI);
+        let theta = fit
+            .sin
+            .clone()
+            .atan2(fit.cos.clone())
+            .div_scalar(std::f32::consts::PI);
         Tensor::cat(vec![start, end, theta], 2).reshape([b, PARAMS])
     }
 
@@ -390,9 +399,17 @@ impl ReductionPolicy {
     /// in play a slide and a lift of the same object translate alike, and the motion's finer
     /// cues there (how straight, how rigid) are not what a generator's flow shows.
     pub fn motion_summary(flow: Tensor<4>, grid: usize) -> Tensor<3> {
-        let RigidFit {
-            a, bc, cos, sin, ..
-        } = RigidFit::of(flow, grid);
+        Self::summary_of(&RigidFit::of(flow, grid))
+    }
+
+    /// [`ReductionPolicy::motion_summary`] of a fitted motion.
+    fn summary_of(fit: &RigidFit) -> Tensor<3> {
+        let (a, bc, cos, sin) = (
+            fit.a.clone(),
+            fit.bc.clone(),
+            fit.cos.clone(),
+            fit.sin.clone(),
+        );
         let x = |t: &Tensor<3>| t.clone().narrow(2, 0, 1);
         let y = |t: &Tensor<3>| t.clone().narrow(2, 1, 1);
         let t = bc - a;
