@@ -405,6 +405,7 @@ fn bench(args: &MethodArgs, repeats: usize, json: bool) -> Result<()> {
     };
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
+    let reference = host_reference_ms();
     let value = json!({
         "method": args.method,
         "task": task.name(),
@@ -414,6 +415,8 @@ fn bench(args: &MethodArgs, repeats: usize, json: bool) -> Result<()> {
         "max_ms": times[times.len() - 1],
         "repeats": times.len(),
         "threads": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        "host_reference_ms": reference,
+        "median_per_reference": median / reference,
     });
     if json {
         println!("{value}");
@@ -427,6 +430,48 @@ fn bench(args: &MethodArgs, repeats: usize, json: bool) -> Result<()> {
             times[times.len() - 1],
             times.len()
         );
+        println!(
+            "host reference: {reference:.1} ms ({:.2} decisions' worth)",
+            median / reference
+        );
     }
     Ok(())
+}
+
+/// Side of the host reference's square matrices.
+const REFERENCE_SIDE: usize = 256;
+
+/// A fixed workload timed in the same run as a benchmark, so that figures from different
+/// sittings can be compared as ratios: the same code's decision time moved 1.5× within one
+/// session as the shared host slowed. The median of 5 single-threaded 256 × 256 × 256 f32
+/// matrix products (plain loops, no library), in ms.
+pub(crate) fn host_reference_ms() -> f64 {
+    let n = REFERENCE_SIDE;
+    // Fixed, non-trivial entries (a constant matrix would let the work be folded away).
+    let a: Vec<f32> = (0..n * n)
+        .map(|i| ((i * 7919) % 1000) as f32 * 1e-3)
+        .collect();
+    let b: Vec<f32> = (0..n * n)
+        .map(|i| ((i * 104_729) % 1000) as f32 * 1e-3)
+        .collect();
+    let mut c = vec![0.0f32; n * n];
+    let mut times: Vec<f64> = (0..5)
+        .map(|_| {
+            let t = Instant::now();
+            c.fill(0.0);
+            for i in 0..n {
+                for k in 0..n {
+                    let aik = a[i * n + k];
+                    let row = &b[k * n..(k + 1) * n];
+                    for (cij, bkj) in c[i * n..(i + 1) * n].iter_mut().zip(row) {
+                        *cij += aik * bkj;
+                    }
+                }
+            }
+            std::hint::black_box(&c);
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
 }

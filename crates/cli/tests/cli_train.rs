@@ -507,6 +507,14 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
     args.extend(common);
     let r = ok_json(&run(&args));
     assert!(r["median_ms"].as_f64().unwrap() > 0.0, "{r}");
+    // The host reference timed in the same run, and the decision as a multiple of it.
+    let reference = r["host_reference_ms"].as_f64().unwrap();
+    assert!(reference > 0.0, "{r}");
+    let ratio = r["median_per_reference"].as_f64().unwrap();
+    assert!(
+        (ratio - r["median_ms"].as_f64().unwrap() / reference).abs() < 1e-9,
+        "{r}"
+    );
     // A method whose run is missing: one error naming the run directory.
     let o = run(&[
         "eval",
