@@ -65,6 +65,8 @@ pub struct BuildOptions {
     pub refine: bool,
     /// ReSET only: this Ĉ instead of the one stored with the score network (for sweeps).
     pub threshold: Option<f32>,
+    /// ReSET only: scale the turns read from the flow by this (1: as read).
+    pub turn_gain: f32,
 }
 
 impl Default for BuildOptions {
@@ -83,6 +85,7 @@ impl Default for BuildOptions {
             // on any task and cost serve (README, the networks).
             refine: false,
             threshold: None,
+            turn_gain: 1.0,
         }
     }
 }
@@ -155,6 +158,18 @@ pub fn build(
             bail!("--threshold {t}: not a finite score");
         }
     }
+    if !(opts.turn_gain.is_finite() && opts.turn_gain > 0.0) {
+        bail!(
+            "--turn-gain {}: not a positive finite factor",
+            opts.turn_gain
+        );
+    }
+    if opts.turn_gain != 1.0 && name != "reset" {
+        bail!(
+            "--turn-gain {}: only ReSET reads turns from a flow, not {name}",
+            opts.turn_gain
+        );
+    }
     match name {
         "reset" | "reset-naive" => {
             let mut nets =
@@ -162,6 +177,7 @@ pub fn build(
             if let Some(t) = opts.threshold {
                 nets.threshold = t;
             }
+            nets.turn_gain = opts.turn_gain;
             let base = if opts.no_base {
                 None
             } else {

@@ -54,6 +54,11 @@ pub struct MethodArgs {
     /// with the score network (chosen on held-out data): for sweeping it.
     #[arg(long)]
     threshold: Option<f32>,
+    /// ReSET only: scale every turn read from the predicted flow by this factor before it is
+    /// made (1: as read), for calibrating a generator whose turns run long or short; choose it
+    /// on the validation set, report on the extended one.
+    #[arg(long, default_value_t = 1.0)]
+    turn_gain: f32,
 }
 
 impl MethodArgs {
@@ -71,6 +76,7 @@ impl MethodArgs {
             score_every_step: false,
             refine: self.refine,
             threshold: self.threshold,
+            turn_gain: self.turn_gain,
         };
         Ok((task, layout, opts))
     }

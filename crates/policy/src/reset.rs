@@ -93,6 +93,10 @@ pub struct ResetNetworks {
     pub score_instructions: Vec<String>,
     /// Ĉ: the scene is ready when the score is at or below it.
     pub threshold: f32,
+    /// A rotation read from the flow is scaled by this before it is made (1: as read). For
+    /// calibrating a generator whose turns run long or short, chosen on starts that are not
+    /// the ones reported (`eval --turn-gain`).
+    pub turn_gain: f32,
     pub proposer: Proposer,
     device: Device,
 }
@@ -182,6 +186,7 @@ impl ResetNetworks {
             score,
             score_instructions,
             threshold,
+            turn_gain: 1.0,
             proposer,
             device: device.clone(),
         })
@@ -312,10 +317,11 @@ impl ResetNetworks {
                     Primitive::Rotate { at, delta } if !matches!(grounding, Grounding::Network) => {
                         Primitive::Rotate {
                             at,
-                            delta: median_turn_over_shifts(delta, &grid, &|g| {
-                                let shifted = predict(g)?;
-                                Ok(ground_in_flow(decoded, &shifted, obs.width, obs.height))
-                            })?,
+                            delta: self.turn_gain
+                                * median_turn_over_shifts(delta, &grid, &|g| {
+                                    let shifted = predict(g)?;
+                                    Ok(ground_in_flow(decoded, &shifted, obs.width, obs.height))
+                                })?,
                         }
                     }
                     other => other,
