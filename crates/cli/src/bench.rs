@@ -8,7 +8,9 @@
 //! trained with, and every evaluated scenario is one JSON file. A DP-type run (`dp`,
 //! `flow-matching`, `dynamics-dp`, the sweep) then chooses its sampling-noise scale on
 //! validation ID starts (`bench-noise-scale.json` beside its key), as `reset-il train dp`
-//! does.
+//! does, and before the evaluation ReSET chooses each task's turn gain on the validation
+//! set's OOD starts without the base policy (`bench-turn-gain.json` beside the flow
+//! generator's key; [`choose_turn_gain`]).
 //!
 //! On a cluster, `--stage data|train|eval` runs one stage and `--shard i/n` splits it: every
 //! stage is a fixed list of work units (datasets; trained runs; evaluated scenarios), and
@@ -178,6 +180,11 @@ struct Scale {
     dp_noise_scales: Vec<f32>,
     dp_select_episodes: usize,
     dp_select_steps: Option<u64>,
+    /// Turn gains ReSET tries per task on the validation set's OOD starts without the base
+    /// policy before the evaluation, nearest 1 first (ties go to it), and how many starts
+    /// (`None`: all). See [`choose_turn_gain`].
+    turn_gains: Vec<f32>,
+    turn_select_episodes: Option<usize>,
 }
 
 impl Scale {
@@ -203,6 +210,8 @@ impl Scale {
             dp_noise_scales: vec![1.0, 0.5],
             dp_select_episodes: 2,
             dp_select_steps: Some(150),
+            turn_gains: vec![1.0, 0.95],
+            turn_select_episodes: Some(4),
         }
     }
 
@@ -237,6 +246,8 @@ impl Scale {
             dp_noise_scales: vec![1.0, 0.5],
             dp_select_episodes: 1,
             dp_select_steps: Some(12),
+            turn_gains: vec![1.0, 0.95],
+            turn_select_episodes: Some(1),
         }
     }
 
@@ -262,6 +273,8 @@ impl Scale {
             dp_noise_scales: vec![1.0, 0.5, 0.25],
             dp_select_episodes: 20,
             dp_select_steps: Some(150),
+            turn_gains: vec![1.0, 0.975, 0.95, 0.925, 0.9],
+            turn_select_episodes: None,
         }
     }
 }
@@ -1285,6 +1298,100 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 // inference (a point is a member or not).
 const EVAL_RECIPE: u32 = 15;
 
+/// Where the turn gain chosen for a task's ReSET runs is kept: beside its flow generator's
+/// key (the generator is what turns long or short).
+const TURN_GAIN_STAMP: &str = "bench-turn-gain.json";
+
+/// How the benchmark builds a cell's method: the defaults, and for ReSET the turn gain
+/// chosen for the task ([`choose_turn_gain`]; 1 where none was).
+fn cell_options(layout: &Layout, task: TaskId, method: &str) -> BuildOptions {
+    let gain = read_json(&layout.task_run(task, "flow").join(TURN_GAIN_STAMP))["chosen"].as_f64();
+    BuildOptions {
+        turn_gain: match (method, gain) {
+            ("reset", Some(g)) => g as f32,
+            _ => 1.0,
+        },
+        ..BuildOptions::default()
+    }
+}
+
+/// Choose ReSET's turn gain for `task` (`reset-il eval --turn-gain`) unless its stamp says it
+/// was chosen for these very runs (the score network's, the flow generator's and the
+/// reduction policy's keys) with these settings: each candidate of the scale's
+/// `turn_gains` runs the validation set's OOD starts without the base policy, and the one
+/// that leaves the most in an anchor state at hand-over wins, ties to the one nearer 1 (the
+/// list's order). The validation starts are not the extended set's that the report counts,
+/// as the DP's noise scale is chosen on validation starts too.
+///
+/// Why: a generator trained by squared error reads turns a little long or short, and a
+/// turn is made once. On `out/bench/v18`'s screwdriver_rack runs the first turns came to a
+/// median 1.034 of the needed one, and 9 of the 10 that missed the anchor region overshot
+/// it by 18–23° (tolerance 17°); 0.95, chosen this way, took the extended set's anchors
+/// without the base policy from 83.75% to 91.25% (README).
+fn choose_turn_gain(plan: &Plan, task: TaskId) -> Result<()> {
+    let layout = plan.layout();
+    let s = &plan.scale;
+    let flow_dir = layout.task_run(task, "flow");
+    let stamp = flow_dir.join(TURN_GAIN_STAMP);
+    let runs: Vec<Value> = [
+        layout.task_run(task, "score"),
+        flow_dir.clone(),
+        layout.reduction(),
+    ]
+    .iter()
+    .map(|d| read_json(&d.join("bench-key.json")))
+    .collect();
+    let key = json!({"runs": runs, "gains": s.turn_gains, "episodes": s.turn_select_episodes,
+                     "max_steps": s.max_steps, "eval_recipe": EVAL_RECIPE});
+    if read_json(&stamp)["key"] == key {
+        return Ok(());
+    }
+    let t0 = Instant::now();
+    let mut specs = crate::policy::select_scenarios(task, "validation", "ood")?;
+    if let Some(n) = s.turn_select_episodes {
+        specs.truncate(n);
+    }
+    let device = Device::flex();
+    let opts = RolloutOptions {
+        max_steps: s.max_steps,
+        ..RolloutOptions::default()
+    };
+    let mut tried = serde_json::Map::new();
+    let mut best: Option<(f32, usize)> = None;
+    for &gain in &s.turn_gains {
+        let build_opts = BuildOptions {
+            no_base: true,
+            turn_gain: gain,
+            ..BuildOptions::default()
+        };
+        let mut policy = build("reset", task, &layout, build_opts, &device)?;
+        let mut anchors = 0usize;
+        for spec in &specs {
+            let mut ep = Episode::build(spec, Embodiment::Robot)?;
+            anchors += usize::from(
+                run_policy(&mut ep, policy.as_mut(), opts, |_, _| {})?.anchor_at_handover,
+            );
+        }
+        tried.insert(format!("{gain}"), json!(anchors));
+        if best.is_none_or(|(_, b)| anchors > b) {
+            best = Some((gain, anchors));
+        }
+    }
+    let chosen = best.map_or(1.0, |(g, _)| g);
+    eprintln!(
+        "{}: turn gain {chosen} (anchors at hand-over of {} validation starts: {}; {:.0} s)",
+        task.name(),
+        specs.len(),
+        serde_json::Value::Object(tried.clone()),
+        t0.elapsed().as_secs_f64()
+    );
+    write_json(
+        &stamp,
+        &json!({"key": key, "chosen": chosen, "anchors": tried, "starts": specs.len()}),
+    )?;
+    Ok(())
+}
+
 /// What a task's scenario results were computed with: the evaluation recipe and the
 /// `bench-key.json` of every trained run they can depend on (the task's runs and the shared
 /// reduction policy and dynamics model). Shards compute the same value from the same runs.
@@ -1307,6 +1414,10 @@ fn eval_fingerprint(plan: &Plan, task: TaskId) -> Value {
             let scale = read_json(&dir.join("bench-noise-scale.json"));
             if !scale.is_null() {
                 runs.insert(format!("{}#noise_scale", name.display()), scale);
+            }
+            let gain = read_json(&dir.join(TURN_GAIN_STAMP));
+            if !gain.is_null() {
+                runs.insert(format!("{}#turn_gain", name.display()), gain);
             }
         }
     }
@@ -1341,6 +1452,11 @@ struct EvalItem {
 }
 
 fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize), jobs: usize) -> Result<()> {
+    if needs(plan, "reset") {
+        for &task in &plan.tasks {
+            choose_turn_gain(plan, task)?;
+        }
+    }
     let all = cells(plan);
     // Training is over: each task's fingerprint is read once, and every cell's stale results
     // are cleared before any episode runs.
@@ -1399,7 +1515,7 @@ fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize), jobs: usize) -> Re
                         &cell.method,
                         cell.task,
                         &layout,
-                        BuildOptions::default(),
+                        cell_options(&layout, cell.task, &cell.method),
                         &device,
                     )?
                 };
@@ -1638,6 +1754,14 @@ fn report(plan: &Plan, wall_seconds: f64, stage_seconds: Value) -> Result<Value>
             }
         }
         t.insert("training".into(), Value::Object(training));
+        let gain = read_json(&layout.task_run(task, "flow").join(TURN_GAIN_STAMP));
+        if !gain.is_null() {
+            t.insert(
+                "reset_turn_gain".into(),
+                json!({"chosen": gain["chosen"], "validation_anchors": gain["anchors"],
+                       "validation_starts": gain["starts"]}),
+            );
+        }
         tasks_json.insert(task.name().into(), Value::Object(t));
         if needs(plan, "dp") {
             let mut sw = serde_json::Map::new();
@@ -1795,7 +1919,7 @@ fn gifs(plan: &Plan) -> Result<()> {
         };
         let opts = BuildOptions {
             score_every_step: true,
-            ..BuildOptions::default()
+            ..cell_options(&layout, task, "reset")
         };
         let mut policy = build("reset", task, &layout, opts, &device)?;
         crate::policy::animate(
@@ -1924,6 +2048,33 @@ fn markdown(plan: &Plan, results: &Value) -> String {
                 ));
             }
             md.push('\n');
+        }
+        md.push('\n');
+    }
+    if needs(plan, "reset") {
+        md.push_str(&format!(
+            "## ReSET's turn gain\n\nEvery turn ReSET reads from its predicted flow is scaled by a gain chosen per task before the evaluation, among {:?} (nearest 1 first, ties to it): the one that left the most of {} validation OOD starts in an anchor state at hand-over without the base policy (`reset-il eval --turn-gain`).\n\n| task | chosen | anchors per gain |\n|---|---|---|\n",
+            s.turn_gains,
+            s.turn_select_episodes
+                .map_or("the".to_string(), |n| format!("the first {n}"))
+        ));
+        for t in &plan.tasks {
+            let g = &results["tasks"][t.name()]["reset_turn_gain"];
+            md.push_str(&format!(
+                "| {} | {} | {} |\n",
+                t.name(),
+                g["chosen"]
+                    .as_f64()
+                    .map_or("–".to_string(), |x| format!("{x}")),
+                g["validation_anchors"]
+                    .as_object()
+                    .map(|m| m
+                        .iter()
+                        .map(|(k, v)| format!("{k}: {v}"))
+                        .collect::<Vec<_>>()
+                        .join(", "))
+                    .unwrap_or_default()
+            ));
         }
         md.push('\n');
     }

@@ -153,6 +153,18 @@ fn staged_shards_merge_into_the_unsharded_report() {
         );
     }
     assert_eq!(b["stage_seconds"], serde_json::json!({}), "{b}");
+    // ReSET's turn gain was chosen on validation starts, one of the scale's candidates.
+    let gain = &a["tasks"]["carrot_bowl"]["reset_turn_gain"];
+    assert!(
+        gain["chosen"]
+            .as_f64()
+            .is_some_and(|g| g == 1.0 || (g - 0.95).abs() < 1e-6),
+        "{gain}"
+    );
+    assert_eq!(
+        gain["validation_anchors"].as_object().map(|m| m.len()),
+        Some(2)
+    );
     // The reduction policy's anchor rate comes from ReSET's OOD rollouts.
     let reduction = &b["shared_training"]["reduction"];
     assert!(reduction["anchor_rate_ood"].is_number(), "{reduction}");
@@ -171,6 +183,10 @@ fn staged_shards_merge_into_the_unsharded_report() {
     let log = String::from_utf8_lossy(&again.stderr);
     assert!(log.contains("reusing"), "{log}");
     assert!(!log.contains("trained "), "retrained after a copy: {log}");
+    assert!(
+        !log.contains("turn gain"),
+        "turn gain chosen again after a copy: {log}"
+    );
     let c: Value = serde_json::from_slice(&again.stdout).expect("JSON");
     // The reused runs' metrics still name the directory they were trained in.
     assert_eq!(
