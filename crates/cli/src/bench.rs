@@ -183,7 +183,7 @@ struct Scale {
     /// Turn gains ReSET tries per task on the validation set's OOD starts without the base
     /// policy before the evaluation, nearest 1 first (ties go to it), and how many starts
     /// (`None`: all). See [`choose_turn_gain`].
-    turn_gains: Vec<f32>,
+    turn_gains: Vec<f64>,
     turn_select_episodes: Option<usize>,
 }
 
@@ -1357,11 +1357,11 @@ fn choose_turn_gain(plan: &Plan, task: TaskId) -> Result<()> {
         ..RolloutOptions::default()
     };
     let mut tried = serde_json::Map::new();
-    let mut best: Option<(f32, usize)> = None;
+    let mut best: Option<(f64, usize)> = None;
     for &gain in &s.turn_gains {
         let build_opts = BuildOptions {
             no_base: true,
-            turn_gain: gain,
+            turn_gain: gain as f32,
             ..BuildOptions::default()
         };
         let mut policy = build("reset", task, &layout, build_opts, &device)?;
