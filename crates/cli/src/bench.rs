@@ -1302,10 +1302,15 @@ const EVAL_RECIPE: u32 = 15;
 /// key (the generator is what turns long or short).
 const TURN_GAIN_STAMP: &str = "bench-turn-gain.json";
 
+/// The turn gain stamp of `task`'s ReSET runs ([`TURN_GAIN_STAMP`] in its flow run).
+fn turn_gain_stamp(layout: &Layout, task: TaskId) -> PathBuf {
+    layout.task_run(task, "flow").join(TURN_GAIN_STAMP)
+}
+
 /// How the benchmark builds a cell's method: the defaults, and for ReSET the turn gain
 /// chosen for the task ([`choose_turn_gain`]; 1 where none was).
 fn cell_options(layout: &Layout, task: TaskId, method: &str) -> BuildOptions {
-    let gain = read_json(&layout.task_run(task, "flow").join(TURN_GAIN_STAMP))["chosen"].as_f64();
+    let gain = read_json(&turn_gain_stamp(layout, task))["chosen"].as_f64();
     BuildOptions {
         turn_gain: match (method, gain) {
             ("reset", Some(g)) => g as f32,
@@ -1331,11 +1336,10 @@ fn cell_options(layout: &Layout, task: TaskId, method: &str) -> BuildOptions {
 fn choose_turn_gain(plan: &Plan, task: TaskId) -> Result<()> {
     let layout = plan.layout();
     let s = &plan.scale;
-    let flow_dir = layout.task_run(task, "flow");
-    let stamp = flow_dir.join(TURN_GAIN_STAMP);
+    let stamp = turn_gain_stamp(&layout, task);
     let runs: Vec<Value> = [
         layout.task_run(task, "score"),
-        flow_dir.clone(),
+        layout.task_run(task, "flow"),
         layout.reduction(),
     ]
     .iter()
@@ -1754,7 +1758,7 @@ fn report(plan: &Plan, wall_seconds: f64, stage_seconds: Value) -> Result<Value>
             }
         }
         t.insert("training".into(), Value::Object(training));
-        let gain = read_json(&layout.task_run(task, "flow").join(TURN_GAIN_STAMP));
+        let gain = read_json(&turn_gain_stamp(&layout, task));
         if !gain.is_null() {
             t.insert(
                 "reset_turn_gain".into(),

@@ -170,6 +170,12 @@ pub fn build(
             opts.turn_gain
         );
     }
+    if opts.turn_gain != 1.0 && opts.grounding == Grounding::Network {
+        bail!(
+            "--turn-gain {}: with --grounding network the turns are the reduction policy's, not read from the flow",
+            opts.turn_gain
+        );
+    }
     match name {
         "reset" | "reset-naive" => {
             let mut nets =

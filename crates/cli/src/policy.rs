@@ -451,7 +451,7 @@ const REFERENCE_SIDE: usize = 256;
 /// sittings can be compared as ratios: the same code's decision time moved 1.5× within one
 /// session as the shared host slowed. The median of 5 single-threaded 256 × 256 × 256 f32
 /// matrix products (plain loops, no library), in ms.
-pub(crate) fn host_reference_ms() -> f64 {
+fn host_reference_ms() -> f64 {
     let n = REFERENCE_SIDE;
     // Fixed, non-trivial entries (a constant matrix would let the work be folded away).
     let a: Vec<f32> = (0..n * n)

@@ -476,6 +476,24 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains("--threshold") && err.contains(why), "{err}");
     }
+    // A turn gain must be a positive factor, for ReSET, on turns read from the flow.
+    for (method, value, extra, why) in [
+        ("reset", "0", None, "not a positive finite factor"),
+        ("reset", "NaN", None, "not a positive finite factor"),
+        ("dp", "0.95", None, "only ReSET reads turns"),
+        ("reset-naive", "0.95", None, "only ReSET reads turns"),
+        ("reset", "0.95", Some("network"), "--grounding network"),
+    ] {
+        let mut args = vec!["eval", "--method", method, "--turn-gain", value];
+        if let Some(g) = extra {
+            args.extend(["--grounding", g]);
+        }
+        args.extend(common);
+        let o = run(&args);
+        assert!(!o.status.success(), "{method} {value} {extra:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("--turn-gain") && err.contains(why), "{err}");
+    }
     let gif = root.join("roll.gif");
     let sheet = root.join("roll.png");
     let mut args = vec![

@@ -373,12 +373,7 @@ impl ReductionPolicy {
         };
         let start = centroid(fit.q.clone()).div_scalar(112.0).sub_scalar(1.0);
         let end = centroid(fit.end.clone()).div_scalar(112.0).sub_scalar(1.0);
-        let theta = fit
-            .sin
-            .clone()
-            .atan2(fit.cos.clone())
-            .div_scalar(std::f32::consts::PI);
-        Tensor::cat(vec![start, end, theta], 2).reshape([b, PARAMS])
+        Tensor::cat(vec![start, end, fit.turn_over_pi()], 2).reshape([b, PARAMS])
     }
 
     /// How the moved points turn, as [`MOTION_FEATURES`] numbers (`[B, T, N, 2]` px →
@@ -427,10 +422,7 @@ impl ReductionPolicy {
         let vy = (y(&t) + cot * x(&t)).mul_scalar(0.5);
         let vlen = (vx.clone().powf_scalar(2.0) + vy.clone().powf_scalar(2.0)).sqrt();
         let squash = vlen.clone().add_scalar(20.0);
-        let theta = sin
-            .clone()
-            .atan2(cos.clone())
-            .div_scalar(std::f32::consts::PI);
+        let theta = fit.turn_over_pi();
         Tensor::cat(
             vec![
                 theta,
@@ -560,6 +552,13 @@ impl RigidFit {
             cos,
             sin,
         }
+    }
+    /// The fitted turn θ / π, `[B, 1, 1]` (image plane).
+    fn turn_over_pi(&self) -> Tensor<3> {
+        self.sin
+            .clone()
+            .atan2(self.cos.clone())
+            .div_scalar(std::f32::consts::PI)
     }
 }
 
