@@ -1296,7 +1296,9 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 // object's middle (`TableModel::snap_to_middle`).
 // 15: the paper's loop (no refining below Ĉ), and the flow generator's group moves as one at
 // inference (a point is a member or not).
-const EVAL_RECIPE: u32 = 15;
+// 16: a drag lands the object's middle (from the image) where the points moving with the
+// flow's group end (`GroupMotion::lands`).
+const EVAL_RECIPE: u32 = 16;
 
 /// Where the turn gain chosen for a task's ReSET runs is kept: beside its flow generator's
 /// key (the generator is what turns long or short).

@@ -272,10 +272,24 @@ pub const MIDDLE_ROUNDS: usize = 5;
 /// moved group can sit two cells off a thin object: with one, 101 of screwdriver_rack's 334
 /// grasps and presses on its OOD starts found nothing), the object's extent taken within three
 /// (a screwdriver's half-length at 224 px). A push-pull's start only moves onto the object's
-/// nearest pixel within one cell (it presses near a rim on purpose). Each primitive
-/// keeps its displacement: the place or end moves with the pick or start. A point with no
-/// object near it is left alone.
-pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> Primitive {
+/// nearest pixel within one cell (it presses near a rim on purpose). A pick-and-place keeps
+/// its displacement: the place moves with the pick. A push-pull given `lands_at` (table, m:
+/// where the flow sends the object, [`crate::reset::GroupMotion::lands`]) ends where the
+/// object's middle, found in the image from the press point, lands there; without it, or
+/// with no object found, it keeps its displacement. A point with no object near it is left
+/// alone.
+///
+/// Why a drag lands the object's middle and a lift does not: on `out/bench/v20`'s runs
+/// (validation OOD starts, no base policy) landing drags took serve's anchors at hand-over
+/// from 81.25% to 93.75% and carrot_bowl's from 100% to 98.75% (one bowl 4.3 cm from its
+/// spot, against 3.8 cm); landing lifts too cost screwdriver_rack 2.5 points and helped no
+/// task.
+pub fn snap_primitive(
+    primitive: Primitive,
+    obs: &Observation,
+    cell_px: f32,
+    lands_at: Option<[f32; 2]>,
+) -> Primitive {
     let Some(table) = TableModel::new(&obs.rgb, obs.width, obs.height) else {
         return primitive;
     };
@@ -312,6 +326,17 @@ pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> 
     let shifted = |end: [f32; 2], from: [f32; 2], to: [f32; 2]| {
         [end[0] + to[0] - from[0], end[1] + to[1] - from[1]]
     };
+    // A drag pressed at `s` carries the object rigidly: to land its middle (as the image
+    // shows it) at `lands_at`, the gripper moves by `lands_at − middle`.
+    let landing = |s: [f32; 2], fallback: [f32; 2]| -> [f32; 2] {
+        let Some(land) = lands_at else {
+            return fallback;
+        };
+        match to_middle(s) {
+            Some(c) => [s[0] + land[0] - c[0], s[1] + land[1] - c[1]],
+            None => fallback,
+        }
+    };
     match primitive {
         Primitive::PickPlace { pick, place, theta } => match to_centre(pick) {
             Some(s) => Primitive::PickPlace {
@@ -330,7 +355,7 @@ pub fn snap_primitive(primitive: Primitive, obs: &Observation, cell_px: f32) -> 
         Primitive::PushPull { start, end } => match to_nearest(start) {
             Some(s) => Primitive::PushPull {
                 start: s,
-                end: shifted(end, start, s),
+                end: landing(s, shifted(end, start, s)),
             },
             None => primitive,
         },
@@ -441,6 +466,7 @@ mod tests {
             },
             &obs,
             cell,
+            None,
         );
         let Primitive::PickPlace {
             pick: p, place: q, ..
@@ -462,7 +488,58 @@ mod tests {
             at: far,
             delta: 0.5,
         };
-        assert_eq!(snap_primitive(rotate, &obs, cell), rotate);
+        assert_eq!(snap_primitive(rotate, &obs, cell, None), rotate);
+    }
+
+    #[test]
+    fn a_drag_lands_the_objects_middle_where_the_flow_sends_it() {
+        // A square object x 10..20, y 10..20 (middle (15, 15) px); the robot parked below the
+        // image. A drag pressed near its right edge at (18.5, 15.5) px whose flow sends the
+        // object to (30, 22) px: the gripper moves by (30, 22) − (15, 15), whatever the
+        // drag's own end was.
+        let rgb = image(&[(10, 10, 20, 20)]);
+        let (w, h) = (40u32, 30u32);
+        let obs = Observation {
+            rgb,
+            width: w,
+            height: h,
+            state: [0.0, -0.25, 0.0, 0.0, 0.0],
+            instruction: 0,
+            task: "serve".into(),
+            step: 0,
+        };
+        let camera = Camera::new(w, h);
+        let world = |u: f32, v: f32| {
+            let (x, y) = camera.pixel_to_world(u, v);
+            [x, y]
+        };
+        let pixel = |p: [f32; 2]| camera.world_to_pixel(p[0], p[1]);
+        let drag = Primitive::PushPull {
+            start: world(18.5, 15.5),
+            end: world(25.0, 15.5),
+        };
+        let cell = 4.0;
+        let Primitive::PushPull { start, end } =
+            snap_primitive(drag, &obs, cell, Some(world(30.0, 22.0)))
+        else {
+            panic!("a drag stays a drag");
+        };
+        let (su, sv) = pixel(start);
+        assert!(
+            (su - 18.5).abs() < 1e-3 && (sv - 15.5).abs() < 1e-3,
+            "{start:?}"
+        );
+        let (eu, ev) = pixel(end);
+        assert!(
+            (eu - (18.5 + 15.0)).abs() < 0.6 && (ev - (15.5 + 7.0)).abs() < 0.6,
+            "end at ({eu}, {ev}) px"
+        );
+        // Without a landing the drag keeps its own displacement.
+        let Primitive::PushPull { end, .. } = snap_primitive(drag, &obs, cell, None) else {
+            panic!("a drag stays a drag");
+        };
+        let (eu, ev) = pixel(end);
+        assert!((eu - 25.0).abs() < 1e-3 && (ev - 15.5).abs() < 1e-3);
     }
 
     #[test]
@@ -521,7 +598,7 @@ mod tests {
             at: [tip.0, tip.1],
             delta: 1.0,
         };
-        let Primitive::Rotate { at, .. } = snap_primitive(rotate, &obs, cell) else {
+        let Primitive::Rotate { at, .. } = snap_primitive(rotate, &obs, cell, None) else {
             panic!("still a turn")
         };
         let off = (at[0] - driver.x).hypot(at[1] - driver.y);

@@ -331,7 +331,12 @@ impl ResetNetworks {
                     Grounding::Flow => grounded,
                     Grounding::FlowSnap => {
                         let grid = (n as f32).sqrt().round().max(1.0);
-                        crate::grasp::snap_primitive(grounded, obs, obs.width as f32 / grid)
+                        crate::grasp::snap_primitive(
+                            grounded,
+                            obs,
+                            obs.width as f32 / grid,
+                            group.map(|g| g.lands),
+                        )
                     }
                 };
                 Ok(Proposal {
@@ -513,8 +518,19 @@ pub fn ground_in_flow(
     ground_in_flow_with_group(primitive, dxy, width, height).0
 }
 
-/// A moved group's centroid on the table before and after the predicted flow (m).
-pub type GroupMotion = ([f32; 2], [f32; 2]);
+/// How the predicted flow moves its strongest group (table, m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroupMotion {
+    /// The group's centroid before the flow...
+    pub start: [f32; 2],
+    /// ...and after it.
+    pub end: [f32; 2],
+    /// Where the points that move *with* the group (every grid point whose displacement is
+    /// the group's, within [`CO_MOVING_SHARE`] of its length or a pixel, connected to it or
+    /// not) end, on average: the place the flow sends the object to. See
+    /// [`co_moving_end`].
+    pub lands: [f32; 2],
+}
 
 /// [`ground_in_flow`], with the moved group's centroid before and after the flow (`None`
 /// when the flow moves nothing).
@@ -563,7 +579,15 @@ pub fn ground_in_flow_with_group(
     let (u0, v0) = (su / k, sv / k);
     let (x0, y0) = camera.pixel_to_world(u0, v0);
     let (x1, y1) = camera.pixel_to_world(u0 + du / k, v0 + dv / k);
-    let group = Some(([x0, y0], [x1, y1]));
+    let lands = co_moving_end(&total, [du / k, dv / k], query).map_or([x1, y1], |l| {
+        let (x, y) = camera.pixel_to_world(l[0], l[1]);
+        [x, y]
+    });
+    let group = Some(GroupMotion {
+        start: [x0, y0],
+        end: [x1, y1],
+        lands,
+    });
     let grounded = match primitive {
         // The turn too is the flow's: the same weighted rigid fit as a rotation's, over the
         // moved group (a predicted lift that turns nothing fits a turn near zero).
@@ -629,6 +653,40 @@ pub fn ground_in_flow_with_group(
         }
     };
     (grounded, group)
+}
+
+/// A point moves with a group when its displacement differs from the group's by at most this
+/// share of the group's displacement (or a pixel, whichever is more).
+pub const CO_MOVING_SHARE: f32 = 0.1;
+
+/// Where the points moving with a group of mean displacement `group` (px) end, on average
+/// (pixels): each grid point whose total displacement (`total`) is the group's within
+/// [`CO_MOVING_SHARE`] of its length, wherever it lies; `None` when no point does (a group
+/// whose own members' displacements spread wider: a turn).
+///
+/// Why not the group's own end: the flow generator's group head moves its members as one, by
+/// the displacement that takes *all* members' centroid to the place it chose, and it can count
+/// a second object among the members. On serve's far plates it often took the other plate
+/// too, so that the requested plate's points, the strongest group, moved by a displacement
+/// aimed at a point between the two plates: the plate was dragged to 4–6 cm beyond its spot,
+/// where the anchor wants 4 cm (8 of the 15 failures on the validation set, `out/bench/v20`'s
+/// runs). The members' centroid, the other plate included, does end at the place.
+fn co_moving_end(
+    total: &[[f32; 2]],
+    group: [f32; 2],
+    query: impl Fn(usize) -> [f32; 2],
+) -> Option<[f32; 2]> {
+    let tol = (CO_MOVING_SHARE * group[0].hypot(group[1])).max(1.0);
+    let (mut su, mut sv, mut k) = (0.0, 0.0, 0usize);
+    for (p, d) in total.iter().enumerate() {
+        if (d[0] - group[0]).hypot(d[1] - group[1]) <= tol {
+            let q = query(p);
+            su += q[0] + d[0];
+            sv += q[1] + d[1];
+            k += 1;
+        }
+    }
+    (k > 0).then(|| [su / k as f32, sv / k as f32])
 }
 
 /// The rotation (radians, on the table) that best carries the moved points' start positions
@@ -1067,7 +1125,7 @@ impl Policy for ResetController {
                         _ => None,
                     };
                     let class = primitive.class().index();
-                    self.last_move = proposal.group.map(|(_, end)| (end, class));
+                    self.last_move = proposal.group.map(|g| (g.end, class));
                     self.last = Some((obs.rgb.clone(), class));
                     if let Some(dxy) = proposal.flow {
                         self.events.push(RolloutEvent::Flow {
@@ -1146,7 +1204,7 @@ const REFINE_RADIUS: f32 = 0.05;
 /// runs) against 60 / 63.75% with them.
 fn finishes_last(last_move: Option<([f32; 2], usize)>, proposal: &Proposal) -> bool {
     match (last_move, proposal.group) {
-        (Some((end, class)), Some((start, _))) => {
+        (Some((end, class)), Some(GroupMotion { start, .. })) => {
             (start[0] - end[0]).hypot(start[1] - end[1]) <= REFINE_RADIUS
                 && class == proposal.primitive.class().index()
                 && class != PrimitiveClass::Rotate.index()
@@ -1251,7 +1309,11 @@ mod tests {
         let proposal = |primitive, start: [f32; 2]| Proposal {
             primitive,
             flow: None,
-            group: Some((start, [start[0] + 0.1, start[1]])),
+            group: Some(GroupMotion {
+                start,
+                end: [start[0] + 0.1, start[1]],
+                lands: [start[0] + 0.1, start[1]],
+            }),
         };
         let drag = Primitive::PushPull {
             start: [0.0, 0.0],
@@ -1482,15 +1544,99 @@ mod tests {
         }
         // The moved group: from point 3's query pixel to 28 px right of it.
         let (_, group) = ground_in_flow_with_group(p, &dxy, 224, 224);
-        let (from, to) = group.expect("a group moves");
+        let GroupMotion {
+            start: from,
+            end: to,
+            lands,
+        } = group.expect("a group moves");
         let (x0, y0) = camera.pixel_to_world(168.0, 168.0);
         let (x1, y1) = camera.pixel_to_world(196.0, 168.0);
         assert!((from[0] - x0).abs() < 1e-6 && (from[1] - y0).abs() < 1e-6);
         assert!((to[0] - x1).abs() < 1e-6 && (to[1] - y1).abs() < 1e-6);
+        // Only the group moves, so what moves with it lands where it does.
+        assert!((lands[0] - x1).abs() < 1e-6 && (lands[1] - y1).abs() < 1e-6);
         // Nothing moves: unchanged, and no group.
         let still = vec![vec![[0.5f32, 0.0]; 4]; 2];
         assert_eq!(ground_in_flow(p, &still, 224, 224), p);
         assert_eq!(ground_in_flow_with_group(p, &still, 224, 224).1, None);
+    }
+
+    #[test]
+    fn the_landing_is_where_everything_moving_with_the_group_ends() {
+        // A 20×20 grid on 224 px (cells of 11.2 px). Two separate 2×2 blocks move by the
+        // same (+20, -10) px, as a group head moves its members as one; a fifth point moves
+        // elsewhere, and one by a little less than the group (within 10%).
+        let n = 400;
+        let mut total = vec![[0.0f32, 0.0]; n];
+        let block = |r: usize, c: usize| {
+            [
+                r * 20 + c,
+                r * 20 + c + 1,
+                (r + 1) * 20 + c,
+                (r + 1) * 20 + c + 1,
+            ]
+        };
+        for p in block(2, 2)
+            .into_iter()
+            .chain(block(2, 3))
+            .chain(block(12, 14))
+        {
+            total[p] = [20.0, -10.0];
+        }
+        total[0] = [-15.0, 0.0];
+        total[399] = [19.0, -9.5];
+        let dxy = vec![total.clone()];
+        let p = Primitive::PushPull {
+            start: [0.0, 0.0],
+            end: [0.0, 0.0],
+        };
+        let (_, group) = ground_in_flow_with_group(p, &dxy, 224, 224);
+        let g = group.expect("a group moves");
+        let cell = 224.0 / 20.0;
+        let query = |p: usize| {
+            [
+                ((p % 20) as f32 + 0.5) * cell,
+                ((p / 20) as f32 + 0.5) * cell,
+            ]
+        };
+        // The strongest group is the 2×3 block (rows 2–3, columns 2–4); the 2×2 block at
+        // (12, 14) and point 399 move with it; point 0 does not.
+        let with: Vec<usize> = block(2, 2)
+            .into_iter()
+            .chain(block(2, 3))
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .chain(block(12, 14))
+            .chain([399])
+            .collect();
+        let (mut u, mut v) = (0.0, 0.0);
+        for &p in &with {
+            u += query(p)[0] + total[p][0];
+            v += query(p)[1] + total[p][1];
+        }
+        let camera = Camera::new(224, 224);
+        let (x, y) = camera.pixel_to_world(u / with.len() as f32, v / with.len() as f32);
+        assert!(
+            (g.lands[0] - x).abs() < 1e-5 && (g.lands[1] - y).abs() < 1e-5,
+            "{g:?}"
+        );
+        // The group's own end is its 6 points' centroid carried by (+20, -10) px.
+        let (gu, gv) = (0..6).fold((0.0, 0.0), |a, i| {
+            let p = [42, 43, 44, 62, 63, 64][i];
+            (a.0 + query(p)[0] / 6.0, a.1 + query(p)[1] / 6.0)
+        });
+        let (ex, ey) = camera.pixel_to_world(gu + 20.0, gv - 10.0);
+        assert!((g.end[0] - ex).abs() < 1e-5 && (g.end[1] - ey).abs() < 1e-5);
+        // A turn: the members' displacements differ, none within 10% of their mean: the
+        // landing falls back to the group's end.
+        let mut turn = vec![[0.0f32, 0.0]; n];
+        for (i, p) in [210, 211].into_iter().enumerate() {
+            turn[p] = if i == 0 { [0.0, 12.0] } else { [0.0, -12.0] };
+        }
+        turn[212] = [30.0, 0.0];
+        let (_, group) = ground_in_flow_with_group(p, &[turn], 224, 224);
+        let g = group.expect("a group moves");
+        assert_eq!(g.lands, g.end);
     }
 
     #[test]
