@@ -31,7 +31,7 @@ use reset_datagen::{generate_play, generate_task_source, Source};
 use reset_encoders::burn::tensor::Device;
 use reset_nn::train::{plot_bars, plot_lines, Bars, Curve};
 use reset_policy::eval::{
-    scene_levers, summarize, trace_covariance, trace_covariance_with_heading, wilson,
+    evaluate, scene_levers, summarize, trace_covariance, trace_covariance_with_heading, wilson,
 };
 use reset_policy::harness::{run_policy, RolloutOptions};
 use reset_policy::Rollout;
@@ -1371,13 +1371,10 @@ fn choose_turn_gain(plan: &Plan, task: TaskId) -> Result<()> {
             ..BuildOptions::default()
         };
         let mut policy = build("reset", task, &layout, build_opts, &device)?;
-        let mut anchors = 0usize;
-        for spec in &specs {
-            let mut ep = Episode::build(spec, Embodiment::Robot)?;
-            anchors += usize::from(
-                run_policy(&mut ep, policy.as_mut(), opts, |_, _| {})?.anchor_at_handover,
-            );
-        }
+        let anchors = evaluate(policy.as_mut(), &specs, opts, |_| {})?
+            .iter()
+            .filter(|r| r.anchor_at_handover)
+            .count();
         tried.insert(format!("{gain}"), json!(anchors));
         if best.is_none_or(|(_, b)| anchors > b) {
             best = Some((gain, anchors));

@@ -438,16 +438,7 @@ mod tests {
                 rgb.extend_from_slice(if bar { &[30, 30, 35] } else { &[180, 145, 108] });
             }
         }
-        let obs = Observation {
-            rgb,
-            width: w as u32,
-            height: h as u32,
-            // The robot parked at its home, below the image's bottom edge.
-            state: [0.0, -0.25, 0.0, 0.0, 0.0],
-            instruction: 0,
-            task: "screwdriver_rack".into(),
-            step: 0,
-        };
+        let obs = parked_observation(rgb, w as u32, h as u32, "screwdriver_rack");
         let camera = Camera::new(w as u32, h as u32);
         let cell = 11.2;
         let world = |u: f32, v: f32| {
@@ -491,6 +482,20 @@ mod tests {
         assert_eq!(snap_primitive(rotate, &obs, cell, None), rotate);
     }
 
+    /// An observation of `rgb` with the robot parked at its home, below the image's bottom
+    /// edge (so that its mask covers none of the image's objects).
+    fn parked_observation(rgb: Vec<u8>, width: u32, height: u32, task: &str) -> Observation {
+        Observation {
+            rgb,
+            width,
+            height,
+            state: [0.0, -0.25, 0.0, 0.0, 0.0],
+            instruction: 0,
+            task: task.into(),
+            step: 0,
+        }
+    }
+
     #[test]
     fn a_drag_lands_the_objects_middle_where_the_flow_sends_it() {
         // A square object x 10..20, y 10..20 (middle (15, 15) px); the robot parked below the
@@ -499,15 +504,7 @@ mod tests {
         // drag's own end was.
         let rgb = image(&[(10, 10, 20, 20)]);
         let (w, h) = (40u32, 30u32);
-        let obs = Observation {
-            rgb,
-            width: w,
-            height: h,
-            state: [0.0, -0.25, 0.0, 0.0, 0.0],
-            instruction: 0,
-            task: "serve".into(),
-            step: 0,
-        };
+        let obs = parked_observation(rgb, w, h, "serve");
         let camera = Camera::new(w, h);
         let world = |u: f32, v: f32| {
             let (x, y) = camera.pixel_to_world(u, v);
