@@ -1298,7 +1298,9 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 // inference (a point is a member or not).
 // 16: a drag lands the object's middle (from the image) where the points moving with the
 // flow's group end (`GroupMotion::lands`).
-const EVAL_RECIPE: u32 = 16;
+// 17: a drag presses just inside the object's outline nearest the group's centre, as the
+// image shows it (`TableModel::press_inside_outline`).
+const EVAL_RECIPE: u32 = 17;
 
 /// Where the turn gain chosen for a task's ReSET runs is kept: beside its flow generator's
 /// key (the generator is what turns long or short).

@@ -14,6 +14,7 @@ use reset_render::{robot_arm_links, Camera, ROBOT_LINK_OUTLINE, ROBOT_LINK_WIDTH
 use reset_sim::{Pose, Primitive};
 
 use crate::policy::Observation;
+use crate::reset::GroupMotion;
 
 /// An object pixel differs from the table's median colour by more than this (L1 over RGB).
 /// The simulator's wood texture stays within ~50 of its median; objects are 90 and more.
@@ -128,13 +129,19 @@ impl<'a> TableModel<'a> {
         self
     }
 
+    /// Whether pixel (x, y) shows the robot's own arm or gripper (never, without
+    /// [`Self::without_robot`]).
+    pub fn is_robot(&self, x: usize, y: usize) -> bool {
+        self.robot.as_ref().is_some_and(|robot| {
+            let (wx, wy) = self.camera.pixel_to_world(x as f32 + 0.5, y as f32 + 0.5);
+            robot.covers(wx, wy)
+        })
+    }
+
     /// Whether pixel (x, y) shows something other than the table.
     pub fn is_object(&self, x: usize, y: usize) -> bool {
-        if let Some(robot) = &self.robot {
-            let (wx, wy) = self.camera.pixel_to_world(x as f32 + 0.5, y as f32 + 0.5);
-            if robot.covers(wx, wy) {
-                return false;
-            }
+        if self.is_robot(x, y) {
+            return false;
         }
         let o = (y * self.width + x) * 3;
         let d: u32 = (0..3)
@@ -260,7 +267,87 @@ impl<'a> TableModel<'a> {
         }
         Some(snap)
     }
+    /// Where a drag presses the object whose middle is near `centre` (pixels): just inside
+    /// the part of its outline nearest to `centre`. Along [`PRESS_RAYS`] rays the outline is
+    /// found from outside, walking in from `reach` pixels out to the first object pixel (a
+    /// ray that starts on an object, meets none, or crosses the robot or the image's edge
+    /// on the way says nothing: neither the robot nor the edge of the view is the object's
+    /// outline, the object may go on beneath or beyond them); the press is `inset`
+    /// pixels in from the nearest of those outline points (at most half-way back to
+    /// `centre`). `None` when fewer than a quarter of the rays found the outline.
+    ///
+    /// Why from outside: inside an object the colour model can see table (a plate's pale
+    /// inner disc, a bun's sesame seeds are table-coloured), outside the first object pixel is
+    /// the outline. Why the nearest outline: what rests on an object lies within it or sticks
+    /// out beyond it, never nearer, and where two objects overlap in the image (one plate
+    /// stacked on another) the one the flow moves is outermost where its own outline is the
+    /// nearest to its middle.
+    pub fn press_inside_outline(
+        &self,
+        centre: [f32; 2],
+        reach: f32,
+        inset: f32,
+    ) -> Option<[f32; 2]> {
+        if !(centre[0].is_finite() && centre[1].is_finite() && reach > 0.0) {
+            return None;
+        }
+        // Some(true): an object pixel; Some(false): the table's; None: off the image or the
+        // robot's own (whatever lies beneath it is hidden).
+        let seen = |u: f32, v: f32| {
+            if u < 0.0 || v < 0.0 || u >= self.width as f32 || v >= self.height as f32 {
+                return None;
+            }
+            let (x, y) = (u as usize, v as usize);
+            (!self.is_robot(x, y)).then(|| self.is_object(x, y))
+        };
+        let mut nearest: Option<(f32, [f32; 2])> = None;
+        let mut found = 0;
+        for k in 0..PRESS_RAYS {
+            let a = std::f32::consts::TAU * k as f32 / PRESS_RAYS as f32;
+            let (du, dv) = (a.cos(), a.sin());
+            let at = |d: f32| (centre[0] + d * du, centre[1] + d * dv);
+            let (u, v) = at(reach);
+            if seen(u, v) != Some(false) {
+                continue;
+            }
+            // Half-pixel steps inward to the first object pixel; a ray that crosses the robot
+            // or leaves the image on the way has not seen the outline.
+            let Some(Some(edge)) = (1..=(2.0 * reach) as usize)
+                .map(|i| reach - 0.5 * i as f32)
+                .find_map(|d| {
+                    let (u, v) = at(d);
+                    match seen(u, v) {
+                        Some(false) => None,
+                        Some(true) => Some(Some(d)),
+                        None => Some(None),
+                    }
+                })
+            else {
+                continue;
+            };
+            found += 1;
+            if nearest.is_none_or(|(e, _)| edge < e) {
+                let d = edge - inset.min(0.5 * edge);
+                let (u, v) = at(d);
+                nearest = Some((edge, [u, v]));
+            }
+        }
+        (found * 4 >= PRESS_RAYS).then_some(nearest?.1)
+    }
 }
+
+/// Rays along which [`TableModel::press_inside_outline`] looks for the outline.
+pub const PRESS_RAYS: usize = 32;
+
+/// How far inside the outline a drag presses (m): on a plate's coloured rim (1.5 cm wide,
+/// from 5.5 cm out), beyond the food on it (a burger reaches 3.5 cm from the middle, a banana
+/// 6.1 cm).
+pub const PRESS_INSET_M: f32 = 0.006;
+
+/// How far out from the moved group's centre [`snap_primitive`] looks for a dragged object's
+/// outline, in query-grid cells: a plate's radius (7 cm) with the grid centroid's error
+/// (up to half a cell) is under 3 cells at 20×20 (3 cm each).
+pub const PRESS_REACH_CELLS: f32 = 3.5;
 
 /// How many times [`TableModel::snap_to_middle`] grows the object again from the last
 /// centroid: each growth halves a long object's remaining offset, so five bring a press at
@@ -272,12 +359,19 @@ pub const MIDDLE_ROUNDS: usize = 5;
 /// moved group can sit two cells off a thin object: with one, 101 of screwdriver_rack's 334
 /// grasps and presses on its OOD starts found nothing), the object's extent taken within three
 /// (a screwdriver's half-length at 224 px). A push-pull's start only moves onto the object's
-/// nearest pixel within one cell (it presses near a rim on purpose). A pick-and-place keeps
-/// its displacement: the place moves with the pick. A push-pull given `lands_at` (table, m:
-/// where the flow sends the object, [`crate::reset::GroupMotion::lands`]) ends where the
-/// object's middle, found in the image from the press point, lands there; without it, or
-/// with no object found, it keeps its displacement. A point with no object near it is left
-/// alone.
+/// nearest pixel within one cell. A pick-and-place keeps its displacement: the place moves
+/// with the pick. Given the flow's moved `group`, a push-pull presses just inside the
+/// object's outline nearest to the group's centre ([`TableModel::press_inside_outline`]),
+/// and ends where the object's middle, found in the image from the press point, lands at
+/// the group's [`crate::reset::GroupMotion::lands`]; without it, or with no object found, it
+/// keeps its start (moved onto the object) and displacement. A point with no object near it
+/// is left alone.
+///
+/// Why the outline: a drag takes whatever is on top where it presses, and the flow's grid
+/// (3 cm cells) cannot say where on a plate its food lies. Pressed at a rim cell of the moved
+/// group (a quarter cell in), serve's far plates were pressed 2.4–5.6 cm from their middle,
+/// and 4 of the 11 misses on the extended set (`out/bench/v21`'s runs, no base policy)
+/// dragged the burger or banana out of its plate.
 ///
 /// Why a drag lands the object's middle and a lift does not: on `out/bench/v20`'s runs
 /// (validation OOD starts, no base policy) landing drags took serve's anchors at hand-over
@@ -288,7 +382,7 @@ pub fn snap_primitive(
     primitive: Primitive,
     obs: &Observation,
     cell_px: f32,
-    lands_at: Option<[f32; 2]>,
+    group: Option<GroupMotion>,
 ) -> Primitive {
     let Some(table) = TableModel::new(&obs.rgb, obs.width, obs.height) else {
         return primitive;
@@ -327,9 +421,9 @@ pub fn snap_primitive(
         [end[0] + to[0] - from[0], end[1] + to[1] - from[1]]
     };
     // A drag pressed at `s` carries the object rigidly: to land its middle (as the image
-    // shows it) at `lands_at`, the gripper moves by `lands_at − middle`.
+    // shows it) at the group's landing, the gripper moves by `lands − middle`.
     let landing = |s: [f32; 2], fallback: [f32; 2]| -> [f32; 2] {
-        let Some(land) = lands_at else {
+        let Some(land) = group.map(|g| g.lands) else {
             return fallback;
         };
         match to_middle(s) {
@@ -350,9 +444,17 @@ pub fn snap_primitive(
             at: to_middle(at).unwrap_or(at),
             delta,
         },
-        // Only onto the object, not to its middle: a drag presses near the rim on purpose
-        // (at the middle of a plate it would press on the food).
-        Primitive::PushPull { start, end } => match to_nearest(start) {
+        // Not at the middle: at the middle of a plate a drag would press on the food.
+        Primitive::PushPull { start, end } => match group
+            .and_then(|g| {
+                let (u, v) = camera.world_to_pixel(g.start[0], g.start[1]);
+                let inset = PRESS_INSET_M / camera.metres_per_pixel();
+                let q = table.press_inside_outline([u, v], PRESS_REACH_CELLS * cell_px, inset)?;
+                let (x, y) = camera.pixel_to_world(q[0], q[1]);
+                Some([x, y])
+            })
+            .or_else(|| to_nearest(start))
+        {
             Some(s) => Primitive::PushPull {
                 start: s,
                 end: landing(s, shifted(end, start, s)),
@@ -499,9 +601,9 @@ mod tests {
     #[test]
     fn a_drag_lands_the_objects_middle_where_the_flow_sends_it() {
         // A square object x 10..20, y 10..20 (middle (15, 15) px); the robot parked below the
-        // image. A drag pressed near its right edge at (18.5, 15.5) px whose flow sends the
-        // object to (30, 22) px: the gripper moves by (30, 22) − (15, 15), whatever the
-        // drag's own end was.
+        // image. A drag of the group centred on (15, 15) whose flow sends the object to
+        // (30, 22) px presses just inside its outline and moves by (30, 22) − (15, 15),
+        // whatever the drag's own end was.
         let rgb = image(&[(10, 10, 20, 20)]);
         let (w, h) = (40u32, 30u32);
         let obs = parked_observation(rgb, w, h, "serve");
@@ -515,28 +617,74 @@ mod tests {
             start: world(18.5, 15.5),
             end: world(25.0, 15.5),
         };
+        let group = GroupMotion {
+            start: world(15.0, 15.0),
+            end: world(25.0, 15.0),
+            lands: world(30.0, 22.0),
+        };
         let cell = 4.0;
-        let Primitive::PushPull { start, end } =
-            snap_primitive(drag, &obs, cell, Some(world(30.0, 22.0)))
+        let Primitive::PushPull { start, end } = snap_primitive(drag, &obs, cell, Some(group))
         else {
             panic!("a drag stays a drag");
         };
+        // The outline nearest the middle: the right edge's last pixel (column 19, 4.5 px
+        // out), pressed the inset in from it.
+        let inset = PRESS_INSET_M / camera.metres_per_pixel();
         let (su, sv) = pixel(start);
         assert!(
-            (su - 18.5).abs() < 1e-3 && (sv - 15.5).abs() < 1e-3,
-            "{start:?}"
+            (su - (19.5 - inset)).abs() < 1e-3 && (sv - 15.0).abs() < 1e-3,
+            "pressed at ({su}, {sv}) px"
         );
         let (eu, ev) = pixel(end);
         assert!(
-            (eu - (18.5 + 15.0)).abs() < 0.6 && (ev - (15.5 + 7.0)).abs() < 0.6,
+            (eu - (su + 15.0)).abs() < 0.6 && (ev - (sv + 7.0)).abs() < 0.6,
             "end at ({eu}, {ev}) px"
         );
-        // Without a landing the drag keeps its own displacement.
-        let Primitive::PushPull { end, .. } = snap_primitive(drag, &obs, cell, None) else {
+        // Without the group the drag keeps its press (on the object) and its displacement.
+        let Primitive::PushPull { start, end } = snap_primitive(drag, &obs, cell, None) else {
             panic!("a drag stays a drag");
         };
-        let (eu, ev) = pixel(end);
+        let ((su, sv), (eu, ev)) = (pixel(start), pixel(end));
+        assert!((su - 18.5).abs() < 1e-3 && (sv - 15.5).abs() < 1e-3);
         assert!((eu - 25.0).abs() < 1e-3 && (ev - 15.5).abs() < 1e-3);
+    }
+
+    #[test]
+    fn a_drag_presses_inside_the_outline_nearest_the_middle_not_on_what_rests_there() {
+        // A "plate" x 8..32, y 5..25 (middle (20, 15)), with table-coloured pixels inside it
+        // (its pale inner part) and a long yellow "banana" along x from 10 to 30, which a
+        // press at the plate's rim cells (left and right, 8–10 px out) would hit. The outline
+        // nearest the middle is the top or bottom edge, 10 px out, not crossed by the banana.
+        let mut rgb = image(&[(8, 5, 32, 25)]);
+        let (w, h) = (40usize, 30usize);
+        let paint = |rgb: &mut Vec<u8>, x0: usize, y0: usize, x1: usize, y1: usize, c: [u8; 3]| {
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    rgb[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&c);
+                }
+            }
+        };
+        paint(&mut rgb, 12, 8, 28, 12, [180, 145, 108]);
+        paint(&mut rgb, 10, 13, 30, 17, [245, 210, 50]);
+        let table = TableModel::new(&rgb, w as u32, h as u32).expect("sizes match");
+        let press = table
+            .press_inside_outline([20.0, 15.0], 14.0, 2.0)
+            .expect("the outline is all round");
+        // Top edge: first object row 5 (v in [5, 6)), found at 9.5 px from v = 15.
+        let top = (press[1] - (5.5 + 2.0)).abs() < 1e-3;
+        // Bottom edge: last object row 24, found at v = 24.5 (9.5 px).
+        let bottom = (press[1] - (24.5 - 2.0)).abs() < 1e-3;
+        assert!(
+            (top || bottom) && (press[0] - 20.0).abs() < 1e-3,
+            "pressed at {press:?}"
+        );
+        let (x, y) = (press[0] as usize, press[1] as usize);
+        assert!(table.is_object(x, y), "on the plate");
+        assert!(!(13..17).contains(&y), "not on the banana");
+        // A middle with nothing around it within reach: no outline, no press.
+        let empty = image(&[]);
+        let table = TableModel::new(&empty, w as u32, h as u32).expect("sizes match");
+        assert_eq!(table.press_inside_outline([20.0, 15.0], 10.0, 2.0), None);
     }
 
     #[test]

@@ -331,12 +331,7 @@ impl ResetNetworks {
                     Grounding::Flow => grounded,
                     Grounding::FlowSnap => {
                         let grid = (n as f32).sqrt().round().max(1.0);
-                        crate::grasp::snap_primitive(
-                            grounded,
-                            obs,
-                            obs.width as f32 / grid,
-                            group.map(|g| g.lands),
-                        )
+                        crate::grasp::snap_primitive(grounded, obs, obs.width as f32 / grid, group)
                     }
                 };
                 Ok(Proposal {
