@@ -1927,15 +1927,82 @@ fn gifs(plan: &Plan) -> Result<()> {
             ..cell_options(&layout, task, "reset")
         };
         let mut policy = build("reset", task, &layout, opts, &device)?;
-        crate::policy::animate(
+        let rollout = crate::policy::animate(
             policy.as_mut(),
             &spec,
             &gif,
             Some(&dir.join(format!("{}-reset.png", task.name()))),
         )?;
+        write_json(
+            &rollout_outcome_path(&dir, task),
+            &rollout_outcome(&rollout),
+        )?;
         write_json(&stamp, &fingerprint)?;
     }
     Ok(())
+}
+
+/// Where [`gifs`] leaves what happened in the episode it drew for `task`.
+fn rollout_outcome_path(dir: &Path, task: TaskId) -> PathBuf {
+    dir.join(format!("{}-reset.outcome.json", task.name()))
+}
+
+/// What the report says about a drawn rollout: its start, whether it succeeded and handed
+/// over in an anchor state, and each primitive's class with what it moved. The drawn episode
+/// is the set's first OOD start, not one chosen for its outcome, so the report must say how
+/// it went.
+fn rollout_outcome(rollout: &reset_policy::Rollout) -> Value {
+    let primitives: Vec<Value> = rollout
+        .primitives
+        .iter()
+        .map(|p| {
+            json!({
+                "class": p.primitive.class().name(),
+                "moved": p.moved.iter().map(|m| m.kind.name()).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    json!({
+        "start": rollout.start,
+        "success": rollout.success,
+        "anchor_at_handover": rollout.anchor_at_handover,
+        "primitives": primitives,
+    })
+}
+
+/// One sentence about a drawn rollout's outcome (see [`rollout_outcome`]), or "" when none
+/// was recorded (a report directory drawn before outcomes were).
+fn describe_outcome(outcome: &Value) -> String {
+    let Some(success) = outcome["success"].as_bool() else {
+        return String::new();
+    };
+    let anchor = outcome["anchor_at_handover"].as_bool().unwrap_or(false);
+    let steps: Vec<String> = outcome["primitives"]
+        .as_array()
+        .map(|ps| {
+            ps.iter()
+                .map(|p| {
+                    let moved: Vec<&str> = p["moved"]
+                        .as_array()
+                        .map(|m| m.iter().filter_map(Value::as_str).collect())
+                        .unwrap_or_default();
+                    let moved = if moved.is_empty() {
+                        "nothing".to_string()
+                    } else {
+                        moved.join(", ")
+                    };
+                    format!("{} (moved {moved})", p["class"].as_str().unwrap_or("?"))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    format!(
+        " — the set's first OOD start ({}), not chosen for its outcome: {}, {} at hand-over; primitives: {}",
+        outcome["start"].as_str().unwrap_or("?"),
+        if success { "succeeded" } else { "failed" },
+        if anchor { "in an anchor state" } else { "not in an anchor state" },
+        if steps.is_empty() { "none".to_string() } else { steps.join(", ") }
+    )
 }
 
 /// " (data 300 s, training 2,000 s, evaluation 700 s)" for the stages that ran, or "".
@@ -2181,10 +2248,13 @@ fn markdown(plan: &Plan, results: &Value) -> String {
         ));
     }
     md.push_str("\n## Rollouts\n\n");
+    let rollouts = plan.out.join("rollouts");
     for t in &plan.tasks {
+        let outcome = read_json(&rollout_outcome_path(&rollouts, *t));
         md.push_str(&format!(
-            "- {0}: `rollouts/{0}-reset.gif` (start → predicted flows → anchor → base policy), key frames `rollouts/{0}-reset.png`\n",
-            t.name()
+            "- {0}: `rollouts/{0}-reset.gif` (start → predicted flows → hand-over → base policy), key frames `rollouts/{0}-reset.png`{1}\n",
+            t.name(),
+            describe_outcome(&outcome)
         ));
     }
     md.push_str(&format!(
@@ -2198,6 +2268,27 @@ fn markdown(plan: &Plan, results: &Value) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_drawn_rollout_is_told_as_it_went() {
+        let outcome = json!({
+            "start": "plate_far",
+            "success": false,
+            "anchor_at_handover": false,
+            "primitives": [
+                {"class": "pick_place", "moved": ["burger"]},
+                {"class": "push_pull", "moved": []},
+            ],
+        });
+        assert_eq!(
+            describe_outcome(&outcome),
+            " — the set's first OOD start (plate_far), not chosen for its outcome: failed, not in \
+             an anchor state at hand-over; primitives: pick_place (moved burger), push_pull \
+             (moved nothing)"
+        );
+        // A directory drawn before outcomes were recorded: nothing to tell.
+        assert_eq!(describe_outcome(&Value::Null), "");
+    }
 
     /// Per-task recipes must leave every other task's runs as they were (their keys, hence
     /// their reuse): only screwdriver_rack's flow generator and DDPM widths, the other tasks'

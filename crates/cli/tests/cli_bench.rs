@@ -145,6 +145,15 @@ fn staged_shards_merge_into_the_unsharded_report() {
     let b: Value = serde_json::from_slice(&merged).expect("merge prints JSON");
     assert_eq!(figures(&a, "whole"), figures(&b, "staged"));
     assert!(staged.join("report.md").exists());
+    // The drawn rollout's outcome is recorded and told, since the episode is not chosen for it.
+    let report = std::fs::read_to_string(whole.join("report.md")).expect("report");
+    let outcome: Value = serde_json::from_slice(
+        &std::fs::read(whole.join("rollouts/carrot_bowl-reset.outcome.json"))
+            .expect("the drawn rollout's outcome"),
+    )
+    .expect("JSON");
+    assert!(outcome["success"].is_boolean(), "{outcome}");
+    assert!(report.contains("not chosen for its outcome"), "{report}");
     // The unsharded run times each stage; a merge ran none.
     for stage in ["data", "train", "eval"] {
         assert!(
