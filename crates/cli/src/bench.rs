@@ -566,9 +566,10 @@ const SCORE_RECIPE: u32 = 4;
 
 /// The version of the reduction policy's training alone (2: a pick-and-place's turn seen
 /// through a mirrored or turned view of the frame is mapped as a turn, not as a heading, and
-/// the `cpu` preset predicts image-unit parameters, `ReductionConfig::image_params`):
-/// bumping it retrains the reduction policy and what is evaluated with it.
-const REDUCTION_RECIPE: u32 = 2;
+/// the `cpu` preset predicts image-unit parameters, `ReductionConfig::image_params`; 3: a
+/// batch of 128 clips, `crate::train::REDUCTION_BATCH`): bumping it retrains the reduction
+/// policy and what is evaluated with it.
+const REDUCTION_RECIPE: u32 = 3;
 
 /// Train into `dir` unless it already holds a run made with `key` (and this
 /// [`TRAINING_RECIPE`]).
@@ -690,7 +691,14 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     ),
                     || {
                         crate::train::train_reduction(
-                            &job(plan, &dir, cache, data, s.reduction_steps, 64),
+                            &job(
+                                plan,
+                                &dir,
+                                cache,
+                                data,
+                                s.reduction_steps,
+                                crate::train::REDUCTION_BATCH,
+                            ),
                             &crate::train::Labels::Log,
                         )
                     },

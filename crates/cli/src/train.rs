@@ -87,7 +87,7 @@ struct RunArgs {
     /// Optimiser steps (default: score 600, flow 800, reduction 1500).
     #[arg(long)]
     steps: Option<u64>,
-    /// Batch size (default: score 32, flow 16, reduction 64).
+    /// Batch size (default: score 32, flow 16, reduction 128).
     #[arg(long)]
     batch: Option<usize>,
     /// Peak learning rate (warm-up, then cosine decay; default: flow 2e-3, the others 1e-3).
@@ -242,6 +242,17 @@ pub(crate) struct Job<'a> {
 /// carrot_bowl rose from 34% to 50% (anchors at hand-over 61% → 86%), the other runs the full
 /// benchmark's. 1,600 steps at 1e-3 did about as well (49%) at twice the time.
 pub(crate) const FLOW_LR: f64 = 2e-3;
+
+/// The reduction policy's batch (clips of eight views each; 64 until 2026-12-25). On three
+/// splits of `out/bench/v20/data`'s play at 1,500 steps, 64 → 128: class accuracy 0.897 /
+/// 0.923 / 0.906 → 0.925 / 0.952 / 0.906, positions 1.54 / 1.26 / 1.35 → 1.38 / 1.41 /
+/// 1.21 cm, rotation 2.4 / 1.6 / 2.2 → 2.5 / 2.0 / 2.4°, and the controller's anchors without
+/// the base policy (the other runs `out/bench/v22`'s, extended set) a mean 92.9 → 92.5% on
+/// serve and 85.0 → 84.6% on screwdriver_rack, the others within one start: the held-out
+/// figures gain, the closed loop does not move beyond the splits' own spread. Twice the
+/// steps at 64 gained as much on play (0.918 mean class accuracy, 1.17–1.29 cm) but lost
+/// 3.3 and 4.2 points of those anchors.
+pub(crate) const REDUCTION_BATCH: usize = 128;
 
 /// The peak learning rate of the other networks (score, reduction, ReSET-Naive).
 pub(crate) const DEFAULT_LR: f64 = 1e-3;
@@ -607,7 +618,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
                     &reset_render::Camera::new(224, 224),
                 )?),
             };
-            let job = Job::new(&run, 1500, 64, DEFAULT_LR);
+            let job = Job::new(&run, 1500, REDUCTION_BATCH, DEFAULT_LR);
             reduction_config(&job, 1)?;
             let r = train_reduction(&job, &labels)?;
             let line = format!(
