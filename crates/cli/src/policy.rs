@@ -11,7 +11,7 @@ use reset_encoders::burn::tensor::Device;
 use reset_policy::eval::{evaluate, summarize};
 use reset_policy::harness::{observe, run_policy, RolloutEvent, RolloutOptions};
 use reset_policy::reset::Grounding;
-use reset_render::{draw_flow, save_gif, score_strip, Frame, GifFrames, Renderer};
+use reset_render::{draw_flow, draw_primitive, save_gif, score_strip, Frame, GifFrames, Renderer};
 use reset_sim::protocol::scenarios;
 use reset_sim::{Embodiment, Episode, EpisodeSpec, ScenarioSet, Start, TaskId};
 use serde_json::json;
@@ -279,6 +279,7 @@ pub fn animate(
         })
         .unwrap_or(0.0);
     let t_max = rollout.steps.max(1);
+    let camera = reset_render::Camera::new(224, 224);
     let mut out = Vec::with_capacity(frames.len() + 20);
     let mut key = Vec::new();
     for (frame, step, events) in &frames {
@@ -287,8 +288,15 @@ pub fn animate(
             .iter()
             .find(|e| matches!(e, RolloutEvent::Flow { .. }))
         {
-            // Hold the predicted flow for a second before the primitive runs.
-            let shown = draw_flow(&f, dxy, *grid, 2.0 * 224.0 / 60.0);
+            // Hold the predicted flow, and the primitive made of it, for a second before the
+            // primitive runs.
+            let mut shown = draw_flow(&f, dxy, *grid, 2.0 * 224.0 / 60.0);
+            if let Some(RolloutEvent::Primitive { primitive, .. }) = events
+                .iter()
+                .find(|e| matches!(e, RolloutEvent::Primitive { .. }))
+            {
+                shown = draw_primitive(&shown, primitive, &camera);
+            }
             let shown = if scores.is_empty() {
                 shown
             } else {

@@ -12,7 +12,7 @@ pub mod texture;
 
 pub use camera::Camera;
 pub use io::{save_gif, save_png, GifFrames, RenderIoError};
-pub use overlay::{draw_flow, draw_tracks, score_strip};
+pub use overlay::{draw_flow, draw_primitive, draw_tracks, score_strip};
 pub use renderer::{
     contact_sheet, human_forearm, manipulator_links, robot_arm_links, spread_indices, Frame,
     Jitter, PixelOwner, Renderer, GRIPPER_FINGER_HALF, GRIPPER_FINGER_RGB, GRIPPER_GRASP_CLEARANCE,

@@ -1,8 +1,36 @@
-//! Drawing point tracks over frames: each visible point as a dot with its trail (the last few
-//! positions) in a colour fixed to the point, so flows read as arrows over the scene.
+//! Drawing over frames: point tracks (each visible point as a dot with its trail, the last few
+//! positions, in a colour fixed to the point, so flows read as arrows over the scene), the
+//! primitive a policy is about to make, and the score over time.
 
+use crate::camera::Camera;
 use crate::renderer::Frame;
+use reset_sim::Primitive;
 use tiny_skia::{LineCap, Paint, PathBuilder, Pixmap, Stroke, Transform};
+
+/// `frame` as an opaque pixmap to draw on (`None` for an empty frame).
+fn to_pixmap(frame: &Frame) -> Option<Pixmap> {
+    let mut rgba = Vec::with_capacity((frame.width * frame.height * 4) as usize);
+    for px in frame.rgb.chunks_exact(3) {
+        rgba.extend_from_slice(&[px[0], px[1], px[2], 255]);
+    }
+    Pixmap::from_vec(
+        rgba,
+        tiny_skia::IntSize::from_wh(frame.width, frame.height)?,
+    )
+}
+
+/// The pixmap's colours as a frame.
+fn from_pixmap(pm: &Pixmap) -> Frame {
+    Frame {
+        width: pm.width(),
+        height: pm.height(),
+        rgb: pm
+            .data()
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect(),
+    }
+}
 
 /// A distinct colour per point (golden-angle hues).
 fn point_colour(i: usize) -> [u8; 3] {
@@ -37,14 +65,7 @@ pub fn draw_tracks(
     trail: usize,
 ) -> Frame {
     let (w, h) = (frame.width, frame.height);
-    let mut rgba = Vec::with_capacity((w * h * 4) as usize);
-    for px in frame.rgb.chunks_exact(3) {
-        rgba.extend_from_slice(&[px[0], px[1], px[2], 255]);
-    }
-    let Some(mut pm) = Pixmap::from_vec(
-        rgba,
-        tiny_skia::IntSize::from_wh(w, h).expect("non-zero frame"),
-    ) else {
+    let Some(mut pm) = to_pixmap(frame) else {
         return frame.clone();
     };
     let t = t.min(xy.len().saturating_sub(1));
@@ -86,16 +107,75 @@ pub fn draw_tracks(
             );
         }
     }
-    let rgb = pm
-        .data()
-        .chunks_exact(4)
-        .flat_map(|p| [p[0], p[1], p[2]])
-        .collect();
-    Frame {
-        width: w,
-        height: h,
-        rgb,
+    from_pixmap(&pm)
+}
+
+/// `frame` with `primitive` (table coordinates, through `camera`) drawn over it: a ring where
+/// the gripper acts (the grasp of a pick-and-place, the press of a push-pull or a rotate), a
+/// line to where it lets go for a pick-and-place or a push-pull (with a smaller ring there),
+/// and for a rotate an arc through the turn's angle, counter-clockwise on the table for a
+/// positive turn. Drawn white over black so it reads on any object.
+pub fn draw_primitive(frame: &Frame, primitive: &Primitive, camera: &Camera) -> Frame {
+    let Some(mut pm) = to_pixmap(frame) else {
+        return frame.clone();
+    };
+    let scale = (frame.width.min(frame.height) as f32 / 224.0).max(0.3);
+    let px = |p: [f32; 2]| {
+        let (u, v) = camera.world_to_pixel(p[0], p[1]);
+        [u, v]
+    };
+    let mut pb = PathBuilder::new();
+    let ring = |pb: &mut PathBuilder, c: [f32; 2], r: f32| pb.push_circle(c[0], c[1], r * scale);
+    match *primitive {
+        Primitive::PickPlace { pick, place, .. } => {
+            let (a, b) = (px(pick), px(place));
+            ring(&mut pb, a, 4.0);
+            pb.move_to(a[0], a[1]);
+            pb.line_to(b[0], b[1]);
+            ring(&mut pb, b, 2.5);
+        }
+        Primitive::PushPull { start, end } => {
+            let (a, b) = (px(start), px(end));
+            ring(&mut pb, a, 4.0);
+            pb.move_to(a[0], a[1]);
+            pb.line_to(b[0], b[1]);
+            ring(&mut pb, b, 2.5);
+        }
+        Primitive::Rotate { at, delta } => {
+            let c = px(at);
+            ring(&mut pb, c, 4.0);
+            // The image's y runs down the table's: a turn counter-clockwise on the table is
+            // clockwise in pixel angles.
+            let r = 10.0 * scale;
+            let steps = 24;
+            for k in 0..=steps {
+                let a = -delta * k as f32 / steps as f32;
+                let q = [c[0] + r * a.cos(), c[1] + r * a.sin()];
+                if k == 0 {
+                    pb.move_to(q[0], q[1]);
+                } else {
+                    pb.line_to(q[0], q[1]);
+                }
+            }
+        }
     }
+    let Some(path) = pb.finish() else {
+        return frame.clone();
+    };
+    for (colour, width) in [([0u8, 0, 0], 3.0f32), ([255, 255, 255], 1.4)] {
+        let mut paint = Paint {
+            anti_alias: true,
+            ..Paint::default()
+        };
+        paint.set_color_rgba8(colour[0], colour[1], colour[2], 255);
+        let stroke = Stroke {
+            width: width * scale,
+            line_cap: LineCap::Round,
+            ..Stroke::default()
+        };
+        pm.stroke_path(&path, &paint, &stroke, Transform::identity(), None);
+    }
+    from_pixmap(&pm)
 }
 
 /// `frame` with a relative flow drawn as arrows: `dxy[t][p]` is point `p`'s motion over step
@@ -228,16 +308,7 @@ pub fn score_strip(
     if let Some(path) = pb.finish() {
         pm.stroke_path(&path, &paint, &stroke(1.0), Transform::identity(), None);
     }
-    let rgb = pm
-        .data()
-        .chunks_exact(4)
-        .flat_map(|p| [p[0], p[1], p[2]])
-        .collect();
-    Frame {
-        width: w,
-        height: h,
-        rgb,
-    }
+    from_pixmap(&pm)
 }
 
 #[cfg(test)]
@@ -261,6 +332,36 @@ mod tests {
         assert!(lit(10, 8), "the visible point is drawn");
         assert!(lit(9, 8), "with its trail");
         assert!(!lit(24, 24), "the occluded point is not");
+    }
+
+    #[test]
+    fn a_drag_is_drawn_from_its_press_to_its_end_and_nowhere_else() {
+        // A grey 64×64 frame; the camera maps the table's ±0.3 m onto it, so (0, 0) m is the
+        // pixel (32, 32) and 0.15 m to the right is (48, 32).
+        let frame = Frame {
+            width: 64,
+            height: 64,
+            rgb: vec![128; 64 * 64 * 3],
+        };
+        let camera = Camera::new(64, 64);
+        let drag = Primitive::PushPull {
+            start: [0.0, 0.0],
+            end: [0.15, 0.0],
+        };
+        let out = draw_primitive(&frame, &drag, &camera);
+        let changed = |x: u32, y: u32| out.pixel(x, y) != frame.pixel(x, y);
+        assert!(changed(32, 32) || changed(33, 32), "the press");
+        assert!(changed(40, 32), "the line to the end");
+        assert!(changed(48, 32) || changed(49, 32), "the end");
+        assert!(!changed(32, 50) && !changed(10, 10), "nothing away from it");
+        // A turn: a ring at its point and an arc; the frame keeps its size.
+        let turn = Primitive::Rotate {
+            at: [0.0, 0.0],
+            delta: 1.0,
+        };
+        let out = draw_primitive(&frame, &turn, &camera);
+        assert_eq!((out.width, out.height), (64, 64));
+        assert!((0..64).any(|x| out.pixel(x, 32) != frame.pixel(x, 32)));
     }
 
     #[test]
