@@ -2260,7 +2260,7 @@ fn markdown(plan: &Plan, results: &Value) -> String {
     for t in &plan.tasks {
         let outcome = read_json(&rollout_outcome_path(&rollouts, *t));
         md.push_str(&format!(
-            "- {0}: `rollouts/{0}-reset.gif` (start → predicted flows → hand-over → base policy), key frames `rollouts/{0}-reset.png`{1}\n",
+            "- {0}: `rollouts/{0}-reset.gif` (start → each predicted flow with the primitive made of it → hand-over → base policy), key frames `rollouts/{0}-reset.png`{1}\n",
             t.name(),
             describe_outcome(&outcome)
         ));
