@@ -687,6 +687,112 @@ mod tests {
         assert_eq!(table.press_inside_outline([20.0, 15.0], 10.0, 2.0), None);
     }
 
+    /// The observation of scenario `index` of `task`'s extended set, the episode, and the pose
+    /// and id of its first object of `kind`.
+    fn extended_start(
+        task: reset_sim::TaskId,
+        index: usize,
+        kind: reset_sim::ObjectKind,
+    ) -> (Observation, reset_sim::Episode, Pose, reset_sim::ObjectId) {
+        let spec = &reset_sim::protocol::scenarios(task, reset_sim::ScenarioSet::Extended)[index];
+        let ep = reset_sim::Episode::build(spec, reset_sim::Embodiment::Robot).expect("builds");
+        let obs = crate::harness::observe(&mut reset_render::Renderer::new(224, 224), &ep, 224);
+        let id = ep.scene.find(kind).expect("the object");
+        let pose = ep.scene.object(id).pose;
+        (obs, ep, pose, id)
+    }
+
+    #[test]
+    fn a_far_plates_drag_presses_the_plate_not_the_banana_on_it() {
+        // serve's extended OOD start 2: the banana's plate far, at the table's far edge. The
+        // drag the controller made of its flow before 2026-12-25 pressed at the rim cell of
+        // the moved group, 3.5 cm from the plate's middle, on the banana, and pulled it out.
+        use reset_sim::ObjectKind::{Banana, BananaPlate};
+        let (obs, ep, plate, plate_id) = extended_start(reset_sim::TaskId::Serve, 2, BananaPlate);
+        let rim_press = [0.0079, 0.2226];
+        let banana = ep.scene.find(Banana).expect("a banana");
+        assert_eq!(
+            ep.scene.topmost_at(rim_press[0], rim_press[1], 0.0),
+            Some(banana),
+            "the scenario still has the banana under the old press"
+        );
+        let spot = [0.12, 0.08];
+        let drag = Primitive::PushPull {
+            start: rim_press,
+            end: [
+                rim_press[0] + spot[0] - plate.x,
+                rim_press[1] + spot[1] - plate.y,
+            ],
+        };
+        // The flow's moved group is centred a grid cell's fraction off the plate's middle.
+        let group = GroupMotion {
+            start: [plate.x - 0.006, plate.y + 0.002],
+            end: spot,
+            lands: spot,
+        };
+        let Primitive::PushPull { start, end } =
+            snap_primitive(drag, &obs, 224.0 / 20.0, Some(group))
+        else {
+            panic!("a drag stays a drag");
+        };
+        assert_eq!(
+            ep.scene.topmost_at(start[0], start[1], 0.0),
+            Some(plate_id),
+            "pressed at {start:?}, plate at ({}, {})",
+            plate.x,
+            plate.y
+        );
+        // The plate's middle lands on its spot: the press moves by spot − middle.
+        let carried = [end[0] - start[0], end[1] - start[1]];
+        let landed = [plate.x + carried[0], plate.y + carried[1]];
+        assert!(
+            (landed[0] - spot[0]).hypot(landed[1] - spot[1]) < 0.01,
+            "lands at {landed:?}"
+        );
+    }
+
+    #[test]
+    fn a_bowl_beside_the_parked_robot_and_cut_by_the_view_is_pressed_on_itself() {
+        // carrot_bowl's extended OOD start 17: the bowl (radius 9 cm) by the parked gripper at
+        // the table's near edge, the image's edge cutting it. Neither the masked robot nor the
+        // image's edge is the bowl's outline: counted as outline, the press went on the
+        // robot's side or off the workspace.
+        use reset_sim::ObjectKind::Bowl;
+        let (obs, ep, bowl, bowl_id) = extended_start(reset_sim::TaskId::CarrotBowl, 17, Bowl);
+        assert!(
+            bowl.y - 0.09 < -0.3 && (bowl.x - obs.state[0]).hypot(bowl.y - obs.state[1]) < 0.12,
+            "the scenario still has the bowl cut by the view, by the gripper: {bowl:?}"
+        );
+        let home = [0.08, 0.02];
+        let drag = Primitive::PushPull {
+            start: [bowl.x, bowl.y + 0.06],
+            end: [home[0], home[1] + 0.06],
+        };
+        let group = GroupMotion {
+            start: [bowl.x, bowl.y],
+            end: home,
+            lands: home,
+        };
+        let Primitive::PushPull { start, .. } =
+            snap_primitive(drag, &obs, 224.0 / 20.0, Some(group))
+        else {
+            panic!("a drag stays a drag");
+        };
+        assert_eq!(
+            ep.scene.topmost_at(start[0], start[1], 0.0),
+            Some(bowl_id),
+            "pressed at {start:?}, bowl at ({}, {})",
+            bowl.x,
+            bowl.y
+        );
+        assert!(reset_sim::scene::WORKSPACE.contains(start[0], start[1]));
+        let out = (start[0] - bowl.x).hypot(start[1] - bowl.y);
+        assert!(
+            out > 0.06,
+            "{out} m from the middle: near its rim, off the carrot"
+        );
+    }
+
     #[test]
     fn a_press_near_one_end_of_a_long_bar_walks_to_its_middle() {
         // A bar x 2..18 (middle 10), y 14..16, twice the extent (8 px) long: one growth from
