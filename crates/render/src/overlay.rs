@@ -315,13 +315,18 @@ pub fn score_strip(
 mod tests {
     use super::*;
 
+    /// A `width × height` frame of one grey level.
+    fn flat(width: u32, height: u32, value: u8) -> Frame {
+        Frame {
+            width,
+            height,
+            rgb: vec![value; (width * height * 3) as usize],
+        }
+    }
+
     #[test]
     fn draws_visible_points_only() {
-        let frame = Frame {
-            width: 32,
-            height: 32,
-            rgb: vec![0; 32 * 32 * 3],
-        };
+        let frame = flat(32, 32, 0);
         let xy = vec![
             vec![[8.5, 8.5], [24.5, 24.5]],
             vec![[10.5, 8.5], [24.5, 24.5]],
@@ -338,11 +343,7 @@ mod tests {
     fn a_drag_is_drawn_from_its_press_to_its_end_and_nowhere_else() {
         // A grey 64×64 frame; the camera maps the table's ±0.3 m onto it, so (0, 0) m is the
         // pixel (32, 32) and 0.15 m to the right is (48, 32).
-        let frame = Frame {
-            width: 64,
-            height: 64,
-            rgb: vec![128; 64 * 64 * 3],
-        };
+        let frame = flat(64, 64, 128);
         let camera = Camera::new(64, 64);
         let drag = Primitive::PushPull {
             start: [0.0, 0.0],
@@ -366,11 +367,7 @@ mod tests {
 
     #[test]
     fn flow_draws_moved_points_and_strip_adds_rows() {
-        let frame = Frame {
-            width: 32,
-            height: 32,
-            rgb: vec![0; 32 * 32 * 3],
-        };
+        let frame = flat(32, 32, 0);
         // 2×2 grid; point 0 (query (8, 8)) moves 6 px right, the others stay.
         let mut step = vec![[0.0f32; 2]; 4];
         step[0] = [3.0, 0.0];
