@@ -358,20 +358,21 @@ pub const MIDDLE_ROUNDS: usize = 5;
 /// the observation shows there: sought within two query-grid cells (`cell_px`; the flow's
 /// moved group can sit two cells off a thin object: with one, 101 of screwdriver_rack's 334
 /// grasps and presses on its OOD starts found nothing), the object's extent taken within three
-/// (a screwdriver's half-length at 224 px). A push-pull's start only moves onto the object's
-/// nearest pixel within one cell. A pick-and-place keeps its displacement: the place moves
-/// with the pick. Given the flow's moved `group`, a push-pull presses just inside the
-/// object's outline nearest to the group's centre ([`TableModel::press_inside_outline`]),
-/// and ends where the object's middle, found in the image from the press point, lands at
-/// the group's [`crate::reset::GroupMotion::lands`]; without it, or with no object found, it
-/// keeps its start (moved onto the object) and displacement. A point with no object near it
-/// is left alone.
+/// (a screwdriver's half-length at 224 px). A pick-and-place keeps its displacement: the
+/// place moves with the pick. Given the flow's moved `group`, a push-pull presses just inside
+/// the object's outline nearest to the group's centre ([`TableModel::press_inside_outline`])
+/// and ends where the object's middle, found in the image from the press point, lands at the
+/// group's [`crate::reset::GroupMotion::lands`]; without the group, or where no outline is
+/// found, its start only moves onto the object's nearest pixel within one cell and it keeps
+/// its displacement. A point with no object near it is left alone.
 ///
 /// Why the outline: a drag takes whatever is on top where it presses, and the flow's grid
 /// (3 cm cells) cannot say where on a plate its food lies. Pressed at a rim cell of the moved
 /// group (a quarter cell in), serve's far plates were pressed 2.4–5.6 cm from their middle,
 /// and 4 of the 11 misses on the extended set (`out/bench/v21`'s runs, no base policy)
-/// dragged the burger or banana out of its plate.
+/// dragged the burger or banana out of its plate; pressed inside the outline, serve's anchors
+/// at hand-over rose from 86.25% to 91.25% there (validation 93.75% → 96.25%), the other
+/// tasks within a start.
 ///
 /// Why a drag lands the object's middle and a lift does not: on `out/bench/v20`'s runs
 /// (validation OOD starts, no base policy) landing drags took serve's anchors at hand-over
