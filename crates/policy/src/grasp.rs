@@ -140,9 +140,11 @@ impl<'a> TableModel<'a> {
 
     /// Whether pixel (x, y) shows something other than the table.
     pub fn is_object(&self, x: usize, y: usize) -> bool {
-        if self.is_robot(x, y) {
-            return false;
-        }
+        !self.is_robot(x, y) && self.differs_from_table(x, y)
+    }
+
+    /// Whether pixel (x, y)'s colour is far from the table's, robot or not.
+    fn differs_from_table(&self, x: usize, y: usize) -> bool {
         let o = (y * self.width + x) * 3;
         let d: u32 = (0..3)
             .map(|c| (self.rgb[o + c] as i32 - self.median[c] as i32).unsigned_abs())
@@ -298,7 +300,7 @@ impl<'a> TableModel<'a> {
                 return None;
             }
             let (x, y) = (u as usize, v as usize);
-            (!self.is_robot(x, y)).then(|| self.is_object(x, y))
+            (!self.is_robot(x, y)).then(|| self.differs_from_table(x, y))
         };
         let mut nearest: Option<(f32, [f32; 2])> = None;
         let mut found = 0;
@@ -448,11 +450,10 @@ pub fn snap_primitive(
         // Not at the middle: at the middle of a plate a drag would press on the food.
         Primitive::PushPull { start, end } => match group
             .and_then(|g| {
-                let (u, v) = camera.world_to_pixel(g.start[0], g.start[1]);
                 let inset = PRESS_INSET_M / camera.metres_per_pixel();
-                let q = table.press_inside_outline([u, v], PRESS_REACH_CELLS * cell_px, inset)?;
-                let (x, y) = camera.pixel_to_world(q[0], q[1]);
-                Some([x, y])
+                through_image(g.start, &|q| {
+                    table.press_inside_outline(q, PRESS_REACH_CELLS * cell_px, inset)
+                })
             })
             .or_else(|| to_nearest(start))
         {

@@ -127,15 +127,16 @@ pub fn draw_primitive(frame: &Frame, primitive: &Primitive, camera: &Camera) -> 
     let mut pb = PathBuilder::new();
     let ring = |pb: &mut PathBuilder, c: [f32; 2], r: f32| pb.push_circle(c[0], c[1], r * scale);
     match *primitive {
-        Primitive::PickPlace { pick, place, .. } => {
-            let (a, b) = (px(pick), px(place));
-            ring(&mut pb, a, 4.0);
-            pb.move_to(a[0], a[1]);
-            pb.line_to(b[0], b[1]);
-            ring(&mut pb, b, 2.5);
+        Primitive::PickPlace {
+            pick: from,
+            place: to,
+            ..
         }
-        Primitive::PushPull { start, end } => {
-            let (a, b) = (px(start), px(end));
+        | Primitive::PushPull {
+            start: from,
+            end: to,
+        } => {
+            let (a, b) = (px(from), px(to));
             ring(&mut pb, a, 4.0);
             pb.move_to(a[0], a[1]);
             pb.line_to(b[0], b[1]);
