@@ -3,8 +3,10 @@
 //! thing's own frame, and follows it exactly; it is visible when the object-id buffer shows the
 //! same owner at its new position. Used to test trackers and as their upper bound.
 
-use reset_render::{human_forearm, manipulator_links, PixelOwner, Renderer};
-use reset_sim::geometry::Pose;
+use reset_render::{
+    hand_height, human_forearm, manipulator_links, object_height, seen_hand_pose, PixelOwner,
+    Renderer,
+};
 use reset_sim::{Embodiment, Scene};
 use reset_tracks::{TrackError, Tracks};
 
@@ -49,10 +51,11 @@ const FOREARM_HALF_WIDTH: f32 = 0.035;
 /// parked at home in a human's scene: neither the hand nor the forearm is there.
 pub(crate) fn on_parked_robot(scene: &Scene, x: f32, y: f32) -> bool {
     let hand = scene.hand();
-    if hand.embodiment != Embodiment::Human || hand.pose.distance_to(x, y) <= HAND_RADIUS {
+    let seen = seen_hand_pose(scene);
+    if hand.embodiment != Embodiment::Human || seen.distance_to(x, y) <= HAND_RADIUS {
         return false;
     }
-    let forearm = human_forearm(hand.pose);
+    let forearm = human_forearm(seen);
     let (a, _) = link_coords(forearm, x, y);
     let (px, py) = link_point(forearm, a.clamp(0.0, 1.0), 0.0);
     (px - x).hypot(py - y) > FOREARM_HALF_WIDTH
@@ -105,6 +108,8 @@ impl GroundTruthTracker {
                 match ids[(v * size + u) as usize] {
                     PixelOwner::Table => Anchor::Table { x, y },
                     PixelOwner::Object(id) => {
+                        // A carried object is seen at its carrying height.
+                        let (x, y) = cam.pixel_to_world_at(q[0], q[1], object_height(first, id));
                         let (lx, ly) = first.object(id).pose.inverse_transform_point(x, y);
                         Anchor::Object { id, lx, ly }
                     }
@@ -113,8 +118,9 @@ impl GroundTruthTracker {
                     }
                     PixelOwner::Manipulator => {
                         let hand = first.hand().pose;
-                        if hand.distance_to(x, y) <= HAND_RADIUS {
-                            let (lx, ly) = hand.inverse_transform_point(x, y);
+                        let (hx, hy) = cam.pixel_to_world_at(q[0], q[1], hand_height(first));
+                        if hand.distance_to(hx, hy) <= HAND_RADIUS {
+                            let (lx, ly) = hand.inverse_transform_point(hx, hy);
                             Anchor::Manipulator { lx, ly }
                         } else {
                             // The nearest link (by distance to the segment).
@@ -155,17 +161,24 @@ impl GroundTruthTracker {
         let cam = *self.renderer.camera();
         let (w, h) = (cam.width, cam.height);
         for a in &self.anchors {
+            let mut z = 0.0;
             let (world, owner): ((f32, f32), PixelOwner) = match *a {
                 Anchor::Table { x, y } => ((x, y), PixelOwner::Table),
                 Anchor::Parked { x, y } => ((x, y), PixelOwner::Manipulator),
-                Anchor::Object { id, lx, ly } => (
-                    scene.object(id).pose.transform_point(lx, ly),
-                    PixelOwner::Object(id),
-                ),
-                Anchor::Manipulator { lx, ly } => (
-                    hand_pose(scene).transform_point(lx, ly),
-                    PixelOwner::Manipulator,
-                ),
+                Anchor::Object { id, lx, ly } => {
+                    z = object_height(scene, id);
+                    (
+                        scene.object(id).pose.transform_point(lx, ly),
+                        PixelOwner::Object(id),
+                    )
+                }
+                Anchor::Manipulator { lx, ly } => {
+                    z = hand_height(scene);
+                    (
+                        scene.hand().pose.transform_point(lx, ly),
+                        PixelOwner::Manipulator,
+                    )
+                }
                 Anchor::Link {
                     link,
                     along,
@@ -176,7 +189,7 @@ impl GroundTruthTracker {
                     (link_point(seg, along, across), PixelOwner::Manipulator)
                 }
             };
-            let (u, v) = cam.world_to_pixel(world.0, world.1);
+            let (u, v) = cam.world_to_pixel_at(world.0, world.1, z);
             let inside = u >= 0.0 && v >= 0.0 && u < w as f32 && v < h as f32;
             let seen = inside && ids[(v as u32 * w + u as u32) as usize] == owner;
             self.xy.push([u, v]);
@@ -196,10 +209,6 @@ impl GroundTruthTracker {
     pub fn finish(self) -> Result<Tracks, TrackError> {
         Tracks::new(self.frames, self.anchors.len(), self.xy, self.visible)
     }
-}
-
-fn hand_pose(scene: &Scene) -> Pose {
-    scene.hand().pose
 }
 
 #[cfg(test)]

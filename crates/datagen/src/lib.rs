@@ -39,7 +39,8 @@ use thiserror::Error;
 pub const IMAGE_SIZE: u32 = 224;
 /// Object slots in `sim.objects` (unused slots have kind −1).
 pub const OBJECT_SLOTS: usize = 12;
-/// Values per slot: kind id, x, y, θ, hidden, held.
+/// Values per slot: kind id, x, y, θ, hidden, held (carried up off the table, where the camera
+/// sees it nearer: `Scene::is_raised`).
 pub const OBJECT_VALUES: usize = 6;
 /// Length of one play episode (a new random scene each), control steps.
 pub const PLAY_EPISODE_STEPS: usize = 600;
@@ -123,12 +124,15 @@ impl Source {
     /// human 5: screwdriver_rack's people slide a straightened screwdriver back to its spot
     /// when the turn carried it off, where before they turned it again to no effect; human
     /// 6: the starts of each variant and instruction are spread over the table, [`spread_seed`];
-    /// 7: a rod's heading counts with its direction in that spread, [`start_layout`]).
+    /// 7: a rod's heading counts with its direction in that spread, [`start_layout`]); all
+    /// sources bumped (play 9, human 8, demos 3) when the camera became a pinhole that shows
+    /// a carried object up at the lift height, `reset_render::camera`, and a pick-and-place
+    /// began to rest a step before it closes and before it opens).
     pub fn generator_version(self) -> u32 {
         match self {
-            Source::Play => 8,
-            Source::Human => 7,
-            Source::DemosId | Source::DemosMix => 2,
+            Source::Play => 9,
+            Source::Human => 8,
+            Source::DemosId | Source::DemosMix => 3,
         }
     }
 }
@@ -153,13 +157,14 @@ fn object_slots(scene: &Scene) -> Vec<f32> {
     for slot in v.chunks_exact_mut(OBJECT_VALUES) {
         slot[0] = -1.0;
     }
-    let held = scene.held();
     for (o, slot) in scene
         .objects()
         .iter()
         .zip(v.chunks_exact_mut(OBJECT_VALUES))
     {
-        let is_held = held.is_some_and(|h| h == o.id || scene.is_descendant(o.id, h));
+        // Lifted off the table: what the camera shows (a carried object rises once the hand
+        // moves off), which object-state tracks project at the lift height.
+        let is_held = scene.is_raised(o.id);
         slot.copy_from_slice(&[
             ObjectKind::ALL
                 .iter()

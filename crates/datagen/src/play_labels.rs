@@ -229,6 +229,10 @@ pub fn sim_gripper_look(camera: &Camera) -> GripperLook {
     let px = camera.scale().0;
     // Centre-to-centre separation of the two fingers at finger offset `o`.
     let sep = |o: f32| 2.0 * o * px;
+    // A holding gripper rises to the lift height as it carries the object off, nearer the
+    // lens: there its fingers look wider apart (and larger) than the same offset at the table.
+    let up = Camera::magnification(reset_sim::scene::LIFT_HEIGHT);
+    let held_max = held_max * up;
     GripperLook {
         finger_rgb: GRIPPER_FINGER_RGB,
         // Loose: H.264 keeps chroma at half resolution, which smears the colour of fingers
@@ -241,6 +245,10 @@ pub fn sim_gripper_look(camera: &Camera) -> GripperLook {
         max_separation_px: sep(GRIPPER_OPEN_OFFSET) + 6.0,
     }
 }
+
+/// How far (pixels) a holding gripper's centre must move from where it closed to be read as
+/// raised: more than the centroid's jitter on coded video, less than one step of a carry.
+const RAISE_SHOWS_PX: f32 = 1.0;
 
 /// The end-effector log a video shows: per frame in which the gripper is seen (its index
 /// and a row `[x, y, θ, closed, pressed]` as the recorded log has them), read by
@@ -270,8 +278,28 @@ pub fn gripper_log(
         .collect();
     let mut log = Vec::with_capacity(readings.len());
     let mut last_heading: Option<f32> = None;
-    for ((i, r), grip) in readings.iter().zip(grips) {
-        let (x, y) = camera.pixel_to_world(r.centre[0], r.centre[1]);
+    // A holding gripper closes at the table, rises to the lift height as it carries the object
+    // off and comes down to the table to set it down (`reset_sim::scene::Hold::Holding`), so
+    // it is seen nearer the lens between: after it has moved from where it closed and before
+    // the last reading of the grip.
+    let mut grip_began: Option<[f32; 2]> = None;
+    let mut moved_off = false;
+    for (k, ((i, r), &grip)) in readings.iter().zip(&grips).enumerate() {
+        if grip != GripState::Holding {
+            grip_began = None;
+            moved_off = false;
+        } else if let Some(c) = grip_began {
+            moved_off |= (r.centre[0] - c[0]).hypot(r.centre[1] - c[1]) > RAISE_SHOWS_PX;
+        } else {
+            grip_began = Some(r.centre);
+        }
+        let grip_goes_on = grips.get(k + 1) == Some(&GripState::Holding);
+        let z = if moved_off && grip_goes_on {
+            reset_sim::scene::LIFT_HEIGHT
+        } else {
+            0.0
+        };
+        let (x, y) = camera.pixel_to_world_at(r.centre[0], r.centre[1], z);
         // The fingers' axis is the gripper's y axis; image v runs against world y.
         let mut heading = -r.axis - std::f32::consts::FRAC_PI_2;
         if let Some(prev) = last_heading {
@@ -619,7 +647,8 @@ mod tests {
                 for i in 0..4 {
                     assert!(
                         (v.params[i] - l.params[i]).abs() < 0.005,
-                        "{v:?} against {l:?}"
+                        "{v:?} against {l:?} ({:?})",
+                        c.primitive
                     );
                 }
             }

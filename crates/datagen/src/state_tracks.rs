@@ -15,6 +15,7 @@ use std::ops::Range;
 use reset_dataset::{Column, EpisodeRows, LeRobotDataset};
 use reset_render::Camera;
 use reset_sim::geometry::Pose;
+use reset_sim::scene::LIFT_HEIGHT;
 use reset_sim::{Embodiment, Scene};
 use reset_tracks::{TrackError, Tracks};
 
@@ -40,6 +41,16 @@ fn pose_of(state: &ObjectState, slot: usize) -> Pose {
     Pose::new(s[X], s[X + 1], s[X + 2])
 }
 
+/// How high `slot`'s object is above the table: [`LIFT_HEIGHT`] while it is carried (the
+/// `held` flag covers what rests on the held object too), else on the table.
+fn height_of(state: &ObjectState, slot: usize) -> f32 {
+    if state.slots[slot][HELD] > 0.5 {
+        LIFT_HEIGHT
+    } else {
+        0.0
+    }
+}
+
 /// The topmost visible object of `state` under world point `(x, y)`, if any. With the
 /// frame's drawing order (`ranks`, `sim.draw_rank`), the renderer's own; without (datasets
 /// recorded before it), a held object above all, then by drawing layer (a lid above its
@@ -48,8 +59,8 @@ fn pose_of(state: &ObjectState, slot: usize) -> Pose {
 fn object_under(
     state: &ObjectState,
     ranks: Option<&[f32]>,
-    x: f32,
-    y: f32,
+    camera: &Camera,
+    pixel: [f32; 2],
 ) -> Option<(usize, f32, f32)> {
     (0..state.slots.len())
         .filter_map(|slot| {
@@ -58,6 +69,9 @@ fn object_under(
                 return None;
             }
             let spec = kind.spec();
+            // A carried object is seen at its carrying height: the pixel shows another point
+            // of it than of what lies on the table there.
+            let (x, y) = camera.pixel_to_world_at(pixel[0], pixel[1], height_of(state, slot));
             let (lx, ly) = pose_of(state, slot).inverse_transform_point(x, y);
             let held = state.slots[slot][HELD] > 0.5;
             // Sorted by (held, rank or layer, slot): the drawing order puts held objects last.
@@ -108,8 +122,7 @@ pub fn state_tracks_with_still(
             if still.get(i).copied().unwrap_or(false) {
                 return Attachment::Table;
             }
-            let (x, y) = camera.pixel_to_world(q[0], q[1]);
-            match object_under(first, ranks, x, y) {
+            match object_under(first, ranks, &camera, *q) {
                 Some((slot, lx, ly)) => Attachment::Object { slot, lx, ly },
                 None => Attachment::Table,
             }
@@ -126,7 +139,7 @@ pub fn state_tracks_with_still(
                 }
                 Attachment::Object { slot, lx, ly } => {
                     let (x, y) = pose_of(state, slot).transform_point(lx, ly);
-                    let (u, v) = camera.world_to_pixel(x, y);
+                    let (u, v) = camera.world_to_pixel_at(x, y, height_of(state, slot));
                     xy.push([u, v]);
                     visible.push(state.slots[slot][HIDDEN] <= 0.5);
                 }
@@ -450,6 +463,67 @@ mod tests {
         assert!(err.contains("drawing order"), "{err}");
     }
 
+    /// A lift as the camera sees it: while the robot carries the cup, its points stand
+    /// further from the image's centre than the cup's footprint on the table (nearer the
+    /// lens), exactly where the renderer draws it (the ground-truth tracker reads the
+    /// renderer's id buffer), and back on the table once it is set down.
+    #[test]
+    fn points_on_a_lifted_object_show_the_lift_where_the_renderer_draws_it() {
+        use crate::gt_tracks::GroundTruthTracker;
+        use reset_sim::primitive::{execute, MotionStyle, Primitive};
+        let mut scene = Scene::new(Embodiment::Robot);
+        let cup = scene.add(ObjectKind::Cup, Pose::new(0.15, 0.1, 0.0));
+        let cam = Camera::new(224, 224);
+        let centre = cam.world_to_pixel(0.15, 0.1);
+        let rim = cam.world_to_pixel(0.18, 0.1);
+        let queries = [[centre.0, centre.1], [rim.0, rim.1]];
+        let mut states = vec![ObjectState::of_scene(&scene)];
+        let mut gt = GroundTruthTracker::new(&scene, 224, &queries);
+        let mut raised = Vec::new();
+        let place = Primitive::PickPlace {
+            pick: [0.15, 0.1],
+            place: [-0.12, -0.05],
+            theta: 0.0,
+        };
+        let out = execute(&mut scene, place, &MotionStyle::robot(), |s, _| {
+            states.push(ObjectState::of_scene(s));
+            gt.push(s);
+            raised.push(s.is_raised(cup));
+        })
+        .unwrap();
+        assert!(out.completed, "{out:?}");
+        let st = state_tracks(&states, 224, &queries).unwrap();
+        let gt = gt.finish().unwrap();
+        let mut lifted_frames = 0;
+        for f in 1..states.len() {
+            let pose = pose_of(&states[f], cup);
+            for (q, local) in [(0, (0.0, 0.0)), (1, (0.03, 0.0))] {
+                let (x, y) = pose.transform_point(local.0, local.1);
+                let on_table = cam.world_to_pixel(x, y);
+                let ([u, v], _) = st.at(f, q);
+                let ([gu, gv], _) = gt.at(f, q);
+                assert!((u - gu).abs() < 1e-3 && (v - gv).abs() < 1e-3, "frame {f}");
+                let off = (u - on_table.0).hypot(v - on_table.1);
+                if raised[f - 1] {
+                    // The pinhole's 1 / 0.9: at 0.1–0.2 m from the centre, 4–8 px out.
+                    let r = x.hypot(y) / cam.metres_per_pixel();
+                    assert!(
+                        (off - r / 9.0).abs() < 0.05,
+                        "frame {f}: {off} px, {r} px out"
+                    );
+                    lifted_frames += 1;
+                } else {
+                    assert!(off < 1e-3, "frame {f}: a cup on the table is seen there");
+                }
+            }
+        }
+        assert!(lifted_frames >= 8, "{lifted_frames}");
+        assert!(
+            !raised[raised.len() - 1] && !raised[0],
+            "it closes and opens at the table"
+        );
+    }
+
     #[test]
     fn hidden_objects_carry_no_visible_points_and_covers_win() {
         // A cup over a block: the point goes to the cup (the block is hidden).
@@ -460,14 +534,13 @@ mod tests {
         s.slots[block][HIDDEN] = 1.0;
         let cam = Camera::new(224, 224);
         let (u, v) = cam.world_to_pixel(0.0, 0.0);
-        let x = cam.pixel_to_world(u, v);
-        assert_eq!(object_under(&s, None, x.0, x.1).map(|o| o.0), Some(cup));
+        assert_eq!(object_under(&s, None, &cam, [u, v]).map(|o| o.0), Some(cup));
         // A lid on a box (the box is taller, the lid is drawn over it): the lid.
         let mut boxed = Scene::new(Embodiment::Human);
         boxed.add(ObjectKind::Box, Pose::new(0.0, 0.0, 0.0));
         let lid = boxed.add(ObjectKind::Lid, Pose::new(0.0, 0.0, 0.0));
         let b = ObjectState::of_scene(&boxed);
-        assert_eq!(object_under(&b, None, x.0, x.1).map(|o| o.0), Some(lid));
+        assert_eq!(object_under(&b, None, &cam, [u, v]).map(|o| o.0), Some(lid));
         // When the cup is hidden too (say, in a box), its points are not visible.
         let mut hidden = s.clone();
         hidden.slots[cup][HIDDEN] = 1.0;

@@ -5,7 +5,7 @@
 use crate::camera::Camera;
 use crate::texture::{object_texture, table_texture, TEXEL, TEX_SIZE};
 use reset_sim::geometry::{Pose, Shape};
-use reset_sim::scene::{Embodiment, Hold, Manipulator, ROBOT_BASE};
+use reset_sim::scene::{Embodiment, Hold, Manipulator, LIFT_HEIGHT, ROBOT_BASE};
 use reset_sim::task::screwdriver_rack::{SLOT_LOCAL, TOOL_SLOTS};
 use reset_sim::{Object, ObjectKind, Scene, SimRng};
 use tiny_skia::{
@@ -104,8 +104,10 @@ pub const GRIPPER_FINGER_RGB: [u8; 3] = [230, 120, 20];
 pub const ROBOT_LINK_WIDTHS: [f32; 2] = [0.05, 0.036];
 /// Extra width (m) of the dark outline stroked under each arm link.
 pub const ROBOT_LINK_OUTLINE: f32 = 0.004;
-/// Finger offset of the open gripper (m).
-pub const GRIPPER_OPEN_OFFSET: f32 = 0.036;
+/// Finger offset of the open gripper (m). Wider than any hold seen at the lift height (the
+/// widest, 0.034 m, shows 11% wider up there), so that a reader of the video tells open from
+/// holding by the fingers' separation.
+pub const GRIPPER_OPEN_OFFSET: f32 = 0.044;
 /// Finger offset of the gripper pressing down (m).
 pub const GRIPPER_PRESS_OFFSET: f32 = 0.012;
 /// Finger gap left on each side of a held object (m).
@@ -323,8 +325,7 @@ impl Renderer {
     pub fn render_into(&mut self, scene: &Scene, rgb: &mut Vec<u8>) {
         let cam = self.camera.transform();
         let order = scene.draw_order();
-        let held = scene.held();
-        let carried = |id| held.is_some_and(|h| h == id || scene.is_descendant(id, h));
+        let carried = |id| scene.is_carried(id);
         let visible: Vec<_> = order
             .iter()
             .copied()
@@ -353,7 +354,7 @@ impl Renderer {
                 .copy_from_slice(self.static_layer.data());
         }
         for &id in visible.iter().filter(|&&id| carried(id)) {
-            self.draw_object(scene.object(id), cam, true);
+            self.draw_object(scene.object(id), cam, scene.is_raised(id));
         }
         self.draw_manipulator(scene, cam);
         self.finish(rgb);
@@ -421,7 +422,8 @@ impl Renderer {
                 continue;
             }
             let o = scene.object(id);
-            let ts = cam.pre_concat(pose_ts(&o.pose));
+            let body_cam = self.camera.transform_at(object_height(scene, id));
+            let ts = body_cam.pre_concat(pose_ts(&o.pose));
             self.canvas.fill_path(
                 &silhouette(o),
                 &flat_paint(encode_id(id as u32 + 1)),
@@ -447,7 +449,14 @@ impl Renderer {
     fn draw_object(&mut self, o: &Object, cam: Transform, lifted: bool) {
         let kind = o.kind;
         let c = o.spec.color;
-        let ts = cam.pre_concat(pose_ts(&o.pose));
+        // A carried object is drawn at the height it is carried at, nearer the lens; its
+        // shadow stays on the table.
+        let body_cam = if lifted {
+            self.camera.transform_at(LIFT_HEIGHT)
+        } else {
+            cam
+        };
+        let ts = body_cam.pre_concat(pose_ts(&o.pose));
         // Soft shadow toward the lower right, longer for tall or lifted objects.
         if o.spec.height > 0.0 {
             let off = 0.12 * o.spec.height + if lifted { 0.02 } else { 0.0 };
@@ -734,20 +743,24 @@ impl Renderer {
     fn draw_manipulator(&mut self, scene: &Scene, cam: Transform) {
         let hand = scene.hand();
         let p = hand.pose;
+        // A hand that holds something is up at the lift height with it, nearer the lens; its
+        // arm reaches to where the wrist is seen.
+        let hand_cam = self.camera.transform_at(hand_height(scene));
+        let seen = seen_hand_pose(scene);
         match hand.embodiment {
-            Embodiment::Robot => self.draw_robot(scene, p, hand.hold, cam),
+            Embodiment::Robot => self.draw_robot(scene, p, seen, hand.hold, cam, hand_cam),
             Embodiment::Human => {
                 // The person works in the robot's cell, the robot parked at home (as a lab
                 // records its human videos with the robot's own camera): the robot is part
                 // of every scene the networks see, not only of the robot's.
                 let home = Manipulator::new(Embodiment::Robot).pose;
-                self.draw_robot(scene, home, Hold::Free, cam);
+                self.draw_robot(scene, home, home, Hold::Free, cam, cam);
                 // Forearm from the far edge (the person sits opposite the robot).
                 let skin = [226, 178, 140];
-                let (elbow, wrist) = human_forearm(p);
+                let (elbow, wrist) = human_forearm(seen);
                 self.stroke(&segment(elbow, wrist), shade(skin, 0.75), 0.06, cam);
                 self.stroke(&segment(elbow, wrist), skin, 0.055, cam);
-                let ts = cam.pre_concat(pose_ts(&Pose::new(p.x, p.y, p.theta)));
+                let ts = hand_cam.pre_concat(pose_ts(&Pose::new(p.x, p.y, p.theta)));
                 let closed = !matches!(hand.hold, Hold::Free);
                 let reach = if closed { 0.022 } else { 0.04 };
                 for (k, x) in [-0.021f32, -0.007, 0.007, 0.021].iter().enumerate() {
@@ -773,12 +786,22 @@ impl Renderer {
         }
     }
 
-    /// The robot arm and gripper with the wrist at `p`, the gripper as `hold` opens it.
-    fn draw_robot(&mut self, scene: &Scene, p: Pose, hold: Hold, cam: Transform) {
-        // Two-link arm from the base beyond the near edge to the wrist.
-        let [(base, elbow), _] = robot_arm_links(p);
+    /// The robot arm and gripper with the wrist at `p`, the gripper as `hold` opens it; the
+    /// gripper drawn through `hand_cam` (at its height), the arm through `cam` (the table
+    /// plane) to the wrist as seen there, `seen`.
+    fn draw_robot(
+        &mut self,
+        scene: &Scene,
+        p: Pose,
+        seen: Pose,
+        hold: Hold,
+        cam: Transform,
+        hand_cam: Transform,
+    ) {
+        // Two-link arm from the base beyond the near edge to where the wrist is seen.
+        let [(base, elbow), _] = robot_arm_links(seen);
         let arm = segment(base, elbow);
-        let fore = segment(elbow, (p.x, p.y));
+        let fore = segment(elbow, (seen.x, seen.y));
         for (path, w) in [(&arm, ROBOT_LINK_WIDTHS[0]), (&fore, ROBOT_LINK_WIDTHS[1])] {
             self.stroke(path, [70, 72, 80], w + ROBOT_LINK_OUTLINE, cam);
             self.stroke(path, [150, 154, 165], w, cam);
@@ -788,7 +811,7 @@ impl Renderer {
             &solid([95, 98, 108], 255),
             cam,
         );
-        let ts = cam.pre_concat(pose_ts(&p));
+        let ts = hand_cam.pre_concat(pose_ts(&p));
         let opening = match hold {
             Hold::Free => GRIPPER_OPEN_OFFSET,
             Hold::Holding { obj, .. } => {
@@ -909,13 +932,43 @@ pub fn human_forearm(hand: Pose) -> ((f32, f32), (f32, f32)) {
 }
 
 /// The manipulator's links (arm segments, not the gripper or hand itself) as `(from, to)`
-/// world segments.
+/// segments on the table plane, as they are drawn: to where the wrist is seen
+/// ([`seen_hand_pose`]).
 pub fn manipulator_links(scene: &Scene) -> Vec<((f32, f32), (f32, f32))> {
-    let hand = scene.hand();
-    match hand.embodiment {
-        Embodiment::Robot => robot_arm_links(hand.pose).to_vec(),
-        Embodiment::Human => vec![human_forearm(hand.pose)],
+    let seen = seen_hand_pose(scene);
+    match scene.hand().embodiment {
+        Embodiment::Robot => robot_arm_links(seen).to_vec(),
+        Embodiment::Human => vec![human_forearm(seen)],
     }
+}
+
+/// How high object `id` is drawn above the table: at [`LIFT_HEIGHT`] while it is carried
+/// up there ([`Scene::is_raised`]), else on the table.
+pub fn object_height(scene: &Scene, id: usize) -> f32 {
+    if scene.is_raised(id) {
+        LIFT_HEIGHT
+    } else {
+        0.0
+    }
+}
+
+/// How high the manipulator's hand is above the table: up at [`LIFT_HEIGHT`] while it carries
+/// something there ([`Scene::hand_raised`]), else down at the table.
+pub fn hand_height(scene: &Scene) -> f32 {
+    if scene.hand_raised() {
+        LIFT_HEIGHT
+    } else {
+        0.0
+    }
+}
+
+/// Where the camera sees the hand on the table plane: its pose moved out from the image's
+/// centre by the magnification of its [`hand_height`] (the arm is drawn to there).
+pub fn seen_hand_pose(scene: &Scene) -> Pose {
+    let p = scene.hand().pose;
+    // The lens stands over the table's centre whatever the image size.
+    let (x, y) = Camera::new(1, 1).seen_on_table(p.x, p.y, hand_height(scene));
+    Pose::new(x, y, p.theta)
 }
 
 #[cfg(test)]

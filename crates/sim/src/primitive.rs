@@ -279,12 +279,15 @@ impl PrimitiveExecutor {
                 let place_yaw = wrap_angle(theta - carry_offset);
                 expect_grasp = Some(id);
                 vec![
+                    // The hand comes to rest for a step before it closes: the grasp lifts the
+                    // object (nearer the camera, so it looks larger at once), and a video
+                    // shows reaching and lifting as separate strokes, as people move.
                     wp(
                         pick[0],
                         pick[1],
                         yaw,
                         Grip::Open,
-                        0,
+                        1,
                         style.travel_speed,
                         style.bow,
                     ),
@@ -297,12 +300,14 @@ impl PrimitiveExecutor {
                         style.travel_speed,
                         0.0,
                     ),
+                    // And comes to rest for a step before it opens: the object comes down
+                    // to the table while still held, so it is set down, not dropped.
                     wp(
                         place[0],
                         place[1],
                         place_yaw,
                         Grip::Close,
-                        0,
+                        1,
                         style.travel_speed,
                         style.bow,
                     ),

@@ -41,6 +41,11 @@ pub const GRASP_MARGIN: f32 = 0.01;
 pub const GRASP_ALIGN_TOL: f32 = 25.0 * std::f32::consts::PI / 180.0;
 /// A dragged object that lags its grab point by more than this slips out of the drag.
 pub const DRAG_SLIP: f32 = 0.03;
+/// How high above the table a held object is carried (metres). Stacking is logical, so this
+/// is the one height the simulator gives a lifted object; the camera model draws a carried
+/// object at it (nearer the lens, so larger and further from the image's centre), which is
+/// what shows a lift in a top-down image.
+pub const LIFT_HEIGHT: f32 = 0.1;
 /// Speed cap for objects, so that no contact impulse can fling one through a wall.
 pub const MAX_OBJECT_SPEED: f32 = 1.0;
 
@@ -171,8 +176,15 @@ pub enum Hold {
     Free,
     /// Closed on nothing (a grasp that missed).
     ClosedEmpty,
-    /// Closed, holding `obj` lifted at `offset` in the gripper frame.
-    Holding { obj: ObjectId, offset: Pose },
+    /// Closed, holding `obj` lifted at `offset` in the gripper frame; `raised` while the hand
+    /// carries it (it moved in the last step): the object is up at [`LIFT_HEIGHT`], which
+    /// the camera shows, while the hand travels, and down at the table while the fingers
+    /// close on it and when the hand has come to rest to set it down.
+    Holding {
+        obj: ObjectId,
+        offset: Pose,
+        raised: bool,
+    },
     /// Lowered onto `obj`, dragging it with the grab point at `offset` in the gripper frame.
     Dragging { obj: ObjectId, offset: Pose },
     /// Lowered onto bare table: the gripper is a pusher disc.
@@ -362,6 +374,24 @@ impl Scene {
             .filter_map(move |o| o.parent.and_then(|(p, r)| (p == id).then_some((o.id, r))))
     }
 
+    /// Whether `id` is held or rests (directly or not) on what is held: out of the table's
+    /// physics, moving with the hand.
+    pub fn is_carried(&self, id: ObjectId) -> bool {
+        self.held()
+            .is_some_and(|h| h == id || self.is_descendant(id, h))
+    }
+
+    /// Whether `id` is carried and up at [`LIFT_HEIGHT`]: the hand carrying it moved in the
+    /// last step (see [`Hold::Holding`]).
+    pub fn is_raised(&self, id: ObjectId) -> bool {
+        self.hand_raised() && self.is_carried(id)
+    }
+
+    /// Whether the hand holds something up at [`LIFT_HEIGHT`].
+    pub fn hand_raised(&self) -> bool {
+        matches!(self.hand.hold, Hold::Holding { raised: true, .. })
+    }
+
     /// Whether `id` rests (directly or not) inside/on/under `ancestor`.
     pub fn is_descendant(&self, mut id: ObjectId, ancestor: ObjectId) -> bool {
         while let Some((p, _)) = self.objects[id].parent {
@@ -482,6 +512,7 @@ impl Scene {
         let (tx, ty) = WORKSPACE.clamp(action.x, action.y);
         self.hand.target = Pose::new(tx, ty, wrap_angle(action.theta));
         self.apply_grip(action.grip);
+        let before = self.hand.pose;
         let dt = 1.0 / PHYSICS_HZ as f32;
         for _ in 0..SUBSTEPS {
             self.move_hand(dt);
@@ -523,6 +554,12 @@ impl Scene {
         }
         self.clear_ghosts();
         self.safety_net();
+        // A held object is up while the hand carries it, down while the hand rests.
+        if let Hold::Holding { raised, .. } = &mut self.hand.hold {
+            let p = self.hand.pose;
+            *raised = p.distance_to(before.x, before.y) > 1e-5
+                || wrap_angle(p.theta - before.theta).abs() > 1e-5;
+        }
         self.steps += 1;
         Ok(())
     }
@@ -574,6 +611,7 @@ impl Scene {
                         Hold::Holding {
                             obj: id,
                             offset: at.relative(&self.objects[id].pose),
+                            raised: false,
                         }
                     }
                     _ => Hold::ClosedEmpty,
@@ -768,7 +806,7 @@ impl Scene {
 
     /// Move the held object with the gripper and every stacked object with its parent.
     fn update_carried(&mut self) {
-        if let Hold::Holding { obj, offset } = self.hand.hold {
+        if let Hold::Holding { obj, offset, .. } = self.hand.hold {
             self.objects[obj].pose = self.hand.pose.compose(&offset);
         }
         for id in 0..self.objects.len() {

@@ -172,6 +172,30 @@ fn held_object_follows_the_gripper() {
 }
 
 #[test]
+fn a_held_object_is_up_while_the_hand_carries_it_and_down_when_it_rests() {
+    // Up at the lift height (what the camera shows) only in steps in which the hand moved:
+    // not while the fingers close, and down again once the hand has come to rest with it.
+    let (mut scene, ids) = scene_with(&[
+        (ObjectKind::Cup, Pose::new(-0.1, 0.05, 0.0)),
+        (ObjectKind::Block, Pose::new(0.2, 0.2, 0.0)),
+    ]);
+    let (cup, block) = (ids[0], ids[1]);
+    grip_at(&mut scene, -0.1, 0.05, 0.0, Grip::Close);
+    assert_eq!(scene.held(), Some(cup));
+    assert!(scene.is_carried(cup) && !scene.is_raised(cup) && !scene.hand_raised());
+    repeat(&mut scene, 0.1, -0.1, 0.0, Grip::Close, 1);
+    assert!(scene.is_raised(cup) && scene.hand_raised());
+    assert!(!scene.is_raised(block), "only what is carried is up");
+    move_to(&mut scene, 0.1, -0.1, 0.0, Grip::Close, 1);
+    assert!(
+        scene.is_carried(cup) && !scene.is_raised(cup),
+        "at rest: set down"
+    );
+    repeat(&mut scene, 0.1, -0.1, 0.0, Grip::Open, 1);
+    assert!(!scene.is_carried(cup) && !scene.hand_raised());
+}
+
+#[test]
 fn releasing_over_a_bowl_puts_the_object_inside() {
     let (mut scene, ids) = scene_with(&[
         (ObjectKind::Block, Pose::new(-0.1, 0.0, 0.0)),

@@ -64,7 +64,13 @@ impl Default for FrameSplitConfig {
         Self {
             change_levels: 24,
             still_pixels: 8,
-            min_changed_pixels: 20,
+            // Measured on 144 human videos (`reset-il track eval --human-videos 48`, seeds 0–2,
+            // with the pinhole camera that shows lifts): strokes that are not actions change
+            // at most 9 pixels for good, actions at least 17 (a cup lifted out of a box whose
+            // lid was lifted first: its old place was under the lid, so only its new place
+            // counts, and the hand covers most of that). 20 missed that one; with the
+            // orthographic camera before, the gap was 11 to 34.
+            min_changed_pixels: 12,
             erode_px: 1,
             brief_pairs: 2,
             hand_goes_away: true,
