@@ -41,8 +41,9 @@ fn pose_of(state: &ObjectState, slot: usize) -> Pose {
     Pose::new(s[X], s[X + 1], s[X + 2])
 }
 
-/// How high `slot`'s object is above the table: [`LIFT_HEIGHT`] while it is carried (the
-/// `held` flag covers what rests on the held object too), else on the table.
+/// How high `slot`'s object is above the table: [`LIFT_HEIGHT`] while it is carried up there
+/// (the `held` flag, `reset_sim::Scene::is_raised`, covers what rests on the held object
+/// too), else on the table.
 fn height_of(state: &ObjectState, slot: usize) -> f32 {
     if state.slots[slot][HELD] > 0.5 {
         LIFT_HEIGHT

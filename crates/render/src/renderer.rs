@@ -449,8 +449,8 @@ impl Renderer {
     fn draw_object(&mut self, o: &Object, cam: Transform, lifted: bool) {
         let kind = o.kind;
         let c = o.spec.color;
-        // A carried object is drawn at the height it is carried at, nearer the lens; its
-        // shadow stays on the table.
+        // A carried object up at the lift height (the hand is moving it) is drawn there,
+        // nearer the lens; its shadow stays on the table.
         let body_cam = if lifted {
             self.camera.transform_at(LIFT_HEIGHT)
         } else {
@@ -743,8 +743,8 @@ impl Renderer {
     fn draw_manipulator(&mut self, scene: &Scene, cam: Transform) {
         let hand = scene.hand();
         let p = hand.pose;
-        // A hand that holds something is up at the lift height with it, nearer the lens; its
-        // arm reaches to where the wrist is seen.
+        // A hand carrying something up at the lift height is drawn there with it, nearer the
+        // lens; its arm reaches to where the wrist is seen.
         let hand_cam = self.camera.transform_at(hand_height(scene));
         let seen = seen_hand_pose(scene);
         match hand.embodiment {
