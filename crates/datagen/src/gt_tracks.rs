@@ -3,10 +3,7 @@
 //! thing's own frame, and follows it exactly; it is visible when the object-id buffer shows the
 //! same owner at its new position. Used to test trackers and as their upper bound.
 
-use reset_render::{
-    hand_height, human_forearm, manipulator_links, object_height, seen_hand_pose, PixelOwner,
-    Renderer,
-};
+use reset_render::{human_forearm, manipulator_links, seen_hand_pose, PixelOwner, Renderer};
 use reset_sim::{Embodiment, Scene};
 use reset_tracks::{TrackError, Tracks};
 
@@ -109,7 +106,7 @@ impl GroundTruthTracker {
                     PixelOwner::Table => Anchor::Table { x, y },
                     PixelOwner::Object(id) => {
                         // A carried object is seen at its carrying height.
-                        let (x, y) = cam.pixel_to_world_at(q[0], q[1], object_height(first, id));
+                        let (x, y) = cam.pixel_to_world_at(q[0], q[1], first.object_height(id));
                         let (lx, ly) = first.object(id).pose.inverse_transform_point(x, y);
                         Anchor::Object { id, lx, ly }
                     }
@@ -118,7 +115,7 @@ impl GroundTruthTracker {
                     }
                     PixelOwner::Manipulator => {
                         let hand = first.hand().pose;
-                        let (hx, hy) = cam.pixel_to_world_at(q[0], q[1], hand_height(first));
+                        let (hx, hy) = cam.pixel_to_world_at(q[0], q[1], first.hand_height());
                         if hand.distance_to(hx, hy) <= HAND_RADIUS {
                             let (lx, ly) = hand.inverse_transform_point(hx, hy);
                             Anchor::Manipulator { lx, ly }
@@ -161,32 +158,29 @@ impl GroundTruthTracker {
         let cam = *self.renderer.camera();
         let (w, h) = (cam.width, cam.height);
         for a in &self.anchors {
-            let mut z = 0.0;
-            let (world, owner): ((f32, f32), PixelOwner) = match *a {
-                Anchor::Table { x, y } => ((x, y), PixelOwner::Table),
-                Anchor::Parked { x, y } => ((x, y), PixelOwner::Manipulator),
-                Anchor::Object { id, lx, ly } => {
-                    z = object_height(scene, id);
-                    (
-                        scene.object(id).pose.transform_point(lx, ly),
-                        PixelOwner::Object(id),
-                    )
-                }
-                Anchor::Manipulator { lx, ly } => {
-                    z = hand_height(scene);
-                    (
-                        scene.hand().pose.transform_point(lx, ly),
-                        PixelOwner::Manipulator,
-                    )
-                }
+            // Where the point is, at what height, and what owns it.
+            let (world, z, owner): ((f32, f32), f32, PixelOwner) = match *a {
+                Anchor::Table { x, y } => ((x, y), 0.0, PixelOwner::Table),
+                Anchor::Parked { x, y } => ((x, y), 0.0, PixelOwner::Manipulator),
+                Anchor::Object { id, lx, ly } => (
+                    scene.object(id).pose.transform_point(lx, ly),
+                    scene.object_height(id),
+                    PixelOwner::Object(id),
+                ),
+                Anchor::Manipulator { lx, ly } => (
+                    scene.hand().pose.transform_point(lx, ly),
+                    scene.hand_height(),
+                    PixelOwner::Manipulator,
+                ),
                 Anchor::Link {
                     link,
                     along,
                     across,
                 } => {
+                    // Links are drawn on the table plane, to where the wrist is seen.
                     let links = manipulator_links(scene);
                     let seg = links.get(link).copied().unwrap_or(links[0]);
-                    (link_point(seg, along, across), PixelOwner::Manipulator)
+                    (link_point(seg, along, across), 0.0, PixelOwner::Manipulator)
                 }
             };
             let (u, v) = cam.world_to_pixel_at(world.0, world.1, z);

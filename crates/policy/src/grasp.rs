@@ -704,6 +704,31 @@ mod tests {
         (obs, ep, pose, id)
     }
 
+    /// `drag` snapped on `obs` with the flow's moved `group`: its start and end, after checking
+    /// that the press lands on object `target` of `ep`, whose middle is at `middle`.
+    fn snapped_press_on(
+        drag: Primitive,
+        obs: &Observation,
+        group: GroupMotion,
+        ep: &reset_sim::Episode,
+        target: reset_sim::ObjectId,
+        middle: Pose,
+    ) -> ([f32; 2], [f32; 2]) {
+        let Primitive::PushPull { start, end } =
+            snap_primitive(drag, obs, 224.0 / 20.0, Some(group))
+        else {
+            panic!("a drag stays a drag");
+        };
+        assert_eq!(
+            ep.scene.topmost_at(start[0], start[1], 0.0),
+            Some(target),
+            "pressed at {start:?}, its middle at ({}, {})",
+            middle.x,
+            middle.y
+        );
+        (start, end)
+    }
+
     #[test]
     fn a_far_plates_drag_presses_the_plate_not_the_banana_on_it() {
         // serve's extended OOD start 2: the banana's plate far, at the table's far edge. The
@@ -732,18 +757,7 @@ mod tests {
             end: spot,
             lands: spot,
         };
-        let Primitive::PushPull { start, end } =
-            snap_primitive(drag, &obs, 224.0 / 20.0, Some(group))
-        else {
-            panic!("a drag stays a drag");
-        };
-        assert_eq!(
-            ep.scene.topmost_at(start[0], start[1], 0.0),
-            Some(plate_id),
-            "pressed at {start:?}, plate at ({}, {})",
-            plate.x,
-            plate.y
-        );
+        let (start, end) = snapped_press_on(drag, &obs, group, &ep, plate_id, plate);
         // The plate's middle lands on its spot: the press moves by spot − middle.
         let carried = [end[0] - start[0], end[1] - start[1]];
         let landed = [plate.x + carried[0], plate.y + carried[1]];
@@ -775,18 +789,7 @@ mod tests {
             end: home,
             lands: home,
         };
-        let Primitive::PushPull { start, .. } =
-            snap_primitive(drag, &obs, 224.0 / 20.0, Some(group))
-        else {
-            panic!("a drag stays a drag");
-        };
-        assert_eq!(
-            ep.scene.topmost_at(start[0], start[1], 0.0),
-            Some(bowl_id),
-            "pressed at {start:?}, bowl at ({}, {})",
-            bowl.x,
-            bowl.y
-        );
+        let (start, _) = snapped_press_on(drag, &obs, group, &ep, bowl_id, bowl);
         assert!(reset_sim::scene::WORKSPACE.contains(start[0], start[1]));
         let out = (start[0] - bowl.x).hypot(start[1] - bowl.y);
         assert!(

@@ -9,8 +9,9 @@
 //! ([`Camera::world_to_pixel_at`]). The simulator's heights are logical except one: a held
 //! object is carried at `reset_sim::scene::LIFT_HEIGHT`, and drawing it there is what makes a
 //! lift visible from above (its points move outward when it is picked up and back when it is
-//! set down), where an orthographic view showed a lift and a slide alike. Everything else —
-//! objects at rest, the manipulator — is drawn at the table plane.
+//! set down), where an orthographic view showed a lift and a slide alike; the hand carrying
+//! it is drawn up there with it. Everything else — objects at rest, the arm's links, a hand
+//! that holds nothing up — is drawn at the table plane.
 
 use reset_sim::geometry::Rect;
 use reset_sim::scene::TABLE;

@@ -14,8 +14,8 @@ pub use camera::Camera;
 pub use io::{save_gif, save_png, GifFrames, RenderIoError};
 pub use overlay::{draw_flow, draw_primitive, draw_tracks, score_strip};
 pub use renderer::{
-    contact_sheet, hand_height, human_forearm, manipulator_links, object_height, robot_arm_links,
-    seen_hand_pose, spread_indices, Frame, Jitter, PixelOwner, Renderer, GRIPPER_FINGER_HALF,
-    GRIPPER_FINGER_RGB, GRIPPER_GRASP_CLEARANCE, GRIPPER_MAX_HOLD_HALF_WIDTH, GRIPPER_OPEN_OFFSET,
+    contact_sheet, human_forearm, manipulator_links, robot_arm_links, seen_hand_pose,
+    spread_indices, Frame, Jitter, PixelOwner, Renderer, GRIPPER_FINGER_HALF, GRIPPER_FINGER_RGB,
+    GRIPPER_GRASP_CLEARANCE, GRIPPER_MAX_HOLD_HALF_WIDTH, GRIPPER_OPEN_OFFSET,
     GRIPPER_PRESS_OFFSET, ROBOT_LINK_OUTLINE, ROBOT_LINK_WIDTHS,
 };

@@ -5,7 +5,7 @@
 use crate::camera::Camera;
 use crate::texture::{object_texture, table_texture, TEXEL, TEX_SIZE};
 use reset_sim::geometry::{Pose, Shape};
-use reset_sim::scene::{Embodiment, Hold, Manipulator, LIFT_HEIGHT, ROBOT_BASE};
+use reset_sim::scene::{Embodiment, Hold, Manipulator, ROBOT_BASE};
 use reset_sim::task::screwdriver_rack::{SLOT_LOCAL, TOOL_SLOTS};
 use reset_sim::{Object, ObjectKind, Scene, SimRng};
 use tiny_skia::{
@@ -325,7 +325,6 @@ impl Renderer {
     pub fn render_into(&mut self, scene: &Scene, rgb: &mut Vec<u8>) {
         let cam = self.camera.transform();
         let order = scene.draw_order();
-        let carried = |id| scene.is_carried(id);
         let visible: Vec<_> = order
             .iter()
             .copied()
@@ -333,7 +332,7 @@ impl Renderer {
             .collect();
         // What the static layer depends on: the visible, uncarried objects and their poses.
         let mut key = Vec::with_capacity(visible.len() * 4);
-        for &id in visible.iter().filter(|&&id| !carried(id)) {
+        for &id in visible.iter().filter(|&&id| !scene.is_carried(id)) {
             let p = scene.object(id).pose;
             key.extend([id as u32, p.x.to_bits(), p.y.to_bits(), p.theta.to_bits()]);
         }
@@ -341,8 +340,8 @@ impl Renderer {
             self.canvas
                 .data_mut()
                 .copy_from_slice(self.background.data());
-            for &id in visible.iter().filter(|&&id| !carried(id)) {
-                self.draw_object(scene.object(id), cam, false);
+            for &id in visible.iter().filter(|&&id| !scene.is_carried(id)) {
+                self.draw_object(scene.object(id), cam, 0.0);
             }
             self.static_layer
                 .data_mut()
@@ -353,8 +352,8 @@ impl Renderer {
                 .data_mut()
                 .copy_from_slice(self.static_layer.data());
         }
-        for &id in visible.iter().filter(|&&id| carried(id)) {
-            self.draw_object(scene.object(id), cam, scene.is_raised(id));
+        for &id in visible.iter().filter(|&&id| scene.is_carried(id)) {
+            self.draw_object(scene.object(id), cam, scene.object_height(id));
         }
         self.draw_manipulator(scene, cam);
         self.finish(rgb);
@@ -422,7 +421,7 @@ impl Renderer {
                 continue;
             }
             let o = scene.object(id);
-            let body_cam = self.camera.transform_at(object_height(scene, id));
+            let body_cam = self.camera.transform_at(scene.object_height(id));
             let ts = body_cam.pre_concat(pose_ts(&o.pose));
             self.canvas.fill_path(
                 &silhouette(o),
@@ -446,13 +445,15 @@ impl Renderer {
             .collect()
     }
 
-    fn draw_object(&mut self, o: &Object, cam: Transform, lifted: bool) {
+    /// Draw `o`, `height` above the table (`cam` maps the table plane).
+    fn draw_object(&mut self, o: &Object, cam: Transform, height: f32) {
         let kind = o.kind;
         let c = o.spec.color;
         // A carried object up at the lift height (the hand is moving it) is drawn there,
         // nearer the lens; its shadow stays on the table.
+        let lifted = height > 0.0;
         let body_cam = if lifted {
-            self.camera.transform_at(LIFT_HEIGHT)
+            self.camera.transform_at(height)
         } else {
             cam
         };
@@ -745,7 +746,7 @@ impl Renderer {
         let p = hand.pose;
         // A hand carrying something up at the lift height is drawn there with it, nearer the
         // lens; its arm reaches to where the wrist is seen.
-        let hand_cam = self.camera.transform_at(hand_height(scene));
+        let hand_cam = self.camera.transform_at(scene.hand_height());
         let seen = seen_hand_pose(scene);
         match hand.embodiment {
             Embodiment::Robot => self.draw_robot(scene, p, seen, hand.hold, cam, hand_cam),
@@ -942,32 +943,13 @@ pub fn manipulator_links(scene: &Scene) -> Vec<((f32, f32), (f32, f32))> {
     }
 }
 
-/// How high object `id` is drawn above the table: at [`LIFT_HEIGHT`] while it is carried
-/// up there ([`Scene::is_raised`]), else on the table.
-pub fn object_height(scene: &Scene, id: usize) -> f32 {
-    if scene.is_raised(id) {
-        LIFT_HEIGHT
-    } else {
-        0.0
-    }
-}
-
-/// How high the manipulator's hand is above the table: up at [`LIFT_HEIGHT`] while it carries
-/// something there ([`Scene::hand_raised`]), else down at the table.
-pub fn hand_height(scene: &Scene) -> f32 {
-    if scene.hand_raised() {
-        LIFT_HEIGHT
-    } else {
-        0.0
-    }
-}
-
 /// Where the camera sees the hand on the table plane: its pose moved out from the image's
-/// centre by the magnification of its [`hand_height`] (the arm is drawn to there).
+/// centre by the magnification of its height ([`Scene::hand_height`]; the arm is drawn to
+/// there).
 pub fn seen_hand_pose(scene: &Scene) -> Pose {
     let p = scene.hand().pose;
     // The lens stands over the table's centre whatever the image size.
-    let (x, y) = Camera::new(1, 1).seen_on_table(p.x, p.y, hand_height(scene));
+    let (x, y) = Camera::new(1, 1).seen_on_table(p.x, p.y, scene.hand_height());
     Pose::new(x, y, p.theta)
 }
 

@@ -279,9 +279,9 @@ impl PrimitiveExecutor {
                 let place_yaw = wrap_angle(theta - carry_offset);
                 expect_grasp = Some(id);
                 vec![
-                    // The hand comes to rest for a step before it closes: the grasp lifts the
-                    // object (nearer the camera, so it looks larger at once), and a video
-                    // shows reaching and lifting as separate strokes, as people move.
+                    // The hand comes to rest for a step before it closes, as people do: a
+                    // video then shows the reach, the fingers closing and the carry (which
+                    // raises the object toward the camera) as separate strokes.
                     wp(
                         pick[0],
                         pick[1],

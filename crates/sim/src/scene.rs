@@ -392,6 +392,26 @@ impl Scene {
         matches!(self.hand.hold, Hold::Holding { raised: true, .. })
     }
 
+    /// How high object `id` is above the table: [`LIFT_HEIGHT`] while it is carried up there
+    /// ([`Scene::is_raised`]), else 0 (stacking is logical).
+    pub fn object_height(&self, id: ObjectId) -> f32 {
+        if self.is_raised(id) {
+            LIFT_HEIGHT
+        } else {
+            0.0
+        }
+    }
+
+    /// How high the hand is above the table: [`LIFT_HEIGHT`] while it carries something up
+    /// there ([`Scene::hand_raised`]), else 0.
+    pub fn hand_height(&self) -> f32 {
+        if self.hand_raised() {
+            LIFT_HEIGHT
+        } else {
+            0.0
+        }
+    }
+
     /// Whether `id` rests (directly or not) inside/on/under `ancestor`.
     pub fn is_descendant(&self, mut id: ObjectId, ancestor: ObjectId) -> bool {
         while let Some((p, _)) = self.objects[id].parent {
