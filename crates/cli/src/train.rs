@@ -181,7 +181,8 @@ enum TrainCommand {
     /// Score a trained score network, without training, on another data root's human videos
     /// and ID demos (e.g. `reset-il data gen --seed 1 --human 40 --demos 20 --out DIR`): each
     /// video's Spearman with time, AUROC of its first frames against the demos' first frames
-    /// (anchor states), and how the stored threshold Ĉ splits them. Four held-out videos
+    /// (anchor states), and how the stored threshold Ĉ splits them, with every frame's score
+    /// (`eval_frame_scores`) to see where a video's correlation is lost. Four held-out videos
     /// make a noisy figure; forty fresh ones do not.
     ScoreEval {
         #[command(flatten)]
@@ -1746,6 +1747,8 @@ struct VideoScores {
     spearman: f64,
     first: f32,
     last: f32,
+    /// Every frame's score, in order: where a low correlation comes from.
+    frames: Vec<f32>,
 }
 
 /// [`VideoScores`] of each of `episodes` that has frames among `labels`, whose predicted
@@ -1764,6 +1767,7 @@ fn video_scores(labels: &[ScoreSample], pred: &[f32], episodes: &[usize]) -> Vec
                 spearman: spearman(&p, &l),
                 first: *p.first()?,
                 last: *p.last()?,
+                frames: p,
             })
         })
         .collect()
@@ -1847,6 +1851,7 @@ fn eval_score_run(
         "eval_spearman": rhos.iter().sum::<f64>() / rhos.len().max(1) as f64,
         "eval_spearman_median": median(rhos.clone()),
         "eval_spearman_per_video": rhos,
+        "eval_frame_scores": videos.iter().map(|v| &v.frames).collect::<Vec<_>>(),
         "eval_auroc": auroc(&starts, &anchor_pred),
         "threshold": threshold,
         // The videos' first frames are scenes to rearrange, the demos' anchor states.

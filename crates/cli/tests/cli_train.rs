@@ -146,6 +146,17 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         e["eval_spearman_per_video"].as_array().map(Vec::len),
         Some(5)
     );
+    // Each video's frame scores, in order: the first is its start score.
+    let frames = e["eval_frame_scores"].as_array().unwrap();
+    assert_eq!(frames.len(), 5, "{e}");
+    for (video, start) in frames
+        .iter()
+        .zip(e["eval_start_scores"].as_array().unwrap())
+    {
+        let video = video.as_array().unwrap();
+        assert!(video.len() > 1, "{e}");
+        assert_eq!(&video[0], start, "{e}");
+    }
     assert_eq!(e["eval_anchor_states"], 3, "{e}");
     assert_eq!(e["threshold"], r["threshold"], "{e} vs {r}");
     let (trained, evaluated) = (
