@@ -9,6 +9,7 @@ mod methods;
 mod net_config;
 mod nn;
 mod policy;
+mod serve;
 mod sim;
 mod track;
 mod train;

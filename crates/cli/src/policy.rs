@@ -1,4 +1,5 @@
-//! `reset-il eval`, `reset-il rollout` and `reset-il policy bench`: every method through the
+//! `reset-il eval`, `reset-il rollout`, `reset-il policy bench` and `policy serve` (in
+//! [`crate::serve`]): every method through the
 //! one [`reset_policy::Policy`] interface, built by name from its trained runs
 //! ([`crate::methods`]).
 
@@ -355,6 +356,17 @@ enum PolicyCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Serve a method to a robot's control loop: one JSON request per line on stdin
+    /// (`{"reset": {"instruction": 0, "seed": 7}}`, then `{"act": {"image": "frame.png",
+    /// "state": [x, y, θ, close, press]}}` per control step; or the frame as `"rgb_base64"`
+    /// with `"width"` and `"height"`), one reply per line on stdout (`{"step", "command":
+    /// {"kind": "action"|"primitive"|"pick_place_turn"|"done", ...}, "events"}`, or
+    /// `{"error"}` for a bad request, after which it goes on). Frames are 224×224 from above;
+    /// coordinates are the simulator's table frame (m, origin at the table's centre).
+    Serve {
+        #[command(flatten)]
+        method: MethodArgs,
+    },
 }
 
 pub fn run_policy_command(args: PolicyArgs) -> Result<()> {
@@ -364,6 +376,12 @@ pub fn run_policy_command(args: PolicyArgs) -> Result<()> {
             repeats,
             json,
         } => bench(&method, repeats.max(1), json),
+        PolicyCommand::Serve { method } => {
+            let (task, layout, opts) = method.parse()?;
+            let device = Device::flex();
+            let policy = build(&method.method, task, &layout, opts, &device)?;
+            crate::serve::serve_stdio(policy, task, &method.runs)
+        }
     }
 }
 

@@ -1,4 +1,5 @@
-//! End-to-end tests of `reset-il train …`, `eval`, `rollout` and `policy bench` on tiny
+//! End-to-end tests of `reset-il train …`, `eval`, `rollout`, `policy bench` and `policy
+//! serve` on tiny
 //! configurations: a tiny dataset, a tiny encoder trained for a few steps, a few training steps
 //! of each network; the reports carry the documented keys, the run directories hold a
 //! checkpoint and metrics.json, and the controllers built from them run.
@@ -892,5 +893,72 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
     let recorded = eval(&[]);
     assert_eq!(named["success"], recorded["success"]);
     assert_eq!(named["mean_steps"], recorded["mean_steps"]);
+    // Served to a control loop: a frame rendered by the simulator, a reset, two steps and a
+    // request naming a missing file; the same requests again give the same commands.
+    let frame = root.join("frame.png");
+    let rendered = run(&[
+        "sim",
+        "render",
+        "--task",
+        "carrot_bowl",
+        "--seed",
+        "3",
+        "--out",
+        s(&frame),
+    ]);
+    assert!(rendered.status.success(), "{rendered:?}");
+    let missing = root.join("no-frame.png");
+    let requests = format!(
+        "{{\"reset\": {{\"seed\": 5}}}}\n\
+         {{\"act\": {{\"image\": \"{f}\", \"state\": [0, -0.25, 0, 0, 0]}}}}\n\
+         {{\"act\": {{\"image\": \"{f}\", \"state\": [0, -0.25, 0, 0, 0]}}}}\n\
+         {{\"act\": {{\"image\": \"{m}\", \"state\": [0, -0.25, 0, 0, 0]}}}}\n",
+        f = s(&frame),
+        m = s(&missing),
+    );
+    let serve = || {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+            .args(["policy", "serve", "--method", "dp", "--task", "carrot_bowl"])
+            .args(["--runs", s(&runs), "--encoder", s(&enc)])
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("binary runs");
+        use std::io::Write;
+        child
+            .stdin
+            .take()
+            .expect("stdin")
+            .write_all(requests.as_bytes())
+            .expect("requests written");
+        let out = child
+            .wait_with_output()
+            .expect("server ends at end of input");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).expect("utf-8 replies")
+    };
+    let replies = serve();
+    let lines: Vec<serde_json::Value> = replies
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON reply per line"))
+        .collect();
+    assert_eq!(lines.len(), 4, "{replies}");
+    assert_eq!(lines[0]["reset"]["method"], "dp", "{replies}");
+    for (step, reply) in lines[1..3].iter().enumerate() {
+        assert_eq!(reply["step"], step, "{reply}");
+        let command = &reply["command"];
+        assert_eq!(command["kind"], "action", "{reply}");
+        for key in ["x", "y", "theta"] {
+            assert!(command[key].as_f64().is_some_and(f64::is_finite), "{reply}");
+        }
+    }
+    let error = lines[3]["error"].as_str().expect("an error reply");
+    assert!(error.contains(s(&missing)), "{error}");
+    assert_eq!(serve(), replies, "the same requests gave other commands");
     let _ = std::fs::remove_dir_all(&root);
 }

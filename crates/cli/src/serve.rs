@@ -1,0 +1,497 @@
+//! `reset-il policy serve`: any trained method behind a line protocol on stdin/stdout, so that a
+//! robot's own control loop (Python, ROS, anything that can run a process) drives it with its
+//! camera frames and proprioception and executes what comes back.
+//!
+//! One JSON object per line in, one per line out, in order; logs go to stderr. Requests:
+//!
+//! - `{"reset": {"instruction": 0 | "serve burger", "seed": 7}}` starts an episode (both fields
+//!   optional: the task's first instruction, seed 0). The seed is what a stochastic policy (the
+//!   Diffusion Policy) draws its samples from, so a replayed episode gets the same commands.
+//! - `{"act": {"image": "frame.png" | "rgb_base64": "…", "width": 224, "height": 224,
+//!   "state": [x, y, θ, close, press]}}` gives one observation: the top-down frame (a PNG
+//!   file, or raw RGB bytes in base64) and the robot's state as the datasets'
+//!   `observation.state`.
+//!
+//! Replies: `{"reset": {...}}` with the instruction chosen and the task's list;
+//! `{"step": n, "command": {...}, "events": [...]}`, the command one of
+//! `{"kind": "action", "x", "y", "theta", "grip": "open"|"close"|"press"}` (one 10 Hz pose
+//! target), `{"kind": "primitive", "primitive": {"class": "pick_place"|"push_pull"|"rotate",
+//! …}}` (a whole primitive for the robot's skill library, table metres and radians),
+//! `{"kind": "pick_place_turn", "pick", "place", "turn"}` (a pick-and-place whose wrist turns
+//! by `turn` between grasp and release) or `{"kind": "done"}`; the events are the policy's
+//! scores, predicted flows and hand-over, as rollouts record them. A bad request gets
+//! `{"error": "request N: …"}` and the server goes on; end of input ends it.
+//!
+//! Why a line protocol: every robot stack can write to a pipe, and the policies stay in one
+//! process with their networks loaded (a decision takes milliseconds, loading them seconds).
+//! Coordinates are the simulator's table frame (metres, origin at the table's centre, the
+//! camera 1 m above it looking down): a real lab maps its calibrated camera's frames and its
+//! robot's base frame onto it.
+
+use std::io::{BufRead, Write};
+use std::path::Path;
+
+use anyhow::{anyhow, bail, Context, Result};
+use base64::Engine;
+use reset_policy::{Command, Observation, Policy};
+use reset_sim::TaskId;
+use serde_json::{json, Value};
+
+/// The frame size every policy was trained on (the simulator's camera).
+pub const FRAME_SIZE: u32 = 224;
+
+/// A served policy and the episode it is in.
+pub struct Server {
+    policy: Box<dyn Policy>,
+    task: TaskId,
+    /// The current episode's instruction, once `reset` has been asked for.
+    instruction: Option<usize>,
+    step: u64,
+}
+
+impl Server {
+    pub fn new(policy: Box<dyn Policy>, task: TaskId) -> Self {
+        Self {
+            policy,
+            task,
+            instruction: None,
+            step: 0,
+        }
+    }
+
+    /// Serve every line of `input`, writing one reply line per request to `output`.
+    pub fn run(&mut self, input: impl BufRead, mut output: impl Write) -> Result<()> {
+        for (n, line) in input.lines().enumerate() {
+            let line = line.context("reading a request from standard input")?;
+            if line.trim().is_empty() {
+                continue;
+            }
+            let reply = self
+                .handle(&line)
+                .unwrap_or_else(|e| json!({ "error": format!("request {}: {e:#}", n + 1) }));
+            writeln!(output, "{reply}").context("writing a reply to standard output")?;
+            output
+                .flush()
+                .context("writing a reply to standard output")?;
+        }
+        Ok(())
+    }
+
+    /// The reply to one request line.
+    pub fn handle(&mut self, line: &str) -> Result<Value> {
+        let request: Value =
+            serde_json::from_str(line).map_err(|e| anyhow!("not a JSON object: {e}"))?;
+        let Some(map) = request.as_object() else {
+            bail!("not a JSON object");
+        };
+        match (map.get("reset"), map.get("act")) {
+            (Some(r), None) => self.reset(r),
+            (None, Some(a)) => self.act(a),
+            _ => bail!("a request is {{\"reset\": {{...}}}} or {{\"act\": {{...}}}}"),
+        }
+    }
+
+    fn reset(&mut self, request: &Value) -> Result<Value> {
+        let instructions = self.task.task().instructions();
+        let instruction = match request.get("instruction") {
+            None | Some(Value::Null) => 0,
+            Some(Value::Number(n)) => {
+                let i = n
+                    .as_u64()
+                    .ok_or_else(|| anyhow!("instruction {n} is not an index"))?
+                    as usize;
+                if i >= instructions.len() {
+                    bail!(
+                        "instruction {i}: {} has {} ({})",
+                        self.task.name(),
+                        instructions.len(),
+                        instructions.join(", ")
+                    );
+                }
+                i
+            }
+            Some(Value::String(s)) => {
+                instructions.iter().position(|t| t == s).ok_or_else(|| {
+                    anyhow!(
+                        "instruction \"{s}\" is not one of {}'s: {}",
+                        self.task.name(),
+                        instructions.join(", ")
+                    )
+                })?
+            }
+            Some(other) => bail!("instruction {other}: an index or the instruction's text"),
+        };
+        let seed = match request.get("seed") {
+            None | Some(Value::Null) => 0,
+            Some(v) => v
+                .as_u64()
+                .ok_or_else(|| anyhow!("seed {v} is not a non-negative integer"))?,
+        };
+        self.policy.seed_episode(seed);
+        self.policy.reset(self.task.name(), instruction);
+        // Events left from a previous episode belong to it.
+        self.policy.drain_events();
+        self.instruction = Some(instruction);
+        self.step = 0;
+        Ok(json!({ "reset": {
+            "method": self.policy.name(),
+            "task": self.task.name(),
+            "instruction": instruction,
+            "instructions": instructions,
+            "seed": seed,
+        }}))
+    }
+
+    fn act(&mut self, request: &Value) -> Result<Value> {
+        let Some(instruction) = self.instruction else {
+            bail!("act before reset: start an episode with {{\"reset\": {{}}}} first");
+        };
+        let (rgb, width, height) = frame(request)?;
+        if (width, height) != (FRAME_SIZE, FRAME_SIZE) {
+            bail!(
+                "the frame is {width}×{height}; the policies see {FRAME_SIZE}×{FRAME_SIZE} \
+                 frames of the table from above (crop and resize to it)"
+            );
+        }
+        let state = state(request)?;
+        let obs = Observation {
+            rgb,
+            width,
+            height,
+            state,
+            instruction,
+            task: self.task.name().to_string(),
+            step: self.step,
+        };
+        let command = self.policy.act(&obs)?;
+        let events = self.policy.drain_events();
+        let reply = json!({
+            "step": self.step,
+            "command": command_json(&command),
+            "events": events,
+        });
+        self.step += 1;
+        Ok(reply)
+    }
+}
+
+/// A command as the protocol writes it.
+pub fn command_json(command: &Command) -> Value {
+    match command {
+        Command::Action(a) => json!({
+            "kind": "action", "x": a.x, "y": a.y, "theta": a.theta, "grip": a.grip,
+        }),
+        Command::Primitive(p) => json!({ "kind": "primitive", "primitive": p }),
+        Command::PickPlaceTurn { pick, place, turn } => json!({
+            "kind": "pick_place_turn", "pick": pick, "place": place, "turn": turn,
+        }),
+        Command::Done => json!({ "kind": "done" }),
+    }
+}
+
+/// The robot's state `[x, y, θ, close, press]` of an `act` request.
+fn state(request: &Value) -> Result<[f32; 5]> {
+    let values = request
+        .get("state")
+        .and_then(Value::as_array)
+        .ok_or_else(|| anyhow!("no \"state\": [x, y, theta, close, press]"))?;
+    if values.len() != 5 {
+        bail!(
+            "\"state\" has {} values, not 5 ([x, y, theta, close, press])",
+            values.len()
+        );
+    }
+    let mut out = [0f32; 5];
+    for (i, v) in values.iter().enumerate() {
+        let x = v
+            .as_f64()
+            .ok_or_else(|| anyhow!("\"state\"[{i}] is {v}, not a number"))?;
+        if !x.is_finite() || x.abs() > f32::MAX as f64 {
+            bail!("\"state\"[{i}] is {x}, not a finite number");
+        }
+        out[i] = x as f32;
+    }
+    Ok(out)
+}
+
+/// The RGB bytes, width and height of an `act` request's frame.
+fn frame(request: &Value) -> Result<(Vec<u8>, u32, u32)> {
+    match (request.get("image"), request.get("rgb_base64")) {
+        (Some(path), None) => {
+            let path = path
+                .as_str()
+                .ok_or_else(|| anyhow!("\"image\" is {path}, not a PNG file's path"))?;
+            read_png_rgb(Path::new(path))
+        }
+        (None, Some(data)) => {
+            let data = data
+                .as_str()
+                .ok_or_else(|| anyhow!("\"rgb_base64\" is not a string"))?;
+            let bytes = base64::engine::general_purpose::STANDARD
+                .decode(data)
+                .map_err(|e| anyhow!("\"rgb_base64\" is not base64: {e}"))?;
+            let dim = |key: &str| -> Result<u32> {
+                request
+                    .get(key)
+                    .and_then(Value::as_u64)
+                    .and_then(|v| u32::try_from(v).ok())
+                    .filter(|&v| v > 0)
+                    .ok_or_else(|| anyhow!("\"rgb_base64\" needs a positive \"{key}\""))
+            };
+            let (w, h) = (dim("width")?, dim("height")?);
+            let want = w as usize * h as usize * 3;
+            if bytes.len() != want {
+                bail!(
+                    "\"rgb_base64\" holds {} bytes; {w}×{h} RGB is {want}",
+                    bytes.len()
+                );
+            }
+            Ok((bytes, w, h))
+        }
+        _ => bail!("an act gives its frame as \"image\" (a PNG file) or \"rgb_base64\""),
+    }
+}
+
+/// An 8-bit PNG file as RGB bytes (grey and alpha converted, alpha dropped), its width and
+/// height; each failure names the file.
+pub fn read_png_rgb(path: &Path) -> Result<(Vec<u8>, u32, u32)> {
+    let bad = |what: String| anyhow!("{}: {what}", path.display());
+    let file = std::fs::File::open(path).map_err(|e| bad(format!("cannot open: {e}")))?;
+    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
+    decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+    let mut reader = decoder
+        .read_info()
+        .map_err(|e| bad(format!("not a PNG: {e}")))?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| bad("the image is too large".into()))?;
+    let mut buf = vec![0; size];
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| bad(format!("truncated or corrupt PNG: {e}")))?;
+    let pixels = info.width as usize * info.height as usize;
+    let channels = match info.color_type {
+        png::ColorType::Grayscale => 1,
+        png::ColorType::GrayscaleAlpha => 2,
+        png::ColorType::Rgb => 3,
+        png::ColorType::Rgba => 4,
+        png::ColorType::Indexed => return Err(bad("an indexed PNG was not expanded".into())),
+    };
+    let data = &buf[..pixels * channels];
+    let rgb = match channels {
+        1 | 2 => data
+            .chunks_exact(channels)
+            .flat_map(|p| [p[0], p[0], p[0]])
+            .collect(),
+        _ => data
+            .chunks_exact(channels)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect(),
+    };
+    Ok((rgb, info.width, info.height))
+}
+
+/// Serve `policy` for `task` on this process's standard input and output.
+pub fn serve_stdio(policy: Box<dyn Policy>, task: TaskId, what: &Path) -> Result<()> {
+    eprintln!(
+        "serving {} for {} from {} on stdin/stdout (one JSON request per line; see \
+         `reset-il policy serve --help`)",
+        policy.name(),
+        task.name(),
+        what.display()
+    );
+    let stdin = std::io::stdin();
+    let stdout = std::io::stdout();
+    Server::new(policy, task).run(stdin.lock(), stdout.lock())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use reset_sim::{Action, Grip, Primitive};
+
+    /// What the test policy saw of each observation: instruction, step, state, first byte.
+    type Seen = std::rc::Rc<std::cell::RefCell<Vec<(usize, u64, [f32; 5], u8)>>>;
+
+    /// A policy that answers each act with an action at the state it was given, and records
+    /// what it saw.
+    struct Echo {
+        seen: Seen,
+    }
+
+    impl Policy for Echo {
+        fn name(&self) -> &str {
+            "echo"
+        }
+        fn reset(&mut self, _: &str, _: usize) {}
+        fn act(&mut self, obs: &Observation) -> reset_policy::Result<Command> {
+            self.seen
+                .borrow_mut()
+                .push((obs.instruction, obs.step, obs.state, obs.rgb[0]));
+            let s = obs.state;
+            Ok(Command::Action(Action::new(s[0], s[1], s[2], Grip::Close)))
+        }
+    }
+
+    fn server() -> (Server, Seen) {
+        let seen = Seen::default();
+        let policy = Echo { seen: seen.clone() };
+        (Server::new(Box::new(policy), TaskId::Serve), seen)
+    }
+
+    fn rgb_request(first: u8, state: &str) -> String {
+        let mut rgb = vec![9u8; (FRAME_SIZE * FRAME_SIZE * 3) as usize];
+        rgb[0] = first;
+        let data = base64::engine::general_purpose::STANDARD.encode(&rgb);
+        format!(
+            r#"{{"act": {{"rgb_base64": "{data}", "width": 224, "height": 224, "state": {state}}}}}"#
+        )
+    }
+
+    #[test]
+    fn an_episode_passes_frames_state_instruction_and_steps_to_the_policy() {
+        let (mut server, seen) = server();
+        let input = format!(
+            "{}\n\n{}\n{}\n",
+            r#"{"reset": {"instruction": "serve banana", "seed": 3}}"#,
+            rgb_request(17, "[0.1, -0.2, 0.5, 1, 0]"),
+            rgb_request(18, "[0.3, 0.0, 0.0, 0, 0]"),
+        );
+        let mut out = Vec::new();
+        server.run(input.as_bytes(), &mut out).unwrap();
+        let replies: Vec<Value> = String::from_utf8(out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(replies.len(), 3, "{replies:?}");
+        assert_eq!(replies[0]["reset"]["instruction"], 1);
+        assert_eq!(replies[0]["reset"]["task"], "serve");
+        assert_eq!(replies[1]["step"], 0);
+        assert_eq!(replies[2]["step"], 1);
+        let c = &replies[1]["command"];
+        assert_eq!(c["kind"], "action");
+        assert_eq!(c["grip"], "close");
+        assert!((c["x"].as_f64().unwrap() - 0.1).abs() < 1e-6, "{c}");
+        assert!((c["theta"].as_f64().unwrap() - 0.5).abs() < 1e-6, "{c}");
+        let seen = seen.borrow();
+        assert_eq!(seen.len(), 2);
+        assert_eq!(seen[0], (1, 0, [0.1, -0.2, 0.5, 1.0, 0.0], 17));
+        assert_eq!(seen[1].1, 1);
+        assert_eq!(seen[1].3, 18);
+    }
+
+    #[test]
+    fn bad_requests_get_one_error_each_and_the_server_goes_on() {
+        let (mut server, seen) = server();
+        let missing = std::env::temp_dir().join("reset-serve-no-such-frame.png");
+        let lines = [
+            rgb_request(1, "[0, 0, 0, 0, 0]"), // before reset
+            r#"{"reset": {"instruction": 5}}"#.to_string(),
+            r#"{"reset": {"instruction": "serve soup"}}"#.to_string(),
+            "not json".to_string(),
+            r#"{"reset": {}}"#.to_string(),
+            rgb_request(1, "[0, 0, 0, 0]"),
+            rgb_request(1, "[0, 0, \"x\", 0, 0]"),
+            format!(
+                r#"{{"act": {{"image": "{}", "state": [0,0,0,0,0]}}}}"#,
+                missing.display()
+            ),
+            r#"{"act": {"rgb_base64": "AAAA", "width": 224, "height": 224, "state": [0,0,0,0,0]}}"#
+                .to_string(),
+            r#"{"act": {"rgb_base64": "AAAA", "width": 1, "height": 1, "state": [0,0,0,0,0]}}"#
+                .to_string(),
+            rgb_request(1, "[0, 0, 0, 0, 0]"),
+        ];
+        let mut out = Vec::new();
+        server.run(lines.join("\n").as_bytes(), &mut out).unwrap();
+        let replies: Vec<Value> = String::from_utf8(out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(replies.len(), lines.len());
+        let error = |i: usize| replies[i]["error"].as_str().unwrap_or("").to_string();
+        assert!(
+            error(0).contains("request 1: act before reset"),
+            "{}",
+            error(0)
+        );
+        assert!(error(1).contains("instruction 5"), "{}", error(1));
+        assert!(
+            error(2).contains("serve burger, serve banana"),
+            "{}",
+            error(2)
+        );
+        assert!(
+            error(3).contains("request 4: not a JSON object"),
+            "{}",
+            error(3)
+        );
+        assert_eq!(replies[4]["reset"]["instruction"], 0);
+        assert!(error(5).contains("4 values, not 5"), "{}", error(5));
+        assert!(error(6).contains("\"state\"[2]"), "{}", error(6));
+        assert!(
+            error(7).contains(&missing.display().to_string()),
+            "{}",
+            error(7)
+        );
+        assert!(error(8).contains("holds 3 bytes"), "{}", error(8));
+        assert!(
+            error(9).contains("1×1; the policies see 224×224"),
+            "{}",
+            error(9)
+        );
+        // The last one is good: the policy saw only it.
+        assert_eq!(replies[10]["step"], 0, "{:?}", replies[10]);
+        assert_eq!(seen.borrow().len(), 1);
+    }
+
+    #[test]
+    fn commands_of_every_kind_are_written_with_their_parameters() {
+        let rotate = Primitive::Rotate {
+            at: [0.1, 0.2],
+            delta: 0.5,
+        };
+        let c = command_json(&Command::Primitive(rotate));
+        assert_eq!(c["kind"], "primitive");
+        assert_eq!(c["primitive"]["class"], "rotate");
+        assert!((c["primitive"]["delta"].as_f64().unwrap() - 0.5).abs() < 1e-6);
+        let c = command_json(&Command::PickPlaceTurn {
+            pick: [0.0, 0.1],
+            place: [0.2, 0.3],
+            turn: -0.25,
+        });
+        assert_eq!(c["kind"], "pick_place_turn");
+        assert_eq!(c["place"].as_array().map(Vec::len), Some(2));
+        assert_eq!(command_json(&Command::Done)["kind"], "done");
+        let a = command_json(&Command::Action(Action::new(0.0, 0.0, 0.0, Grip::Press)));
+        assert_eq!(a["grip"], "press");
+    }
+
+    #[test]
+    fn a_png_frame_reads_as_its_rgb_bytes_and_a_broken_one_names_its_file() {
+        let dir = std::env::temp_dir().join(format!("reset-serve-png-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // A 2×1 RGBA PNG: the alpha is dropped.
+        let path = dir.join("f.png");
+        {
+            let file = std::fs::File::create(&path).unwrap();
+            let mut enc = png::Encoder::new(std::io::BufWriter::new(file), 2, 1);
+            enc.set_color(png::ColorType::Rgba);
+            enc.set_depth(png::BitDepth::Eight);
+            let mut w = enc.write_header().unwrap();
+            w.write_image_data(&[1, 2, 3, 255, 4, 5, 6, 0]).unwrap();
+        }
+        let (rgb, w, h) = read_png_rgb(&path).unwrap();
+        assert_eq!((w, h), (2, 1));
+        assert_eq!(rgb, vec![1, 2, 3, 4, 5, 6]);
+        // Cut short: an error naming the file.
+        let bytes = std::fs::read(&path).unwrap();
+        let cut = dir.join("cut.png");
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        let err = read_png_rgb(&cut).unwrap_err().to_string();
+        assert!(err.contains(&cut.display().to_string()), "{err}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
