@@ -356,16 +356,38 @@ enum PolicyCommand {
         #[arg(long)]
         json: bool,
     },
+    /// How much a camera calibration moves a method's decisions: the first decision on the
+    /// extended set's first OOD starts seen directly and through the camera (the view
+    /// projected into its frame and rectified back, as `serve --camera` does), compared.
+    CameraCheck {
+        #[command(flatten)]
+        method: MethodArgs,
+        /// The calibration (as for `serve --camera`).
+        #[arg(long)]
+        camera: PathBuf,
+        /// OOD starts compared.
+        #[arg(long, default_value_t = 20)]
+        starts: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Serve a method to a robot's control loop: one JSON request per line on stdin
     /// (`{"reset": {"instruction": 0, "seed": 7}}`, then `{"act": {"image": "frame.png",
     /// "state": [x, y, θ, close, press]}}` per control step; or the frame as `"rgb_base64"`
     /// with `"width"` and `"height"`), one reply per line on stdout (`{"step", "command":
     /// {"kind": "action"|"primitive"|"pick_place_turn"|"done", ...}, "events"}`, or
-    /// `{"error"}` for a bad request, after which it goes on). Frames are 224×224 from above;
-    /// coordinates are the simulator's table frame (m, origin at the table's centre).
+    /// `{"error"}` for a bad request, after which it goes on). Frames are 224×224 from above,
+    /// or any camera's with `--camera`; coordinates are the simulator's table frame (m,
+    /// origin at the table's centre).
     Serve {
         #[command(flatten)]
         method: MethodArgs,
+        /// A real camera's calibration (JSON: `image_width`, `image_height`,
+        /// `table_corners_px`: where the table's far-left, far-right, near-right and near-left
+        /// corners appear): its frames, of that size, are rectified onto the simulator's
+        /// 224×224 top-down view before the policy sees them.
+        #[arg(long)]
+        camera: Option<PathBuf>,
     },
 }
 
@@ -376,11 +398,52 @@ pub fn run_policy_command(args: PolicyArgs) -> Result<()> {
             repeats,
             json,
         } => bench(&method, repeats.max(1), json),
-        PolicyCommand::Serve { method } => {
+        PolicyCommand::CameraCheck {
+            method,
+            camera,
+            starts,
+            json,
+        } => {
             let (task, layout, opts) = method.parse()?;
+            let camera = crate::serve::CameraCalibration::load(&camera)?;
+            let specs: Vec<_> = select_scenarios(task, "extended", "ood")?
+                .into_iter()
+                .take(starts.max(1))
+                .collect();
+            let device = Device::flex();
+            let mut policy = build(&method.method, task, &layout, opts, &device)?;
+            let mut report = crate::serve::camera_check(policy.as_mut(), &specs, &camera)?;
+            report["method"] = json!(method.method);
+            report["task"] = json!(task.name());
+            if json {
+                println!("{report}");
+            } else {
+                println!(
+                    "{} on {}: {} of {} first decisions the same kind through the camera; \
+                     points a median {} cm apart (at most {}), displacements {} cm, angles \
+                     {}°, scores moved {}",
+                    method.method,
+                    task.name(),
+                    report["same_kind"],
+                    report["starts"],
+                    report["median_apart_cm"],
+                    report["max_apart_cm"],
+                    report["median_motion_apart_cm"],
+                    report["median_angle_apart_deg"],
+                    report["median_score_moved"]
+                );
+            }
+            Ok(())
+        }
+        PolicyCommand::Serve { method, camera } => {
+            let (task, layout, opts) = method.parse()?;
+            let camera = camera
+                .as_deref()
+                .map(crate::serve::CameraCalibration::load)
+                .transpose()?;
             let device = Device::flex();
             let policy = build(&method.method, task, &layout, opts, &device)?;
-            crate::serve::serve_stdio(policy, task, &method.runs)
+            crate::serve::serve_stdio(policy, task, &method.runs, camera)
         }
     }
 }

@@ -44,16 +44,19 @@ pub const FRAME_SIZE: u32 = 224;
 pub struct Server {
     policy: Box<dyn Policy>,
     task: TaskId,
+    /// A real camera's calibration: its frames are rectified onto the simulator's view.
+    camera: Option<CameraCalibration>,
     /// The current episode's instruction, once `reset` has been asked for.
     instruction: Option<usize>,
     step: u64,
 }
 
 impl Server {
-    pub fn new(policy: Box<dyn Policy>, task: TaskId) -> Self {
+    pub fn new(policy: Box<dyn Policy>, task: TaskId, camera: Option<CameraCalibration>) -> Self {
         Self {
             policy,
             task,
+            camera,
             instruction: None,
             step: 0,
         }
@@ -147,17 +150,20 @@ impl Server {
             bail!("act before reset: start an episode with {{\"reset\": {{}}}} first");
         };
         let (rgb, width, height) = frame(request)?;
-        if (width, height) != (FRAME_SIZE, FRAME_SIZE) {
-            bail!(
+        let rgb = match &self.camera {
+            Some(camera) => camera.rectify(&rgb, width, height)?,
+            None if (width, height) == (FRAME_SIZE, FRAME_SIZE) => rgb,
+            None => bail!(
                 "the frame is {width}×{height}; the policies see {FRAME_SIZE}×{FRAME_SIZE} \
-                 frames of the table from above (crop and resize to it)"
-            );
-        }
+                 frames of the table from above (give the camera's calibration with \
+                 --camera, or crop and resize to it)"
+            ),
+        };
         let state = state(request)?;
         let obs = Observation {
             rgb,
-            width,
-            height,
+            width: FRAME_SIZE,
+            height: FRAME_SIZE,
             state,
             instruction,
             task: self.task.name().to_string(),
@@ -291,18 +297,201 @@ pub fn read_png_rgb(path: &Path) -> Result<(Vec<u8>, u32, u32)> {
     Ok((rgb, info.width, info.height))
 }
 
+/// A real camera's view of the table (`policy serve --camera FILE`): its frame size and where
+/// the table's corners appear in it, far-left, far-right, near-right, near-left ("far": away
+/// from the robot; the simulator's image has the robot at its bottom edge). The corners are
+/// those of the simulator's 0.6 m square table, marked on the lab's own.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraCalibration {
+    pub image_width: u32,
+    pub image_height: u32,
+    pub table_corners_px: [[f64; 2]; 4],
+}
+
+impl CameraCalibration {
+    /// The calibration in `path`, checked: every failure names the file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read the camera calibration", path.display()))?;
+        let camera: Self = serde_json::from_str(&text).map_err(|e| {
+            anyhow!(
+                "{}: not a camera calibration ({{\"image_width\", \"image_height\", \
+                 \"table_corners_px\": [[u, v] × 4]}}): {e}",
+                path.display()
+            )
+        })?;
+        if camera.image_width == 0 || camera.image_height == 0 {
+            bail!("{}: the image size must be positive", path.display());
+        }
+        // A degenerate quadrilateral fails here, not at the first frame.
+        camera
+            .rectify(
+                &vec![0; camera.image_width as usize * camera.image_height as usize * 3],
+                camera.image_width,
+                camera.image_height,
+            )
+            .with_context(|| format!("{}: unusable table corners", path.display()))?;
+        Ok(camera)
+    }
+
+    /// The simulator's `side`² view as this camera would see it (dark beyond the table).
+    pub fn project(&self, view: &[u8], side: u32) -> Result<Vec<u8>> {
+        let corners = reset_render::rectify::TableCorners(self.table_corners_px);
+        Ok(reset_render::rectify::project_view(
+            view,
+            side,
+            &corners,
+            self.image_width,
+            self.image_height,
+            [40, 40, 45],
+        )?)
+    }
+
+    /// A frame of this camera rectified onto the simulator's [`FRAME_SIZE`]² view.
+    pub fn rectify(&self, rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>> {
+        if (width, height) != (self.image_width, self.image_height) {
+            bail!(
+                "the frame is {width}×{height}; the camera calibration is for {}×{}",
+                self.image_width,
+                self.image_height
+            );
+        }
+        let corners = reset_render::rectify::TableCorners(self.table_corners_px);
+        Ok(reset_render::rectify::rectify(
+            rgb, width, height, &corners, FRAME_SIZE,
+        )?)
+    }
+}
+
+/// What a command does, for comparing two: its kind (and class), the points it goes to (m)
+/// and its angle (rad).
+fn command_parts(command: &Command) -> (String, Vec<[f32; 2]>, f32) {
+    match *command {
+        Command::Action(a) => ("action".into(), vec![[a.x, a.y]], a.theta),
+        Command::Primitive(p) => {
+            let v = p.params();
+            let points = match p {
+                reset_sim::Primitive::Rotate { at, .. } => vec![at],
+                _ => vec![[v[0], v[1]], [v[2], v[3]]],
+            };
+            (p.class().name().into(), points, v[4])
+        }
+        Command::PickPlaceTurn { pick, place, turn } => {
+            ("pick_place".into(), vec![pick, place], turn)
+        }
+        Command::Done => ("done".into(), Vec::new(), 0.0),
+    }
+}
+
+/// `reset-il policy camera-check`: the first decision of `policy` on `starts` seen directly
+/// and through `camera` (the simulator's view projected into the camera's frame, then
+/// rectified back, as `policy serve --camera` does), compared: how often the two are the
+/// same kind of command, how far their points lie apart, how much the score moved.
+pub fn camera_check(
+    policy: &mut dyn Policy,
+    starts: &[reset_sim::EpisodeSpec],
+    camera: &CameraCalibration,
+) -> Result<Value> {
+    use reset_sim::{Embodiment, Episode};
+    let mut renderer = reset_render::Renderer::new(FRAME_SIZE, FRAME_SIZE);
+    let mut rows = Vec::new();
+    let decide = |policy: &mut dyn Policy, spec: &reset_sim::EpisodeSpec, obs: &Observation| {
+        policy.seed_episode(spec.seed);
+        policy.reset(spec.task.name(), obs.instruction);
+        policy.drain_events();
+        let command = policy.act(obs)?;
+        let score = policy.drain_events().iter().find_map(|e| match e {
+            reset_policy::harness::RolloutEvent::Score { score, .. } => Some(*score),
+            _ => None,
+        });
+        anyhow::Ok((command, score))
+    };
+    for spec in starts {
+        let ep = Episode::build(spec, Embodiment::Robot)?;
+        let direct = reset_policy::harness::observe(&mut renderer, &ep, FRAME_SIZE);
+        let seen = camera.project(&direct.rgb, FRAME_SIZE)?;
+        let through = Observation {
+            rgb: camera.rectify(&seen, camera.image_width, camera.image_height)?,
+            ..direct.clone()
+        };
+        let (a, score_a) = decide(policy, spec, &direct)?;
+        let (b, score_b) = decide(policy, spec, &through)?;
+        let ((kind_a, points_a, angle_a), (kind_b, points_b, angle_b)) =
+            (command_parts(&a), command_parts(&b));
+        let apart_cm = points_a
+            .iter()
+            .zip(&points_b)
+            .map(|(p, q)| 100.0 * (p[0] - q[0]).hypot(p[1] - q[1]))
+            .fold(0.0f32, f32::max);
+        // What a two-point command does to the object: its displacement. A drag may press on
+        // another point of the same rim and move the object just as far.
+        let motion =
+            |p: &[[f32; 2]]| (p.len() == 2).then(|| [p[1][0] - p[0][0], p[1][1] - p[0][1]]);
+        let motion_apart_cm = match (motion(&points_a), motion(&points_b)) {
+            (Some(a), Some(b)) if kind_a == kind_b => {
+                Some(100.0 * (a[0] - b[0]).hypot(a[1] - b[1]))
+            }
+            _ => None,
+        };
+        rows.push(json!({
+            "seed": spec.seed,
+            "start": spec.start.label(),
+            "direct": command_json(&a),
+            "through_camera": command_json(&b),
+            "same_kind": kind_a == kind_b,
+            "apart_cm": (kind_a == kind_b).then_some(apart_cm),
+            "motion_apart_cm": motion_apart_cm,
+            "angle_apart_deg": (kind_a == kind_b).then(|| (angle_a - angle_b).abs().to_degrees()),
+            "score": [score_a, score_b],
+        }));
+    }
+    let same: Vec<&Value> = rows.iter().filter(|r| r["same_kind"] == true).collect();
+    let median = |key: &str| {
+        let mut v: Vec<f64> = same.iter().filter_map(|r| r[key].as_f64()).collect();
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied()
+    };
+    let score_moves: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| Some((r["score"][0].as_f64()? - r["score"][1].as_f64()?).abs()))
+        .collect();
+    let mut sorted = score_moves.clone();
+    sorted.sort_by(f64::total_cmp);
+    Ok(json!({
+        "starts": rows.len(),
+        "same_kind": same.len(),
+        "median_apart_cm": median("apart_cm"),
+        "max_apart_cm": same.iter().filter_map(|r| r["apart_cm"].as_f64()).fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v)))),
+        "median_motion_apart_cm": median("motion_apart_cm"),
+        "median_angle_apart_deg": median("angle_apart_deg"),
+        "median_score_moved": sorted.get(sorted.len() / 2).copied(),
+        "decisions": rows,
+    }))
+}
+
 /// Serve `policy` for `task` on this process's standard input and output.
-pub fn serve_stdio(policy: Box<dyn Policy>, task: TaskId, what: &Path) -> Result<()> {
+pub fn serve_stdio(
+    policy: Box<dyn Policy>,
+    task: TaskId,
+    what: &Path,
+    camera: Option<CameraCalibration>,
+) -> Result<()> {
     eprintln!(
         "serving {} for {} from {} on stdin/stdout (one JSON request per line; see \
-         `reset-il policy serve --help`)",
+         `reset-il policy serve --help`){}",
         policy.name(),
         task.name(),
-        what.display()
+        what.display(),
+        if camera.is_some() {
+            "; frames rectified through the camera calibration"
+        } else {
+            ""
+        }
     );
     let stdin = std::io::stdin();
     let stdout = std::io::stdout();
-    Server::new(policy, task).run(stdin.lock(), stdout.lock())
+    Server::new(policy, task, camera).run(stdin.lock(), stdout.lock())
 }
 
 #[cfg(test)]
@@ -336,7 +525,7 @@ mod tests {
     fn server() -> (Server, Seen) {
         let seen = Seen::default();
         let policy = Echo { seen: seen.clone() };
-        (Server::new(Box::new(policy), TaskId::Serve), seen)
+        (Server::new(Box::new(policy), TaskId::Serve, None), seen)
     }
 
     fn rgb_request(first: u8, state: &str) -> String {
@@ -445,6 +634,85 @@ mod tests {
         // The last one is good: the policy saw only it.
         assert_eq!(replies[10]["step"], 0, "{:?}", replies[10]);
         assert_eq!(seen.borrow().len(), 1);
+    }
+
+    #[test]
+    fn a_calibrated_cameras_frames_are_rectified_before_the_policy_sees_them() {
+        let dir = std::env::temp_dir().join(format!("reset-serve-camera-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // A camera that sees the table at twice the view's size: each view pixel is a 2×2
+        // block, and the view pixel's centre falls between the block's centres, so the
+        // rectified frame is the view exactly.
+        let path = dir.join("camera.json");
+        std::fs::write(
+            &path,
+            r#"{"image_width": 448, "image_height": 448,
+                "table_corners_px": [[0, 0], [448, 0], [448, 448], [0, 448]]}"#,
+        )
+        .unwrap();
+        let camera = CameraCalibration::load(&path).unwrap();
+        let view: Vec<u8> = (0..FRAME_SIZE * FRAME_SIZE * 3)
+            .map(|i| (i % 251) as u8)
+            .collect();
+        let side = 2 * FRAME_SIZE as usize;
+        let mut frame = vec![0u8; side * side * 3];
+        for y in 0..side {
+            for x in 0..side {
+                let from = ((y / 2) * FRAME_SIZE as usize + x / 2) * 3;
+                frame[(y * side + x) * 3..(y * side + x) * 3 + 3]
+                    .copy_from_slice(&view[from..from + 3]);
+            }
+        }
+        assert_eq!(camera.rectify(&frame, 448, 448).unwrap(), view);
+        let (mut server, seen) = server();
+        server.camera = Some(camera);
+        let data = base64::engine::general_purpose::STANDARD.encode(&frame);
+        let act = format!(
+            r#"{{"act": {{"rgb_base64": "{data}", "width": 448, "height": 448, "state": [0,0,0,0,0]}}}}"#
+        );
+        let small = rgb_request(1, "[0, 0, 0, 0, 0]");
+        let input = format!("{{\"reset\": {{}}}}\n{act}\n{small}\n");
+        let mut out = Vec::new();
+        server.run(input.as_bytes(), &mut out).unwrap();
+        let replies: Vec<Value> = String::from_utf8(out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(replies[1]["step"], 0, "{:?}", replies[1]);
+        assert_eq!(seen.borrow()[0].3, view[0]);
+        let error = replies[2]["error"].as_str().unwrap();
+        assert!(
+            error.contains("the camera calibration is for 448×448"),
+            "{error}"
+        );
+        // Bad calibrations: each error names the file.
+        for (name, text, why) in [
+            ("missing.json", None, "cannot read"),
+            (
+                "short.json",
+                Some(r#"{"image_width": 4, "image_height": 4, "table_corners_px": [[0, 0]]}"#),
+                "not a camera calibration",
+            ),
+            (
+                "line.json",
+                Some(
+                    r#"{"image_width": 4, "image_height": 4, "table_corners_px": [[0, 0], [1, 1], [2, 2], [0, 3]]}"#,
+                ),
+                "unusable table corners",
+            ),
+        ] {
+            let bad = dir.join(name);
+            if let Some(text) = text {
+                std::fs::write(&bad, text).unwrap();
+            }
+            let err = format!("{:#}", CameraCalibration::load(&bad).unwrap_err());
+            assert!(
+                err.contains(&bad.display().to_string()) && err.contains(why),
+                "{err}"
+            );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

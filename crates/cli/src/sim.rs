@@ -40,6 +40,11 @@ enum SimCommand {
         /// Colour/lighting jitter strength (0 = none), seeded by --seed.
         #[arg(long, default_value_t = 0.0)]
         jitter: f32,
+        /// Draw the scene as the camera of this calibration (the JSON of `policy serve
+        /// --camera`) would see it: its frame size, the table where its corners say, dark
+        /// beyond. For trying a lab's calibration on simulated scenes.
+        #[arg(long)]
+        camera: Option<PathBuf>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -135,8 +140,9 @@ pub fn run(args: SimArgs) -> Result<()> {
             episode,
             size,
             jitter,
+            camera,
             out,
-        }) => render(&episode.spec()?, size, jitter, &out),
+        }) => render(&episode.spec()?, size, jitter, camera.as_deref(), &out),
         Some(SimCommand::Rollout {
             episode,
             agent,
@@ -211,8 +217,17 @@ fn tasks(json: bool) -> Result<()> {
     Ok(())
 }
 
-fn render(spec: &EpisodeSpec, size: u32, jitter: f32, out: &Path) -> Result<()> {
+fn render(
+    spec: &EpisodeSpec,
+    size: u32,
+    jitter: f32,
+    camera: Option<&Path>,
+    out: &Path,
+) -> Result<()> {
     check_size(size)?;
+    let camera = camera
+        .map(crate::serve::CameraCalibration::load)
+        .transpose()?;
     let ep = Episode::build(spec, Embodiment::Robot)?;
     let j = if jitter > 0.0 {
         Jitter::sample(&mut SimRng::new(spec.seed ^ 0x11), jitter)
@@ -220,7 +235,16 @@ fn render(spec: &EpisodeSpec, size: u32, jitter: f32, out: &Path) -> Result<()> 
         Jitter::NONE
     };
     let mut r = Renderer::with_jitter(size, size, j);
-    save_png(out, &r.render(&ep.scene))?;
+    let view = r.render(&ep.scene);
+    let frame = match camera {
+        None => view,
+        Some(c) => reset_render::Frame {
+            rgb: c.project(&view.rgb, size)?,
+            width: c.image_width,
+            height: c.image_height,
+        },
+    };
+    save_png(out, &frame)?;
     eprintln!(
         "wrote {} ({} {} seed {}: \"{}\")",
         out.display(),
@@ -531,6 +555,7 @@ fn demo(out: &Path) -> Result<()> {
                 &spec,
                 224,
                 0.0,
+                None,
                 &dir.join(format!("start_{}.png", start.label())),
             )?;
         }

@@ -960,5 +960,86 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
     let error = lines[3]["error"].as_str().expect("an error reply");
     assert!(error.contains(s(&missing)), "{error}");
     assert_eq!(serve(), replies, "the same requests gave other commands");
+    // A camera calibration: the scene drawn as that camera sees it (its frame size), and the
+    // policy's first decisions compared with and without it on two starts.
+    let camera = root.join("camera.json");
+    std::fs::write(
+        &camera,
+        r#"{"image_width": 320, "image_height": 240,
+            "table_corners_px": [[70, 30], [260, 20], [300, 220], [30, 210]]}"#,
+    )
+    .expect("calibration written");
+    let seen = root.join("seen.png");
+    let rendered = run(&[
+        "sim",
+        "render",
+        "--task",
+        "carrot_bowl",
+        "--seed",
+        "3",
+        "--camera",
+        s(&camera),
+        "--out",
+        s(&seen),
+    ]);
+    assert!(rendered.status.success(), "{rendered:?}");
+    let png = std::fs::read(&seen).expect("camera frame written");
+    // The PNG header's width and height (IHDR, big-endian, bytes 16..24).
+    assert_eq!(&png[16..24], &[0, 0, 1, 64, 0, 0, 0, 240]);
+    let check = ok_json(&run(&[
+        "policy",
+        "camera-check",
+        "--method",
+        "dp",
+        "--task",
+        "carrot_bowl",
+        "--runs",
+        s(&runs),
+        "--encoder",
+        s(&enc),
+        "--camera",
+        s(&camera),
+        "--starts",
+        "2",
+        "--json",
+    ]));
+    assert_eq!(check["starts"], 2, "{check}");
+    assert_eq!(
+        check["decisions"].as_array().map(Vec::len),
+        Some(2),
+        "{check}"
+    );
+    assert!(
+        check["same_kind"].as_u64().is_some_and(|n| n <= 2),
+        "{check}"
+    );
+    for d in check["decisions"].as_array().unwrap() {
+        assert_eq!(d["direct"]["kind"], "action", "{d}");
+        assert_eq!(d["through_camera"]["kind"], "action", "{d}");
+    }
+    // A calibration whose corners lie on one line: one error naming the file.
+    let line = root.join("line.json");
+    std::fs::write(
+        &line,
+        r#"{"image_width": 4, "image_height": 4, "table_corners_px": [[0, 0], [1, 1], [2, 2], [0, 3]]}"#,
+    )
+    .expect("calibration written");
+    let o = run(&[
+        "policy",
+        "serve",
+        "--method",
+        "dp",
+        "--task",
+        "carrot_bowl",
+        "--runs",
+        s(&runs),
+        "--encoder",
+        s(&enc),
+        "--camera",
+        s(&line),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(s(&line)) && err.contains("one line"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }

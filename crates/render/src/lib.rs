@@ -2,11 +2,13 @@
 //!
 //! Top-down RGB rendering of `reset-sim` scenes with tiny-skia (anti-aliased, any size: 224×224
 //! for trackers and encoders, 96×96 for policies), the exact pixel ↔ world camera model, and
-//! PNG/GIF writing with atomic file replacement.
+//! PNG/GIF writing with atomic file replacement, and the rectification of a real camera's
+//! frame onto that view (`rectify`).
 
 pub mod camera;
 pub mod io;
 pub mod overlay;
+pub mod rectify;
 pub mod renderer;
 pub mod texture;
 
