@@ -528,6 +528,17 @@ mod tests {
         (Server::new(Box::new(policy), TaskId::Serve, None), seen)
     }
 
+    /// Every reply of `server` to the request lines of `input`.
+    fn serve_all(server: &mut Server, input: &str) -> Vec<Value> {
+        let mut out = Vec::new();
+        server.run(input.as_bytes(), &mut out).unwrap();
+        String::from_utf8(out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    }
+
     fn rgb_request(first: u8, state: &str) -> String {
         let mut rgb = vec![9u8; (FRAME_SIZE * FRAME_SIZE * 3) as usize];
         rgb[0] = first;
@@ -546,13 +557,7 @@ mod tests {
             rgb_request(17, "[0.1, -0.2, 0.5, 1, 0]"),
             rgb_request(18, "[0.3, 0.0, 0.0, 0, 0]"),
         );
-        let mut out = Vec::new();
-        server.run(input.as_bytes(), &mut out).unwrap();
-        let replies: Vec<Value> = String::from_utf8(out)
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
+        let replies = serve_all(&mut server, &input);
         assert_eq!(replies.len(), 3, "{replies:?}");
         assert_eq!(replies[0]["reset"]["instruction"], 1);
         assert_eq!(replies[0]["reset"]["task"], "serve");
@@ -592,13 +597,7 @@ mod tests {
                 .to_string(),
             rgb_request(1, "[0, 0, 0, 0, 0]"),
         ];
-        let mut out = Vec::new();
-        server.run(lines.join("\n").as_bytes(), &mut out).unwrap();
-        let replies: Vec<Value> = String::from_utf8(out)
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
+        let replies = serve_all(&mut server, &lines.join("\n"));
         assert_eq!(replies.len(), lines.len());
         let error = |i: usize| replies[i]["error"].as_str().unwrap_or("").to_string();
         assert!(
@@ -672,13 +671,7 @@ mod tests {
         );
         let small = rgb_request(1, "[0, 0, 0, 0, 0]");
         let input = format!("{{\"reset\": {{}}}}\n{act}\n{small}\n");
-        let mut out = Vec::new();
-        server.run(input.as_bytes(), &mut out).unwrap();
-        let replies: Vec<Value> = String::from_utf8(out)
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
+        let replies = serve_all(&mut server, &input);
         assert_eq!(replies[1]["step"], 0, "{:?}", replies[1]);
         assert_eq!(seen.borrow()[0].3, view[0]);
         let error = replies[2]["error"].as_str().unwrap();

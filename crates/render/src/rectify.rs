@@ -145,29 +145,33 @@ pub fn rectify(
     // From the simulator's view to the camera's: each output pixel looks up its source.
     let view = [[0.0, 0.0], [side, 0.0], [side, side], [0.0, side]];
     let to_camera = Homography::from_points(view, corners.0)?;
-    let (w, h) = (width as usize, height as usize);
-    let at = |x: usize, y: usize, c: usize| rgb[(y * w + x) * 3 + c] as f64;
     let mut dst = Vec::with_capacity(out as usize * out as usize * 3);
     for row in 0..out {
         for col in 0..out {
             let centre = [col as f64 + 0.5, row as f64 + 0.5];
-            let [u, v] = to_camera.apply(centre).unwrap_or([-1.0, -1.0]);
-            // Bilinear over the four pixel centres around (u, v), clamped to the frame.
-            let (fx, fy) = (
-                (u - 0.5).clamp(0.0, (w - 1) as f64),
-                (v - 0.5).clamp(0.0, (h - 1) as f64),
-            );
-            let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
-            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-            let (tx, ty) = (fx - x0 as f64, fy - y0 as f64);
-            for c in 0..3 {
-                let top = at(x0, y0, c) * (1.0 - tx) + at(x1, y0, c) * tx;
-                let bottom = at(x0, y1, c) * (1.0 - tx) + at(x1, y1, c) * tx;
-                dst.push((top * (1.0 - ty) + bottom * ty).round().clamp(0.0, 255.0) as u8);
-            }
+            let at = to_camera.apply(centre).unwrap_or([-1.0, -1.0]);
+            dst.extend(bilinear(rgb, width as usize, height as usize, at));
         }
     }
     Ok(dst)
+}
+
+/// The colour of an RGB image (`w`×`h`) at continuous pixel coordinates `at`: bilinear over
+/// the four pixel centres around it, clamped to the image.
+fn bilinear(rgb: &[u8], w: usize, h: usize, at: [f64; 2]) -> [u8; 3] {
+    let value = |x: usize, y: usize, c: usize| rgb[(y * w + x) * 3 + c] as f64;
+    let (fx, fy) = (
+        (at[0] - 0.5).clamp(0.0, (w - 1) as f64),
+        (at[1] - 0.5).clamp(0.0, (h - 1) as f64),
+    );
+    let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (tx, ty) = (fx - x0 as f64, fy - y0 as f64);
+    [0, 1, 2].map(|c| {
+        let top = value(x0, y0, c) * (1.0 - tx) + value(x1, y0, c) * tx;
+        let bottom = value(x0, y1, c) * (1.0 - tx) + value(x1, y1, c) * tx;
+        (top * (1.0 - ty) + bottom * ty).round().clamp(0.0, 255.0) as u8
+    })
 }
 
 /// The reverse of [`rectify`]: the simulator's `side`×`side` view of the table as a camera
@@ -194,25 +198,13 @@ pub fn project_view(
     let s = side as f64;
     let to_view = Homography::from_points(corners.0, [[0.0, 0.0], [s, 0.0], [s, s], [0.0, s]])?;
     let n = side as usize;
-    let at = |x: usize, y: usize, c: usize| view[(y * n + x) * 3 + c] as f64;
     let mut out = Vec::with_capacity(width as usize * height as usize * 3);
     for v in 0..height {
         for u in 0..width {
             let p = to_view.apply([u as f64 + 0.5, v as f64 + 0.5]);
             match p.filter(|p| (0.0..=s).contains(&p[0]) && (0.0..=s).contains(&p[1])) {
                 None => out.extend_from_slice(&background),
-                Some([x, y]) => {
-                    let last = (n - 1) as f64;
-                    let (fx, fy) = ((x - 0.5).clamp(0.0, last), (y - 0.5).clamp(0.0, last));
-                    let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
-                    let (x1, y1) = ((x0 + 1).min(n - 1), (y0 + 1).min(n - 1));
-                    let (tx, ty) = (fx - x0 as f64, fy - y0 as f64);
-                    for c in 0..3 {
-                        let top = at(x0, y0, c) * (1.0 - tx) + at(x1, y0, c) * tx;
-                        let bottom = at(x0, y1, c) * (1.0 - tx) + at(x1, y1, c) * tx;
-                        out.push((top * (1.0 - ty) + bottom * ty).round().clamp(0.0, 255.0) as u8);
-                    }
-                }
+                Some(at) => out.extend(bilinear(view, n, n, at)),
             }
         }
     }
