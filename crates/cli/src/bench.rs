@@ -1308,7 +1308,9 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 // flow's group end (`GroupMotion::lands`).
 // 17: a drag presses just inside the object's outline nearest the group's centre, as the
 // image shows it (`TableModel::press_inside_outline`).
-const EVAL_RECIPE: u32 = 17;
+// 18: the primitive's class is the soft vote of the reduction policy's readings of the nine
+// shifted grids' flows (`voted_class`), read in one batch.
+const EVAL_RECIPE: u32 = 18;
 
 /// Where the turn gain chosen for a task's ReSET runs is kept: beside its flow generator's
 /// key (the generator is what turns long or short).

@@ -40,8 +40,8 @@ pub struct MethodArgs {
     /// ReSET only: where primitive positions come from (flow-snap, the default: the predicted
     /// flow's moved points through the camera model, grasp and press points then snapped onto
     /// the object the image shows there; flow: without the snap; network: the reduction
-    /// policy's parameters, as the paper). The class and the rotation are the reduction
-    /// policy's.
+    /// policy's parameters, as the paper). The class is the reduction policy's, voted over
+    /// its readings of the patch grid shifted by a cell each way.
     #[arg(long, default_value = "flow-snap")]
     grounding: String,
     /// At most this many primitives before hand-over (K).

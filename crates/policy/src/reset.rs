@@ -269,59 +269,64 @@ impl ResetNetworks {
                 grounding,
             } => {
                 let ids = self.instruction_id(instructions, obs, "flow generator")?;
-                // The generator's flow `[T][N]` (px) for a patch grid `[1, G, G, C]`.
-                let predict = |grid: Tensor<4>| -> Result<Vec<Vec<[f32; 2]>>> {
-                    let flow = generator.forward(grid, ids.clone()); // [1, T, N, 2]
-                    let [_, t, n, _] = flow.dims();
-                    let mut values = flow.into_data().try_to_vec::<f32>().map_err(|e| {
-                        PolicyError::NonFinite(format!("flow generator output: {e:?}"))
-                    })?;
-                    if values.iter().any(|v| !v.is_finite()) {
-                        return Err(PolicyError::NonFinite(
-                            "the flow generator produced a non-finite flow".into(),
-                        ));
+                // The generator's flows for the patch grid as observed and moved by up to
+                // SHIFT_REACH cells each way (the observed one first; one batch), each with the
+                // reduction policy's reading of it. The class is their vote; the positions
+                // are the observed flow's; a turn is the median of their turns.
+                let grids = shifted_grids(&grid)?;
+                let batch = grids.len();
+                let grids = Tensor::cat(grids, 0); // [9, G, G, C]
+                let ids = ids.map(|id| id.repeat_dim(0, batch)); // [9]
+                let flow = generator.forward(grids.clone(), ids); // [9, T, N, 2]
+                let [_, t, n, _] = flow.dims();
+                let mut values = flow
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .map_err(|e| PolicyError::NonFinite(format!("flow generator output: {e:?}")))?;
+                if values.iter().any(|v| !v.is_finite()) {
+                    return Err(PolicyError::NonFinite(
+                        "the flow generator produced a non-finite flow".into(),
+                    ));
+                }
+                // The same preprocessing as the flows the reduction policy learned from:
+                // steps under a pixel are zeroed. A regression leaves a little motion
+                // everywhere, and the policy's per-step unit directions would turn it into
+                // full-strength noise on every still point.
+                for d in values.chunks_exact_mut(2) {
+                    if d[0].hypot(d[1]) < ZERO_BELOW_PX {
+                        d.fill(0.0);
                     }
-                    // The same preprocessing as the flows the reduction policy learned from:
-                    // steps under a pixel are zeroed. A regression leaves a little motion
-                    // everywhere, and the policy's per-step unit directions would turn it
-                    // into full-strength noise on every still point.
-                    for d in values.chunks_exact_mut(2) {
-                        if d[0].hypot(d[1]) < ZERO_BELOW_PX {
-                            d.fill(0.0);
-                        }
-                    }
-                    Ok((0..t)
-                        .map(|s| {
-                            (0..n)
-                                .map(|p| {
-                                    let o = (s * n + p) * 2;
-                                    [values[o], values[o + 1]]
-                                })
-                                .collect()
-                        })
-                        .collect())
-                };
-                let dxy = predict(grid.clone())?;
-                let (t, n) = (dxy.len(), dxy.first().map_or(0, Vec::len));
-                let values: Vec<f32> = dxy.iter().flatten().flat_map(|d| *d).collect();
+                }
+                // Each grid's flow `[T][N]` (px).
+                let mut flows: Vec<Vec<Vec<[f32; 2]>>> = values
+                    .chunks_exact(t * n * 2)
+                    .map(|one| {
+                        one.chunks_exact(n * 2)
+                            .map(|step| step.chunks_exact(2).map(|d| [d[0], d[1]]).collect())
+                            .collect()
+                    })
+                    .collect();
                 let flow =
-                    Tensor::<4>::from_data(TensorData::new(values, [1, t, n, 2]), &self.device);
-                let keep = Tensor::<1>::ones([1], &self.device);
+                    Tensor::<4>::from_data(TensorData::new(values, [batch, t, n, 2]), &self.device);
+                let keep = Tensor::<1>::ones([batch], &self.device);
+                let (logits, params) = read_outputs(reduction.forward(flow, grids, keep), batch)?;
+                let class = voted_class(&logits.chunks_exact(3).collect::<Vec<_>>(), skip);
                 let frame = ParamFrame::of(reduction, obs.width, obs.height);
-                let decoded = decode(reduction.forward(flow, grid.clone(), keep), skip, frame)?;
+                let decoded =
+                    Primitive::from_params(PrimitiveClass::ALL[class], frame.to_table(params));
+                let dxy = flows.swap_remove(0);
                 let (grounded, group) =
                     ground_in_flow_with_group(decoded, &dxy, obs.width, obs.height);
                 // (Not with the network's own parameters: a turn read over shifted grids is
                 // the flow's, whatever the network makes of it.)
                 let grounded = match grounded {
                     Primitive::Rotate { at, delta } if !matches!(grounding, Grounding::Network) => {
+                        let readings = flows
+                            .iter()
+                            .map(|f| ground_in_flow(decoded, f, obs.width, obs.height));
                         Primitive::Rotate {
                             at,
-                            delta: self.turn_gain
-                                * median_turn_over_shifts(delta, &grid, &|g| {
-                                    let shifted = predict(g)?;
-                                    Ok(ground_in_flow(decoded, &shifted, obs.width, obs.height))
-                                })?,
+                            delta: self.turn_gain * median_turn(delta, readings),
                         }
                     }
                     other => other,
@@ -396,22 +401,59 @@ fn finite(v: f32, what: &str) -> Result<f32> {
 /// Class logits + normalised parameters of a batch of one → a primitive in table units, of
 /// the most likely class not in `skip`; `frame` says what the parameters are in.
 fn decode(out: ReductionOutput, skip: &[usize], frame: ParamFrame) -> Result<Primitive> {
+    let (logits, params) = read_output(out)?;
+    let class = best_class(&logits, skip);
+    Ok(Primitive::from_params(
+        PrimitiveClass::ALL[class],
+        frame.to_table(params),
+    ))
+}
+
+/// A primitive network's class logits and five parameters on the host, checked.
+fn read_output(out: ReductionOutput) -> Result<(Vec<f32>, [f32; 5])> {
+    read_outputs(out, 1)
+}
+
+/// A primitive network's output for a batch of `batch`, checked: every row's three class
+/// logits (`batch × 3`, row-major) and the first row's five parameters.
+fn read_outputs(out: ReductionOutput, batch: usize) -> Result<(Vec<f32>, [f32; 5])> {
     let (logits, params) = out.into_vecs();
-    if logits.len() != 3
-        || params.len() != 5
+    if logits.len() != 3 * batch
+        || params.len() != 5 * batch
         || logits.iter().chain(&params).any(|v| !v.is_finite())
     {
         return Err(PolicyError::NonFinite(
             "the primitive network produced a non-finite or mis-shaped output".into(),
         ));
     }
-    let class = best_class(&logits, skip);
     let mut p = [0.0f32; 5];
-    p.copy_from_slice(&params);
-    Ok(Primitive::from_params(
-        PrimitiveClass::ALL[class],
-        frame.to_table(p),
-    ))
+    p.copy_from_slice(&params[..5]);
+    Ok((logits, p))
+}
+
+/// The class (not in `skip`) with the most probability summed over several readings' logits
+/// (a soft vote: each row's softmax).
+///
+/// Why: the reduction policy reads each of the nine shifted grids' flows (see
+/// [`shifted_grids`]), and which primitive a flow asks for does not depend on where in the
+/// frame it lies, but one reading may tip over: on serve's far plates 11 of 80 first
+/// primitives lifted the burger off its plate instead of dragging the plate (`out/bench/v25`'s
+/// runs, extended set). Voted, without the base policy (extended / validation, three
+/// reduction trainings on the same play): serve 87.5 / 88.75, 95 / 95, 91.25 / 97.5% →
+/// 95 / 96.25, 95 / 96.25, 95 / 97.5%; screwdriver_rack 82.5 / 81.25, 80 / 77.5, 82.5 /
+/// 78.75% → 85 / 82.5, 86.25 / 82.5, 86.25 / 81.25%; carrot_bowl and reveal_block the same
+/// on every start set.
+fn voted_class(logits: &[&[f32]], skip: &[usize]) -> usize {
+    let mut mass = vec![0.0f32; logits.first().map_or(0, |l| l.len())];
+    for row in logits {
+        let top = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let e: Vec<f32> = row.iter().map(|v| (v - top).exp()).collect();
+        let z: f32 = e.iter().sum();
+        for (m, v) in mass.iter_mut().zip(e) {
+            *m += v / z;
+        }
+    }
+    best_class(&mass, skip)
 }
 
 /// What a primitive network's five normalised parameters are in: table units (metres / 0.3,
@@ -719,52 +761,56 @@ fn flow_rotation(
     (spread / weight > 1e-4).then(|| cross.atan2(dot))
 }
 
-/// Cells the patch grid is shifted by, each way, for [`median_turn_over_shifts`].
-const TURN_SHIFT_REACH: usize = 1;
+/// Cells the patch grid is shifted by, each way, for [`shifted_grids`].
+const SHIFT_REACH: usize = 1;
 
-/// A rotation's turn as the median of the turns read (through `ground`, the grounding of the
-/// same decoded primitive) from the generator's flows for the patch grid moved by up to
-/// [`TURN_SHIFT_REACH`] cells each way, with `turn` (the unshifted reading) among them: nine
-/// readings. A turn's angle does not depend on where the turning points lie, so each shifted
-/// flow is read as it is; the press point stays the unshifted reading's.
-///
-/// Why: a turn in place is the same turn anywhere, and the generator of a task whose humans
-/// turn things is trained on such shifted copies (`train flow --shift 1`), but each reading
-/// scatters by a median 8° (screwdriver_rack, validation), against a 17° tolerance. The
-/// median of the nine, without the base policy (2026-12-24, `eval --no-base`): anchors at
-/// hand-over 67.5 / 70% → 80 / 80% (extended / validation, `out/bench/v8`'s runs), 67.5 /
-/// 73.75% → 70 / 80% (`out/bench/v7`'s), the other tasks identical; their circular mean
-/// did less (71.25 / 63.75%): one reading of a flow that moved the wrong points is far off.
-/// The eight more generator passes take one decision from 12 to 34 ms (`policy bench`).
-fn median_turn_over_shifts(
-    turn: f32,
-    grid: &Tensor<4>,
-    ground: &dyn Fn(Tensor<4>) -> Result<Primitive>,
-) -> Result<f32> {
+/// The patch grid `[1, G, G, C]` as observed and moved by up to [`SHIFT_REACH`] whole cells
+/// each way (the observed one first): nine grids, whose flows the controller reads together.
+/// A flow's kind and a turn's angle do not depend on where in the frame they lie, and the
+/// generator of a task whose humans turn things is trained on such shifted copies (`train
+/// flow --shift 1`).
+fn shifted_grids(grid: &Tensor<4>) -> Result<Vec<Tensor<4>>> {
     let [_, side, _, channels] = grid.dims();
     let cells = grid
         .clone()
         .into_data()
         .try_to_vec::<f32>()
         .map_err(|e| PolicyError::NonFinite(format!("patch grid: {e:?}")))?;
-    let mut turns = vec![turn];
-    for shift in GridShift::within(TURN_SHIFT_REACH).into_iter().skip(1) {
+    let mut grids = vec![grid.clone()];
+    for shift in GridShift::within(SHIFT_REACH).into_iter().skip(1) {
         let Some(moved) = shift.apply_cells(&cells, side, channels) else {
             return Err(PolicyError::Config(format!(
                 "a patch grid of {} values is not {side}×{side}×{channels}",
                 cells.len()
             )));
         };
-        let moved = Tensor::<4>::from_data(
+        grids.push(Tensor::<4>::from_data(
             TensorData::new(moved, [1, side, side, channels]),
             &grid.device(),
-        );
-        if let Primitive::Rotate { delta, .. } = ground(moved)? {
-            turns.push(delta);
-        }
+        ));
     }
+    Ok(grids)
+}
+
+/// A rotation's turn as the median of `turn` (the observed flow's reading) and the turns
+/// read from the shifted grids' flows (`readings`, the same decoded primitive grounded in
+/// each; those that ground as no turn are left out). The press point stays the observed
+/// reading's.
+///
+/// Why: each reading scatters by a median 8° (screwdriver_rack, validation), against a 17°
+/// tolerance. The median of the nine, without the base policy (2026-12-24, `eval
+/// --no-base`): anchors at hand-over 67.5 / 70% → 80 / 80% (extended / validation,
+/// `out/bench/v8`'s runs), 67.5 / 73.75% → 70 / 80% (`out/bench/v7`'s), the other tasks
+/// identical; their circular mean did less (71.25 / 63.75%): one reading of a flow that moved
+/// the wrong points is far off.
+fn median_turn(turn: f32, readings: impl Iterator<Item = Primitive>) -> f32 {
+    let mut turns = vec![turn];
+    turns.extend(readings.filter_map(|p| match p {
+        Primitive::Rotate { delta, .. } => Some(delta),
+        _ => None,
+    }));
     turns.sort_by(f32::total_cmp);
-    Ok(turns[turns.len() / 2])
+    turns[turns.len() / 2]
 }
 
 /// A moved point on the table: (start, end or displacement, weight), in m.
@@ -1762,46 +1808,62 @@ mod tests {
     }
 
     #[test]
-    fn a_turn_is_the_median_of_its_readings_over_the_shifted_grids() {
-        // A 4×4 grid of 2 channels with one hot cell at (row 1, column 2).
+    fn the_shifted_grids_move_the_observed_one_a_cell_each_way() {
+        // A 4×4 grid of 2 channels with one hot cell at (row 1, column 2): the first grid is
+        // the observed one, and each of the other eight has its hot cell somewhere else.
         let device = Device::flex();
         let (side, channels) = (4usize, 2usize);
         let mut cells = vec![0.0f32; side * side * channels];
         cells[(side + 2) * channels] = 1.0;
         let grid =
             Tensor::<4>::from_data(TensorData::new(cells, [1, side, side, channels]), &device);
-        // Each shifted grid is read as a turn of 0.1, 0.2, … 0.8 in turn; the unshifted
-        // reading, 5.0, is an outlier that the median ignores. Every shifted grid has its hot
-        // cell moved by a different whole cell (within one each way), never in place.
-        let calls = std::cell::RefCell::new(Vec::new());
-        let turn = median_turn_over_shifts(5.0, &grid, &|g| {
-            let v = g.into_data().try_to_vec::<f32>().expect("f32");
-            let hot = v.chunks(channels).position(|c| c[0] == 1.0);
-            calls.borrow_mut().push(hot);
-            let k = calls.borrow().len() as f32;
-            Ok(Primitive::Rotate {
-                at: [0.0, 0.0],
-                delta: 0.1 * k,
+        let grids = shifted_grids(&grid).expect("shifts");
+        assert_eq!(grids.len(), 9);
+        let hot: Vec<usize> = grids
+            .into_iter()
+            .map(|g| {
+                let v = g.into_data().try_to_vec::<f32>().expect("f32");
+                v.chunks(channels)
+                    .position(|c| c[0] == 1.0)
+                    .expect("hot cell kept")
             })
-        })
-        .expect("reads");
-        assert!((turn - 0.5).abs() < 1e-6, "median {turn}");
-        let calls = calls.into_inner();
-        assert_eq!(calls.len(), 8);
-        let mut places: Vec<usize> = calls.iter().map(|h| h.expect("hot cell kept")).collect();
+            .collect();
+        assert_eq!(hot[0], side + 2);
+        let mut places = hot[1..].to_vec();
         places.sort();
         places.dedup();
-        assert_eq!(places.len(), 8, "{calls:?}");
+        assert_eq!(places.len(), 8, "{hot:?}");
         assert!(!places.contains(&(side + 2)));
+    }
+
+    #[test]
+    fn a_turn_is_the_median_of_its_readings_over_the_shifted_grids() {
+        let rotate = |delta: f32| Primitive::Rotate {
+            at: [0.0, 0.0],
+            delta,
+        };
+        // The observed reading, 5.0, is an outlier among 0.1 … 0.8: the median is 0.5.
+        let turn = median_turn(5.0, (1..=8).map(|k| rotate(0.1 * k as f32)));
+        assert!((turn - 0.5).abs() < 1e-6, "median {turn}");
         // A shifted reading that is not a turn is left out: the median of the rest.
-        let turn = median_turn_over_shifts(0.3, &grid, &|_| {
-            Ok(Primitive::PushPull {
-                start: [0.0, 0.0],
-                end: [0.1, 0.0],
-            })
-        })
-        .expect("reads");
-        assert_eq!(turn, 0.3);
+        let drag = Primitive::PushPull {
+            start: [0.0, 0.0],
+            end: [0.1, 0.0],
+        };
+        assert_eq!(median_turn(0.3, std::iter::repeat_n(drag, 8)), 0.3);
+    }
+
+    #[test]
+    fn the_class_is_the_soft_vote_of_the_readings() {
+        // Two readings lean a little to class 1, one strongly to class 0: by hand, softmax
+        // rows (0.4223, 0.5761, 0.0016) twice and (0.9997, 0.0002, 0.0001) sum to class 0's
+        // 1.844 against class 1's 1.152.
+        let leaning: &[f32] = &[0.0, 0.311, -5.5];
+        let sure: &[f32] = &[9.0, 0.5, -0.5];
+        assert_eq!(voted_class(&[leaning, leaning, sure], &[]), 0);
+        // One reading alone is its own argmax; a skipped class is never chosen.
+        assert_eq!(voted_class(&[leaning], &[]), 1);
+        assert_eq!(voted_class(&[leaning, leaning, sure], &[0]), 1);
     }
 
     #[test]
