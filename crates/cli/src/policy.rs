@@ -388,6 +388,11 @@ enum PolicyCommand {
         /// 224×224 top-down view before the policy sees them.
         #[arg(long)]
         camera: Option<PathBuf>,
+        /// States in and commands out in the robot's base frame: the table frame's pose in it,
+        /// `x,y,theta` (m, m, rad; the table's centre, and its x axis's heading). Turns stay
+        /// turns; the events stay in the table frame and the image.
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        table_in_robot: Vec<f32>,
     },
 }
 
@@ -435,15 +440,28 @@ pub fn run_policy_command(args: PolicyArgs) -> Result<()> {
             }
             Ok(())
         }
-        PolicyCommand::Serve { method, camera } => {
+        PolicyCommand::Serve {
+            method,
+            camera,
+            table_in_robot,
+        } => {
             let (task, layout, opts) = method.parse()?;
             let camera = camera
                 .as_deref()
                 .map(crate::serve::CameraCalibration::load)
                 .transpose()?;
+            let table_in_robot = match table_in_robot.as_slice() {
+                [] => None,
+                &[x, y, theta] if [x, y, theta].iter().all(|v| v.is_finite()) => {
+                    Some(reset_sim::Pose::new(x, y, theta))
+                }
+                other => {
+                    bail!("--table-in-robot {other:?}: three finite numbers x,y,theta (m, m, rad)")
+                }
+            };
             let device = Device::flex();
             let policy = build(&method.method, task, &layout, opts, &device)?;
-            crate::serve::serve_stdio(policy, task, &method.runs, camera)
+            crate::serve::serve_stdio(policy, task, &method.runs, camera, table_in_robot)
         }
     }
 }

@@ -34,7 +34,7 @@ use std::path::Path;
 use anyhow::{anyhow, bail, Context, Result};
 use base64::Engine;
 use reset_policy::{Command, Observation, Policy};
-use reset_sim::TaskId;
+use reset_sim::{Pose, Primitive, TaskId};
 use serde_json::{json, Value};
 
 /// The frame size every policy was trained on (the simulator's camera).
@@ -46,6 +46,9 @@ pub struct Server {
     task: TaskId,
     /// A real camera's calibration: its frames are rectified onto the simulator's view.
     camera: Option<CameraCalibration>,
+    /// The table frame's pose in the robot's base frame, when states and commands are the
+    /// robot's: states come in through it, commands go out through it.
+    table_in_robot: Option<Pose>,
     /// The current episode's instruction, once `reset` has been asked for.
     instruction: Option<usize>,
     step: u64,
@@ -57,9 +60,17 @@ impl Server {
             policy,
             task,
             camera,
+            table_in_robot: None,
             instruction: None,
             step: 0,
         }
+    }
+
+    /// States in and commands out in the robot's base frame, where the table frame lies at
+    /// `table_in_robot` (x, y in m, heading in rad).
+    pub fn with_robot_frame(mut self, table_in_robot: Pose) -> Self {
+        self.table_in_robot = Some(table_in_robot);
+        self
     }
 
     /// Serve every line of `input`, writing one reply line per request to `output`.
@@ -159,7 +170,11 @@ impl Server {
                  --camera, or crop and resize to it)"
             ),
         };
-        let state = state(request)?;
+        let mut state = state(request)?;
+        if let Some(frame) = self.table_in_robot {
+            let p = frame.relative(&Pose::new(state[0], state[1], state[2]));
+            state[..3].copy_from_slice(&[p.x, p.y, p.theta]);
+        }
         let obs = Observation {
             rgb,
             width: FRAME_SIZE,
@@ -170,6 +185,10 @@ impl Server {
             step: self.step,
         };
         let command = self.policy.act(&obs)?;
+        let command = match self.table_in_robot {
+            Some(frame) => in_frame(command, &frame),
+            None => command,
+        };
         let events = self.policy.drain_events();
         let reply = json!({
             "step": self.step,
@@ -178,6 +197,43 @@ impl Server {
         });
         self.step += 1;
         Ok(reply)
+    }
+}
+
+/// `command` (table frame) in the frame where the table frame lies at `table`: positions
+/// carried, headings turned; turns (a rotation's, a pick-and-place's wrist turn) unchanged.
+pub fn in_frame(command: Command, table: &Pose) -> Command {
+    let point = |p: [f32; 2]| {
+        let (x, y) = table.transform_point(p[0], p[1]);
+        [x, y]
+    };
+    let heading = |theta: f32| reset_sim::geometry::wrap_angle(theta + table.theta);
+    match command {
+        Command::Action(a) => {
+            let [x, y] = point([a.x, a.y]);
+            Command::Action(reset_sim::Action::new(x, y, heading(a.theta), a.grip))
+        }
+        Command::Primitive(p) => Command::Primitive(match p {
+            Primitive::PickPlace { pick, place, theta } => Primitive::PickPlace {
+                pick: point(pick),
+                place: point(place),
+                theta: heading(theta),
+            },
+            Primitive::PushPull { start, end } => Primitive::PushPull {
+                start: point(start),
+                end: point(end),
+            },
+            Primitive::Rotate { at, delta } => Primitive::Rotate {
+                at: point(at),
+                delta,
+            },
+        }),
+        Command::PickPlaceTurn { pick, place, turn } => Command::PickPlaceTurn {
+            pick: point(pick),
+            place: point(place),
+            turn,
+        },
+        Command::Done => Command::Done,
     }
 }
 
@@ -476,6 +532,7 @@ pub fn serve_stdio(
     task: TaskId,
     what: &Path,
     camera: Option<CameraCalibration>,
+    table_in_robot: Option<Pose>,
 ) -> Result<()> {
     eprintln!(
         "serving {} for {} from {} on stdin/stdout (one JSON request per line; see \
@@ -491,13 +548,17 @@ pub fn serve_stdio(
     );
     let stdin = std::io::stdin();
     let stdout = std::io::stdout();
-    Server::new(policy, task, camera).run(stdin.lock(), stdout.lock())
+    let mut server = Server::new(policy, task, camera);
+    if let Some(frame) = table_in_robot {
+        server = server.with_robot_frame(frame);
+    }
+    server.run(stdin.lock(), stdout.lock())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use reset_sim::{Action, Grip, Primitive};
+    use reset_sim::{Action, Grip};
 
     /// What the test policy saw of each observation: instruction, step, state, first byte.
     type Seen = std::rc::Rc<std::cell::RefCell<Vec<(usize, u64, [f32; 5], u8)>>>;
@@ -706,6 +767,62 @@ mod tests {
             );
         }
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn states_and_commands_go_through_the_robots_frame() {
+        // The table frame at (0.5, 0.1) in the robot's, turned by 90°: table (0.1, 0) is
+        // robot (0.5, 0.2) by hand (R(90°)·(0.1, 0) = (0, 0.1)), and a heading gains 90°.
+        let table = Pose::new(0.5, 0.1, std::f32::consts::FRAC_PI_2);
+        let rotate = Command::Primitive(Primitive::Rotate {
+            at: [0.1, 0.0],
+            delta: 0.3,
+        });
+        let Command::Primitive(Primitive::Rotate { at, delta }) = in_frame(rotate, &table) else {
+            panic!("kind changed");
+        };
+        assert!(
+            (at[0] - 0.5).abs() < 1e-6 && (at[1] - 0.2).abs() < 1e-6,
+            "{at:?}"
+        );
+        assert_eq!(delta, 0.3);
+        let place = Command::Primitive(Primitive::PickPlace {
+            pick: [0.0, 0.0],
+            place: [0.0, -0.1],
+            theta: 0.2,
+        });
+        let Command::Primitive(Primitive::PickPlace { pick, place, theta }) =
+            in_frame(place, &table)
+        else {
+            panic!("kind changed");
+        };
+        assert!((pick[0] - 0.5).abs() < 1e-6 && (pick[1] - 0.1).abs() < 1e-6);
+        assert!(
+            (place[0] - 0.6).abs() < 1e-6 && (place[1] - 0.1).abs() < 1e-6,
+            "{place:?}"
+        );
+        assert!((theta - (0.2 + std::f32::consts::FRAC_PI_2)).abs() < 1e-6);
+        // Served: the policy sees the robot's state in the table frame, and its action at
+        // that state comes back as the state it was given.
+        let (server, seen) = server();
+        let mut server = server.with_robot_frame(table);
+        let replies = serve_all(
+            &mut server,
+            &format!(
+                "{{\"reset\": {{}}}}\n{}\n",
+                rgb_request(1, "[0.5, 0.2, 1.0, 0, 0]")
+            ),
+        );
+        let s = seen.borrow()[0].2;
+        assert!((s[0] - 0.1).abs() < 1e-6 && s[1].abs() < 1e-6, "{s:?}");
+        assert!(
+            (s[2] - (1.0 - std::f32::consts::FRAC_PI_2)).abs() < 1e-6,
+            "{s:?}"
+        );
+        let c = &replies[1]["command"];
+        for (key, want) in [("x", 0.5), ("y", 0.2), ("theta", 1.0)] {
+            assert!((c[key].as_f64().unwrap() - want).abs() < 1e-5, "{c}");
+        }
     }
 
     #[test]
