@@ -233,12 +233,14 @@ pub fn run(args: TrackArgs) -> Result<()> {
                 println!("{v}");
             } else {
                 println!(
-                    "{}: median EPE {:.3} px (mean {:.3}, {:.1}% within 1 px), visibility F1 {:.3}, on {} point-frames of moving objects in {} clips",
+                    "{}: median EPE {:.3} px (mean {:.3}, {:.1}% within 1 px), visibility F1 {:.3} (precision {:.3}, recall {:.3}), on {} point-frames of moving objects in {} clips",
                     report.tracker,
                     report.median_epe_px,
                     report.mean_epe_px,
                     100.0 * report.within_1px,
                     report.visibility_f1,
+                    report.visibility_precision,
+                    report.visibility_recall,
                     report.counted,
                     report.clips
                 );

@@ -27,12 +27,63 @@ pub struct TrackEval {
     pub mean_epe_px: f64,
     /// F1 of the predicted visibility against ground truth, on points of moving objects.
     pub visibility_f1: f64,
+    /// Its precision (of the pairs predicted visible, the share truly visible) and recall
+    /// (of the truly visible, the share predicted visible): which way a tracker errs.
+    pub visibility_precision: f64,
+    pub visibility_recall: f64,
     /// Fraction of those (point, frame) pairs within 1 px.
     pub within_1px: f64,
     pub clips: usize,
     pub frames: usize,
     /// (point, frame) pairs counted for the error.
     pub counted: usize,
+    /// The same figures for each clip, in order (the human videos, then the play clips):
+    /// where a tracker loses what it loses.
+    pub per_clip: Vec<ClipScore>,
+}
+
+/// One clip's visibility and error figures (see [`TrackEval`]).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ClipScore {
+    pub visibility_f1: f64,
+    pub visibility_precision: f64,
+    pub visibility_recall: f64,
+    pub median_epe_px: f64,
+    /// (point, frame) pairs of points on moving objects.
+    pub counted: usize,
+}
+
+/// Visibility counts: true positives, false positives, false negatives.
+#[derive(Debug, Clone, Copy, Default)]
+struct Counts {
+    tp: usize,
+    fp: usize,
+    fneg: usize,
+}
+
+impl Counts {
+    fn add(&mut self, o: Counts) {
+        self.tp += o.tp;
+        self.fp += o.fp;
+        self.fneg += o.fneg;
+    }
+
+    /// (F1, precision, recall).
+    fn scores(&self) -> (f64, f64, f64) {
+        let precision = self.tp as f64 / (self.tp + self.fp).max(1) as f64;
+        let recall = self.tp as f64 / (self.tp + self.fneg).max(1) as f64;
+        let f1 = if precision + recall > 0.0 {
+            2.0 * precision * recall / (precision + recall)
+        } else {
+            0.0
+        };
+        (f1, precision, recall)
+    }
+}
+
+/// The median of sorted `v` (0 when empty).
+fn sorted_median(v: &[f64]) -> f64 {
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
 
 /// One clip: its frames and ground-truth tracks.
@@ -146,8 +197,8 @@ pub fn score(tracker: &str, preds: &[Tracks], clips: &[Clip]) -> Result<TrackEva
             clips.len()
         )));
     }
-    let (mut errors, mut tp, mut fp, mut fneg, mut frames) =
-        (Vec::new(), 0usize, 0usize, 0usize, 0usize);
+    let (mut errors, mut total, mut frames, mut per_clip) =
+        (Vec::new(), Counts::default(), 0usize, Vec::new());
     for (c, pred) in clips.iter().zip(preds) {
         if (pred.frames(), pred.points()) != (c.truth.frames(), c.truth.points()) {
             return Err(TrackError::Shape(format!(
@@ -159,39 +210,49 @@ pub fn score(tracker: &str, preds: &[Tracks], clips: &[Clip]) -> Result<TrackEva
             )));
         }
         frames += c.frames.len();
+        let (mut counts, mut clip_errors) = (Counts::default(), Vec::new());
         for p in (0..c.truth.points()).filter(|&p| c.moving[p]) {
             for f in 1..c.truth.frames() {
                 let (g, gv) = c.truth.at(f, p);
                 let (q, qv) = pred.at(f, p);
                 match (gv, qv) {
-                    (true, true) => tp += 1,
-                    (false, true) => fp += 1,
-                    (true, false) => fneg += 1,
+                    (true, true) => counts.tp += 1,
+                    (false, true) => counts.fp += 1,
+                    (true, false) => counts.fneg += 1,
                     _ => {}
                 }
                 if gv {
-                    errors.push(((g[0] - q[0]).hypot(g[1] - q[1])) as f64);
+                    clip_errors.push(((g[0] - q[0]).hypot(g[1] - q[1])) as f64);
                 }
             }
         }
+        clip_errors.sort_by(f64::total_cmp);
+        let (f1, precision, recall) = counts.scores();
+        per_clip.push(ClipScore {
+            visibility_f1: f1,
+            visibility_precision: precision,
+            visibility_recall: recall,
+            median_epe_px: sorted_median(&clip_errors),
+            counted: clip_errors.len(),
+        });
+        total.add(counts);
+        errors.extend(clip_errors);
     }
     errors.sort_by(f64::total_cmp);
     let n = errors.len().max(1) as f64;
-    let precision = tp as f64 / (tp + fp).max(1) as f64;
-    let recall = tp as f64 / (tp + fneg).max(1) as f64;
+    let (f1, precision, recall) = total.scores();
     Ok(TrackEval {
         tracker: tracker.to_string(),
-        median_epe_px: errors.get(errors.len() / 2).copied().unwrap_or(0.0),
+        median_epe_px: sorted_median(&errors),
         mean_epe_px: errors.iter().sum::<f64>() / n,
-        visibility_f1: if precision + recall > 0.0 {
-            2.0 * precision * recall / (precision + recall)
-        } else {
-            0.0
-        },
+        visibility_f1: f1,
+        visibility_precision: precision,
+        visibility_recall: recall,
         within_1px: errors.iter().filter(|&&e| e <= 1.0).count() as f64 / n,
         clips: clips.len(),
         frames,
         counted: errors.len(),
+        per_clip,
     })
 }
 
@@ -231,6 +292,15 @@ mod tests {
         let e = evaluate(&mut oracle, &clips).unwrap();
         assert_eq!(e.median_epe_px, 0.0);
         assert_eq!(e.visibility_f1, 1.0);
+        assert_eq!(e.per_clip.len(), 2);
+        assert!(e
+            .per_clip
+            .iter()
+            .all(|c| c.visibility_f1 == 1.0 && c.counted > 0));
+        assert_eq!(
+            e.per_clip.iter().map(|c| c.counted).sum::<usize>(),
+            e.counted
+        );
         // A tracker that never moves its points is wrong on moving objects.
         struct Frozen;
         impl Tracker for Frozen {
@@ -250,5 +320,23 @@ mod tests {
         }
         let e = evaluate(&mut Frozen, &clips).unwrap();
         assert!(e.median_epe_px > 1.0, "{e:?}");
+        // It calls every point visible: nothing truly visible is missed.
+        assert_eq!(e.visibility_recall, 1.0);
+        assert!(e.per_clip.iter().all(|c| c.visibility_recall == 1.0));
+    }
+
+    #[test]
+    fn visibility_scores_are_precision_recall_and_their_harmonic_mean() {
+        // By hand: 6 true positives, 2 false positives, 4 false negatives: precision 6/8 =
+        // 0.75, recall 6/10 = 0.6, F1 2·0.75·0.6 / 1.35 = 2/3.
+        let c = Counts {
+            tp: 6,
+            fp: 2,
+            fneg: 4,
+        };
+        let (f1, precision, recall) = c.scores();
+        assert!((precision - 0.75).abs() < 1e-12 && (recall - 0.6).abs() < 1e-12);
+        assert!((f1 - 2.0 / 3.0).abs() < 1e-12, "{f1}");
+        assert_eq!(Counts::default().scores(), (0.0, 0.0, 0.0));
     }
 }
