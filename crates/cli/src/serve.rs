@@ -24,9 +24,11 @@
 //!
 //! Why a line protocol: every robot stack can write to a pipe, and the policies stay in one
 //! process with their networks loaded (a decision takes milliseconds, loading them seconds).
-//! Coordinates are the simulator's table frame (metres, origin at the table's centre, the
-//! camera 1 m above it looking down): a real lab maps its calibrated camera's frames and its
-//! robot's base frame onto it.
+//! Frames are the simulator's 224×224 view of the table from above unless a camera
+//! calibration is given ([`CameraCalibration`]: its frames are rectified onto that view);
+//! coordinates are the simulator's table frame (metres, origin at the table's centre) unless
+//! the table's pose in the robot's base frame is given ([`Server::with_robot_frame`]: states
+//! come in and commands go out in the robot's frame).
 
 use std::io::{BufRead, Write};
 use std::path::Path;
