@@ -986,23 +986,25 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
     let png = std::fs::read(&seen).expect("camera frame written");
     // The PNG header's width and height (IHDR, big-endian, bytes 16..24).
     assert_eq!(&png[16..24], &[0, 0, 1, 64, 0, 0, 0, 240]);
-    let check = ok_json(&run(&[
-        "policy",
+    // `policy SUB` of the tiny DP with a camera calibration, and more arguments.
+    let with_camera = |sub: &str, camera: &Path, extra: &[&str]| {
+        let mut args = vec!["policy", sub, "--method", "dp", "--task", "carrot_bowl"];
+        args.extend([
+            "--runs",
+            s(&runs),
+            "--encoder",
+            s(&enc),
+            "--camera",
+            s(camera),
+        ]);
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let check = ok_json(&with_camera(
         "camera-check",
-        "--method",
-        "dp",
-        "--task",
-        "carrot_bowl",
-        "--runs",
-        s(&runs),
-        "--encoder",
-        s(&enc),
-        "--camera",
-        s(&camera),
-        "--starts",
-        "2",
-        "--json",
-    ]));
+        &camera,
+        &["--starts", "2", "--json"],
+    ));
     assert_eq!(check["starts"], 2, "{check}");
     assert_eq!(
         check["decisions"].as_array().map(Vec::len),
@@ -1024,20 +1026,7 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
         r#"{"image_width": 4, "image_height": 4, "table_corners_px": [[0, 0], [1, 1], [2, 2], [0, 3]]}"#,
     )
     .expect("calibration written");
-    let o = run(&[
-        "policy",
-        "serve",
-        "--method",
-        "dp",
-        "--task",
-        "carrot_bowl",
-        "--runs",
-        s(&runs),
-        "--encoder",
-        s(&enc),
-        "--camera",
-        s(&line),
-    ]);
+    let o = with_camera("serve", &line, &[]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains(s(&line)) && err.contains("one line"), "{err}");
