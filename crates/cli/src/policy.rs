@@ -373,8 +373,8 @@ enum PolicyCommand {
     },
     /// Serve a method to a robot's control loop: one JSON request per line on stdin
     /// (`{"reset": {"instruction": 0, "seed": 7}}`, then `{"act": {"image": "frame.png",
-    /// "state": [x, y, θ, close, press]}}` per control step; or the frame as `"rgb_base64"`
-    /// with `"width"` and `"height"`), one reply per line on stdout (`{"step", "command":
+    /// "state": [x, y, θ, close, press]}}` per control step; or the frame as `"png_base64"`,
+    /// or as `"rgb_base64"` with `"width"` and `"height"`), one reply per line on stdout (`{"step", "command":
     /// {"kind": "action"|"primitive"|"pick_place_turn"|"done", ...}, "events"}`, or
     /// `{"error"}` for a bad request, after which it goes on). Frames are 224×224 from above,
     /// or any camera's with `--camera`; coordinates are the simulator's table frame (m,

@@ -7,10 +7,10 @@
 //! - `{"reset": {"instruction": 0 | "serve burger", "seed": 7}}` starts an episode (both fields
 //!   optional: the task's first instruction, seed 0). The seed is what a stochastic policy (the
 //!   Diffusion Policy) draws its samples from, so a replayed episode gets the same commands.
-//! - `{"act": {"image": "frame.png" | "rgb_base64": "…", "width": 224, "height": 224,
-//!   "state": [x, y, θ, close, press]}}` gives one observation: the top-down frame (a PNG
-//!   file, or raw RGB bytes in base64) and the robot's state as the datasets'
-//!   `observation.state`.
+//! - `{"act": {"image": "frame.png" | "png_base64": "…" | "rgb_base64": "…", "width": 224,
+//!   "height": 224, "state": [x, y, θ, close, press]}}` gives one observation: the top-down
+//!   frame (a PNG file, a PNG's bytes in base64, or raw RGB bytes in base64 with its size) and
+//!   the robot's state as the datasets' `observation.state`.
 //!
 //! Replies: `{"reset": {...}}` with the instruction chosen and the task's list;
 //! `{"step": n, "command": {...}, "events": [...]}`, the command one of
@@ -280,20 +280,41 @@ fn state(request: &Value) -> Result<[f32; 5]> {
 
 /// The RGB bytes, width and height of an `act` request's frame.
 fn frame(request: &Value) -> Result<(Vec<u8>, u32, u32)> {
-    match (request.get("image"), request.get("rgb_base64")) {
-        (Some(path), None) => {
+    let given: Vec<&str> = ["image", "png_base64", "rgb_base64"]
+        .into_iter()
+        .filter(|k| request.get(*k).is_some())
+        .collect();
+    if given.len() != 1 {
+        bail!(
+            "an act gives its frame once, as \"image\" (a PNG file), \"png_base64\" (a PNG's \
+             bytes) or \"rgb_base64\" (raw RGB with \"width\" and \"height\"); this one gives {}",
+            if given.is_empty() {
+                "none".to_string()
+            } else {
+                given.join(" and ")
+            }
+        );
+    }
+    let base64 = |key: &str| -> Result<Vec<u8>> {
+        let data = request[key]
+            .as_str()
+            .ok_or_else(|| anyhow!("\"{key}\" is not a string"))?;
+        base64::engine::general_purpose::STANDARD
+            .decode(data)
+            .map_err(|e| anyhow!("\"{key}\" is not base64: {e}"))
+    };
+    match given[0] {
+        "image" => {
+            let path = &request["image"];
             let path = path
                 .as_str()
                 .ok_or_else(|| anyhow!("\"image\" is {path}, not a PNG file's path"))?;
             read_png_rgb(Path::new(path))
         }
-        (None, Some(data)) => {
-            let data = data
-                .as_str()
-                .ok_or_else(|| anyhow!("\"rgb_base64\" is not a string"))?;
-            let bytes = base64::engine::general_purpose::STANDARD
-                .decode(data)
-                .map_err(|e| anyhow!("\"rgb_base64\" is not base64: {e}"))?;
+        "png_base64" => decode_png_rgb(std::io::Cursor::new(base64("png_base64")?))
+            .map_err(|e| anyhow!("\"png_base64\": {e}")),
+        _ => {
+            let bytes = base64("rgb_base64")?;
             let dim = |key: &str| -> Result<u32> {
                 request
                     .get(key)
@@ -312,16 +333,22 @@ fn frame(request: &Value) -> Result<(Vec<u8>, u32, u32)> {
             }
             Ok((bytes, w, h))
         }
-        _ => bail!("an act gives its frame as \"image\" (a PNG file) or \"rgb_base64\""),
     }
 }
 
 /// An 8-bit PNG file as RGB bytes (grey and alpha converted, alpha dropped), its width and
 /// height; each failure names the file.
 pub fn read_png_rgb(path: &Path) -> Result<(Vec<u8>, u32, u32)> {
-    let bad = |what: String| anyhow!("{}: {what}", path.display());
-    let file = std::fs::File::open(path).map_err(|e| bad(format!("cannot open: {e}")))?;
-    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
+    let file =
+        std::fs::File::open(path).map_err(|e| anyhow!("{}: cannot open: {e}", path.display()))?;
+    decode_png_rgb(std::io::BufReader::new(file)).map_err(|e| anyhow!("{}: {e}", path.display()))
+}
+
+/// A PNG from `source` as RGB bytes (see [`read_png_rgb`]); the error says what is wrong
+/// with it, the caller says where it came from.
+fn decode_png_rgb(source: impl std::io::BufRead + std::io::Seek) -> Result<(Vec<u8>, u32, u32)> {
+    let bad = |what: String| anyhow!("{what}");
+    let mut decoder = png::Decoder::new(source);
     decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
     let mut reader = decoder
         .read_info()
@@ -659,6 +686,9 @@ mod tests {
             r#"{"act": {"rgb_base64": "AAAA", "width": 1, "height": 1, "state": [0,0,0,0,0]}}"#
                 .to_string(),
             rgb_request(1, "[0, 0, 0, 0, 0]"),
+            // A PNG's bytes cut short, and two frames at once.
+            r#"{"act": {"png_base64": "iVBORw0KGgo=", "state": [0,0,0,0,0]}}"#.to_string(),
+            r#"{"act": {"image": "a.png", "png_base64": "", "state": [0,0,0,0,0]}}"#.to_string(),
         ];
         let replies = serve_all(&mut server, &lines.join("\n"));
         assert_eq!(replies.len(), lines.len());
@@ -693,9 +723,15 @@ mod tests {
             "{}",
             error(9)
         );
-        // The last one is good: the policy saw only it.
+        // The eleventh one is good: the policy saw only it.
         assert_eq!(replies[10]["step"], 0, "{:?}", replies[10]);
         assert_eq!(seen.borrow().len(), 1);
+        assert!(
+            error(11).contains("\"png_base64\": not a PNG"),
+            "{}",
+            error(11)
+        );
+        assert!(error(12).contains("image and png_base64"), "{}", error(12));
     }
 
     #[test]
@@ -866,6 +902,11 @@ mod tests {
         let (rgb, w, h) = read_png_rgb(&path).unwrap();
         assert_eq!((w, h), (2, 1));
         assert_eq!(rgb, vec![1, 2, 3, 4, 5, 6]);
+        // The same bytes inline.
+        let inline =
+            base64::engine::general_purpose::STANDARD.encode(std::fs::read(&path).unwrap());
+        let request = json!({ "png_base64": inline });
+        assert_eq!(frame(&request).unwrap(), (vec![1, 2, 3, 4, 5, 6], 2, 1));
         // Cut short: an error naming the file.
         let bytes = std::fs::read(&path).unwrap();
         let cut = dir.join("cut.png");
