@@ -36,6 +36,7 @@ use std::path::Path;
 use anyhow::{anyhow, bail, Context, Result};
 use base64::Engine;
 use reset_policy::{Command, Observation, Policy};
+use reset_render::rectify::TableCorners;
 use reset_sim::{Pose, Primitive, TaskId};
 use serde_json::{json, Value};
 
@@ -411,22 +412,22 @@ impl CameraCalibration {
         }
         // A degenerate quadrilateral fails here, not at the first frame.
         camera
-            .rectify(
-                &vec![0; camera.image_width as usize * camera.image_height as usize * 3],
-                camera.image_width,
-                camera.image_height,
-            )
+            .corners()
+            .view_to_camera(FRAME_SIZE)
             .with_context(|| format!("{}: unusable table corners", path.display()))?;
         Ok(camera)
     }
 
+    fn corners(&self) -> TableCorners {
+        TableCorners(self.table_corners_px)
+    }
+
     /// The simulator's `side`² view as this camera would see it (dark beyond the table).
     pub fn project(&self, view: &[u8], side: u32) -> Result<Vec<u8>> {
-        let corners = reset_render::rectify::TableCorners(self.table_corners_px);
         Ok(reset_render::rectify::project_view(
             view,
             side,
-            &corners,
+            &self.corners(),
             self.image_width,
             self.image_height,
             [40, 40, 45],
@@ -442,9 +443,12 @@ impl CameraCalibration {
                 self.image_height
             );
         }
-        let corners = reset_render::rectify::TableCorners(self.table_corners_px);
         Ok(reset_render::rectify::rectify(
-            rgb, width, height, &corners, FRAME_SIZE,
+            rgb,
+            width,
+            height,
+            &self.corners(),
+            FRAME_SIZE,
         )?)
     }
 }
@@ -480,7 +484,7 @@ pub fn camera_check(
 ) -> Result<Value> {
     use reset_sim::{Embodiment, Episode};
     let mut renderer = reset_render::Renderer::new(FRAME_SIZE, FRAME_SIZE);
-    let mut rows = Vec::new();
+    let (mut rows, mut compared) = (Vec::new(), Vec::new());
     let decide = |policy: &mut dyn Policy, spec: &reset_sim::EpisodeSpec, obs: &Observation| {
         policy.seed_episode(spec.seed);
         policy.reset(spec.task.name(), obs.instruction);
@@ -519,40 +523,53 @@ pub fn camera_check(
             }
             _ => None,
         };
+        let same_kind = kind_a == kind_b;
+        let score_moved = score_a.zip(score_b).map(|(a, b)| f64::from((a - b).abs()));
         rows.push(json!({
             "seed": spec.seed,
             "start": spec.start.label(),
             "direct": command_json(&a),
             "through_camera": command_json(&b),
-            "same_kind": kind_a == kind_b,
-            "apart_cm": (kind_a == kind_b).then_some(apart_cm),
+            "same_kind": same_kind,
+            "apart_cm": same_kind.then_some(apart_cm),
             "motion_apart_cm": motion_apart_cm,
-            "angle_apart_deg": (kind_a == kind_b).then(|| (angle_a - angle_b).abs().to_degrees()),
+            "angle_apart_deg": same_kind.then(|| (angle_a - angle_b).abs().to_degrees()),
             "score": [score_a, score_b],
         }));
+        compared.push(Compared {
+            same_kind,
+            apart_cm: f64::from(apart_cm),
+            motion_apart_cm: motion_apart_cm.map(f64::from),
+            angle_apart_deg: f64::from((angle_a - angle_b).abs().to_degrees()),
+            score_moved,
+        });
     }
-    let same: Vec<&Value> = rows.iter().filter(|r| r["same_kind"] == true).collect();
-    let median = |key: &str| {
-        let mut v: Vec<f64> = same.iter().filter_map(|r| r[key].as_f64()).collect();
-        v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2).copied()
-    };
-    let score_moves: Vec<f64> = rows
-        .iter()
-        .filter_map(|r| Some((r["score"][0].as_f64()? - r["score"][1].as_f64()?).abs()))
-        .collect();
-    let mut sorted = score_moves.clone();
-    sorted.sort_by(f64::total_cmp);
+    let same: Vec<&Compared> = compared.iter().filter(|c| c.same_kind).collect();
+    let of_same =
+        |f: fn(&Compared) -> f64| crate::train::median(same.iter().map(|c| f(c)).collect());
     Ok(json!({
         "starts": rows.len(),
         "same_kind": same.len(),
-        "median_apart_cm": median("apart_cm"),
-        "max_apart_cm": same.iter().filter_map(|r| r["apart_cm"].as_f64()).fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v)))),
-        "median_motion_apart_cm": median("motion_apart_cm"),
-        "median_angle_apart_deg": median("angle_apart_deg"),
-        "median_score_moved": sorted.get(sorted.len() / 2).copied(),
+        "median_apart_cm": of_same(|c| c.apart_cm),
+        "max_apart_cm": same.iter().map(|c| c.apart_cm).reduce(f64::max),
+        "median_motion_apart_cm":
+            crate::train::median(same.iter().filter_map(|c| c.motion_apart_cm).collect()),
+        "median_angle_apart_deg": of_same(|c| c.angle_apart_deg),
+        "median_score_moved":
+            crate::train::median(compared.iter().filter_map(|c| c.score_moved).collect()),
         "decisions": rows,
     }))
+}
+
+/// One start's two decisions compared (see [`camera_check`]).
+struct Compared {
+    same_kind: bool,
+    /// The farthest pair of corresponding points (cm).
+    apart_cm: f64,
+    /// How far the two displacements of a two-point command differ (cm).
+    motion_apart_cm: Option<f64>,
+    angle_apart_deg: f64,
+    score_moved: Option<f64>,
 }
 
 /// Serve `policy` for `task` on this process's standard input and output.
@@ -693,45 +710,26 @@ mod tests {
         let replies = serve_all(&mut server, &lines.join("\n"));
         assert_eq!(replies.len(), lines.len());
         let error = |i: usize| replies[i]["error"].as_str().unwrap_or("").to_string();
-        assert!(
-            error(0).contains("request 1: act before reset"),
-            "{}",
-            error(0)
-        );
-        assert!(error(1).contains("instruction 5"), "{}", error(1));
-        assert!(
-            error(2).contains("serve burger, serve banana"),
-            "{}",
-            error(2)
-        );
-        assert!(
-            error(3).contains("request 4: not a JSON object"),
-            "{}",
-            error(3)
-        );
+        let missing = missing.display().to_string();
+        for (i, want) in [
+            (0, "request 1: act before reset"),
+            (1, "instruction 5"),
+            (2, "serve burger, serve banana"),
+            (3, "request 4: not a JSON object"),
+            (5, "4 values, not 5"),
+            (6, "\"state\"[2]"),
+            (7, missing.as_str()),
+            (8, "holds 3 bytes"),
+            (9, "1×1; the policies see 224×224"),
+            (11, "\"png_base64\": not a PNG"),
+            (12, "image and png_base64"),
+        ] {
+            assert!(error(i).contains(want), "request {}: {}", i + 1, error(i));
+        }
         assert_eq!(replies[4]["reset"]["instruction"], 0);
-        assert!(error(5).contains("4 values, not 5"), "{}", error(5));
-        assert!(error(6).contains("\"state\"[2]"), "{}", error(6));
-        assert!(
-            error(7).contains(&missing.display().to_string()),
-            "{}",
-            error(7)
-        );
-        assert!(error(8).contains("holds 3 bytes"), "{}", error(8));
-        assert!(
-            error(9).contains("1×1; the policies see 224×224"),
-            "{}",
-            error(9)
-        );
         // The eleventh one is good: the policy saw only it.
         assert_eq!(replies[10]["step"], 0, "{:?}", replies[10]);
         assert_eq!(seen.borrow().len(), 1);
-        assert!(
-            error(11).contains("\"png_base64\": not a PNG"),
-            "{}",
-            error(11)
-        );
-        assert!(error(12).contains("image and png_base64"), "{}", error(12));
     }
 
     #[test]

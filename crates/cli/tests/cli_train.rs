@@ -895,18 +895,16 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
     assert_eq!(named["mean_steps"], recorded["mean_steps"]);
     // Served to a control loop: a frame rendered by the simulator, a reset, two steps and a
     // request naming a missing file; the same requests again give the same commands.
+    // carrot_bowl's seed-3 start drawn into `out`, with more arguments.
+    let render = |out: &Path, extra: &[&str]| {
+        let mut args = vec!["sim", "render", "--task", "carrot_bowl", "--seed", "3"];
+        args.extend_from_slice(extra);
+        args.extend(["--out", s(out)]);
+        let rendered = run(&args);
+        assert!(rendered.status.success(), "{rendered:?}");
+    };
     let frame = root.join("frame.png");
-    let rendered = run(&[
-        "sim",
-        "render",
-        "--task",
-        "carrot_bowl",
-        "--seed",
-        "3",
-        "--out",
-        s(&frame),
-    ]);
-    assert!(rendered.status.success(), "{rendered:?}");
+    render(&frame, &[]);
     let missing = root.join("no-frame.png");
     let requests = format!(
         "{{\"reset\": {{\"seed\": 5}}}}\n\
@@ -970,19 +968,7 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
     )
     .expect("calibration written");
     let seen = root.join("seen.png");
-    let rendered = run(&[
-        "sim",
-        "render",
-        "--task",
-        "carrot_bowl",
-        "--seed",
-        "3",
-        "--camera",
-        s(&camera),
-        "--out",
-        s(&seen),
-    ]);
-    assert!(rendered.status.success(), "{rendered:?}");
+    render(&seen, &["--camera", s(&camera)]);
     let png = std::fs::read(&seen).expect("camera frame written");
     // The PNG header's width and height (IHDR, big-endian, bytes 16..24).
     assert_eq!(&png[16..24], &[0, 0, 1, 64, 0, 0, 0, 240]);

@@ -122,6 +122,25 @@ fn solve8(mut a: [[f64; 9]; 8]) -> Option<[f64; 8]> {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TableCorners(pub [[f64; 2]; 4]);
 
+impl TableCorners {
+    /// The map from the simulator's `side`×`side` view of the table to the camera's frame
+    /// (an error if the corners cannot fix one).
+    pub fn view_to_camera(&self, side: u32) -> Result<Homography, RectifyError> {
+        Homography::from_points(view_square(side), self.0)
+    }
+
+    /// The map from the camera's frame to the simulator's `side`×`side` view.
+    pub fn camera_to_view(&self, side: u32) -> Result<Homography, RectifyError> {
+        Homography::from_points(self.0, view_square(side))
+    }
+}
+
+/// The corners of the simulator's `side`×`side` view, in [`TableCorners`]' order.
+fn view_square(side: u32) -> [[f64; 2]; 4] {
+    let s = side as f64;
+    [[0.0, 0.0], [s, 0.0], [s, s], [0.0, s]]
+}
+
 /// Resample a camera's RGB frame (`width`×`height`) into the simulator's `out`×`out` view of
 /// the table whose corners appear at `corners`. Output pixels whose source lies outside the
 /// frame take the nearest edge pixel, so that the table colour stays the frame's majority.
@@ -141,10 +160,8 @@ pub fn rectify(
             want,
         });
     }
-    let side = out as f64;
     // From the simulator's view to the camera's: each output pixel looks up its source.
-    let view = [[0.0, 0.0], [side, 0.0], [side, side], [0.0, side]];
-    let to_camera = Homography::from_points(view, corners.0)?;
+    let to_camera = corners.view_to_camera(out)?;
     let mut dst = Vec::with_capacity(out as usize * out as usize * 3);
     for row in 0..out {
         for col in 0..out {
@@ -196,7 +213,7 @@ pub fn project_view(
         });
     }
     let s = side as f64;
-    let to_view = Homography::from_points(corners.0, [[0.0, 0.0], [s, 0.0], [s, s], [0.0, s]])?;
+    let to_view = corners.camera_to_view(side)?;
     let n = side as usize;
     let mut out = Vec::with_capacity(width as usize * height as usize * 3);
     for v in 0..height {
