@@ -1016,5 +1016,26 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains(s(&line)) && err.contains("one line"), "{err}");
+    // A robot frame of two numbers: one error saying what it wants.
+    let o = run(&[
+        "policy",
+        "serve",
+        "--method",
+        "dp",
+        "--task",
+        "carrot_bowl",
+        "--runs",
+        s(&runs),
+        "--encoder",
+        s(&enc),
+        "--table-in-robot",
+        "0.5,0",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--table-in-robot") && err.contains("x,y,theta"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&root);
 }
