@@ -1584,6 +1584,12 @@ fn score_flow_items(
                     truth.always_visible(p) && (d[0] as f64).hypot(d[1] as f64) > 2.0 * PX_PER_CM
                 })
                 .collect();
+            let lengths: Vec<f64> = (0..n)
+                .map(|p| {
+                    let d = total(p);
+                    d[0].hypot(d[1])
+                })
+                .collect();
             let err: Vec<f64> = moved
                 .iter()
                 .map(|&p| {
@@ -1620,6 +1626,23 @@ fn score_flow_items(
                         |v: [f64; 2]| [(v[0] * 10.0).round() / 10.0, (v[1] * 10.0).round() / 10.0];
                     sc.per_action.push(json!({
                         "item": i,
+                        "right_object": moves_the_right_object(&lengths, &moved),
+                        "top_true_moved_cm": top_points(&lengths)
+                            .iter()
+                            .map(|&p| {
+                                let d = truth.total(p);
+                                ((d[0] as f64).hypot(d[1] as f64) / PX_PER_CM * 100.0).round() / 100.0
+                            })
+                            .collect::<Vec<_>>(),
+                        "top_to_moved_px": top_points(&lengths)
+                            .iter()
+                            .map(|&p| {
+                                moved.iter().fold(f64::INFINITY, |a, &q| {
+                                    let (u, v) = (queries[p], queries[q]);
+                                    a.min(((u[0] - v[0]) as f64).hypot((u[1] - v[1]) as f64))
+                                })
+                            })
+                            .collect::<Vec<_>>(),
                         "moved_points": moved.len(),
                         "start_px": round(start),
                         "true_end_px": round(true_end),
@@ -1628,17 +1651,19 @@ fn score_flow_items(
                     }));
                 }
             }
-            let lengths: Vec<f64> = (0..n)
-                .map(|p| {
-                    let d = total(p);
-                    d[0].hypot(d[1])
-                })
-                .collect();
             sc.right += usize::from(moves_the_right_object(&lengths, &moved));
             each(i, j, &pred)?;
         }
     }
     Ok(sc)
+}
+
+/// The points a flow moves most: every point within 0.01 px of the largest displacement.
+fn top_points(lengths: &[f64]) -> Vec<usize> {
+    let most = lengths.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (0..lengths.len())
+        .filter(|&p| lengths[p] >= most - 0.01)
+        .collect()
 }
 
 /// Whether the points a flow moves most (`lengths`: each point's predicted displacement, px)
@@ -1649,10 +1674,7 @@ fn score_flow_items(
 /// carrot_bowl generator, the same weights, had fallen from 4 of 4 held-out actions to 1 of
 /// 4 that way, its end errors unchanged).
 fn moves_the_right_object(lengths: &[f64], moved: &[usize]) -> bool {
-    let most = lengths.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let top: Vec<usize> = (0..lengths.len())
-        .filter(|&p| lengths[p] >= most - 0.01)
-        .collect();
+    let top = top_points(lengths);
     let right = top.iter().filter(|p| moved.contains(p)).count();
     !top.is_empty() && 2 * right > top.len()
 }
