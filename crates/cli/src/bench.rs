@@ -716,7 +716,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
             todo.push((
                 cost("score", s.score_steps),
                 Box::new(move || {
-                    let dir = layout.task_run(task, "score");
+                    let dir = layout.task_run(task.name(), "score");
                     let anchors = score_anchors(task);
                     let mut extra =
                         json!({"task": t, "score_recipe": SCORE_RECIPE, "human": human});
@@ -728,7 +728,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     reuse_or_train(&dir, &key("score", s.score_steps, extra), || {
                         crate::train::train_score(
                             &job(plan, &dir, cache, data, s.score_steps, 32),
-                            task,
+                            &task.into(),
                             anchors,
                         )
                     })
@@ -744,7 +744,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
             todo.push((
                 cost("flow", steps),
                 Box::new(move || {
-                    let dir = layout.task_run(task, "flow");
+                    let dir = layout.task_run(task.name(), "flow");
                     // The key names the learning rate (runs from before it was raised have
                     // none, and are retrained) and, where it is not the default, the
                     // augmentation (so the other tasks' runs keep their keys).
@@ -780,7 +780,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                                 lr,
                                 ..job(plan, &dir, cache, data, steps, 16)
                             },
-                            task,
+                            &task.into(),
                             false,
                             augment,
                             group,
@@ -794,7 +794,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
             todo.push((
                 cost("naive", s.naive_steps),
                 Box::new(move || {
-                    let dir = layout.task_run(task, "naive");
+                    let dir = layout.task_run(task.name(), "naive");
                     let naive_key = key(
                         "naive",
                         s.naive_steps,
@@ -803,7 +803,7 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     reuse_or_train(&dir, &naive_key, || {
                         crate::train::train_naive(
                             &job(plan, &dir, cache, data, s.naive_steps, 32),
-                            task,
+                            &task.into(),
                         )
                     })
                 }),
@@ -1105,7 +1105,7 @@ fn train_dp_run(
     made_with: &Value,
 ) -> Result<()> {
     let s = &plan.scale;
-    let dir = plan.layout().task_run(task, name);
+    let dir = plan.layout().task_run(task.name(), name);
     // Named relative to the data root, so that a copied or moved benchmark directory still
     // finds its trained runs.
     let data = plan.data();
@@ -1136,7 +1136,7 @@ fn train_dp_run(
     }
     reuse_or_train(&dir, &key, || {
         let settings = reset_policy::dp::DpTrainSettings {
-            task: Some(task),
+            task: Some(task.into()),
             steps,
             batch: 32,
             seed: plan.seed,
@@ -1318,7 +1318,7 @@ const TURN_GAIN_STAMP: &str = "bench-turn-gain.json";
 
 /// The turn gain stamp of `task`'s ReSET runs ([`TURN_GAIN_STAMP`] in its flow run).
 fn turn_gain_stamp(layout: &Layout, task: TaskId) -> PathBuf {
-    layout.task_run(task, "flow").join(TURN_GAIN_STAMP)
+    layout.task_run(task.name(), "flow").join(TURN_GAIN_STAMP)
 }
 
 /// How the benchmark builds a cell's method: the defaults, and for ReSET the turn gain
@@ -1352,8 +1352,8 @@ fn choose_turn_gain(plan: &Plan, task: TaskId) -> Result<()> {
     let s = &plan.scale;
     let stamp = turn_gain_stamp(&layout, task);
     let runs: Vec<Value> = [
-        layout.task_run(task, "score"),
-        layout.task_run(task, "flow"),
+        layout.task_run(task.name(), "score"),
+        layout.task_run(task.name(), "flow"),
         layout.reduction(),
     ]
     .iter()
@@ -1382,7 +1382,7 @@ fn choose_turn_gain(plan: &Plan, task: TaskId) -> Result<()> {
             turn_gain: gain as f32,
             ..BuildOptions::default()
         };
-        let mut policy = build("reset", task, &layout, build_opts, &device)?;
+        let mut policy = build("reset", &task.into(), &layout, build_opts, &device)?;
         let anchors = evaluate(policy.as_mut(), &specs, opts, |_| {})?
             .iter()
             .filter(|r| r.anchor_at_handover)
@@ -1524,11 +1524,11 @@ fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize), jobs: usize) -> Re
             let cell = &all[item.cell];
             if policy.as_ref().map(|(c, _)| *c) != Some(item.cell) {
                 let p = if cell.method.starts_with("sweep-") {
-                    diffusion_runner(&layout, cell.task, &cell.method, &device)?
+                    diffusion_runner(&layout, &cell.task.into(), &cell.method, &device)?
                 } else {
                     build(
                         &cell.method,
-                        cell.task,
+                        &cell.task.into(),
                         &layout,
                         cell_options(&layout, cell.task, &cell.method),
                         &device,
@@ -1763,7 +1763,7 @@ fn report(plan: &Plan, wall_seconds: f64, stage_seconds: Value) -> Result<Value>
             "flow-matching",
             "dynamics-dp",
         ] {
-            let v = read_json(&layout.task_run(task, what).join("metrics.json"));
+            let v = read_json(&layout.task_run(task.name(), what).join("metrics.json"));
             if !v.is_null() {
                 training.insert(what.into(), v);
             }
@@ -1936,7 +1936,7 @@ fn gifs(plan: &Plan) -> Result<()> {
             score_every_step: true,
             ..cell_options(&layout, task, "reset")
         };
-        let mut policy = build("reset", task, &layout, opts, &device)?;
+        let mut policy = build("reset", &task.into(), &layout, opts, &device)?;
         let rollout = crate::policy::animate(
             policy.as_mut(),
             &spec,

@@ -19,7 +19,7 @@ use anyhow::{bail, Context, Result};
 use reset_encoders::burn::tensor::Device;
 use reset_policy::reset::{Grounding, ProposerPaths, ResetController, ResetNetworks};
 use reset_policy::Policy;
-use reset_sim::TaskId;
+use reset_policy::TaskName;
 
 /// Every method name, in the order reports list them.
 pub const METHODS: [&str; 5] = ["reset", "reset-naive", "dp", "dynamics-dp", "flow-matching"];
@@ -45,8 +45,8 @@ impl Layout {
         self.runs.join("reduction")
     }
     /// The run directory of a per-task network (`score`, `flow`, `naive`) or policy.
-    pub fn task_run(&self, task: TaskId, what: &str) -> PathBuf {
-        self.runs.join(task.name()).join(what)
+    pub fn task_run(&self, task: &str, what: &str) -> PathBuf {
+        self.runs.join(task).join(what)
     }
 }
 
@@ -94,11 +94,11 @@ impl Default for BuildOptions {
 /// `sweep-N`) from its run.
 pub fn diffusion_runner(
     layout: &Layout,
-    task: TaskId,
+    task: &TaskName,
     method: &str,
     device: &Device,
 ) -> Result<Box<dyn Policy>> {
-    let dir = layout.task_run(task, method);
+    let dir = layout.task_run(task.name(), method);
     // A policy that reads encoder features takes the encoder given (checked against the one it
     // was trained with); where that file does not exist, the one it was trained with.
     let encoder = Some(layout.encoder.as_path()).filter(|p| p.exists());
@@ -110,15 +110,15 @@ pub fn diffusion_runner(
 /// The ReSET controller's networks of `task`.
 pub fn reset_networks(
     layout: &Layout,
-    task: TaskId,
+    task: &TaskName,
     naive: bool,
     grounding: Grounding,
     device: &Device,
 ) -> Result<ResetNetworks> {
     let (score, flow, naive_dir, reduction) = (
-        layout.task_run(task, "score"),
-        layout.task_run(task, "flow"),
-        layout.task_run(task, "naive"),
+        layout.task_run(task.name(), "score"),
+        layout.task_run(task.name(), "flow"),
+        layout.task_run(task.name(), "naive"),
         layout.reduction(),
     );
     let proposer = if naive {
@@ -144,7 +144,7 @@ pub fn reset_networks(
 /// Build method `name` for `task` from the runs in `layout`.
 pub fn build(
     name: &str,
-    task: TaskId,
+    task: &TaskName,
     layout: &Layout,
     opts: BuildOptions,
     device: &Device,

@@ -12,6 +12,7 @@ use reset_encoders::burn::tensor::Device;
 use reset_policy::eval::{evaluate, summarize};
 use reset_policy::harness::{observe, run_policy, RolloutEvent, RolloutOptions};
 use reset_policy::reset::Grounding;
+use reset_policy::TaskName;
 use reset_render::{draw_flow, draw_primitive, save_gif, score_strip, Frame, GifFrames, Renderer};
 use reset_sim::protocol::scenarios;
 use reset_sim::{Embodiment, Episode, EpisodeSpec, ScenarioSet, Start, TaskId};
@@ -63,9 +64,10 @@ pub struct MethodArgs {
 }
 
 impl MethodArgs {
-    fn parse(&self) -> Result<(TaskId, Layout, BuildOptions)> {
+    /// The method's task (the simulator's, or a task of one's own), runs and options.
+    fn parse(&self) -> Result<(TaskName, Layout, BuildOptions)> {
         check_method(&self.method)?;
-        let task: TaskId = self.task.parse()?;
+        let task = TaskName::parse(&self.task)?;
         let layout = Layout {
             runs: self.runs.clone(),
             encoder: self.encoder.clone(),
@@ -80,6 +82,13 @@ impl MethodArgs {
             turn_gain: self.turn_gain,
         };
         Ok((task, layout, opts))
+    }
+
+    /// [`MethodArgs::parse`] for commands that run simulated episodes (`what`): the task must
+    /// be one of the simulator's.
+    fn parse_sim(&self, what: &str) -> Result<(TaskId, Layout, BuildOptions)> {
+        let (task, layout, opts) = self.parse()?;
+        Ok((task.require_sim(what)?, layout, opts))
     }
 }
 
@@ -116,13 +125,13 @@ pub fn select_scenarios(task: TaskId, set: &str, starts: &str) -> Result<Vec<Epi
 }
 
 pub fn run_eval(args: EvalArgs) -> Result<()> {
-    let (task, layout, opts) = args.method.parse()?;
+    let (task, layout, opts) = args.method.parse_sim("evaluation")?;
     let mut specs = select_scenarios(task, &args.set, &args.starts)?;
     if let Some(n) = args.limit {
         specs.truncate(n);
     }
     let device = Device::flex();
-    let mut policy = build(&args.method.method, task, &layout, opts, &device)?;
+    let mut policy = build(&args.method.method, &task.into(), &layout, opts, &device)?;
     let t0 = Instant::now();
     let pb = crate::progress_bar(
         specs.len() as u64,
@@ -199,7 +208,7 @@ pub struct RolloutArgs {
 /// Run one episode and write its animation: the predicted flow over the frame before each
 /// primitive, the score over time in a strip below.
 pub fn run_rollout(args: RolloutArgs) -> Result<()> {
-    let (task, layout, mut opts) = args.method.parse()?;
+    let (task, layout, mut opts) = args.method.parse_sim("a rollout")?;
     opts.score_every_step = true;
     let start = match &args.start {
         Some(s) => Start::parse(task, s)?,
@@ -211,7 +220,7 @@ pub fn run_rollout(args: RolloutArgs) -> Result<()> {
         seed: args.seed,
     };
     let device = Device::flex();
-    let mut policy = build(&args.method.method, task, &layout, opts, &device)?;
+    let mut policy = build(&args.method.method, &task.into(), &layout, opts, &device)?;
     let rollout = animate(policy.as_mut(), &spec, &args.gif, args.sheet.as_deref())?;
     let value = json!({
         "method": rollout.method,
@@ -409,14 +418,14 @@ pub fn run_policy_command(args: PolicyArgs) -> Result<()> {
             starts,
             json,
         } => {
-            let (task, layout, opts) = method.parse()?;
+            let (task, layout, opts) = method.parse_sim("the camera check")?;
             let camera = crate::serve::CameraCalibration::load(&camera)?;
             let specs: Vec<_> = select_scenarios(task, "extended", "ood")?
                 .into_iter()
                 .take(starts.max(1))
                 .collect();
             let device = Device::flex();
-            let mut policy = build(&method.method, task, &layout, opts, &device)?;
+            let mut policy = build(&method.method, &task.into(), &layout, opts, &device)?;
             let mut report = crate::serve::camera_check(policy.as_mut(), &specs, &camera)?;
             report["method"] = json!(method.method);
             report["task"] = json!(task.name());
@@ -460,14 +469,14 @@ pub fn run_policy_command(args: PolicyArgs) -> Result<()> {
                 }
             };
             let device = Device::flex();
-            let policy = build(&method.method, task, &layout, opts, &device)?;
+            let policy = build(&method.method, &task, &layout, opts, &device)?;
             crate::serve::serve_stdio(policy, task, &method.runs, camera, table_in_robot)
         }
     }
 }
 
 fn bench(args: &MethodArgs, repeats: usize, json: bool) -> Result<()> {
-    let (task, layout, opts) = args.parse()?;
+    let (task, layout, opts) = args.parse_sim("timing on the simulator's starts")?;
     let device = Device::flex();
     let specs = select_scenarios(task, "extended", "ood")?;
     let mut renderer = Renderer::new(224, 224);
@@ -481,7 +490,7 @@ fn bench(args: &MethodArgs, repeats: usize, json: bool) -> Result<()> {
         "reset" | "reset-naive" => {
             let nets = crate::methods::reset_networks(
                 &layout,
-                task,
+                &task.into(),
                 args.method == "reset-naive",
                 opts.grounding,
                 &device,
@@ -501,7 +510,7 @@ fn bench(args: &MethodArgs, repeats: usize, json: bool) -> Result<()> {
             "score + flow + primitive"
         }
         _ => {
-            let mut policy = build(&args.method, task, &layout, opts, &device)?;
+            let mut policy = build(&args.method, &task.into(), &layout, opts, &device)?;
             // Every `act` that samples a new chunk is timed: reset before each, so each call
             // samples one.
             for i in 0..=repeats {

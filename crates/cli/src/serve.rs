@@ -35,9 +35,10 @@ use std::path::Path;
 
 use anyhow::{anyhow, bail, Context, Result};
 use base64::Engine;
+use reset_policy::TaskName;
 use reset_policy::{Command, Observation, Policy};
 use reset_render::rectify::TableCorners;
-use reset_sim::{Pose, Primitive, TaskId};
+use reset_sim::{Pose, Primitive};
 use serde_json::{json, Value};
 
 /// The frame size every policy was trained on (the simulator's camera).
@@ -46,7 +47,9 @@ pub const FRAME_SIZE: u32 = 224;
 /// A served policy and the episode it is in.
 pub struct Server {
     policy: Box<dyn Policy>,
-    task: TaskId,
+    task: TaskName,
+    /// The task's instructions, as `reset`'s index and text name them.
+    instructions: Vec<String>,
     /// A real camera's calibration: its frames are rectified onto the simulator's view.
     camera: Option<CameraCalibration>,
     /// The table frame's pose in the robot's base frame, when states and commands are the
@@ -58,15 +61,37 @@ pub struct Server {
 }
 
 impl Server {
-    pub fn new(policy: Box<dyn Policy>, task: TaskId, camera: Option<CameraCalibration>) -> Self {
-        Self {
+    /// Serve `policy` for `task`. The instructions are the simulator's for its tasks; a task of
+    /// one's own has those its policy was trained with, and a policy that stores none is refused.
+    pub fn new(
+        policy: Box<dyn Policy>,
+        task: TaskName,
+        camera: Option<CameraCalibration>,
+    ) -> Result<Self> {
+        let instructions = match (task.sim(), policy.instructions()) {
+            (Some(id), _) => id
+                .task()
+                .instructions()
+                .iter()
+                .map(|t| t.to_string())
+                .collect(),
+            (None, Some(list)) if !list.is_empty() => list,
+            (None, _) => bail!(
+                "the {} policy stores no instruction list, which a task of one's own (`{}`) \
+                 takes its instructions from (retrain it)",
+                policy.name(),
+                task.name()
+            ),
+        };
+        Ok(Self {
             policy,
+            instructions,
             task,
             camera,
             table_in_robot: None,
             instruction: None,
             step: 0,
-        }
+        })
     }
 
     /// States in and commands out in the robot's base frame, where the table frame lies at
@@ -109,7 +134,7 @@ impl Server {
     }
 
     fn reset(&mut self, request: &Value) -> Result<Value> {
-        let instructions = self.task.task().instructions();
+        let instructions = &self.instructions;
         let instruction = match request.get("instruction") {
             None | Some(Value::Null) => 0,
             Some(Value::Number(n)) => {
@@ -575,7 +600,7 @@ struct Compared {
 /// Serve `policy` for `task` on this process's standard input and output.
 pub fn serve_stdio(
     policy: Box<dyn Policy>,
-    task: TaskId,
+    task: TaskName,
     what: &Path,
     camera: Option<CameraCalibration>,
     table_in_robot: Option<Pose>,
@@ -594,7 +619,7 @@ pub fn serve_stdio(
     );
     let stdin = std::io::stdin();
     let stdout = std::io::stdout();
-    let mut server = Server::new(policy, task, camera);
+    let mut server = Server::new(policy, task, camera)?;
     if let Some(frame) = table_in_robot {
         server = server.with_robot_frame(frame);
     }
@@ -632,7 +657,10 @@ mod tests {
     fn server() -> (Server, Seen) {
         let seen = Seen::default();
         let policy = Echo { seen: seen.clone() };
-        (Server::new(Box::new(policy), TaskId::Serve, None), seen)
+        (
+            Server::new(Box::new(policy), reset_sim::TaskId::Serve.into(), None).unwrap(),
+            seen,
+        )
     }
 
     /// Every reply of `server` to the request lines of `input`.

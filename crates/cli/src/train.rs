@@ -36,7 +36,7 @@ use reset_nn::train::{
 };
 use reset_nn::Init;
 use reset_policy::reset::ParamFrame;
-use reset_sim::TaskId;
+use reset_policy::TaskName;
 use reset_tracks::augment::{Dihedral, GridShift};
 use reset_tracks::{grid_queries, KltTracker, Sampling, TrackError, Tracker, Tracks};
 use serde_json::json;
@@ -368,7 +368,7 @@ fn naive_config(job: &Job, channels: usize) -> Result<NaiveConfig> {
 }
 
 /// A task's human videos (at least two, so that one can be held out).
-fn open_human(job: &Job, task: TaskId) -> Result<(PathBuf, LeRobotDataset)> {
+fn open_human(job: &Job, task: &TaskName) -> Result<(PathBuf, LeRobotDataset)> {
     let dir = job.data.join(task.name()).join("human");
     let human = LeRobotDataset::open(&dir).with_context(|| {
         format!(
@@ -472,7 +472,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             learn_anchors,
             run,
         } => {
-            let task: TaskId = task.parse()?;
+            let task = TaskName::parse(&task)?;
             let anchors = if learn_anchors {
                 ScoreAnchors::Learned
             } else {
@@ -481,7 +481,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             let job = Job::new(&run, 600, 32, DEFAULT_LR);
             // A bad --config fails before any data is read.
             score_config(&job, 1, 0)?;
-            let r = train_score(&job, task, anchors)?;
+            let r = train_score(&job, &task, anchors)?;
             let line = format!(
                 "{}: held-out AUROC {:.3}, Spearman {:.3}, threshold {:.2} ({:.0} s)",
                 task.name(),
@@ -503,7 +503,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             eval_data,
             run,
         } => {
-            let task: TaskId = task.parse()?;
+            let task = TaskName::parse(&task)?;
             let group = match (group_places, group_head) {
                 (Some(k), _) => GroupHead::Chosen(k as usize),
                 (None, true) => GroupHead::PerInstruction,
@@ -513,7 +513,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             flow_config(&job, 1, 0, group)?;
             let r = train_flow(
                 &job,
-                task,
+                &task,
                 viz,
                 FlowAugment {
                     views,
@@ -544,8 +544,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
             tracks,
             json,
         } => {
-            let task: TaskId = task.parse()?;
-            let r = eval_flow_run(task, &run, &data, &encoder, &cache, tracks)?;
+            let task = TaskName::parse(&task)?;
+            let r = eval_flow_run(&task, &run, &data, &encoder, &cache, tracks)?;
             let line = format!(
                 "{}: {} actions of {}: end within 2 cm {:.3}, right object {:.3}",
                 task.name(),
@@ -567,8 +567,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 },
             json,
         } => {
-            let task: TaskId = task.parse()?;
-            let r = eval_score_run(task, &run, &data, &encoder, &cache)?;
+            let task = TaskName::parse(&task)?;
+            let r = eval_score_run(&task, &run, &data, &encoder, &cache)?;
             let line = format!(
                 "{}: {} videos of {}: Spearman {:.3}, AUROC {:.3} against {} anchors",
                 task.name(),
@@ -581,10 +581,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
             (r, json, line)
         }
         TrainCommand::Naive { task, run } => {
-            let task: TaskId = task.parse()?;
+            let task = TaskName::parse(&task)?;
             let job = Job::new(&run, 800, 32, DEFAULT_LR);
             naive_config(&job, 1)?;
-            let r = train_naive(&job, task)?;
+            let r = train_naive(&job, &task)?;
             let line = format!(
                 "{}: ReSET-Naive held-out class agreement with the nearest play primitive {:.3}, positions {:.2} cm ({:.0} s)",
                 task.name(),
@@ -1018,7 +1018,7 @@ fn world_errors(p: [f32; 5], truth: WorldLabel, pos: &mut Vec<f64>, rot: &mut Ve
     }
 }
 
-pub(crate) fn train_naive(job: &Job, task: TaskId) -> Result<serde_json::Value> {
+pub(crate) fn train_naive(job: &Job, task: &TaskName) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
     let lens: Vec<usize> = (0..human.num_episodes())
@@ -1222,7 +1222,7 @@ const MAX_FLOW_SHIFT: usize = 5;
 
 pub(crate) fn train_flow(
     job: &Job,
-    task: TaskId,
+    task: &TaskName,
     viz: bool,
     augment: FlowAugment,
     group: GroupHead,
@@ -1686,7 +1686,7 @@ fn moves_the_right_object(lengths: &[f64], moved: &[usize]) -> bool {
 fn load_checked_run<C, M>(
     run: &Path,
     what: &str,
-    task: TaskId,
+    task: &TaskName,
     encoder_path: &Path,
     device: &Device,
     build: impl FnOnce(&C) -> M,
@@ -1722,7 +1722,7 @@ where
 
 /// `reset-il train flow-eval`: load the flow generator of `run` and score it on `data`.
 fn eval_flow_run(
-    task: TaskId,
+    task: &TaskName,
     run: &Path,
     data: &Path,
     encoder_path: &Path,
@@ -1800,7 +1800,7 @@ fn video_scores(labels: &[ScoreSample], pred: &[f32], episodes: &[usize]) -> Vec
 /// `reset-il train score-eval`: load the score network of `run` and score it on the human
 /// videos and ID demos under `data`.
 fn eval_score_run(
-    task: TaskId,
+    task: &TaskName,
     run: &Path,
     data: &Path,
     encoder_path: &Path,
@@ -1894,7 +1894,7 @@ fn eval_score_run(
 fn score_flow_dataset(
     model: &reset_models::flow_generator::FlowGenerator,
     data: &Path,
-    task: TaskId,
+    task: &TaskName,
     instructions: &[String],
     conditioned: bool,
     tracks: FlowTracks,
@@ -2369,7 +2369,7 @@ pub(crate) enum ScoreAnchors {
 
 pub(crate) fn train_score(
     job: &Job,
-    task: TaskId,
+    task: &TaskName,
     anchor_use: ScoreAnchors,
 ) -> Result<serde_json::Value> {
     let t0 = Instant::now();
@@ -2462,9 +2462,13 @@ pub(crate) fn train_score(
     let (threshold, balanced) = best_threshold(&starts, &anchor_pred);
     let train_seconds = t0.elapsed().as_secs_f64();
     let config_json = serde_json::to_value(&config)?;
+    // `instructions`: those the network is conditioned on (none for one instruction);
+    // `task_instructions`: every instruction of the task's videos, which is where the
+    // controller of a task of one's own takes the list an observation indexes from.
     let state = json!({"task": task.name(), "threshold": threshold, "encoder": encoder.name(),
                        "encoder_weights": encoder.weight_hash(),
-                       "instructions": if conditioned { instructions.clone() } else { Vec::new() }});
+                       "instructions": if conditioned { instructions.clone() } else { Vec::new() },
+                       "task_instructions": instructions});
     let report = json!({
         "task": task.name(),
         "auroc": auc,

@@ -11,6 +11,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use reset_models::diffusion_policy::{DiffusionPolicyConfig, Objective};
 use reset_policy::dp::{train_dp, DpTrainSettings};
+use reset_policy::TaskName;
 use reset_sim::TaskId;
 
 /// The network sizes to train.
@@ -40,7 +41,8 @@ impl Preset {
 /// Arguments of `reset-il train dp`.
 #[derive(Args, Debug)]
 pub struct DpArgs {
-    /// The task (its instructions select and index the episodes).
+    /// The task (its instructions select and index the episodes): one of the simulator's, or
+    /// a task of one's own (any lowercase name; its instructions are those of its demos).
     #[arg(long)]
     pub task: String,
     /// Data root written by `reset-il data gen` (TASK/demos_id).
@@ -85,9 +87,11 @@ pub struct DpArgs {
     /// best is stored with the checkpoint (ties go to the larger).
     #[arg(long, value_delimiter = ',', default_values_t = reset_policy::noise_scale::DEFAULT_SCALES)]
     pub noise_scales: Vec<f32>,
-    /// Validation episodes per scale (0: no selection, sample at scale 1).
-    #[arg(long, default_value_t = reset_policy::noise_scale::DEFAULT_EPISODES)]
-    pub select_episodes: usize,
+    /// Validation episodes per scale (0: no selection, sample at scale 1). The rollouts run in
+    /// the simulator, so the default is 0 for a task of one's own and
+    /// `reset_policy::noise_scale::DEFAULT_EPISODES` (4) for the simulator's.
+    #[arg(long)]
+    pub select_episodes: Option<usize>,
     /// Do not train: choose the noise scale of the policy already trained in OUT (e.g. one
     /// trained before the selection existed) and add it to OUT/metrics.json.
     #[arg(long)]
@@ -105,7 +109,16 @@ pub struct DpArgs {
 
 /// Train as `args` says; returns the report (also written to `OUT/metrics.json`).
 pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
-    let task: TaskId = args.task.parse()?;
+    let task = TaskName::parse(&args.task)?;
+    let select_episodes = match (args.select_episodes, task.sim()) {
+        (Some(n), Some(_)) => n,
+        (None, Some(_)) => reset_policy::noise_scale::DEFAULT_EPISODES,
+        (Some(0) | None, None) => 0,
+        (Some(n), None) => bail!(
+            "--select-episodes {n}: the sampling noise scale is chosen on validation rollouts in \
+             the simulator, and `{task}` is not one of its tasks (give 0, or leave it out)"
+        ),
+    };
     // The network's sizes are checked before any file is read.
     let mut config = args.preset.config();
     if let Some(widths) = &args.unet_widths {
@@ -121,11 +134,11 @@ pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
     {
         bail!("--noise-scales: {s} is not a finite number ≥ 0");
     }
-    if args.noise_scales.is_empty() && args.select_episodes > 0 {
+    if args.noise_scales.is_empty() && select_episodes > 0 {
         bail!("--noise-scales: give at least one scale (or --select-episodes 0)");
     }
     if args.select_only {
-        return select_only(args, task);
+        return select_only(args, task.require_sim("--select-only")?, select_episodes);
     }
     let demos = args.data.join(task.name()).join("demos_id");
     if !demos.is_dir() {
@@ -139,7 +152,7 @@ pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
     datasets.extend(args.extra.iter().map(PathBuf::as_path));
     let defaults = DpTrainSettings::default();
     let settings = DpTrainSettings {
-        task: Some(task),
+        task: Some(task.clone()),
         steps: args.steps.unwrap_or(defaults.steps),
         batch: args.batch.unwrap_or(defaults.batch),
         lr: args.lr.unwrap_or(defaults.lr),
@@ -170,8 +183,8 @@ pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
     .with_context(|| format!("training the Diffusion Policy of {}", task.name()))?;
     pb.finish_and_clear();
     let mut report = serde_json::to_value(&report)?;
-    if args.select_episodes > 0 {
-        select_noise_scale(args, task)?.add_to_report(&mut report);
+    if let (Some(sim), true) = (task.sim(), select_episodes > 0) {
+        select_noise_scale(args, sim, select_episodes)?.add_to_report(&mut report);
     }
     reset_dataset::fsutil::atomic_bytes(
         &args.out.join("metrics.json"),
@@ -182,8 +195,8 @@ pub fn run_train_dp(args: &DpArgs) -> Result<serde_json::Value> {
 }
 
 /// `--select-only`: the selection for an existing run, merged into its `metrics.json`.
-fn select_only(args: &DpArgs, task: TaskId) -> Result<serde_json::Value> {
-    if args.select_episodes == 0 {
+fn select_only(args: &DpArgs, task: TaskId, episodes: usize) -> Result<serde_json::Value> {
+    if episodes == 0 {
         bail!("--select-only needs --select-episodes > 0");
     }
     let metrics = args.out.join("metrics.json");
@@ -192,7 +205,7 @@ fn select_only(args: &DpArgs, task: TaskId) -> Result<serde_json::Value> {
             .with_context(|| format!("{}: not a JSON report", metrics.display()))?,
         Err(_) => serde_json::json!({ "task": task.name() }),
     };
-    select_noise_scale(args, task)?.add_to_report(&mut report);
+    select_noise_scale(args, task, episodes)?.add_to_report(&mut report);
     reset_dataset::fsutil::atomic_bytes(
         &metrics,
         serde_json::to_string_pretty(&report)?.as_bytes(),
@@ -205,13 +218,14 @@ fn select_only(args: &DpArgs, task: TaskId) -> Result<serde_json::Value> {
 fn select_noise_scale(
     args: &DpArgs,
     task: TaskId,
+    episodes: usize,
 ) -> Result<reset_policy::noise_scale::NoiseScaleSelection> {
     choose_noise_scale(
         &args.out,
         &args.encoder,
         task,
         &args.noise_scales,
-        args.select_episodes,
+        episodes,
         args.seed,
         None,
     )

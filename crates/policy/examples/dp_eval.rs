@@ -44,7 +44,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = PathBuf::from(get("--out").unwrap_or("out/runs/dp-eval".into()));
     let n_eval: usize = get("--episodes").map_or(Ok(20), |s| s.parse())?;
     let mut settings = DpTrainSettings {
-        task: Some(task),
+        task: Some(task.into()),
         ..DpTrainSettings::default()
     };
     if let Some(s) = get("--features") {

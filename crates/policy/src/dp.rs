@@ -53,7 +53,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 use crate::policy::{Command, Observation, Policy};
-use crate::{PolicyError, Result};
+use crate::{PolicyError, Result, TaskName};
 
 /// The camera the policy sees.
 pub const CAMERA: &str = "observation.images.top";
@@ -302,16 +302,15 @@ struct Demo {
     source: usize,
 }
 
-/// Read the demos of `datasets` that belong to `task` (all of the first `limit` episodes of the
+/// Read the demos of `datasets` whose instruction is one of `instructions` (all of the first `limit` episodes of the
 /// first dataset when `limit` is given; every episode of the others).
 fn read_demos(
     datasets: &[&Path],
-    task: TaskId,
+    instructions: &[String],
     limit: Option<usize>,
     maker: &FrameMaker,
     dims: (usize, usize),
 ) -> Result<(Vec<Demo>, usize)> {
-    let instructions = task.task().instructions();
     let mut demos = Vec::new();
     let mut skipped = 0;
     for (d, path) in datasets.iter().enumerate() {
@@ -477,9 +476,10 @@ fn make_batch(
 /// How to train (the network's sizes are in `config`).
 #[derive(Debug, Clone)]
 pub struct DpTrainSettings {
-    /// The task whose instructions select (and index) the episodes; `None`: the task of the
-    /// first episode.
-    pub task: Option<TaskId>,
+    /// The task whose instructions select (and index) the episodes; `None`: the simulator's
+    /// task of the first episode. For a task of one's own, the instructions are those of the
+    /// first dataset's episodes, in order of first appearance.
+    pub task: Option<TaskName>,
     /// Optimiser steps.
     pub steps: u64,
     /// Windows per batch.
@@ -665,11 +665,11 @@ pub fn train_dp(
             "steps, batch and noise draws must be at least 1",
         ));
     }
-    let task = match settings.task {
-        Some(t) => t,
-        None => infer_task(datasets[0])?,
+    let task = match &settings.task {
+        Some(t) => t.clone(),
+        None => infer_task(datasets[0])?.into(),
     };
-    let instructions = task.task().instructions();
+    let instructions = task_instructions(&task, datasets[0])?;
     config.n_instructions = if instructions.len() > 1 {
         instructions.len()
     } else {
@@ -709,7 +709,7 @@ pub fn train_dp(
     };
     let (mut demos, skipped) = read_demos(
         datasets,
-        task,
+        &instructions,
         settings.max_demos,
         &maker,
         (config.state_dim, config.action_dim),
@@ -787,7 +787,7 @@ pub fn train_dp(
     let pstate = PolicyState {
         format: STATE_FORMAT.into(),
         task: task.name().into(),
-        instructions: instructions.iter().map(|s| s.to_string()).collect(),
+        instructions: instructions.clone(),
         state_norm: state_norm.clone(),
         action_norm: action_norm.clone(),
         episodes: demos.len(),
@@ -922,6 +922,28 @@ fn merge(state: &Value, train_seconds: f64) -> Value {
     s
 }
 
+/// `task`'s instructions: the simulator's list, or for a task of one's own the distinct
+/// instructions of `dataset`'s episodes in order of first appearance.
+fn task_instructions(task: &TaskName, dataset: &Path) -> Result<Vec<String>> {
+    if let Some(id) = task.sim() {
+        return Ok(id
+            .task()
+            .instructions()
+            .iter()
+            .map(|t| t.to_string())
+            .collect());
+    }
+    let ds = LeRobotDataset::open(dataset)?;
+    let mut texts: Vec<String> = Vec::new();
+    for k in 0..ds.num_episodes() {
+        let rows = ds.episode(k)?;
+        if !texts.contains(&rows.task) {
+            texts.push(rows.task);
+        }
+    }
+    Ok(texts)
+}
+
 /// The task whose instructions contain the first episode's.
 fn infer_task(dataset: &Path) -> Result<TaskId> {
     let ds = LeRobotDataset::open(dataset)?;
@@ -972,6 +994,9 @@ pub struct DiffusionPolicyRunner {
     action_norm: MinMax,
     /// The task it was trained for (`None`: any, e.g. an untrained benchmark model).
     task: Option<String>,
+    /// The task's instructions it was trained with, in the order `instruction` indexes (empty:
+    /// not known, e.g. an untrained benchmark model).
+    instructions: Vec<String>,
     /// The frozen encoder of a feature-reading policy.
     encoder: Option<SimCnnEncoder>,
     device: Device,
@@ -1109,6 +1134,7 @@ impl DiffusionPolicyRunner {
             device,
         );
         runner.encoder = frozen;
+        runner.instructions = pstate.instructions;
         runner
             .with_noise_scale(pstate.noise_scale)
             .map_err(|e| file_err(&state_path, format!("`state.noise_scale`: {e}")))
@@ -1151,6 +1177,7 @@ impl DiffusionPolicyRunner {
             state_norm,
             action_norm,
             task,
+            instructions: Vec::new(),
             encoder: None,
             device: device.clone(),
             history: VecDeque::new(),
@@ -1376,6 +1403,10 @@ impl DiffusionPolicyRunner {
 impl Policy for DiffusionPolicyRunner {
     fn name(&self) -> &str {
         self.config.objective.method_name()
+    }
+
+    fn instructions(&self) -> Option<Vec<String>> {
+        (!self.instructions.is_empty()).then(|| self.instructions.clone())
     }
 
     fn sampling_noise_scale(&self) -> Option<f32> {

@@ -11,6 +11,8 @@
 //!   records what happened), so the evaluation treats all methods alike;
 //! - [`reset`]: the rearrange-then-act controller (ReSET and ReSET-Naive);
 //! - [`dp`]: Diffusion Policy (and its flow-matching twin): training, the runner, timing;
+//! - [`task`]: which task a network is trained for ([`TaskName`]: the simulator's, or a lab's
+//!   own known by its name and data);
 //! - [`noise_scale`]: a trained Diffusion Policy's sampling temperature, chosen on validation
 //!   rollouts and stored with its checkpoint.
 
@@ -24,7 +26,9 @@ pub mod harness;
 pub mod noise_scale;
 pub mod policy;
 pub mod reset;
+pub mod task;
 
 pub use error::{PolicyError, Result};
 pub use harness::{run_policy, Rollout, RolloutEvent, RolloutOptions};
 pub use policy::{Command, Observation, Policy};
+pub use task::TaskName;

@@ -51,6 +51,12 @@ pub trait Policy {
     fn seed_episode(&mut self, _episode_seed: u64) {}
     fn reset(&mut self, task: &str, instruction: usize);
     fn act(&mut self, obs: &Observation) -> crate::Result<Command>;
+    /// The task's instructions as the policy's training data named them, in the order an
+    /// observation's `instruction` indexes (`None`: the policy does not know them, e.g. a model
+    /// saved before they were stored). A task of one's own has no other list.
+    fn instructions(&self) -> Option<Vec<String>> {
+        None
+    }
     /// Events a policy wants drawn or logged (scores, predicted flows), drained by the harness
     /// after each `act`.
     fn drain_events(&mut self) -> Vec<crate::harness::RolloutEvent> {

@@ -30,7 +30,7 @@ use reset_models::reduction::{ReductionConfig, ReductionOutput, ReductionPolicy}
 use reset_models::score::{ScoreConfig, ScoreNet};
 use reset_nn::Init;
 use reset_render::Camera;
-use reset_sim::{Action, Embodiment, Grip, Manipulator, Primitive, PrimitiveClass, TaskId};
+use reset_sim::{Action, Embodiment, Grip, Manipulator, Primitive, PrimitiveClass};
 use reset_tracks::augment::GridShift;
 use reset_tracks::flow::ZERO_BELOW_PX;
 
@@ -38,6 +38,7 @@ use crate::checkpoint::load_model;
 use crate::error::{PolicyError, Result};
 use crate::harness::RolloutEvent;
 use crate::policy::{Command, Observation, Policy};
+use crate::task::TaskName;
 
 /// Where the ReSET proposer takes primitive positions from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -86,7 +87,10 @@ pub enum Proposer {
 
 /// The trained networks of one task.
 pub struct ResetNetworks {
-    pub task: TaskId,
+    pub task: TaskName,
+    /// The task's instructions, in the order an observation's `instruction` indexes: the
+    /// simulator's list, or for a task of one's own the one its score network was trained on.
+    pub instructions: Vec<String>,
     pub encoder: SimCnnEncoder,
     pub score: ScoreNet,
     /// The instruction texts the score network was trained with (empty: unconditioned).
@@ -124,7 +128,7 @@ fn conditioning(instructions: Vec<String>) -> Vec<String> {
 impl ResetNetworks {
     /// Load the score network of `score_dir`, the encoder at `encoder_path` and a proposer.
     pub fn load(
-        task: TaskId,
+        task: &TaskName,
         encoder_path: &Path,
         score_dir: &Path,
         proposer: ProposerPaths<'_>,
@@ -145,6 +149,7 @@ impl ResetNetworks {
             })? as f32;
         check_task(score_dir, &info.state, task)?;
         check_encoder(score_dir, &info.state, &encoder)?;
+        let instructions = task_instructions(score_dir, &info.state, task)?;
         let score_instructions = conditioning(crate::checkpoint::stored_instructions(&info.state));
         let proposer = match proposer {
             ProposerPaths::Flow {
@@ -158,7 +163,7 @@ impl ResetNetworks {
                     })?;
                 check_task(flow_dir, &finfo.state, task)?;
                 check_encoder(flow_dir, &finfo.state, &encoder)?;
-                let instructions = crate::checkpoint::stored_instructions(&finfo.state);
+                let flow_instructions = crate::checkpoint::stored_instructions(&finfo.state);
                 let (reduction, _, rinfo) =
                     load_model(reduction_dir, "reduction policy", |c: &ReductionConfig| {
                         c.init(&mut Init::new(device, 0))
@@ -166,7 +171,7 @@ impl ResetNetworks {
                 check_encoder(reduction_dir, &rinfo.state, &encoder)?;
                 Proposer::Flow {
                     generator: Box::new(generator),
-                    instructions: conditioning(instructions),
+                    instructions: conditioning(flow_instructions),
                     reduction: Box::new(reduction),
                     grounding,
                 }
@@ -181,7 +186,8 @@ impl ResetNetworks {
             }
         };
         Ok(Self {
-            task,
+            task: task.clone(),
+            instructions,
             encoder,
             score,
             score_instructions,
@@ -218,11 +224,9 @@ impl ResetNetworks {
             return Ok(None);
         }
         let text = self
-            .task
-            .task()
-            .instructions()
+            .instructions
             .get(obs.instruction)
-            .copied()
+            .map(String::as_str)
             .unwrap_or("");
         let id = instructions.iter().position(|t| t == text).ok_or_else(|| {
             PolicyError::Config(format!(
@@ -361,7 +365,7 @@ pub enum ProposerPaths<'a> {
     },
 }
 
-fn check_task(dir: &Path, state: &serde_json::Value, task: TaskId) -> Result<()> {
+fn check_task(dir: &Path, state: &serde_json::Value, task: &TaskName) -> Result<()> {
     match state["task"].as_str() {
         Some(t) if t != task.name() => Err(PolicyError::File {
             path: dir.to_path_buf(),
@@ -369,6 +373,43 @@ fn check_task(dir: &Path, state: &serde_json::Value, task: TaskId) -> Result<()>
         }),
         _ => Ok(()),
     }
+}
+
+/// The task's instruction list: the simulator's for its tasks; for a task of one's own, the
+/// list its score network stored (`task_instructions`, the distinct instructions of its human
+/// videos in order of first appearance), without which an observation's index means nothing.
+fn task_instructions(
+    dir: &Path,
+    state: &serde_json::Value,
+    task: &TaskName,
+) -> Result<Vec<String>> {
+    if let Some(id) = task.sim() {
+        return Ok(id
+            .task()
+            .instructions()
+            .iter()
+            .map(|t| t.to_string())
+            .collect());
+    }
+    let stored: Vec<String> = state["task_instructions"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|v| v.as_str().map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default();
+    if stored.is_empty() {
+        return Err(PolicyError::File {
+            path: dir.to_path_buf(),
+            message: format!(
+                "stores no task_instructions, which a task of one's own (`{}`) takes its \
+                 instruction list from (retrain it with `reset-il train score`)",
+                task.name()
+            ),
+        });
+    }
+    Ok(stored)
 }
 
 fn check_encoder(dir: &Path, state: &serde_json::Value, encoder: &SimCnnEncoder) -> Result<()> {
@@ -1091,6 +1132,10 @@ impl Policy for ResetController {
 
     fn sampling_noise_scale(&self) -> Option<f32> {
         self.base.as_ref().and_then(|b| b.sampling_noise_scale())
+    }
+
+    fn instructions(&self) -> Option<Vec<String>> {
+        Some(self.nets.instructions.clone())
     }
 
     fn seed_episode(&mut self, episode_seed: u64) {

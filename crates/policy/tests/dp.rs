@@ -38,7 +38,7 @@ fn tiny() -> DiffusionPolicyConfig {
 
 fn settings(objective: Objective) -> DpTrainSettings {
     DpTrainSettings {
-        task: Some(TaskId::CarrotBowl),
+        task: Some(TaskId::CarrotBowl.into()),
         steps: 3,
         batch: 4,
         objective,
@@ -254,7 +254,7 @@ fn trains_saves_loads_and_acts_and_reports_bad_checkpoints() {
     let e = train_dp(
         &[data.as_path()],
         &DpTrainSettings {
-            task: Some(TaskId::Serve),
+            task: Some(TaskId::Serve.into()),
             ..settings(Objective::Ddpm)
         },
         &root.join("wrong-task"),

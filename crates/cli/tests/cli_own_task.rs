@@ -1,0 +1,262 @@
+//! End to end: a task of one's own, which the simulator does not know. A lab's data root holds
+//! `NAME/human` (human videos) and `NAME/demos_id` (its demos) as LeRobot datasets; here they
+//! are a tiny generated carrot_bowl's, copied under another name. The networks and the base
+//! policy train on it by name (`--task NAME`, Lucas–Kanade tracks since a lab's videos carry no
+//! object states), `policy serve` drives them with the instructions stored at training, and
+//! the commands that need simulated episodes refuse the task with one clear error.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+const TASK: &str = "lab_cups";
+
+fn run(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args(args)
+        .output()
+        .expect("binary runs")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 temp path")
+}
+
+fn ok_json(o: &Output) -> serde_json::Value {
+    assert!(
+        o.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
+}
+
+fn failed(o: &Output) -> String {
+    assert!(!o.status.success(), "should have failed: {o:?}");
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// `--task TASK` with a few tiny steps, and `extra`.
+fn own<'a>(extra: &[&'a str]) -> Vec<&'a str> {
+    [&["--task", TASK, "--steps", "3", "--batch", "4"], extra].concat()
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for entry in std::fs::read_dir(from).expect("read_dir") {
+        let entry = entry.expect("entry");
+        let target = to.join(entry.file_name());
+        if entry.file_type().expect("type").is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).expect("copy");
+        }
+    }
+}
+
+/// The lab's data root (`NAME/human`, `NAME/demos_id`), the simulator's data (its `play` is
+/// task-agnostic, as a lab's play would be) and a tiny encoder.
+fn lab_data(root: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    let sim = root.join("sim-data");
+    let gen = run(&[
+        "data",
+        "gen",
+        "--out",
+        s(&sim),
+        "--tasks",
+        "carrot_bowl",
+        "--demos",
+        "3",
+        "--mix-demos",
+        "0",
+        "--human",
+        "5",
+        "--play-minutes",
+        "1",
+    ]);
+    assert!(
+        gen.status.success(),
+        "{}",
+        String::from_utf8_lossy(&gen.stderr)
+    );
+    let lab = root.join("lab-data");
+    for part in ["human", "demos_id"] {
+        copy_dir(
+            &sim.join("carrot_bowl").join(part),
+            &lab.join(TASK).join(part),
+        );
+    }
+    let enc = root.join("enc.safetensors");
+    ok_json(&run(&[
+        "encoder",
+        "train",
+        "--out",
+        s(&enc),
+        "--frames",
+        "40",
+        "--steps",
+        "3",
+        "--json",
+    ]));
+    (lab, sim, enc)
+}
+
+#[test]
+fn a_task_of_ones_own_trains_by_name_and_is_served_with_its_own_instructions() {
+    let root = std::env::temp_dir().join(format!("reset-il-own-task-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let (lab, sim, enc) = lab_data(&root);
+    let (cache, runs) = (root.join("cache"), root.join("runs"));
+    let train = |network: &str, data: &Path, out: &Path, extra: &[&str]| {
+        let mut args = vec!["train", network, "--data", s(data), "--out", s(out)];
+        args.extend(["--encoder", s(&enc), "--cache", s(&cache), "--json"]);
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+
+    let score_dir = runs.join(TASK).join("score");
+    let r = ok_json(&train("score", &lab, &score_dir, &own(&[])));
+    assert_eq!(r["task"], TASK, "{r}");
+    assert!(r["auroc"].is_number() && r["threshold"].is_number(), "{r}");
+    // The checkpoint names the task and keeps the instruction list of its videos.
+    let latest = std::fs::read_to_string(score_dir.join("latest")).expect("latest");
+    let state: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(score_dir.join(latest.trim()).join("state.json"))
+            .expect("state.json"),
+    )
+    .expect("state is JSON");
+    assert_eq!(state["state"]["task"], TASK, "{state}");
+    let instructions = state["state"]["task_instructions"].clone();
+    assert_eq!(
+        instructions,
+        serde_json::json!(["put the carrot in the bowl"]),
+        "{state}"
+    );
+
+    // A lab's videos carry no simulated object states (`sim.objects`, the default tracks),
+    // so its flows are tracked from the pixels.
+    let flow_dir = runs.join(TASK).join("flow");
+    let r = ok_json(&train("flow", &lab, &flow_dir, &own(&["--tracks", "klt"])));
+    assert_eq!(r["task"], TASK, "{r}");
+    assert!(r["end_within_2cm"].is_number(), "{r}");
+    let r = ok_json(&train(
+        "reduction",
+        &sim,
+        &runs.join("reduction"),
+        &["--steps", "3", "--batch", "4"],
+    ));
+    assert!(r["class_acc"].is_number(), "{r}");
+
+    // The base policy: no noise-scale selection by default (it runs simulated rollouts),
+    // and asking for one is refused before anything is trained.
+    let dp_dir = runs.join(TASK).join("dp");
+    let dp = |extra: &[&str]| {
+        let mut args = vec!["train", "dp", "--task", TASK, "--data", s(&lab)];
+        args.extend([
+            "--out",
+            s(&dp_dir),
+            "--steps",
+            "2",
+            "--batch",
+            "4",
+            "--json",
+        ]);
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let err = failed(&dp(&["--select-episodes", "2"]));
+    assert!(
+        err.contains("--select-episodes 2") && err.contains(TASK) && err.contains("simulator"),
+        "{err}"
+    );
+    assert!(!dp_dir.exists(), "a refused run left {}", dp_dir.display());
+    let r = ok_json(&dp(&[]));
+    assert_eq!(r["task"], TASK, "{r}");
+    assert!(r.get("noise_scale_selection").is_none(), "{r}");
+
+    // Served: the reset lists the stored instructions, and a frame gets a command.
+    let frame = root.join("frame.png");
+    let rendered = run(&[
+        "sim",
+        "render",
+        "--task",
+        "carrot_bowl",
+        "--seed",
+        "3",
+        "--out",
+        s(&frame),
+    ]);
+    assert!(rendered.status.success(), "{rendered:?}");
+    let requests = format!(
+        "{{\"reset\": {{\"instruction\": \"put the carrot in the bowl\"}}}}\n\
+         {{\"act\": {{\"image\": \"{f}\", \"state\": [0, -0.25, 0, 0, 0]}}}}\n\
+         {{\"reset\": {{\"instruction\": 1}}}}\n",
+        f = s(&frame),
+    );
+    let mut child = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args(["policy", "serve", "--method", "reset", "--task", TASK])
+        .args(["--runs", s(&runs), "--encoder", s(&enc)])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("binary runs");
+    child
+        .stdin
+        .take()
+        .expect("stdin")
+        .write_all(requests.as_bytes())
+        .expect("requests written");
+    let out = child.wait_with_output().expect("server ends");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let replies: Vec<serde_json::Value> = String::from_utf8(out.stdout)
+        .expect("utf-8")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON reply per line"))
+        .collect();
+    assert_eq!(replies.len(), 3, "{replies:?}");
+    assert_eq!(replies[0]["reset"]["task"], TASK, "{replies:?}");
+    assert_eq!(replies[0]["reset"]["instructions"], instructions);
+    let kind = replies[1]["command"]["kind"].as_str().expect("a command");
+    assert!(
+        ["action", "primitive", "pick_place_turn", "done"].contains(&kind),
+        "{replies:?}"
+    );
+    // Its one instruction is index 0; index 1 is an error naming the task's list.
+    let error = replies[2]["error"].as_str().expect("an error reply");
+    assert!(error.contains("put the carrot in the bowl"), "{error}");
+
+    // What runs simulated episodes says the task is not the simulator's.
+    let eval = run(&[
+        "eval",
+        "--method",
+        "reset",
+        "--task",
+        TASK,
+        "--runs",
+        s(&runs),
+        "--encoder",
+        s(&enc),
+    ]);
+    let err = failed(&eval);
+    assert!(err.contains(TASK) && err.contains("carrot_bowl"), "{err}");
+    // A name that cannot be a directory is refused, saying what a name may be.
+    let bad = train("score", &lab, &root.join("bad"), &["--task", "Lab Cups"]);
+    let err = failed(&bad);
+    assert!(
+        err.contains("Lab Cups") && err.contains("lowercase"),
+        "{err}"
+    );
+    // A name with no data is the usual missing-data error, naming the directory.
+    let none = train("score", &lab, &root.join("none"), &["--task", "lab_plates"]);
+    let err = failed(&none);
+    assert!(
+        err.contains(s(&lab.join("lab_plates").join("human"))),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&root);
+}
