@@ -53,6 +53,10 @@ enum DataCommand {
         #[arg(long, default_value_t = 10.0)]
         fps: f32,
     },
+    /// A lab's dataset filmed by its own camera rectified onto the table's 224×224 view from
+    /// above (what the networks train on), every other feature carried over; `--to-camera`
+    /// draws a view dataset as that camera films it.
+    Rectify(crate::rectify_data::RectifyArgs),
     /// Episodes, frames, duration, size and per-feature statistics of a dataset.
     Info {
         dir: PathBuf,
@@ -112,6 +116,7 @@ pub fn run(args: DataArgs) -> Result<()> {
             json,
         ),
         DataCommand::Info { dir, json } => info(&dir, json),
+        DataCommand::Rectify(args) => crate::rectify_data::run_rectify(&args),
         DataCommand::Import {
             buffer,
             out,

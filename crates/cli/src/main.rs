@@ -9,6 +9,7 @@ mod methods;
 mod net_config;
 mod nn;
 mod policy;
+mod rectify_data;
 mod serve;
 mod sim;
 mod track;

@@ -225,3 +225,94 @@ fn import_converts_a_zarr_buffer_and_refuses_to_overwrite() {
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("already exists"));
 }
+
+#[test]
+fn rectify_carries_a_dataset_through_a_camera_and_back() {
+    let out = tmp("rectify");
+    ok_json(&run(&tiny_gen(out.to_str().unwrap())));
+    let demos = out.join("screwdriver_rack").join("demos_id");
+    let camera = out.join("camera.json");
+    std::fs::write(
+        &camera,
+        r#"{"image_width": 320, "image_height": 240,
+            "table_corners_px": [[70, 30], [260, 20], [300, 220], [30, 210]]}"#,
+    )
+    .unwrap();
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    let rectify = |from: &PathBuf, to: &PathBuf, extra: &[&str]| {
+        let mut args = vec!["data".to_string(), "rectify".into(), p(from)];
+        args.extend(["--out".into(), p(to), "--camera".into(), p(&camera)]);
+        args.extend(extra.iter().map(|s| s.to_string()));
+        args.push("--json".into());
+        run(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    // The demos as the camera films them, then rectified back onto the table's view.
+    let filmed = out.join("filmed");
+    let r = ok_json(&rectify(&demos, &filmed, &["--to-camera"]));
+    assert_eq!(r["frame_size"], serde_json::json!([320, 240]), "{r}");
+    assert_eq!(r["episodes"], 2, "{r}");
+    let back = out.join("back");
+    let r = ok_json(&rectify(&filmed, &back, &[]));
+    assert_eq!(r["frame_size"], serde_json::json!([224, 224]), "{r}");
+    let key = "observation.images.top";
+    let open = |d: &PathBuf| reset_dataset::LeRobotDataset::open(d).expect("a dataset");
+    let (orig, cam, back_ds) = (open(&demos), open(&filmed), open(&back));
+    assert_eq!(cam.frames(0, key).unwrap()[0].len(), 320 * 240 * 3);
+    // Every numeric feature and the instruction are carried over exactly.
+    for k in 0..2 {
+        let (a, b) = (orig.episode(k).unwrap(), back_ds.episode(k).unwrap());
+        assert_eq!(a.task, b.task);
+        for name in ["observation.state", "action", "sim.objects"] {
+            assert_eq!(
+                a.get(name).unwrap().as_f64(),
+                b.get(name).unwrap().as_f64(),
+                "{name} of episode {k}"
+            );
+        }
+    }
+    // The frames come back close to the originals (two resamplings and two H.264 passes
+    // blur them), and where they were: the original moved by 3 px is further off.
+    let mad = |x: &[u8], y: &[u8]| {
+        x.iter()
+            .zip(y)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .sum::<f64>()
+            / x.len() as f64
+    };
+    let (o0, b0) = (
+        orig.frames(0, key).unwrap(),
+        back_ds.frames(0, key).unwrap(),
+    );
+    // Rows 0..221 of one frame against rows 3..224 of another (224 px rows of 3 bytes).
+    let row = 224 * 3;
+    let shifted = mad(&o0[0][3 * row..], &b0[0][..221 * row]);
+    let round_trip = mad(&o0[0][..221 * row], &b0[0][..221 * row]);
+    assert!(round_trip < 6.0, "round trip mean |Δ| {round_trip}");
+    assert!(
+        round_trip < shifted / 1.5,
+        "{round_trip} vs shifted by 3 px {shifted}"
+    );
+    // Frames of the wrong size for the calibration, a missing key and an existing --out: one
+    // error naming the file, and nothing written.
+    let wrong = out.join("wrong");
+    let o = rectify(&demos, &wrong, &[]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("224×224") && err.contains("320×240"), "{err}");
+    assert!(err.contains("info.json"), "{err}");
+    assert!(!wrong.exists());
+    let o = rectify(&filmed, &wrong, &["--key", "observation.images.wrist"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("observation.images.wrist"),
+        "{err}"
+    );
+    assert!(!wrong.exists());
+    let o = rectify(&filmed, &back, &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("already exists"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
