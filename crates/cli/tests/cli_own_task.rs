@@ -1,6 +1,7 @@
 //! End to end: a task of one's own, which the simulator does not know. A lab's data root holds
 //! `NAME/human` (human videos) and `NAME/demos_id` (its demos) as LeRobot datasets; here they
-//! are a tiny generated carrot_bowl's, copied under another name. The networks and the base
+//! are a tiny generated carrot_bowl's, filmed through a skewed camera and rectified back
+//! (`data rectify`) under another name. The networks and the base
 //! policy train on it by name (`--task NAME`, Lucas–Kanade tracks since a lab's videos carry no
 //! object states), `policy serve` drives them with the instructions stored at training, and
 //! the commands that need simulated episodes refuse the task with one clear error.
@@ -10,6 +11,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
 const TASK: &str = "lab_cups";
+
+/// The lab's camera: 320×240, the table skewed in its view.
+const CAMERA: &str = r#"{"image_width": 320, "image_height": 240,
+    "table_corners_px": [[70, 30], [260, 20], [300, 220], [30, 210]]}"#;
 
 fn run(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_reset-il"))
@@ -41,21 +46,9 @@ fn own<'a>(extra: &[&'a str]) -> Vec<&'a str> {
     [&["--task", TASK, "--steps", "3", "--batch", "4"], extra].concat()
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).expect("mkdir");
-    for entry in std::fs::read_dir(from).expect("read_dir") {
-        let entry = entry.expect("entry");
-        let target = to.join(entry.file_name());
-        if entry.file_type().expect("type").is_dir() {
-            copy_dir(&entry.path(), &target);
-        } else {
-            std::fs::copy(entry.path(), target).expect("copy");
-        }
-    }
-}
-
-/// The lab's data root (`NAME/human`, `NAME/demos_id`), the simulator's data (its `play` is
-/// task-agnostic, as a lab's play would be) and a tiny encoder.
+/// The lab's data root (`NAME/human`, `NAME/demos_id`, rectified from its camera's view; the
+/// calibration at `root/camera.json`), the simulator's data (its `play` is task-agnostic, as a
+/// lab's play would be) and a tiny encoder.
 fn lab_data(root: &Path) -> (PathBuf, PathBuf, PathBuf) {
     let sim = root.join("sim-data");
     let gen = run(&[
@@ -79,12 +72,26 @@ fn lab_data(root: &Path) -> (PathBuf, PathBuf, PathBuf) {
         "{}",
         String::from_utf8_lossy(&gen.stderr)
     );
+    // The lab films with its own camera: the videos as that camera sees the table, then
+    // rectified onto the table's view (`data rectify`), as a lab would prepare its data.
+    let camera = root.join("camera.json");
+    std::fs::write(&camera, CAMERA).expect("calibration written");
     let lab = root.join("lab-data");
     for part in ["human", "demos_id"] {
-        copy_dir(
+        let filmed = root.join("filmed").join(part);
+        let through = |from: &Path, to: &Path, extra: &[&str]| {
+            let mut args = vec!["data", "rectify", s(from), "--out", s(to)];
+            args.extend(["--camera", s(&camera), "--json"]);
+            args.extend_from_slice(extra);
+            ok_json(&run(&args))
+        };
+        through(
             &sim.join("carrot_bowl").join(part),
-            &lab.join(TASK).join(part),
+            &filmed,
+            &["--to-camera"],
         );
+        let r = through(&filmed, &lab.join(TASK).join(part), &[]);
+        assert_eq!(r["frame_size"], serde_json::json!([224, 224]), "{r}");
     }
     let enc = root.join("enc.safetensors");
     ok_json(&run(&[
@@ -174,8 +181,10 @@ fn a_task_of_ones_own_trains_by_name_and_is_served_with_its_own_instructions() {
     assert_eq!(r["task"], TASK, "{r}");
     assert!(r.get("noise_scale_selection").is_none(), "{r}");
 
-    // Served: the reset lists the stored instructions, and a frame gets a command.
+    // Served with the camera's own frames: the reset lists the stored instructions, and a
+    // frame gets a command.
     let frame = root.join("frame.png");
+    let camera = root.join("camera.json");
     let rendered = run(&[
         "sim",
         "render",
@@ -183,6 +192,8 @@ fn a_task_of_ones_own_trains_by_name_and_is_served_with_its_own_instructions() {
         "carrot_bowl",
         "--seed",
         "3",
+        "--camera",
+        s(&camera),
         "--out",
         s(&frame),
     ]);
@@ -195,7 +206,14 @@ fn a_task_of_ones_own_trains_by_name_and_is_served_with_its_own_instructions() {
     );
     let mut child = Command::new(env!("CARGO_BIN_EXE_reset-il"))
         .args(["policy", "serve", "--method", "reset", "--task", TASK])
-        .args(["--runs", s(&runs), "--encoder", s(&enc)])
+        .args([
+            "--runs",
+            s(&runs),
+            "--encoder",
+            s(&enc),
+            "--camera",
+            s(&camera),
+        ])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
