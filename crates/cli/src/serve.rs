@@ -68,13 +68,8 @@ impl Server {
         task: TaskName,
         camera: Option<CameraCalibration>,
     ) -> Result<Self> {
-        let instructions = match (task.sim(), policy.instructions()) {
-            (Some(id), _) => id
-                .task()
-                .instructions()
-                .iter()
-                .map(|t| t.to_string())
-                .collect(),
+        let instructions = match (task.sim_instructions(), policy.instructions()) {
+            (Some(list), _) => list,
             (None, Some(list)) if !list.is_empty() => list,
             (None, _) => bail!(
                 "the {} policy stores no instruction list, which a task of one's own (`{}`) \

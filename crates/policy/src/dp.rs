@@ -925,13 +925,8 @@ fn merge(state: &Value, train_seconds: f64) -> Value {
 /// `task`'s instructions: the simulator's list, or for a task of one's own the distinct
 /// instructions of `dataset`'s episodes in order of first appearance.
 fn task_instructions(task: &TaskName, dataset: &Path) -> Result<Vec<String>> {
-    if let Some(id) = task.sim() {
-        return Ok(id
-            .task()
-            .instructions()
-            .iter()
-            .map(|t| t.to_string())
-            .collect());
+    if let Some(list) = task.sim_instructions() {
+        return Ok(list);
     }
     let ds = LeRobotDataset::open(dataset)?;
     let mut texts: Vec<String> = Vec::new();

@@ -383,13 +383,8 @@ fn task_instructions(
     state: &serde_json::Value,
     task: &TaskName,
 ) -> Result<Vec<String>> {
-    if let Some(id) = task.sim() {
-        return Ok(id
-            .task()
-            .instructions()
-            .iter()
-            .map(|t| t.to_string())
-            .collect());
+    if let Some(list) = task.sim_instructions() {
+        return Ok(list);
     }
     let stored: Vec<String> = state["task_instructions"]
         .as_array()

@@ -60,6 +60,18 @@ impl TaskName {
         self.sim
     }
 
+    /// The simulator's instructions for its task (`None`: a task of one's own, whose list is
+    /// its data's).
+    pub fn sim_instructions(&self) -> Option<Vec<String>> {
+        self.sim.map(|id| {
+            id.task()
+                .instructions()
+                .iter()
+                .map(|t| t.to_string())
+                .collect()
+        })
+    }
+
     /// The simulator's task, or an error saying that `what` needs one.
     pub fn require_sim(&self, what: &str) -> Result<TaskId> {
         self.sim.ok_or_else(|| {
