@@ -735,16 +735,26 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                 }),
             ));
         }
-        if needs(plan, "reset") && units.take() {
-            let FlowRecipe {
-                augment,
-                group,
-                steps,
-            } = flow_recipe(task, s.flow_steps);
+        let FlowRecipe {
+            augment,
+            group,
+            steps,
+            members,
+        } = flow_recipe(task, s.flow_steps);
+        // The generator (`flow`, the plan's seed) and its turn members (`flow-k`, seed + k −
+        // 1, at the plan's flow steps).
+        let generators = std::iter::once((layout.task_run(t, "flow"), steps, plan.seed, None))
+            .chain((2..members + 2).map(|k| {
+                let seed = plan.seed + k as u64 - 1;
+                (layout.flow_member(t, k), s.flow_steps, seed, Some(k))
+            }));
+        for (dir, steps, seed, member) in generators {
+            if !(needs(plan, "reset") && units.take()) {
+                continue;
+            }
             todo.push((
                 cost("flow", steps),
                 Box::new(move || {
-                    let dir = layout.task_run(task.name(), "flow");
                     // The key names the learning rate (runs from before it was raised have
                     // none, and are retrained) and, where it is not the default, the
                     // augmentation (so the other tasks' runs keep their keys).
@@ -774,10 +784,16 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
                     if matches!(group, GroupHead::Chosen(_)) {
                         extra["choice"] = json!("appearance, hard");
                     }
-                    reuse_or_train(&dir, &key("flow", steps, extra), || {
+                    let mut run_key = key("flow", steps, extra);
+                    if let Some(k) = member {
+                        run_key["extra"]["member"] = json!(k);
+                        run_key["seed"] = json!(seed);
+                    }
+                    reuse_or_train(&dir, &run_key, || {
                         crate::train::train_flow(
                             &Job {
                                 lr,
+                                seed,
                                 ..job(plan, &dir, cache, data, steps, 16)
                             },
                             &task.into(),
@@ -931,6 +947,15 @@ fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
 /// on 74.2 / 75.0% (4,800 on seed 0: 65 / 58.75%), though its held-out flow MSE falls with
 /// the steps.
 ///
+/// With two turn members (since 2026-12-25, forty-first session): generators of seeds 1 and 2
+/// at the plan's flow steps (800 in the full benchmark, 80 s each alone), whose flows for the
+/// observed grid and a cell up and down add six turn readings to the generator's nine
+/// (`reset_policy::reset`, `is_member_shift`). The first turn's error is the miss there, and
+/// it differs from seed to seed: over three 1,600-step seeds the anchors without the base
+/// policy spread 76–85%. On `out/bench/v26`'s runs (extended / validation): 85 / 82.5% alone,
+/// 92.5 / 88.75% with the members, 95 / 90% with all nine of their grids (too slow for
+/// the 50 ms decision), 88.75 / 87.5% for three 800-step generators alone.
+///
 /// carrot_bowl's and serve's generators have the group head (`train flow --group-head`):
 /// people bring the bowl, or the plate, to one place, which the head learns as one constant.
 /// On 40 videos of another seed carrot_bowl's end point came within 2 cm on 65% of actions
@@ -957,6 +982,7 @@ fn flow_recipe(task: TaskId, steps: u64) -> FlowRecipe {
         augment: FlowAugment::NONE,
         group: GroupHead::Off,
         steps,
+        members: 0,
     };
     match task {
         TaskId::ScrewdriverRack => FlowRecipe {
@@ -966,6 +992,7 @@ fn flow_recipe(task: TaskId, steps: u64) -> FlowRecipe {
                 shift: 1,
             },
             steps: 2 * steps,
+            members: 2,
             ..plain
         },
         TaskId::CarrotBowl => FlowRecipe {
@@ -1007,6 +1034,9 @@ struct FlowRecipe {
     augment: crate::train::FlowAugment,
     group: GroupHead,
     steps: u64,
+    /// Turn members: more generators of the same recipe from the next seeds, at the plan's
+    /// flow steps, whose flows add turn readings (`RUNS/TASK/flow-2`, …).
+    members: usize,
 }
 
 /// A training unit's rough cost in seconds at one thread: steps × the seconds per step each
@@ -1310,7 +1340,8 @@ fn cell_dir(plan: &Plan, cell: &Cell) -> PathBuf {
 // image shows it (`TableModel::press_inside_outline`).
 // 18: the primitive's class is the soft vote of the reduction policy's readings of the nine
 // shifted grids' flows (`voted_class`), read in one batch.
-const EVAL_RECIPE: u32 = 18;
+// 19: screwdriver_rack's turn members (`flow-2`, `flow-3`) add turn readings.
+const EVAL_RECIPE: u32 = 19;
 
 /// Where the turn gain chosen for a task's ReSET runs is kept: beside its flow generator's
 /// key (the generator is what turns long or short).

@@ -7,6 +7,8 @@
 //! DIR/reduction/            reduction policy (shared by all tasks)
 //! DIR/TASK/score/           scene-score network (+ threshold Ĉ)
 //! DIR/TASK/flow/            flow generator
+//! DIR/TASK/flow-2/, flow-3/, …  more flow generators from other seeds, whose flows add turn
+//!                           readings (the benchmark trains two for screwdriver_rack)
 //! DIR/TASK/naive/           ReSET-Naive
 //! DIR/TASK/dp/              Diffusion Policy on the task's ID demos (the base policy)
 //! DIR/TASK/dynamics-dp/     Diffusion Policy on ID demos + MPPI recoveries
@@ -47,6 +49,19 @@ impl Layout {
     /// The run directory of a per-task network (`score`, `flow`, `naive`) or policy.
     pub fn task_run(&self, task: &str, what: &str) -> PathBuf {
         self.runs.join(task).join(what)
+    }
+
+    /// The `k`-th flow generator of a task (`k` ≥ 2: `flow-k`, a turn member).
+    pub fn flow_member(&self, task: &str, k: usize) -> PathBuf {
+        self.task_run(task, &format!("flow-{k}"))
+    }
+
+    /// The task's turn members present: `flow-2`, `flow-3`, … up to the first missing one.
+    pub fn flow_members(&self, task: &str) -> Vec<PathBuf> {
+        (2..)
+            .map(|k| self.flow_member(task, k))
+            .take_while(|dir| dir.is_dir())
+            .collect()
     }
 }
 
@@ -121,6 +136,7 @@ pub fn reset_networks(
         layout.task_run(task.name(), "naive"),
         layout.reduction(),
     );
+    let members = layout.flow_members(task.name());
     let proposer = if naive {
         ProposerPaths::Naive {
             naive_dir: &naive_dir,
@@ -128,6 +144,7 @@ pub fn reset_networks(
     } else {
         ProposerPaths::Flow {
             flow_dir: &flow,
+            member_dirs: &members,
             reduction_dir: &reduction,
             grounding,
         }

@@ -460,6 +460,40 @@ fn score_flow_and_reduction_train_end_to_end_on_tiny_data() {
         let sr = r["success"].as_f64().unwrap();
         assert!(lo <= sr && sr <= hi, "{r}");
     }
+    // A second generator from another seed (`flow-2`) joins the first as a turn member; one
+    // that is no flow generator is refused naming its directory.
+    let member = runs.join("carrot_bowl").join("flow-2");
+    train(
+        "flow",
+        &member,
+        &[
+            "--steps",
+            "3",
+            "--batch",
+            "4",
+            "--group-places",
+            "2",
+            "--seed",
+            "1",
+        ],
+    );
+    let eval_reset = || {
+        let mut args = vec![
+            "eval", "--method", "reset", "--set", "test", "--limit", "2", "--json",
+        ];
+        args.extend(common);
+        run(&args)
+    };
+    assert_eq!(ok_json(&eval_reset())["n"], 2);
+    let not_a_generator = runs.join("carrot_bowl").join("flow-3");
+    copy_dir(&naive_dir, &not_a_generator);
+    let o = eval_reset();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains(s(&not_a_generator)),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&not_a_generator).expect("removed");
     // `--threshold` replaces the stored Ĉ: above every score, nothing is rearranged.
     let mut args = vec![
         "eval",

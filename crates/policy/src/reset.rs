@@ -18,7 +18,7 @@
 //! A pick-and-place leaves as [`Command::PickPlaceTurn`]: its angle is a turn of the wrist
 //! (what play's labels hold), which the skill library turns into the final heading it needs.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
@@ -77,6 +77,10 @@ pub enum Proposer {
     Flow {
         // Boxed, as the naive network is: the variants' networks differ much in size.
         generator: Box<FlowGenerator>,
+        /// More generators of the task, trained from other seeds (`RUNS/TASK/flow-2`, …):
+        /// their flows for the grid and two shifted copies only add turn readings (see
+        /// [`is_member_shift`]).
+        turn_members: Vec<FlowGenerator>,
         /// The instruction texts the generator was trained with (empty: unconditioned).
         instructions: Vec<String>,
         reduction: Box<ReductionPolicy>,
@@ -154,16 +158,39 @@ impl ResetNetworks {
         let proposer = match proposer {
             ProposerPaths::Flow {
                 flow_dir,
+                member_dirs,
                 reduction_dir,
                 grounding,
             } => {
-                let (generator, _, finfo) =
-                    load_model(flow_dir, "flow generator", |c: &FlowGeneratorConfig| {
-                        c.init(&mut Init::new(device, 0))
-                    })?;
-                check_task(flow_dir, &finfo.state, task)?;
-                check_encoder(flow_dir, &finfo.state, &encoder)?;
-                let flow_instructions = crate::checkpoint::stored_instructions(&finfo.state);
+                let load_generator = |dir: &Path| -> Result<(FlowGenerator, Vec<String>)> {
+                    let (generator, _, finfo) =
+                        load_model(dir, "flow generator", |c: &FlowGeneratorConfig| {
+                            c.init(&mut Init::new(device, 0))
+                        })?;
+                    check_task(dir, &finfo.state, task)?;
+                    check_encoder(dir, &finfo.state, &encoder)?;
+                    Ok((
+                        generator,
+                        crate::checkpoint::stored_instructions(&finfo.state),
+                    ))
+                };
+                let (generator, flow_instructions) = load_generator(flow_dir)?;
+                let mut turn_members = Vec::new();
+                for dir in member_dirs {
+                    let (member, texts) = load_generator(dir)?;
+                    // The members are fed the generator's instruction ids.
+                    if texts != flow_instructions {
+                        return Err(PolicyError::File {
+                            path: dir.clone(),
+                            message: format!(
+                                "trained with the instructions {texts:?}, but the flow \
+                                 generator of {} with {flow_instructions:?}",
+                                flow_dir.display()
+                            ),
+                        });
+                    }
+                    turn_members.push(member);
+                }
                 let (reduction, _, rinfo) =
                     load_model(reduction_dir, "reduction policy", |c: &ReductionConfig| {
                         c.init(&mut Init::new(device, 0))
@@ -171,6 +198,7 @@ impl ResetNetworks {
                 check_encoder(reduction_dir, &rinfo.state, &encoder)?;
                 Proposer::Flow {
                     generator: Box::new(generator),
+                    turn_members,
                     instructions: conditioning(flow_instructions),
                     reduction: Box::new(reduction),
                     grounding,
@@ -268,6 +296,7 @@ impl ResetNetworks {
             }
             Proposer::Flow {
                 generator,
+                turn_members,
                 instructions,
                 reduction,
                 grounding,
@@ -276,40 +305,34 @@ impl ResetNetworks {
                 // The generator's flows for the patch grid as observed and moved by up to
                 // SHIFT_REACH cells each way (the observed one first; one batch), each with the
                 // reduction policy's reading of it. The class is their vote; the positions
-                // are the observed flow's; a turn is the median of their turns.
-                let grids = shifted_grids(&grid)?;
-                let batch = grids.len();
-                let grids = Tensor::cat(grids, 0); // [9, G, G, C]
+                // are the observed flow's; a turn is the median of their turns and the turn
+                // members' (the other seeds' generators).
+                let shifted = shifted_grids(&grid)?;
+                let batch = shifted.len();
                 let ids = ids.map(|id| id.repeat_dim(0, batch)); // [9]
-                let flow = generator.forward(grids.clone(), ids); // [9, T, N, 2]
-                let [_, t, n, _] = flow.dims();
-                let mut values = flow
-                    .into_data()
-                    .try_to_vec::<f32>()
-                    .map_err(|e| PolicyError::NonFinite(format!("flow generator output: {e:?}")))?;
-                if values.iter().any(|v| !v.is_finite()) {
-                    return Err(PolicyError::NonFinite(
-                        "the flow generator produced a non-finite flow".into(),
-                    ));
-                }
-                // The same preprocessing as the flows the reduction policy learned from:
-                // steps under a pixel are zeroed. A regression leaves a little motion
-                // everywhere, and the policy's per-step unit directions would turn it into
-                // full-strength noise on every still point.
-                for d in values.chunks_exact_mut(2) {
-                    if d[0].hypot(d[1]) < ZERO_BELOW_PX {
-                        d.fill(0.0);
+                                                                 // The members' grids: the observed one and a cell up and down.
+                let member_grids: Vec<Tensor<4>> = shifted
+                    .iter()
+                    .zip(GridShift::within(SHIFT_REACH))
+                    .filter(|(_, sh)| is_member_shift(sh))
+                    .map(|(g, _)| g.clone())
+                    .collect();
+                let grids = Tensor::cat(shifted, 0); // [9, G, G, C]
+                let (values, [t, n]) = generated_flows(generator, grids.clone(), ids.clone())?; // [9 · T · N · 2]
+                                                                                                // Each grid's flow `[T][N]` (px).
+                let mut flows = per_grid(&values, t, n);
+                // The members' flows, for their turns only.
+                let mut member_flows = Vec::new();
+                if !turn_members.is_empty() {
+                    let count = member_grids.len();
+                    let member_grids = Tensor::cat(member_grids, 0);
+                    let member_ids = ids.map(|id| id.narrow(0, 0, count));
+                    for member in turn_members {
+                        let (v, _) =
+                            generated_flows(member, member_grids.clone(), member_ids.clone())?;
+                        member_flows.extend(per_grid(&v, t, n));
                     }
                 }
-                // Each grid's flow `[T][N]` (px).
-                let mut flows: Vec<Vec<Vec<[f32; 2]>>> = values
-                    .chunks_exact(t * n * 2)
-                    .map(|one| {
-                        one.chunks_exact(n * 2)
-                            .map(|step| step.chunks_exact(2).map(|d| [d[0], d[1]]).collect())
-                            .collect()
-                    })
-                    .collect();
                 let flow =
                     Tensor::<4>::from_data(TensorData::new(values, [batch, t, n, 2]), &self.device);
                 let keep = Tensor::<1>::ones([batch], &self.device);
@@ -327,6 +350,7 @@ impl ResetNetworks {
                     Primitive::Rotate { at, delta } if !matches!(grounding, Grounding::Network) => {
                         let readings = flows
                             .iter()
+                            .chain(&member_flows)
                             .map(|f| ground_in_flow(decoded, f, obs.width, obs.height));
                         Primitive::Rotate {
                             at,
@@ -357,6 +381,9 @@ impl ResetNetworks {
 pub enum ProposerPaths<'a> {
     Flow {
         flow_dir: &'a Path,
+        /// Generators of the same task from other seeds, which add turn readings (may be
+        /// empty).
+        member_dirs: &'a [PathBuf],
         reduction_dir: &'a Path,
         grounding: Grounding,
     },
@@ -795,6 +822,59 @@ fn flow_rotation(
     }
     // Points within a centimetre of their centre carry no usable direction.
     (spread / weight > 1e-4).then(|| cross.atan2(dot))
+}
+
+/// Whether a turn member reads the grid shifted by `shift`: the observed grid and the two
+/// moved a cell up and down. Why three of the nine: on screwdriver_rack (v26's generator at
+/// 1,600 steps with members of 800 steps, seeds 1 and 2, without the base policy, extended /
+/// validation) members reading the observed grid alone gave 86.25 / 83.75% anchors, three
+/// (up and down; left and right; the two diagonals) 92.5 / 88.75, 92.5 / 87.5 and 92.5 /
+/// 88.75%, the observed and its four neighbours 96.25 / 88.75%, all nine 95 / 90%, against
+/// 85 / 82.5% with no members; a decision took 41–49 ms with three members' grids, 52–62 ms
+/// with five (22–28 ms without members), and the target is 50.
+fn is_member_shift(shift: &GridShift) -> bool {
+    shift.dx == 0 && shift.dy.abs() <= 1
+}
+
+/// The flows `generator` predicts for `grids` `[B, G, G, C]` (instruction `ids` `[B]`), as
+/// host values `[B · T · N · 2]` (px) with `[T, N]`, checked finite and with steps under a
+/// pixel zeroed as in the flows the reduction policy learned from: a regression leaves a
+/// little motion everywhere, and the policy's per-step unit directions would turn it into
+/// full-strength noise on every still point.
+fn generated_flows(
+    generator: &FlowGenerator,
+    grids: Tensor<4>,
+    ids: Option<Tensor<1, Int>>,
+) -> Result<(Vec<f32>, [usize; 2])> {
+    let flow = generator.forward(grids, ids); // [B, T, N, 2]
+    let [_, t, n, _] = flow.dims();
+    let mut values = flow
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| PolicyError::NonFinite(format!("flow generator output: {e:?}")))?;
+    if values.iter().any(|v| !v.is_finite()) {
+        return Err(PolicyError::NonFinite(
+            "the flow generator produced a non-finite flow".into(),
+        ));
+    }
+    for d in values.chunks_exact_mut(2) {
+        if d[0].hypot(d[1]) < ZERO_BELOW_PX {
+            d.fill(0.0);
+        }
+    }
+    Ok((values, [t, n]))
+}
+
+/// Host flow values `[B · T · N · 2]` as one flow `[T][N]` (px) per grid.
+fn per_grid(values: &[f32], t: usize, n: usize) -> Vec<Vec<Vec<[f32; 2]>>> {
+    values
+        .chunks_exact(t * n * 2)
+        .map(|one| {
+            one.chunks_exact(n * 2)
+                .map(|step| step.chunks_exact(2).map(|d| [d[0], d[1]]).collect())
+                .collect()
+        })
+        .collect()
 }
 
 /// Cells the patch grid is shifted by, each way, for [`shifted_grids`].
@@ -1355,6 +1435,16 @@ impl ResetController {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn turn_members_read_the_observed_grid_and_a_cell_up_and_down() {
+        let read: Vec<(i32, i32)> = GridShift::within(SHIFT_REACH)
+            .into_iter()
+            .filter(is_member_shift)
+            .map(|s| (s.dx, s.dy))
+            .collect();
+        assert_eq!(read, vec![(0, 0), (0, -1), (0, 1)]);
+    }
 
     #[test]
     fn image_unit_parameters_map_to_the_table_through_the_camera() {
