@@ -309,17 +309,18 @@ impl ResetNetworks {
                 // members' (the other seeds' generators).
                 let shifted = shifted_grids(&grid)?;
                 let batch = shifted.len();
-                let ids = ids.map(|id| id.repeat_dim(0, batch)); // [9]
-                                                                 // The members' grids: the observed one and a cell up and down.
+                // One instruction id per grid, [9].
+                let ids = ids.map(|id| id.repeat_dim(0, batch));
+                // The members' grids: the observed one and a cell up and down.
                 let member_grids: Vec<Tensor<4>> = shifted
                     .iter()
                     .zip(GridShift::within(SHIFT_REACH))
                     .filter(|(_, sh)| is_member_shift(sh))
                     .map(|(g, _)| g.clone())
                     .collect();
-                let grids = Tensor::cat(shifted, 0); // [9, G, G, C]
-                let (values, [t, n]) = generated_flows(generator, grids.clone(), ids.clone())?; // [9 · T · N · 2]
-                                                                                                // Each grid's flow `[T][N]` (px).
+                // [9, G, G, C] → flows [9 · T · N · 2], then each grid's flow `[T][N]` (px).
+                let grids = Tensor::cat(shifted, 0);
+                let (values, [t, n]) = generated_flows(generator, grids.clone(), ids.clone())?;
                 let mut flows = per_grid(&values, t, n);
                 // The members' flows, for their turns only.
                 let mut member_flows = Vec::new();
