@@ -1590,6 +1590,7 @@ fn score_flow_items(
                     d[0].hypot(d[1])
                 })
                 .collect();
+            let right = moves_the_right_object(&lengths, &moved);
             let err: Vec<f64> = moved
                 .iter()
                 .map(|&p| {
@@ -1624,17 +1625,18 @@ fn score_flow_items(
                     let pred_end = moved_by(mean(&total));
                     let round =
                         |v: [f64; 2]| [(v[0] * 10.0).round() / 10.0, (v[1] * 10.0).round() / 10.0];
+                    let top = top_points(&lengths);
                     sc.per_action.push(json!({
                         "item": i,
-                        "right_object": moves_the_right_object(&lengths, &moved),
-                        "top_true_moved_cm": top_points(&lengths)
+                        "right_object": right,
+                        "top_true_moved_cm": top
                             .iter()
                             .map(|&p| {
                                 let d = truth.total(p);
                                 ((d[0] as f64).hypot(d[1] as f64) / PX_PER_CM * 100.0).round() / 100.0
                             })
                             .collect::<Vec<_>>(),
-                        "top_to_moved_px": top_points(&lengths)
+                        "top_to_moved_px": top
                             .iter()
                             .map(|&p| {
                                 moved.iter().fold(f64::INFINITY, |a, &q| {
@@ -1651,7 +1653,7 @@ fn score_flow_items(
                     }));
                 }
             }
-            sc.right += usize::from(moves_the_right_object(&lengths, &moved));
+            sc.right += usize::from(right);
             each(i, j, &pred)?;
         }
     }

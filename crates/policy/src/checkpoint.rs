@@ -55,7 +55,12 @@ where
 /// The instruction texts a run's state records (`state["instructions"]`, in id order; empty
 /// when it records none).
 pub fn stored_instructions(state: &serde_json::Value) -> Vec<String> {
-    state["instructions"]
+    stored_strings(state, "instructions")
+}
+
+/// The list of strings a run's state records under `key` (empty when it records none).
+pub fn stored_strings(state: &serde_json::Value, key: &str) -> Vec<String> {
+    state[key]
         .as_array()
         .map(|a| {
             a.iter()

@@ -414,14 +414,7 @@ fn task_instructions(
     if let Some(list) = task.sim_instructions() {
         return Ok(list);
     }
-    let stored: Vec<String> = state["task_instructions"]
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .filter_map(|v| v.as_str().map(str::to_string))
-                .collect()
-        })
-        .unwrap_or_default();
+    let stored = crate::checkpoint::stored_strings(state, "task_instructions");
     if stored.is_empty() {
         return Err(PolicyError::File {
             path: dir.to_path_buf(),
