@@ -248,6 +248,29 @@ fn a_task_of_ones_own_trains_by_name_and_is_served_with_its_own_instructions() {
     let error = replies[2]["error"].as_str().expect("an error reply");
     assert!(error.contains("put the carrot in the bowl"), "{error}");
 
+    // A score network of a task of one's own that stores no instruction list (as one saved
+    // before the list was stored) is refused, naming its directory and what it lacks.
+    let state_path = score_dir.join(latest.trim()).join("state.json");
+    let saved = std::fs::read_to_string(&state_path).expect("state.json");
+    let mut stripped: serde_json::Value = serde_json::from_str(&saved).expect("state is JSON");
+    stripped["state"]
+        .as_object_mut()
+        .expect("a state object")
+        .remove("task_instructions");
+    std::fs::write(&state_path, stripped.to_string()).expect("state written");
+    let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        .args(["policy", "serve", "--method", "reset", "--task", TASK])
+        .args(["--runs", s(&runs), "--encoder", s(&enc)])
+        .stdin(Stdio::null())
+        .output()
+        .expect("binary runs");
+    let err = failed(&o);
+    assert!(
+        err.contains("task_instructions") && err.contains(s(&score_dir)),
+        "{err}"
+    );
+    std::fs::write(&state_path, saved).expect("state restored");
+
     // What runs simulated episodes says the task is not the simulator's.
     let eval = run(&[
         "eval",
