@@ -23,7 +23,7 @@ pub mod zarr;
 
 pub use error::{DatasetError, Result};
 pub use meta::{Dtype, FeatureInfo, FeatureStats, Info};
-pub use reader::{validate, EpisodeIndex, EpisodeRows, LeRobotDataset};
+pub use reader::{validate, EpisodeIndex, EpisodeInstructions, EpisodeRows, LeRobotDataset};
 pub use table::Column;
 pub use windows::{gather, windows, MinMax, Window, WindowSpec};
 pub use writer::{DatasetSpec, EpisodeRecord, LeRobotWriter, WriteSummary};

@@ -31,6 +31,17 @@ pub struct EpisodeRows {
     pub columns: BTreeMap<String, Column>,
 }
 
+/// The instructions of a dataset's episodes ([`LeRobotDataset::episode_instructions`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EpisodeInstructions {
+    /// The distinct instructions (episode task strings) in order of first appearance.
+    pub texts: Vec<String>,
+    /// Each episode's id among `texts`.
+    pub ids: Vec<i64>,
+    /// Each episode's length in frames.
+    pub lens: Vec<usize>,
+}
+
 /// An opened dataset.
 pub struct LeRobotDataset {
     root: PathBuf,
@@ -317,6 +328,27 @@ impl LeRobotDataset {
             task,
             columns,
         })
+    }
+
+    /// The instructions of the episodes, read in one pass over their rows: the distinct
+    /// instructions in order of first appearance, each episode's id among them and its length.
+    /// (A trained network numbers its instructions this way, so a task of one's own gets the
+    /// same ids from its data in every crate that reads it.)
+    pub fn episode_instructions(&self) -> Result<EpisodeInstructions> {
+        let mut out = EpisodeInstructions::default();
+        for k in 0..self.num_episodes() {
+            let rows = self.episode(k)?;
+            out.lens.push(rows.len());
+            let id = match out.texts.iter().position(|t| *t == rows.task) {
+                Some(i) => i,
+                None => {
+                    out.texts.push(rows.task);
+                    out.texts.len() - 1
+                }
+            };
+            out.ids.push(id as i64);
+        }
+        Ok(out)
     }
 
     /// The RGB24 frames of episode `k` from camera `key`.

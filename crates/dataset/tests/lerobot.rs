@@ -155,6 +155,19 @@ fn round_trip_gives_back_identical_arrays() {
 }
 
 #[test]
+fn episode_instructions_number_the_distinct_instructions_in_order() {
+    let d = tmp("instructions");
+    let root = d.join("ds");
+    write(&root, &[4, 6, 5, 3]);
+    let ds = LeRobotDataset::open(&root).unwrap();
+    let ins = ds.episode_instructions().unwrap();
+    // Episodes alternate burger, banana (`episode`): two texts, ids by first appearance.
+    assert_eq!(ins.texts, vec!["serve burger", "serve banana"]);
+    assert_eq!(ins.ids, vec![0, 1, 0, 1]);
+    assert_eq!(ins.lens, vec![4, 6, 5, 3]);
+}
+
+#[test]
 fn same_input_same_bytes() {
     let d = tmp("bytes");
     write(&d.join("a"), &[6, 4]);

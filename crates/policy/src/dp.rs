@@ -928,15 +928,7 @@ fn task_instructions(task: &TaskName, dataset: &Path) -> Result<Vec<String>> {
     if let Some(list) = task.sim_instructions() {
         return Ok(list);
     }
-    let ds = LeRobotDataset::open(dataset)?;
-    let mut texts: Vec<String> = Vec::new();
-    for k in 0..ds.num_episodes() {
-        let rows = ds.episode(k)?;
-        if !texts.contains(&rows.task) {
-            texts.push(rows.task);
-        }
-    }
-    Ok(texts)
+    Ok(LeRobotDataset::open(dataset)?.episode_instructions()?.texts)
 }
 
 /// The task whose instructions contain the first episode's.
