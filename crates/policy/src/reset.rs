@@ -322,18 +322,6 @@ impl ResetNetworks {
                 let grids = Tensor::cat(shifted, 0);
                 let (values, [t, n]) = generated_flows(generator, grids.clone(), ids.clone())?;
                 let mut flows = per_grid(&values, t, n);
-                // The members' flows, for their turns only.
-                let mut member_flows = Vec::new();
-                if !turn_members.is_empty() {
-                    let count = member_grids.len();
-                    let member_grids = Tensor::cat(member_grids, 0);
-                    let member_ids = ids.map(|id| id.narrow(0, 0, count));
-                    for member in turn_members {
-                        let (v, _) =
-                            generated_flows(member, member_grids.clone(), member_ids.clone())?;
-                        member_flows.extend(per_grid(&v, t, n));
-                    }
-                }
                 let flow =
                     Tensor::<4>::from_data(TensorData::new(values, [batch, t, n, 2]), &self.device);
                 let keep = Tensor::<1>::ones([batch], &self.device);
@@ -347,8 +335,23 @@ impl ResetNetworks {
                     ground_in_flow_with_group(decoded, &dxy, obs.width, obs.height);
                 // (Not with the network's own parameters: a turn read over shifted grids is
                 // the flow's, whatever the network makes of it.)
+                let reads_turn = matches!(grounded, Primitive::Rotate { .. })
+                    && !matches!(grounding, Grounding::Network);
+                // The members' flows, for the turn's readings only: run only when there is a
+                // turn to read (the same primitive as running them always, sooner).
+                let mut member_flows = Vec::new();
+                if reads_turn && !turn_members.is_empty() {
+                    let count = member_grids.len();
+                    let member_grids = Tensor::cat(member_grids, 0);
+                    let member_ids = ids.map(|id| id.narrow(0, 0, count));
+                    for member in turn_members {
+                        let (v, _) =
+                            generated_flows(member, member_grids.clone(), member_ids.clone())?;
+                        member_flows.extend(per_grid(&v, t, n));
+                    }
+                }
                 let grounded = match grounded {
-                    Primitive::Rotate { at, delta } if !matches!(grounding, Grounding::Network) => {
+                    Primitive::Rotate { at, delta } if reads_turn => {
                         let readings = flows
                             .iter()
                             .chain(&member_flows)
