@@ -9,11 +9,13 @@ mod methods;
 mod net_config;
 mod nn;
 mod policy;
+mod recipes;
 mod rectify_data;
 mod serve;
 mod sim;
 mod track;
 mod train;
+mod train_all;
 mod train_dp;
 
 use anyhow::Result;

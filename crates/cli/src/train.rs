@@ -114,6 +114,10 @@ struct RunArgs {
 
 #[derive(Subcommand)]
 enum TrainCommand {
+    /// Every network one task's ReSET needs (score, flow generator and turn members, the
+    /// shared reduction policy if missing, the base policy), into the run layout that `eval`
+    /// and `policy serve` read; a simulator task with the benchmark's recipe.
+    All(crate::train_all::TrainAllArgs),
     /// The scene-score network of one task, from its human videos (+ ID demos as anchors).
     Score {
         #[arg(long)]
@@ -258,6 +262,16 @@ pub(crate) const REDUCTION_BATCH: usize = 128;
 /// The peak learning rate of the other networks (score, reduction, ReSET-Naive).
 pub(crate) const DEFAULT_LR: f64 = 1e-3;
 
+/// Each trainer's default steps and batch (`train score|flow|reduction|naive`, and `train
+/// all`, which must train as they do).
+pub(crate) const SCORE_STEPS: u64 = 600;
+pub(crate) const SCORE_BATCH: usize = 32;
+pub(crate) const FLOW_STEPS: u64 = 800;
+pub(crate) const FLOW_BATCH: usize = 16;
+pub(crate) const REDUCTION_STEPS: u64 = 1500;
+const NAIVE_STEPS: u64 = 800;
+const NAIVE_BATCH: usize = 32;
+
 impl<'a> Job<'a> {
     fn new(run: &'a RunArgs, steps: u64, batch: usize, lr: f64) -> Self {
         Self {
@@ -377,6 +391,19 @@ fn open_human(job: &Job, task: &TaskName) -> Result<(PathBuf, LeRobotDataset)> {
             job.data.display()
         )
     })?;
+    // A simulator task's networks are fed its own instructions at evaluation: videos of
+    // another (another task's, copied into the wrong directory) would train an id no
+    // episode ever asks for.
+    if let Some(known) = task.sim_instructions() {
+        if let Some(foreign) = human.tasks.iter().find(|t| !known.contains(t)) {
+            bail!(
+                "{}: a video has the instruction `{foreign}`, which is not one of {}'s ({})",
+                dir.display(),
+                task.name(),
+                known.join("; ")
+            );
+        }
+    }
     if human.num_episodes() < 2 {
         bail!(
             "{}: {} human video(s); need at least 2 (one to hold out)",
@@ -467,6 +494,7 @@ fn num(report: &serde_json::Value, key: &str) -> f64 {
 
 pub fn run(args: TrainArgs) -> Result<()> {
     let (report, json, line) = match args.command {
+        TrainCommand::All(args) => return crate::train_all::run(args),
         TrainCommand::Score {
             task,
             learn_anchors,
@@ -478,7 +506,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             } else {
                 ScoreAnchors::HeldOutOnly
             };
-            let job = Job::new(&run, 600, 32, DEFAULT_LR);
+            let job = Job::new(&run, SCORE_STEPS, SCORE_BATCH, DEFAULT_LR);
             // A bad --config fails before any data is read.
             score_config(&job, 1, 0)?;
             let r = train_score(&job, &task, anchors)?;
@@ -509,7 +537,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 (None, true) => GroupHead::PerInstruction,
                 (None, false) => GroupHead::Off,
             };
-            let job = Job::new(&run, 800, 16, FLOW_LR);
+            let job = Job::new(&run, FLOW_STEPS, FLOW_BATCH, FLOW_LR);
             flow_config(&job, 1, 0, group)?;
             let r = train_flow(
                 &job,
@@ -582,7 +610,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         }
         TrainCommand::Naive { task, run } => {
             let task = TaskName::parse(&task)?;
-            let job = Job::new(&run, 800, 32, DEFAULT_LR);
+            let job = Job::new(&run, NAIVE_STEPS, NAIVE_BATCH, DEFAULT_LR);
             naive_config(&job, 1)?;
             let r = train_naive(&job, &task)?;
             let line = format!(
@@ -619,7 +647,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
                     &reset_render::Camera::new(224, 224),
                 )?),
             };
-            let job = Job::new(&run, 1500, REDUCTION_BATCH, DEFAULT_LR);
+            let job = Job::new(&run, REDUCTION_STEPS, REDUCTION_BATCH, DEFAULT_LR);
             reduction_config(&job, 1)?;
             let r = train_reduction(&job, &labels)?;
             let line = format!(
@@ -1245,11 +1273,11 @@ pub(crate) fn train_flow(
     }
     let t0 = Instant::now();
     let (human_dir, human) = open_human(job, task)?;
-    let EpisodeInstructions {
+    let reset_dataset::EpisodeInstructions {
         texts: instructions,
         ids: episode_instruction,
         lens,
-    } = episode_instructions(&human)?;
+    } = human.episode_instructions()?;
     let samples = track_human(&human, &lens, job.tracks)?;
     if samples.len() < 2 {
         bail!(
@@ -2287,35 +2315,6 @@ pub fn best_threshold(pos: &[f32], neg: &[f32]) -> (f32, f64) {
     best
 }
 
-/// The instructions of a dataset's episodes, read in one pass.
-struct EpisodeInstructions {
-    /// The distinct instructions (episode task strings) in order of first appearance.
-    texts: Vec<String>,
-    /// Each episode's id among them.
-    ids: Vec<i64>,
-    /// Each episode's length in frames.
-    lens: Vec<usize>,
-}
-
-fn episode_instructions(ds: &LeRobotDataset) -> Result<EpisodeInstructions> {
-    let mut texts: Vec<String> = Vec::new();
-    let mut ids = Vec::with_capacity(ds.num_episodes());
-    let mut lens = Vec::with_capacity(ds.num_episodes());
-    for k in 0..ds.num_episodes() {
-        let rows = ds.episode(k)?;
-        lens.push(rows.len());
-        let id = match texts.iter().position(|t| *t == rows.task) {
-            Some(i) => i,
-            None => {
-                texts.push(rows.task);
-                texts.len() - 1
-            }
-        };
-        ids.push(id as i64);
-    }
-    Ok(EpisodeInstructions { texts, ids, lens })
-}
-
 /// Each episode's id among the `known` instructions, and its length in frames; an episode
 /// with another instruction is an error naming `dir` (`why`: who lacks the instruction).
 fn known_instruction_ids(
@@ -2324,21 +2323,23 @@ fn known_instruction_ids(
     known: &[String],
     why: &str,
 ) -> Result<(Vec<i64>, Vec<usize>)> {
-    let mut ids = Vec::with_capacity(ds.num_episodes());
-    let mut lens = Vec::with_capacity(ds.num_episodes());
-    for k in 0..ds.num_episodes() {
-        let rows = ds.episode(k)?;
-        let Some(id) = known.iter().position(|t| *t == rows.task) else {
-            bail!(
-                "{}: episode {k} has the instruction `{}`, which {why}",
-                dir.display(),
-                rows.task
-            );
-        };
-        ids.push(id as i64);
-        lens.push(rows.len());
-    }
-    Ok((ids, lens))
+    let found = ds.episode_instructions()?;
+    let ids = found
+        .ids
+        .iter()
+        .enumerate()
+        .map(|(k, &id)| {
+            let text = &found.texts[id as usize];
+            match known.iter().position(|t| t == text) {
+                Some(i) => Ok(i as i64),
+                None => bail!(
+                    "{}: episode {k} has the instruction `{text}`, which {why}",
+                    dir.display()
+                ),
+            }
+        })
+        .collect::<Result<_>>()?;
+    Ok((ids, found.lens))
 }
 
 /// The ids of items `idx` (`None` when the network is unconditioned: fewer than two
@@ -2365,7 +2366,7 @@ pub(crate) enum ScoreAnchors {
     /// `train score`'s default (ReSET's OOD success did not rise then: serve 46% → 42.5%,
     /// carrot_bowl 34% → 34%), but the benchmark's serve network has used it since
     /// 2026-12-24, when over four splits it raised serve's anchor rate by 5 points
-    /// (`bench::score_anchors`).
+    /// (`recipes::score_anchors`).
     Learned,
 }
 
@@ -2386,11 +2387,11 @@ pub(crate) fn train_score(
     let labels = score_samples(&human)?;
     // Multi-task: readiness depends on the instruction, so the network is conditioned on it
     // (the anchors are the ID demos, each with its own instruction).
-    let EpisodeInstructions {
+    let reset_dataset::EpisodeInstructions {
         texts: instructions,
         ids: episode_instruction,
         ..
-    } = episode_instructions(&human)?;
+    } = human.episode_instructions()?;
     let conditioned = instructions.len() > 1;
     let (mut item_ids, anchor_ids) = if conditioned {
         let items: Vec<i64> = labels

@@ -39,7 +39,7 @@ impl Preset {
 }
 
 /// Arguments of `reset-il train dp`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, Clone)]
 pub struct DpArgs {
     /// The task (its instructions select and index the episodes): one of the simulator's, or
     /// a task of one's own (any lowercase name; its instructions are those of its demos).

@@ -3,34 +3,12 @@
 //! evaluated scenario and every figure of the merged results must equal an unsharded run's
 //! (the unsharded run with one worker, the shards with two each: `--jobs` changes nothing).
 
+mod common;
+use common::{copy_dir, fresh_dir, ok, run_in};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use serde_json::Value;
-
-fn run(cwd: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_reset-il"))
-        .current_dir(cwd)
-        .args(args)
-        .output()
-        .expect("binary runs")
-}
-
-fn ok(o: &Output) -> &Output {
-    assert!(
-        o.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    o
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("reset-il-bench-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
-}
 
 /// The scenario result files under `dir/eval`, relative to it, sorted.
 fn scenario_files(dir: &Path) -> Vec<PathBuf> {
@@ -52,18 +30,6 @@ fn scenario_files(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).expect("target dir");
-    for e in std::fs::read_dir(from).expect("readable dir").flatten() {
-        let (src, dst) = (e.path(), to.join(e.file_name()));
-        if src.is_dir() {
-            copy_dir(&src, &dst);
-        } else {
-            std::fs::copy(&src, &dst).expect("file copies");
-        }
-    }
-}
-
 /// `results.json` without what differs between any two runs (wall and training times, and
 /// paths that name the output directory).
 fn figures(v: &Value, out: &str) -> Value {
@@ -82,8 +48,8 @@ fn figures(v: &Value, out: &str) -> Value {
 
 #[test]
 fn staged_shards_merge_into_the_unsharded_report() {
-    let root = tmp("stages");
-    ok(&run(
+    let root = fresh_dir("stages");
+    ok(&run_in(
         &root,
         &[
             "encoder",
@@ -107,7 +73,7 @@ fn staged_shards_merge_into_the_unsharded_report() {
         let mut args = vec!["bench"];
         args.extend_from_slice(extra);
         args.extend_from_slice(&common);
-        run(&root, &args)
+        run_in(&root, &args)
     };
     // Training before the data is there: one error that says which stage to run first.
     let early = bench(&["--out", "staged", "--stage", "train", "--shard", "0/2"]);
@@ -128,7 +94,7 @@ fn staged_shards_merge_into_the_unsharded_report() {
     }
     let mut args = vec!["bench", "merge", "--out", "staged", "--json"];
     args.extend_from_slice(&common);
-    let merged = ok(&run(&root, &args)).stdout.clone();
+    let merged = ok(&run_in(&root, &args)).stdout.clone();
     let (whole, staged) = (root.join("whole"), root.join("staged"));
     let files = scenario_files(&whole);
     assert!(files.len() >= 6, "{files:?}");

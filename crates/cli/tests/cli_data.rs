@@ -1,29 +1,9 @@
 //! End-to-end tests of `reset-il data …` on tiny configurations.
 
+mod common;
+use common::{ok_json, run, tmp};
+
 use std::path::PathBuf;
-use std::process::{Command, Output};
-
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_reset-il"))
-        .args(args)
-        .output()
-        .expect("binary runs")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("reset-il-data-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-fn ok_json(o: &Output) -> serde_json::Value {
-    assert!(
-        o.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
-}
 
 /// `data gen` of a tiny budget: 2 + 2 demos and 1 human video of one task, 18 s of play.
 fn tiny_gen(out: &str) -> [&str; 17] {

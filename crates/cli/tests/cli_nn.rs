@@ -2,22 +2,15 @@
 //! by SIGKILL mid-training leaves a loadable previous checkpoint, and `--resume` reaches the
 //! same final weights as an uninterrupted run.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+use common::{bin, tmp};
+
 use reset_nn::demo::{DemoNet, FitDemoConfig};
 use reset_nn::train::checkpoint::{read_f32_tensors, Checkpointer, ABORT_ENV};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_reset-il"))
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("reset-il-nn-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
 
 fn fit(out: &Path, steps: u64, every: u64, extra: &[&str]) -> Command {
     let mut c = bin();

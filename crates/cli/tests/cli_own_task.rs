@@ -6,40 +6,18 @@
 //! object states), `policy serve` drives them with the instructions stored at training, and
 //! the commands that need simulated episodes refuse the task with one clear error.
 
+mod common;
+use common::{bin, copy_dir, failed, ok_json, run, s, tiny_encoder};
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::Stdio;
 
 const TASK: &str = "lab_cups";
 
 /// The lab's camera: 320×240, the table skewed in its view.
 const CAMERA: &str = r#"{"image_width": 320, "image_height": 240,
     "table_corners_px": [[70, 30], [260, 20], [300, 220], [30, 210]]}"#;
-
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_reset-il"))
-        .args(args)
-        .output()
-        .expect("binary runs")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 temp path")
-}
-
-fn ok_json(o: &Output) -> serde_json::Value {
-    assert!(
-        o.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
-}
-
-fn failed(o: &Output) -> String {
-    assert!(!o.status.success(), "should have failed: {o:?}");
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
 
 /// `--task TASK` with a few tiny steps, and `extra`.
 fn own<'a>(extra: &[&'a str]) -> Vec<&'a str> {
@@ -94,17 +72,7 @@ fn lab_data(root: &Path) -> (PathBuf, PathBuf, PathBuf) {
         assert_eq!(r["frame_size"], serde_json::json!([224, 224]), "{r}");
     }
     let enc = root.join("enc.safetensors");
-    ok_json(&run(&[
-        "encoder",
-        "train",
-        "--out",
-        s(&enc),
-        "--frames",
-        "40",
-        "--steps",
-        "3",
-        "--json",
-    ]));
+    tiny_encoder(&enc);
     (lab, sim, enc)
 }
 
@@ -119,6 +87,16 @@ fn a_task_of_ones_own_trains_by_name_and_is_served_with_its_own_instructions() {
         args.extend(["--encoder", s(&enc), "--cache", s(&cache), "--json"]);
         args.extend_from_slice(extra);
         run(&args)
+    };
+
+    // `policy serve` of the runs, given no requests: it loads the networks and ends.
+    let serve_no_requests = || {
+        bin()
+            .args(["policy", "serve", "--method", "reset", "--task", TASK])
+            .args(["--runs", s(&runs), "--encoder", s(&enc)])
+            .stdin(Stdio::null())
+            .output()
+            .expect("binary runs")
     };
 
     let score_dir = runs.join(TASK).join("score");
@@ -204,7 +182,7 @@ fn a_task_of_ones_own_trains_by_name_and_is_served_with_its_own_instructions() {
          {{\"reset\": {{\"instruction\": 1}}}}\n",
         f = s(&frame),
     );
-    let mut child = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+    let mut child = bin()
         .args(["policy", "serve", "--method", "reset", "--task", TASK])
         .args([
             "--runs",
@@ -258,18 +236,94 @@ fn a_task_of_ones_own_trains_by_name_and_is_served_with_its_own_instructions() {
         .expect("a state object")
         .remove("task_instructions");
     std::fs::write(&state_path, stripped.to_string()).expect("state written");
-    let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
-        .args(["policy", "serve", "--method", "reset", "--task", TASK])
-        .args(["--runs", s(&runs), "--encoder", s(&enc)])
-        .stdin(Stdio::null())
-        .output()
-        .expect("binary runs");
-    let err = failed(&o);
+    let err = failed(&serve_no_requests());
     assert!(
         err.contains("task_instructions") && err.contains(s(&score_dir)),
         "{err}"
     );
     std::fs::write(&state_path, saved).expect("state restored");
+
+    // A turn member (`flow-2`) trained on other videos of the task, with other instructions
+    // (serve's, copied under the lab's name): the controller would feed it the generator's
+    // instruction ids, so it is refused, naming the member and both lists.
+    let other_sim = root.join("other-sim");
+    let gen = run(&[
+        "data",
+        "gen",
+        "--out",
+        s(&other_sim),
+        "--tasks",
+        "serve",
+        "--demos",
+        "0",
+        "--mix-demos",
+        "0",
+        "--human",
+        "3",
+        "--play-minutes",
+        "0",
+    ]);
+    assert!(gen.status.success(), "{gen:?}");
+    let other = root.join("other-data");
+    copy_dir(
+        &other_sim.join("serve").join("human"),
+        &other.join(TASK).join("human"),
+    );
+    let member = runs.join(TASK).join("flow-2");
+    ok_json(&train("flow", &other, &member, &own(&[])));
+    let err = failed(&serve_no_requests());
+    assert!(
+        err.contains(s(&member))
+            && err.contains("trained with the instructions")
+            && err.contains("serve burger")
+            && err.contains("put the carrot in the bowl"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&member).expect("member removed");
+
+    // `train all` trains the same set in one command: plain recipe, Lucas–Kanade flows (the
+    // lab's videos carry no object states), the reduction policy from the play of another
+    // root, and no closed-loop check (there is no simulated scene to check in).
+    let all_runs = root.join("all-runs");
+    let r = ok_json(&run(&[
+        "train",
+        "all",
+        "--task",
+        TASK,
+        "--data",
+        s(&lab),
+        "--play",
+        s(&sim),
+        "--runs",
+        s(&all_runs),
+        "--encoder",
+        s(&enc),
+        "--cache",
+        s(&cache),
+        "--steps",
+        "3",
+        "--batch",
+        "4",
+        "--json",
+    ]));
+    let nets = r["networks"].as_object().expect("networks");
+    let names: Vec<&str> = nets.keys().map(String::as_str).collect();
+    assert_eq!(names, ["score", "flow", "reduction", "dp"], "{r}");
+    assert!(r["check"].is_null(), "{r}");
+    let flow_key: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(all_runs.join(TASK).join("flow").join("train-all-key.json"))
+            .expect("key"),
+    )
+    .expect("JSON");
+    assert_eq!(
+        (&flow_key["tracks"], &flow_key["shift"], &flow_key["group"]),
+        (
+            &serde_json::json!("Klt"),
+            &serde_json::json!(0),
+            &serde_json::json!("Off")
+        ),
+        "{flow_key}"
+    );
 
     // What runs simulated episodes says the task is not the simulator's.
     let eval = run(&[

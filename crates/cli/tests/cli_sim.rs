@@ -1,36 +1,12 @@
 //! End-to-end tests of `reset-il sim …` on tiny configurations: outputs exist and parse, JSON
 //! has the documented keys, and bad input fails with one clear message and no partial output.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_reset-il"))
-}
-
-fn run(args: &[&str]) -> Output {
-    bin().args(args).output().expect("binary runs")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("reset-il-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn stdout_json(o: &Output) -> serde_json::Value {
-    assert!(
-        o.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
-}
+mod common;
+use common::{fresh_dir, ok_json, run};
 
 #[test]
 fn tasks_lists_the_four_tasks() {
-    let v = stdout_json(&run(&["sim", "tasks", "--json"]));
+    let v = ok_json(&run(&["sim", "tasks", "--json"]));
     let names: Vec<&str> = v["tasks"]
         .as_array()
         .unwrap()
@@ -50,7 +26,7 @@ fn tasks_lists_the_four_tasks() {
 
 #[test]
 fn render_writes_a_png_of_the_requested_size() {
-    let d = tmp("render");
+    let d = fresh_dir("render");
     let out = d.join("x.png");
     let o = run(&[
         "sim",
@@ -76,7 +52,7 @@ fn render_writes_a_png_of_the_requested_size() {
 
 #[test]
 fn same_seed_same_png() {
-    let d = tmp("determinism");
+    let d = fresh_dir("determinism");
     let (a, b) = (d.join("a.png"), d.join("b.png"));
     for p in [&a, &b] {
         let o = run(&[
@@ -100,9 +76,9 @@ fn same_seed_same_png() {
 
 #[test]
 fn rollout_expert_succeeds_and_writes_gif() {
-    let d = tmp("rollout");
+    let d = fresh_dir("rollout");
     let gif = d.join("r.gif");
-    let v = stdout_json(&run(&[
+    let v = ok_json(&run(&[
         "sim",
         "rollout",
         "--task",
@@ -128,9 +104,9 @@ fn rollout_expert_succeeds_and_writes_gif() {
 
 #[test]
 fn rollout_human_reaches_anchor() {
-    let d = tmp("human");
+    let d = fresh_dir("human");
     let gif = d.join("h.gif");
-    let v = stdout_json(&run(&[
+    let v = ok_json(&run(&[
         "sim",
         "rollout",
         "--task",
@@ -154,7 +130,7 @@ fn rollout_human_reaches_anchor() {
 
 #[test]
 fn agents_json_has_the_documented_keys() {
-    let v = stdout_json(&run(&[
+    let v = ok_json(&run(&[
         "sim",
         "agents",
         "--set",
@@ -183,7 +159,7 @@ fn agents_json_has_the_documented_keys() {
 
 #[test]
 fn bench_json_has_every_task() {
-    let v = stdout_json(&run(&["sim", "bench", "--repeats", "1", "--json"]));
+    let v = ok_json(&run(&["sim", "bench", "--repeats", "1", "--json"]));
     for task in ["carrot_bowl", "reveal_block", "screwdriver_rack", "serve"] {
         for k in ["state_steps_per_s", "image96_steps_per_s", "render224_fps"] {
             assert!(v["tasks"][task][k].as_f64().unwrap() > 0.0, "{task}.{k}");
@@ -193,14 +169,14 @@ fn bench_json_has_every_task() {
 
 #[test]
 fn small_soak_is_clean() {
-    let v = stdout_json(&run(&["sim", "soak", "--actions", "5000", "--json"]));
+    let v = ok_json(&run(&["sim", "soak", "--actions", "5000", "--json"]));
     assert_eq!(v["clean"], true);
     assert_eq!(v["steps"], 5000);
 }
 
 #[test]
 fn unknown_task_lists_valid_names_and_writes_nothing() {
-    let d = tmp("badtask");
+    let d = fresh_dir("badtask");
     let out = d.join("x.png");
     let o = run(&[
         "sim",
@@ -276,7 +252,7 @@ fn unwritable_output_names_the_file() {
 
 #[test]
 fn demo_writes_every_task() {
-    let d = tmp("demo");
+    let d = fresh_dir("demo");
     let o = run(&["sim", "--out", d.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for task in ["carrot_bowl", "reveal_block", "screwdriver_rack", "serve"] {

@@ -1,19 +1,15 @@
 //! End-to-end tests of `reset-il track …`.
 
-use std::process::Command;
+mod common;
+use common::{bin, ok_json, run};
 
 fn json(args: &[&str]) -> serde_json::Value {
-    let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
-        .args(args)
-        .output()
-        .expect("runs");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    serde_json::from_slice(&o.stdout).expect("one JSON object")
+    ok_json(&run(args))
 }
 
 /// `reset-il data gen` of carrot_bowl's human videos and robot play into `dir`, no demos.
 fn gen_carrot_bowl(dir: &std::path::Path, human: &str, play_minutes: &str) {
-    let g = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+    let g = bin()
         .args(["data", "gen", "--out"])
         .arg(dir)
         .args([
@@ -76,7 +72,7 @@ fn bench_reports_pairs_per_second() {
 
 #[test]
 fn bad_tracker_settings_fail_clearly() {
-    let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+    let o = bin()
         .args(["track", "eval", "--window", "0", "--clips", "1"])
         .output()
         .unwrap();
@@ -92,12 +88,7 @@ fn bad_tracker_settings_fail_clearly() {
 fn tracks_a_dataset_and_reimports_them_as_cotracker_output() {
     let dir = std::env::temp_dir().join(format!("reset-il-track-ds-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let run = |args: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_reset-il"))
-            .args(args)
-            .output()
-            .unwrap()
-    };
+    let run = |args: &[&str]| bin().args(args).output().unwrap();
     gen_carrot_bowl(&dir, "2", "0");
     let human = dir.join("carrot_bowl/human");
     let h = human.to_str().unwrap();
@@ -208,14 +199,14 @@ fn labels_play_video_from_the_gripper_and_agrees_with_the_log() {
     let mut bad = v["gripper_look"].clone();
     bad["press_max_separation_px"] = serde_json::json!(99.0);
     std::fs::write(&look, bad.to_string()).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+    let o = bin()
         .args(["track", "label", play.to_str().unwrap(), "--gripper"])
         .arg(&look)
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("look.json"), "{err}");
-    let o = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+    let o = bin()
         .args(["track", "label", dir.join("nope").to_str().unwrap()])
         .output()
         .unwrap();

@@ -4,34 +4,10 @@
 //! of each network; the reports carry the documented keys, the run directories hold a
 //! checkpoint and metrics.json, and the controllers built from them run.
 
+mod common;
+use common::{bin, copy_dir, ok_json, run, s, tiny_encoder, tmp};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_reset-il"))
-        .args(args)
-        .output()
-        .expect("binary runs")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("reset-il-train-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-fn ok_json(o: &Output) -> serde_json::Value {
-    assert!(
-        o.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 temp path")
-}
 
 /// Generate `task`'s data into `data`: `demos` ID demos, `mix` test-mix demos, `human` videos
 /// and `play` minutes of play.
@@ -65,17 +41,7 @@ fn tiny_data_and_encoder(root: &Path, task: &str, mix: &str, human: &str) -> (Pa
     let data = root.join("data");
     gen_data(&data, task, "3", mix, human, "1");
     let enc = root.join("enc.safetensors");
-    ok_json(&run(&[
-        "encoder",
-        "train",
-        "--out",
-        s(&enc),
-        "--frames",
-        "40",
-        "--steps",
-        "3",
-        "--json",
-    ]));
+    tiny_encoder(&enc);
     (data, enc)
 }
 
@@ -656,44 +622,48 @@ fn the_multi_task_score_network_is_conditioned_on_the_instruction() {
     let demos = mixed.join("serve").join("demos_id");
     copy_dir(&data.join("carrot_bowl").join("demos_id"), &demos);
     let bad_run = root.join("bad-score");
-    let o = run(&[
-        "train",
-        "score",
-        "--data",
-        s(&mixed),
-        "--task",
-        "serve",
-        "--out",
-        s(&bad_run),
-        "--encoder",
-        s(&enc),
-        "--cache",
-        s(&cache),
-        "--steps",
-        "2",
-    ]);
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    // `train WHAT --task serve` on the data root `data`, which must fail: its stderr.
+    let refused = |what: &str, data: &Path, out: &Path| {
+        let o = run(&[
+            "train",
+            what,
+            "--data",
+            s(data),
+            "--task",
+            "serve",
+            "--out",
+            s(out),
+            "--encoder",
+            s(&enc),
+            "--cache",
+            s(&cache),
+            "--steps",
+            "2",
+        ]);
+        assert!(!o.status.success());
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let err = refused("score", &mixed, &bad_run);
     assert!(
         err.contains(s(&demos)) && err.contains("which no human video of serve has"),
         "{err}"
     );
     assert!(!bad_run.join("latest").exists(), "no run left behind");
+    // Another task's videos in serve's directory: refused, naming the directory, the
+    // instruction and serve's own.
+    let foreign = root.join("foreign");
+    let human = foreign.join("serve").join("human");
+    copy_dir(&data.join("carrot_bowl").join("human"), &human);
+    let flow_out = root.join("foreign-flow");
+    let err = refused("flow", &foreign, &flow_out);
+    assert!(
+        err.contains(s(&human))
+            && err.contains("put the carrot in the bowl")
+            && err.contains("serve burger; serve banana"),
+        "{err}"
+    );
+    assert!(!flow_out.exists(), "no run left behind");
     let _ = std::fs::remove_dir_all(&root);
-}
-
-/// Copy the directory tree `from` to `to`.
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).expect("create the copy");
-    for entry in std::fs::read_dir(from).expect("read the directory") {
-        let entry = entry.expect("an entry");
-        let target = to.join(entry.file_name());
-        if entry.file_type().expect("its type").is_dir() {
-            copy_dir(&entry.path(), &target);
-        } else {
-            std::fs::copy(entry.path(), &target).expect("copy a file");
-        }
-    }
 }
 
 #[test]
@@ -949,7 +919,7 @@ fn a_diffusion_policy_on_encoder_features_trains_and_evaluates() {
         m = s(&missing),
     );
     let serve = || {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_reset-il"))
+        let mut child = bin()
             .args(["policy", "serve", "--method", "dp", "--task", "carrot_bowl"])
             .args(["--runs", s(&runs), "--encoder", s(&enc)])
             .stdin(std::process::Stdio::piped())
