@@ -1751,6 +1751,8 @@ fn report(plan: &Plan, wall_seconds: f64, stage_seconds: Value) -> Result<Value>
         },
         "seed": plan.seed,
         "version": env!("CARGO_PKG_VERSION"),
+        "encoder": encoder_record(&plan.encoder),
+        "host": host_record(),
         "wall_seconds": wall_seconds,
         "stage_seconds": stage_seconds,
     });
@@ -1939,6 +1941,35 @@ fn describe_outcome(outcome: &Value) -> String {
     )
 }
 
+/// The encoder every network of the run reads: its path and weight hash (from the JSON
+/// description written beside the weights). Seeded training repeats exactly on one machine,
+/// but another machine's floating point can train other encoder weights from the same seed,
+/// and every network after it with them; the hash says which a report's figures rest on.
+fn encoder_record(path: &Path) -> Value {
+    let description = read_json(&path.with_extension("json"));
+    json!({
+        "path": path.display().to_string(),
+        "name": description["config"]["name"],
+        "weight_hash": description["weight_hash"],
+    })
+}
+
+/// The machine that wrote the report: its CPU model (Linux's `/proc/cpuinfo`; the
+/// architecture elsewhere) and the threads available, for reading its timings.
+fn host_record() -> Value {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|text| {
+            text.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    json!({"cpu": cpu, "threads": threads})
+}
+
 /// " (data 300 s, training 2,000 s, evaluation 700 s)" for the stages that ran, or "".
 fn stage_times(stages: &Value) -> String {
     let parts: Vec<String> = [
@@ -1977,6 +2008,16 @@ fn markdown(plan: &Plan, results: &Value) -> String {
         env!("CARGO_PKG_VERSION"),
         f(&results["wall_seconds"]),
         stage_times(&results["stage_seconds"]),
+    ));
+    let text = |v: &Value| v.as_str().unwrap_or("unknown").to_string();
+    let encoder = &results["encoder"];
+    md.push_str(&format!(
+        "Encoder `{}` at `{}`, weights `{}`; report written on {} ({} threads).\n\n",
+        text(&encoder["name"]),
+        text(&encoder["path"]),
+        text(&encoder["weight_hash"]),
+        text(&results["host"]["cpu"]),
+        results["host"]["threads"].as_u64().unwrap_or(0),
     ));
     if s.name == "quick" {
         md.push_str("> **Quick scale**: a smoke run of the whole pipeline with tiny training budgets and a handful of scenarios. Its numbers say that every stage runs, not how well the methods work; use `--full` for the paper's experiments.\n\n");

@@ -128,6 +128,22 @@ fn staged_shards_merge_into_the_unsharded_report() {
         );
     }
     assert_eq!(b["stage_seconds"], serde_json::json!({}), "{b}");
+    // The results name the encoder's weights (its description's hash) and the machine.
+    let description: Value = serde_json::from_slice(
+        &std::fs::read(root.join("enc.json")).expect("the encoder's description"),
+    )
+    .expect("JSON");
+    let hash = description["weight_hash"].as_str().expect("a weight hash");
+    assert!(!hash.is_empty());
+    assert_eq!(a["encoder"]["weight_hash"], hash, "{}", a["encoder"]);
+    assert_eq!(a["encoder"]["path"], "enc.safetensors");
+    assert!(
+        a["host"]["threads"].as_u64().is_some_and(|n| n >= 1),
+        "{}",
+        a["host"]
+    );
+    assert!(a["host"]["cpu"].as_str().is_some_and(|c| !c.is_empty()));
+    assert!(report.contains(&format!("weights `{hash}`")), "{report}");
     // ReSET's turn gain was chosen on validation starts, one of the scale's candidates.
     let gain = &a["tasks"]["carrot_bowl"]["reset_turn_gain"];
     assert!(
