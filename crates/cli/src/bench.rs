@@ -622,7 +622,7 @@ fn needs(plan: &Plan, m: &str) -> bool {
 }
 
 /// A unit of work (a dataset to generate, a model to train) waiting for a worker.
-type TrainUnit<'a> = Box<dyn FnOnce() -> Result<()> + Send + 'a>;
+pub(crate) type TrainUnit<'a> = Box<dyn FnOnce() -> Result<()> + Send + 'a>;
 
 fn train_all(plan: &Plan, mut units: Units, jobs: usize) -> Result<()> {
     let s = &plan.scale;
@@ -949,7 +949,7 @@ pub(crate) fn cost(kind: &str, steps: u64) -> f64 {
 /// Run the units on `jobs` workers, which take them in order; each unit's result does not
 /// depend on which worker ran it or on what ran beside it (every generator and training is
 /// seeded and thread-count independent). The first error is returned.
-fn run_units(todo: Vec<TrainUnit>, jobs: usize) -> Result<()> {
+pub(crate) fn run_units(todo: Vec<TrainUnit>, jobs: usize) -> Result<()> {
     let queue = std::sync::Mutex::new(std::collections::VecDeque::from(todo));
     let failed = AtomicBool::new(false);
     run_workers(jobs, &failed, || loop {
@@ -1480,7 +1480,7 @@ fn evaluate_all(plan: &Plan, (shard, shards): (usize, usize), jobs: usize) -> Re
 
 /// Run `worker` on `jobs` threads (in this one when `jobs` is 1) and return the first error;
 /// a worker that fails sets `failed`, which the others check before taking more work.
-pub(crate) fn run_workers(
+fn run_workers(
     jobs: usize,
     failed: &AtomicBool,
     worker: impl Fn() -> Result<()> + Sync,
@@ -1941,16 +1941,22 @@ fn describe_outcome(outcome: &Value) -> String {
     )
 }
 
-/// The encoder every network of the run reads: its path and weight hash (from the JSON
-/// description written beside the weights). Seeded training repeats exactly on one machine,
-/// but another machine's floating point can train other encoder weights from the same seed,
-/// and every network after it with them; the hash says which a report's figures rest on.
+/// The encoder every network of the run reads: its path, name and weight hash, as loading
+/// it checks them (`null`s when it cannot be loaded there). Seeded training repeats exactly
+/// on one machine, but another machine's floating point can train other encoder weights from
+/// the same seed, and every network after it with them; the hash says which a report's
+/// figures rest on.
 fn encoder_record(path: &Path) -> Value {
-    let description = read_json(&path.with_extension("json"));
+    use reset_encoders::Encoder;
+    let loaded = reset_encoders::cnn::SimCnnEncoder::load(
+        path,
+        &reset_encoders::burn::tensor::Device::flex(),
+    )
+    .ok();
     json!({
         "path": path.display().to_string(),
-        "name": description["config"]["name"],
-        "weight_hash": description["weight_hash"],
+        "name": loaded.as_ref().map(|e| e.name().to_string()),
+        "weight_hash": loaded.as_ref().map(|e| e.weight_hash().to_string()),
     })
 }
 

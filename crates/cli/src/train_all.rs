@@ -19,7 +19,6 @@
 //! atomically.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
 
@@ -420,23 +419,22 @@ fn train_units(units: Vec<Unit>, jobs: usize) -> Result<serde_json::Map<String, 
     let count = units.len();
     let mut queue: Vec<(usize, Unit)> = units.into_iter().enumerate().collect();
     queue.sort_by(|a, b| b.1.cost.total_cmp(&a.1.cost));
-    let queue = Mutex::new(std::collections::VecDeque::from(queue));
     let done = Mutex::new(Vec::with_capacity(count));
-    let failed = AtomicBool::new(false);
-    crate::bench::run_workers(jobs.max(1), &failed, || loop {
-        if failed.load(Ordering::SeqCst) {
-            return Ok(());
-        }
-        let next = queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front();
-        let Some((i, unit)) = next else {
-            return Ok(());
-        };
-        eprintln!("[{}/{count}] {} → {}", i + 1, unit.name, unit.dir.display());
-        let (name, entry) = train_unit(unit)?;
-        done.lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .push((i, name, entry));
-    })?;
+    let todo: Vec<crate::bench::TrainUnit> = queue
+        .into_iter()
+        .map(|(i, unit)| -> crate::bench::TrainUnit {
+            let done = &done;
+            Box::new(move || {
+                eprintln!("[{}/{count}] {} → {}", i + 1, unit.name, unit.dir.display());
+                let (name, entry) = train_unit(unit)?;
+                done.lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .push((i, name, entry));
+                Ok(())
+            })
+        })
+        .collect();
+    crate::bench::run_units(todo, jobs.max(1))?;
     let mut done = done.into_inner().unwrap_or_else(|e| e.into_inner());
     done.sort_by_key(|(i, _, _)| *i);
     Ok(done
